@@ -10,8 +10,25 @@
   initialised copy of the network, ``eta = clip(alpha_tau, 0, eta_max)``; the optimiser's
   state of the reset parameters is cleared (Algorithm 1, "Reset mechanism").
 
-The functions work on any ``torch.nn.Module`` in the style of ``torch.nn.utils``: call
-:func:`gradient_dormancy` after ``loss.backward()`` and before ``optimizer.zero_grad()``.
+The functions work on any ``torch.nn.Module`` in the style of ``torch.nn.utils``.
+
+**When to call them (one rule for all).** Dormancy is read from the gradients the
+network holds in ``.grad``. Call :meth:`DormancyGuidedReset.step` (and
+:func:`soft_reset` with ``eta=None``, :func:`gradient_dormancy`) once per update, after
+the policy's ``loss.backward()`` and ``optimizer.step()``, before the next
+``optimizer.zero_grad()``: ``optimizer.step()`` leaves ``.grad`` in place, so the
+measured gradients are those of this update, and a reset then clears the optimiser state
+that ``step()`` has just written. This is what the reference agents in ``integrations/`` do::
+
+    actor_opt.zero_grad()
+    actor_loss.backward()
+    actor_opt.step()
+    reset.step()            # reads the actor's .grad; soft resets when due (Eq. 4)
+
+If no layer holds a gradient when the dormancy is needed (``.grad is None`` everywhere,
+e.g. ``zero_grad()`` ran first), a ``RuntimeError`` says so; nothing is reset.
+Gradients that are all exactly zero (``zero_grad(set_to_none=False)`` ran first, or a
+completely dead network) count every neuron dormant, as Definition 3.1 reads them.
 
 Custom layers (for example a batched ensemble of linear layers) take part by defining
 ``neuron_grad_norms()``, returning the per-neuron gradient norms as a tensor of shape
@@ -110,8 +127,9 @@ def dormant_neuron_counts(module: nn.Module, tau: float = 0.025) -> dict[str, tu
         )
     if not any_grad:
         raise RuntimeError(
-            f"no layer of {type(module).__name__} has a gradient: call gradient_dormancy "
-            "after loss.backward() and before optimizer.zero_grad()"
+            f"no layer of {type(module).__name__} has a gradient (every .grad is None): measure "
+            "gradient dormancy after loss.backward() and optimizer.step(), before the next "
+            "optimizer.zero_grad()"
         )
     return counts
 
@@ -148,8 +166,9 @@ def gradient_dormancy(module: nn.Module, tau: float = 0.025) -> float:
     """The tau-dormancy degree ``alpha_tau`` of a network (Definition 3.2).
 
     Dormant neurons over all ``Linear``/``Conv*`` layers divided by all their neurons
-    (a neuron-weighted average, not the mean of per-layer fractions). Call it right
-    after ``loss.backward()``.
+    (a neuron-weighted average, not the mean of per-layer fractions). Call it after
+    ``loss.backward()`` (and ``optimizer.step()``, which leaves ``.grad`` in place),
+    before the next ``optimizer.zero_grad()``: see the module docstring.
 
     Args:
         module: the network whose current ``.grad`` are inspected.
@@ -159,7 +178,7 @@ def gradient_dormancy(module: nn.Module, tau: float = 0.025) -> float:
         A float in ``[0, 1]``.
 
     Raises:
-        RuntimeError: if the module holds no gradients.
+        RuntimeError: if the module holds no gradients (every ``.grad`` is None).
 
     Example:
         >>> import torch
@@ -245,26 +264,67 @@ def _check_eta(eta: float, name: str = "eta") -> float:
     return eta
 
 
-def _blend_(dst: nn.Module, phi: nn.Module, eta: float, what: str) -> None:
-    """In place ``p <- (1 - eta) p + eta phi_p`` for parameters that phi re-initialised."""
-    dst_params = dict(dst.named_parameters())
+def _reinitialised_names(model: nn.Module, phi: nn.Module) -> list[str]:
+    """Names of the parameters that the initialiser changed: ``phi_p != theta_p`` (online model).
+
+    Decided once, on the online model, so that the model and its targets blend exactly the
+    same parameters: a free parameter that no initialiser touches has ``phi_p == theta_p``
+    and is left alone everywhere, even in a target whose copy of it lags behind.
+    """
     phi_params = dict(phi.named_parameters())
-    if dst_params.keys() != phi_params.keys():
+    return [name for name, p in model.named_parameters() if not torch.equal(phi_params[name].detach(), p.detach())]
+
+
+def _check_like_model(dst: nn.Module, model: nn.Module, what: str) -> None:
+    """A target must have the model's parameter names and shapes."""
+    dst_params = dict(dst.named_parameters())
+    model_params = dict(model.named_parameters())
+    if dst_params.keys() != model_params.keys():
         raise ValueError(
             f"{what} does not have the model's parameters: "
-            f"{sorted(set(dst_params) ^ set(phi_params))[:5]} differ"
+            f"{sorted(set(dst_params) ^ set(model_params))[:5]} differ"
         )
+    for name, p in dst_params.items():
+        q = model_params[name]
+        if p.shape != q.shape:
+            raise ValueError(
+                f"{what}: parameter {name!r} has shape {tuple(p.shape)}, model has {tuple(q.shape)}"
+            )
+
+
+def _blend_(dst: nn.Module, phi: nn.Module, eta: float, names: Sequence[str]) -> None:
+    """In place ``p <- (1 - eta) p + eta phi_p`` for the parameters ``names`` (Eq. 4)."""
+    dst_params = dict(dst.named_parameters())
+    phi_params = dict(phi.named_parameters())
     with torch.no_grad():
-        for name, p in dst_params.items():
-            q = phi_params[name]
-            if p.shape != q.shape:
-                raise ValueError(
-                    f"{what}: parameter {name!r} has shape {tuple(p.shape)}, model has {tuple(q.shape)}"
-                )
-            fresh = q.detach().to(device=p.device, dtype=p.dtype)
-            if torch.equal(fresh, p):
-                continue  # not re-initialised: leave it exactly as it is
+        for name in names:
+            p = dst_params[name]
+            fresh = phi_params[name].detach().to(device=p.device, dtype=p.dtype)
             p.mul_(1.0 - eta).add_(fresh, alpha=eta)
+
+
+TargetsLike = Union[nn.Module, Sequence[nn.Module], None]
+
+
+def _as_targets(targets: TargetsLike, where: str = "targets") -> list[nn.Module]:
+    """``targets`` as a list: one ``nn.Module`` is one target network; None is no target.
+
+    A module is always *one* target (also an ``nn.Sequential`` or ``nn.ModuleList``, which
+    are iterable): pass a list or tuple for several.
+    """
+    if targets is None:
+        return []
+    if isinstance(targets, nn.Module):
+        return [targets]
+    if isinstance(targets, (str, bytes)) or not isinstance(targets, Iterable):
+        raise TypeError(
+            f"{where} must be an nn.Module or a list of nn.Module, got {type(targets).__name__}"
+        )
+    out = list(targets)
+    for i, t in enumerate(out):
+        if not isinstance(t, nn.Module):
+            raise TypeError(f"{where}[{i}] must be an nn.Module, got {type(t).__name__}")
+    return out
 
 
 def _clear_optimizer_state(optim: torch.optim.Optimizer, params: Iterable[torch.Tensor]) -> int:
@@ -286,16 +346,23 @@ def soft_reset(
     eta_min: float = 0.0,
     init_fn: Callable[[nn.Module], None] | None = None,
     generator: torch.Generator | int | None = None,
-    targets: Sequence[nn.Module] = (),
+    targets: TargetsLike = (),
 ) -> float:
     """Soft reset ``theta <- (1 - eta) theta + eta phi`` (Eq. 4), in place.
 
     ``phi`` is a freshly initialised copy of ``model`` (:func:`fresh_init`). When ``eta``
     is None it is the gradient dormancy degree of the model's current gradients clipped to
     ``[eta_min, eta_max]`` (Section 3.3: ``eta = clip(alpha_tau, 0, eta_max)``; the
-    authors' code floors it at 0.1). Parameters that the initialiser does not touch (for
-    instance a free ``nn.Parameter`` of a custom module without ``reset_parameters``) are
-    left alone; buffers (e.g. BatchNorm statistics) are never changed.
+    authors' code floors it at 0.1): call it then after ``loss.backward()`` and
+    ``optimizer.step()``, before the next ``optimizer.zero_grad()`` (a ``RuntimeError``
+    if no gradient is held; see the module docstring).
+
+    Which parameters are re-initialised is decided once, by comparing ``phi`` with the
+    online ``model``; exactly those are blended, in the model and in every target.
+    Parameters that the initialiser does not touch (for instance a free ``nn.Parameter``
+    such as a learned ``log_std`` of a custom module without ``reset_parameters``) are
+    left alone in the model *and* in the targets, whatever value the target holds;
+    buffers (e.g. BatchNorm statistics) are never changed.
 
     Args:
         model: the network to perturb.
@@ -308,12 +375,19 @@ def soft_reset(
         init_fn: optional initialiser applied with ``phi.apply(init_fn)`` instead of each
             submodule's ``reset_parameters()``.
         generator: ``torch.Generator`` or int seed making ``phi`` reproducible.
-        targets: target networks with the model's parameter names, blended toward the
-            same ``phi`` with the same eta (the paper's reading; the authors' code draws a
-            separate random init for the target).
+        targets: a target network, or a list of them, with the model's parameter names
+            and shapes, blended toward the same ``phi`` with the same eta (the paper's
+            reading; the authors' code draws a separate random init for the target). One
+            ``nn.Module`` is one target (also an ``nn.Sequential``); None or ``()``: none.
 
     Returns:
         The eta used.
+
+    Raises:
+        ValueError: for an eta outside ``[0, 1]``, bad clip bounds, or a target whose
+            parameters do not match the model's.
+        TypeError: if ``targets`` is neither a module nor a list of modules.
+        RuntimeError: ``eta=None`` and the model holds no gradient.
 
     Example:
         >>> import torch
@@ -331,12 +405,16 @@ def soft_reset(
             raise ValueError(f"need 0 <= eta_min <= eta_max <= 1, got eta_min={eta_min}, eta_max={eta_max}")
         eta = min(max(gradient_dormancy(model, tau), eta_min), eta_max)
     eta = _check_eta(eta)
-    phi = fresh_init(model, init_fn=init_fn, generator=generator)
-    for i, target in enumerate(targets):
+    target_list = _as_targets(targets)
+    for i, target in enumerate(target_list):  # check all before changing any
         if target is model:
             raise ValueError("targets must not contain the model itself")
-        _blend_(target, phi, eta, what=f"targets[{i}]")
-    _blend_(model, phi, eta, what="model")
+        _check_like_model(target, model, what=f"targets[{i}]")
+    phi = fresh_init(model, init_fn=init_fn, generator=generator)
+    names = _reinitialised_names(model, phi)  # decided on the online model, before it moves
+    for target in target_list:
+        _blend_(target, phi, eta, names)
+    _blend_(model, phi, eta, names)
     if optim is not None:
         _clear_optimizer_state(optim, model.parameters())
     return eta
@@ -344,11 +422,24 @@ def soft_reset(
 
 @dataclass
 class ResetGroup:
-    """A network reset together with the policy: its optimiser and its target copies."""
+    """A network reset together with the policy: its optimiser and its target copies.
+
+    ``targets`` is one target module or a list of them (stored as a list; None or ``()``
+    for none), as in :func:`soft_reset`.
+    """
 
     module: nn.Module
     optim: torch.optim.Optimizer | None = None
-    targets: Sequence[nn.Module] = ()
+    targets: TargetsLike = ()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.module, nn.Module):
+            raise TypeError(f"ResetGroup.module must be an nn.Module, got {type(self.module).__name__}")
+        if self.optim is not None and not isinstance(self.optim, torch.optim.Optimizer):
+            raise TypeError(
+                f"ResetGroup.optim must be a torch.optim.Optimizer or None, got {type(self.optim).__name__}"
+            )
+        self.targets = _as_targets(self.targets, "ResetGroup.targets")
 
 
 @dataclass
@@ -374,32 +465,40 @@ def _as_group(item: GroupLike) -> ResetGroup:
         return ResetGroup(*item)
     raise TypeError(
         "each entry of `others` must be an nn.Module, a ResetGroup or a tuple "
-        f"(module, optim, targets), got {type(item).__name__}"
+        f"(module, optim, targets) with targets a module or a list of modules, got {type(item).__name__}"
     )
 
 
 class DormancyGuidedReset:
     """The reset schedule of ACE (Algorithm 1, "Reset mechanism"; Section 3.3).
 
-    Call :meth:`step` once per gradient update, right after the policy's
-    ``backward()`` (before ``zero_grad``). Every ``interval`` updates, once at least
+    Call :meth:`step` once per policy update, after the policy's ``backward()`` and
+    ``optimizer.step()``, before the next ``zero_grad()`` (it reads the gradients still in
+    ``.grad``; see the module docstring). Every ``interval`` updates, once at least
     ``start`` updates were made, it measures the gradient dormancy degree of the policy
     (Definition 3.2), turns it into ``eta = clip(alpha_tau, eta_min, eta_max)`` and soft
     resets (Eq. 4) the policy and every group in ``others`` (critics with their optimiser
     and target networks) with that eta; optimiser states of the reset networks are
-    cleared.
+    cleared. At a due update without any policy gradient (every ``.grad`` None) it raises
+    a ``RuntimeError`` and resets nothing; at other updates it only counts.
 
-    Defaults follow the paper's Table (interval 200,000, tau 0.025, eta_max 0.8) and the
-    authors' guard of no reset before 5,000 updates; :meth:`authors_defaults` gives the
-    released code's settings (interval 100,000, tau 0.05, eta floored at 0.1).
+    **Choose ``interval`` and ``start`` for your run length.** Defaults follow the
+    paper's Table (interval 200,000, tau 0.025, eta_max 0.8) and the authors' guard of no
+    reset before 5,000 updates, so a run shorter than 200,000 updates never resets. A
+    1M-step run resets 5 times; for a 100k-update run use e.g. ``interval=20_000,
+    start=20_000``. With tau 0.025 and no floor (``eta_min=0``) the measured eta can be
+    small: in a reported CleanRL-SAC run it came out around 0.03, a reset that changes
+    almost nothing;
+    :meth:`authors_defaults` (tau 0.05, eta floored at 0.1, interval 100,000) gives the
+    released code's stronger resets.
 
     Args:
         policy: the network whose gradient dormancy drives the reset.
         policy_optim: the policy's optimiser (its state for the policy is cleared).
         others: networks reset with the same eta: modules, :class:`ResetGroup` or tuples
-            ``(module, optim, targets)``.
-        interval: updates between resets.
-        start: no reset before this many updates.
+            ``(module, optim, targets)``; ``targets`` is one module or a list of modules.
+        interval: updates between resets (paper: 200,000; scale it to your run).
+        start: no reset before this many updates (authors' code: 5,000).
         tau, eta_max, eta_min: as in :func:`soft_reset`.
         measure_every: also measure (and record in :attr:`last`) the dormancy every this
             many updates for logging, without resetting; None measures only at resets.
@@ -408,10 +507,13 @@ class DormancyGuidedReset:
     Example:
         >>> import torch
         >>> actor, critic = torch.nn.Linear(3, 2), torch.nn.Linear(5, 1)
-        >>> schedule = DormancyGuidedReset(actor, others=[critic], interval=2, start=0)
+        >>> actor_opt = torch.optim.Adam(actor.parameters())
+        >>> schedule = DormancyGuidedReset(actor, actor_opt, others=[critic], interval=2, start=0)
         >>> for _ in range(2):
+        ...     actor_opt.zero_grad()
         ...     actor(torch.randn(4, 3)).sum().backward()
-        ...     event = schedule.step()
+        ...     actor_opt.step()
+        ...     event = schedule.step()  # after backward() and step(), before the next zero_grad()
         >>> event.update, event.reset
         (2, True)
     """
@@ -458,7 +560,15 @@ class DormancyGuidedReset:
     def authors_defaults(
         cls, policy: nn.Module, policy_optim: torch.optim.Optimizer | None = None, **kwargs: Any
     ) -> "DormancyGuidedReset":
-        """The released ACE code's schedule: interval 100,000, tau 0.05, eta in [0.1, 0.8]."""
+        """The released ACE code's schedule: interval 100,000, start 5,000, tau 0.05, eta in [0.1, 0.8].
+
+        Compared with the class defaults (the paper's Table: interval 200,000, tau 0.025,
+        no floor on eta), a larger tau finds more dormant neurons and the floor makes every
+        reset move the networks at least 10 % of the way to a fresh init: with tau 0.025 and
+        no floor, eta came out around 0.03 in a reported CleanRL-SAC run, a reset that
+        changes almost nothing. The interval still counts updates: scale ``interval`` and ``start`` to your
+        run (``kwargs`` override any of these, e.g. ``interval=20_000``).
+        """
         options: dict[str, Any] = dict(interval=100_000, start=5_000, tau=0.05, eta_min=0.1, eta_max=0.8)
         options.update(kwargs)
         return cls(policy, policy_optim, **options)
@@ -469,13 +579,30 @@ class DormancyGuidedReset:
         return u >= self.start and u % self.interval == 0
 
     def step(self) -> ResetEvent | None:
-        """Count one update; measure and reset when due. Returns the event, or None."""
+        """Count one update; measure and reset when due. Returns the event, or None.
+
+        Call it after the policy's ``backward()`` and ``optimizer.step()``, before the next
+        ``zero_grad()``. Only due updates (and every ``measure_every``-th) read the
+        gradients.
+
+        Raises:
+            RuntimeError: at an update that measures, if no layer of the policy holds a
+                gradient (every ``.grad`` is None). Nothing is reset; the update is counted.
+        """
         self.updates += 1
         reset = self.due(self.updates)
         measure = reset or (self.measure_every is not None and self.updates % self.measure_every == 0)
         if not measure:
             return None
-        counts = dormant_neuron_counts(self.policy, self.tau)
+        try:
+            counts = dormant_neuron_counts(self.policy, self.tau)
+        except RuntimeError as err:
+            what = "reset" if reset else "dormancy measurement"
+            raise RuntimeError(
+                f"DormancyGuidedReset.step() at update {self.updates} (a {what}) found no gradient on "
+                f"the policy {type(self.policy).__name__}: call reset.step() once per update after the "
+                "actor's loss.backward() and optimizer.step(), before the next zero_grad(); nothing was reset"
+            ) from err
         by_layer = {name: d / n for name, (d, n) in counts.items()}
         dormancy = sum(d for d, _ in counts.values()) / sum(n for _, n in counts.values())
         eta = min(max(dormancy, self.eta_min), self.eta_max)

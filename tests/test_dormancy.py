@@ -297,3 +297,150 @@ def test_schedule_state_dict_round_trip_and_authors_defaults():
         DormancyGuidedReset(policy, interval=0)
     with pytest.raises(TypeError):
         DormancyGuidedReset(policy, others=["critic"])
+
+
+# -- issue 20: free parameters in targets, module-or-list targets, the call rule ----------
+class _ScaledMLP(nn.Module):
+    """An MLP with a learned free ``log_scale`` that no initialiser touches."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.body = nn.Linear(3, 2)
+        self.log_scale = nn.Parameter(torch.ones(2))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.body(x) * self.log_scale.exp()
+
+
+def _online_and_lagging_target() -> tuple[_ScaledMLP, _ScaledMLP]:
+    torch.manual_seed(0)
+    model = _ScaledMLP()
+    target = copy.deepcopy(model)
+    with torch.no_grad():
+        target.log_scale.fill_(0.5)  # the target lags behind the online 1.0
+        target.body.weight.add_(0.1)
+    return model, target
+
+
+def test_free_parameter_of_a_target_is_left_alone():
+    model, target = _online_and_lagging_target()
+    theta_t = copy.deepcopy(target)
+    phi = fresh_init(model, generator=4)
+    soft_reset(model, eta=0.5, generator=4, targets=[target])
+    # before the fix the target's log_scale came back as 0.5 * 0.5 + 0.5 * 1.0 = 0.75
+    assert torch.equal(target.log_scale, torch.full((2,), 0.5))
+    assert torch.equal(model.log_scale, torch.ones(2))
+    # the re-initialised weights of the target do move half-way to the same phi
+    torch.testing.assert_close(target.body.weight, 0.5 * theta_t.body.weight + 0.5 * phi.body.weight, rtol=0, atol=1e-7)
+    torch.testing.assert_close(target.body.bias, 0.5 * theta_t.body.bias + 0.5 * phi.body.bias, rtol=0, atol=1e-7)
+
+
+def test_schedule_leaves_the_free_parameter_of_a_target_alone():
+    policy = nn.Linear(3, 4)
+    critic, critic_target = _online_and_lagging_target()
+    schedule = DormancyGuidedReset(policy, others=[(critic, None, critic_target)], interval=1, start=0)
+    _backward(policy, dead_rows=2)
+    before = critic_target.body.weight.detach().clone()
+    event = schedule.step()
+    assert event is not None and event.reset and event.eta == 0.5
+    assert torch.equal(critic_target.log_scale, torch.full((2,), 0.5))
+    assert not torch.equal(critic_target.body.weight, before)
+
+
+def test_targets_may_be_one_module_or_a_list():
+    torch.manual_seed(0)
+    model = _mlp()
+    t_list, t_mod = copy.deepcopy(model), copy.deepcopy(model)
+    m_list, m_mod = copy.deepcopy(model), copy.deepcopy(model)
+    soft_reset(m_list, eta=0.3, generator=2, targets=[t_list])
+    soft_reset(m_mod, eta=0.3, generator=2, targets=t_mod)  # a bare nn.Sequential is one target
+    soft_reset(copy.deepcopy(model), eta=0.3, generator=2, targets=None)
+    for a, b in zip(t_list.parameters(), t_mod.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert not torch.equal(t_mod[0].weight, model[0].weight)
+    # a tuple (critic, optim, target) with a bare Linear target: was "'Linear' object is not iterable"
+    policy, critic = nn.Linear(3, 4), nn.Linear(5, 1)
+    critic_target = copy.deepcopy(critic)
+    opt = torch.optim.Adam(critic.parameters())
+    schedule = DormancyGuidedReset(policy, others=[(critic, opt, critic_target)], interval=1, start=0)
+    assert schedule.others[0].targets == [critic_target]
+    assert ResetGroup(critic, opt, critic_target).targets == [critic_target]
+    _backward(policy, dead_rows=1)
+    critic_before = critic.weight.detach().clone()
+    assert schedule.step().eta == 0.25
+    assert not torch.equal(critic.weight, critic_before)
+    for p, q in zip(critic.parameters(), critic_target.parameters(), strict=True):
+        torch.testing.assert_close(p, q)  # both moved toward the same phi from the same start
+
+
+def test_bad_targets_are_refused_before_anything_changes():
+    model = _mlp()
+    good = copy.deepcopy(model)
+    before = [p.detach().clone() for p in (*model.parameters(), *good.parameters())]
+    with pytest.raises(TypeError, match="targets"):
+        soft_reset(model, eta=0.5, targets="critic_target")
+    with pytest.raises(TypeError, match=r"targets\[1\]"):
+        soft_reset(model, eta=0.5, targets=[good, 3])
+    with pytest.raises(ValueError, match=r"targets\[1\]"):
+        soft_reset(model, eta=0.5, targets=[good, nn.Linear(3, 4)])
+    with pytest.raises(ValueError, match="model itself"):
+        soft_reset(model, eta=0.5, targets=model)
+    after = [p.detach() for p in (*model.parameters(), *good.parameters())]
+    assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))
+    with pytest.raises(TypeError, match="ResetGroup.targets"):
+        ResetGroup(model, None, "target")
+    with pytest.raises(TypeError, match="optim"):
+        ResetGroup(model, model)
+
+
+def test_step_without_gradients_at_a_due_update_raises_and_resets_nothing():
+    policy, critic = nn.Linear(3, 4), nn.Linear(5, 1)
+    opt = torch.optim.Adam(policy.parameters())
+    schedule = DormancyGuidedReset(policy, opt, others=[critic], interval=2, start=0)
+    policy(torch.randn(4, 3)).sum().backward()
+    opt.step()
+    assert schedule.step() is None  # not due: only counts, gradients are not read
+    opt.zero_grad()  # set_to_none=True: the gradients are gone before the due update
+    before = [p.detach().clone() for p in (*policy.parameters(), *critic.parameters())]
+    with pytest.raises(RuntimeError, match=r"update 2 \(a reset\).*after the actor's loss.backward\(\) and optimizer.step\(\)"):
+        schedule.step()
+    assert schedule.updates == 2 and schedule.history == [] and len(opt.state) == 2
+    after = [p.detach() for p in (*policy.parameters(), *critic.parameters())]
+    assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))
+    # the same for a measurement-only update
+    logger_only = DormancyGuidedReset(nn.Linear(3, 4), interval=100, start=0, measure_every=1)
+    with pytest.raises(RuntimeError, match="dormancy measurement"):
+        logger_only.step()
+
+
+def test_step_after_optimizer_step_reads_this_updates_gradients():
+    """The rule: backward(), optimizer.step(), reset.step() sees the same .grad as before step()."""
+    torch.manual_seed(0)
+    policy = _mlp()
+    with torch.no_grad():
+        policy[0].bias[:2] = -1e3  # two dead ReLUs: dormancy (2 + 0) / 6 of the neurons
+    opt = torch.optim.SGD(policy.parameters(), lr=0.1)
+    schedule = DormancyGuidedReset(policy, opt, interval=1, start=0)
+    opt.zero_grad()
+    policy(torch.randn(32, 3)).pow(2).sum().backward()
+    expected = gradient_dormancy(policy)
+    opt.step()
+    event = schedule.step()
+    assert event.dormancy == pytest.approx(expected) == pytest.approx(2 / 6)
+
+
+def test_all_zero_gradients_count_fully_dormant_as_documented():
+    policy = nn.Linear(3, 4)
+    policy.weight.grad = torch.zeros(4, 3)  # what zero_grad(set_to_none=False) leaves
+    schedule = DormancyGuidedReset(policy, interval=1, start=0, eta_max=0.8)
+    event = schedule.step()
+    assert event.dormancy == 1.0 and event.eta == 0.8
+
+
+def test_authors_defaults_accept_overrides_for_short_runs():
+    policy = nn.Linear(3, 4)
+    s = DormancyGuidedReset.authors_defaults(policy, interval=20, start=20)
+    assert (s.interval, s.start, s.tau, s.eta_min, s.eta_max) == (20, 20, 0.05, 0.1, 0.8)
+    assert [u for u in range(1, 61) if s.due(u)] == [20, 40, 60]
+    paper = DormancyGuidedReset(policy)
+    assert not any(paper.due(u) for u in range(1, 199_999))  # the default never resets a short run
