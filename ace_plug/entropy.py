@@ -55,6 +55,16 @@ def _tanh_log_det(u: torch.Tensor) -> torch.Tensor:
     return 2.0 * (math.log(2.0) - u - torch.nn.functional.softplus(-2.0 * u))
 
 
+_TANH_CORRECTIONS = ("exact", "epsilon")
+
+
+def _check_correction(tanh_correction: str, epsilon: float) -> None:
+    if tanh_correction not in _TANH_CORRECTIONS:
+        raise ValueError(f"tanh_correction must be one of {_TANH_CORRECTIONS}, got {tanh_correction!r}")
+    if tanh_correction == "epsilon" and not (math.isfinite(epsilon) and epsilon > 0.0):
+        raise ValueError(f"epsilon must be a finite number > 0 for tanh_correction='epsilon', got {epsilon!r}")
+
+
 def _as_scale(value: float | torch.Tensor | np.ndarray, like: torch.Tensor) -> torch.Tensor:
     return torch.as_tensor(value, dtype=like.dtype, device=like.device)
 
@@ -64,24 +74,52 @@ def squashed_gaussian_log_prob(
     mean: torch.Tensor,
     log_std: torch.Tensor,
     action_scale: float | torch.Tensor | np.ndarray = 1.0,
+    *,
+    tanh_correction: str = "exact",
+    epsilon: float = 1e-6,
 ) -> torch.Tensor:
     """Per-dimension log-density of ``a = scale * tanh(u) + bias`` with ``u ~ N(mean, std)``.
 
     ``log pi(a_i|s) = log N(u_i; mean_i, std_i) - log(scale_i (1 - tanh(u_i)^2))``
-    (SAC, Haarnoja et al. 2018, Appendix C, applied per dimension as in the ACE code).
+    (SAC, Haarnoja et al. 2018, Appendix C, Eq. 21, applied per dimension as in the ACE
+    code, whose weighted sum is Eq. 2 of the ACE paper).
+
+    Two forms of the tanh correction ``log(scale (1 - tanh(u)^2))``:
+
+    * ``"exact"`` (default): ``log|scale| + 2 (log 2 - u - softplus(-2u))``, exact and
+      finite for any ``u``;
+    * ``"epsilon"``: ``log(|scale| (1 - tanh(u)^2) + epsilon)``, the form of CleanRL
+      (``log(action_scale * (1 - y^2) + 1e-6)``) and, with ``action_scale=1``, of
+      stable-baselines3 and most SAC code.
+
+    They agree where ``tanh`` is not saturated, but on saturated samples
+    (``|u|`` beyond about 7) the epsilon form stops at ``log(epsilon)`` (-13.8 nats for
+    1e-6) while the exact one keeps decreasing (about ``-2|u| + 1.4``): at ``|u| = 20``
+    they differ by about 25 nats per dimension, and ``1 - tanh(u)^2`` rounds to 0 in
+    float32. Swapping the exact form into a code base that used the epsilon form
+    therefore changes its log-probs (and entropy terms) beyond what ACE changes; pick
+    ``"epsilon"`` to keep its numbers.
 
     Args:
         pre_tanh: the Gaussian sample ``u``, shape ``(..., A)``.
         mean: Gaussian mean, broadcastable to ``pre_tanh``.
         log_std: Gaussian log standard deviation, broadcastable to ``pre_tanh``.
         action_scale: half the width of the action box per dimension.
+        tanh_correction: ``"exact"`` or ``"epsilon"`` (see above).
+        epsilon: the constant of the ``"epsilon"`` form (> 0; ignored by ``"exact"``).
 
     Returns:
         Tensor of shape ``(..., A)``; summing over the last axis gives SAC's usual log-prob.
+
+    Raises:
+        ValueError: for an unknown ``tanh_correction`` or a non-positive ``epsilon``.
     """
+    _check_correction(tanh_correction, epsilon)
     std = log_std.exp()
     gaussian = -0.5 * ((pre_tanh - mean) / std) ** 2 - log_std - _LOG_SQRT_2PI
     scale = _as_scale(action_scale, pre_tanh)
+    if tanh_correction == "epsilon":
+        return gaussian - torch.log(scale.abs() * (1.0 - torch.tanh(pre_tanh) ** 2) + epsilon)
     return gaussian - _tanh_log_det(pre_tanh) - torch.log(scale.abs())
 
 
@@ -92,6 +130,9 @@ def squashed_gaussian(
     action_bias: float | torch.Tensor | np.ndarray = 0.0,
     deterministic: bool = False,
     generator: torch.Generator | None = None,
+    *,
+    tanh_correction: str = "exact",
+    epsilon: float = 1e-6,
 ) -> SquashedGaussianSample:
     """Reparameterised sample of a tanh-squashed diagonal Gaussian policy.
 
@@ -108,12 +149,20 @@ def squashed_gaussian(
         deterministic: return the mean action as ``action`` (log-probs are then those of
             the mean, useful only for diagnostics).
         generator: optional ``torch.Generator`` for reproducible noise.
+        tanh_correction: ``"exact"`` (default, stable) or ``"epsilon"``
+            (``log(scale (1 - tanh(u)^2) + epsilon)``, CleanRL's and SB3's form): see
+            :func:`squashed_gaussian_log_prob`. On saturated samples they differ by up to
+            tens of nats, so keep ``"epsilon"`` when dropping this into code that used it.
+        epsilon: the constant of the ``"epsilon"`` form (CleanRL and SB3: 1e-6).
 
     Returns:
-        :class:`SquashedGaussianSample` ``(action, log_prob, mean_action)``.
+        :class:`SquashedGaussianSample` ``(action, log_prob, mean_action)``; ``log_prob``
+        is per dimension, shape ``(..., A)`` (there is no summed log-prob: sum it, or weight
+        it with :func:`causal_log_prob`, ``keepdim=True`` for ``(B, 1)``).
 
     Raises:
-        ValueError: if ``mean`` and ``log_std`` shapes differ.
+        ValueError: if ``mean`` and ``log_std`` shapes differ, or for a bad
+            ``tanh_correction`` / ``epsilon``.
 
     Example:
         >>> import torch
@@ -132,6 +181,7 @@ def squashed_gaussian(
             f"mean and log_std must have the same shape, got {tuple(mean.shape)} and "
             f"{tuple(log_std.shape)}"
         )
+    _check_correction(tanh_correction, epsilon)
     if deterministic:
         pre_tanh = mean
     else:
@@ -142,7 +192,9 @@ def squashed_gaussian(
     scale = _as_scale(action_scale, mean)
     bias = _as_scale(action_bias, mean)
     action = torch.tanh(pre_tanh) * scale + bias
-    log_prob = squashed_gaussian_log_prob(pre_tanh, mean, log_std, scale)
+    log_prob = squashed_gaussian_log_prob(
+        pre_tanh, mean, log_std, scale, tanh_correction=tanh_correction, epsilon=epsilon
+    )
     mean_action = torch.tanh(mean) * scale + bias
     return SquashedGaussianSample(action, log_prob, mean_action)
 
@@ -161,6 +213,7 @@ def _weights_like(
 def causal_log_prob(
     per_dim_log_prob: torch.Tensor,
     weights: torch.Tensor | np.ndarray | list[float] | tuple[float, ...],
+    keepdim: bool = False,
 ) -> torch.Tensor:
     """Causality-weighted log-probability ``sum_i w_i log pi(a_i|s)`` (the inside of Eq. 2).
 
@@ -174,10 +227,18 @@ def causal_log_prob(
         weights: causal weights, shape ``(A,)``: numpy array, list or tensor. They are
             treated as constants (detached, no gradient), cast to the log-probabilities'
             dtype and moved to their device.
+        keepdim: keep the summed action axis, as in ``torch.sum``: ``(B, A)`` gives
+            ``(B, 1)`` instead of ``(B,)``.
 
     Returns:
-        Tensor of shape ``(...)``. With all weights equal to 1 it equals
-        ``per_dim_log_prob.sum(-1)`` exactly.
+        Tensor of shape ``(...)`` (``keepdim=False``, the default) or ``(..., 1)``
+        (``keepdim=True``). With all weights equal to 1 it equals
+        ``per_dim_log_prob.sum(-1, keepdim=keepdim)`` exactly.
+
+    Shapes: CleanRL and stable-baselines3 keep log-probs and Q-values as ``(B, 1)``. Mixing
+    the default ``(B,)`` result with a ``(B, 1)`` Q gives a broadcasting error in the
+    critic target (``(B, 1) - (B,)`` against ``(B, 1)`` rewards) or, worse, a silent
+    ``(B, B)`` actor loss ``alpha * logp - q``; use ``keepdim=True`` there.
 
     Raises:
         ValueError: if ``weights`` is not of shape ``(A,)`` with ``A`` the last dimension
@@ -188,6 +249,8 @@ def causal_log_prob(
         >>> lp = torch.tensor([[-1.0, -2.0], [-0.5, -0.5]])
         >>> causal_log_prob(lp, [2.0, 0.0])
         tensor([-2., -1.])
+        >>> causal_log_prob(lp, [2.0, 0.0], keepdim=True).shape
+        torch.Size([2, 1])
     """
     if per_dim_log_prob.dim() == 0:
         raise ValueError("per_dim_log_prob must have at least one dimension (..., A)")
@@ -198,13 +261,14 @@ def causal_log_prob(
             f"weights of shape {tuple(w.shape)} do not match per_dim_log_prob of shape "
             f"{tuple(per_dim_log_prob.shape)}: expected weights of shape ({action_dim},)"
         )
-    return (per_dim_log_prob * w).sum(dim=-1)
+    return (per_dim_log_prob * w).sum(dim=-1, keepdim=bool(keepdim))
 
 
 def causal_entropy(
     per_dim_log_prob: torch.Tensor,
     weights: torch.Tensor | np.ndarray | list[float] | tuple[float, ...],
     reduce: bool = True,
+    keepdim: bool = False,
 ) -> torch.Tensor:
     """Single-sample estimate of the causality-aware entropy H_c (Eq. 2).
 
@@ -215,14 +279,23 @@ def causal_entropy(
         weights: causal weights of shape ``(A,)``.
         reduce: average over the batch (default); if False return ``-causal_log_prob``
             per sample.
+        keepdim: with ``reduce=False``, keep the action axis: ``(..., 1)`` instead of
+            ``(...)``, as :func:`causal_log_prob`. With ``reduce=True`` the result is a
+            scalar and ``keepdim=True`` is refused.
 
     Returns:
-        A scalar tensor (``reduce=True``) or a tensor of shape ``(...)``.
+        A scalar tensor (``reduce=True``), or a tensor of shape ``(...)``
+        (``reduce=False``) or ``(..., 1)`` (``reduce=False, keepdim=True``).
+
+    Raises:
+        ValueError: for ``reduce=True`` together with ``keepdim=True``.
 
     Example:
         >>> import torch
         >>> float(causal_entropy(torch.tensor([[-1.0, -3.0]]), [1.0, 1.0]))
         4.0
     """
-    neg = -causal_log_prob(per_dim_log_prob, weights)
+    if reduce and keepdim:
+        raise ValueError("keepdim=True needs reduce=False: the batch mean (reduce=True) is a scalar")
+    neg = -causal_log_prob(per_dim_log_prob, weights, keepdim=keepdim)
     return neg.mean() if reduce else neg

@@ -151,3 +151,80 @@ def test_weights_follow_device_and_dtype_of_log_probs():
     lp = torch.zeros(2, 2, dtype=torch.float64)
     out = causal_log_prob(lp, torch.ones(2, dtype=torch.float16))
     assert out.dtype == torch.float64 and out.device == lp.device
+
+
+# -- issue 20: (B, 1) log-probs and the epsilon form of the tanh correction ----------------
+def test_keepdim_gives_b_by_1_like_torch_sum():
+    lp = torch.tensor([[-1.0, -2.0], [-0.5, -0.5], [0.0, -3.0]])
+    w = [2.0, 0.5]
+    kept = causal_log_prob(lp, w, keepdim=True)
+    assert kept.shape == (3, 1)
+    assert torch.equal(kept, causal_log_prob(lp, w).unsqueeze(1))
+    assert torch.equal(kept, torch.tensor([[-3.0], [-1.25], [-1.5]]))
+    assert torch.equal(causal_log_prob(lp, [1.0, 1.0], keepdim=True), lp.sum(-1, keepdim=True))
+    # with a (B, 1) Q the kept form gives a (B, 1) actor loss term, the default a (B, B) one
+    q = torch.zeros(3, 1)
+    assert (0.2 * kept - q).shape == (3, 1)
+    assert (0.2 * causal_log_prob(lp, w) - q).shape == (3, 3)
+    assert causal_entropy(lp, w, reduce=False, keepdim=True).shape == (3, 1)
+    torch.testing.assert_close(causal_entropy(lp, w, reduce=False, keepdim=True), -kept)
+    assert causal_entropy(lp, w).shape == ()
+    with pytest.raises(ValueError, match="reduce=False"):
+        causal_entropy(lp, w, keepdim=True)
+
+
+def _cleanrl_log_prob(mean, log_std, scale, bias, eps):
+    """CleanRL's sac_continuous_action get_action, written out by hand (per dimension)."""
+    normal = torch.distributions.Normal(mean, log_std.exp())
+    x_t = mean + log_std.exp() * eps  # normal.rsample() with the same noise
+    y_t = torch.tanh(x_t)
+    action = y_t * scale + bias
+    log_prob = normal.log_prob(x_t) - torch.log(scale * (1 - y_t.pow(2)) + 1e-6)
+    return action, log_prob
+
+
+def test_epsilon_form_equals_cleanrl_and_differs_from_exact_when_saturated():
+    torch.manual_seed(0)
+    # rows 0-1 ordinary, row 2 saturated: u = 12 +- 0.05 * eps, tanh(u) == 1.0 in float32
+    mean = torch.tensor([[0.3, -0.8], [1.0, 0.2], [12.0, -12.0]])
+    log_std = torch.tensor([[-0.5, 0.1], [-1.0, -0.2], [-3.0, -3.0]])
+    scale, bias = torch.tensor([2.0, 0.5]), torch.tensor([1.0, 0.0])
+    eps = torch.randn(mean.shape, generator=torch.Generator().manual_seed(1))
+    sample = squashed_gaussian(mean, log_std, scale, bias, generator=torch.Generator().manual_seed(1),
+                               tanh_correction="epsilon")
+    exact = squashed_gaussian(mean, log_std, scale, bias, generator=torch.Generator().manual_seed(1))
+    action, hand = _cleanrl_log_prob(mean, log_std, scale, bias, eps)
+    torch.testing.assert_close(sample.action, action, rtol=0, atol=0)
+    torch.testing.assert_close(sample.log_prob, hand, rtol=1e-6, atol=1e-5)
+    # unsaturated rows: the two forms agree to the epsilon's size
+    torch.testing.assert_close(exact.log_prob[:2], sample.log_prob[:2], rtol=0, atol=1e-4)
+    # saturated row: epsilon form is gaussian - log(1e-6); exact is gaussian - log(scale) - 2(log 2 - |u| - softplus(-2|u|))
+    u = mean + log_std.exp() * eps
+    gauss = torch.distributions.Normal(mean, log_std.exp()).log_prob(u)
+    a = u[2].abs().double()
+    exact_hand = gauss[2].double() - torch.log(scale.double()) - 2 * (math.log(2) - a - torch.nn.functional.softplus(-2 * a))
+    torch.testing.assert_close(exact.log_prob[2].double(), exact_hand, rtol=0, atol=1e-4)
+    torch.testing.assert_close(sample.log_prob[2], gauss[2] - math.log(1e-6), rtol=0, atol=1e-4)
+    gap = (exact.log_prob[2] - sample.log_prob[2]).abs()
+    assert bool((gap > 7.0).all())  # about 2 * 12 - 1.4 - 13.8 - log(scale) per dimension
+    # squashed_gaussian_log_prob takes the same option; epsilon is a parameter
+    lp = squashed_gaussian_log_prob(u, mean, log_std, scale, tanh_correction="epsilon", epsilon=1e-3)
+    torch.testing.assert_close(lp, gauss - torch.log(scale * (1 - torch.tanh(u) ** 2) + 1e-3), rtol=1e-6, atol=1e-5)
+
+
+def test_default_tanh_correction_is_unchanged_bit_for_bit():
+    u, mean, log_std = torch.randn(5, 3), torch.randn(5, 3), torch.randn(5, 3) * 0.2
+    std = log_std.exp()
+    gaussian = -0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * math.log(2.0 * math.pi)
+    old = gaussian - 2.0 * (math.log(2.0) - u - torch.nn.functional.softplus(-2.0 * u)) - torch.log(torch.tensor(2.0))
+    assert torch.equal(squashed_gaussian_log_prob(u, mean, log_std, 2.0), old)
+    assert torch.equal(squashed_gaussian_log_prob(u, mean, log_std, 2.0, tanh_correction="exact"), old)
+
+
+@pytest.mark.parametrize("kw", [dict(tanh_correction="cleanrl"), dict(tanh_correction="epsilon", epsilon=0.0),
+                                dict(tanh_correction="epsilon", epsilon=float("nan"))])
+def test_bad_tanh_correction_is_refused(kw):
+    with pytest.raises(ValueError, match="tanh_correction|epsilon"):
+        squashed_gaussian(torch.zeros(2, 2), torch.zeros(2, 2), **kw)
+    with pytest.raises(ValueError, match="tanh_correction|epsilon"):
+        squashed_gaussian_log_prob(torch.zeros(2, 2), torch.zeros(2, 2), torch.zeros(2, 2), **kw)
