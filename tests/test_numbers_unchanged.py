@@ -1,0 +1,52 @@
+"""The same seed gives the same numbers: tiny runs of every agent variant against a record.
+
+``tests/data/agent_fingerprints.json`` holds, for each variant (sac, ace, causal-sac,
+sac-reset, redq, ace-redq, bac, ace-bac, drm, ace-drm on states, cql, cql-ace, ACESAC), the
+sum and absolute sum of every floating tensor of the agent's final state after a tiny seeded
+run, and its last logged training metrics (see ``tests/fingerprints.py``). Recorded on the
+code before the ``ace_plug.ACE`` refactor (issue 11); a change that keeps the order of
+operations must reproduce them exactly.
+
+On the machine kind that recorded them (same torch build, same CPU vector extensions) the
+comparison is exact. On another CPU family float kernels may round differently, and the
+comparison falls back to a relative tolerance of 1e-3 (a wiring change, such as a random
+draw moved or a weight missing from one loss, moves these numbers by far more).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from tests.fingerprints import DATA, VARIANTS, compute, machine
+
+RECORD = json.loads(DATA.read_text())
+SAME_MACHINE = RECORD["machine"] == machine()
+
+
+def _close(a: float, b: float) -> bool:
+    if math.isnan(a) or math.isnan(b):
+        return math.isnan(a) and math.isnan(b)
+    if SAME_MACHINE:
+        return a == b
+    return math.isclose(a, b, rel_tol=1e-3, abs_tol=1e-6)
+
+
+def test_every_variant_is_recorded() -> None:
+    assert sorted(RECORD["variants"]) == sorted(VARIANTS)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_same_seed_same_numbers(name: str) -> None:
+    want = RECORD["variants"][name]
+    got = compute(name)
+    assert sorted(got["state"]) == sorted(want["state"]), "the agent's state has other tensors than recorded"
+    bad = [(path, got["state"][path], ref) for path, ref in want["state"].items()
+           if not all(_close(x, y) for x, y in zip(got["state"][path], ref, strict=True))]
+    assert not bad, f"{len(bad)} tensors differ from the record (path, now, recorded): {bad[:4]}"
+    assert sorted(got["train"]) == sorted(want["train"])
+    bad_metrics = {k: (got["train"][k], v) for k, v in want["train"].items() if not _close(got["train"][k], v)}
+    assert not bad_metrics, f"logged metrics differ (now, recorded): {bad_metrics}"
