@@ -108,9 +108,11 @@ class BACConfig(SACConfig):
 
     algo: Literal["ace-bac", "bac"] = flag("ace-bac", "variant: ace-bac or bac")
     out: str = flag("runs/bac_ace", "run directory: logs, checkpoints, plots")
-    learning_starts: int = flag(10_000, "random-action steps before learning starts (BAC: 10,000)")
-    bee_lambda: float = flag(0.5, "lambda of the BEE operator: weight of the exploitation target r + gamma V(s')")
-    expectile: float = flag(0.7, "expectile tau of V's regression toward min_j Qbar_j(s, a_D)")
+    learning_starts: int = flag(10_000, "random-action steps before learning starts (BAC: 10,000)", low=0)
+    bee_lambda: float = flag(0.5, "lambda of the BEE operator: weight of the exploitation target r + gamma V(s')",
+                             low=0.0, high=1.0)
+    expectile: float = flag(0.7, "expectile tau of V's regression toward min_j Qbar_j(s, a_D)", low=0.0, high=1.0,
+                            low_exclusive=True, high_exclusive=True)
 
 
 class BACAgent(SACAgent):

@@ -119,13 +119,14 @@ class REDQConfig(SACConfig):
 
     algo: Literal["ace-redq", "redq"] = flag("ace-redq", "variant: ace-redq or redq")
     out: str = flag("runs/redq_ace", "run directory: logs, checkpoints, plots")
-    hidden: int = flag(256, "hidden units per layer (REDQ: 256)")
-    batch_size: int = flag(256, "minibatch size (REDQ: 256)")
-    learning_starts: int = flag(5_000, "random-action steps before learning starts (REDQ: 5,000)")
-    critics: int = flag(10, "N: critics in the ensemble (REDQ: 10)")
-    target_critics: int = flag(2, "M: target critics drawn per minibatch for the in-target min (REDQ: 2)")
-    utd_ratio: int = flag(20, "G: critic updates per policy update, i.e. per environment step (REDQ: 20)")
-    target_update_interval: int = flag(1, "critic updates between Polyak updates of all targets (REDQ: 1)")
+    hidden: int = flag(256, "hidden units per layer (REDQ: 256)", low=1)
+    batch_size: int = flag(256, "minibatch size (REDQ: 256)", low=1)
+    learning_starts: int = flag(5_000, "random-action steps before learning starts (REDQ: 5,000)", low=0)
+    critics: int = flag(10, "N: critics in the ensemble (REDQ: 10)", low=1)
+    target_critics: int = flag(2, "M: target critics drawn per minibatch for the in-target min (REDQ: 2)", low=1,
+                               at_most="critics")
+    utd_ratio: int = flag(20, "G: critic updates per policy update, i.e. per environment step (REDQ: 20)", low=1)
+    target_update_interval: int = flag(1, "critic updates between Polyak updates of all targets (REDQ: 1)", low=1)
     target_entropy: str = flag("auto", "temperature target: auto (-dim A), mbpo (REDQ's per-task values) or a number")
 
 

@@ -62,26 +62,26 @@ class SACConfig(CommonConfig):
 
     algo: Literal["ace", "causal-sac", "sac-reset", "sac"] = flag("ace", "variant: ace, causal-sac, sac-reset, sac")
     out: str = flag("runs/sac_ace", "run directory: logs, checkpoints, plots")
-    hidden: int = flag(512, "hidden units per layer (paper: 512; the authors' code: 1024)")
-    layers: int = flag(2, "hidden layers of actor and critics")
+    hidden: int = flag(512, "hidden units per layer (paper: 512; the authors' code: 1024)", low=1)
+    layers: int = flag(2, "hidden layers of actor and critics (0: linear)", low=0)
     critic_activation: str = flag("relu", "critic activation(s), comma separated per layer, e.g. elu,relu")
-    critics: int = flag(2, "Q-networks in the critic ensemble (SAC: 2, clipped double Q)")
-    batch_size: int = flag(512, "minibatch size")
-    buffer_size: int = flag(1_000_000, "replay buffer capacity")
-    gamma: float = flag(0.99, "discount factor")
-    polyak: float = flag(0.005, "soft target update factor")
-    lr: float = flag(3e-4, "learning rate of actor, critics and temperature")
-    target_update_interval: int = flag(2, "updates between soft target updates")
-    init_alpha: float = flag(1.0, "initial entropy temperature")
+    critics: int = flag(2, "Q-networks in the critic ensemble (SAC: 2, clipped double Q)", low=1)
+    batch_size: int = flag(512, "minibatch size (sampled with replacement: may exceed the buffer's fill)", low=1)
+    buffer_size: int = flag(1_000_000, "replay buffer capacity", low=1)
+    gamma: float = flag(0.99, "discount factor", low=0.0, high=1.0)
+    polyak: float = flag(0.005, "soft target update factor (1: hard copy)", low=0.0, high=1.0, low_exclusive=True)
+    lr: float = flag(3e-4, "learning rate of actor, critics and temperature", low=0.0, low_exclusive=True)
+    target_update_interval: int = flag(2, "updates between soft target updates", low=1)
+    init_alpha: float = flag(1.0, "initial entropy temperature (learned as its log)", low=0.0, low_exclusive=True)
     autotune_alpha: bool = flag(True, "learn the temperature toward target entropy -dim A")
-    causal_sample_size: int = flag(10_000, "N_c: transitions in the local buffer D_c")
-    causal_interval: int = flag(10_000, "I: environment steps between causal refits")
-    causal_temperature: float = flag(1.0, "softmax temperature of the causal weights")
-    reset_interval: int = flag(200_000, "updates between soft resets (authors' code: 100,000)")
-    reset_start: int = flag(5_000, "no reset before this many updates")
-    dormancy_tau: float = flag(0.025, "gradient dormancy threshold tau (authors' code: 0.05)")
-    eta_max: float = flag(0.8, "maximum reset factor")
-    eta_min: float = flag(0.0, "minimum reset factor (authors' code: 0.1)")
+    causal_sample_size: int = flag(10_000, "N_c: transitions in the local buffer D_c (a fit needs max(10, 2 x variables))", low=10)
+    causal_interval: int = flag(10_000, "I: environment steps between causal refits", low=1)
+    causal_temperature: float = flag(1.0, "softmax temperature of the causal weights", low=0.0, low_exclusive=True)
+    reset_interval: int = flag(200_000, "updates between soft resets (authors' code: 100,000)", low=1)
+    reset_start: int = flag(5_000, "no reset before this many updates", low=0)
+    dormancy_tau: float = flag(0.025, "gradient dormancy threshold tau (authors' code: 0.05)", low=0.0)
+    eta_max: float = flag(0.8, "maximum reset factor", low=0.0, high=1.0)
+    eta_min: float = flag(0.0, "minimum reset factor (authors' code: 0.1)", low=0.0, high=1.0, at_most="eta_max")
 
 
 class SACAgent:
@@ -158,6 +158,7 @@ class SACAgent:
         return CausalWeights(
             self.action_dim, sample_size=cfg.causal_sample_size, interval=cfg.causal_interval,
             method=cfg.causal_method, temperature=cfg.causal_temperature,
+            background=False if cfg.causal_sync else None,  # --causal-sync: fit in the foreground
         )
 
     @property

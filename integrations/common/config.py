@@ -3,24 +3,157 @@
 Every agent script declares its settings as one dataclass; :func:`parse_config` turns the
 fields into ``--kebab-case`` flags with their defaults and help texts, so
 ``python integrations/<agent>.py --help`` documents every flag.
+
+Range checks live on the fields: ``flag(256, "minibatch size", low=1)``,
+``flag(0.99, "discount factor", low=0.0, high=1.0)``, ``flag(3e-4, "learning rate",
+low=0.0, low_exclusive=True)``; ``at_most="other_field"`` ties a field to another one
+(``eta_min <= eta_max``), and ``unbounded="why"`` marks a numeric field that deliberately
+accepts any finite value. Float fields refuse nan and inf whatever their bounds. The
+checks run twice over the same declarations:
+
+* on the command line, where the parser of :func:`build_parser` refuses an out-of-range
+  value with argparse's usual error (exit status 2) naming the flag
+  (``--batch-size must be >= 1, got 0``);
+* in Python, where :func:`validate` raises ``ValueError`` (``TypeError`` for a value of the
+  wrong type) naming the field; the agents' configs call it from
+  ``CommonConfig.__post_init__``, so ``SACConfig(batch_size=0)`` and
+  ``dataclasses.replace(cfg, batch_size=0)`` are refused as the command line refuses them.
+
+Example:
+    >>> from dataclasses import dataclass
+    >>> @dataclass
+    ... class Demo:
+    ...     batch_size: int = flag(256, "minibatch size", low=1)
+    ...     gamma: float = flag(0.99, "discount factor", low=0.0, high=1.0)
+    ...     def __post_init__(self) -> None:
+    ...         validate(self)
+    >>> Demo(batch_size=0)
+    Traceback (most recent call last):
+        ...
+    ValueError: Demo: batch_size must be >= 1, got 0
+    >>> Demo(gamma=float("nan"))
+    Traceback (most recent call last):
+        ...
+    ValueError: Demo: gamma must be finite, got nan
+    >>> parse_config(Demo, ["--gamma", "0.9"])
+    Demo(batch_size=256, gamma=0.9)
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
+import math
+import numbers
 import types
 import typing
-from typing import Any, Sequence, TypeVar
+from typing import Any, Callable, Mapping, Sequence, TypeVar
 
-__all__ = ["parse_config", "build_parser", "flag"]
+__all__ = ["parse_config", "build_parser", "flag", "validate", "Bounds", "field_bounds", "numeric_fields"]
 
 T = TypeVar("T")
 
 
-def flag(default: Any, help: str) -> Any:  # noqa: A002 - mirrors argparse
-    """A dataclass field with a help text for the command line."""
-    return dataclasses.field(default=default, metadata={"help": help})
+def _fmt(x: Any) -> str:
+    """A bound or value for a message: integers without a trailing ``.0``."""
+    if isinstance(x, float) and math.isfinite(x) and x.is_integer() and abs(x) < 1e15:
+        return str(int(x))
+    return str(x)
+
+
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """The values a numeric config field accepts.
+
+    Attributes:
+        low, high: the bounds (None: none on that side); inclusive unless
+            ``low_exclusive`` / ``high_exclusive``.
+        at_most: the name of another field this one must not exceed.
+        unbounded: why a numeric field has no bound (any finite value is accepted).
+        reason: said after a violation (``updates_per_step must be 1 (no meaning offline)``).
+    """
+
+    low: float | None = None
+    high: float | None = None
+    low_exclusive: bool = False
+    high_exclusive: bool = False
+    at_most: str | None = None
+    unbounded: str | None = None
+    reason: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.low_exclusive and self.low is None or self.high_exclusive and self.high is None:
+            raise ValueError("an exclusive bound needs its value (low= / high=)")
+        for name in ("low", "high"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, numbers.Real) or math.isnan(v)):
+                raise ValueError(f"bound {name} must be a number, got {v!r}")
+        if self.low is not None and self.high is not None and self.low > self.high:
+            raise ValueError(f"empty range: low={self.low} > high={self.high}")
+        if self.unbounded is not None and (self.low is not None or self.high is not None or self.at_most):
+            raise ValueError("a field marked unbounded cannot also declare bounds")
+
+    @property
+    def bounded(self) -> bool:
+        """Whether any bound (own or relative to another field) is declared."""
+        return self.low is not None or self.high is not None or self.at_most is not None
+
+    def describe(self) -> str:
+        """The range in words: ``>= 1``, ``> 0``, ``in (0, 1]``, ``1`` (a single value).
+
+        Example:
+            >>> Bounds(0.0, 1.0, low_exclusive=True).describe(), Bounds(low=1).describe()
+            ('in (0, 1]', '>= 1')
+        """
+        lo, hi = self.low, self.high
+        if lo is not None and hi is not None:
+            if lo == hi and not (self.low_exclusive or self.high_exclusive):
+                return _fmt(lo)
+            return f"in {'(' if self.low_exclusive else '['}{_fmt(lo)}, {_fmt(hi)}{')' if self.high_exclusive else ']'}"
+        if lo is not None:
+            return f"{'>' if self.low_exclusive else '>='} {_fmt(lo)}"
+        if hi is not None:
+            return f"{'<' if self.high_exclusive else '<='} {_fmt(hi)}"
+        return "any finite value" if self.unbounded is not None else "any value"
+
+    def contains(self, value: float) -> bool:
+        """Whether ``value`` lies in ``[low, high]`` (open where exclusive)."""
+        if self.low is not None and (value <= self.low if self.low_exclusive else value < self.low):
+            return False
+        if self.high is not None and (value >= self.high if self.high_exclusive else value > self.high):
+            return False
+        return True
+
+
+def flag(
+    default: Any,
+    help: str,  # noqa: A002 - mirrors argparse
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_exclusive: bool = False,
+    high_exclusive: bool = False,
+    at_most: str | None = None,
+    unbounded: str | None = None,
+    reason: str | None = None,
+) -> Any:
+    """A dataclass field with a help text for the command line and, for a numeric field,
+    the range it accepts (see the module docstring and :class:`Bounds`).
+
+    A special value (``threads 0 = torch's default``) belongs in ``help`` and inside the
+    range. The default must lie in the range (checked here, when the class is defined).
+    """
+    metadata: dict[str, Any] = {"help": help}
+    if low is not None or high is not None or at_most is not None or unbounded is not None:
+        bounds = Bounds(low, high, low_exclusive, high_exclusive, at_most, unbounded, reason)
+        number = isinstance(default, numbers.Real) and not isinstance(default, bool)
+        if number and not (math.isfinite(default) and bounds.contains(default)):
+            raise ValueError(f"default {default!r} is outside its own range ({bounds.describe()})")
+        metadata["bounds"] = bounds
+    elif low_exclusive or high_exclusive:
+        raise ValueError("an exclusive bound needs its value (low= / high=)")
+    return dataclasses.field(default=default, metadata=metadata)
 
 
 def _base_type(tp: Any) -> tuple[Any, bool]:
@@ -33,15 +166,120 @@ def _base_type(tp: Any) -> tuple[Any, bool]:
     return tp, False
 
 
-def build_parser(cls: type, description: str | None = None) -> argparse.ArgumentParser:
-    """An ``argparse`` parser with one flag per field of the dataclass ``cls``."""
-    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+@functools.lru_cache(maxsize=None)
+def _fields(cls: type) -> tuple[tuple[dataclasses.Field, Any, bool], ...]:
+    """``(field, scalar type, optional)`` of every field of the dataclass ``cls`` (cached:
+    :func:`validate` runs at every construction)."""
     hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        name = "--" + f.name.replace("_", "-")
-        tp, optional = _base_type(hints[f.name])
+    return tuple((f, *_base_type(hints[f.name])) for f in dataclasses.fields(cls))
+
+
+def numeric_fields(cls: type) -> list[str]:
+    """Names of the ``int`` and ``float`` fields (optional or not) of the dataclass ``cls``."""
+    return [f.name for f, tp, _ in _fields(cls) if tp in (int, float)]
+
+
+def field_bounds(cls: type, name: str) -> Bounds | None:
+    """The :class:`Bounds` declared on field ``name`` of ``cls`` (None: none declared)."""
+    for f, _, _ in _fields(cls):
+        if f.name == name:
+            return f.metadata.get("bounds")
+    raise KeyError(f"{cls.__name__} has no field {name!r}")
+
+
+def _problems(cls: type, values: Mapping[str, Any], name: Callable[[str], str]) -> list[tuple[type[Exception], str]]:
+    """Every violated declaration of ``cls`` by ``values``, as ``(exception type, message)``;
+    ``name`` spells a field in the messages (``batch_size`` or ``--batch-size``)."""
+    out: list[tuple[type[Exception], str]] = []
+    typed_ok: dict[str, bool] = {}
+    specs = _fields(cls)
+    for f, tp, optional in specs:
+        if f.name not in values or tp not in (int, float):
+            continue
+        value = values[f.name]
+        if value is None and optional:
+            typed_ok[f.name] = False  # nothing to compare with
+            continue
+        kind = numbers.Integral if tp is int else numbers.Real
+        if isinstance(value, bool) or not isinstance(value, kind):
+            out.append((TypeError, f"{name(f.name)} must be {'an int' if tp is int else 'a number'}, got {value!r}"))
+            typed_ok[f.name] = False
+            continue
+        typed_ok[f.name] = True
+        if tp is float and not math.isfinite(value):
+            out.append((ValueError, f"{name(f.name)} must be finite, got {value}"))
+            typed_ok[f.name] = False
+            continue
+        bounds: Bounds | None = f.metadata.get("bounds")
+        if bounds is not None and not bounds.contains(value):
+            why = f" ({bounds.reason})" if bounds.reason else ""
+            out.append((ValueError, f"{name(f.name)} must be {bounds.describe()}{why}, got {value}"))
+    for f, _, _ in specs:
+        bounds = f.metadata.get("bounds")
+        other = bounds.at_most if bounds is not None else None
+        if other is None or not typed_ok.get(f.name) or not typed_ok.get(other):
+            continue
+        if values[f.name] > values[other]:
+            out.append((ValueError, f"{name(f.name)} must be <= {name(other)} ({values[other]}), "
+                                    f"got {values[f.name]}"))
+    return out
+
+
+def _cli_name(field_name: str) -> str:
+    return "--" + field_name.replace("_", "-")
+
+
+def validate(cfg: Any) -> None:
+    """Check every numeric field of the dataclass instance ``cfg`` against its declared
+    :class:`Bounds` (and finiteness for floats, and ``at_most`` between fields).
+
+    Raises:
+        TypeError: a numeric field holds something else (a string, a bool).
+        ValueError: a value is out of its range or not finite; the message names the
+            field(s), e.g. ``SACConfig: batch_size must be >= 1, got 0``.
+    """
+    cls = type(cfg)
+    values = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cls)}
+    problems = _problems(cls, values, lambda n: n)
+    if problems:
+        kind = TypeError if any(k is TypeError for k, _ in problems) else ValueError
+        raise kind(f"{cls.__name__}: " + "; ".join(msg for _, msg in problems))
+
+
+class _ConfigParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` that, after parsing, range-checks the whole config (its
+    declared :class:`Bounds`) and exits through :meth:`error` naming the flags."""
+
+    def __init__(self, config_cls: type, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.config_cls = config_cls
+
+    def parse_known_args(self, args: Sequence[str] | None = None, namespace: Any = None) -> Any:  # type: ignore[override]
+        ns, extras = super().parse_known_args(args, namespace)
+        values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(self.config_cls) if hasattr(ns, f.name)}
+        problems = _problems(self.config_cls, values, _cli_name)
+        if problems:
+            self.error("; ".join(msg for _, msg in problems))
+        return ns, extras
+
+
+def build_parser(cls: type, description: str | None = None) -> argparse.ArgumentParser:
+    """An ``argparse`` parser with one flag per field of the dataclass ``cls``.
+
+    A numeric flag's help ends with its range (``; must be >= 1``); parsing refuses values out of
+    range with argparse's error (exit status 2) naming the flag.
+    """
+    parser = _ConfigParser(cls, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    for f, tp, optional in _fields(cls):
+        name = _cli_name(f.name)
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
         help_text = f.metadata.get("help", "")
+        bounds: Bounds | None = f.metadata.get("bounds")
+        if bounds is not None and bounds.bounded:
+            rng = bounds.describe() if bounds.low is not None or bounds.high is not None else ""
+            if bounds.at_most:
+                rng += (", " if rng else "") + f"<= {_cli_name(bounds.at_most)}"
+            help_text += f"; must be {rng}"
         if tp is bool:
             parser.add_argument(name, action=argparse.BooleanOptionalAction, default=default, help=help_text)
             continue
@@ -58,6 +296,10 @@ def build_parser(cls: type, description: str | None = None) -> argparse.Argument
 
 
 def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: str | None = None) -> T:
-    """Parse ``argv`` (default ``sys.argv[1:]``) into an instance of the dataclass ``cls``."""
+    """Parse ``argv`` (default ``sys.argv[1:]``) into an instance of the dataclass ``cls``.
+
+    Out-of-range values exit with status 2 and argparse's message naming the flag
+    (``--batch-size must be >= 1, got 0``), before anything is built.
+    """
     args = build_parser(cls, description).parse_args(argv)
     return cls(**vars(args))

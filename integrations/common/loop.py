@@ -42,25 +42,43 @@ __all__ = [
 
 @dataclass
 class CommonConfig:
-    """Flags shared, with these names, by every agent script."""
+    """Flags shared, with these names, by every agent script.
+
+    Every numeric field declares the range it accepts (``flag(..., low=, high=)``, see
+    :mod:`integrations.common.config`); ``__post_init__`` checks them, so a config built in
+    Python (``SACConfig(batch_size=0)``, ``dataclasses.replace``) is refused with a
+    ``ValueError`` naming the field, as the command line refuses ``--batch-size 0``. Agent
+    configs inherit the check (they must not define a ``__post_init__`` that skips it).
+    """
 
     env: str = flag("HalfCheetah-v5", "environment name (see integrations.common.make_env)")
     algo: str = flag("ace", "algorithm variant")
-    total_steps: int = flag(1_000_000, "environment steps to train for")
-    seed: int = flag(0, "random seed (environment, networks, sampling)")
+    total_steps: int = flag(1_000_000, "environment steps to train for", low=1)
+    seed: int = flag(0, "random seed (environment, networks, sampling)", low=0, high=2**31 - 1)
     device: str = flag("auto", "torch device: auto, cpu, cuda, cuda:1, mps")
     out: str = flag("runs/ace", "run directory: logs, checkpoints, plots")
     resume: bool = flag(False, "resume from <out>/checkpoint.pt if it exists")
-    eval_every: int = flag(10_000, "evaluate every this many environment steps")
-    eval_episodes: int = flag(10, "episodes per evaluation")
-    checkpoint_every: int = flag(50_000, "save a checkpoint every this many environment steps")
+    eval_every: int = flag(10_000, "evaluate every this many environment steps", low=1)
+    eval_episodes: int = flag(10, "episodes per evaluation", low=1)
+    checkpoint_every: int = flag(50_000, "save a checkpoint every this many environment steps", low=1)
     causal_method: str = flag("reward-row", "causal estimator: reward-row, reward-ols (no lasso pruning), directlingam or dagma")
     sparse: bool = flag(False, "sparse reward: 1 on task success, else 0")
-    learning_starts: int = flag(5_000, "random-action steps before learning starts")
-    updates_per_step: int = flag(1, "gradient updates per environment step")
-    log_every: int = flag(1_000, "write training metrics every this many steps")
+    learning_starts: int = flag(5_000, "random-action steps before learning starts (0: learn from the first step)", low=0)
+    updates_per_step: int = flag(1, "gradient updates per environment step", low=1)
+    log_every: int = flag(1_000, "write training metrics every this many steps", low=1)
     progress: bool = flag(True, "show a live progress bar")
-    threads: int = flag(0, "torch CPU threads (0: torch's default); 1 is often fastest for small networks on a busy CPU")
+    threads: int = flag(0, "torch CPU threads (0: torch's default); 1 is often fastest for small networks on a busy CPU", low=0)
+    causal_sync: bool = flag(
+        False, "fit the causal model in the foreground (blocks at every refit; reproducible with slow estimators "
+               "such as directlingam, whose background fits land at machine-dependent steps)",
+    )
+    resume_override: bool = flag(False, "with --resume: accept settings that differ from the checkpoint's (listed in a warning)")
+
+    def __post_init__(self) -> None:
+        """Range-check every field against its declared bounds (``config.validate``)."""
+        from integrations.common.config import validate  # the module's imports belong to loop.py's other owner
+
+        validate(self)
 
 
 class OffPolicyAgent(Protocol):
