@@ -10,13 +10,37 @@ PNG plots at the end.
 A resumed run restarts at the checkpoint's step with a fresh episode: the simulator's
 internal state cannot be saved for every suite, so the episode running at the crash is
 cut there (its transitions stay in the buffer, bootstrapped as a truncation).
+
+Stopping a run (both loops). While a loop runs (in the main thread) SIGINT (Ctrl-C),
+SIGTERM (what cluster schedulers send: Slurm, Kubernetes, ``kill``) and SIGHUP (the
+terminal closed) only set a flag; the loop finishes the step under way (environment
+step, updates, logs, an evaluation that is due), writes a checkpoint that holds exactly
+the steps and updates applied, and stops: SIGINT raises ``KeyboardInterrupt`` (as
+before), SIGTERM / SIGHUP end the process with status ``128 + signum`` (143 / 129, the
+shell's convention for "killed by that signal") through ``SystemExit``, so ``finally``
+blocks and context managers still close the environments and workers. A second Ctrl-C
+before the checkpoint starts stops at once without one (the last periodic checkpoint
+stays); signals arriving while the checkpoint is written wait for it (the write is
+atomic anyway). Signals that were ignored when the loop started (``nohup`` ignores
+SIGHUP) stay ignored, and the previous handlers come back when the loop ends.
+SIGKILL cannot be caught: the run resumes from its last periodic checkpoint.
+
+Resuming checks the checkpoint against the run's configuration: a field that differs,
+other than those in :data:`RESUME_MAY_DIFFER` (how long, where, how often to log,
+evaluate and checkpoint, on which device and threads), is refused with an error naming
+each field, unless the configuration's ``resume_override`` is true
+(``--resume-override``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import random
+import signal
+import sys
+import threading
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -28,7 +52,7 @@ import numpy as np
 import torch
 
 from integrations.common.buffer import ReplayBuffer
-from integrations.common.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from integrations.common.checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.config import flag
 from integrations.common.envs import success_from_info
 from integrations.common.plots import plot_causal_weights, plot_learning_curve
@@ -36,8 +60,23 @@ from integrations.common.runlog import RunLogger
 
 __all__ = [
     "CommonConfig", "OffPolicyAgent", "evaluate", "run_off_policy", "seed_everything", "set_threads", "resolve_device",
-    "progress_postfix", "advance_progress", "print_summary",
+    "progress_postfix", "advance_progress", "print_summary", "RESUME_MAY_DIFFER", "STOP_SIGNALS",
+    "resume_config_differences", "check_resume_config",
 ]
+
+#: Configuration fields that may differ between a checkpoint and the run resuming it:
+#: they say how long to train, where to write, how often to log / evaluate / checkpoint
+#: and on which device and threads, not what is trained. Any other difference is refused
+#: on ``--resume`` unless ``resume_override`` is set.
+RESUME_MAY_DIFFER: frozenset[str] = frozenset({
+    "total_steps", "resume", "resume_override", "progress", "device", "threads", "eval_every", "checkpoint_every",
+    "log_every", "out", "eval_episodes",
+})
+
+#: The signals a running loop turns into "checkpoint at the end of this step, then stop".
+STOP_SIGNALS: tuple[signal.Signals, ...] = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
 
 
 @dataclass
@@ -181,6 +220,147 @@ def _format_weights(weights: Any) -> str:
     return f"[{shown}{' …' if w.size > 8 else ''}]"
 
 
+def _same(a: Any, b: Any) -> bool:
+    """Config values equal, NaN equal to NaN, tuples equal to lists of the same items."""
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    try:
+        return bool(a == b)
+    except Exception:  # values that do not compare (arrays): differ unless identical
+        return a is b
+
+
+def resume_config_differences(saved: dict[str, Any], cfg: Any) -> dict[str, tuple[Any, Any]]:
+    """Fields of the dataclass ``cfg`` whose value differs from ``saved`` (a checkpoint's
+    ``dataclasses.asdict`` of its run's configuration), as ``{field: (saved, now)}``.
+
+    Fields in :data:`RESUME_MAY_DIFFER` are not compared. A field the checkpoint does not
+    have (added to the configuration since) counts as its default value, so a new option
+    left at its default does not block resuming; fields the checkpoint has and the
+    configuration no longer has are ignored (they can have no effect).
+
+    Example:
+        >>> @dataclasses.dataclass
+        ... class C:
+        ...     algo: str = "ace"
+        ...     total_steps: int = 10
+        ...     new_option: float = 0.5
+        >>> resume_config_differences({"algo": "ace", "total_steps": 5}, C(algo="sac", total_steps=99))
+        {'algo': ('ace', 'sac')}
+        >>> resume_config_differences({"algo": "ace"}, C(new_option=0.7))
+        {'new_option': (0.5, 0.7)}
+    """
+    missing = object()
+    diffs: dict[str, tuple[Any, Any]] = {}
+    for f in dataclasses.fields(cfg):
+        if f.name in RESUME_MAY_DIFFER:
+            continue
+        now = getattr(cfg, f.name)
+        if f.name in saved:
+            old = saved[f.name]
+        elif f.default is not dataclasses.MISSING:
+            old = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            old = f.default_factory()
+        else:
+            old = missing
+        if old is missing or not _same(old, now):
+            diffs[f.name] = ("<absent>" if old is missing else old, now)
+    return diffs
+
+
+def check_resume_config(state: dict[str, Any], cfg: Any, path: str | Path) -> None:
+    """Refuse to resume from the checkpoint ``state`` (read from ``path``) with other settings.
+
+    Raises:
+        ValueError: the checkpoint was written with settings that differ from ``cfg`` in a
+            field outside :data:`RESUME_MAY_DIFFER` (each field is named with both values),
+            unless ``cfg.resume_override`` is true; or it holds no configuration.
+    """
+    saved = state.get("config")
+    if not isinstance(saved, dict):
+        raise CheckpointError(f"checkpoint {path} holds no run configuration: it was not written by this loop")
+    diffs = resume_config_differences(saved, cfg)
+    if diffs and not getattr(cfg, "resume_override", False):
+        listed = "; ".join(f"{k}: {old!r} in the checkpoint, {new!r} now" for k, (old, new) in diffs.items())
+        raise ValueError(
+            f"refusing to resume {path} with other settings ({listed}): the run would mix two configurations. "
+            "Resume with the checkpoint's settings, start afresh in another --out, or pass --resume-override "
+            f"to resume anyway (fields that may differ: {', '.join(sorted(RESUME_MAY_DIFFER))})"
+        )
+
+
+def _load_into(what: str, load: Callable[[Any], None], value: Any, path: Path) -> None:
+    """``load(value)``, with an error naming the checkpoint when it does not fit."""
+    try:
+        load(value)
+    except (KeyError, RuntimeError, ValueError, TypeError, IndexError, AttributeError) as exc:
+        if isinstance(exc, CheckpointError):
+            raise
+        raise CheckpointError(
+            f"checkpoint {path}: its {what} does not fit this run ({type(exc).__name__}: {str(exc)[:500]})"
+        ) from exc
+
+
+class _StopSignals:
+    """Turns :data:`STOP_SIGNALS` into a flag that the loop reads at each step boundary.
+
+    See the module docstring for the behaviour. :meth:`install` does nothing outside the
+    main thread (Python delivers signals there only) and leaves ignored signals ignored.
+    """
+
+    def __init__(self, checkpoint: Callable[[], None], path: Path | None = None, unit: str = "step") -> None:
+        self.checkpoint, self.path, self.unit = checkpoint, path, unit
+        self.signum: int | None = None
+        self.writing = False
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig in STOP_SIGNALS:
+            try:
+                if signal.getsignal(sig) == signal.SIG_IGN:
+                    continue
+                self._previous[sig] = signal.signal(sig, self._handle)
+            except (ValueError, OSError):  # pragma: no cover - e.g. an embedded interpreter
+                continue
+
+    def restore(self) -> None:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous if previous is not None else signal.SIG_DFL)
+        self._previous.clear()
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is None:
+            self.signum = signum
+            os.write(2, (f"\n{signal.Signals(signum).name}: finishing this step, then a checkpoint and stop "
+                         "(Ctrl-C again: stop at once, without a checkpoint)\n").encode())
+        elif signum == signal.SIGINT and not self.writing:
+            raise KeyboardInterrupt("second Ctrl-C: stopped without a checkpoint")
+
+    def at_step_boundary(self, step: int) -> None:
+        """When a stop signal came: checkpoint (signals wait meanwhile), then stop."""
+        if self.signum is None:
+            return
+        self.writing = True
+        self.checkpoint()
+        name = signal.Signals(self.signum).name
+        where = f" in {self.path}" if self.path is not None else ""
+        os.write(2, f"{name}: stopped after a checkpoint at {self.unit} {step}{where}; continue with --resume\n".encode())
+        if self.signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise SystemExit(128 + self.signum)
+
+    def redeliver(self) -> None:
+        """A signal that came after the last step boundary: raise it again under the
+        restored handlers (the run has finished and checkpointed)."""
+        if self.signum is not None and not self.writing:
+            signal.raise_signal(self.signum)
+
+
 def run_off_policy(
     agent: OffPolicyAgent,
     env: gym.Env,
@@ -203,23 +383,31 @@ def run_off_policy(
     step, episode, resumed = 0, 0, False
     last_eval: dict[str, float] = {}
     if cfg.resume and ckpt_path.is_file():
-        state = load_checkpoint(ckpt_path)
-        agent.load_state_dict(state["agent"])
-        buffer.load_state_dict(state["buffer"])
-        set_rng_state(state["rng"])
-        action_rng.bit_generator.state = state["action_rng"]
+        state = load_checkpoint(ckpt_path, require=("agent", "buffer", "rng", "action_rng", "step", "episode", "config"))
+        check_resume_config(state, cfg, ckpt_path)
+        _load_into("agent state", agent.load_state_dict, state["agent"], ckpt_path)
+        _load_into("replay buffer", buffer.load_state_dict, state["buffer"], ckpt_path)
+        _load_into("RNG state", set_rng_state, state["rng"], ckpt_path)
+        _load_into("action RNG state", lambda s: setattr(action_rng.bit_generator, "state", s), state["action_rng"],
+                   ckpt_path)
         step, episode, last_eval = int(state["step"]), int(state["episode"]), dict(state.get("last_eval", {}))
         resumed = True
     logger = RunLogger(out, resume_step=step if resumed else None)
     (out / "config.json").write_text(_to_json(cfg))
 
+    saved_at = -1
+
     def checkpoint() -> None:
+        nonlocal saved_at
+        if saved_at == step:  # already written at this step (periodic, then a stop signal)
+            return
         state = {
             "agent": agent.state_dict(), "buffer": buffer.state_dict(), "rng": rng_state(),
             "action_rng": action_rng.bit_generator.state, "step": step, "episode": episode,
             "last_eval": last_eval, "config": dataclasses.asdict(cfg),
         }
         save_checkpoint(ckpt_path, state)
+        saved_at = step
         if on_checkpoint is not None:
             on_checkpoint(state)
 
@@ -230,7 +418,7 @@ def run_off_policy(
     metrics: dict[str, Any] = {}
     bar = _progress_bar(cfg, step)
     t0, steps_at_t0 = time.perf_counter(), step
-    with _interruptible(checkpoint, bar, logger):
+    with _interruptible(checkpoint, bar, logger, ckpt_path) as stop:
         while step < cfg.total_steps:
             if step < cfg.learning_starts:
                 action = action_rng.uniform(low, high).astype(np.float32)
@@ -272,23 +460,28 @@ def run_off_policy(
             if step % cfg.checkpoint_every == 0 or step == cfg.total_steps:
                 checkpoint()
             advance_progress(bar, step, cfg.total_steps, agent, last_eval, ret=last_return)
+            stop.at_step_boundary(step)
     plots = _final_plots(agent, out, cfg.env)
     return {"step": step, "episodes": episode, "last_eval": last_eval, "out": str(out), "plots": plots}
 
 
 @contextmanager
-def _interruptible(checkpoint: Callable[[], None], bar: Any, logger: RunLogger) -> Iterator[None]:
-    """The body of a training loop: a checkpoint on Ctrl-C (then re-raised), and the bar and
-    the logger closed however it ends (shared by the online and offline loops)."""
+def _interruptible(checkpoint: Callable[[], None], bar: Any, logger: RunLogger, path: Path | None = None,
+                   unit: str = "step") -> Iterator[_StopSignals]:
+    """The body of a training loop (shared by the online and offline loops): SIGINT,
+    SIGTERM and SIGHUP handled as the module docstring says (the loop calls
+    ``stop.at_step_boundary(...)`` at the end of each step), the previous handlers restored
+    and the bar and the logger closed however it ends."""
+    stop = _StopSignals(checkpoint, path, unit)
+    stop.install()
     try:
-        yield
-    except KeyboardInterrupt:
-        checkpoint()
-        raise
+        yield stop
     finally:
+        stop.restore()
         if bar is not None:
             bar.close()
         logger.close()
+    stop.redeliver()
 
 
 def _progress_bar(cfg: CommonConfig, step: int, unit: str = "step", label: str | None = None):

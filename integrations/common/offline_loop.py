@@ -15,7 +15,10 @@ and the mean return is turned into the dataset's normalised score (D4RL conventi
 A checkpoint holds the agent, the sampling RNG of the replay buffer (not the data: the
 dataset is reloaded from its file, and a fingerprint check refuses to resume on a
 different dataset), the global RNG states, the step and the last evaluation. A run resumed
-from a checkpoint continues exactly as the uninterrupted run would have.
+from a checkpoint continues exactly as the uninterrupted run would have: bit for bit, also
+after SIGINT, SIGTERM or SIGHUP, which stop the loop at the next gradient-step boundary
+after a checkpoint (see :mod:`integrations.common.loop` for the signals, the exit status
+and the settings a resumed run may change).
 """
 
 from __future__ import annotations
@@ -33,7 +36,8 @@ import numpy as np
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.loop import (
-    CommonConfig, _interruptible, _progress_bar, advance_progress, evaluate, seed_everything, set_threads,
+    CommonConfig, _interruptible, _load_into, _progress_bar, advance_progress, check_resume_config, evaluate,
+    seed_everything, set_threads,
 )
 from integrations.common.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.runlog import RunLogger
@@ -98,25 +102,33 @@ def run_offline(
     step, resumed = 0, False
     last_eval: dict[str, float] = {}
     if cfg.resume and ckpt_path.is_file():
-        state = load_checkpoint(ckpt_path)
+        state = load_checkpoint(ckpt_path, require=("agent", "buffer_rng", "rng", "step", "config"))
         if dataset_fingerprint is not None and state.get("dataset") not in (None, dataset_fingerprint):
             raise ValueError(
                 f"{ckpt_path} was trained on dataset {state['dataset']!r}, not {dataset_fingerprint!r}: "
                 "refusing to resume on other data (use another --out)"
             )
-        agent.load_state_dict(state["agent"])
-        buffer.rng.bit_generator.state = state["buffer_rng"]
-        set_rng_state(state["rng"])
+        check_resume_config(state, cfg, ckpt_path)
+        _load_into("agent state", agent.load_state_dict, state["agent"], ckpt_path)
+        _load_into("buffer RNG state", lambda s: setattr(buffer.rng.bit_generator, "state", s), state["buffer_rng"],
+                   ckpt_path)
+        _load_into("RNG state", set_rng_state, state["rng"], ckpt_path)
         step, last_eval = int(state["step"]), dict(state.get("last_eval", {}))
         resumed = True
     logger = RunLogger(out, resume_step=step if resumed else None)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
 
+    saved_at = -1
+
     def checkpoint() -> None:
+        nonlocal saved_at
+        if saved_at == step:  # already written at this step (periodic, then a stop signal)
+            return
         save_checkpoint(ckpt_path, {
             "agent": agent.state_dict(), "buffer_rng": buffer.rng.bit_generator.state, "rng": rng_state(),
             "step": step, "last_eval": last_eval, "config": dataclasses.asdict(cfg), "dataset": dataset_fingerprint,
         })
+        saved_at = step
 
     def run_eval() -> dict[str, float]:
         ev = evaluate(agent, eval_env, cfg.eval_episodes, cfg.seed + 10_000)
@@ -127,7 +139,7 @@ def run_offline(
 
     bar = _progress_bar(cfg, step, unit="update", label=Path(cfg.env).name)
     t0, steps_at_t0 = time.perf_counter(), step
-    with _interruptible(checkpoint, bar, logger):
+    with _interruptible(checkpoint, bar, logger, ckpt_path, unit="gradient step") as stop:
         while step < cfg.total_steps:
             metrics = agent.update(buffer)
             step += 1
@@ -140,6 +152,7 @@ def run_offline(
             if step % cfg.checkpoint_every == 0 or step == cfg.total_steps:
                 checkpoint()
             advance_progress(bar, step, cfg.total_steps, agent, last_eval)
+            stop.at_step_boundary(step)
     return {"step": step, "last_eval": last_eval, "out": str(out), "plots": _final_plots(agent, out, cfg.env, last_eval)}
 
 
