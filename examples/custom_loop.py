@@ -8,8 +8,11 @@ Everything ACE adds to SAC is marked ``# ACE``:
 2. the weighted log-probability ``sum_i w_i log pi(a_i|s)`` (:func:`ace_plug.causal_log_prob`,
    Eq. 2) replaces SAC's summed log-probability in the critic target, the actor loss and
    the temperature loss;
-3. every ``reset_every`` updates the policy's gradient dormancy sets the factor of a soft
-   reset (:func:`ace_plug.soft_reset`, Eq. 4) of the policy and of the critics.
+3. :class:`ace_plug.DormancyGuidedReset` is stepped once per update, after the actor's
+   ``backward()`` and ``optimizer.step()`` and before the next ``zero_grad()`` (it reads the
+   gradients still in ``.grad``); every ``reset_every`` updates the policy's gradient
+   dormancy sets the factor of a soft reset (Eq. 4) of the policy, the critics and the
+   target critics.
 
 The task is :class:`ace_plug.synthetic.SyntheticCausalEnv`: a linear reward with known
 per-dimension effects (2.0, 1.25, 0, 0.5 for the 4 action dimensions), so the printed
@@ -84,6 +87,9 @@ def main(
     log_alpha = torch.zeros((), requires_grad=True)
     alpha_opt = torch.optim.Adam([log_alpha], lr=3e-4)
     target_entropy, gamma, polyak = -float(act_dim), 0.99, 0.005
+    reset = ace_plug.DormancyGuidedReset(  # ACE 3: soft reset of actor, critics and target, by the actor's dormancy
+        actor, actor_opt, others=[(critic, critic_opt, critic_target)], interval=reset_every, start=0,
+    )
 
     buf_o = np.zeros((total_steps, obs_dim), np.float32)
     buf_a = np.zeros((total_steps, act_dim), np.float32)
@@ -92,7 +98,7 @@ def main(
     buf_d = np.zeros(total_steps, np.float32)
 
     obs, _ = env.reset(seed=seed)
-    episode_return, returns, etas, updates = 0.0, [], [], 0
+    episode_return, returns = 0.0, []
     start = time.perf_counter()
     for t in range(total_steps):
         if t < random_steps:
@@ -132,13 +138,8 @@ def main(
         actor_loss = (alpha * logp - torch.min(*critic(o, pi.action))).mean()
         actor_opt.zero_grad()
         actor_loss.backward()
-        updates += 1
-        if updates % reset_every == 0:  # ACE 3: eta from the policy's gradient dormancy
-            eta = ace_plug.soft_reset(actor, actor_opt)
-            ace_plug.soft_reset(critic, critic_opt, eta=eta, targets=[critic_target])
-            etas.append(eta)
-        else:
-            actor_opt.step()
+        actor_opt.step()
+        reset.step()  # ACE 3: after backward() and step(), before the next zero_grad(); resets when due
 
         alpha_loss = -(log_alpha * (logp.detach() + target_entropy)).mean()  # ACE 2
         alpha_opt.zero_grad()
@@ -153,7 +154,7 @@ def main(
             print(
                 f"step {t + 1:6d}  return(last 5) {recent:8.1f}  alpha {alpha.item():.3f}  "
                 f"weights {[round(float(w), 2) for w in env.causal_weights]}  "
-                f"resets {len(etas)}  {time.perf_counter() - start:5.1f} s",
+                f"resets {len(reset.history)}  {time.perf_counter() - start:5.1f} s",
                 flush=True,
             )
     tracker = env.tracker
@@ -164,7 +165,7 @@ def main(
         "effects": tracker.effects,
         "true_effects": env.unwrapped.action_effects,
         "fits": len(tracker.history),
-        "etas": etas,
+        "etas": [event.eta for event in reset.history],
     }
 
 

@@ -2,9 +2,11 @@
 
 A ReLU network regresses a target that changes every phase (a non-stationary problem,
 like a critic's moving Bellman target). Large learning rates and shifting targets kill
-ReLUs; their gradients die (Definition 3.1). Every phase ends with
-``soft_reset(model, optim)``: the network is blended toward a fresh initialisation by its
-own dormancy degree (Eq. 4) and the optimiser's moments are cleared.
+ReLUs; their gradients die (Definition 3.1). The last update of every phase ends with
+``soft_reset(model, optim)``, called after ``loss.backward()`` and ``optim.step()`` and
+before the next ``zero_grad()`` (it reads the gradients of that update, still in
+``.grad``): the network is blended toward a fresh initialisation by its own dormancy
+degree (Eq. 4) and the optimiser's moments are cleared.
 
 Run:  python examples/soft_reset_loop.py   (about 10 seconds on a laptop CPU)
 """
@@ -50,13 +52,10 @@ def main(phases: int = 4, steps_per_phase: int = 400, tau: float = 0.025, seed: 
             loss = nn.functional.mse_loss(model(x), y)
             loss.backward()
             optim.step()
-        x, y = make_batch(phase, gen)
-        before = dormancy_on_batch(model, x, y, tau)
-        # soft_reset measures dormancy on the gradients currently held: make them fresh
-        nn.functional.mse_loss(model(x), y).backward()
-        eta = soft_reset(model, optim, tau=tau)
-        model.zero_grad()
-        after = dormancy_on_batch(model, x, y, tau)
+        # the phase's last update: its gradients are still in .grad (step() leaves them)
+        before = gradient_dormancy(model, tau)
+        eta = soft_reset(model, optim, tau=tau)  # after backward() and step(), before zero_grad()
+        after = dormancy_on_batch(model, x, y, tau)  # the reset network on the same batch
         log.append({"phase": phase, "loss": loss.item(), "dormancy_before": before, "eta": eta, "dormancy_after": after})
         print(
             f"phase {phase}: loss {loss.item():8.4f} | dormancy before reset {before:6.1%} "

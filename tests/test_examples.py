@@ -1,0 +1,127 @@
+"""The examples run end to end at a tiny size: values, not just exit codes (issue 20)."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+import pytest
+import torch
+
+import ace_plug
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def _load(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+class _StepSpy:
+    """Wraps DormancyGuidedReset.step: records, at each call, what the rule says must hold."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.calls: list[dict[str, object]] = []
+        original = ace_plug.DormancyGuidedReset.step
+        spy = self
+
+        def step(schedule: ace_plug.DormancyGuidedReset):  # type: ignore[no-untyped-def]
+            first = next(schedule.policy.parameters())
+            state = schedule.policy_optim.state.get(first, {}) if schedule.policy_optim is not None else {}
+            spy.calls.append({
+                "has_grad": all(p.grad is not None for p in schedule.policy.parameters()),
+                "adam_steps": int(state["step"]) if "step" in state else 0,
+                "updates_since_reset": schedule.updates + 1 - (schedule.history[-1].update if schedule.history else 0),
+            })
+            return original(schedule)
+
+        monkeypatch.setattr(ace_plug.DormancyGuidedReset, "step", step)
+
+
+def _assert_rule_followed(spy: _StepSpy) -> None:
+    """step() after backward() (gradients held) and after optimizer.step() (Adam counted this update)."""
+    assert spy.calls
+    for call in spy.calls:
+        assert call["has_grad"]
+        assert call["adam_steps"] == call["updates_since_reset"]  # the optimiser stepped before every call
+
+
+def test_cleanrl_example_fits_weights_resets_and_keeps_b_by_1(monkeypatch: pytest.MonkeyPatch) -> None:
+    module = _load("cleanrl_sac_ace")
+    spy = _StepSpy(monkeypatch)
+    args = module.Args(
+        env_id="HalfCheetah-v5", total_timesteps=160, learning_starts=60, batch_size=32, hidden=32,
+        causal_sample_size=80, causal_interval=80, causal_method="reward-ols",
+        reset_interval=50, reset_start=50, log_every=0, cuda=False, seed=1,
+    )
+    out = module.train(args)
+    assert out["steps"] == 160
+    # policy updates: 2 every 2nd step after learning_starts -> 100; resets at 50 and 100
+    assert out["policy_updates"] == 100
+    assert [e.update for e in out["resets"]] == [50, 100]
+    assert all(e.reset and 0.0 <= e.eta <= 0.8 and e.eta == min(e.dormancy, 0.8) for e in out["resets"])
+    # refits at 80 and 160 transitions; the weights left all-ones and still sum to dim A = 6
+    w = out["weights"]
+    assert out["fits"] == 2 and w.shape == (6,)
+    assert not np.allclose(w, 1.0) and abs(float(w.sum()) - 6.0) < 1e-4
+    losses = out["losses"]
+    assert len(losses["qf_loss"]) == 100 and len(losses["actor_loss"]) == 100 == len(losses["alpha_loss"])
+    assert all(math.isfinite(x) for v in losses.values() for x in v)
+    assert 0.0 < out["alpha"] < 0.2  # autotuned down from 0.2 on a 6-dim action
+    _assert_rule_followed(spy)
+
+
+def test_cleanrl_example_log_probs_are_b_by_1() -> None:
+    module = _load("cleanrl_sac_ace")
+    low, high = np.array([-2.0, -1.0], np.float32), np.array([2.0, 1.0], np.float32)
+    actor = module.Actor(3, 2, 8, low, high)
+    pi = actor.get_action(torch.randn(5, 3))
+    log_pi = ace_plug.causal_log_prob(pi.log_prob, torch.tensor([1.5, 0.5]), keepdim=True)
+    q = module.SoftQNetwork(3, 2, 8)(torch.randn(5, 3), pi.action)
+    assert pi.log_prob.shape == (5, 2) and log_pi.shape == q.shape == (5, 1)
+    assert bool((pi.action.abs() <= torch.tensor([2.0, 1.0])).all())
+
+
+def test_cleanrl_example_argparse_is_built_from_the_dataclass() -> None:
+    module = _load("cleanrl_sac_ace")
+    args = module.parse_args(["--env-id", "Pendulum-v1", "--reset-interval", "50", "--autotune", "false",
+                              "--tanh-correction", "epsilon"])
+    assert isinstance(args, module.Args)
+    assert (args.env_id, args.reset_interval, args.autotune, args.tanh_correction) == ("Pendulum-v1", 50, False, "epsilon")
+    assert args.seed == module.Args().seed and args.q_lr == module.Args().q_lr
+    docs = module._field_docs(module.Args)
+    import dataclasses
+
+    assert set(docs) == {f.name for f in dataclasses.fields(module.Args)}  # every field has a docstring
+    assert "N_c" in docs["causal_sample_size"]
+
+
+@pytest.mark.slow
+def test_custom_loop_steps_the_optimizer_then_the_reset(monkeypatch: pytest.MonkeyPatch) -> None:
+    spy = _StepSpy(monkeypatch)
+    out = _load("custom_loop").main(total_steps=400, random_steps=200, causal_interval=200, reset_every=100,
+                                    batch_size=32, hidden=32, log_every=10**9)
+    assert len(spy.calls) == 200  # one reset.step() per update
+    assert len(out["etas"]) == 2 and all(0.0 <= e <= 0.8 for e in out["etas"])
+    _assert_rule_followed(spy)
+
+
+def test_soft_reset_loop_resets_by_the_dormancy_of_the_last_update() -> None:
+    log = _load("soft_reset_loop").main(phases=2, steps_per_phase=40, tau=0.025, seed=0)
+    assert [row["phase"] for row in log] == [0, 1]
+    for row in log:
+        assert 0.0 <= row["dormancy_before"] <= 1.0 and 0.0 <= row["dormancy_after"] <= 1.0
+        # eta is the clipped dormancy of the very gradients measured before the reset
+        assert row["eta"] == pytest.approx(min(row["dormancy_before"], 0.8))
+        assert math.isfinite(row["loss"])
