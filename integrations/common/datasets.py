@@ -38,9 +38,23 @@ State normalisation (:meth:`OfflineDataset.state_stats`) follows common CQL prac
 observations, applied to observations and next observations alike and to the
 environment's observations at evaluation time.
 
-Bad data fails loudly with :class:`DatasetError` (a ``ValueError``) naming the field:
-missing keys, mismatched lengths or widths, NaN / inf entries, discrete actions, an empty
-dataset. A dataset that is not there raises ``FileNotFoundError`` saying where it looked.
+Bad data fails loudly with :class:`DatasetError` (a ``ValueError``) naming the dataset
+and the field: missing keys, mismatched lengths or widths, NaN / inf entries, discrete
+actions, an empty dataset, ``terminals`` / ``timeouts`` that are neither bool nor exactly
+0 / 1 (a ``-1`` or ``2`` would turn the target's ``1 - terminal`` into 2 or -1), reference
+returns that are not finite or with ``ref_max_score <= ref_min_score`` (a zero or negative
+scale). A dataset that is not there raises ``FileNotFoundError`` saying where it looked.
+
+Datasets are data, never code: D4RL ``.npz`` files are read with ``allow_pickle=False``,
+and the evaluation environment is built only from a name :func:`make_env` knows (a
+registered gymnasium id or a suite prefix), never from an ``entry_point`` stored in a
+Minari dataset's env spec (``gym.make(EnvSpec)`` would import and call whatever the file
+names, e.g. ``os:system``). A stored spec is used by its id, and only when that id is
+registered with the same entry point and the spec adds no wrappers; anything else is
+refused with a :class:`DatasetError` asking for the environment explicitly
+(``--eval-env``). A Minari dataset whose metadata lacks its observation or action space is
+refused before ``minari.load_dataset``, which would otherwise build the stored spec to
+find them.
 """
 
 from __future__ import annotations
@@ -136,6 +150,45 @@ def _check_finite(name: str, value: np.ndarray) -> None:
         raise DatasetError(f"{name} has NaN or inf entries (first at row {int(bad[0])}): clean the dataset first")
 
 
+def _check_flags(name: str, key: str, value: np.ndarray) -> None:
+    """``terminals`` / ``timeouts``: bool, or numbers that are exactly 0 or 1."""
+    if value.dtype.kind == "b":
+        return
+    if value.dtype.kind not in "iuf":
+        raise DatasetError(f"dataset {name!r}: {key} has dtype {value.dtype}; it must be bool or 0/1 numbers")
+    bad = ~((value == 0) | (value == 1))  # NaN is bad too
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        raise DatasetError(
+            f"dataset {name!r}: {key} must be bool or exactly 0/1, but row {int(rows[0])} is {value[rows[0]].item()!r} "
+            f"({len(rows)} such rows, values {np.unique(value[rows])[:5].tolist()}): a flag outside {{0, 1}} would "
+            "scale the bootstrapped value by 1 - flag; fix the file"
+        )
+
+
+def _check_references(name: str, ref_min: Any, ref_max: Any) -> tuple[float | None, float | None]:
+    """Reference returns as floats: each finite when given, ``ref_max > ref_min`` when both are."""
+    out = []
+    for key, v in (("ref_min_score", ref_min), ("ref_max_score", ref_max)):
+        if v is None:
+            out.append(None)
+            continue
+        try:
+            f = float(np.asarray(v).item()) if np.ndim(v) == 0 else float("nan")
+        except (TypeError, ValueError):
+            f = float("nan")
+        if not np.isfinite(f):
+            raise DatasetError(f"dataset {name!r}: {key} is {v!r}; a reference return must be one finite number")
+        out.append(f)
+    lo, hi = out
+    if lo is not None and hi is not None and not hi > lo:
+        raise DatasetError(
+            f"dataset {name!r}: ref_max_score {hi!r} must be greater than ref_min_score {lo!r} (the normalised score "
+            "divides by ref_max - ref_min); fix the references (--ref-min / --ref-max when making the dataset)"
+        )
+    return lo, hi
+
+
 @dataclass(repr=False)
 class OfflineDataset:
     """Transitions of an offline dataset in D4RL's flat layout (all arrays share length N).
@@ -177,7 +230,7 @@ class OfflineDataset:
     source: str = "d4rl"
     env_id: str | None = None
     env_spec: Any = field(default=None, repr=False)
-    ref_min_score: float | None = None
+    ref_min_score: float | None = None  # validated in __post_init__: finite, ref_max_score > ref_min_score
     ref_max_score: float | None = None
     action_low: np.ndarray | None = None
     action_high: np.ndarray | None = None
@@ -210,6 +263,8 @@ class OfflineDataset:
                 raise DatasetError(f"{key} has {len(v)} rows but observations has {n}")
         if arrays["next_observations"].shape != obs.shape:
             raise DatasetError(f"next_observations has shape {arrays['next_observations'].shape}, observations {obs.shape}")
+        for key in ("terminals", "timeouts"):
+            _check_flags(self.name, key, arrays[key])
         for key, v in arrays.items():
             _check_finite(key, v)
             setattr(self, key, v.astype(np.float32, copy=False))
@@ -217,6 +272,7 @@ class OfflineDataset:
             v = getattr(self, key)
             if v is not None:
                 setattr(self, key, np.broadcast_to(np.asarray(v, dtype=np.float32), (self.action_dim,)).copy())
+        self.ref_min_score, self.ref_max_score = _check_references(self.name, self.ref_min_score, self.ref_max_score)
 
     def __len__(self) -> int:
         return len(self.observations)
@@ -268,13 +324,21 @@ class OfflineDataset:
     # -- environment ----------------------------------------------------------------
     def make_env(self, seed: int | None = None) -> gym.Env:
         """The dataset's evaluation environment: :func:`make_env` of ``env_id``, else the
-        Minari spec; raises ``DatasetError`` when the dataset names none."""
+        Minari spec's id (built by id from gymnasium's registry, never from the spec's stored
+        ``entry_point``, see the module docstring).
+
+        Raises:
+            DatasetError: the dataset names no environment, or only a stored spec that is not
+                a registered id with the same entry point and no extra wrappers (pass the
+                environment explicitly: ``--eval-env``), or the environment's observations do
+                not match the data.
+        """
         if self.env_id is not None:
             from integrations.common.envs import make_env
 
             env = make_env(self.env_id, seed)
         elif self.env_spec is not None:
-            env = gym.make(self.env_spec)
+            env = _env_from_stored_spec(self.name, self.env_spec, seed)
             if self.flatten_observations:
                 env = gym.wrappers.FlattenObservation(env)
             env.action_space.seed(seed)
@@ -292,6 +356,50 @@ class OfflineDataset:
     def with_reference(self, ref_min: float | None, ref_max: float | None) -> OfflineDataset:
         """A shallow copy with other reference returns."""
         return replace(self, ref_min_score=ref_min, ref_max_score=ref_max)
+
+
+# ------------------------------------------------------------------- evaluation envs
+def _entry_point_name(entry_point: Any) -> str | None:
+    if entry_point is None or isinstance(entry_point, str):
+        return entry_point
+    return f"{getattr(entry_point, '__module__', '?')}:{getattr(entry_point, '__qualname__', repr(entry_point))}"
+
+
+def _env_from_stored_spec(name: str, spec: Any, seed: int | None) -> gym.Env:
+    """Build a dataset's stored ``EnvSpec`` by its id from gymnasium's registry (see the
+    module docstring); refuse a spec whose code would not be the registered one."""
+    from integrations.common.envs import SUPPORTED_PREFIXES, _ensure_registered
+
+    env_id = getattr(spec, "id", None)
+    stored_entry = _entry_point_name(getattr(spec, "entry_point", None))
+    advice = ("ace-plug never builds an environment from an entry_point stored in a dataset (that would import "
+              "and run code the file names); pass the evaluation environment explicitly (--eval-env NAME)")
+    if isinstance(env_id, str) and env_id.startswith(SUPPORTED_PREFIXES):
+        from integrations.common.envs import make_env
+
+        return make_env(env_id, seed)  # a suite make_env builds itself, by name
+    if not isinstance(env_id, str) or not env_id or ":" in env_id:
+        raise DatasetError(f"dataset {name!r} names its evaluation environment by a stored env spec with id "
+                           f"{env_id!r} (entry_point {stored_entry!r}), which is not a registered gymnasium id; {advice}")
+    try:
+        _ensure_registered(env_id)
+    except (ValueError, ImportError, RuntimeError) as exc:
+        raise DatasetError(f"dataset {name!r} names its evaluation environment by a stored env spec with id "
+                           f"{env_id!r} (entry_point {stored_entry!r}), which is not a registered gymnasium id "
+                           f"({str(exc).splitlines()[0][:200]}); {advice}") from None
+    registered = gym.registry[env_id]
+    registered_entry = _entry_point_name(registered.entry_point)
+    if stored_entry is not None and stored_entry != registered_entry:
+        raise DatasetError(f"dataset {name!r}: its stored env spec {env_id!r} has entry_point {stored_entry!r}, but "
+                           f"{env_id!r} is registered with {registered_entry!r}; {advice}")
+    wrappers = list(getattr(spec, "additional_wrappers", ()) or ())
+    if wrappers:
+        names = [getattr(w, "name", None) or _entry_point_name(getattr(w, "entry_point", None)) for w in wrappers]
+        raise DatasetError(f"dataset {name!r}: its stored env spec {env_id!r} adds the wrappers {names}, whose code "
+                           f"the dataset names; {advice}")
+    kwargs = {k: v for k, v in dict(getattr(spec, "kwargs", {}) or {}).items() if k != "render_mode"}
+    max_steps = getattr(spec, "max_episode_steps", None)
+    return gym.make(env_id, max_episode_steps=max_steps, **kwargs)
 
 
 # ---------------------------------------------------------------------------------- Minari
@@ -312,6 +420,29 @@ def _flat_obs(obs: Any, space: gym.Space) -> np.ndarray:
     raise DatasetError(f"observation space {space} is not supported (Box or Dict of Box)")
 
 
+def _check_minari_metadata(dataset_id: str) -> None:
+    """Refuse, before ``minari.load_dataset`` reads it, a dataset whose metadata lacks its
+    spaces: Minari would then ``gym.make`` the stored env spec (its entry_point) to learn them."""
+    from minari.storage.datasets_root_dir import get_dataset_path
+
+    meta_path = Path(get_dataset_path(dataset_id)) / "data" / "metadata.json"
+    if not meta_path.is_file():
+        return  # minari.load_dataset reports the missing dataset
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"Minari dataset {dataset_id!r}: {meta_path} is not readable JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"Minari dataset {dataset_id!r}: {meta_path} holds no metadata object")
+    missing = [k for k in ("observation_space", "action_space") if k not in meta]
+    if missing:
+        raise DatasetError(
+            f"Minari dataset {dataset_id!r}: {meta_path} lacks {missing}, so minari.load_dataset would build the stored "
+            "env spec (importing and running its entry_point) to find them; refusing to load it. Re-create the "
+            "dataset with its spaces stored (integrations/make_dataset.py does)"
+        )
+
+
 def load_minari(dataset_id: str) -> OfflineDataset:
     """Load a local Minari dataset through ``minari.load_dataset`` (no download).
 
@@ -323,6 +454,7 @@ def load_minari(dataset_id: str) -> OfflineDataset:
         DatasetError: discrete actions, bad shapes or NaN entries.
     """
     minari = _minari()
+    _check_minari_metadata(dataset_id)
     try:
         ds = minari.load_dataset(dataset_id)
     except FileNotFoundError:
@@ -360,8 +492,7 @@ def load_minari(dataset_id: str) -> OfflineDataset:
     return OfflineDataset(
         **{k: np.concatenate(v) for k, v in cols.items()},
         name=dataset_id, source="minari", env_id=meta.get("ace_plug_env"), env_spec=spec,
-        ref_min_score=None if ref_min is None else float(ref_min),
-        ref_max_score=None if ref_max is None else float(ref_max),
+        ref_min_score=ref_min, ref_max_score=ref_max,  # checked (finite, max > min) by OfflineDataset
         action_low=act_space.low, action_high=act_space.high,
         flatten_observations=isinstance(obs_space, gym.spaces.Dict),
     )
@@ -489,8 +620,7 @@ def load_d4rl(path: str | os.PathLike[str], env_id: str | None = None) -> Offlin
     low, high = attrs.get("action_low"), attrs.get("action_high")
     return OfflineDataset(
         **{k: arrays[k] for k in D4RL_KEYS}, name=str(attrs.get("name") or path), source="d4rl", env_id=env_id,
-        ref_min_score=None if ref_min is None else float(ref_min),
-        ref_max_score=None if ref_max is None else float(ref_max),
+        ref_min_score=ref_min, ref_max_score=ref_max,  # checked (finite, max > min) by OfflineDataset
         action_low=None if low is None else np.asarray(low), action_high=None if high is None else np.asarray(high),
     )
 
