@@ -81,12 +81,19 @@ def _slug(env: str) -> str:
 
 
 def load_sac_policy(checkpoint: str | Path, env: gym.Env, device: str = "cpu") -> Any:
-    """The :class:`~integrations.sac_ace.SACAgent` saved in a ``sac_ace.py`` checkpoint."""
+    """The :class:`~integrations.sac_ace.SACAgent` saved in a ``sac_ace.py`` checkpoint.
+
+    The file goes through :func:`~integrations.common.checkpoint.load_checkpoint`, which
+    loads it with ``torch.load(weights_only=True)`` and refuses anything that would need
+    unpickling code (a checkpoint from elsewhere cannot run code here).
+
+    Raises:
+        FileNotFoundError: no such file.
+        CheckpointError: the file is not a safe, complete ace-plug checkpoint of an agent.
+    """
     from integrations.sac_ace import SACAgent, SACConfig
 
-    state = load_checkpoint(checkpoint)
-    if "agent" not in state or "config" not in state:
-        raise ValueError(f"{checkpoint} is not a checkpoint of integrations/sac_ace.py (no agent/config)")
+    state = load_checkpoint(checkpoint, require=("agent", "config"))
     cfg = SACConfig(**{k: v for k, v in state["config"].items() if k in SACConfig.__dataclass_fields__})
     obs_dim = int(np.prod(env.observation_space.shape))
     agent = SACAgent(obs_dim, env.action_space, replace(cfg, algo="sac"), torch.device(device))

@@ -190,3 +190,120 @@ def test_adam_helper_matches_plain_adam():
             net(x).pow(2).mean().backward()
             opt.step()
     torch.testing.assert_close(a.weight, b.weight, rtol=1e-5, atol=1e-6)
+
+
+# --------------------------------------------------------------------------------------------
+# Guarantee: a checkpoint round-trips, bit for bit and type for type, everything the agents put
+# in it (numpy arrays of every dtype they use, numpy scalars, python / numpy / torch RNG states,
+# np.random.Generator states with PCG64's 128-bit ints, dataclass configs as dicts, module and
+# optimiser state dicts), while being read back with torch.load(weights_only=True).
+class TestCheckpointRoundTrip:
+    """Arrays keep dtype, shape and bits; RNG states restore the same streams."""
+
+    def test_arrays_scalars_and_containers_are_bit_exact(self, tmp_path):
+        import collections
+        import dataclasses as dc
+
+        rng = np.random.default_rng(0)
+        arrays = {
+            "float32": rng.normal(size=(5, 3)).astype(np.float32),
+            "float64": np.array([np.pi, -0.0, np.inf, -np.inf, np.nan, 5e-324]),
+            "uint8": rng.integers(0, 256, (2, 3, 4, 4), dtype=np.uint8),
+            "bool": np.array([[True, False], [False, True]]),
+            "int64": np.array([-(2**62), 2**62, 0], dtype=np.int64),
+            "uint32": np.random.get_state()[1],
+            "empty": np.zeros((0, 7), np.float32),
+            "fortran": np.asfortranarray(rng.normal(size=(3, 4))),
+            "big_endian": np.arange(4, dtype=">f8"),
+            "zero_dim": np.array(3.5, np.float32),
+        }
+
+        @dc.dataclass
+        class Cfg:
+            algo: str = "ace"
+            hidden: tuple[int, int] = (32, 32)
+            lr: float = 3e-4
+            device: str | None = None
+
+        net = nn.Linear(3, 2)
+        opt = torch.optim.Adam(net.parameters())
+        net(torch.randn(4, 3)).sum().backward()
+        opt.step()
+        state = {
+            "arrays": arrays, "np_float32": np.float32(1.1), "np_int64": np.int64(-7), "np_bool": np.bool_(True),
+            "generator": np.random.default_rng(123).bit_generator.state, "python_rng": random_state(),
+            "config": dc.asdict(Cfg()), "net": net.state_dict(), "opt": opt.state_dict(),
+            "nested": [(1, np.ones(2, np.float32)), {"k": [np.int64(3)]}], "__ace_plug__": "a user key",
+            "ordered": collections.OrderedDict(b=np.zeros(1), a=1),
+        }
+        path = save_checkpoint(tmp_path / "ckpt.pt", state)
+        loaded = load_checkpoint(path)
+        for key, arr in arrays.items():
+            out = loaded["arrays"][key]
+            assert isinstance(out, np.ndarray) and out.dtype == arr.dtype and out.shape == arr.shape, key
+            assert out.tobytes() == np.ascontiguousarray(arr).tobytes(), key  # the bits, NaN included
+        for key in ("np_float32", "np_int64", "np_bool"):
+            assert type(loaded[key]) is type(state[key]) and loaded[key] == state[key], key
+        assert loaded["generator"] == state["generator"]
+        assert loaded["python_rng"] == state["python_rng"]
+        assert loaded["config"] == {"algo": "ace", "hidden": (32, 32), "lr": 3e-4, "device": None}
+        assert loaded["__ace_plug__"] == "a user key"
+        assert type(loaded["ordered"]) is collections.OrderedDict and list(loaded["ordered"]) == ["b", "a"]
+        assert loaded["nested"][0][0] == 1 and loaded["nested"][0][1].dtype == np.float32
+        assert type(loaded["nested"][1]["k"][0]) is np.int64
+        other = nn.Linear(3, 2)
+        other.load_state_dict(loaded["net"])  # _metadata and all
+        assert all(torch.equal(p, q) for p, q in zip(net.parameters(), other.parameters()))
+        opt2 = torch.optim.Adam(other.parameters())
+        opt2.load_state_dict(loaded["opt"])
+        assert torch.equal(opt2.state_dict()["state"][0]["exp_avg"], opt.state_dict()["state"][0]["exp_avg"])
+
+    def test_rng_states_restore_the_same_streams(self, tmp_path):
+        import random
+
+        random.seed(1)
+        np.random.seed(2)
+        torch.manual_seed(3)
+        gen = np.random.default_rng(4)
+        gen.random(5)
+        path = save_checkpoint(tmp_path / "ckpt.pt", {"rng": rng_state(), "gen": gen.bit_generator.state})
+        expected = (random.random(), np.random.random(3).tolist(), np.random.normal(), torch.rand(3), gen.random(4))
+        random.seed(99)
+        np.random.seed(99)
+        torch.manual_seed(99)
+        loaded = load_checkpoint(path)
+        set_rng_state(loaded["rng"])
+        gen2 = np.random.default_rng()
+        gen2.bit_generator.state = loaded["gen"]
+        got = (random.random(), np.random.random(3).tolist(), np.random.normal(), torch.rand(3), gen2.random(4))
+        assert got[:3] == expected[:3]
+        assert torch.equal(got[3], expected[3]) and np.array_equal(got[4], expected[4])
+
+    def test_checkpoint_of_a_real_agent_and_buffer_round_trips(self, tmp_path):
+        buf = ReplayBuffer(3, 2, capacity=10, seed=0)
+        buf.add(np.ones((4, 3)), np.zeros((4, 2)), np.arange(4), np.ones((4, 3)), [0, 0, 1, 0], [0, 1, 0, 0])
+        buf.sample(2)
+        path = save_checkpoint(tmp_path / "ckpt.pt", {"buffer": buf.state_dict()})
+        other = ReplayBuffer(3, 2, capacity=10, seed=5)
+        other.load_state_dict(load_checkpoint(path)["buffer"])
+        for f in ("obs", "actions", "rewards", "next_obs", "terminated", "truncated"):
+            np.testing.assert_array_equal(getattr(other, f), getattr(buf, f))
+        assert torch.equal(other.sample(8).rewards, buf.sample(8).rewards)  # same sampling stream
+
+
+def random_state():
+    import random
+
+    return random.getstate()
+
+
+def test_buffer_refuses_a_checkpoint_that_does_not_fit():
+    """A buffer state of other dimensions is refused before anything is written."""
+    small = ReplayBuffer(2, 1, capacity=8, seed=0)
+    small.add(np.ones((3, 2)), np.zeros((3, 1)), np.zeros(3), np.ones((3, 2)), np.zeros(3), np.zeros(3))
+    wide = ReplayBuffer(3, 1, capacity=8, seed=0)
+    with pytest.raises(ValueError, match="'obs' has shape \\(3, 2\\), this buffer needs \\(3, 3\\)"):
+        wide.load_state_dict(small.state_dict())
+    assert len(wide) == 0
+    with pytest.raises(ValueError, match="size 9"):
+        ReplayBuffer(2, 1, capacity=8).load_state_dict({**small.state_dict(), "size": 9})

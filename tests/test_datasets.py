@@ -208,3 +208,57 @@ def test_policy_dataset_acts_with_the_sac_checkpoint(tmp_path, minari_root):
     assert not np.allclose(mixed.actions, np.stack([agent.act(o, deterministic=True) for o in mixed.observations]))
     with pytest.raises(ValueError, match="random_fraction"):
         _make(tmp_path, kind="mixed", random_fraction=1.5)
+
+
+class TestFlagsAndReferencesAreValidated:
+    """Terminals / timeouts are bool or exactly 0/1, and reference returns are finite with
+    ref_max > ref_min; anything else is a DatasetError naming the dataset, field and value
+    (a terminal of -1 or 2 would make the target's ``1 - terminal`` 2 or -1; equal references
+    would give an infinite normalised score)."""
+
+    n = 6
+
+    def _good(self) -> dict:
+        n = self.n
+        return dict(observations=np.zeros((n, 3)), actions=np.zeros((n, 1)), rewards=np.zeros(n),
+                    next_observations=np.zeros((n, 3)), terminals=np.zeros(n), timeouts=np.zeros(n))
+
+    @pytest.mark.parametrize("key", ["terminals", "timeouts"])
+    @pytest.mark.parametrize("bad", [-1.0, 2.0, 0.5, np.nan])
+    def test_flags_outside_zero_one_are_refused(self, tmp_path, key, bad):
+        values = np.zeros(self.n)
+        values[3] = bad
+        path = _write(tmp_path / "bad.npz", {**self._good(), key: values})
+        with pytest.raises(DatasetError, match=rf"{key} must be bool or exactly 0/1, but row 3 is {bad!r}") as err:
+            load_d4rl(path)
+        assert str(path) in str(err.value)
+
+    def test_integer_flags_outside_zero_one_are_refused_and_bool_or_0_1_accepted(self):
+        with pytest.raises(DatasetError, match="terminals must be bool or exactly 0/1, but row 0 is 2"):
+            OfflineDataset(**{**self._good(), "terminals": np.array([2, 0, 0, 0, 0, 0])})
+        flags = np.array([0, 1, 0, 0, 1, 0])
+        for value in (flags.astype(bool), flags.astype(np.int64), flags.astype(np.float64), flags.astype(np.uint8)):
+            ds = OfflineDataset(**{**self._good(), "terminals": value, "timeouts": value[::-1].copy()})
+            assert ds.terminals.dtype == np.float32 and ds.terminals.tolist() == [0, 1, 0, 0, 1, 0]
+
+    @pytest.mark.parametrize("ref", [(5.0, 5.0), (10.0, 0.0), (0.0, np.inf), (np.nan, 1.0), ("low", 1.0)])
+    def test_bad_reference_returns_are_refused(self, tmp_path, ref):
+        with pytest.raises(DatasetError, match="ref_m(ax|in)_score"):
+            OfflineDataset(**self._good(), name="toy", ref_min_score=ref[0], ref_max_score=ref[1])
+        path = _write(tmp_path / "refs.npz", self._good())
+        ds = load_d4rl(path)
+        with pytest.raises(DatasetError, match="ref_m(ax|in)_score"):
+            ds.with_reference(*ref)
+
+    def test_references_from_a_file_are_checked(self, tmp_path):
+        path = tmp_path / "refs.hdf5"
+        with h5py.File(path, "w") as f:
+            for k, v in self._good().items():
+                f.create_dataset(k, data=v)
+            f.attrs["ref_min_score"], f.attrs["ref_max_score"] = 3.0, 3.0
+        with pytest.raises(DatasetError, match=r"ref_max_score 3.0 must be greater than ref_min_score 3.0"):
+            load_d4rl(path)
+
+    def test_make_dataset_refuses_equal_references(self, tmp_path, minari_root):
+        with pytest.raises(DatasetError, match="must be greater"):
+            _make(tmp_path, steps=20, ref_min=-150.0, ref_max=-150.0, minari_id="none")

@@ -115,10 +115,22 @@ class ReplayBuffer:
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a buffer saved by :meth:`state_dict` (same capacity and dimensions)."""
+        """Restore a buffer saved by :meth:`state_dict` (same capacity and dimensions).
+
+        Raises:
+            ValueError: another capacity, size/position out of range, or a field whose shape
+                does not fit (checked before anything is written, so the buffer is unchanged).
+        """
         if int(state["capacity"]) != self.capacity:
             raise ValueError(f"checkpoint buffer capacity {state['capacity']} != {self.capacity}")
-        size = int(state["size"])
+        size, pos = int(state["size"]), int(state["pos"])
+        if not (0 <= size <= self.capacity and 0 <= pos < self.capacity):
+            raise ValueError(f"checkpoint buffer has size {size} and position {pos} for a capacity of {self.capacity}")
+        for f in _FIELDS:
+            value = np.asarray(state[f])
+            want = (size, *getattr(self, f).shape[1:])
+            if value.shape != want:
+                raise ValueError(f"checkpoint buffer field {f!r} has shape {value.shape}, this buffer needs {want}")
         for f in _FIELDS:
             getattr(self, f)[:size] = state[f]
         self.pos, self.size = int(state["pos"]), size
