@@ -7,10 +7,18 @@ ACE paper, Algorithm 1) and refit ``B_{a->r|s}`` every ``interval`` steps. The c
 weights ``w = softmax(B) * dim A`` (the ``w_i`` of Eq. 2) are exposed as
 ``causal_weights`` (reachable through ``env.get_wrapper_attr("causal_weights")``) and put
 in ``info["causal_weights"]`` at every step.
+
+Observations are copied when they are recorded, so environments that return (and later
+overwrite) the same array, such as ``gymnasium.vector.SyncVectorEnv(..., copy=False)``,
+still give the true ``s_t`` of each transition. The wrappers pickle and deep-copy (the
+tracker's worker process is not copied), and ``tracker=`` is kept out of the constructor
+arguments that gymnasium records (and deep-copies) for ``env.spec``, so a tracker shared
+with an agent stays shared.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 from typing import Any, SupportsFloat
 
@@ -42,10 +50,17 @@ def _check_action_space(space: gym.Space[Any], where: str) -> int:
 
 
 def _flattener(space: gym.Space[Any]) -> Any:
-    """A function turning one observation of ``space`` into a flat vector (None: as is)."""
+    """A picklable function turning one observation of ``space`` into a flat vector (None: Box)."""
     if isinstance(space, spaces.Box):
         return None
-    return lambda obs: spaces.flatten(space, obs)
+    return functools.partial(spaces.flatten, space)
+
+
+def _own_copy(obs: Any, flatten: Any) -> NDArray[np.float64]:
+    """``obs`` (flattened when ``flatten`` is given) as a float64 array this wrapper owns."""
+    if flatten is not None:
+        obs = flatten(obs)
+    return np.array(obs, dtype=np.float64)  # always a copy: the env may reuse its array
 
 
 def _make_tracker(action_dim: int, tracker: CausalWeights | None, options: dict[str, Any]) -> CausalWeights:
@@ -74,6 +89,10 @@ class CausalWeightTracker(
     ``info["causal_weights"]`` after every step. ``env.tracker`` is the
     :class:`~ace_plug.causal.CausalWeights` itself (history, diagnostics, state_dict).
     A vector version exists: :class:`VectorCausalWeightTracker`.
+
+    The observation is copied when recorded (an env may return the same array, changed
+    in place, at the next step). ``env.spec`` records the options but not ``tracker``
+    (gymnasium deep-copies recorded arguments, which would unshare it).
 
     Example:
         >>> import numpy as np
@@ -112,13 +131,14 @@ class CausalWeightTracker(
         info_key: str | None = INFO_KEY,
         **options: Any,
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, tracker=tracker, info_key=info_key, **options)
+        # tracker= is not recorded: gymnasium deep-copies recorded arguments
+        gym.utils.RecordConstructorArgs.__init__(self, info_key=info_key, **options)
         gym.Wrapper.__init__(self, env)
         action_dim = _check_action_space(env.action_space, "the environment")
         self.tracker = _make_tracker(action_dim, tracker, options)
         self._info_key = info_key
         self._flatten = _flattener(env.observation_space)
-        self._last_obs: Any = None
+        self._last_obs: NDArray[np.float64] | None = None
 
     @property
     def causal_weights(self) -> NDArray[np.float32]:
@@ -130,7 +150,7 @@ class CausalWeightTracker(
     ) -> tuple[ObsType, dict[str, Any]]:
         """Reset the environment and remember the first observation."""
         obs, info = self.env.reset(seed=seed, options=options)
-        self._last_obs = obs if self._flatten is None else self._flatten(obs)
+        self._last_obs = _own_copy(obs, self._flatten)
         if self._info_key is not None:
             info[self._info_key] = self.tracker.weights
         return obs, info
@@ -145,7 +165,7 @@ class CausalWeightTracker(
         tracker = self.tracker
         tracker.add(self._last_obs, action, reward)
         tracker.maybe_refit()
-        self._last_obs = obs if self._flatten is None else self._flatten(obs)
+        self._last_obs = _own_copy(obs, self._flatten)
         if self._info_key is not None:
             info[self._info_key] = tracker.weights
         return obs, reward, terminated, truncated, info
@@ -170,7 +190,9 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
     * ``DISABLED``: a sub-environment that ended is not recorded again until it is
       reset through ``reset(options={"reset_mask": ...})`` (or a full reset).
 
-    ``info["causal_weights"]`` holds the shared weights (shape ``(dim A,)``).
+    ``info["causal_weights"]`` holds the shared weights (shape ``(dim A,)``). Observations
+    are copied when recorded, so ``SyncVectorEnv(..., copy=False)`` (which overwrites its
+    returned array at the next step) records the true ``s_t``.
 
     Example:
         >>> import gymnasium as gym
@@ -203,7 +225,8 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
         info_key: str | None = INFO_KEY,
         **options: Any,
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, tracker=tracker, info_key=info_key, **options)
+        # tracker= is not recorded: gymnasium deep-copies recorded arguments
+        gym.utils.RecordConstructorArgs.__init__(self, info_key=info_key, **options)
         VectorWrapper.__init__(self, envs)
         action_dim = _check_action_space(envs.single_action_space, "the vector environment")
         mode = envs.metadata.get("autoreset_mode")
@@ -230,8 +253,10 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
         return self.tracker.weights
 
     def _flat(self, obs: Any) -> NDArray[np.float64]:
+        """One flat float64 row per sub-environment, in an array this wrapper owns."""
         if self._flat_box:
-            return np.asarray(obs, dtype=np.float64).reshape(self.num_envs, -1)
+            # np.array copies: SyncVectorEnv(copy=False) overwrites obs at the next step
+            return np.array(obs, dtype=np.float64).reshape(self.num_envs, -1)
         rows = [spaces.flatten(self._single_obs_space, o) for o in iterate(self.env.observation_space, obs)]
         return np.asarray(rows, dtype=np.float64)
 

@@ -11,9 +11,18 @@ Estimators (``method=``):
 * ``"reward-row"`` (default): the reward is a sink of the time-ordered model, since
   ``r_t`` cannot cause ``s_t`` or ``a_t`` of its own step (proof of Theorem 3.3). Its row
   of DirectLiNGAM's adjacency matrix is then what DirectLiNGAM's second phase computes
-  for the last variable of the causal order: ``lingam.utils.predict_adaptive_lasso`` of
-  ``r`` on all of ``[s, a]``. This is exactly ``lingam.DirectLiNGAM`` with the prior
-  knowledge "r has no children", without the O(d^3 n) ordering phase.
+  for the last variable of the causal order: the adaptive lasso of ``r`` on all of
+  ``[s, a]`` (:func:`adaptive_lasso_row`, the algorithm of
+  ``lingam.utils.predict_adaptive_lasso``, written here on scikit-learn alone so that the
+  default path never imports lingam, pandas, statsmodels or matplotlib). This is
+  ``lingam.DirectLiNGAM`` with the prior knowledge "r has no children", without the
+  O(d^3 n) ordering phase. One deliberate difference: lingam refits the kept
+  coefficients on the raw columns, where scikit-learn's least squares (singular values
+  below 1e-6 of the largest are cut) drops columns on a scale 1e6 times smaller than the
+  largest (e.g. actions next to unnormalised observations): every effect comes out 0.
+  Here the refit runs on standardised columns and its coefficients are mapped back to
+  the raw scale; in exact arithmetic the two are the same, so on well-scaled data they
+  agree to rounding (tested to 1e-6), and on badly scaled data this one stays right.
 * ``"reward-ols"``: the same sink row by ordinary least squares, without the adaptive
   lasso's pruning. The lasso (BIC-selected) sets small effects to exactly 0, and when it
   prunes every action the weights fall back to all ones; least squares keeps every
@@ -30,8 +39,13 @@ Estimators (``method=``):
 Bad input is handled before any estimator runs (:func:`fit_action_effects`): rows with
 NaN or inf are dropped and counted; constant columns are excluded and reported (a
 constant action dimension gets effect 0); a constant reward, constant actions or too few
-samples raise :class:`CausalFitError` with a machine-readable ``reason``. 0/1 rewards are
-accepted but lie outside LiNGAM's linear non-Gaussian assumptions.
+samples raise :class:`CausalFitError` with a machine-readable ``reason``
+(:data:`DATA_REASONS`: the data refuse a fit). An estimator that raises or returns
+None, NaN / inf or the wrong shape raises ``CausalFitError("estimator-failed")``.
+Warnings raised during a fit (scikit-learn's ``ConvergenceWarning`` on 0/1 rewards,
+numpy's ``RuntimeWarning``) do not escape: they are counted in
+:attr:`ActionEffectsFit.n_warnings`. 0/1 rewards are accepted but lie outside LiNGAM's
+linear non-Gaussian assumptions.
 """
 
 from __future__ import annotations
@@ -41,16 +55,18 @@ import dataclasses
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "DATA_REASONS",
     "ESTIMATORS",
     "ActionEffectsFit",
     "CausalFitError",
+    "adaptive_lasso_row",
     "causal_weights",
     "estimate_action_effects",
     "fit_action_effects",
@@ -71,6 +87,12 @@ class CausalFitError(ValueError):
         self.reason = reason
 
 
+#: Reasons for which the *data* refuse a fit: reported as ``"skipped"`` (INFO log).
+#: Every other reason (``"estimator-failed"``, ``"worker-crashed"``, ``"timeout"``) is a
+#: failure: ``"failed"``, logged as a WARNING, in the foreground and background alike.
+DATA_REASONS = frozenset({"constant-reward", "constant-actions", "too-few-samples", "bad-shape"})
+
+
 @dataclasses.dataclass(frozen=True)
 class ActionEffectsFit:
     """Result of :func:`fit_action_effects`.
@@ -85,6 +107,9 @@ class ActionEffectsFit:
         constant_state_columns: state columns excluded as constant.
         constant_action_columns: action columns excluded as constant (effect 0).
         seconds: wall time of the estimator alone.
+        n_warnings: warnings raised during the fit (caught and counted, not shown), e.g.
+            scikit-learn's ``ConvergenceWarning`` in the LARS path on 0/1 rewards.
+        warning_messages: up to 3 distinct ``"Category: message"`` strings among them.
     """
 
     effects: NDArray[np.float64]
@@ -95,6 +120,8 @@ class ActionEffectsFit:
     constant_state_columns: tuple[int, ...]
     constant_action_columns: tuple[int, ...]
     seconds: float
+    n_warnings: int = 0
+    warning_messages: tuple[str, ...] = ()
 
 
 @dataclasses.dataclass
@@ -178,12 +205,60 @@ def _prepare(
 # --------------------------------------------------------------------------- estimators
 
 
+def adaptive_lasso_row(X: ArrayLike, gamma: float = 1.0) -> NDArray[np.float64]:
+    """Adaptive lasso of the last column of ``X`` on all the others (DirectLiNGAM's 2nd phase).
+
+    The algorithm of ``lingam.utils.predict_adaptive_lasso`` (Zou 2006, as DirectLiNGAM
+    prunes each variable's row of the adjacency matrix, Shimizu et al. 2011), on
+    scikit-learn alone:
+
+    1. standardise every column (mean 0, std 1);
+    2. least squares of the target on the predictors gives ``w_j = |beta_j|^gamma``;
+    3. ``LassoLarsIC(criterion="bic")`` on the predictors times ``w``: predictor ``j`` is
+       kept where its lasso coefficient times ``w_j`` is non-zero;
+    4. least squares of the target on the kept predictors.
+
+    Step 4 runs on the standardised columns and its coefficients are mapped back to the
+    raw scale (``beta_j * std(target) / std(x_j)``); lingam runs it on the raw columns,
+    where scikit-learn's least squares cuts singular values below 1e-6 of the largest
+    and so drops predictors on a scale 1e6 times smaller than others. The two agree in
+    exact arithmetic; only this one is scale-invariant in floating point.
+
+    Args:
+        X: ``(n, d)`` data, target last; columns must not be constant.
+        gamma: exponent of the adaptive weights.
+
+    Returns:
+        ``(d - 1,)`` coefficients on the raw scale (0 where pruned).
+
+    Example:
+        >>> rng = np.random.default_rng(1)
+        >>> x = rng.uniform(-1, 1, (2000, 3))
+        >>> y = 2.0 * x[:, 0] - 1.0 * x[:, 2] + rng.uniform(-0.5, 0.5, 2000)
+        >>> np.round(adaptive_lasso_row(np.column_stack([x, y])), 1).tolist()  # x_1 pruned
+        [2.0, 0.0, -1.0]
+    """
+    from sklearn.linear_model import LassoLarsIC, LinearRegression
+
+    X = np.asarray(X, dtype=np.float64)
+    mean = X.mean(axis=0)
+    std = X.std(axis=0)
+    std = np.where(std > 0, std, 1.0)  # as StandardScaler does
+    Z = (X - mean) / std
+    predictors, target = Z[:, :-1], Z[:, -1]
+    weight = np.power(np.abs(LinearRegression().fit(predictors, target).coef_), gamma)
+    lasso = LassoLarsIC(criterion="bic").fit(predictors * weight, target)
+    kept = np.abs(lasso.coef_ * weight) > 0.0
+    coef = np.zeros(X.shape[1] - 1)
+    if kept.any():
+        refit = LinearRegression().fit(predictors[:, kept], target)
+        coef[kept] = refit.coef_ * std[-1] / std[:-1][kept]
+    return coef
+
+
 def _reward_row(X: NDArray[np.float64], n_state: int, n_action: int, gamma: float = 1.0) -> ArrayLike:
     """Adaptive lasso of r on [s, a]: DirectLiNGAM's second phase for the sink r."""
-    from lingam.utils import predict_adaptive_lasso
-
-    d = X.shape[1]
-    coef = predict_adaptive_lasso(X, list(range(d - 1)), d - 1, gamma=gamma)
+    coef = adaptive_lasso_row(X, gamma=gamma)
     return coef[n_state : n_state + n_action]
 
 
@@ -287,7 +362,7 @@ ESTIMATORS: dict[str, Callable[..., ArrayLike]] = {
 }
 
 
-_IMPORTS = {"reward-row": "lingam.utils", "directlingam": "lingam", "dagma": "dagma.linear",
+_IMPORTS = {"reward-row": "sklearn.linear_model", "directlingam": "lingam", "dagma": "dagma.linear",
             "dagma-mlp": "dagma.nonlinear"}
 
 
@@ -317,18 +392,34 @@ def _run_estimator(
         raw = ESTIMATORS[method](X, ns, na, **dict(options))
     else:
         raw = method(X[:, :ns], X[:, ns : ns + na], X[:, -1], **dict(options))
-    kept = np.asarray(raw, dtype=np.float64).reshape(-1)
+    name = _method_name(method)
+    if raw is None:
+        raise CausalFitError(
+            "estimator-failed", f"estimator {name} returned None, expected effects of shape ({na},)"
+        )
+    try:
+        kept = np.asarray(raw, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise CausalFitError(
+            "estimator-failed",
+            f"estimator {name} returned {type(raw).__name__}, not numbers of shape ({na},): {exc}",
+        ) from None
     if kept.shape != (na,):
         raise CausalFitError(
-            "estimator-failed", f"estimator returned shape {kept.shape}, expected ({na},)"
+            "estimator-failed",
+            f"estimator {name} returned shape {np.shape(raw)}, expected ({na},)",
         )
     if not np.isfinite(kept).all():
-        raise CausalFitError("estimator-failed", f"estimator returned non-finite effects {kept}")
+        raise CausalFitError("estimator-failed", f"estimator {name} returned non-finite effects {kept}")
     return kept
 
 
 def _assemble(
-    prep: _Prepared, kept: NDArray[np.float64], method: str, seconds: float
+    prep: _Prepared,
+    kept: NDArray[np.float64],
+    method: str,
+    seconds: float,
+    caught: list[warnings.WarningMessage] | None = None,
 ) -> ActionEffectsFit:
     effects = np.zeros(prep.action_dim)
     effects[prep.action_columns] = kept
@@ -344,7 +435,20 @@ def _assemble(
         constant_state_columns=prep.constant_state,
         constant_action_columns=prep.constant_action,
         seconds=seconds,
+        n_warnings=len(caught or ()),
+        warning_messages=_distinct_messages(caught or ()),
     )
+
+
+def _distinct_messages(caught: Iterable[warnings.WarningMessage], keep: int = 3) -> tuple[str, ...]:
+    seen: list[str] = []
+    for w in caught:
+        text = f"{w.category.__name__}: {w.message}"[:200]
+        if text not in seen:
+            seen.append(text)
+            if len(seen) == keep:
+                break
+    return tuple(seen)
 
 
 @contextlib.contextmanager
@@ -377,8 +481,8 @@ def fit_action_effects(
         states: ``(n, dim S)`` (``(n, 0)`` for none).
         actions: ``(n, dim A)``.
         rewards: ``(n,)`` or ``(n, 1)``.
-        method: ``"reward-row"``, ``"directlingam"``, ``"dagma"``, ``"dagma-mlp"`` or a
-            callable (see the module docstring).
+        method: ``"reward-row"``, ``"reward-ols"``, ``"directlingam"``, ``"dagma"``,
+            ``"dagma-mlp"`` or a callable (see the module docstring).
         min_samples: usable rows needed; default ``max(10, 2 * n_variables)`` over the
             non-constant variables.
         threads: BLAS / OpenMP threads during the fit (``threadpoolctl``); None keeps
@@ -389,11 +493,12 @@ def fit_action_effects(
             ``lambda1`` / ``w_threshold`` for DAGMA, ``gamma`` for reward-row).
 
     Returns:
-        :class:`ActionEffectsFit`.
+        :class:`ActionEffectsFit`. Warnings raised during the fit are not shown; they
+        are counted in its ``n_warnings`` (``warning_messages`` names them).
 
     Raises:
         CausalFitError: constant reward or actions, too few samples, bad shapes, or an
-            estimator returning non-finite values.
+            estimator returning None, non-finite values or the wrong shape.
 
     Example:
         >>> from ace_plug.synthetic import synthetic_transitions
@@ -408,10 +513,10 @@ def fit_action_effects(
     name = _method_name(method)
     prep = _prepare(states, actions, rewards, min_samples)
     start = time.perf_counter()
-    with warnings.catch_warnings(), _blas_threads(threads):
-        warnings.simplefilter("ignore", category=RuntimeWarning)
+    with warnings.catch_warnings(record=True) as caught, _blas_threads(threads):
+        warnings.simplefilter("always")  # every warning is recorded (and counted), none shown
         kept = _run_estimator(method, prep, options)
-    return _assemble(prep, kept, name, time.perf_counter() - start)
+    return _assemble(prep, kept, name, time.perf_counter() - start, caught)
 
 
 def estimate_action_effects(
@@ -472,8 +577,15 @@ def causal_weights(
     Returns:
         float32 array of shape ``(dim A,)``.
 
+    Any positive temperature gives finite weights: the softmax is taken of
+    ``(B - max B) / temperature``, which cannot overflow, so as the temperature goes to 0
+    all the mass goes to the largest effects (ties share it equally) and as it goes to
+    infinity the weights go to all ones.
+
     Raises:
-        ValueError: non-finite effects, a non-positive temperature or a non-1-D input.
+        ValueError: non-finite effects, a temperature that is not > 0 (NaN included) or
+            a non-1-D input.
+        TypeError: a temperature that is not a real number.
 
     Example:
         >>> causal_weights([0.0, 0.0, 0.0]).tolist()
@@ -483,14 +595,27 @@ def causal_weights(
         (3.0, True)
         >>> [round(float(x), 3) for x in causal_weights([2.0, 0.0, -2.0], magnitude=True)]
         [1.405, 0.19, 1.405]
+        >>> causal_weights([1.0, 3.0, 3.0], temperature=1e-310).tolist()  # ties share
+        [0.0, 1.5, 1.5]
     """
     b = np.asarray(effects, dtype=np.float64)
     if b.ndim != 1 or b.size == 0:
         raise ValueError(f"effects must be a non-empty 1-D array, got shape {b.shape}")
     if not np.isfinite(b).all():
         raise ValueError(f"effects must be finite, got {b}")
+    _check_temperature(temperature)
+    x = np.abs(b) if magnitude else b
+    with np.errstate(over="ignore", under="ignore"):
+        # x - max(x) is finite and <= 0 (or -inf); divided by any T > 0 it is <= 0 or
+        # -inf, never NaN, and exp of it lies in [0, 1] with exactly 1 at the maxima.
+        z = (x - x.max()) / float(temperature)
+        e = np.exp(z)
+    return (e / e.sum() * b.size).astype(np.float32)
+
+
+def _check_temperature(temperature: object) -> None:
+    """Raise unless ``temperature`` is a real number > 0 (``inf`` allowed: flat weights)."""
+    if isinstance(temperature, bool) or not isinstance(temperature, (int, float, np.integer, np.floating)):
+        raise TypeError(f"temperature must be a real number > 0, got {type(temperature).__name__} {temperature!r}")
     if not temperature > 0:
         raise ValueError(f"temperature must be > 0, got {temperature}")
-    z = (np.abs(b) if magnitude else b) / temperature
-    e = np.exp(z - z.max())
-    return (e / e.sum() * b.size).astype(np.float32)

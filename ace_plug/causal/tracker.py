@@ -9,9 +9,8 @@ causality-aware entropy (Eq. 2). :class:`CausalWeights` is that piece, fed from 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import logging
-import time
+import pickle
 from collections.abc import Mapping
 from typing import Any
 
@@ -19,9 +18,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ace_plug.causal.estimators import (
+    DATA_REASONS,
     ActionEffectsFit,
     CausalFitError,
     Estimator,
+    _check_temperature,
     _method_name,
     _preload,
     _prepare,
@@ -53,6 +54,8 @@ class FitRecord:
         samples: rows used; ``dropped``: rows dropped for NaN / inf.
         constant_state_columns / constant_action_columns: columns excluded as constant.
         method: estimator name; ``background``: fitted in the worker process.
+        warnings: warnings the estimator raised (counted, not shown; e.g.
+            scikit-learn's ``ConvergenceWarning`` on 0/1 rewards).
     """
 
     step: int
@@ -67,14 +70,19 @@ class FitRecord:
     constant_action_columns: tuple[int, ...]
     method: str
     background: bool
+    warnings: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """Plain types (lists, ints, floats), for checkpoints and logs."""
         d = dataclasses.asdict(self)
         for key in ("weights", "effects", "standardized_effects"):
             d[key] = np.asarray(d[key]).tolist()
-        d["constant_state_columns"] = list(self.constant_state_columns)
-        d["constant_action_columns"] = list(self.constant_action_columns)
+        for key in ("step", "applied_step", "samples", "dropped", "warnings"):
+            d[key] = int(d[key])
+        d["seconds"] = float(d["seconds"])
+        d["background"] = bool(d["background"])
+        d["constant_state_columns"] = [int(j) for j in self.constant_state_columns]
+        d["constant_action_columns"] = [int(j) for j in self.constant_action_columns]
         return d
 
     @classmethod
@@ -87,6 +95,43 @@ class FitRecord:
         d["constant_state_columns"] = tuple(d["constant_state_columns"])
         d["constant_action_columns"] = tuple(d["constant_action_columns"])
         return cls(**d)
+
+
+def _one_reward(reward: ArrayLike) -> float:
+    """The reward of one transition: a scalar or any array of exactly one value."""
+    r = np.asarray(reward, dtype=np.float64)
+    if r.size != 1:
+        raise ValueError(
+            f"the reward of one transition must be a scalar or of shape (1,) or (1, 1), "
+            f"got shape {r.shape}"
+        )
+    return float(r.reshape(()))
+
+
+def _check_sendable(method: str | Estimator, name: str, options: Mapping[str, Any]) -> None:
+    """Raise TypeError unless the worker process can receive ``method`` and its options."""
+    hint = "define it at module level (importable by the worker process) or pass background=False"
+    if not isinstance(method, str):
+        if getattr(method, "__module__", None) == "__main__":
+            raise TypeError(
+                f"estimator {name} is defined in __main__, which the background worker process "
+                f"cannot import; {hint}"
+            )
+        try:
+            pickle.dumps(method, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:
+            raise TypeError(
+                f"estimator {name} cannot be sent to the background worker process (a lambda or a "
+                f"local function cannot be pickled: {exc}); {hint}"
+            ) from None
+    for key, value in options.items():
+        try:
+            pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:
+            raise TypeError(
+                f"method option {key}={value!r} cannot be sent to the background worker process "
+                f"({exc}); pass picklable options or background=False"
+            ) from None
 
 
 class CausalWeights:
@@ -103,25 +148,51 @@ class CausalWeights:
     once and a later call swaps the new weights in (:attr:`history` records the step of
     the data they came from). A fit that fails, crashes, hangs past ``fit_timeout`` or is
     refused by the data (constant reward, too few samples) leaves the weights as they
-    were; :attr:`diagnostics` says why and failures are logged (logger
-    ``"ace_plug.causal"``).
+    were; :attr:`diagnostics` says why. Refusals by the data are ``"skipped"`` (INFO
+    log); an estimator that raises or returns None, NaN / inf or the wrong shape, a
+    crash and a timeout are ``"failed"`` (WARNING log, logger ``"ace_plug.causal"``), in
+    the foreground and the background alike.
+
+    Staleness and reproducibility. A background fit on a loaded machine can land long
+    after its snapshot. When a pending fit's data are more than ``interval`` steps old,
+    :attr:`diagnostics` says so (``"late": True``, ``"steps_late"``) and one WARNING is
+    logged for that fit. ``max_lag=n`` bounds the staleness: once the pending fit's data
+    are more than ``n`` steps old, :meth:`maybe_refit` blocks until it lands.
+    ``background=False`` fits every method in the foreground, at exactly the step it is
+    due: the reproducible mode (same seed, same weights at the same steps), also for
+    ``"directlingam"``, at the price of a pause of the fit's length every ``interval``.
+
+    Copies. ``copy.deepcopy`` and ``pickle`` work at any time: the worker process is
+    not copied (the copy starts its own when it next needs one) and a fit pending in
+    the original is dropped in the copy, whose :attr:`diagnostics` say so
+    (``reason="dropped-on-copy"``).
 
     Args:
         action_dim: ``dim A``.
         sample_size: ``N_c``, the capacity of D_c (paper: 10,000).
         interval: ``I``, transitions between refits (paper: 10,000).
         warmup: transitions in D_c before the first fit (default ``sample_size``).
-        method: estimator name (``"reward-row"``, ``"directlingam"``, ``"dagma"``,
-            ``"dagma-mlp"``) or a module-level callable, see
+        method: estimator name (``"reward-row"``, ``"reward-ols"``, ``"directlingam"``,
+            ``"dagma"``, ``"dagma-mlp"``) or a module-level callable, see
             :func:`~ace_plug.causal.estimate_action_effects`.
         method_options: keyword options for the estimator.
-        temperature: softmax temperature of the weights.
+        temperature: softmax temperature of the weights (any value > 0).
         magnitude: weights from ``|B|`` instead of ``B``.
         standardize: weights from ``B_i * std(a_i) / std(r)`` instead of raw ``B``.
         background: fit in a worker process; default (None): True for the slow methods.
+            ``False`` is the reproducible mode (every fit in the foreground, when due).
         fit_timeout: seconds a background fit may take before the worker is killed.
         min_samples: usable rows a fit needs (default ``max(10, 2 * n_variables)``).
         fit_threads: BLAS / OpenMP threads of a fit (in the worker or in this process).
+        max_lag: with a background worker, the most steps a pending fit's data may lag
+            behind: past it :meth:`maybe_refit` waits for the fit to land (at most
+            ``fit_timeout``). None (default): never wait; lateness is only reported.
+
+    Raises:
+        ValueError: sizes out of range, a temperature that is not > 0.
+        TypeError: with ``background`` on, an estimator or option that the worker
+            process cannot receive (a lambda, a local function, one defined in
+            ``__main__``): define it at module level, or pass ``background=False``.
 
     Example:
         >>> import numpy as np
@@ -158,6 +229,7 @@ class CausalWeights:
         fit_timeout: float = 600.0,
         min_samples: int | None = None,
         fit_threads: int = 1,
+        max_lag: int | None = None,
     ) -> None:
         if action_dim < 1:
             raise ValueError(f"action_dim must be >= 1, got {action_dim}")
@@ -166,8 +238,9 @@ class CausalWeights:
         warmup = sample_size if warmup is None else int(warmup)
         if not 1 <= warmup <= sample_size:
             raise ValueError(f"warmup must be in [1, sample_size={sample_size}], got {warmup}")
-        if not temperature > 0:
-            raise ValueError(f"temperature must be > 0, got {temperature}")
+        _check_temperature(temperature)
+        if max_lag is not None and not (isinstance(max_lag, (int, np.integer)) and max_lag >= 0):
+            raise ValueError(f"max_lag must be None or an int >= 0, got {max_lag!r}")
         self.action_dim = int(action_dim)
         self.sample_size = int(sample_size)
         self.interval = int(interval)
@@ -182,7 +255,10 @@ class CausalWeights:
         self.fit_timeout = float(fit_timeout)
         self.min_samples = min_samples
         self.fit_threads = int(fit_threads)
-        if not self.background:
+        self.max_lag = None if max_lag is None else int(max_lag)
+        if self.background:
+            _check_sendable(method, self.method_name, self.method_options)
+        else:
             _preload(method)  # the import would otherwise stall the step of the first fit
 
         self._obs: NDArray[np.float64] | None = None
@@ -197,8 +273,9 @@ class CausalWeights:
         self._standardized = np.zeros(self.action_dim)
         self.history: list[FitRecord] = []
         self._worker: FitWorker | None = None
-        self._job_ids = itertools.count(1)
+        self._last_job = 0
         self._pending: tuple[int, int] | None = None  # (job id, data step)
+        self._late_warned = False  # the pending fit's lateness was logged
         self._diag: dict[str, Any] = {
             "status": "waiting",
             "reason": "not-enough-data",
@@ -207,48 +284,77 @@ class CausalWeights:
             "dropped_nonfinite": 0,
             "constant_state_columns": (),
             "constant_action_columns": (),
+            "fit_warnings": 0,
+            "fit_warning_messages": (),
         }
-        self._counts = {"fits": 0, "skips": 0, "failures": 0}
+        self._counts = {"fits": 0, "skips": 0, "failures": 0, "late_fits": 0}
 
     # ------------------------------------------------------------------ data in
 
     def add(self, obs: ArrayLike, action: ArrayLike, reward: ArrayLike) -> int:
         """Add one transition (``action`` of shape ``(A,)``) or a batch (``(n, A)``).
 
-        ``obs`` is the observation the action was taken in (flattened per row). Rows
-        with NaN / inf are kept here and dropped (and counted) at fit time.
+        ``obs`` is the observation the action was taken in (flattened per row; its
+        values are copied). One transition takes a reward that is a scalar or of shape
+        ``(1,)`` / ``(1, 1)``; a batch of ``n`` takes observations with ``n`` rows and
+        ``n`` rewards (shape ``(n,)``, ``(n, 1)`` or ``(1, n)``). Rows with NaN / inf are
+        kept here and dropped (and counted) at fit time.
 
         Returns:
             The number of transitions added.
+
+        Raises:
+            ValueError: naming the shapes, when the action has the wrong size, the
+                observation the wrong size, or the row counts of observations, actions
+                and rewards differ.
         """
         a = np.asarray(action, dtype=np.float64)
-        if a.ndim <= 1 and self._obs is not None and a.size == self.action_dim:
-            # fast path for one transition (every environment step goes through here)
+        if a.ndim <= 1:  # one transition: every environment step goes through here
+            if a.size != self.action_dim:
+                raise ValueError(
+                    f"action has {a.size} values (shape {a.shape}), expected {self.action_dim}"
+                )
             o = np.ravel(obs)
-            if o.size != self._obs.shape[1]:
-                raise ValueError(f"observation has {o.size} values, expected {self._obs.shape[1]}")
+            buf = self._obs
+            if buf is None:
+                buf = self._obs = np.zeros((self.sample_size, o.size))
+            elif o.size != buf.shape[1]:
+                raise ValueError(f"observation has {o.size} values, expected {buf.shape[1]}")
+            r = reward if type(reward) is float else _one_reward(reward)
             p = self._pos
-            self._obs[p] = o
+            buf[p] = o
             self._act[p] = a
-            self._rew[p] = reward
+            self._rew[p] = r
             self._pos = p + 1 if p + 1 < self.sample_size else 0
             if self._size < self.sample_size:
                 self._size += 1
             self._steps += 1
             return 1
-        if a.ndim <= 1:
-            a = a.reshape(1, -1)
-            o = np.asarray(obs, dtype=np.float64).reshape(1, -1)
-        elif a.ndim == 2:
-            o = np.asarray(obs, dtype=np.float64).reshape(a.shape[0], -1)
-        else:
+        if a.ndim != 2:
             raise ValueError(f"action must be (A,) or (n, A), got shape {a.shape}")
-        r = np.asarray(reward, dtype=np.float64).reshape(-1)
         n = a.shape[0]
         if a.shape[1] != self.action_dim:
             raise ValueError(f"action has {a.shape[1]} dimensions, expected {self.action_dim}")
-        if r.shape[0] != n:
-            raise ValueError(f"{r.shape[0]} rewards for {n} actions")
+        o = np.asarray(obs, dtype=np.float64)
+        if o.ndim >= 2 and o.shape[0] == n:
+            o = o.reshape(n, -1)
+        elif o.ndim == 1 and n == 1:
+            o = o.reshape(1, -1)  # one observation for one action row
+        elif o.ndim == 1 and o.shape[0] == n:
+            o = o.reshape(n, 1)  # n scalar observations
+        else:
+            raise ValueError(
+                f"observations of shape {o.shape} for {n} actions (shape {a.shape}): "
+                f"the row counts must match ({o.shape[0] if o.ndim else 0} != {n})"
+            )
+        r = np.asarray(reward, dtype=np.float64)
+        if r.size != n or r.ndim > 2 or (r.ndim == 2 and 1 not in r.shape):
+            raise ValueError(
+                f"rewards of shape {r.shape} for {n} actions: expected shape ({n},) or ({n}, 1)"
+            )
+        r = r.reshape(n)
+        if n == 0:
+            return 0
         if self._obs is None:
             self._obs = np.zeros((self.sample_size, o.shape[1]))
         elif o.shape[1] != self._obs.shape[1]:
@@ -311,16 +417,25 @@ class CausalWeights:
         Keys: ``status`` (``"waiting"``, ``"pending"``, ``"fitted"``, ``"skipped"``,
         ``"failed"``), ``reason`` (None after a fit; else e.g. ``"constant-reward"``,
         ``"too-few-samples"``, ``"estimator-failed"``, ``"worker-crashed"``,
-        ``"timeout"``), ``message``, ``attempt_step``, ``dropped_nonfinite`` and
-        ``constant_*_columns`` of the last attempt, ``fits`` / ``skips`` /
-        ``failures`` counts, ``steps``, ``buffer_size``, ``worker_pid``.
+        ``"timeout"``, ``"dropped-on-copy"``), ``message``, ``attempt_step``,
+        ``dropped_nonfinite`` and ``constant_*_columns`` of the last attempt,
+        ``fit_warnings`` / ``fit_warning_messages`` (warnings the last fit raised,
+        counted instead of shown), ``fits`` / ``skips`` / ``failures`` /
+        ``late_fits`` counts, ``steps``, ``buffer_size``, ``worker_pid``, and for a
+        pending background fit: ``pending_steps`` (steps since its data snapshot),
+        ``late`` (``pending_steps > interval``: the next fit is already due) and
+        ``steps_late`` (``pending_steps - interval``, 0 when not late).
         """
         d = dict(self._diag)
         d.update(self._counts)
+        pending_steps = self._steps - self._pending[1] if self._pending is not None else 0
         d.update(
             steps=self._steps,
             buffer_size=self._size,
             worker_pid=self._worker.pid if self._worker is not None else None,
+            pending_steps=pending_steps,
+            late=pending_steps > self.interval,
+            steps_late=max(0, pending_steps - self.interval),
         )
         return d
 
@@ -331,7 +446,10 @@ class CausalWeights:
 
         A fit is due when D_c holds ``warmup`` transitions and ``interval`` transitions
         were added since the previous attempt (the first attempt needs only the warmup).
-        Call it once per environment step (the wrappers do).
+        Call it once per environment step (the wrappers do). A pending background fit
+        whose data are more than ``interval`` steps old is reported as late (one
+        WARNING per fit, ``diagnostics["late"]``); past ``max_lag`` steps this call
+        waits for it to land.
 
         Returns:
             True when the weights changed during this call.
@@ -339,7 +457,16 @@ class CausalWeights:
         if self._pending is None and self._size < self.warmup:
             return False
         changed = self._poll()
-        if self._pending is not None or self._size < self.warmup:
+        if self._pending is not None:
+            lag = self._steps - self._pending[1]
+            if lag > self.interval and not self._late_warned:
+                self._late(lag)
+            if self.max_lag is None or lag <= self.max_lag:
+                return changed
+            changed = self.wait() or changed
+            if self._pending is not None:  # pragma: no cover - wait() always collects
+                return changed
+        if self._size < self.warmup:
             return changed
         if self._last_trigger is not None and self._steps - self._last_trigger < self.interval:
             return changed
@@ -357,7 +484,14 @@ class CausalWeights:
         return self._start_fit(background=False)
 
     def wait(self, timeout: float | None = None) -> bool:
-        """Block until a pending background fit lands; True when the weights changed."""
+        """Block until a pending background fit lands (or ``timeout`` seconds pass).
+
+        Without ``timeout`` it waits at most the worker's ``fit_timeout``: a fit that
+        runs longer is killed and reported as ``"timeout"``.
+
+        Returns:
+            True when the weights changed.
+        """
         if self._pending is None or self._worker is None:
             return False
         outcome = self._worker.wait(timeout)
@@ -390,19 +524,21 @@ class CausalWeights:
             )
             if self._worker is None:
                 self._worker = FitWorker(timeout=self.fit_timeout, threads=self.fit_threads)
-            job_id = next(self._job_ids)
+            self._last_job += 1
+            job_id = self._last_job
             try:
                 self._worker.submit(job_id, payload)
             except Exception as exc:  # cannot start a process: report, keep training
                 self._fail("worker-crashed", f"could not start the worker: {exc}")
                 return False
             self._pending = (job_id, self._steps)
+            self._late_warned = False
             self._diag.update(status="pending", reason=None, message="background fit running")
             return False
         try:
             fit = fit_action_effects(**payload)
         except CausalFitError as exc:
-            self._skip(exc.reason, str(exc))
+            self._refused(exc.reason, str(exc))
             return False
         except Exception as exc:
             self._fail("estimator-failed", f"{type(exc).__name__}: {exc}")
@@ -417,12 +553,26 @@ class CausalWeights:
         if outcome.fit is not None:
             self._apply(outcome.fit, data_step, background=True)
             return True
-        reason = outcome.reason or "estimator-failed"
-        if reason in ("constant-reward", "constant-actions", "too-few-samples", "bad-shape"):
-            self._skip(reason, outcome.message)
-        else:
-            self._fail(reason, outcome.message)
+        self._refused(outcome.reason or "estimator-failed", outcome.message)
         return False
+
+    def _refused(self, reason: str, message: str) -> None:
+        """One classification for both modes: data refusals skip, the rest fail."""
+        if reason in DATA_REASONS:
+            self._skip(reason, message)
+        else:
+            self._fail(reason, message)
+
+    def _late(self, lag: int) -> None:
+        self._late_warned = True
+        self._counts["late_fits"] += 1
+        assert self._pending is not None
+        _log.warning(
+            "background causal fit of the data at step %d is late: %d steps since its snapshot, "
+            "more than interval=%d; the weights are stale until it lands (max_lag=N makes "
+            "maybe_refit() wait, background=False fits in the foreground)",
+            self._pending[1], lag, self.interval,
+        )
 
     def _apply(self, fit: ActionEffectsFit, data_step: int, background: bool) -> None:
         source = fit.standardized_effects if self.standardize else fit.effects
@@ -437,7 +587,7 @@ class CausalWeights:
                 seconds=fit.seconds, samples=fit.n_samples, dropped=fit.n_dropped,
                 constant_state_columns=fit.constant_state_columns,
                 constant_action_columns=fit.constant_action_columns,
-                method=fit.method, background=background,
+                method=fit.method, background=background, warnings=int(fit.n_warnings),
             )
         )
         self._counts["fits"] += 1
@@ -447,6 +597,8 @@ class CausalWeights:
             dropped_nonfinite=fit.n_dropped,
             constant_state_columns=fit.constant_state_columns,
             constant_action_columns=fit.constant_action_columns,
+            fit_warnings=int(fit.n_warnings),
+            fit_warning_messages=tuple(fit.warning_messages),
         )
 
     def _skip(self, reason: str, message: str) -> None:
@@ -481,6 +633,28 @@ class CausalWeights:
             self.close()
         except Exception:
             pass
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle / deepcopy state: everything but the worker process (made anew lazily).
+
+        A fit pending in this object is dropped in the copy, whose diagnostics say so.
+        """
+        state = self.__dict__.copy()
+        state["_worker"] = None
+        if self._pending is not None:
+            state["_pending"] = None
+            state["_late_warned"] = False
+            diag = dict(self._diag)
+            diag.update(
+                status="waiting", reason="dropped-on-copy",
+                message=f"the background fit of the data at step {self._pending[1]} was running "
+                "when this copy was made and is not part of it; the next fit is at the next due step",
+            )
+            state["_diag"] = diag
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
 
     # ------------------------------------------------------------------ checkpoints
 
@@ -537,5 +711,6 @@ class CausalWeights:
         self.history = [FitRecord.from_dict(d) for d in state["history"]]
         self._counts = {k: int(v) for k, v in state["counts"].items()}
         self._diag = dict(state["diagnostics"])
+        self._counts.setdefault("late_fits", 0)
         if self._diag.get("status") == "pending":
             self._diag.update(status="waiting", reason="restored", message="pending fit dropped on load")

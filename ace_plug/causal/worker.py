@@ -4,9 +4,15 @@ The worker is a fresh Python interpreter (``subprocess`` running ``sys.executabl
 a ``fork`` of the trainer: forking a process that holds torch / OpenMP threads can
 deadlock, and unlike ``multiprocessing``'s "spawn" and "forkserver" contexts a fresh
 interpreter does not re-import the user's ``__main__`` script, so no
-``if __name__ == "__main__":`` guard is needed. Jobs and results travel as pickles over
-the child's stdin/stdout; the child's own stdout is redirected to stderr so that a
-library printing cannot corrupt the channel.
+``if __name__ == "__main__":`` guard is needed (and estimators defined there cannot be
+sent). Jobs and results travel as pickles over the child's stdin/stdout; the child's own
+stdout is redirected to stderr so that a library printing cannot corrupt the channel.
+Each job's payload is pickled to bytes before anything is written, and unpickled from
+those bytes in the child, so a payload that cannot be pickled (or unpickled there) fails
+that job alone (``"estimator-failed"``) and leaves the channel and the child intact.
+
+A :class:`FitWorker` is a transient handle: pickling or deep-copying one gives a fresh,
+idle worker with the same settings (the process, its pipes and threads are not copied).
 
 One job runs at a time. Sending the snapshot and waiting for the reply happen in a
 daemon thread, so :meth:`FitWorker.submit` returns at once. The child runs with one
@@ -99,6 +105,13 @@ class FitWorker:
         self._results: queue.Queue[WorkerOutcome] = queue.Queue()
         self._job: tuple[int, float] | None = None  # (job id, submit time)
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Only the settings: a copy is a fresh worker that starts its process lazily."""
+        return {"timeout": self.timeout, "threads": self.threads, "nice": self.nice}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(**state)  # type: ignore[misc]
+
     @property
     def pid(self) -> int | None:
         """The child's process id, or None when no child runs."""
@@ -143,8 +156,18 @@ class FitWorker:
     def _exchange(self, proc: subprocess.Popen[bytes], job_id: int, payload: dict[str, Any]) -> None:
         start = time.monotonic()
         try:
+            blob = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:  # e.g. a lambda estimator: this job fails, the child is fine
+            self._results.put(WorkerOutcome(
+                job_id, reason="estimator-failed",
+                message=f"cannot send the job to the worker process ({type(exc).__name__}: {exc}); "
+                "define the estimator and its options at module level or use background=False",
+                seconds=time.monotonic() - start,
+            ))
+            return
+        try:
             assert proc.stdin is not None and proc.stdout is not None
-            pickle.dump((job_id, payload), proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            pickle.dump((job_id, blob), proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
             proc.stdin.flush()
             reply = pickle.load(proc.stdout)
             outcome = WorkerOutcome(job_id, *reply, seconds=time.monotonic() - start)
@@ -254,17 +277,32 @@ def _child_main() -> None:
     inp = sys.stdin.buffer
     while True:
         try:
-            job_id, payload = pickle.load(inp)
+            _job_id, blob = pickle.load(inp)
         except (EOFError, OSError, pickle.UnpicklingError):
             return
         try:
-            reply: tuple[Any, ...] = (fit_action_effects(**payload), None, "")
-        except CausalFitError as exc:
-            reply = (None, exc.reason, str(exc))
-        except BaseException as exc:  # report anything, keep serving
-            reply = (None, "estimator-failed", "".join(traceback.format_exception(exc)))
+            payload = pickle.loads(blob)
+        except BaseException as exc:  # e.g. the estimator's module is not importable here
+            reply: tuple[Any, ...] = (
+                None, "estimator-failed",
+                f"the worker process could not load the job ({type(exc).__name__}: {exc}); "
+                "define the estimator at module level or use background=False",
+            )
+        else:
+            reply = _run_job(payload, fit_action_effects, CausalFitError)
         try:
             pickle.dump(reply, out, protocol=pickle.HIGHEST_PROTOCOL)
             out.flush()
         except (OSError, pickle.PicklingError):
             return
+
+
+def _run_job(payload: dict[str, Any], fit: Any, error: type[Exception]) -> tuple[Any, ...]:
+    """One job's reply ``(fit, reason, message)``; never raises."""
+    try:
+        return (fit(**payload), None, "")
+    except error as exc:
+        return (None, getattr(exc, "reason", "estimator-failed"), str(exc))
+    except BaseException as exc:  # report anything, keep serving
+        return (None, "estimator-failed", "".join(traceback.format_exception(exc)))
+
