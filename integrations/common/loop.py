@@ -314,7 +314,7 @@ class _StopSignals:
     def __init__(self, checkpoint: Callable[[], None], path: Path | None = None, unit: str = "step") -> None:
         self.checkpoint, self.path, self.unit = checkpoint, path, unit
         self.signum: int | None = None
-        self.writing = False
+        self.writing = self.stopped = False
         self._previous: dict[int, Any] = {}
 
     def install(self) -> None:
@@ -341,12 +341,20 @@ class _StopSignals:
         elif signum == signal.SIGINT and not self.writing:
             raise KeyboardInterrupt("second Ctrl-C: stopped without a checkpoint")
 
+    def save(self) -> None:
+        """Write the loop's checkpoint; stop signals arriving meanwhile only set the flag."""
+        self.writing = True
+        try:
+            self.checkpoint()
+        finally:
+            self.writing = False
+
     def at_step_boundary(self, step: int) -> None:
         """When a stop signal came: checkpoint (signals wait meanwhile), then stop."""
         if self.signum is None:
             return
-        self.writing = True
-        self.checkpoint()
+        self.save()
+        self.writing = self.stopped = True  # the run is stopping: later signals change nothing
         name = signal.Signals(self.signum).name
         where = f" in {self.path}" if self.path is not None else ""
         os.write(2, f"{name}: stopped after a checkpoint at {self.unit} {step}{where}; continue with --resume\n".encode())
@@ -357,7 +365,7 @@ class _StopSignals:
     def redeliver(self) -> None:
         """A signal that came after the last step boundary: raise it again under the
         restored handlers (the run has finished and checkpointed)."""
-        if self.signum is not None and not self.writing:
+        if self.signum is not None and not self.stopped:
             signal.raise_signal(self.signum)
 
 
@@ -458,7 +466,7 @@ def run_off_policy(
                 last_eval = evaluate(agent, eval_env, cfg.eval_episodes, cfg.seed + 10_000)
                 logger.log("eval", step, last_eval)
             if step % cfg.checkpoint_every == 0 or step == cfg.total_steps:
-                checkpoint()
+                stop.save()
             advance_progress(bar, step, cfg.total_steps, agent, last_eval, ret=last_return)
             stop.at_step_boundary(step)
     plots = _final_plots(agent, out, cfg.env)

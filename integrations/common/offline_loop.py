@@ -150,7 +150,7 @@ def run_offline(
                 last_eval = run_eval()
                 logger.log("eval", step, last_eval)
             if step % cfg.checkpoint_every == 0 or step == cfg.total_steps:
-                checkpoint()
+                stop.save()
             advance_progress(bar, step, cfg.total_steps, agent, last_eval)
             stop.at_step_boundary(step)
     return {"step": step, "last_eval": last_eval, "out": str(out), "plots": _final_plots(agent, out, cfg.env, last_eval)}
