@@ -29,15 +29,30 @@ copied or changed:
    ``reset_interval`` updates, soft resets actor, critic and critic target by it (Eq. 4).
 
 The options mirror ``integrations/sac_ace.py``: ``causal`` and ``reset`` switch the two
-plug-ins (``ACESAC(causal=False, reset=False)`` is SB3's SAC, parameter for parameter);
-every SB3 ``SAC`` argument keeps its SB3 default. SB3's logger gets ``ace/causal_weight_i``,
+plug-ins (``ACESAC(causal=False, reset=False)`` is SB3's SAC, parameter for parameter,
+also with ``use_sde=True``); every SB3 ``SAC`` argument keeps its SB3 default. gSDE
+(``use_sde=True``) is accepted only with both plug-ins off: it has no per-dimension
+squashed-Gaussian log-probs to weight, and its actor holds the sampled noise matrix (a
+non-leaf tensor) that the soft reset's fresh copy cannot deep-copy. SB3's logger gets ``ace/causal_weight_i``,
 ``ace/dormancy`` and, at each reset, ``ace/reset_eta``.
+
+Fine-tuning a plain SB3 SAC with ACE: ``ACESAC.load("sac.zip", env=env)`` loads an SB3
+``SAC`` checkpoint (``MlpPolicy``/``CnnPolicy``/``MultiInputPolicy``) into the matching ACE
+policy, with its networks, optimisers and temperature; the ACE state starts fresh (causal
+weights all 1 and an empty D_c, reset schedule at update 0), and a ``UserWarning`` says so.
+ACE options can be passed to ``load`` as keywords (``reset_interval=...``).
+
+Loading is SB3's ``load``: the zip's data (spaces, classes, the ACE state) is unpickled
+with cloudpickle, which can run code, so load only checkpoints you trust. This module
+itself has no ``torch.load`` or ``pickle`` call; SB3 reads the network weights with
+``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import warnings
 from pathlib import Path
 from typing import Any, ClassVar, Mapping, TypeVar
 
@@ -47,6 +62,7 @@ from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer as SB3ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs
 from stable_baselines3.sac.policies import Actor, CnnPolicy, MultiInputPolicy, SACPolicy
 
@@ -83,7 +99,9 @@ class ACEActor(Actor):
     Same layers, same initialisation order and same sampling as
     :class:`stable_baselines3.sac.policies.Actor`; it adds a float32 buffer
     ``causal_weights`` of shape ``(dim A,)`` (all ones at creation, saved with the
-    policy) and a switch ``causal`` (False: SB3's summed log-prob, bit for bit).
+    policy) and a switch ``causal`` (False: SB3's summed log-prob, bit for bit). With gSDE
+    (``use_sde=True``) ``causal`` is False and cannot be switched on: gSDE's
+    state-dependent noise has no per-dimension squashed-Gaussian log-probs to weight.
 
     Example:
         >>> import torch, gymnasium as gym
@@ -100,13 +118,22 @@ class ACEActor(Actor):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        if self.use_sde:
-            raise ValueError(
-                "ACE needs the per-dimension log-probabilities of the squashed diagonal Gaussian; "
-                "gSDE (use_sde=True) has its own state-dependent distribution and is not supported"
-            )
         self.register_buffer("causal_weights", th.ones(int(np.prod(self.action_space.shape)), dtype=th.float32))
-        self.causal = True
+        self._causal = not self.use_sde
+
+    @property
+    def causal(self) -> bool:
+        """Whether ``action_log_prob`` returns the causality-weighted log-prob (Eq. 2)."""
+        return self._causal
+
+    @causal.setter
+    def causal(self, value: bool) -> None:
+        if value and self.use_sde:
+            raise ValueError(
+                "ACE's causal log-prob needs the per-dimension log-probabilities of the squashed diagonal "
+                "Gaussian; gSDE (use_sde=True) has its own state-dependent distribution: use causal=False"
+            )
+        self._causal = bool(value)
 
     def per_dim_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """Sample actions (reparameterised) and their per-dimension log-probabilities.
@@ -118,7 +145,12 @@ class ACEActor(Actor):
 
         Returns:
             ``(actions, per_dim_log_prob)``, both of shape ``(batch, dim A)``.
+
+        Raises:
+            ValueError: with gSDE (``use_sde=True``), which has no such terms.
         """
+        if self.use_sde:
+            raise ValueError("per_dim_log_prob needs the squashed diagonal Gaussian; gSDE (use_sde=True) has none")
         mean_actions, log_std, kwargs = self.get_action_dist_params(obs)
         dist = self.action_dist
         actions = dist.actions_from_params(mean_actions, log_std, **kwargs)  # sets dist.gaussian_actions
@@ -156,6 +188,14 @@ class ACEMultiInputPolicy(ACEPolicyMixin, MultiInputPolicy):
     """SB3's SAC ``MultiInputPolicy`` (Dict observations) with an :class:`ACEActor`."""
 
 
+#: The ACE policy that a plain SB3 SAC checkpoint's policy class is loaded as.
+_ACE_POLICY_FOR: dict[type, type[SACPolicy]] = {
+    SACPolicy: ACEMlpPolicy,
+    CnnPolicy: ACECnnPolicy,
+    MultiInputPolicy: ACEMultiInputPolicy,
+}
+
+
 def _flat_obs(obs: np.ndarray | Mapping[str, np.ndarray], n: int) -> np.ndarray:
     """Observations of ``n`` envs as rows; Dict observations concatenated in key order."""
     if isinstance(obs, Mapping):
@@ -190,7 +230,15 @@ class ACESAC(SAC):
         dormancy_log_every: measure and log the actor's gradient dormancy every this many
             updates (0: only at resets).
         *args, **kwargs: every other :class:`stable_baselines3.SAC` argument, in SB3's
-            order. ``use_sde=True`` raises ``ValueError`` (gSDE has its own distribution).
+            order. ``use_sde=True`` needs ``causal=False, reset=False`` (gSDE has its own
+            distribution, without per-dimension log-probs to weight, and an actor that the
+            soft reset cannot copy); otherwise it raises ``ValueError``.
+            ``ACESAC(..., causal=False, reset=False, use_sde=True)`` is SB3's SAC with gSDE,
+            parameter for parameter.
+
+    Loading: ``ACESAC.load`` takes ACESAC checkpoints and plain SB3 ``SAC`` ones (the ACE
+    state then starts fresh, with a ``UserWarning``); see the module docstring, also on
+    loading only trusted files.
 
     Attributes:
         causal_tracker: the :class:`ace_plug.CausalWeights` (None when ``causal=False``).
@@ -233,10 +281,12 @@ class ACESAC(SAC):
         dormancy_log_every: int = 1_000,
         **kwargs: Any,
     ) -> None:
-        if kwargs.get("use_sde", False):
+        if kwargs.get("use_sde", False) and (causal or reset):
             raise ValueError(
-                "ACESAC does not support use_sde=True: ACE weights the per-dimension log-probabilities "
-                "of the squashed diagonal Gaussian, and gSDE uses its own state-dependent distribution"
+                f"ACESAC supports use_sde=True only with causal=False, reset=False (got causal={causal}, "
+                f"reset={reset}): ACE weights the per-dimension log-probabilities of the squashed diagonal "
+                "Gaussian, which gSDE does not have, and the soft reset cannot copy gSDE's actor (it holds "
+                "the sampled noise matrix, a non-leaf tensor)"
             )
         if dormancy_log_every < 0:
             raise ValueError(f"dormancy_log_every must be >= 0, got {dormancy_log_every}")
@@ -258,10 +308,17 @@ class ACESAC(SAC):
         self.last_dormancy = math.nan
         self._ace_updates = 0
         self._ace_hook: Any = None
+        # SB3's load() builds the model with _init_setup_model=False, then _setup_model()
+        self._ace_loading = not kwargs.get("_init_setup_model", True)
         super().__init__(policy, env, *args, **kwargs)
 
     # -- model construction -------------------------------------------------------
     def _setup_model(self) -> None:
+        loading = bool(self.__dict__.pop("_ace_loading", False))
+        saved = self.__dict__.pop("_ace_saved_state", None)  # set by load(): see save()
+        plain = _ACE_POLICY_FOR.get(self.policy_class) if loading else None  # type: ignore[call-overload]
+        if plain is not None:  # a plain SB3 SAC checkpoint: same networks, built as ACE's policy
+            self.policy_class = plain
         super()._setup_model()
         if not isinstance(self.actor, ACEActor):
             raise TypeError(
@@ -287,9 +344,17 @@ class ACESAC(SAC):
             )
         if self.reset or self.dormancy_log_every:
             self._ace_hook = self.actor.optimizer.register_step_post_hook(self._after_actor_step)
-        saved = self.__dict__.pop("_ace_saved_state", None)  # set by load(): see save()
         if saved is not None:
             self._load_ace_state(saved)
+        elif loading:
+            first = max(1, -(-self.reset_start // self.reset_interval)) * self.reset_interval
+            warnings.warn(
+                "ACESAC.load: the checkpoint has no ACE state (a plain SB3 SAC checkpoint?); its networks, "
+                "optimisers and temperature are loaded and ACE starts fresh: causal weights all 1 with an "
+                f"empty D_c, reset schedule at update 0 (first reset at update "
+                f"{first if self.reset else 'never'})",
+                UserWarning, stacklevel=3,
+            )
 
     # -- ACE (1): every collected transition feeds D_c ---------------------------
     def _store_transition(
@@ -375,7 +440,25 @@ class ACESAC(SAC):
     def _excluded_save_params(self) -> list[str]:
         # The tracker may own a worker process and the schedule holds the networks: their
         # state dicts travel instead (see save), the objects are rebuilt by _setup_model.
-        return super()._excluded_save_params() + ["causal_tracker", "ace_reset", "_ace_hook"]  # noqa: RUF005
+        return super()._excluded_save_params() + ["causal_tracker", "ace_reset", "_ace_hook", "_ace_loading"]  # noqa: RUF005
+
+    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
+        """SB3's ``set_parameters``; a plain SAC policy's state (no ``actor.causal_weights``) is accepted.
+
+        The actor's ``causal_weights`` buffer is then kept as it is (all ones on a fresh
+        model), so ``exact_match`` still checks every other parameter.
+        """
+        if isinstance(load_path_or_dict, dict):
+            params = dict(load_path_or_dict)
+        else:
+            _, params, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
+        policy_state = params.get("policy")
+        key = "actor.causal_weights"
+        if isinstance(policy_state, Mapping) and key not in policy_state and isinstance(self.actor, ACEActor):
+            policy_state = dict(policy_state)
+            policy_state[key] = self.actor.causal_weights.detach().clone()
+            params["policy"] = policy_state
+        super().set_parameters(params, exact_match=exact_match, device=device)
 
     def _ace_state(self) -> dict[str, Any]:
         return {

@@ -350,3 +350,90 @@ def test_pendulum_acesac_reaches_what_sac_reaches() -> None:
     print(f"Pendulum-v1 after {budget} steps: {returns}")
     assert returns["SAC"] > target
     assert returns["ACESAC"] > target
+
+
+# -- issue 17: fine-tune a plain SB3 SAC checkpoint; gSDE with ACE off -----------------------
+def _plain_sac_checkpoint(tmp_path: Path) -> tuple[SAC, Path]:
+    sac = SAC("MlpPolicy", synthetic(), seed=4, **TINY).learn(120)
+    path = tmp_path / "sac.zip"
+    sac.save(path)
+    return sac, path
+
+
+def test_load_of_a_plain_sac_checkpoint_starts_ace_fresh(tmp_path: Path) -> None:
+    sac, path = _plain_sac_checkpoint(tmp_path)
+    with pytest.warns(UserWarning, match="no ACE state.*starts fresh"):
+        ace = ACESAC.load(path, env=synthetic(), device="cpu", causal_sample_size=50, causal_interval=50,
+                          reset_interval=30, reset_start=30)
+    try:
+        assert isinstance(ace.actor, ACEActor) and type(ace.policy).__name__ == "ACEMlpPolicy"
+        for a, b in zip(params(sac), params(ace), strict=True):  # networks, incl. the target, as trained
+            assert torch.equal(a, b)
+        assert torch.equal(sac.log_ent_coef, ace.log_ent_coef)
+        sac_state, ace_state = sac.actor.optimizer.state_dict()["state"], ace.actor.optimizer.state_dict()["state"]
+        assert sac_state.keys() == ace_state.keys() and len(sac_state) > 0
+        for k in sac_state:
+            assert torch.equal(sac_state[k]["exp_avg"], ace_state[k]["exp_avg"])
+        assert ace.num_timesteps == 120 and ace._n_updates == sac._n_updates == 70
+        # ACE state is fresh: w = 1, empty D_c, schedule at 0 with the options given to load
+        assert ace.actor.causal_weights.tolist() == [1.0, 1.0, 1.0]
+        assert ace.causal_tracker.steps == 0 and ace.ace_reset.updates == 0 and ace.ace_reset.interval == 30
+        ace.learn(60, reset_num_timesteps=False)  # fine-tuning with ACE: fits and a reset happen
+        assert ace.causal_tracker.steps == 60 and len(ace.causal_tracker.history) == 1
+        assert ace.ace_reset.updates == 60 and [e.update for e in ace.ace_reset.history] == [30, 60]
+        assert not torch.equal(ace.actor.causal_weights, torch.ones(3))
+        # saved again, it is an ACE checkpoint: no warning, the ACE state comes back
+        ace.save(tmp_path / "ace.zip")
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            again = ACESAC.load(tmp_path / "ace.zip", env=synthetic(), device="cpu")
+        assert again.ace_reset.updates == 60 and again.causal_tracker.steps == 60
+        assert torch.equal(again.actor.causal_weights, ace.actor.causal_weights)
+    finally:
+        ace.close()
+
+
+def test_plain_sac_fine_tuned_with_ace_off_equals_sac_fine_tuned(tmp_path: Path) -> None:
+    _, path = _plain_sac_checkpoint(tmp_path)
+    ref = SAC.load(path, env=synthetic(), device="cpu")
+    with pytest.warns(UserWarning, match="no ACE state"):
+        ace = ACESAC.load(path, env=synthetic(), device="cpu", causal=False, reset=False)
+    assert ace.causal_tracker is None and ace.ace_reset is None
+    for model in (ref, ace):
+        model.set_random_seed(9)
+        model.learn(60, reset_num_timesteps=False)
+    assert ref._n_updates == ace._n_updates == 130
+    for a, b in zip(params(ref), params(ace), strict=True):
+        assert torch.equal(a, b)
+    assert torch.equal(ref.log_ent_coef, ace.log_ent_coef)
+
+
+def test_set_parameters_accepts_a_plain_sac_zip(tmp_path: Path) -> None:
+    sac, path = _plain_sac_checkpoint(tmp_path)
+    ace = ACESAC("MlpPolicy", synthetic(), seed=0, **TINY)
+    ace.set_parameters(str(path), device="cpu")
+    for a, b in zip(params(sac), params(ace), strict=True):
+        assert torch.equal(a, b)
+    assert ace.actor.causal_weights.tolist() == [1.0, 1.0, 1.0]
+    ace.close()
+
+
+def test_use_sde_with_ace_off_is_sb3_sac_with_gsde_bit_for_bit() -> None:
+    kw = dict(TINY, use_sde=True, seed=3)
+    ref = SAC("MlpPolicy", synthetic(), **kw).learn(100)
+    ace = ACESAC("MlpPolicy", synthetic(), causal=False, reset=False, **kw).learn(100)
+    assert ace.actor.use_sde and not ace.actor.causal
+    assert ref._n_updates == ace._n_updates == 50
+    for a, b in zip(params(ref), params(ace), strict=True):
+        assert torch.equal(a, b)
+    assert torch.equal(ref.log_ent_coef, ace.log_ent_coef)
+    with pytest.raises(ValueError, match="use_sde"):
+        ace.actor.causal = True
+    with pytest.raises(ValueError, match="gSDE"):
+        ace.actor.per_dim_log_prob(torch.zeros(2, 4))
+    with pytest.raises(ValueError, match="causal=False, reset=False"):
+        ACESAC("MlpPolicy", synthetic(), use_sde=True, **TINY)
+    with pytest.raises(ValueError, match="reset=True"):
+        ACESAC("MlpPolicy", synthetic(), use_sde=True, causal=False, **TINY)
