@@ -221,8 +221,8 @@ def test_default_tanh_correction_is_unchanged_bit_for_bit():
     assert torch.equal(squashed_gaussian_log_prob(u, mean, log_std, 2.0, tanh_correction="exact"), old)
 
 
-@pytest.mark.parametrize("kw", [dict(tanh_correction="cleanrl"), dict(tanh_correction="epsilon", epsilon=0.0),
-                                dict(tanh_correction="epsilon", epsilon=float("nan"))])
+@pytest.mark.parametrize("kw", [{"tanh_correction": "cleanrl"}, {"tanh_correction": "epsilon", "epsilon": 0.0},
+                                {"tanh_correction": "epsilon", "epsilon": float("nan")}])
 def test_bad_tanh_correction_is_refused(kw):
     with pytest.raises(ValueError, match="tanh_correction|epsilon"):
         squashed_gaussian(torch.zeros(2, 2), torch.zeros(2, 2), **kw)
