@@ -245,7 +245,9 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
         self._single_obs_space = envs.single_observation_space
         self._flat_box = isinstance(self._single_obs_space, spaces.Box)
         self._last_obs: NDArray[np.float64] | None = None
-        self._skip = np.zeros(self.num_envs, dtype=bool)  # rows that are not transitions
+        self._n = int(self.num_envs)
+        self._skip = np.zeros(self._n, dtype=bool)  # rows that are not transitions
+        self._any_skip = False
 
     @property
     def causal_weights(self) -> NDArray[np.float32]:
@@ -256,7 +258,7 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
         """One flat float64 row per sub-environment, in an array this wrapper owns."""
         if self._flat_box:
             # np.array copies: SyncVectorEnv(copy=False) overwrites obs at the next step
-            return np.array(obs, dtype=np.float64).reshape(self.num_envs, -1)
+            return np.array(obs, dtype=np.float64).reshape(self._n, -1)
         rows = [spaces.flatten(self._single_obs_space, o) for o in iterate(self.env.observation_space, obs)]
         return np.asarray(rows, dtype=np.float64)
 
@@ -274,6 +276,7 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
             mask = np.asarray(mask, dtype=bool)
             self._last_obs[mask] = flat[mask]
             self._skip[mask] = False
+        self._any_skip = bool(self._skip.any())
         if self._info_key is not None:
             info[self._info_key] = self.tracker.weights
         return obs, info
@@ -283,21 +286,25 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
         if self._last_obs is None:
             raise gym.error.ResetNeeded("call reset() before step() on VectorCausalWeightTracker")
         obs, rewards, terminations, truncations, info = self.env.step(actions)
-        a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
-        r = np.asarray(rewards, dtype=np.float64).reshape(self.num_envs)
-        keep = ~self._skip
-        if keep.all():
-            self.tracker.add(self._last_obs, a, r)
-        elif keep.any():
-            self.tracker.add(self._last_obs[keep], a[keep], r[keep])
-        self.tracker.maybe_refit()
-        done = np.logical_or(terminations, truncations)
-        if self.autoreset_mode == AutoresetMode.SAME_STEP:
-            self._skip[:] = False
-        elif self.autoreset_mode == AutoresetMode.NEXT_STEP:
-            self._skip = done.copy()
+        n = self._n
+        a = np.asarray(actions, dtype=np.float64).reshape(n, -1)
+        r = np.asarray(rewards, dtype=np.float64).reshape(n)
+        tracker = self.tracker
+        if not self._any_skip:
+            tracker.add(self._last_obs, a, r)
+        else:
+            keep = ~self._skip
+            if keep.any():
+                tracker.add(self._last_obs[keep], a[keep], r[keep])
+        tracker.maybe_refit()
+        mode = self.autoreset_mode
+        if mode is AutoresetMode.NEXT_STEP:
+            np.logical_or(terminations, truncations, out=self._skip)
+        elif mode is AutoresetMode.SAME_STEP:
+            pass  # every row is a transition: _skip stays all False
         else:  # DISABLED: ended sub-environments stay skipped until reset with a mask
-            self._skip |= done
+            self._skip |= np.logical_or(terminations, truncations)
+        self._any_skip = bool(self._skip.any())
         self._last_obs = self._flat(obs)
         if self._info_key is not None:
             info[self._info_key] = self.tracker.weights

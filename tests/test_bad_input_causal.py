@@ -114,17 +114,18 @@ class TestObservationsAreCopied:
         np.testing.assert_array_equal(act, actions)
         np.testing.assert_array_equal(rew, t + 1)
 
-    def test_sync_vector_env_with_copy_false(self) -> None:
-        envs = SyncVectorEnv([InPlaceEnv, InPlaceEnv], copy=False)
+    @pytest.mark.parametrize("num_envs", [1, 2])
+    def test_sync_vector_env_with_copy_false(self, num_envs: int) -> None:
+        envs = SyncVectorEnv([InPlaceEnv] * num_envs, copy=False)
         envs = VectorCausalWeightTracker(envs, sample_size=50, interval=50)
         envs.reset(seed=0)
-        actions = np.random.default_rng(1).uniform(-1, 1, (6, 2, 2))
+        actions = np.random.default_rng(1).uniform(-1, 1, (6, num_envs, 2))
         for act in actions:
             envs.step(act)
         obs, act, rew = envs.tracker.buffer()
-        t = np.repeat(np.arange(6.0), 2)  # rows in sub-environment order per step
+        t = np.repeat(np.arange(6.0), num_envs)  # rows in sub-environment order per step
         np.testing.assert_array_equal(obs, np.column_stack([t, 10 * t]))
-        np.testing.assert_array_equal(act, actions.reshape(12, 2))
+        np.testing.assert_array_equal(act, actions.reshape(6 * num_envs, 2))
         np.testing.assert_array_equal(rew, t + 1)
         envs.close()
 
@@ -343,6 +344,22 @@ class TestUnpicklableEstimatorIsRefusedAtOnce:
         cw = CausalWeights(2, sample_size=100, method=method, background=False)
         cw.add(s, a, r)
         assert cw.refit()
+
+    @pytest.mark.slow
+    def test_switched_to_background_later_fails_fast_and_clearly(self, caplog: pytest.LogCaptureFixture) -> None:
+        s, a, r, _ = synthetic_transitions(100, 3, 2, seed=6)
+        with CausalWeights(2, sample_size=100, method=_local_factory(), background=False) as cw:
+            cw.background = True  # past the constructor's check
+            cw.add(s, a, r)
+            caplog.set_level(logging.WARNING, logger="ace_plug.causal")
+            cw.maybe_refit()
+            start = time.perf_counter()
+            cw.wait(timeout=30)
+            assert time.perf_counter() - start < 3.0  # no 5 s wait for a "dead" worker
+            d = cw.diagnostics
+            assert (d["status"], d["reason"]) == ("failed", "estimator-failed")
+            assert "cannot send the job" in d["message"] and "worker died" not in d["message"]
+            assert d["worker_pid"] is not None  # the worker itself is fine
 
     def test_unpicklable_option_is_refused(self) -> None:
         with pytest.raises(TypeError, match="option scale"):

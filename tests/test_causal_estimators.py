@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import lingam
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ import torch
 from lingam.utils import make_prior_knowledge
 
 from ace_plug import CausalFitError, causal_weights, estimate_action_effects, fit_action_effects
+from ace_plug.causal import adaptive_lasso_row
 from ace_plug.synthetic import SyntheticCausalEnv, default_action_effects, synthetic_transitions
 
 
@@ -33,6 +36,30 @@ def test_reward_row_equals_directlingam_with_reward_sink(n: int, S: int, A: int,
     # ... and the "directlingam" method with reward_is_sink=True is the same model.
     via = estimate_action_effects(s, a, r, method="directlingam", reward_is_sink=True)
     np.testing.assert_allclose(via, expected, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_own_adaptive_lasso_equals_lingams_on_well_scaled_data(seed: int) -> None:
+    """adaptive_lasso_row is lingam.utils.predict_adaptive_lasso, rewritten on scikit-learn."""
+    from lingam.utils import predict_adaptive_lasso
+
+    rng = np.random.default_rng(seed)
+    s, a, r, _ = synthetic_transitions(400 + 200 * seed, 2 + seed, 1 + seed % 4, seed=seed)
+    s = s * rng.choice([1e-2, 1e-1, 1.0, 10.0, 100.0], size=s.shape[1])  # scales lingam handles
+    if seed % 2:
+        r = (r > np.median(r)).astype(float)  # 0/1 rewards too
+    X = np.column_stack([s, a, r])
+    d = X.shape[1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        expected = predict_adaptive_lasso(X, list(range(d - 1)), d - 1)
+    np.testing.assert_allclose(adaptive_lasso_row(X), expected, atol=1e-6 * max(1.0, np.abs(expected).max()), rtol=0)
+
+
+def test_reward_row_equals_directlingam_with_reward_sink_on_mixed_scales() -> None:
+    s, a, r, _ = synthetic_transitions(800, 4, 3, seed=11)
+    s = s * np.array([1e-2, 1e-1, 1e1, 1e2])
+    np.testing.assert_allclose(estimate_action_effects(s, a, r), _sink_lingam_row(s, a, r), atol=1e-6, rtol=0)
 
 
 def test_reward_row_on_unstandardised_scale() -> None:

@@ -1,7 +1,9 @@
 """Causal weights of the action dimensions on the reward (ACE paper Section 3.1, Appendix D).
 
 * :func:`estimate_action_effects` / :func:`fit_action_effects`: ``B_{a->r|s}`` from
-  transitions, by DirectLiNGAM, DAGMA or the fast ``"reward-row"`` estimator.
+  transitions, by DirectLiNGAM, DAGMA, the fast ``"reward-row"`` estimator (DirectLiNGAM's
+  reward row under "the reward has no children", :func:`adaptive_lasso_row`) or its
+  least-squares variant ``"reward-ols"``.
 * :func:`causal_weights`: ``w = softmax(B / T) * dim A``, the ``w_i`` of Eq. 2.
 * :class:`CausalWeights`: the rolling local buffer D_c with periodic (background) refits,
   for any training loop. The gymnasium wrappers are in :mod:`ace_plug.wrappers`.
@@ -13,9 +15,11 @@ Example:
 """
 
 from ace_plug.causal.estimators import (
+    DATA_REASONS,
     ESTIMATORS,
     ActionEffectsFit,
     CausalFitError,
+    adaptive_lasso_row,
     causal_weights,
     estimate_action_effects,
     fit_action_effects,
@@ -24,6 +28,7 @@ from ace_plug.causal.tracker import CausalWeights, FitRecord
 from ace_plug.causal.worker import FitWorker, WorkerOutcome
 
 __all__ = [
+    "DATA_REASONS",
     "ESTIMATORS",
     "ActionEffectsFit",
     "CausalFitError",
@@ -31,6 +36,7 @@ __all__ = [
     "FitRecord",
     "FitWorker",
     "WorkerOutcome",
+    "adaptive_lasso_row",
     "causal_weights",
     "estimate_action_effects",
     "fit_action_effects",

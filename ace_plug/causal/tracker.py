@@ -336,6 +336,8 @@ class CausalWeights:
         if a.shape[1] != self.action_dim:
             raise ValueError(f"action has {a.shape[1]} dimensions, expected {self.action_dim}")
         o = np.asarray(obs, dtype=np.float64)
+        if n == 1 and self._obs is not None and (o.ndim == 1 or (o.ndim >= 2 and o.shape[0] == 1)):
+            return self.add(o, a[0], reward)  # a vector env of one: the cheaper one-row path
         if o.ndim >= 2 and o.shape[0] == n:
             o = o.reshape(n, -1)
         elif o.ndim == 1 and n == 1:
