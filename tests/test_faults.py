@@ -119,6 +119,21 @@ def _rows(path: Path) -> list[dict[str, float]]:
     return [{k: v for k, v in r.items() if not k.endswith("per_second")} for r in read_csv(path)]
 
 
+#: Wall-clock entries of the causal tracker's state (fit durations, messages quoting them).
+_WALL_CLOCK = ("seconds", "message")
+
+
+def _differences(a: Any, b: Any, where: str = "") -> list[str]:
+    """Where two states differ, wall-clock entries aside (for failure messages)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if a.keys() != b.keys():
+            return [f"{where}: keys {sorted(map(str, a))} vs {sorted(map(str, b))}"]
+        return [d for k in a if k not in _WALL_CLOCK for d in _differences(a[k], b[k], f"{where}[{k!r}]")]
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)) and len(a) == len(b):
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _differences(x, y, f"{where}[{i}]")]
+    return [] if _same_state(a, b) else [where]
+
+
 def _same_state(a: Any, b: Any) -> bool:
     if isinstance(a, dict):
         return isinstance(b, dict) and a.keys() == b.keys() and all(_same_state(a[k], b[k]) for k in a)
@@ -295,14 +310,14 @@ class TestSignalsOnARealRun:
 
         cfg = SACConfig(**{f.name: saved["config"][f.name] for f in dataclasses.fields(SACConfig)})
         ref_cfg = dataclasses.replace(cfg, out=str(tmp_path / "reference"), total_steps=k)
-        with torch.no_grad():
-            train(ref_cfg)
+        train(ref_cfg)
         ref = load_checkpoint(tmp_path / "reference" / "checkpoint.pt")
         for key in ("agent", "buffer", "rng", "action_rng", "step", "episode"):
-            assert _same_state(saved[key], ref[key]), f"{key} differs (signal at step {k}, delay {delay:.2f}s)"
+            diff = _differences(saved[key], ref[key], key)
+            assert not diff, f"{diff[:10]} differ (signal at step {k}, delay {delay:.2f}s)"
         a = train(dataclasses.replace(cfg, resume=True, total_steps=k + 100))["agent"]
         b = train(dataclasses.replace(ref_cfg, resume=True, total_steps=k + 100))["agent"]
-        assert _same_state(a.state_dict(), b.state_dict())
+        assert not _differences(a.state_dict(), b.state_dict(), "agent")
         for stream in ("train", "episodes"):
             assert _rows(out / f"{stream}.csv") == _rows(tmp_path / "reference" / f"{stream}.csv"), stream
 
