@@ -307,3 +307,16 @@ def test_buffer_refuses_a_checkpoint_that_does_not_fit():
     assert len(wide) == 0
     with pytest.raises(ValueError, match="size 9"):
         ReplayBuffer(2, 1, capacity=8).load_state_dict({**small.state_dict(), "size": 9})
+
+
+def test_run_logger_resume_drops_a_torn_last_row(tmp_path):
+    """A process killed while appending leaves a torn row ("35" of "350,..."); resuming drops it."""
+    log = RunLogger(tmp_path, tensorboard=False)
+    for step in (10, 20):
+        log.log("train", step, {"loss": step / 10, "alpha": 0.5})
+    log.close()
+    with open(tmp_path / "train.csv", "a") as fh:
+        fh.write("35")  # the start of the row of step 350, cut by SIGKILL
+    RunLogger(tmp_path, resume_step=100, tensorboard=False).close()
+    assert [r["step"] for r in read_csv(tmp_path / "train.csv")] == [10, 20]
+    assert not list(tmp_path.glob("*.tmp"))

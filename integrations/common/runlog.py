@@ -20,13 +20,26 @@ def read_csv(path: str | os.PathLike[str]) -> list[dict[str, float]]:
         return [{k: (float(v) if v not in ("", None) else math.nan) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
+def _complete_rows(path: Path) -> list[dict[str, float]]:
+    """Like :func:`read_csv`, without rows that lack fields: the torn last line of a process
+    killed while appending (its step would be a prefix of the real one, e.g. ``35`` of ``350``)."""
+    if not path.is_file():
+        return []
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        return [{k: (float(v) if v != "" else math.nan) for k, v in row.items()} for row in reader
+                if None not in row and None not in row.values()]
+
+
 class RunLogger:
     """Writes ``<out>/<stream>.csv`` and TensorBoard scalars under ``<out>/tb``.
 
     Args:
         out_dir: run directory.
         resume_step: when resuming, rows logged after this step (after the checkpoint the
-            run restarts from) are dropped, so the files read as one uninterrupted run.
+            run restarts from) are dropped, so the files read as one uninterrupted run; so is
+            a torn last row (a process killed while appending it). Files are rewritten
+            atomically.
         tensorboard: also write TensorBoard events (needs the ``tensorboard`` package).
     """
 
@@ -36,7 +49,7 @@ class RunLogger:
         self._columns: dict[str, list[str]] = {}
         if resume_step is not None:
             for path in self.out_dir.glob("*.csv"):
-                rows = [r for r in read_csv(path) if r.get("step", 0) <= resume_step]
+                rows = [r for r in _complete_rows(path) if r.get("step", 0) <= resume_step]
                 cols = list(rows[0].keys()) if rows else []
                 self._rewrite(path, cols, rows)
                 if cols:
@@ -55,11 +68,14 @@ class RunLogger:
 
     @staticmethod
     def _rewrite(path: Path, cols: list[str], rows: list[dict[str, float]]) -> None:
-        with open(path, "w", newline="") as fh:
+        """Replace ``path`` atomically (a kill while rewriting must not lose the rows)."""
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "w", newline="") as fh:
             if cols:
                 writer = csv.DictWriter(fh, fieldnames=cols)
                 writer.writeheader()
                 writer.writerows(rows)
+        os.replace(tmp, path)
 
     def log(self, stream: str, step: int, values: Mapping[str, Any]) -> None:
         """Append one row ``{step, **values}`` to ``<stream>.csv`` and to TensorBoard."""
