@@ -48,7 +48,8 @@ import math
 import numbers
 import types
 import typing
-from typing import Any, Callable, Mapping, Sequence, TypeVar
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, TypeVar
 
 __all__ = ["parse_config", "build_parser", "flag", "validate", "Bounds", "field_bounds", "numeric_fields"]
 
@@ -166,7 +167,7 @@ def _base_type(tp: Any) -> tuple[Any, bool]:
     return tp, False
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _fields(cls: type) -> tuple[tuple[dataclasses.Field, Any, bool], ...]:
     """``(field, scalar type, optional)`` of every field of the dataclass ``cls`` (cached:
     :func:`validate` runs at every construction)."""
@@ -220,8 +221,8 @@ def _problems(cls: type, values: Mapping[str, Any], name: Callable[[str], str]) 
         if other is None or not typed_ok.get(f.name) or not typed_ok.get(other):
             continue
         if values[f.name] > values[other]:
-            out.append((ValueError, f"{name(f.name)} must be <= {name(other)} ({values[other]}), "
-                                    f"got {values[f.name]}"))
+            message = f"{name(f.name)} must be <= {name(other)} ({values[other]}), got {values[f.name]}"
+            out.append((ValueError, message))
     return out
 
 
