@@ -274,6 +274,8 @@ def resume_config_differences(saved: dict[str, Any], cfg: Any) -> dict[str, tupl
 def check_resume_config(state: dict[str, Any], cfg: Any, path: str | Path) -> None:
     """Refuse to resume from the checkpoint ``state`` (read from ``path``) with other settings.
 
+    With ``cfg.resume_override`` true the differences are printed to stderr instead.
+
     Raises:
         ValueError: the checkpoint was written with settings that differ from ``cfg`` in a
             field outside :data:`RESUME_MAY_DIFFER` (each field is named with both values),
@@ -283,8 +285,12 @@ def check_resume_config(state: dict[str, Any], cfg: Any, path: str | Path) -> No
     if not isinstance(saved, dict):
         raise CheckpointError(f"checkpoint {path} holds no run configuration: it was not written by this loop")
     diffs = resume_config_differences(saved, cfg)
-    if diffs and not getattr(cfg, "resume_override", False):
-        listed = "; ".join(f"{k}: {old!r} in the checkpoint, {new!r} now" for k, (old, new) in diffs.items())
+    if not diffs:
+        return
+    listed = "; ".join(f"{k}: {old!r} in the checkpoint, {new!r} now" for k, (old, new) in diffs.items())
+    if getattr(cfg, "resume_override", False):
+        print(f"resuming {path} with other settings (--resume-override): {listed}", file=sys.stderr)
+    else:
         raise ValueError(
             f"refusing to resume {path} with other settings ({listed}): the run would mix two configurations. "
             "Resume with the checkpoint's settings, start afresh in another --out, or pass --resume-override "
