@@ -241,6 +241,20 @@ class TestStopSignalsCheckpointAtAStepBoundary:
         assert resumed.finished == whole.finished == 40 and np.array_equal(resumed.w, whole.w)
         assert _rows(tmp_path / "cut" / "train.csv") == _rows(tmp_path / "whole" / "train.csv")
 
+    def test_a_signal_after_the_last_step_is_passed_on(self, tmp_path, recording_handlers, monkeypatch):
+        """A signal that lands after the last step boundary is raised again under the
+        restored handler rather than swallowed (the run has finished and checkpointed)."""
+        real = loop_module._StopSignals.restore
+
+        def late_signal(stop):
+            os.kill(os.getpid(), signal.SIGTERM)
+            real(stop)
+
+        monkeypatch.setattr(loop_module._StopSignals, "restore", late_signal)
+        _, summary = _online(tmp_path / "late")
+        assert summary["step"] == 40 and recording_handlers == [signal.SIGTERM]
+        assert load_checkpoint(tmp_path / "late" / "checkpoint.pt")["step"] == 40
+
     def test_ignored_signals_stay_ignored_and_threads_are_left_alone(self, tmp_path):
         previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)  # what nohup does
         try:
