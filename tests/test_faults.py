@@ -30,7 +30,11 @@ import torch
 from integrations.common import checkpoint as checkpoint_module
 from integrations.common import loop as loop_module
 from integrations.common.buffer import ReplayBuffer
-from integrations.common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from integrations.common.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+)
 from integrations.common.loop import RESUME_MAY_DIFFER, CommonConfig, run_off_policy
 from integrations.common.offline_loop import run_offline
 from integrations.common.runlog import read_csv
@@ -170,7 +174,7 @@ class TestStopSignalsCheckpointAtAStepBoundary:
                                                (signal.SIGHUP, 129)])
     def test_signal_mid_update_checkpoints_the_whole_step(self, tmp_path, recording_handlers, sig, expected):
         before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
-        agent, result = _online(tmp_path / "sig", plan={10: [sig]})  # update 10 runs at step 15
+        _, result = _online(tmp_path / "sig", plan={10: [sig]})  # update 10 runs at step 15
         if expected is KeyboardInterrupt:
             assert isinstance(result, KeyboardInterrupt)
         else:

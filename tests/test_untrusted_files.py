@@ -20,8 +20,17 @@ import numpy as np
 import pytest
 import torch
 
-from integrations.common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from integrations.common.datasets import DatasetError, OfflineDataset, load_dataset, load_minari
+from integrations.common.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+)
+from integrations.common.datasets import (
+    DatasetError,
+    OfflineDataset,
+    load_dataset,
+    load_minari,
+)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -131,7 +140,7 @@ class TestDatasetEnvSpecsAreNeverExecuted:
 
     @staticmethod
     def _evil_spec(marker: Path, **kw) -> gym.envs.registration.EnvSpec:
-        fields = dict(id="Innocent-v0", entry_point="os:system", kwargs={"command": f"touch {marker}"})
+        fields = {"id": "Innocent-v0", "entry_point": "os:system", "kwargs": {"command": f"touch {marker}"}}
         fields.update(kw)
         return gym.envs.registration.EnvSpec(**fields)
 
@@ -144,7 +153,7 @@ class TestDatasetEnvSpecsAreNeverExecuted:
 
     def test_the_spec_would_run_under_gym_make(self, marker):
         """Sanity: ``gym.make(spec)`` (what the previous code did) runs the payload."""
-        with pytest.raises(Exception):
+        with pytest.raises(TypeError, match="must inherit from the gymnasium.Env"):  # os.system returned an int
             gym.make(self._evil_spec(marker))
         assert marker.exists()
         marker.unlink()
@@ -174,8 +183,9 @@ class TestDatasetEnvSpecsAreNeverExecuted:
         env.close()
 
     def _crafted_minari(self, tmp_path: Path, marker: Path, drop_spaces: bool = False) -> str:
-        from integrations.make_dataset import MakeDatasetConfig, make_dataset
         from minari.storage.datasets_root_dir import get_dataset_path
+
+        from integrations.make_dataset import MakeDatasetConfig, make_dataset
 
         dataset_id = "ace/crafted/evil-v0"
         make_dataset(MakeDatasetConfig(env="Pendulum-v1", kind="random", steps=60, seed=0, minari_id=dataset_id,

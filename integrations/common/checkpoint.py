@@ -35,15 +35,21 @@ import random
 import shutil
 import warnings
 from collections import OrderedDict
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 import torch
 
 __all__ = [
-    "CheckpointError", "save_checkpoint", "load_checkpoint", "rng_state", "set_rng_state",
-    "CHECKPOINT_FORMAT", "CHECKPOINT_VERSION",
+    "CHECKPOINT_FORMAT",
+    "CHECKPOINT_VERSION",
+    "CheckpointError",
+    "load_checkpoint",
+    "rng_state",
+    "save_checkpoint",
+    "set_rng_state",
 ]
 
 #: The marker in every file written by :func:`save_checkpoint`.

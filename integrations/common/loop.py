@@ -228,7 +228,7 @@ def _same(a: Any, b: Any) -> bool:
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     try:
         return bool(a == b)
-    except Exception:  # values that do not compare (arrays): differ unless identical
+    except (TypeError, ValueError):  # values that do not compare (arrays): differ unless identical
         return a is b
 
 
