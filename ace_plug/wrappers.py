@@ -291,7 +291,7 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
         r = np.asarray(rewards, dtype=np.float64).reshape(n)
         tracker = self.tracker
         if not self._any_skip:
-            tracker.add(self._last_obs, a, r)
+            tracker._add_rows(self._last_obs, a, r)
         else:
             keep = ~self._skip
             if keep.any():

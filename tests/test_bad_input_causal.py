@@ -292,19 +292,22 @@ class TestLateBackgroundFits:
     def test_max_lag_waits_for_the_pending_fit(self) -> None:
         s, a, r, _ = synthetic_transitions(400, 3, 2, seed=5)
         with CausalWeights(2, sample_size=100, interval=50, method=misbehaving_estimator,
-                           method_options={"sleep": 1.0}, background=True, max_lag=50) as cw:
+                           method_options={"sleep": 3.0}, background=True, max_lag=50) as cw:
             cw.add(s[:100], a[:100], r[:100])
             cw.maybe_refit()
             assert cw.pending
             cw.add(s[100:150], a[100:150], r[100:150])
-            cw.maybe_refit()  # lag 50 = max_lag: no wait (unless it already landed)
-            cw.add(s[150], a[150], r[150])
             start = time.perf_counter()
-            changed = cw.maybe_refit()  # lag 51 > max_lag: waits for it, then starts the next
-            assert changed is True or cw.history  # it landed in this call or the one before
-            assert cw.history[0].step == 100 and cw.history[0].applied_step in (150, 151)
-            assert cw.pending and cw._pending[1] == 151  # the next fit started at once
-            assert time.perf_counter() - start < 60
+            assert cw.maybe_refit() is False  # lag 50 = max_lag: returns at once
+            assert time.perf_counter() - start < 1.0 and cw.pending and not cw.history
+            cw.add(s[150], a[150], r[150])
+            assert cw.maybe_refit() is True  # lag 51 > max_lag: waits for the fit (3 s sleep)
+            assert time.perf_counter() - start >= 2.0
+            rec = cw.history[0]
+            assert (rec.step, rec.applied_step, rec.background) == (100, 151, True)
+            d = cw.diagnostics
+            assert d["late_fits"] == 1 and d["pending_steps"] == 0  # the next fit started at once
+            assert cw.pending
 
 
 # ----------------------------------------------------------------------------------------

@@ -336,8 +336,6 @@ class CausalWeights:
         if a.shape[1] != self.action_dim:
             raise ValueError(f"action has {a.shape[1]} dimensions, expected {self.action_dim}")
         o = np.asarray(obs, dtype=np.float64)
-        if n == 1 and self._obs is not None and (o.ndim == 1 or (o.ndim >= 2 and o.shape[0] == 1)):
-            return self.add(o, a[0], reward)  # a vector env of one: the cheaper one-row path
         if o.ndim >= 2 and o.shape[0] == n:
             o = o.reshape(n, -1)
         elif o.ndim == 1 and n == 1:
@@ -373,6 +371,29 @@ class CausalWeights:
         self._size = min(self._size + n, self.sample_size)
         self._steps += n
         return n
+
+    def _add_rows(self, obs: NDArray[np.float64], action: NDArray[np.float64], reward: NDArray[np.float64]) -> int:
+        """:meth:`add` for arrays the caller built: ``(n, S)``, ``(n, A)``, ``(n,)`` float64.
+
+        The vector wrapper's per-step path: one row (a vector env of one, as in CleanRL)
+        is written directly; anything else, or any mismatch, goes through :meth:`add`
+        and its checks.
+        """
+        buf = self._obs
+        if (
+            len(reward) != 1 or buf is None or obs.shape != (1, buf.shape[1])
+            or action.shape != (1, self.action_dim)
+        ):
+            return self.add(obs, action, reward)
+        p = self._pos
+        buf[p] = obs[0]
+        self._act[p] = action[0]
+        self._rew[p] = reward[0]
+        self._pos = p + 1 if p + 1 < self.sample_size else 0
+        if self._size < self.sample_size:
+            self._size += 1
+        self._steps += 1
+        return 1
 
     def __len__(self) -> int:
         """Transitions currently in D_c."""
@@ -656,7 +677,11 @@ class CausalWeights:
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
+        # defaults for attributes newer than the pickle
+        self.__dict__.update(max_lag=None, _last_job=0, _late_warned=False)
         self.__dict__.update(state)
+        self.__dict__.pop("_job_ids", None)  # an itertools.count in older versions
+        self._counts.setdefault("late_fits", 0)
 
     # ------------------------------------------------------------------ checkpoints
 
