@@ -42,7 +42,7 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from integrations.common.checkpoint import load_checkpoint
-from integrations.common.config import flag, parse_config
+from integrations.common.config import flag, parse_config, validate
 from integrations.common.datasets import OfflineDataset, d4rl_reference_scores, save_d4rl, save_minari
 from integrations.common.envs import make_env
 
@@ -57,23 +57,26 @@ class MakeDatasetConfig:
 
     env: str = flag("HalfCheetah-v5", "environment (an integrations.common.make_env name)")
     kind: Literal["random", "policy", "mixed"] = flag("policy", "who acts: random, policy or mixed")
-    steps: int = flag(100_000, "transitions to collect")
-    seed: int = flag(0, "seed of the environment episodes and random actions")
+    steps: int = flag(100_000, "transitions to collect", low=1)
+    seed: int = flag(0, "seed of the environment episodes and random actions", low=0, high=2**31 - 1)
     checkpoint: str | None = flag(None, "SAC checkpoint (integrations/sac_ace.py run dir/checkpoint.pt) to act with")
-    sac_steps: int = flag(50_000, "without --checkpoint: train SAC for this many environment steps first")
+    sac_steps: int = flag(50_000, "without --checkpoint: train SAC for this many environment steps first", low=1)
     sac_algo: str = flag("sac", "variant of integrations/sac_ace.py to train: sac, ace, causal-sac, sac-reset")
-    sac_hidden: int = flag(256, "hidden units of the SAC networks trained here")
-    sac_batch_size: int = flag(256, "minibatch of the SAC trained here")
+    sac_hidden: int = flag(256, "hidden units of the SAC networks trained here", low=1)
+    sac_batch_size: int = flag(256, "minibatch of the SAC trained here", low=1)
     sac_out: str = flag("runs/make_dataset_sac", "run directory of the SAC trained here")
     deterministic: bool = flag(False, "act with the policy's mean action instead of sampling")
-    random_fraction: float = flag(0.5, "mixed: probability that an episode uses random actions")
+    random_fraction: float = flag(0.5, "mixed: probability that an episode uses random actions", low=0.0, high=1.0)
     minari_id: str | None = flag("auto", "Minari dataset id to write ('auto': ace/<env>/<kind>-v0; 'none': skip)")
     d4rl_path: str | None = flag("auto", "D4RL-format .hdf5/.npz file ('auto': datasets/<env>-<kind>.hdf5; 'none': skip)")
     overwrite: bool = flag(False, "replace an existing Minari dataset of the same id")
-    ref_min: float | None = flag(None, "reference return of a random policy (default: D4RL's for MuJoCo tasks)")
-    ref_max: float | None = flag(None, "reference return of an expert (default: D4RL's for MuJoCo tasks)")
+    ref_min: float | None = flag(None, "reference return of a random policy (default: D4RL's for MuJoCo tasks)", unbounded="a return, any finite value")
+    ref_max: float | None = flag(None, "reference return of an expert (default: D4RL's for MuJoCo tasks)", unbounded="a return, any finite value")
     device: str = flag("cpu", "torch device of the policy")
     progress: bool = flag(True, "show progress bars")
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 def _slug(env: str) -> str:

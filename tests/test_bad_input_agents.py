@@ -37,12 +37,13 @@ from integrations.common.config import Bounds, build_parser, field_bounds, numer
 from integrations.common.loop import CommonConfig
 from integrations.cql_ace import CQLAgent, CQLConfig
 from integrations.drm_ace import DrMAgent, DrMConfig
+from integrations.make_dataset import MakeDatasetConfig
 from integrations.redq_ace import REDQAgent, REDQConfig
 from integrations.sac_ace import SACAgent, SACConfig
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny networks (tests/conftest.py)
 
-CONFIGS = (CommonConfig, SACConfig, REDQConfig, BACConfig, DrMConfig, CQLConfig)
+CONFIGS = (CommonConfig, SACConfig, REDQConfig, BACConfig, DrMConfig, CQLConfig, MakeDatasetConfig)
 CPU = torch.device("cpu")
 
 
@@ -95,6 +96,10 @@ def test_every_numeric_field_declares_a_range(cls, name):
 
 def test_every_agent_config_inherits_the_check():
     for cls in CONFIGS:
+        if cls is MakeDatasetConfig:  # not an agent: calls validate itself
+            with pytest.raises(ValueError, match="steps must be >= 1"):
+                cls(steps=0)
+            continue
         assert cls.__post_init__ is CommonConfig.__post_init__, cls.__name__
 
 

@@ -70,6 +70,7 @@ __all__ = [
 #: on ``--resume`` unless ``resume_override`` is set.
 RESUME_MAY_DIFFER: frozenset[str] = frozenset({
     "total_steps", "resume", "resume_override", "progress", "device", "threads", "eval_every", "checkpoint_every",
+    "causal_sync",  # when background fits land, not what is fitted
     "log_every", "out", "eval_episodes",
 })
 
