@@ -7,6 +7,8 @@ Three backbone-independent pieces (paper Section 3):
   (:mod:`ace_plug.entropy`, Eq. 2),
 * the gradient-dormancy-guided soft reset of any ``torch.nn.Module``
   (:mod:`ace_plug.dormancy`, Definitions 3.1-3.2 and Eq. 4).
+
+:class:`ACE` (:mod:`ace_plug.ace`) composes the three for any training loop.
 """
 
 from ace_plug.entropy import (
@@ -81,3 +83,8 @@ __all__ += [
     "linear_decay",
     "perturb_factor",
 ]
+
+# --- the three plug-ins composed for any loop (ace_plug.ace) ---
+from ace_plug.ace import ACE
+
+__all__ += ["ACE"]

@@ -1,0 +1,322 @@
+"""The three ACE plug-ins composed into one object for any training loop.
+
+:class:`ACE` owns what ACE adds to an off-policy actor-critic (paper Algorithm 1):
+
+* the causal weights ``w`` of the action dimensions on the reward, refitted on the
+  local buffer D_c (Section 3.1, Eq. 1; a :class:`~ace_plug.causal.CausalWeights`),
+* the causality-aware log-probability ``sum_i w_i log pi(a_i|s)`` that replaces
+  ``log pi(a|s)`` in every max-entropy term (Eq. 2-3), or, for agents that explore by
+  action noise, the per-dimension noise std scaled by ``w`` (Appendix "ACE for visual RL"),
+* the gradient-dormancy-guided soft reset of the policy, the critics and their targets
+  (Definitions 3.1-3.2, Eq. 4; a :class:`~ace_plug.dormancy.DormancyGuidedReset`).
+
+Each piece can be switched off (``causal=False``, ``reset=False``), so one object also
+serves the ablations (CausalSAC, SAC + reset) and plain SAC, where it measures the
+policy's gradient dormancy for the logs only. The bare functions (:func:`causal_log_prob`,
+:func:`soft_reset`, ...) stay available for loops that want one piece alone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike
+from torch import nn
+
+from ace_plug.causal import CausalWeights, FitRecord
+from ace_plug.dormancy import DormancyGuidedReset, GroupLike, ResetEvent, gradient_dormancy
+from ace_plug.entropy import causal_log_prob
+from ace_plug.noise import causal_noise_std
+
+__all__ = ["ACE"]
+
+
+def _device_of(module: nn.Module | None) -> torch.device:
+    if module is not None:
+        for p in module.parameters():
+            return p.device
+    return torch.device("cpu")
+
+
+class ACE:
+    """ACE's causal weights, causality-aware log-prob and dormancy-guided reset, together.
+
+    Call sites in a loop (the reference agents mark each with ``# ACE:``):
+
+    1. every environment step: ``ace.observe(obs, action, reward)`` feeds D_c and refits
+       the weights every ``causal_interval`` steps (True when new weights arrived);
+    2. in the losses: ``ace.log_prob(per_dim_log_prob)`` instead of the summed log-prob,
+       in the critic's soft target, the actor loss and the temperature loss (Eq. 2-3);
+       agents that explore by noise use ``ace.noise_std(base_std)``;
+    3. once per policy update, after the actor's ``loss.backward()`` and
+       ``optimizer.step()`` and before the next ``zero_grad()``:
+       ``ace.after_actor_backward()`` reads the policy's gradients, measures their
+       dormancy when a reset is due (or every ``measure_every`` updates, for the logs) and
+       soft resets policy, critics and targets when due (Eq. 4).
+
+    Args:
+        action_dim: ``dim A``.
+        actor: the policy; its gradients drive the reset, its device holds :attr:`weights`.
+            May be None when ``reset=False`` and nothing is measured (noise-only agents
+            that measure nothing, offline fits).
+        actor_optimizer: the policy's optimiser (its state is cleared at a reset).
+        others: networks reset with the policy: ``(critic, critic_optimizer, targets)``
+            tuples (``targets`` one module or a list), modules, or
+            :class:`~ace_plug.dormancy.ResetGroup`.
+        causal: True to build a :class:`~ace_plug.causal.CausalWeights` from the
+            ``causal_*`` settings, an existing one to use it, or False for ``w = 1``
+            (plain SAC's entropy).
+        reset: True to build a :class:`~ace_plug.dormancy.DormancyGuidedReset` from the
+            ``reset_*`` settings, an existing one, or False for no reset.
+        causal_sample_size: ``N_c``, transitions in D_c (paper 10,000).
+        causal_interval: ``I``, steps between refits (paper 10,000).
+        causal_method: estimator of ``B_{a->r|s}``, see
+            :func:`~ace_plug.causal.estimate_action_effects`.
+        causal_temperature: softmax temperature of the weights.
+        causal_sync: fit in the foreground even for slow estimators (reproducible);
+            False: each method's default (slow ones in a background process).
+        causal_options: more keyword arguments of :class:`~ace_plug.causal.CausalWeights`.
+        reset_interval: updates between resets (paper 200,000; choose for your run length).
+        reset_start: no reset before this many updates.
+        tau: dormancy threshold of Definition 3.1 (paper 0.025).
+        eta_max, eta_min: clip of the reset factor ``eta`` (paper ``[0, 0.8]``).
+        measure_every: also measure the policy's gradient dormancy every this many
+            updates for :meth:`progress` (None: only at resets).
+        generator: ``torch.Generator`` or int seed of the fresh initialisations.
+        device: where :attr:`weights` live (default: the actor's device).
+
+    Example:
+        >>> import torch
+        >>> from ace_plug.synthetic import synthetic_transitions
+        >>> actor, critic = torch.nn.Linear(4, 6), torch.nn.Linear(7, 1)
+        >>> actor_opt = torch.optim.Adam(actor.parameters())
+        >>> critic_opt = torch.optim.Adam(critic.parameters())
+        >>> ace = ACE(3, actor, actor_opt, others=[(critic, critic_opt, [])],
+        ...           causal_sample_size=500, causal_interval=500, reset_interval=2, reset_start=0)
+        >>> s, a, r, true = synthetic_transitions(500, state_dim=4, action_dim=3)
+        >>> ace.observe(s, a, r)                      # D_c full: the first fit
+        True
+        >>> torch.argsort(ace.weights, descending=True).tolist()
+        [0, 1, 2]
+        >>> ace.log_prob(torch.zeros(8, 3)).shape     # weighted per-dimension sum (Eq. 2)
+        torch.Size([8])
+        >>> for _ in range(2):                        # two policy updates
+        ...     actor_opt.zero_grad(); actor(torch.randn(16, 4)).pow(2).mean().backward(); actor_opt.step()
+        ...     event = ace.after_actor_backward()
+        >>> event.reset, 0.0 <= event.eta <= 0.8
+        (True, True)
+        >>> sorted(ace.progress())
+        ['causal_fits', 'dormancy', 'reset_eta', 'resets', 'weights']
+        >>> ace.close()
+    """
+
+    def __init__(
+        self,
+        action_dim: int,
+        actor: nn.Module | None = None,
+        actor_optimizer: torch.optim.Optimizer | None = None,
+        *,
+        others: Sequence[GroupLike] = (),
+        causal: bool | CausalWeights = True,
+        reset: bool | DormancyGuidedReset = True,
+        causal_sample_size: int = 10_000,
+        causal_interval: int = 10_000,
+        causal_method: Any = "reward-row",
+        causal_temperature: float = 1.0,
+        causal_sync: bool = False,
+        causal_options: Mapping[str, Any] | None = None,
+        reset_interval: int = 200_000,
+        reset_start: int = 5_000,
+        tau: float = 0.025,
+        eta_max: float = 0.8,
+        eta_min: float = 0.0,
+        measure_every: int | None = None,
+        generator: torch.Generator | int | None = None,
+        device: torch.device | str | None = None,
+    ) -> None:
+        if int(action_dim) < 1:
+            raise ValueError(f"action_dim must be >= 1, got {action_dim}")
+        if measure_every is not None and int(measure_every) < 1:
+            raise ValueError(f"measure_every must be >= 1 or None, got {measure_every}")
+        if not tau >= 0:
+            raise ValueError(f"tau must be >= 0, got {tau}")
+        self.action_dim = int(action_dim)
+        self.actor = actor
+        self.tau = float(tau)
+        self.measure_every = None if measure_every is None else int(measure_every)
+        self.device = torch.device(device) if device is not None else _device_of(actor)
+
+        self.causal_tracker: CausalWeights | None
+        if isinstance(causal, CausalWeights):
+            if causal.action_dim != self.action_dim:
+                raise ValueError(f"causal has action_dim {causal.action_dim}, ACE {self.action_dim}")
+            self.causal_tracker = causal
+        elif causal is True:
+            options = dict(causal_options or {})
+            if causal_sync:
+                options["background"] = False
+            self.causal_tracker = CausalWeights(
+                self.action_dim, sample_size=causal_sample_size, interval=causal_interval,
+                method=causal_method, temperature=causal_temperature, **options,
+            )
+        elif causal is False or causal is None:
+            self.causal_tracker = None
+        else:
+            raise TypeError(f"causal must be a bool or a CausalWeights, got {type(causal).__name__}")
+
+        self.ace_reset: DormancyGuidedReset | None
+        if isinstance(reset, DormancyGuidedReset):
+            self.ace_reset = reset
+        elif reset is True:
+            if actor is None:
+                raise ValueError("reset=True needs the actor (its gradient dormancy drives the reset)")
+            self.ace_reset = DormancyGuidedReset(
+                actor, actor_optimizer, others=others, interval=reset_interval, start=reset_start,
+                tau=tau, eta_max=eta_max, eta_min=eta_min, measure_every=measure_every, generator=generator,
+            )
+        elif reset is False or reset is None:
+            self.ace_reset = None
+        else:
+            raise TypeError(f"reset must be a bool or a DormancyGuidedReset, got {type(reset).__name__}")
+        if self.measure_every is not None and self.ace_reset is None and actor is None:
+            raise ValueError("measure_every needs the actor (its gradients are measured)")
+
+        self._weights = torch.ones(self.action_dim, device=self.device)
+        self.updates = 0
+        self.dormancy = float("nan")  # the policy's last measured gradient dormancy degree
+
+    # ------------------------------------------------------------------ (1) causal weights
+    @property
+    def weights(self) -> torch.Tensor:
+        """The causal weights ``w`` (float32, ``(dim A,)``, on :attr:`device`); ones before a fit."""
+        return self._weights
+
+    def observe(self, obs: ArrayLike, action: ArrayLike, reward: ArrayLike) -> bool:
+        """Add one transition (``action`` ``(A,)``) or a batch (``(n, A)``) to D_c; refit when due.
+
+        Returns:
+            True when new weights arrived during this call (a fit finished).
+        """
+        if self.causal_tracker is None:
+            return False
+        self.causal_tracker.add(obs, action, reward)
+        if self.causal_tracker.maybe_refit():
+            self._weights = torch.as_tensor(self.causal_tracker.weights, device=self.device)
+            return True
+        return False
+
+    def set_weights(self, weights: ArrayLike | torch.Tensor) -> None:
+        """Use these weights (e.g. restored, or fitted elsewhere); shape ``(dim A,)``, finite."""
+        w = torch.as_tensor(np.asarray(weights, dtype=np.float32) if not isinstance(weights, torch.Tensor)
+                            else weights.detach().float(), device=self.device)
+        if w.shape != (self.action_dim,) or not bool(torch.isfinite(w).all()):
+            raise ValueError(f"weights must be finite with shape ({self.action_dim},), got {tuple(w.shape)}")
+        self._weights = w
+
+    # ------------------------------------------------------------------ (2) entropy / noise
+    def log_prob(self, per_dim_log_prob: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
+        """``sum_i w_i log pi(a_i|s)`` (Eq. 2): shape ``(B,)``, or ``(B, 1)`` with ``keepdim``."""
+        return causal_log_prob(per_dim_log_prob, self._weights, keepdim=keepdim)
+
+    def noise_std(self, base_std: float | torch.Tensor, **options: Any) -> torch.Tensor:
+        """Per-dimension exploration std scaled by ``w`` (mean kept); see :func:`causal_noise_std`."""
+        return causal_noise_std(base_std, self._weights, **options)
+
+    # ------------------------------------------------------------------ (3) dormancy / reset
+    def after_actor_backward(self) -> ResetEvent | None:
+        """Count one policy update; measure dormancy and soft reset when due (Eq. 4).
+
+        Call it after the actor's ``loss.backward()`` and ``optimizer.step()``, before the
+        next ``zero_grad()`` (the gradients it reads are still in ``.grad``).
+
+        Returns:
+            The :class:`~ace_plug.dormancy.ResetEvent` of an update that measured
+            (``event.reset`` tells whether it also reset), else None.
+        """
+        self.updates += 1
+        if self.ace_reset is not None:
+            event = self.ace_reset.step()
+        elif self.measure_every is not None and self.updates % self.measure_every == 0 and self.actor is not None:
+            event = ResetEvent(self.updates, gradient_dormancy(self.actor, self.tau), 0.0, False)
+        else:
+            event = None
+        if event is not None:
+            self.dormancy = float(event.dormancy)
+        return event
+
+    # ------------------------------------------------------------------ reporting
+    @property
+    def history(self) -> dict[str, list[Any]]:
+        """``{"fits": [FitRecord, ...], "resets": [ResetEvent, ...]}`` so far."""
+        fits: list[FitRecord] = list(self.causal_tracker.history) if self.causal_tracker is not None else []
+        resets: list[ResetEvent] = list(self.ace_reset.history) if self.ace_reset is not None else []
+        return {"fits": fits, "resets": resets}
+
+    def progress(self) -> dict[str, Any]:
+        """Numbers for logs and progress bars.
+
+        Keys: ``weights`` (numpy, with the causal piece), ``causal_fits`` /
+        ``causal_skips`` / ``causal_failures`` (counts, with the causal piece; skips and
+        failures only once there are any), ``dormancy`` (the last measured gradient dormancy
+        degree, once measured), ``resets`` and ``reset_eta`` (the last reset's eta, nan
+        before one), with the reset piece.
+        """
+        out: dict[str, Any] = {}
+        if self.causal_tracker is not None:
+            out["weights"] = self._weights.cpu().numpy()
+            diag = self.causal_tracker.diagnostics
+            out["causal_fits"] = int(diag["fits"])
+            for key in ("skips", "failures"):
+                if diag[key]:
+                    out[f"causal_{key}"] = int(diag[key])
+        if self.dormancy == self.dormancy:  # not nan
+            out["dormancy"] = self.dormancy
+        if self.ace_reset is not None:
+            events = self.ace_reset.history
+            out["resets"] = len(events)
+            out["reset_eta"] = float(events[-1].eta) if events else float("nan")
+        return out
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """D_c, weights, schedule and counters (plain types, tensors and arrays)."""
+        return {
+            "weights": self._weights.cpu(),
+            "updates": self.updates,
+            "dormancy": self.dormancy,
+            "causal": self.causal_tracker.state_dict() if self.causal_tracker is not None else None,
+            "reset": self.ace_reset.state_dict() if self.ace_reset is not None else None,
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`state_dict` saved (a piece switched off here is ignored)."""
+        self.set_weights(state["weights"])
+        self.updates = int(state["updates"])
+        self.dormancy = float(state["dormancy"])
+        if self.causal_tracker is not None and state.get("causal") is not None:
+            self.causal_tracker.load_state_dict(state["causal"])
+        if self.ace_reset is not None and state.get("reset") is not None:
+            self.ace_reset.load_state_dict(state["reset"])
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        """Stop the causal fit's background worker, if any (safe to call twice)."""
+        if self.causal_tracker is not None:
+            self.causal_tracker.close()
+
+    def __enter__(self) -> ACE:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        parts = [f"action_dim={self.action_dim}"]
+        if self.causal_tracker is not None:
+            parts.append(f"causal={self.causal_tracker.method_name!r}")
+        if self.ace_reset is not None:
+            parts.append(f"reset_interval={self.ace_reset.interval}")
+        return f"ACE({', '.join(parts)})"

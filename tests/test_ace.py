@@ -1,0 +1,198 @@
+"""ace_plug.ACE: the composed plug-ins equal the same loop written with the bare pieces."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from ace_plug import (
+    ACE,
+    CausalWeights,
+    DormancyGuidedReset,
+    causal_log_prob,
+    causal_noise_std,
+    gradient_dormancy,
+    squashed_gaussian,
+)
+from ace_plug.synthetic import synthetic_transitions
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+S, A = 4, 3
+
+
+def _nets(seed: int = 0):
+    torch.manual_seed(seed)
+    actor = nn.Sequential(nn.Linear(S, 16), nn.ReLU(), nn.Linear(16, 2 * A))
+    critic = nn.Sequential(nn.Linear(S + A, 16), nn.ReLU(), nn.Linear(16, 1))
+    target = copy.deepcopy(critic)
+    return actor, critic, target, torch.optim.Adam(actor.parameters(), 1e-3), torch.optim.Adam(critic.parameters(), 1e-3)
+
+
+def _update(actor, critic, actor_opt, log_prob_fn, obs, g):
+    """One actor step on a SAC-style loss whose log-prob goes through ``log_prob_fn``."""
+    mean, log_std = actor(obs).chunk(2, -1)
+    sample = squashed_gaussian(mean, log_std.clamp(-5, 2), generator=g)
+    logp = log_prob_fn(sample.log_prob)
+    q = critic(torch.cat([obs, sample.action], -1)).squeeze(-1)
+    loss = (0.2 * logp - q).mean()
+    actor_opt.zero_grad()
+    loss.backward()
+    actor_opt.step()
+    return logp.detach()
+
+
+def _run_with_ace(steps: int = 12):
+    actor, critic, target, actor_opt, critic_opt = _nets()
+    ace = ACE(A, actor, actor_opt, others=[(critic, critic_opt, target)], causal_sample_size=400,
+              causal_interval=400, reset_interval=5, reset_start=3, tau=0.05, eta_min=0.1, generator=7,
+              measure_every=2)
+    s, a, r, _ = synthetic_transitions(800, state_dim=S, action_dim=A, seed=3)
+    g = torch.Generator().manual_seed(11)
+    logps, events, arrivals = [], [], []
+    for k in range(steps):
+        arrivals.append(ace.observe(s[k * 60:(k + 1) * 60], a[k * 60:(k + 1) * 60], r[k * 60:(k + 1) * 60]))
+        obs = torch.as_tensor(s[k * 16:(k + 1) * 16], dtype=torch.float32)
+        logps.append(_update(actor, critic, actor_opt, ace.log_prob, obs, g))
+        events.append(ace.after_actor_backward())
+    return ace, (actor, critic, target, actor_opt, critic_opt), logps, events, arrivals
+
+
+def _run_by_hand(steps: int = 12):
+    actor, critic, target, actor_opt, critic_opt = _nets()
+    cw = CausalWeights(A, sample_size=400, interval=400)
+    reset = DormancyGuidedReset(actor, actor_opt, others=[(critic, critic_opt, [target])], interval=5, start=3,
+                                tau=0.05, eta_min=0.1, generator=7, measure_every=2)
+    weights = torch.ones(A)
+    s, a, r, _ = synthetic_transitions(800, state_dim=S, action_dim=A, seed=3)
+    g = torch.Generator().manual_seed(11)
+    logps, events, arrivals = [], [], []
+    for k in range(steps):
+        cw.add(s[k * 60:(k + 1) * 60], a[k * 60:(k + 1) * 60], r[k * 60:(k + 1) * 60])
+        fitted = cw.maybe_refit()
+        if fitted:
+            weights = torch.as_tensor(cw.weights)
+        arrivals.append(fitted)
+        obs = torch.as_tensor(s[k * 16:(k + 1) * 16], dtype=torch.float32)
+        logps.append(_update(actor, critic, actor_opt, lambda lp, w=weights: causal_log_prob(lp, w), obs, g))
+        events.append(reset.step())
+    return weights, (actor, critic, target, actor_opt, critic_opt), logps, events, arrivals, reset
+
+
+def test_ace_equals_the_loop_written_with_the_bare_pieces():
+    ace, nets, logps, events, arrivals = _run_with_ace()
+    weights, ref_nets, ref_logps, ref_events, ref_arrivals, ref_reset = _run_by_hand()
+    assert arrivals == ref_arrivals and sum(arrivals) == 1  # one fit, at the same step
+    assert torch.equal(ace.weights, weights) and not torch.equal(weights, torch.ones(A))
+    for lp, ref in zip(logps, ref_logps, strict=True):
+        assert torch.equal(lp, ref)
+    assert [e is None for e in events] == [e is None for e in ref_events]
+    assert [(e.update, e.dormancy, e.eta, e.reset) for e in events if e] == \
+        [(e.update, e.dormancy, e.eta, e.reset) for e in ref_events if e]
+    assert sum(e.reset for e in events if e) == 2  # updates 5 and 10
+    for net, ref in zip(nets[:3], ref_nets[:3], strict=True):
+        for p, q in zip(net.parameters(), ref.parameters(), strict=True):
+            assert torch.equal(p, q)
+    for opt, ref in zip(nets[3:], ref_nets[3:], strict=True):  # optimiser state after the resets
+        mine, theirs = opt.state_dict()["state"], ref.state_dict()["state"]
+        assert mine.keys() == theirs.keys()
+        for k in mine:
+            for key in mine[k]:
+                assert torch.equal(mine[k][key], theirs[k][key])
+    assert ace.history["resets"][-1].eta == ref_reset.history[-1].eta
+    assert ace.dormancy == events[-1].dormancy if events[-1] else True
+    ace.close()
+
+
+def test_a_reset_is_the_blend_of_eq_4():
+    actor, critic, target, actor_opt, critic_opt = _nets()
+    ace = ACE(A, actor, actor_opt, others=[(critic, critic_opt, target)], causal=False, reset_interval=1,
+              reset_start=0, generator=5)
+    before = [p.detach().clone() for p in actor.parameters()]
+    obs = torch.randn(16, S)
+    _update(actor, critic, actor_opt, ace.log_prob, obs, torch.Generator().manual_seed(0))
+    stepped = [p.detach().clone() for p in actor.parameters()]
+    probe = copy.deepcopy(actor)  # the same fresh init as the reset draws
+    from ace_plug.dormancy import fresh_init
+
+    phi = fresh_init(probe, generator=torch.Generator().manual_seed(5))
+    eta = min(max(gradient_dormancy(actor, 0.025), 0.0), 0.8)
+    event = ace.after_actor_backward()
+    assert event.reset and event.eta == eta
+    for p, s_, f in zip(actor.parameters(), stepped, phi.parameters(), strict=True):
+        torch.testing.assert_close(p, (1 - eta) * s_ + eta * f, rtol=0, atol=1e-7)
+    assert len(actor_opt.state) == 0 and len(critic_opt.state) == 0
+    assert not all(torch.equal(p, b) for p, b in zip(actor.parameters(), before, strict=True))
+
+
+def test_switched_off_pieces_are_plain_sac():
+    actor, critic, target, actor_opt, critic_opt = _nets()
+    ace = ACE(A, actor, actor_opt, causal=False, reset=False, measure_every=1)
+    assert ace.causal_tracker is None and ace.ace_reset is None
+    s, a, r, _ = synthetic_transitions(100, state_dim=S, action_dim=A)
+    assert ace.observe(s, a, r) is False
+    per_dim = torch.randn(8, A)
+    assert torch.equal(ace.log_prob(per_dim), causal_log_prob(per_dim, torch.ones(A)))
+    torch.testing.assert_close(ace.log_prob(per_dim), per_dim.sum(-1))
+    _update(actor, critic, actor_opt, ace.log_prob, torch.randn(16, S), torch.Generator().manual_seed(0))
+    event = ace.after_actor_backward()
+    assert event is not None and not event.reset and event.dormancy == gradient_dormancy(actor, 0.025)
+    assert ace.progress() == {"dormancy": event.dormancy}
+
+
+def test_log_prob_shapes_and_noise_std():
+    ace = ACE(A, causal=False, reset=False)
+    ace.set_weights([2.0, 0.5, 0.5])
+    per_dim = torch.randn(5, A)
+    assert ace.log_prob(per_dim).shape == (5,)
+    assert ace.log_prob(per_dim, keepdim=True).shape == (5, 1)
+    assert torch.equal(ace.noise_std(0.3), causal_noise_std(0.3, torch.tensor([2.0, 0.5, 0.5])))
+
+
+def test_prebuilt_pieces_are_used_as_given():
+    actor, critic, target, actor_opt, critic_opt = _nets()
+    cw = CausalWeights(A, sample_size=50, interval=50)
+    reset = DormancyGuidedReset(actor, actor_opt, interval=3)
+    ace = ACE(A, actor, actor_opt, causal=cw, reset=reset)
+    assert ace.causal_tracker is cw and ace.ace_reset is reset
+
+
+def test_state_dict_round_trip():
+    ace, *_ = _run_with_ace(steps=8)
+    state = ace.state_dict()
+    fresh, *_ = _run_with_ace(steps=0)
+    fresh.load_state_dict(state)
+    assert torch.equal(fresh.weights, ace.weights)
+    assert fresh.updates == ace.updates == 8
+    assert fresh.causal_tracker.steps == ace.causal_tracker.steps
+    assert fresh.ace_reset.history == ace.ace_reset.history
+    assert (fresh.dormancy == ace.dormancy) or (math.isnan(fresh.dormancy) and math.isnan(ace.dormancy))
+    ace.close()
+    fresh.close()
+
+
+def test_bad_arguments_are_named():
+    actor, *_ = _nets()
+    with pytest.raises(ValueError, match="needs the actor"):
+        ACE(A, reset=True)
+    with pytest.raises(ValueError, match="action_dim"):
+        ACE(0, causal=False, reset=False)
+    with pytest.raises(ValueError, match="action_dim 2"):
+        ACE(A, actor, causal=CausalWeights(2), reset=False)
+    with pytest.raises(TypeError, match="causal must be"):
+        ACE(A, actor, causal="yes", reset=False)
+    with pytest.raises(ValueError, match="finite"):
+        ACE(A, causal=False, reset=False).set_weights([1.0, np.nan, 1.0])
+
+
+def test_context_manager_closes_the_worker():
+    with ACE(A, causal_method="directlingam", causal_sample_size=200, causal_interval=200, reset=False) as ace:
+        s, a, r, _ = synthetic_transitions(200, state_dim=S, action_dim=A)
+        ace.observe(s, a, r)
+        assert ace.causal_tracker.pending
+    assert not ace.causal_tracker.pending
