@@ -304,7 +304,7 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
             pass  # every row is a transition: _skip stays all False
         else:  # DISABLED: ended sub-environments stay skipped until reset with a mask
             self._skip |= np.logical_or(terminations, truncations)
-        self._any_skip = bool(self._skip.any())
+        self._any_skip = np.count_nonzero(self._skip) > 0  # cheaper than .any() per step
         self._last_obs = self._flat(obs)
         if self._info_key is not None:
             info[self._info_key] = self.tracker.weights

@@ -35,7 +35,7 @@ from ace_plug import (
 from ace_plug.synthetic import synthetic_transitions
 
 
-def misbehaving_estimator(states, actions, rewards, result: str = "ok", sleep: float = 0.0):  # noqa: ANN001, ANN201
+def misbehaving_estimator(states, actions, rewards, result: str = "ok", sleep: float = 0.0):
     """A module-level estimator (the worker process imports it) that misbehaves on request."""
     if sleep:
         time.sleep(sleep)
@@ -66,13 +66,13 @@ class InPlaceEnv(gym.Env[np.ndarray, np.ndarray]):
         self._buf = np.zeros(2)
         self.t = 0
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):  # noqa: ANN201
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         self.t = 0
         self._buf[:] = (0, 0)
         return self._buf, {}
 
-    def step(self, action: np.ndarray):  # noqa: ANN201
+    def step(self, action: np.ndarray):
         reward = float(self.t + 1)
         self.t += 1
         self._buf[:] = (self.t, 10 * self.t)
@@ -86,11 +86,11 @@ class DictObsEnv(gym.Env[dict, np.ndarray]):
         )
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float64)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):  # noqa: ANN201
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         return self.observation_space.sample(), {}
 
-    def step(self, action: np.ndarray):  # noqa: ANN201
+    def step(self, action: np.ndarray):
         return self.observation_space.sample(), float(np.sum(action)), False, False, {}
 
 
@@ -312,7 +312,7 @@ class TestLateBackgroundFits:
 
 # ----------------------------------------------------------------------------------------
 def _local_factory() -> Any:
-    def local_estimator(states, actions, rewards):  # noqa: ANN001, ANN202
+    def local_estimator(states, actions, rewards):
         return np.zeros(actions.shape[1])
 
     return local_estimator
@@ -326,7 +326,7 @@ class TestUnpicklableEstimatorIsRefusedAtOnce:
     @pytest.mark.parametrize("kind", ["lambda", "local", "main"])
     def test_type_error_names_the_estimator(self, kind: str) -> None:
         if kind == "lambda":
-            method = lambda s, a, r: np.zeros(a.shape[1])  # noqa: E731
+            method = lambda s, a, r: np.zeros(a.shape[1])
         elif kind == "local":
             method = _local_factory()
         else:
@@ -416,6 +416,21 @@ class TestCopiesAndPickles:
             vec = VectorCausalWeightTracker(SyncVectorEnv([lambda: gym.make("Pendulum-v1")]), tracker=shared)
             assert vec.tracker is shared
             assert "tracker" not in env.spec.additional_wrappers[-1].kwargs
+
+    @pytest.mark.slow
+    def test_wrapped_env_with_a_running_worker_pickles(self) -> None:
+        s, a, r, _ = synthetic_transitions(100, 5, 2, seed=8)
+        env = CausalWeightTracker(DictObsEnv(), sample_size=100, method=misbehaving_estimator,
+                                  method_options={"sleep": 30.0}, background=True)
+        env.tracker.add(s, a, r)
+        env.reset(seed=0)
+        env.step(np.ones(2))  # the 101st transition: a fit is due and starts in the worker
+        assert env.tracker.pending and env.tracker.diagnostics["worker_pid"] is not None
+        for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
+            assert clone.tracker.steps == 101 and not clone.tracker.pending
+            assert clone.tracker.diagnostics["reason"] == "dropped-on-copy"
+        env.close()
+        assert pickle.loads(pickle.dumps(env)).tracker.steps == 101
 
     def test_dict_observation_wrapper_pickles(self) -> None:
         env = CausalWeightTracker(DictObsEnv(), sample_size=20, interval=20)
@@ -527,7 +542,7 @@ class TestImportWeight:
 
     def _modules(self, body: str) -> list[str]:
         script = body + f"\nimport sys\nprint(sorted(m for m in {self.HEAVY!r} if m in sys.modules))\n"
-        out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+        out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=False,
                              timeout=300, env={**os.environ, "PYTHONWARNINGS": "ignore"})
         assert out.returncode == 0, out.stderr
         return eval(out.stdout.strip().splitlines()[-1])  # a printed list of names

@@ -10,9 +10,18 @@ import pytest
 import torch
 from lingam.utils import make_prior_knowledge
 
-from ace_plug import CausalFitError, causal_weights, estimate_action_effects, fit_action_effects
+from ace_plug import (
+    CausalFitError,
+    causal_weights,
+    estimate_action_effects,
+    fit_action_effects,
+)
 from ace_plug.causal import adaptive_lasso_row
-from ace_plug.synthetic import SyntheticCausalEnv, default_action_effects, synthetic_transitions
+from ace_plug.synthetic import (
+    SyntheticCausalEnv,
+    default_action_effects,
+    synthetic_transitions,
+)
 
 
 def _sink_lingam_row(s: np.ndarray, a: np.ndarray, r: np.ndarray) -> np.ndarray:
