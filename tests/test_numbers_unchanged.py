@@ -25,6 +25,18 @@ from tests.fingerprints import DATA, VARIANTS, compute, machine
 RECORD = json.loads(DATA.read_text())
 SAME_MACHINE = RECORD["machine"] == machine()
 
+#: State paths renamed since the record, ``{recorded prefix: current prefix}`` (longest
+#: prefix wins). A refactor that moves a tensor in the agent's state dict says so here
+#: instead of re-recording, so that the values are still compared with the old code's.
+RENAMED: dict[str, str] = {}
+
+
+def _renamed(path: str) -> str:
+    for old in sorted(RENAMED, key=len, reverse=True):
+        if path == old or path.startswith(old + "."):
+            return RENAMED[old] + path[len(old):]
+    return path
+
 
 def _close(a: float, b: float) -> bool:
     if math.isnan(a) or math.isnan(b):
@@ -41,7 +53,8 @@ def test_every_variant_is_recorded() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(VARIANTS))
 def test_same_seed_same_numbers(name: str) -> None:
-    want = RECORD["variants"][name]
+    recorded = RECORD["variants"][name]
+    want = {**recorded, "state": {_renamed(p): v for p, v in recorded["state"].items()}}
     got = compute(name)
     assert sorted(got["state"]) == sorted(want["state"]), "the agent's state has other tensors than recorded"
     bad = [(path, got["state"][path], ref) for path, ref in want["state"].items()
