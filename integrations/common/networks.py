@@ -11,10 +11,10 @@ Paper sizes by default (hidden 512, two hidden layers).
 
 from __future__ import annotations
 
-import math
 import contextlib
 import inspect
-from typing import Callable, Iterable, Iterator, Sequence
+import math
+from collections.abc import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -22,7 +22,10 @@ from torch import nn
 
 from ace_plug import SquashedGaussianSample, squashed_gaussian
 
-__all__ = ["mlp", "EnsembleLinear", "EnsembleCritic", "SquashedGaussianActor", "soft_update", "adam", "frozen", "ACTIVATIONS"]
+__all__ = [
+    "mlp", "EnsembleLinear", "EnsembleCritic", "SquashedGaussianActor", "soft_update", "adam", "frozen",
+    "orthogonal_init_", "ACTIVATIONS",
+]
 
 ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {"relu": nn.ReLU, "elu": nn.ELU, "tanh": nn.Tanh, "silu": nn.SiLU}
 
@@ -115,7 +118,7 @@ class EnsembleCritic(nn.Module):
         self.ensemble_size = ensemble_size
         layers: list[nn.Module] = []
         last = obs_dim + action_dim
-        for h, act in zip(hidden, acts):
+        for h, act in zip(hidden, acts, strict=True):
             layers += [EnsembleLinear(ensemble_size, last, h), _activation(act)]
             last = h
         layers.append(EnsembleLinear(ensemble_size, last, 1))
@@ -169,6 +172,63 @@ class SquashedGaussianActor(nn.Module):
     def sample(self, obs: torch.Tensor, deterministic: bool = False) -> SquashedGaussianSample:
         mean, log_std = self(obs)
         return squashed_gaussian(mean, log_std, self.action_scale, self.action_bias, deterministic=deterministic)
+
+
+def orthogonal_init_(
+    module: nn.Module,
+    *,
+    hidden_gain: float = 1.0,
+    output_gain: float | None = None,
+    conv_gain: float | None = None,
+) -> nn.Module:
+    """Orthogonal weights and zero biases for every layer of ``module`` (in place; returns it).
+
+    The one orthogonal initialiser of the reference agents (Saxe et al. 2014, as used by
+    CORL's CQL and DrQ-v2 / DrM):
+
+    * ``nn.Linear`` and each member of :class:`EnsembleLinear` (its stored ``(in, out)``
+      matrix is drawn as the ``(out, in)`` one and transposed): gain ``hidden_gain``, except
+      the last of them in ``module.modules()`` order, which gets ``output_gain``
+      (None: ``hidden_gain``);
+    * ``nn.Conv2d``: gain ``conv_gain`` (None: ``hidden_gain``);
+    * biases: zero.
+
+    Layers are drawn in ``module.modules()`` order, so the random stream is consumed as
+    by ``module.apply`` of a per-layer initialiser. CORL's CQL is
+    ``orthogonal_init_(net, hidden_gain=math.sqrt(2), output_gain=0.01)``; DrQ-v2's is
+    ``orthogonal_init_(net, conv_gain=nn.init.calculate_gain("relu"))`` (gain 1 elsewhere).
+
+    Example:
+        >>> net = orthogonal_init_(nn.Sequential(nn.Linear(3, 4), nn.ReLU(), nn.Linear(4, 2)),
+        ...                        hidden_gain=math.sqrt(2.0), output_gain=0.01)
+        >>> w = net[0].weight.detach()
+        >>> torch.allclose(w.T @ w, 2.0 * torch.eye(3), atol=1e-5), float(net[2].bias.detach().abs().sum())
+        (True, 0.0)
+    """
+    gains = {"hidden_gain": hidden_gain, "output_gain": output_gain, "conv_gain": conv_gain}
+    for name, gain in gains.items():
+        if gain is not None and not (isinstance(gain, (int, float)) and math.isfinite(gain) and gain >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {gain!r}")
+    out_gain = hidden_gain if output_gain is None else output_gain
+    c_gain = hidden_gain if conv_gain is None else conv_gain
+    layers = [m for m in module.modules() if isinstance(m, (nn.Linear, EnsembleLinear, nn.Conv2d))]
+    dense = [m for m in layers if not isinstance(m, nn.Conv2d)]
+    last = dense[-1] if dense else None
+    with torch.no_grad():
+        for layer in layers:
+            if isinstance(layer, nn.Conv2d):
+                nn.init.orthogonal_(layer.weight, gain=c_gain)
+            elif isinstance(layer, EnsembleLinear):
+                gain = out_gain if layer is last else hidden_gain
+                for j in range(layer.ensemble_size):
+                    w = torch.empty(layer.out_features, layer.in_features)
+                    nn.init.orthogonal_(w, gain=gain)
+                    layer.weight[j].copy_(w.T)
+            else:
+                nn.init.orthogonal_(layer.weight, gain=out_gain if layer is last else hidden_gain)
+            if layer.bias is not None:
+                layer.bias.zero_()
+    return module
 
 
 @torch.no_grad()
