@@ -459,3 +459,30 @@ class TestResumeWithOtherSettings:
         with pytest.raises(ValueError, match=r"updates_per_step: 1 in the checkpoint, 2 now"):
             run_offline(CountingAgent(), buf, None, _cfg(tmp_path / "off", total_steps=9, resume=True,
                                                          updates_per_step=2))
+
+
+# ------------------------------------------------------------------ the causal-fit worker
+
+
+class TestCausalWorkerIgnoresTerminalSignals:
+    """A terminal's Ctrl-C (or hang-up) reaches every process of the foreground group: the
+    background causal-fit worker ignores SIGINT and SIGHUP, so a fit in flight still lands
+    while the trainer finishes its step and checkpoints; the trainer decides when it ends."""
+
+    @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGHUP])
+    def test_fit_in_flight_survives_the_signal(self, signum: int) -> None:
+        from ace_plug import CausalWeights
+        from ace_plug.synthetic import synthetic_transitions
+        from tests.test_bad_input_causal import misbehaving_estimator
+
+        s, a, r, _ = synthetic_transitions(200, 3, 2, seed=0)
+        with CausalWeights(2, sample_size=200, interval=200, method=misbehaving_estimator,
+                           method_options={"sleep": 1.5}, background=True) as cw:
+            cw.add(s, a, r)
+            cw.maybe_refit()
+            pid = cw.diagnostics["worker_pid"]
+            assert cw.pending and pid is not None
+            time.sleep(0.8)  # let the child install its handlers and start the fit
+            os.kill(pid, signum)
+            assert cw.wait(timeout=30.0) is True
+            assert cw.diagnostics["status"] == "fitted" and cw.diagnostics["worker_pid"] == pid

@@ -41,7 +41,12 @@ __all__ = ["FitWorker", "WorkerOutcome"]
 
 _log = logging.getLogger("ace_plug.causal")
 
+# SIGINT and SIGHUP are ignored first thing: a terminal's Ctrl-C (or hang-up) reaches the
+# whole foreground process group, and the trainer, which handles them by finishing its
+# step and checkpointing, decides when the worker ends (stdin closed, or parent gone).
 _BOOT = (
+    "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+    "hasattr(signal, 'SIGHUP') and signal.signal(signal.SIGHUP, signal.SIG_IGN); "
     "import json, os, sys; "
     "sys.path[:0] = json.loads(os.environ.pop('ACE_PLUG_WORKER_SYS_PATH', '[]')); "
     "from ace_plug.causal.worker import _child_main; _child_main()"
