@@ -368,7 +368,7 @@ def _entry_point_name(entry_point: Any) -> str | None:
 def _env_from_stored_spec(name: str, spec: Any, seed: int | None) -> gym.Env:
     """Build a dataset's stored ``EnvSpec`` by its id from gymnasium's registry (see the
     module docstring); refuse a spec whose code would not be the registered one."""
-    from integrations.common.envs import SUPPORTED_PREFIXES, _ensure_registered
+    from integrations.common.envs import SUPPORTED_PREFIXES, ensure_registered
 
     env_id = getattr(spec, "id", None)
     stored_entry = _entry_point_name(getattr(spec, "entry_point", None))
@@ -382,7 +382,7 @@ def _env_from_stored_spec(name: str, spec: Any, seed: int | None) -> gym.Env:
         raise DatasetError(f"dataset {name!r} names its evaluation environment by a stored env spec with id "
                            f"{env_id!r} (entry_point {stored_entry!r}), which is not a registered gymnasium id; {advice}")
     try:
-        _ensure_registered(env_id)
+        ensure_registered(env_id)
     except (ValueError, ImportError, RuntimeError) as exc:
         raise DatasetError(f"dataset {name!r} names its evaluation environment by a stored env spec with id "
                            f"{env_id!r} (entry_point {stored_entry!r}), which is not a registered gymnasium id "
