@@ -353,7 +353,7 @@ def test_causal_sync_fits_every_agents_weights_in_the_foreground(tmp_path, monke
     from ace_plug.causal import tracker
 
     # a foreground slow estimator is imported at construction (seconds for lingam); not what is tested here
-    monkeypatch.setattr(tracker, "_preload", lambda method: None, raising=False)
+    monkeypatch.setattr(tracker, "preload_estimator", lambda method: None)
     agents = _agents(tmp_path, causal_method=method, causal_sync=sync)
     try:
         for name, agent in agents.items():

@@ -240,3 +240,25 @@ def test_reward_ols_equals_least_squares_and_keeps_small_effects() -> None:
     ols = estimate_action_effects(s2, a2, r2, method="reward-ols")
     assert ols[0] != 0.0 and ols[1] != 0.0
     assert abs(ols[0] - 0.02) < 0.05
+
+
+def test_one_registry_says_what_each_estimator_imports_and_whether_it_is_slow():
+    import importlib
+
+    from ace_plug.causal import CausalWeights
+    from ace_plug.causal.estimators import ESTIMATORS, EstimatorSpec, estimator_name, is_slow_estimator
+    from ace_plug.causal.tracker import SLOW_METHODS
+
+    assert SLOW_METHODS == {"directlingam", "dagma", "dagma-mlp"}
+    for name, spec in ESTIMATORS.items():
+        assert isinstance(spec, EstimatorSpec) and spec.name == name and estimator_name(name) == name
+        assert is_slow_estimator(name) is spec.slow is (name in SLOW_METHODS)
+        assert CausalWeights(2, method=name, background=None).background is spec.slow
+        if spec.imports:
+            importlib.import_module(spec.imports)
+    X = np.random.default_rng(0).normal(size=(200, 4))
+    X[:, -1] = 2.0 * X[:, 1] - X[:, 2]
+    np.testing.assert_allclose(ESTIMATORS["reward-ols"](X, 1, 2), [2.0, -1.0], atol=1e-9)  # specs are callable
+    assert not is_slow_estimator(lambda s, a, r: a[0])
+    with pytest.raises(ValueError, match="unknown method 'nope'"):
+        estimator_name("nope")

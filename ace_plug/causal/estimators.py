@@ -66,10 +66,17 @@ __all__ = [
     "ESTIMATORS",
     "ActionEffectsFit",
     "CausalFitError",
+    "EstimatorSpec",
+    "PreparedData",
     "adaptive_lasso_row",
     "causal_weights",
+    "check_temperature",
     "estimate_action_effects",
+    "estimator_name",
     "fit_action_effects",
+    "is_slow_estimator",
+    "preload_estimator",
+    "prepare_data",
 ]
 
 Estimator = Callable[..., ArrayLike]
@@ -125,7 +132,9 @@ class ActionEffectsFit:
 
 
 @dataclasses.dataclass
-class _Prepared:
+class PreparedData:
+    """Cleaned data of one fit (:func:`prepare_data`): the estimator's input and what was excluded."""
+
     X: NDArray[np.float64]  # (n, kept S + kept A + 1), reward last
     state_columns: NDArray[np.intp]
     action_columns: NDArray[np.intp]
@@ -161,9 +170,15 @@ def _is_constant(column: NDArray[np.float64]) -> bool:
     return spread <= 1e-12 * max(1.0, float(np.abs(column).max()))
 
 
-def _prepare(
+def prepare_data(
     states: ArrayLike, actions: ArrayLike, rewards: ArrayLike, min_samples: int | None
-) -> _Prepared:
+) -> PreparedData:
+    """Drop non-finite rows, exclude constant columns and check what is left can be fitted.
+
+    Raises:
+        CausalFitError: bad shapes, a constant reward, constant actions or too few samples
+            (the reason is one of :data:`DATA_REASONS` or ``"bad-shape"``).
+    """
     r = np.asarray(rewards, dtype=np.float64).reshape(-1)
     n = r.shape[0]
     s = _as_2d("states", states, n)
@@ -199,7 +214,7 @@ def _prepare(
             f"{max(needed, n_vars + 1)} are needed",
         )
     X = np.ascontiguousarray(np.column_stack([s[:, keep_s], a[:, keep_a], r]))
-    return _Prepared(X, keep_s, keep_a, a.shape[1], n_dropped, constant_s, constant_a)
+    return PreparedData(X, keep_s, keep_a, a.shape[1], n_dropped, constant_s, constant_a)
 
 
 # --------------------------------------------------------------------------- estimators
@@ -352,29 +367,63 @@ def _dagma_mlp(
     return W[n_state : n_state + n_action, d - 1]
 
 
-#: Built-in estimators by name: ``f(X, n_state, n_action, **options) -> effects``.
-ESTIMATORS: dict[str, Callable[..., ArrayLike]] = {
-    "reward-row": _reward_row,
-    "reward-ols": _reward_ols,
-    "directlingam": _directlingam,
-    "dagma": _dagma,
-    "dagma-mlp": _dagma_mlp,
+@dataclasses.dataclass(frozen=True)
+class EstimatorSpec:
+    """One built-in estimator: how to call it, what it imports, whether it is slow.
+
+    Attributes:
+        name: the ``method=`` name.
+        fit: ``fit(X, n_state, n_action, **options) -> effects`` on the prepared data
+            (``X`` = kept state columns, kept action columns, reward last).
+        imports: the module its first fit imports (imported up front by
+            :func:`preload_estimator`, so that the import does not stall a training step).
+        slow: fitted in a background worker process by default
+            (:class:`~ace_plug.causal.CausalWeights` ``background=None``).
+    """
+
+    name: str
+    fit: Callable[..., ArrayLike]
+    imports: str | None = None
+    slow: bool = False
+
+    def __call__(self, X: NDArray[np.float64], n_state: int, n_action: int, **options: Any) -> ArrayLike:
+        return self.fit(X, n_state, n_action, **options)
+
+
+#: The built-in estimators by name: the one registry of what exists, what each imports and
+#: which ones fit in the background by default.
+ESTIMATORS: dict[str, EstimatorSpec] = {
+    spec.name: spec
+    for spec in (
+        EstimatorSpec("reward-row", _reward_row, imports="sklearn.linear_model"),
+        EstimatorSpec("reward-ols", _reward_ols),
+        EstimatorSpec("directlingam", _directlingam, imports="lingam", slow=True),
+        EstimatorSpec("dagma", _dagma, imports="dagma.linear", slow=True),
+        EstimatorSpec("dagma-mlp", _dagma_mlp, imports="dagma.nonlinear", slow=True),
+    )
 }
 
 
-_IMPORTS = {"reward-row": "sklearn.linear_model", "directlingam": "lingam", "dagma": "dagma.linear",
-            "dagma-mlp": "dagma.nonlinear"}
+def is_slow_estimator(method: str | Estimator) -> bool:
+    """Whether ``method`` fits in a background worker by default (built-in slow ones only)."""
+    return isinstance(method, str) and method in ESTIMATORS and ESTIMATORS[method].slow
 
 
-def _preload(method: str | Estimator) -> None:
+def preload_estimator(method: str | Estimator) -> None:
     """Import an estimator's library now (seconds for lingam / sklearn), not mid-training."""
-    if isinstance(method, str) and method in _IMPORTS:
+    if isinstance(method, str) and method in ESTIMATORS and ESTIMATORS[method].imports:
         import importlib
 
-        importlib.import_module(_IMPORTS[method])
+        importlib.import_module(ESTIMATORS[method].imports)
 
 
-def _method_name(method: str | Estimator) -> str:
+def estimator_name(method: str | Estimator) -> str:
+    """The name of a built-in estimator, or ``module.qualname`` of a callable one.
+
+    Raises:
+        ValueError: an unknown name.
+        TypeError: neither a name nor a callable.
+    """
     if isinstance(method, str):
         if method not in ESTIMATORS:
             raise ValueError(f"unknown method {method!r}; choose one of {sorted(ESTIMATORS)} or pass a callable")
@@ -385,14 +434,14 @@ def _method_name(method: str | Estimator) -> str:
 
 
 def _run_estimator(
-    method: str | Estimator, prep: _Prepared, options: Mapping[str, Any]
+    method: str | Estimator, prep: PreparedData, options: Mapping[str, Any]
 ) -> NDArray[np.float64]:
     X, ns, na = prep.X, prep.n_state, prep.n_action
     if isinstance(method, str):
         raw = ESTIMATORS[method](X, ns, na, **dict(options))
     else:
         raw = method(X[:, :ns], X[:, ns : ns + na], X[:, -1], **dict(options))
-    name = _method_name(method)
+    name = estimator_name(method)
     if raw is None:
         raise CausalFitError(
             "estimator-failed", f"estimator {name} returned None, expected effects of shape ({na},)"
@@ -415,7 +464,7 @@ def _run_estimator(
 
 
 def _assemble(
-    prep: _Prepared,
+    prep: PreparedData,
     kept: NDArray[np.float64],
     method: str,
     seconds: float,
@@ -510,8 +559,8 @@ def fit_action_effects(
         >>> np.round(fit.effects, 1).tolist()
         [2.0, 0.5, 0.0]
     """
-    name = _method_name(method)
-    prep = _prepare(states, actions, rewards, min_samples)
+    name = estimator_name(method)
+    prep = prepare_data(states, actions, rewards, min_samples)
     start = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught, _blas_threads(threads):
         warnings.simplefilter("always")  # every warning is recorded (and counted), none shown
@@ -603,7 +652,7 @@ def causal_weights(
         raise ValueError(f"effects must be a non-empty 1-D array, got shape {b.shape}")
     if not np.isfinite(b).all():
         raise ValueError(f"effects must be finite, got {b}")
-    _check_temperature(temperature)
+    check_temperature(temperature)
     x = np.abs(b) if magnitude else b
     with np.errstate(over="ignore", under="ignore"):
         # x - max(x) is finite and <= 0 (or -inf); divided by any T > 0 it is <= 0 or
@@ -613,7 +662,7 @@ def causal_weights(
     return (e / e.sum() * b.size).astype(np.float32)
 
 
-def _check_temperature(temperature: object) -> None:
+def check_temperature(temperature: object) -> None:
     """Raise unless ``temperature`` is a real number > 0 (``inf`` allowed: flat weights)."""
     if isinstance(temperature, bool) or not isinstance(temperature, (int, float, np.integer, np.floating)):
         raise TypeError(f"temperature must be a real number > 0, got {type(temperature).__name__} {temperature!r}")

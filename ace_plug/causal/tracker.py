@@ -19,15 +19,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from ace_plug.causal.estimators import (
     DATA_REASONS,
+    ESTIMATORS,
     ActionEffectsFit,
     CausalFitError,
     Estimator,
-    _check_temperature,
-    _method_name,
-    _preload,
-    _prepare,
     causal_weights,
+    check_temperature,
+    estimator_name,
     fit_action_effects,
+    is_slow_estimator,
+    preload_estimator,
+    prepare_data,
 )
 from ace_plug.causal.worker import FitWorker, WorkerOutcome
 
@@ -36,7 +38,7 @@ __all__ = ["CausalWeights", "FitRecord"]
 _log = logging.getLogger("ace_plug.causal")
 
 #: Estimators that run in the background worker unless ``background=False``.
-SLOW_METHODS = frozenset({"directlingam", "dagma", "dagma-mlp"})
+SLOW_METHODS = frozenset(name for name, spec in ESTIMATORS.items() if spec.slow)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -238,7 +240,7 @@ class CausalWeights:
         warmup = sample_size if warmup is None else int(warmup)
         if not 1 <= warmup <= sample_size:
             raise ValueError(f"warmup must be in [1, sample_size={sample_size}], got {warmup}")
-        _check_temperature(temperature)
+        check_temperature(temperature)
         if max_lag is not None and not (isinstance(max_lag, (int, np.integer)) and max_lag >= 0):
             raise ValueError(f"max_lag must be None or an int >= 0, got {max_lag!r}")
         self.action_dim = int(action_dim)
@@ -246,12 +248,12 @@ class CausalWeights:
         self.interval = int(interval)
         self.warmup = warmup
         self.method = method
-        self.method_name = _method_name(method)
+        self.method_name = estimator_name(method)
         self.method_options = dict(method_options or {})
         self.temperature = float(temperature)
         self.magnitude = bool(magnitude)
         self.standardize = bool(standardize)
-        self.background = (method in SLOW_METHODS) if background is None else bool(background)
+        self.background = is_slow_estimator(method) if background is None else bool(background)
         self.fit_timeout = float(fit_timeout)
         self.min_samples = min_samples
         self.fit_threads = int(fit_threads)
@@ -259,7 +261,7 @@ class CausalWeights:
         if self.background:
             _check_sendable(method, self.method_name, self.method_options)
         else:
-            _preload(method)  # the import would otherwise stall the step of the first fit
+            preload_estimator(method)  # the import would otherwise stall the step of the first fit
 
         self._obs: NDArray[np.float64] | None = None
         self._act = np.zeros((self.sample_size, self.action_dim))
@@ -536,7 +538,7 @@ class CausalWeights:
         )
         if background:
             try:  # cheap checks here, so that hopeless data never reach the worker
-                prep = _prepare(obs, act, rew, self.min_samples)
+                prep = prepare_data(obs, act, rew, self.min_samples)
             except CausalFitError as exc:
                 self._skip(exc.reason, str(exc))
                 return False
