@@ -47,6 +47,7 @@ import torch
 from torch import nn
 
 __all__ = [
+    "activation_dormant_ratio",
     "gradient_dormancy",
     "gradient_dormancy_by_layer",
     "dormant_neuron_counts",
@@ -191,6 +192,98 @@ def gradient_dormancy(module: nn.Module, tau: float = 0.025) -> float:
     dormant = sum(d for d, _ in counts.values())
     total = sum(n for _, n in counts.values())
     return dormant / total
+
+
+def activation_dormant_ratio(
+    module_or_activations: nn.Module | Sequence[torch.Tensor],
+    inputs: torch.Tensor | None = None,
+    tau: float = 0.025,
+) -> float:
+    """DrM's (activation) dormant ratio ``beta`` of a network on a batch.
+
+    The definition DrM (Xu et al. 2023, Eq. 1; after Sokar et al. 2023, Definition 3.1)
+    uses, as its released code computes it: for each layer ``l`` with outputs ``h^l``
+    on a batch, neuron ``i`` scores ``s_i = mean_x |h_i^l(x)|``; it is dormant when
+    ``s_i < tau * mean_k s_k`` (strictly below ``tau`` times the layer's mean score). The
+    ratio is the number of dormant neurons over all layers divided by all their neurons.
+    A layer whose outputs are all exactly zero (mean score 0) counts every neuron dormant.
+
+    This is the measure DrM's own variant uses; ACE replaces it by the *gradient*
+    dormancy degree (:func:`gradient_dormancy`, Definition 3.2), since activation
+    dormancy stays near zero on state inputs (ACE paper, Figure 24).
+
+    Args:
+        module_or_activations: a module, whose ``nn.Linear`` layers' outputs are recorded
+            (with forward hooks, under ``torch.no_grad``) on ``inputs`` - the layers DrM
+            measures, their pre-activation outputs; or a sequence of activation tensors,
+            one per layer, each ``(batch, ...)`` (dim 0 is the batch, every other element
+            is a neuron), with ``inputs=None``.
+        inputs: the batch fed to the module (only with a module).
+        tau: the threshold (DrM: 0.025).
+
+    Returns:
+        A float in ``[0, 1]``.
+
+    Raises:
+        ValueError: ``tau`` negative or not finite; a module without ``nn.Linear`` layer
+            or no activations; an activation without a batch dimension, with an empty
+            batch or with non-finite values; ``inputs`` missing for a module or given
+            with activations.
+        TypeError: ``module_or_activations`` neither a module nor a sequence of tensors.
+
+    Example:
+        >>> import torch
+        >>> h = torch.tensor([[1.0, 2.0, 0.0, 5.0], [3.0, 4.0, 0.04, 5.0]])  # scores 2, 3, 0.02, 5
+        >>> activation_dormant_ratio([h])   # 0.02 < 0.025 * 2.505: one of 4 neurons
+        0.25
+    """
+    if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau >= 0):
+        raise ValueError(f"tau must be a finite number >= 0, got {tau!r}")
+    if isinstance(module_or_activations, nn.Module):
+        if inputs is None:
+            raise ValueError("inputs is required with a module: the batch its layers' outputs are measured on")
+        layers = [m for m in module_or_activations.modules() if isinstance(m, nn.Linear)]
+        if not layers:
+            raise ValueError(f"{type(module_or_activations).__name__} has no nn.Linear layer to measure")
+        outputs: list[torch.Tensor] = []
+        handles = [m.register_forward_hook(lambda _m, _i, out: outputs.append(out)) for m in layers]
+        try:
+            with torch.no_grad():
+                module_or_activations(inputs)
+        finally:
+            for handle in handles:
+                handle.remove()
+    elif isinstance(module_or_activations, Sequence) and not isinstance(module_or_activations, (str, bytes)):
+        if inputs is not None:
+            raise ValueError("inputs is only used with a module; pass activations alone")
+        outputs = list(module_or_activations)
+        if not outputs or not all(isinstance(h, torch.Tensor) for h in outputs):
+            raise (ValueError if not outputs else TypeError)(
+                "module_or_activations must be a module or a non-empty sequence of activation tensors"
+            )
+    else:
+        raise TypeError(
+            f"module_or_activations must be an nn.Module or a sequence of tensors, got "
+            f"{type(module_or_activations).__name__}"
+        )
+    counts: list[torch.Tensor] = []  # per layer: (dormant neurons, non-finite mean); one host sync at the end
+    total = 0
+    for i, out in enumerate(outputs):
+        if out.dim() < 1 or out.shape[0] == 0:
+            raise ValueError(f"activation {i} has shape {tuple(out.shape)}: it needs a non-empty batch dimension 0")
+        score = out.detach().abs().mean(0).flatten()
+        layer_mean = score.mean()
+        # a dead layer (mean 0) has every neuron dormant; otherwise strictly below tau * mean
+        is_dormant = torch.where(layer_mean > 0, score < tau * layer_mean, torch.ones_like(score, dtype=torch.bool))
+        counts.append(torch.stack([is_dormant.sum(), (~torch.isfinite(layer_mean)).long()]))
+        total += score.numel()
+    if total == 0:
+        raise ValueError("the activations have no neurons")
+    per_layer = torch.stack([c.to(counts[0].device) for c in counts]).tolist()
+    bad = [i for i, (_, non_finite) in enumerate(per_layer) if non_finite]
+    if bad:
+        raise ValueError(f"activation {bad[0]} has non-finite values; the dormant ratio is undefined")
+    return sum(d for d, _ in per_layer) / total
 
 
 def _resolve_seed(generator: torch.Generator | int | None) -> int | None:

@@ -444,3 +444,58 @@ def test_authors_defaults_accept_overrides_for_short_runs():
     assert [u for u in range(1, 61) if s.due(u)] == [20, 40, 60]
     paper = DormancyGuidedReset(policy)
     assert not any(paper.due(u) for u in range(1, 199_999))  # the default never resets a short run
+
+
+# ------------------------------------------------------------- DrM's activation dormant ratio
+
+
+def test_activation_dormant_ratio_equals_drm_definition_by_hand():
+    from ace_plug.dormancy import activation_dormant_ratio
+
+    # DrM (Xu et al. 2023, Eq. 1): s_i = mean_x |h_i(x)|, dormant when s_i < tau * mean_k s_k (tau 0.025)
+    h1 = torch.tensor([[1.0, -2.0, 0.0, 5.0, 0.01], [-3.0, 4.0, 0.02, -5.0, -0.03]])
+    # |h1| means: 2, 3, 0.01, 5, 0.02 -> layer mean 2.006, threshold 0.05015: neurons 2 and 4 dormant
+    h2 = torch.tensor([[[0.5, 0.0]], [[-0.5, 0.0]], [[0.5, 0.001]]])  # (batch 3, 1, 2): 2 neurons
+    # scores 0.5 and 0.000333 -> mean 0.25017, threshold 0.006254: neuron 1 dormant
+    assert activation_dormant_ratio([h1, h2]) == pytest.approx(3 / 7)  # neuron-weighted: 3 of 7
+    assert activation_dormant_ratio([h1], tau=0.0) == 0.0  # strictly below 0: none
+    # strictly below: a score equal to tau * mean is not dormant (scores 0.5, 3.5; 0.25 * 2 = 0.5)
+    assert activation_dormant_ratio([torch.tensor([[0.5, 3.5]])], tau=0.25) == 0.0
+    assert activation_dormant_ratio([torch.tensor([[0.5, 3.5]])], tau=0.2501) == 0.5
+    # a dead layer (all outputs exactly 0) counts every neuron dormant
+    assert activation_dormant_ratio([torch.zeros(4, 3), torch.ones(4, 1)]) == 0.75
+
+
+def test_activation_dormant_ratio_of_a_module_hooks_its_linear_outputs():
+    from ace_plug.dormancy import activation_dormant_ratio
+
+    net = nn.Sequential(nn.Linear(2, 4), nn.ReLU(), nn.Linear(4, 1))
+    with torch.no_grad():
+        net[0].weight.copy_(torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0], [1.0, 1.0]]))
+        net[0].bias.zero_()
+    x = torch.tensor([[1.0, 2.0], [3.0, 4.0]])
+    # Linear 0 outputs (pre-activation): unit means 2, 3, 0, 5 -> unit 2 dormant; Linear 2: one unit, not dormant
+    assert activation_dormant_ratio(net, x) == 1 / 5
+    with torch.no_grad():
+        want = activation_dormant_ratio([net[0](x), net[2](net[1](net[0](x)))])
+    assert want == 1 / 5
+    assert not any(m._forward_hooks for m in net.modules())  # hooks removed
+
+
+@pytest.mark.parametrize(("args", "kwargs", "error", "match"), [
+    ((nn.Sequential(nn.Linear(2, 2)),), {}, ValueError, "inputs"),
+    ((nn.ReLU(), torch.zeros(2, 2)), {}, ValueError, "nn.Linear"),
+    (([torch.zeros(2, 2)], torch.zeros(2, 2)), {}, ValueError, "inputs"),
+    (([],), {}, ValueError, "non-empty"),
+    (([torch.zeros(0, 3)],), {}, ValueError, "batch"),
+    (([torch.tensor([[1.0, float("nan")]])],), {}, ValueError, "non-finite"),
+    (([torch.ones(2, 2)],), {"tau": -0.1}, ValueError, "tau"),
+    (([torch.ones(2, 2)],), {"tau": float("inf")}, ValueError, "tau"),
+    ((3.0,), {}, TypeError, "module_or_activations"),
+    (([3.0],), {}, TypeError, "module_or_activations"),
+])
+def test_activation_dormant_ratio_refuses_bad_input(args, kwargs, error, match):
+    from ace_plug.dormancy import activation_dormant_ratio
+
+    with pytest.raises(error, match=match):
+        activation_dormant_ratio(*args, **kwargs)
