@@ -88,7 +88,9 @@ class CausalWeightTracker(
     also reachable as ``env.get_wrapper_attr("causal_weights")`` from outer wrappers, and
     ``info["causal_weights"]`` after every step. ``env.tracker`` is the
     :class:`~ace_plug.causal.CausalWeights` itself (history, diagnostics, state_dict).
-    A vector version exists: :class:`VectorCausalWeightTracker`.
+    For a vector environment (CleanRL-style ``make_env`` thunks in a ``SyncVectorEnv``)
+    wrap the vector env once with :class:`VectorCausalWeightTracker`: wrapping each
+    sub-environment with this class gives each its own D_c and its own weights.
 
     The observation is copied when recorded (an env may return the same array, changed
     in place, at the next step). ``env.spec`` records the options but not ``tracker``
