@@ -1,6 +1,8 @@
 """Tests of the environment factory ``integrations.common.envs`` (paper, Appendix
 "Environment setup"): every suite resets, steps, has the known shapes, is seeded, reports
-success where it should, and ``sparse=True`` really is success-only."""
+success where it should, and ``sparse=True`` really is success-only; the suite registry
+agrees with the built environments and with ``pyproject.toml``'s pins, and its version
+diagnostics name the installed versions and the fix."""
 
 from __future__ import annotations
 
@@ -12,16 +14,23 @@ import pytest
 from gymnasium import spaces
 
 from integrations.common.envs import (
-    DMCEnv,
+    SPARSE_UNSUPPORTED_SUITES,
+    SUITES,
     SUPPORTED_PREFIXES,
+    DictObservationPart,
+    DMCEnv,
     SparseReward,
     SuccessInfo,
+    Suite,
     SuiteUnavailableError,
+    UnknownEnvironmentError,
     env_suite,
     list_suites,
     make_env,
     success_from_info,
+    suite_table_markdown,
 )
+from integrations.common.envs.builders import build_gymnasium
 
 
 def _make(name: str, seed: int | None = 0, **kwargs: Any) -> gym.Env:
@@ -449,3 +458,202 @@ def test_incompatible_mujoco_gives_an_actionable_error(monkeypatch: pytest.Monke
     monkeypatch.setattr(gym, "make", broken_make)
     with pytest.raises(SuiteUnavailableError, match="mujoco"):
         make_env("metaworld/reach", 0)
+
+
+# --------------------------------------------------------------------------- the suite registry
+
+
+def test_registry_shapes_agree_with_the_hand_list() -> None:
+    known = {name: (obs, act) for name, obs, act, _ in SUITE_CASES}
+    checked = 0
+    for suite in SUITES.values():
+        for example, shape in zip(suite.examples, suite.shapes, strict=True):
+            if example in known:
+                assert shape == known[example], example
+                checked += 1
+    assert checked == 19  # every hand-listed name but metaworld/reach-v3 (a spelling of metaworld/reach)
+
+
+def test_registry_examples_outside_the_hand_list_build_with_their_shapes() -> None:
+    known = {name for name, *_ in SUITE_CASES}
+    rest = [(e, s) for suite in SUITES.values() for e, s in zip(suite.examples, suite.shapes, strict=True)
+            if e not in known]
+    assert len(rest) == 9  # the other Meta-World tasks of the paper
+    for example, (obs_dim, act_dim) in rest:
+        env = make_env(example, 0)
+        assert env.observation_space.shape == (obs_dim,), example
+        assert env.action_space.shape == (act_dim,), example
+        env.close()
+
+
+def test_sparse_check_follows_the_registry_success_flags() -> None:
+    assert SPARSE_UNSUPPORTED_SUITES == {"mujoco", "dmc"}
+    assert [n for n, s in SUITES.items() if s.has_success] == ["metaworld", "adroit", "shadow_hand"]
+    assert SUITES["gymnasium"].has_success is None  # decided per environment, see the scripted tests
+    with pytest.raises(ValueError, match="'metaworld/<task>', 'AdroitHand<Task>-v1', 'HandManipulate<Object>-v1'"):
+        make_env("dmc/cheetah-run", 0, sparse=True)
+
+
+def test_registry_pins_equal_the_extras_of_pyproject() -> None:
+    from pathlib import Path
+
+    import tomllib
+
+    project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]
+    extras = project["optional-dependencies"]
+    for suite in SUITES.values():
+        pinned = extras[suite.extra] if suite.extra else project["dependencies"]
+        missing = [r for r in suite.requires if r not in pinned]
+        assert not missing, f"{suite.name}: {missing} not in pyproject's {suite.extra or 'dependencies'} {pinned}"
+        assert suite.extra is None or suite.extra in extras["all"][0]
+
+
+def test_suite_checks_its_own_fields() -> None:
+    with pytest.raises(ValueError, match="2 examples but 1 shapes"):
+        Suite("x", "X", "x/<t>", ("x/a", "x/b"), ((1, 1),), False, None, (), build_gymnasium)
+    with pytest.raises(ValueError, match="at least one example"):
+        Suite("x", "X", "x/<t>", (), (), False, None, (), build_gymnasium)
+    assert list_suites() is not SUITES and list_suites() == SUITES
+
+
+def test_suite_table_rows_come_from_the_registry() -> None:
+    rows = suite_table_markdown().splitlines()
+    assert rows[0] == "| suite | names | obs / act | success | install (pins) |"
+    assert len(rows) == 2 + len(SUITES)
+    assert rows[2] == (
+        "| MuJoCo | `<Name>-v5`, e.g. `HalfCheetah-v5`, `Hopper-v5`, `Walker2d-v5`, `Ant-v5`, `Humanoid-v5` "
+        "| 17/6, 11/3, 17/6, 105/8, 348/17 | no | `ace-plug[agents]`: `gymnasium[mujoco]>=1.0`, `mujoco>=3.3,<3.12` |"
+    )
+    assert rows[-1] == (
+        "| any other gymnasium id | `<registered id>`, e.g. `Pendulum-v1` | 3/1 | if the env reports it "
+        "| `ace-plug`: `gymnasium>=1.0` |"
+    )
+    # equal dims collapse to one pair; more examples than shown end in "..."
+    assert "| `metaworld/<task>`, e.g. `metaworld/pick-place-wall`," in rows[3] and ", ... | 39/4 | yes |" in rows[3]
+    assert "| `<Name>-v5`, e.g. `HalfCheetah-v5`, ... | 17/6 | no |" in suite_table_markdown(max_examples=1)
+    with pytest.raises(ValueError, match="max_examples"):
+        suite_table_markdown(0)
+
+
+def test_unknown_name_lists_every_suite_of_the_registry() -> None:
+    with pytest.raises(UnknownEnvironmentError) as info:
+        make_env("NoSuchEnv-v0", 0)
+    for suite in SUITES.values():
+        assert repr(suite.pattern) in str(info.value) and repr(suite.examples[0]) in str(info.value)
+    assert isinstance(info.value, ValueError)
+
+
+# --------------------------------------------------------------------------- version diagnostics
+
+
+def _mujoco_pin() -> str:
+    return next(r for r in SUITES["metaworld"].requires if r.startswith("mujoco"))
+
+
+def test_metaworld_mujoco_mismatch_names_versions_and_pins(monkeypatch: pytest.MonkeyPatch) -> None:
+    from importlib.metadata import version
+
+    real_make = gym.make
+
+    def broken_make(env_id: str, **kwargs: Any) -> gym.Env:
+        if env_id == "Meta-World/goal_observable":
+            raise ValueError("could not broadcast input array from shape (11,) into shape (12,)")
+        return real_make(env_id, **kwargs)
+
+    monkeypatch.setattr(gym, "make", broken_make)
+    with pytest.raises(SuiteUnavailableError) as info:
+        make_env("metaworld/reach", 0)
+    message = str(info.value)
+    assert f"mujoco {version('mujoco')}" in message and f"metaworld {version('metaworld')}" in message
+    assert "pip install 'ace-plug[metaworld]'" in message and _mujoco_pin() in message
+    assert "mujoco 3.17" in message  # the diagnosis, not only the fix
+
+
+def test_shadow_hand_mujoco_mismatch_names_versions_and_pins(monkeypatch: pytest.MonkeyPatch) -> None:
+    real_make = gym.make
+
+    def broken_make(env_id: str, **kwargs: Any) -> gym.Env:
+        if env_id.startswith(("HandManipulate", "FetchReach")):
+            raise AssertionError  # what gymnasium-robotics' joint-type check raises with mujoco >= 3.12
+        return real_make(env_id, **kwargs)
+
+    monkeypatch.setattr(gym, "make", broken_make)
+    with pytest.raises(SuiteUnavailableError, match=r"joint-type.*Installed: gymnasium-robotics .*ace-plug\[robotics\]"):
+        make_env("HandManipulateBlock-v1", 0)
+    # a gymnasium-robotics id outside the paper's suites gets the robotics fix, not the core one
+    with pytest.raises(SuiteUnavailableError, match=r"ace-plug\[robotics\]"):
+        make_env("FetchReach-v4", 0)
+
+
+@pytest.mark.parametrize(
+    ("module", "name", "extra"),
+    [("metaworld", "metaworld/reach", "metaworld"), ("dm_control", "dmc/cheetah-run", "dmc"),
+     ("gymnasium_robotics", "AdroitHandNoSuchTask-v1", "robotics")],
+)
+def test_missing_package_names_the_extra_and_pins(
+    monkeypatch: pytest.MonkeyPatch, module: str, name: str, extra: str
+) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, module, None)  # import fails as if not installed
+    with pytest.raises(SuiteUnavailableError) as info:
+        make_env(name, 0)
+    suite = SUITES[env_suite(name)]
+    assert f"pip install 'ace-plug[{extra}]'" in str(info.value)
+    assert all(r in str(info.value) for r in suite.requires)
+    assert "cannot be imported" in str(info.value)
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def test_dict_observation_part_refuses_other_spaces_with_a_type_error() -> None:
+    with pytest.raises(TypeError, match="Dict observation space with an 'observation' entry"):
+        DictObservationPart(gym.make("Pendulum-v1"))
+    with pytest.raises(TypeError, match="'desired_goal' is not a Box"):
+        DictObservationPart(_ObservationOnlyDictEnv(), include_goal=True)
+    assert DictObservationPart(_ObservationOnlyDictEnv()).observation_space.shape == (2,)
+
+
+class _ObservationOnlyDictEnv(gym.Env):
+    observation_space = spaces.Dict({"observation": spaces.Box(-1.0, 1.0, (2,), np.float64)})
+    action_space = spaces.Box(-1.0, 1.0, (1,))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "pattern"),
+    [
+        ({"seed": "3"}, TypeError, "seed must be an integer"),
+        ({"seed": 1.5}, TypeError, "seed must be an integer"),
+        ({"task_seed": True}, TypeError, "task_seed must be an integer"),
+        ({"max_episode_steps": 0}, ValueError, "max_episode_steps must be >= 1"),
+        ({"max_episode_steps": 2.0}, TypeError, "max_episode_steps must be an integer"),
+        ({"action_repeat": 0}, ValueError, "action_repeat must be >= 1"),
+        ({"action_repeat": None}, TypeError, "action_repeat must be an integer"),
+    ],
+)
+def test_bad_integer_options_are_clear_errors(kwargs: dict[str, Any], error: type, pattern: str) -> None:
+    kwargs = {"seed": 0, **kwargs}
+    with pytest.raises(error, match=pattern):
+        make_env("dmc/cheetah-run", **kwargs)
+
+
+def test_numpy_integer_seed_gives_the_same_numbers_as_int() -> None:
+    a = make_env("HalfCheetah-v5", np.int64(5), max_episode_steps=np.int32(3))
+    b = make_env("HalfCheetah-v5", 5, max_episode_steps=3)
+    np.testing.assert_array_equal(a.reset()[0], b.reset()[0])
+    np.testing.assert_array_equal(a.action_space.sample(), b.action_space.sample())
+
+
+def test_env_suite_refuses_a_non_string() -> None:
+    with pytest.raises(TypeError, match="environment name must be a string"):
+        env_suite(3)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="non-empty string"):
+        make_env("", 0)
+
+
+def test_dmc_env_refuses_non_integer_repeat() -> None:
+    with pytest.raises(ValueError, match="action_repeat must be an integer >= 1"):
+        DMCEnv("cheetah", "run", 0, action_repeat=2.0)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="max_episode_steps must be an integer >= 1"):
+        DMCEnv("cheetah", "run", 0, max_episode_steps=0)
