@@ -88,10 +88,6 @@ class _MetaWorldFixedTask(gym.Wrapper):
     generator and spaces (``env.seed(s)``) while the task drawn at construction stays.
     """
 
-    def __init__(self, env: gym.Env, task_seed: int | None) -> None:
-        super().__init__(env)
-        self.task_seed = task_seed
-
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         if seed is not None:
             self.env.unwrapped.seed(seed)  # type: ignore[attr-defined]
@@ -144,7 +140,7 @@ def build_metaworld(suite: Suite, name: str, seed: int | None, options: BuildOpt
             raise
     if options.max_episode_steps is not None:
         env.unwrapped.max_path_length = int(options.max_episode_steps)  # type: ignore[attr-defined]
-    return _MetaWorldFixedTask(env, tseed)
+    return _MetaWorldFixedTask(env)
 
 
 def ensure_registered(name: str) -> None:
