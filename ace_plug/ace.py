@@ -203,10 +203,37 @@ class ACE:
         if self.causal_tracker is None:
             return False
         self.causal_tracker.add(obs, action, reward)
-        if self.causal_tracker.maybe_refit():
-            self._weights = torch.as_tensor(self.causal_tracker.weights, device=self.device)
-            return True
-        return False
+        return self.maybe_refit()
+
+    def maybe_refit(self) -> bool:
+        """Collect a finished background fit and start one that is due, adding no data
+        (:meth:`observe` adds, then calls this; a loop that adds data only now and then,
+        such as an offline agent, calls it once per update to collect background fits).
+
+        Returns:
+            True when new weights arrived during this call.
+        """
+        if self.causal_tracker is None or not self.causal_tracker.maybe_refit():
+            return False
+        self._weights = torch.as_tensor(self.causal_tracker.weights, device=self.device)
+        return True
+
+    def fit_on(self, obs: ArrayLike, action: ArrayLike, reward: ArrayLike) -> bool:
+        """Add a batch of transitions to D_c and fit now, in the foreground, whatever the
+        estimator (a pending background fit is dropped): e.g. an offline agent's first fit
+        on a random subset of its dataset, which must be ready before the first update.
+
+        Returns:
+            True when new weights arrived (False without the causal piece, or when the
+            fit was skipped, e.g. constant rewards; see ``causal_tracker.diagnostics``).
+        """
+        if self.causal_tracker is None:
+            return False
+        self.causal_tracker.add(obs, action, reward)
+        if not self.causal_tracker.refit():
+            return False
+        self._weights = torch.as_tensor(self.causal_tracker.weights, device=self.device)
+        return True
 
     def set_weights(self, weights: ArrayLike | torch.Tensor) -> None:
         """Use these weights (e.g. restored, or fitted elsewhere); shape ``(dim A,)``, finite."""

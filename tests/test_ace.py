@@ -196,3 +196,21 @@ def test_context_manager_closes_the_worker():
         ace.observe(s, a, r)
         assert ace.causal_tracker.pending
     assert not ace.causal_tracker.pending
+
+
+def test_fit_on_fits_at_once_and_maybe_refit_adds_nothing():
+    """The offline call sites: ``fit_on`` adds a batch and fits now (the bare tracker's
+    ``add`` + ``refit``); ``maybe_refit`` only collects / starts due fits."""
+    s, a, r, _ = synthetic_transitions(300, state_dim=S, action_dim=A, seed=5)
+    ace = ACE(A, reset=False, causal_sample_size=300, causal_interval=300, causal_method="reward-ols")
+    bare = CausalWeights(A, sample_size=300, interval=300, method="reward-ols")
+    assert not ace.maybe_refit() and torch.equal(ace.weights, torch.ones(A))  # D_c empty: nothing due
+    assert ace.fit_on(s, a, r)
+    bare.add(s, a, r)
+    assert bare.refit()
+    assert torch.equal(ace.weights, torch.as_tensor(bare.weights)) and not torch.equal(ace.weights, torch.ones(A))
+    assert ace.causal_tracker.steps == 300 and [h.step for h in ace.history["fits"]] == [300]
+    assert not ace.maybe_refit() and ace.causal_tracker.steps == 300  # no data added, no fit due
+    off = ACE(A, causal=False, reset=False)
+    assert not off.fit_on(s, a, r) and not off.maybe_refit() and torch.equal(off.weights, torch.ones(A))
+    ace.close()

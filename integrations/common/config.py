@@ -138,14 +138,36 @@ def flag(
     at_most: str | None = None,
     unbounded: str | None = None,
     reason: str | None = None,
+    choices: Sequence[Any] | None = None,
 ) -> Any:
     """A dataclass field with a help text for the command line and, for a numeric field,
     the range it accepts (see the module docstring and :class:`Bounds`).
 
     A special value (``threads 0 = torch's default``) belongs in ``help`` and inside the
     range. The default must lie in the range (checked here, when the class is defined).
+    ``choices`` lists the only values accepted (``--algo``: an agent's table of variants):
+    the command line offers exactly these and :func:`validate` refuses any other.
+
+    Example:
+        >>> from dataclasses import dataclass
+        >>> @dataclass
+        ... class Demo:
+        ...     algo: str = flag("ace", "variant", choices=("ace", "sac"))
+        ...     def __post_init__(self) -> None:
+        ...         validate(self)
+        >>> Demo(algo="td3")
+        Traceback (most recent call last):
+            ...
+        ValueError: Demo: algo must be one of 'ace', 'sac', got 'td3'
     """
     metadata: dict[str, Any] = {"help": help}
+    if choices is not None:
+        choices = tuple(choices)
+        if not choices:
+            raise ValueError("choices must not be empty")
+        if default not in choices:
+            raise ValueError(f"default {default!r} is not one of the choices {choices}")
+        metadata["choices"] = choices
     if low is not None or high is not None or at_most is not None or unbounded is not None:
         bounds = Bounds(low, high, low_exclusive, high_exclusive, at_most, unbounded, reason)
         number = isinstance(default, numbers.Real) and not isinstance(default, bool)
@@ -194,6 +216,11 @@ def _problems(cls: type, values: Mapping[str, Any], name: Callable[[str], str]) 
     out: list[tuple[type[Exception], str]] = []
     typed_ok: dict[str, bool] = {}
     specs = _fields(cls)
+    for f, _, _ in specs:
+        choices = f.metadata.get("choices")
+        if choices is not None and f.name in values and values[f.name] not in choices:
+            listed = ", ".join(repr(c) for c in choices)
+            out.append((ValueError, f"{name(f.name)} must be one of {listed}, got {values[f.name]!r}"))
     for f, tp, optional in specs:
         if f.name not in values or tp not in (int, float):
             continue
@@ -232,7 +259,8 @@ def _cli_name(field_name: str) -> str:
 
 def validate(cfg: Any) -> None:
     """Check every numeric field of the dataclass instance ``cfg`` against its declared
-    :class:`Bounds` (and finiteness for floats, and ``at_most`` between fields).
+    :class:`Bounds` (and finiteness for floats, and ``at_most`` between fields), and every
+    field declared with ``choices`` against them.
 
     Raises:
         TypeError: a numeric field holds something else (a string, a bool).
@@ -284,7 +312,9 @@ def build_parser(cls: type, description: str | None = None) -> argparse.Argument
         if tp is bool:
             parser.add_argument(name, action=argparse.BooleanOptionalAction, default=default, help=help_text)
             continue
-        choices = typing.get_args(tp) if typing.get_origin(tp) is typing.Literal else None
+        choices = f.metadata.get("choices")
+        if choices is None and typing.get_origin(tp) is typing.Literal:
+            choices = typing.get_args(tp)
         conv = (type(choices[0]) if choices else tp)
         if optional:
             base = conv

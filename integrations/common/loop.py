@@ -59,9 +59,10 @@ from integrations.common.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.runlog import RunLogger
 
 __all__ = [
-    "CommonConfig", "OffPolicyAgent", "evaluate", "run_off_policy", "seed_everything", "set_threads", "resolve_device",
+    "RunConfig", "OnlineConfig", "CommonConfig", "OffPolicyAgent", "evaluate", "run_off_policy", "seed_everything",
+    "set_threads", "resolve_device",
     "progress_postfix", "advance_progress", "print_summary", "RESUME_MAY_DIFFER", "STOP_SIGNALS",
-    "resume_config_differences", "check_resume_config",
+    "resume_config_differences", "check_resume_config", "interruptible", "progress_bar", "load_into",
 ]
 
 #: Configuration fields that may differ between a checkpoint and the run resuming it:
@@ -81,14 +82,16 @@ STOP_SIGNALS: tuple[signal.Signals, ...] = tuple(
 
 
 @dataclass
-class CommonConfig:
-    """Flags shared, with these names, by every agent script.
+class RunConfig:
+    """Flags shared, with these names, by every agent script, online or offline.
 
     Every numeric field declares the range it accepts (``flag(..., low=, high=)``, see
     :mod:`integrations.common.config`); ``__post_init__`` checks them, so a config built in
     Python (``SACConfig(batch_size=0)``, ``dataclasses.replace``) is refused with a
     ``ValueError`` naming the field, as the command line refuses ``--batch-size 0``. Agent
     configs inherit the check (they must not define a ``__post_init__`` that skips it).
+    Online agents use :class:`OnlineConfig`, which adds the environment-step fields;
+    offline ones (CQL) build on this class directly.
     """
 
     env: str = flag("HalfCheetah-v5", "environment name (see integrations.common.make_env)")
@@ -102,9 +105,6 @@ class CommonConfig:
     eval_episodes: int = flag(10, "episodes per evaluation", low=1)
     checkpoint_every: int = flag(50_000, "save a checkpoint every this many environment steps", low=1)
     causal_method: str = flag("reward-row", "causal estimator: reward-row, reward-ols (no lasso pruning), directlingam or dagma")
-    sparse: bool = flag(False, "sparse reward: 1 on task success, else 0")
-    learning_starts: int = flag(5_000, "random-action steps before learning starts (0: learn from the first step)", low=0)
-    updates_per_step: int = flag(1, "gradient updates per environment step", low=1)
     log_every: int = flag(1_000, "write training metrics every this many steps", low=1)
     progress: bool = flag(True, "show a live progress bar")
     threads: int = flag(0, "torch CPU threads (0: torch's default); 1 is often fastest for small networks on a busy CPU", low=0)
@@ -119,6 +119,21 @@ class CommonConfig:
         from integrations.common.config import validate  # the module's imports belong to loop.py's other owner
 
         validate(self)
+
+
+@dataclass
+class OnlineConfig(RunConfig):
+    """:class:`RunConfig` plus what only an agent that steps an environment has:
+    :func:`run_off_policy`'s random start, updates per step and the sparse-reward option."""
+
+    sparse: bool = flag(False, "sparse reward: 1 on task success, else 0")
+    learning_starts: int = flag(5_000, "random-action steps before learning starts (0: learn from the first step)", low=0)
+    updates_per_step: int = flag(1, "gradient updates per environment step", low=1)
+
+
+#: The online agents' config under its name before the online / offline split (kept for
+#: existing imports: ``DrMConfig(CommonConfig)``, tests); new code names :class:`OnlineConfig`.
+CommonConfig = OnlineConfig
 
 
 class OffPolicyAgent(Protocol):
@@ -299,7 +314,7 @@ def check_resume_config(state: dict[str, Any], cfg: Any, path: str | Path) -> No
         )
 
 
-def _load_into(what: str, load: Callable[[Any], None], value: Any, path: Path) -> None:
+def load_into(what: str, load: Callable[[Any], None], value: Any, path: Path) -> None:
     """``load(value)``, with an error naming the checkpoint when it does not fit."""
     try:
         load(value)
@@ -381,7 +396,7 @@ def run_off_policy(
     env: gym.Env,
     eval_env: gym.Env,
     buffer: ReplayBuffer,
-    cfg: CommonConfig,
+    cfg: OnlineConfig,
     on_checkpoint: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Train ``agent`` on ``env`` for ``cfg.total_steps`` steps; returns a summary.
@@ -400,10 +415,10 @@ def run_off_policy(
     if cfg.resume and ckpt_path.is_file():
         state = load_checkpoint(ckpt_path, require=("agent", "buffer", "rng", "action_rng", "step", "episode", "config"))
         check_resume_config(state, cfg, ckpt_path)
-        _load_into("agent state", agent.load_state_dict, state["agent"], ckpt_path)
-        _load_into("replay buffer", buffer.load_state_dict, state["buffer"], ckpt_path)
-        _load_into("RNG state", set_rng_state, state["rng"], ckpt_path)
-        _load_into("action RNG state", lambda s: setattr(action_rng.bit_generator, "state", s), state["action_rng"],
+        load_into("agent state", agent.load_state_dict, state["agent"], ckpt_path)
+        load_into("replay buffer", buffer.load_state_dict, state["buffer"], ckpt_path)
+        load_into("RNG state", set_rng_state, state["rng"], ckpt_path)
+        load_into("action RNG state", lambda s: setattr(action_rng.bit_generator, "state", s), state["action_rng"],
                    ckpt_path)
         step, episode, last_eval = int(state["step"]), int(state["episode"]), dict(state.get("last_eval", {}))
         resumed = True
@@ -431,9 +446,9 @@ def run_off_policy(
     ep_return, ep_len, ep_success = 0.0, 0, None
     last_return = math.nan
     metrics: dict[str, Any] = {}
-    bar = _progress_bar(cfg, step)
+    bar = progress_bar(cfg, step)
     t0, steps_at_t0 = time.perf_counter(), step
-    with _interruptible(checkpoint, bar, logger, ckpt_path) as stop:
+    with interruptible(checkpoint, bar, logger, ckpt_path) as stop:
         while step < cfg.total_steps:
             if step < cfg.learning_starts:
                 action = action_rng.uniform(low, high).astype(np.float32)
@@ -481,7 +496,7 @@ def run_off_policy(
 
 
 @contextmanager
-def _interruptible(checkpoint: Callable[[], None], bar: Any, logger: RunLogger, path: Path | None = None,
+def interruptible(checkpoint: Callable[[], None], bar: Any, logger: RunLogger, path: Path | None = None,
                    unit: str = "step") -> Iterator[_StopSignals]:
     """The body of a training loop (shared by the online and offline loops): SIGINT,
     SIGTERM and SIGHUP handled as the module docstring says (the loop calls
@@ -499,7 +514,7 @@ def _interruptible(checkpoint: Callable[[], None], bar: Any, logger: RunLogger, 
     stop.redeliver()
 
 
-def _progress_bar(cfg: CommonConfig, step: int, unit: str = "step", label: str | None = None):
+def progress_bar(cfg: RunConfig, step: int, unit: str = "step", label: str | None = None):
     """The live tqdm bar of a loop (None with ``--no-progress``), ``"<algo> <label or env>"``."""
     if not cfg.progress:
         return None

@@ -36,8 +36,8 @@ import numpy as np
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.loop import (
-    CommonConfig, _interruptible, _load_into, _progress_bar, advance_progress, check_resume_config, evaluate,
-    seed_everything, set_threads,
+    RunConfig, advance_progress, check_resume_config, evaluate, interruptible, load_into, progress_bar, seed_everything,
+    set_threads,
 )
 from integrations.common.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.runlog import RunLogger
@@ -71,7 +71,7 @@ def run_offline(
     agent: OfflineAgent,
     buffer: ReplayBuffer,
     eval_env: gym.Env | None,
-    cfg: CommonConfig,
+    cfg: RunConfig,
     normalized_score: Callable[[float], float] = lambda r: math.nan,
     dataset_fingerprint: str | None = None,
 ) -> dict[str, Any]:
@@ -109,10 +109,10 @@ def run_offline(
                 "refusing to resume on other data (use another --out)"
             )
         check_resume_config(state, cfg, ckpt_path)
-        _load_into("agent state", agent.load_state_dict, state["agent"], ckpt_path)
-        _load_into("buffer RNG state", lambda s: setattr(buffer.rng.bit_generator, "state", s), state["buffer_rng"],
+        load_into("agent state", agent.load_state_dict, state["agent"], ckpt_path)
+        load_into("buffer RNG state", lambda s: setattr(buffer.rng.bit_generator, "state", s), state["buffer_rng"],
                    ckpt_path)
-        _load_into("RNG state", set_rng_state, state["rng"], ckpt_path)
+        load_into("RNG state", set_rng_state, state["rng"], ckpt_path)
         step, last_eval = int(state["step"]), dict(state.get("last_eval", {}))
         resumed = True
     logger = RunLogger(out, resume_step=step if resumed else None)
@@ -137,9 +137,9 @@ def run_offline(
         ev["normalized_score_std"] = abs(float(normalized_score(ev["return_mean"] + ev["return_std"])) - score)
         return ev
 
-    bar = _progress_bar(cfg, step, unit="update", label=Path(cfg.env).name)
+    bar = progress_bar(cfg, step, unit="update", label=Path(cfg.env).name)
     t0, steps_at_t0 = time.perf_counter(), step
-    with _interruptible(checkpoint, bar, logger, ckpt_path, unit="gradient step") as stop:
+    with interruptible(checkpoint, bar, logger, ckpt_path, unit="gradient step") as stop:
         while step < cfg.total_steps:
             metrics = agent.update(buffer)
             step += 1
