@@ -3,13 +3,14 @@ operator (ACE paper, Appendix "Generalizability of ACE", Figure 22).
 
 BAC (Ji et al., "Seizing Serendipity: Exploiting the Value of Past Success in Off-Policy
 Actor-Critic", 2023) is SAC whose critic target is the Blended Exploitation and
-Exploration (BEE) operator, and this file is :class:`integrations.sac_ace.SACAgent` with
-exactly that change:
+Exploration (BEE) operator, and :class:`BACAgent` is :class:`integrations.sac_ace.SACAgent`
+with exactly that change:
 
 * a state-value network ``V(s)`` fitted by expectile regression (expectile ``tau = 0.7``,
-  :func:`expectile_loss`) toward ``min_j Qbar_j(s, a_D)`` on **buffer** actions ``a_D``:
-  an in-sample estimate of the best value the data has already reached (the exploitation
-  value, as in IQL, Kostrikov et al. 2022);
+  :func:`~integrations.common.losses.expectile_loss`) toward ``min_j Qbar_j(s, a_D)`` on
+  **buffer** actions ``a_D``: an in-sample estimate of the best value the data has already
+  reached (the exploitation value, as in IQL, Kostrikov et al. 2022); its step is the first
+  step of :meth:`BACAgent.update`;
 * the critic target blends it with SAC's soft target (:meth:`BACAgent.critic_target_value`)::
 
       y = lambda * (r + gamma * V(s'))
@@ -17,41 +18,10 @@ exactly that change:
 
   (``gamma`` times ``1 - terminated``); ``lambda = 0.5`` fixed (``--bee-lambda``).
 
-The policy and temperature updates are SAC's. ``--algo`` picks the variant:
-
-==============  ========================  ==============================
-``--algo``      causality-aware entropy   dormancy-guided soft reset
-==============  ========================  ==============================
-``ace-bac``     yes                       yes
-``bac``         no                        no
-==============  ========================  ==============================
-
-ACE plugs in where it does in SAC (search "ACE:" here and in ``sac_ace.py``): the causal
-weighted log-prob replaces ``log pi`` wherever it appears (the exploration half of the BEE
-target, the actor loss, the temperature loss), and the dormancy-guided soft reset resets
-the policy, the critics, the target critics **and V**.
-
-Defaults follow the released BAC code (hidden 512, batch 512, 10,000 random start steps,
-target update every 2 updates) and SAC's (gamma 0.99, Polyak 0.005, lr 3e-4, automatic
-temperature toward ``-dim A``).
-
-Paper vs the released code, and what we follow:
-
-* ``lambda``: the paper uses a fixed ``lambda`` in its main experiments and discusses
-  automatic adaptation as an extension; the released agent takes a ``lambda`` method
-  option. We implement the fixed ``lambda`` (``--bee-lambda``, default 0.5).
-* V's regression target: the paper writes the expectile regression on ``Q``; we regress V
-  toward the *target* critics' minimum ``min_j Qbar_j(s, a_D)`` (as IQL regresses toward
-  its target critic), which keeps V behind the same slowly moving networks as the soft
-  target. V has no target network: ``V(s')`` in the BEE target is the online V.
-* Update order per step: V, then the critics (whose target reads the new V), then the
-  policy and temperature, then (every 2 updates) Polyak on the target critics.
-* The ACE release (same authors, a code base shared with BAC) updates the policy only on
-  the target-update steps; like our SAC agent, we update it every step.
-
-The stored copy of the BAC release we read holds the agent's construction (Q ensemble, V
-network, ``quantile`` and ``lambda`` options) but not its update function, so the update
-above follows the paper and the settings listed here.
+``--algo`` picks a row of :data:`VARIANTS`. ACE plugs in as in SAC (search for ``# ACE:``
+here and in ``sac_ace.py``): the causal weighted log-prob replaces ``log pi`` wherever it
+appears (the exploration half of the BEE target, the actor loss, the temperature loss), and
+the soft reset covers the policy, the critics, the target critics **and V**.
 
 Example (a few seconds)::
 
@@ -62,9 +32,10 @@ Example (a few seconds)::
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Literal, Sequence
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -73,23 +44,25 @@ import torch
 if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ace_plug.dormancy import ResetGroup
-from integrations.common.buffer import Batch
+from ace_plug.dormancy import GroupLike, ResetGroup
+from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.losses import expectile_loss
 from integrations.common.networks import adam, mlp
-from integrations.sac_ace import SACAgent, SACConfig, report, train_agent
+from integrations.sac_ace import SACAgent, SACConfig, Variant, report, train_agent, variants_help
 
-__all__ = ["BACConfig", "BACAgent", "expectile_loss", "train", "main", "ALGOS"]
+__all__ = ["BACConfig", "BACAgent", "expectile_loss", "train", "main", "VARIANTS", "ALGOS"]
 
-ALGOS = ("ace-bac", "bac")
+#: ``--algo`` -> the ACE plug-ins it uses (the CLI choices come from it).
+VARIANTS: dict[str, Variant] = {"ace-bac": Variant(causal=True, reset=True), "bac": Variant(causal=False, reset=False)}
+ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
 
 @dataclass
 class BACConfig(SACConfig):
     """BAC / ACE-BAC settings. Defaults: the released BAC code's."""
 
-    algo: Literal["ace-bac", "bac"] = flag("ace-bac", "variant: ace-bac or bac")
+    algo: str = flag("ace-bac", variants_help(VARIANTS), choices=ALGOS)
     out: str = flag("runs/bac_ace", "run directory: logs, checkpoints, plots")
     learning_starts: int = flag(10_000, "random-action steps before learning starts (BAC: 10,000)", low=0)
     bee_lambda: float = flag(0.5, "lambda of the BEE operator: weight of the exploitation target r + gamma V(s')",
@@ -110,7 +83,7 @@ class BACAgent(SACAgent):
         torch.Size([5])
     """
 
-    VARIANTS: ClassVar[dict[str, tuple[bool, bool]]] = {"ace-bac": (True, True), "bac": (False, False)}
+    VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: BACConfig, device: torch.device) -> None:
         if not 0.0 <= cfg.bee_lambda <= 1.0:
@@ -119,11 +92,17 @@ class BACAgent(SACAgent):
             raise ValueError(f"expectile must be in (0, 1), got {cfg.expectile}")
         super().__init__(obs_dim, action_space, cfg, device)
         self.cfg: BACConfig = cfg
-        self.value = mlp(obs_dim, 1, (cfg.hidden,) * cfg.layers).to(device)
+
+    # -- construction: V next to SAC's networks, and in the reset --------------------------
+    def init_networks(self) -> None:
+        """BAC's state-value network ``V(s)`` and its optimiser, built after the actor and critics."""
+        cfg = self.cfg
+        self.value = mlp(self.obs_dim, 1, (cfg.hidden,) * cfg.layers).to(self.device)
         self.value_opt = adam(self.value.parameters(), cfg.lr)
-        if self.reset is not None:
-            # ACE (3): V is soft reset together with the policy, the critics and their targets.
-            self.reset.others.append(ResetGroup(self.value, self.value_opt))
+
+    def reset_groups(self) -> list[GroupLike]:
+        # ACE: V is soft reset together with the policy, the critics and their targets.
+        return [*super().reset_groups(), ResetGroup(self.value, self.value_opt)]
 
     def v(self, obs: torch.Tensor) -> torch.Tensor:
         """``V(s)``, shape ``(B,)``."""
@@ -135,11 +114,11 @@ class BACAgent(SACAgent):
         """BEE: ``lambda (r + gamma V(s')) + (1 - lambda) (SAC's soft target with logp_w)``."""
         lam, not_done = self.cfg.bee_lambda, 1.0 - batch.terminated
         exploit = batch.rewards + self.cfg.gamma * not_done * self.v(batch.next_obs)
-        explore = super().critic_target_value(batch)  # ACE (2): uses the causal weighted log-prob
+        explore = super().critic_target_value(batch)  # ACE: SAC's soft target, with the causal weighted log-prob
         return lam * exploit + (1.0 - lam) * explore
 
-    def update_value(self, batch: Batch) -> dict[str, Any]:
-        """Expectile regression of ``V(s)`` toward ``min_j Qbar_j(s, a_D)`` on buffer actions."""
+    def value_step(self, batch: Batch) -> dict[str, Any]:
+        """One Adam step of the expectile regression of ``V(s)`` toward ``min_j Qbar_j(s, a_D)`` on buffer actions."""
         with torch.no_grad():
             q_data = self.target_q(batch.obs, batch.actions)
         v = self.v(batch.obs)
@@ -149,9 +128,12 @@ class BACAgent(SACAgent):
         self.value_opt.step()
         return {"value_loss": value_loss.detach(), "q_minus_v": (q_data - v.detach()).mean()}
 
-    def update_critic(self, batch: Batch) -> dict[str, Any]:
-        """V first, then SAC's critic step toward the BEE target (which reads the new V)."""
-        return self.update_value(batch) | super().update_critic(batch)
+    def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
+        """One BAC update: V's step, then SAC's update (:meth:`~integrations.sac_ace.SACAgent.learn`)
+        on the same minibatch toward the BEE target, which reads the new V."""
+        batch = buffer.sample(self.cfg.batch_size, self.device)
+        metrics = self.value_step(batch)
+        return metrics | self.learn(batch)
 
     # -- checkpoints --------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -2,53 +2,22 @@
 update-to-data backbone (ACE paper, Appendix "Generalizability of ACE", Figure 23).
 
 REDQ (Chen et al., "Randomized Ensembled Double Q-Learning: Learning Fast Without a Model",
-ICLR 2021, Algorithm 1) is SAC with three changes, and this file is
-:class:`integrations.sac_ace.SACAgent` with exactly those three changes:
+ICLR 2021, Algorithm 1) is SAC with three changes, and :class:`REDQAgent` is
+:class:`integrations.sac_ace.SACAgent` with exactly those:
 
 1. an ensemble of ``N = 10`` critics and ``N`` target critics (one batched
    :class:`~integrations.common.networks.EnsembleCritic`, ``--critics``);
 2. the in-target minimisation runs over a random subset of ``M = 2`` target critics, drawn
    anew for every minibatch (:meth:`REDQAgent.target_q`, ``--target-critics``), while the
    policy maximises the **mean of all N** online critics (:meth:`REDQAgent.policy_q`);
-3. an update-to-data ratio ``G = 20``: one :meth:`REDQAgent.update` call (one environment
-   step) makes ``G`` critic updates, each on a fresh minibatch and each followed by a
-   Polyak update of all targets, then **one** policy and temperature update
-   (``--utd-ratio``).
+3. an update-to-data ratio ``G = 20``: one :meth:`REDQAgent.update` (one environment step)
+   makes ``G`` critic updates, each on a fresh minibatch and each followed by a Polyak update
+   of all targets, then **one** policy and temperature update (``--utd-ratio``; the loop's
+   ``--updates-per-step`` still multiplies the whole block).
 
-``G`` lives inside ``update`` rather than in the loop's ``--updates-per-step`` because REDQ
-updates the critics ``G`` times but the policy once per environment step; the loop's
-``--updates-per-step`` (default 1) still multiplies the whole block.
-
-``--algo`` picks the variant from the same code:
-
-==============  ========================  ==============================
-``--algo``      causality-aware entropy   dormancy-guided soft reset
-==============  ========================  ==============================
-``ace-redq``    yes                       yes
-``redq``        no                        no
-==============  ========================  ==============================
-
-Where ACE plugs in is inherited unchanged from the SAC agent (search "ACE:" in
-``sac_ace.py``): the causal weighted log-prob ``causal_log_prob(per_dim_log_prob, w)``
-replaces ``log pi`` in the critic target, the actor loss and the temperature loss, and
-:class:`ace_plug.DormancyGuidedReset` measures the policy's gradient dormancy after its
-backward pass and soft resets the policy and **all N critics and N targets** (the whole
-ensemble module). The reset interval counts policy updates, i.e. environment steps.
-
-Paper vs the released code (watchernyu/REDQ, ``redq/algos/redq_sac.py``), and what we do:
-
-* Target entropy: the paper's SAC uses ``-dim A``; the released code defaults to MBPO's
-  per-task values (Hopper -1, HalfCheetah -3, Walker2d -3, Ant -4, Humanoid -2). We
-  default to ``-dim A`` (ACE keeps it) and offer ``--target-entropy mbpo``.
-* Policy-update minibatch: the released code computes the policy loss on the minibatch of
-  the last critic update, with the critics as they were *before* that update's step. We
-  use the same minibatch, after the ``G`` critic steps (the paper's Algorithm 1 order).
-* Critic loss: the released code sums the members' MSE; we use SAC's ``0.5 * MSE`` summed
-  over members (a constant factor 2; Adam is invariant to it).
-* The released code updates the temperature before the policy; we keep the SAC agent's
-  order (policy, then temperature), as in the paper's Algorithm 1.
-* Optimisers: the released code keeps one Adam per critic; we keep one Adam over the
-  ensemble, which is the same update since Adam is per-parameter.
+``--algo`` picks a row of :data:`VARIANTS`. ACE plugs in as in SAC (search for ``# ACE:``
+here and in ``sac_ace.py``); the soft reset covers the policy and **all N critics and N
+targets**, and its interval counts policy updates, i.e. environment steps.
 
 Example (a few seconds)::
 
@@ -60,9 +29,10 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Literal, Sequence
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -74,11 +44,15 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.networks import soft_update
-from integrations.sac_ace import SACAgent, SACConfig, report, train_agent
+from integrations.sac_ace import SACAgent, SACConfig, Variant, report, reset_metrics, train_agent, variants_help
 
-__all__ = ["REDQConfig", "REDQAgent", "MBPO_TARGET_ENTROPY", "resolve_target_entropy", "train", "main", "ALGOS"]
+__all__ = [
+    "REDQConfig", "REDQAgent", "MBPO_TARGET_ENTROPY", "resolve_target_entropy", "train", "main", "VARIANTS", "ALGOS",
+]
 
-ALGOS = ("ace-redq", "redq")
+#: ``--algo`` -> the ACE plug-ins it uses (the CLI choices come from it).
+VARIANTS: dict[str, Variant] = {"ace-redq": Variant(causal=True, reset=True), "redq": Variant(causal=False, reset=False)}
+ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
 #: Target entropies of MBPO (Janner et al. 2019) that the REDQ release uses by default.
 MBPO_TARGET_ENTROPY: dict[str, float] = {"Hopper": -1.0, "HalfCheetah": -3.0, "Walker2d": -3.0, "Ant": -4.0, "Humanoid": -2.0}
@@ -117,7 +91,7 @@ def resolve_target_entropy(spec: str, env_name: str, action_dim: int) -> float:
 class REDQConfig(SACConfig):
     """REDQ / ACE-REDQ settings. Defaults: REDQ's (Chen et al. 2021 and its released code)."""
 
-    algo: Literal["ace-redq", "redq"] = flag("ace-redq", "variant: ace-redq or redq")
+    algo: str = flag("ace-redq", variants_help(VARIANTS), choices=ALGOS)
     out: str = flag("runs/redq_ace", "run directory: logs, checkpoints, plots")
     hidden: int = flag(256, "hidden units per layer (REDQ: 256)", low=1)
     batch_size: int = flag(256, "minibatch size (REDQ: 256)", low=1)
@@ -146,7 +120,7 @@ class REDQAgent(SACAgent):
         (3, 1, torch.Size([5, 4]))
     """
 
-    VARIANTS: ClassVar[dict[str, tuple[bool, bool]]] = {"ace-redq": (True, True), "redq": (False, False)}
+    VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: REDQConfig, device: torch.device) -> None:
         if not 1 <= cfg.target_critics <= cfg.critics:
@@ -178,17 +152,21 @@ class REDQAgent(SACAgent):
 
     # -- learning -----------------------------------------------------------------------
     def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
-        """REDQ (3): ``G`` critic updates (Polyak on all targets after each), then one policy,
-        temperature and ACE-reset update on the last minibatch."""
+        """REDQ (3): ``G`` critic steps, each on a fresh minibatch and followed by Polyak on all
+        targets; then SAC's actor step, ACE reset and temperature step on the last minibatch."""
         cfg = self.cfg
         metrics: dict[str, Any] = {}
         for _ in range(cfg.utd_ratio):
             batch = buffer.sample(cfg.batch_size, self.device)
-            metrics = self.update_critic(batch)
+            metrics = self.critic_step(batch, self.critic_target_value(batch))
             self.critic_updates += 1
             if self.critic_updates % cfg.target_update_interval == 0:
                 soft_update(self.critic_target, self.critic, cfg.polyak)
-        metrics.update(self.update_actor(batch))
+        log_prob, actor_metrics = self.actor_step(batch)
+        metrics |= actor_metrics
+        # ACE: right after the actor's step: measure its gradient dormancy (when due) and soft reset (Eq. 4).
+        metrics |= reset_metrics(self.ace.after_actor_backward())
+        metrics |= self.temperature_step(log_prob)
         return metrics
 
     # -- checkpoints ------------------------------------------------------------------

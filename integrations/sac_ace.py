@@ -1,27 +1,15 @@
 """ACE on SAC: the reference agent of the paper (Algorithm 1) and its ablations.
 
-One file, one agent, CleanRL style. ``--algo`` picks the variant, all from the same code
-so comparisons are fair:
+One file, one agent, CleanRL style. ``--algo`` picks a row of :data:`VARIANTS` (ACE,
+CausalSAC, SAC + reset, plain SAC), all from the same code so comparisons are fair.
 
-=============  ========================  ==============================
-``--algo``     causality-aware entropy   dormancy-guided soft reset
-=============  ========================  ==============================
-``ace``        yes                       yes
-``causal-sac`` yes                       no
-``sac-reset``  no                        yes
-``sac``        no                        no
-=============  ========================  ==============================
-
-Where ACE plugs into SAC (search for "ACE:" below):
-
-1. ``observe``: every transition feeds an :class:`ace_plug.CausalWeights` (D_c); every
-   ``causal_interval`` steps it refits ``B_{a->r|s}`` and the weights ``w``.
-2. ``update``: ``causal_log_prob(per_dim_log_prob, w)`` replaces ``log pi(a|s)`` in the
-   critic's soft target (the operator T_c, Eq. 3), the actor loss and the temperature loss
-   (the target entropy stays ``-dim A``).
-3. ``update``: right after the actor's backward pass, :class:`ace_plug.DormancyGuidedReset`
-   measures the policy's gradient dormancy and, every ``reset_interval`` updates, soft
-   resets policy, critics and target critics by it (Eq. 4).
+ACE is one :class:`ace_plug.ACE` object, ``agent.ace``; search for ``# ACE:`` to find its
+call sites: ``observe`` feeds every transition to the causal weights (refitted every
+``causal_interval`` steps, Eq. 1), ``ace.log_prob`` replaces ``log pi(a|s)`` in the soft
+target, the actor loss and the temperature loss (Eq. 2-3), and ``ace.after_actor_backward``,
+right after the actor's step, soft resets policy, critics and targets by the policy's
+gradient dormancy every ``reset_interval`` updates (Eq. 4). :meth:`SACAgent.update` is SAC's
+update top to bottom.
 
 Run ``python integrations/sac_ace.py --help`` for every flag.
 """
@@ -31,10 +19,11 @@ from __future__ import annotations
 import copy
 import math
 import sys
+from collections.abc import Callable, Sequence
 from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, ClassVar, Literal, Sequence
+from typing import Any, ClassVar, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -43,39 +32,69 @@ import torch
 if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ace_plug import CausalWeights, DormancyGuidedReset, causal_log_prob, gradient_dormancy
-from ace_plug.dormancy import ResetGroup
+from ace_plug import ACE
+from ace_plug.dormancy import GroupLike, ResetEvent, ResetGroup
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.envs import make_env
-from integrations.common.loop import CommonConfig, print_summary, resolve_device, run_off_policy, seed_everything
+from integrations.common.loop import (
+    OnlineConfig, RunConfig, print_summary, resolve_device, run_off_policy, seed_everything,
+)
 from integrations.common.networks import EnsembleCritic, SquashedGaussianActor, adam, frozen, soft_update
 
-__all__ = ["SACConfig", "SACAgent", "train", "train_agent", "report", "main", "ALGOS"]
+__all__ = [
+    "Variant", "VARIANTS", "ALGOS", "SACBaseConfig", "SACConfig", "SACBase", "SACAgent", "reset_metrics",
+    "variants_help", "train", "train_agent", "report", "main",
+]
 
-ALGOS = ("ace", "causal-sac", "sac-reset", "sac")
+
+class Variant(NamedTuple):
+    """Which ACE plug-ins an ``--algo`` variant uses."""
+
+    causal: bool  #: the causality-aware entropy with refitted causal weights (Eq. 1-3)
+    reset: bool  #: the gradient-dormancy-guided soft reset (Eq. 4)
+
+
+#: ``--algo`` -> the plug-ins it uses: the one list of SAC's variants (the CLI choices come from it).
+VARIANTS: dict[str, Variant] = {
+    "ace": Variant(causal=True, reset=True),
+    "causal-sac": Variant(causal=True, reset=False),
+    "sac-reset": Variant(causal=False, reset=True),
+    "sac": Variant(causal=False, reset=False),
+}
+ALGOS: tuple[str, ...] = tuple(VARIANTS)
+
+
+def variants_help(variants: dict[str, Variant]) -> str:
+    """The ``--algo`` help text of a table of variants.
+
+    Example:
+        >>> variants_help({"ace": Variant(True, True), "sac": Variant(False, False)})
+        'variant: ace (causal entropy + reset), sac (neither)'
+    """
+    def what(v: Variant) -> str:
+        parts = [name for name, on in (("causal entropy", v.causal), ("reset", v.reset)) if on]
+        return " + ".join(parts) or "neither"
+
+    return "variant: " + ", ".join(f"{name} ({what(v)})" for name, v in variants.items())
 
 
 @dataclass
-class SACConfig(CommonConfig):
-    """ACE / SAC settings. Defaults: the paper's hyperparameter table (Appendix D)."""
+class SACBaseConfig(RunConfig):
+    """SAC's networks, losses and ACE settings: what the online SAC agents (SAC, REDQ, BAC)
+    and the offline CQL share. Defaults: the paper's hyperparameter table (Appendix D)."""
 
-    algo: Literal["ace", "causal-sac", "sac-reset", "sac"] = flag("ace", "variant: ace, causal-sac, sac-reset, sac")
-    out: str = flag("runs/sac_ace", "run directory: logs, checkpoints, plots")
     hidden: int = flag(512, "hidden units per layer (paper: 512; the authors' code: 1024)", low=1)
     layers: int = flag(2, "hidden layers of actor and critics (0: linear)", low=0)
     critic_activation: str = flag("relu", "critic activation(s), comma separated per layer, e.g. elu,relu")
     critics: int = flag(2, "Q-networks in the critic ensemble (SAC: 2, clipped double Q)", low=1)
     batch_size: int = flag(512, "minibatch size (sampled with replacement: may exceed the buffer's fill)", low=1)
-    buffer_size: int = flag(1_000_000, "replay buffer capacity", low=1)
     gamma: float = flag(0.99, "discount factor", low=0.0, high=1.0)
     polyak: float = flag(0.005, "soft target update factor (1: hard copy)", low=0.0, high=1.0, low_exclusive=True)
-    lr: float = flag(3e-4, "learning rate of actor, critics and temperature", low=0.0, low_exclusive=True)
     target_update_interval: int = flag(2, "updates between soft target updates", low=1)
     init_alpha: float = flag(1.0, "initial entropy temperature (learned as its log)", low=0.0, low_exclusive=True)
     autotune_alpha: bool = flag(True, "learn the temperature toward target entropy -dim A")
     causal_sample_size: int = flag(10_000, "N_c: transitions in the local buffer D_c (a fit needs max(10, 2 x variables))", low=10)
-    causal_interval: int = flag(10_000, "I: environment steps between causal refits", low=1)
     causal_temperature: float = flag(1.0, "softmax temperature of the causal weights", low=0.0, low_exclusive=True)
     reset_interval: int = flag(200_000, "updates between soft resets (authors' code: 100,000)", low=1)
     reset_start: int = flag(5_000, "no reset before this many updates", low=0)
@@ -84,35 +103,52 @@ class SACConfig(CommonConfig):
     eta_min: float = flag(0.0, "minimum reset factor (authors' code: 0.1)", low=0.0, high=1.0, at_most="eta_max")
 
 
-class SACAgent:
-    """SAC with the two ACE plug-ins switchable (see the module docstring).
+@dataclass
+class SACConfig(SACBaseConfig, OnlineConfig):
+    """ACE / SAC settings. Defaults: the paper's hyperparameter table (Appendix D)."""
+
+    algo: str = flag("ace", variants_help(VARIANTS), choices=ALGOS)
+    out: str = flag("runs/sac_ace", "run directory: logs, checkpoints, plots")
+    buffer_size: int = flag(1_000_000, "replay buffer capacity", low=1)
+    lr: float = flag(3e-4, "learning rate of actor, critics and temperature", low=0.0, low_exclusive=True)
+    causal_interval: int = flag(10_000, "I: environment steps between causal refits", low=1)
+
+
+def reset_metrics(event: ResetEvent | None) -> dict[str, Any]:
+    """The metrics of a soft reset (``reset_eta``, ``reset_dormancy``) from what
+    :meth:`ace_plug.ACE.after_actor_backward` returned; empty unless it reset."""
+    if event is None or not event.reset:
+        return {}
+    return {"reset_eta": event.eta, "reset_dormancy": event.dormancy}
+
+
+class SACBase:
+    """SAC's networks, temperature and ACE object, with SAC's actor and temperature steps:
+    what the online SAC agents (:class:`SACAgent`) and the offline CQL agent share.
 
     Args:
         obs_dim: flat observation size.
-        action_space: the environment's bounded ``Box`` action space.
+        action_space: the bounded ``Box`` action space.
         cfg: the run configuration.
         device: torch device of the networks.
+        causal_sample_size: D_c's size ``N_c`` of the causal weights.
+        causal_interval: transitions between refits (``I`` online).
 
-    Backbones built on SAC (``redq_ace.py``, ``bac_ace.py``, ``cql_ace.py``) subclass it and
-    override :attr:`VARIANTS`, :meth:`target_q`, :meth:`policy_q`, :meth:`critic_target_value`,
-    :meth:`critic_loss`, :meth:`update_critic` or :meth:`update`, and the construction hooks
-    :meth:`init_networks`, :meth:`learning_rates` and :meth:`make_causal_weights`; the ACE
-    lines stay here, once.
+    Subclasses choose :attr:`VARIANTS` and may override the construction hooks
+    :meth:`init_networks`, :meth:`learning_rates`, :meth:`reset_groups` and the value hooks
+    :meth:`target_q`, :meth:`policy_q`, :meth:`critic_target_value`.
     """
 
-    #: ``--algo`` name -> (causality-aware entropy, dormancy-guided reset).
-    VARIANTS: ClassVar[dict[str, tuple[bool, bool]]] = {
-        "ace": (True, True), "causal-sac": (True, False), "sac-reset": (False, True), "sac": (False, False),
-    }
+    #: ``--algo`` -> the ACE plug-ins it uses.
+    VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
 
-    def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: SACConfig, device: torch.device) -> None:
+    def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: SACBaseConfig, device: torch.device, *,
+                 causal_sample_size: int, causal_interval: int) -> None:
         if not isinstance(action_space, gym.spaces.Box):
             raise TypeError(f"{type(self).__name__} needs a continuous Box action space, got {action_space}")
         if cfg.algo not in self.VARIANTS:
             raise ValueError(f"unknown algo {cfg.algo!r}; choose one of {tuple(self.VARIANTS)}")
-        if cfg.critics < 1:
-            raise ValueError(f"critics must be >= 1, got {cfg.critics}")
-        self.cfg, self.device = cfg, device
+        self.cfg, self.device, self.obs_dim = cfg, device, obs_dim
         action_dim = int(np.prod(action_space.shape))
         self.action_dim = action_dim
         hidden = (cfg.hidden,) * cfg.layers
@@ -128,63 +164,45 @@ class SACAgent:
         self.log_alpha = torch.tensor(math.log(cfg.init_alpha), device=device, requires_grad=True)
         self.alpha_opt = adam([self.log_alpha], alpha_lr)
         self.target_entropy = -float(action_dim)
-        self.updates = 0
-        self.last_dormancy = math.nan
+        self.updates = 0  # policy updates
 
-        self.use_causal, self.use_reset = self.VARIANTS[cfg.algo]
-        # ACE (1): the causal weights of the action dimensions, all 1 until the first fit.
-        self.causal: CausalWeights | None = self.make_causal_weights() if self.use_causal else None
-        self.weights = torch.ones(action_dim, device=device)
-        # ACE (3): soft reset of policy, critics and target critics guided by the policy's gradient dormancy.
-        self.reset: DormancyGuidedReset | None = None
-        if self.use_reset:
-            self.reset = DormancyGuidedReset(
-                self.actor, self.actor_opt, others=[ResetGroup(self.critic, self.critic_opt, [self.critic_target])],
-                interval=cfg.reset_interval, start=cfg.reset_start, tau=cfg.dormancy_tau,
-                eta_max=cfg.eta_max, eta_min=cfg.eta_min, generator=cfg.seed,
-            )
+        variant = self.VARIANTS[cfg.algo]
+        # ACE: the causal weights (all 1 until the first fit, or for good without the causal
+        # piece), the soft reset of the policy and reset_groups() by the policy's gradient
+        # dormancy, and that dormancy measured every log_every updates for the logs.
+        self.ace = ACE(
+            action_dim, self.actor, self.actor_opt, others=self.reset_groups(),
+            causal=variant.causal, causal_sample_size=causal_sample_size, causal_interval=causal_interval,
+            causal_method=cfg.causal_method, causal_temperature=cfg.causal_temperature, causal_sync=cfg.causal_sync,
+            reset=variant.reset, reset_interval=cfg.reset_interval, reset_start=cfg.reset_start,
+            tau=cfg.dormancy_tau, eta_max=cfg.eta_max, eta_min=cfg.eta_min, measure_every=cfg.log_every,
+            generator=cfg.seed,
+        )
 
     # -- construction hooks (defaults: SAC's) ---------------------------------------
     def init_networks(self) -> None:
-        """Called on the new actor and critics, before the target copy; SAC keeps PyTorch's init."""
+        """Called on the new actor and critics, before the target copy and the optimisers:
+        initialise them (SAC keeps PyTorch's init) and build a backbone's own networks."""
 
     def learning_rates(self) -> tuple[float, float, float]:
-        """Adam learning rates of (actor, critics, temperature); SAC uses ``--lr`` for all three."""
-        return self.cfg.lr, self.cfg.lr, self.cfg.lr
+        """Adam learning rates of (actor, critics, temperature)."""
+        raise NotImplementedError
 
-    def make_causal_weights(self) -> CausalWeights:
-        """ACE (1): the estimator of ``w``, refit every ``causal_interval`` steps on the last ``N_c`` transitions."""
-        cfg = self.cfg
-        return CausalWeights(
-            self.action_dim, sample_size=cfg.causal_sample_size, interval=cfg.causal_interval,
-            method=cfg.causal_method, temperature=cfg.causal_temperature,
-            background=False if cfg.causal_sync else None,  # --causal-sync: fit in the foreground
-        )
+    def reset_groups(self) -> list[GroupLike]:
+        """What the dormancy-guided reset resets with the policy: the critics and their targets."""
+        return [ResetGroup(self.critic, self.critic_opt, [self.critic_target])]
 
     @property
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.exp()
 
-    # -- acting and observing -------------------------------------------------------
+    # -- acting -----------------------------------------------------------------------
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         o = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).unsqueeze(0)
         return self.actor.sample(o, deterministic=deterministic).action[0].cpu().numpy()
 
-    def observe(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
-                terminated: bool, truncated: bool, info: dict[str, Any]) -> None:
-        if self.causal is None:
-            return
-        # ACE (1): feed D_c; refit every causal_interval steps (background for slow estimators).
-        self.causal.add(obs, action, reward)
-        if self.causal.maybe_refit():
-            self.weights = torch.as_tensor(self.causal.weights, device=self.device)
-
-    # -- learning -------------------------------------------------------------------
-    def log_prob(self, per_dim_log_prob: torch.Tensor) -> torch.Tensor:
-        """ACE (2): the causality-weighted log-prob (plain SAC: all weights are 1)."""
-        return causal_log_prob(per_dim_log_prob, self.weights)
-
+    # -- value hooks -------------------------------------------------------------------
     def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``min_j Qbar_j(s, a)`` over the target critics (clipped double Q), shape ``(B,)``."""
         return self.critic_target(obs, action).min(dim=0).values
@@ -195,41 +213,21 @@ class SACAgent:
 
     @torch.no_grad()
     def critic_target_value(self, batch: Batch) -> torch.Tensor:
-        """``y = r + gamma (1 - terminated) (min_j Qbar_j(s', a') - alpha * logp_w(a'|s'))``."""
+        """``y = r + gamma (1 - terminated) (min_j Qbar_j(s', a') - alpha * logp_w(a'|s'))``, ``a' ~ pi(s')``."""
         nxt = self.actor.sample(batch.next_obs)
         q_next = self.target_q(batch.next_obs, nxt.action)
-        soft_value = q_next - self.alpha * self.log_prob(nxt.log_prob)
+        soft_value = q_next - self.alpha * self.ace.log_prob(nxt.log_prob)  # ACE: the causal weighted log-prob (Eq. 3)
         return batch.rewards + self.cfg.gamma * (1.0 - batch.terminated) * soft_value
 
-    def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
-        """One SAC update (critic, actor, temperature, target) with the ACE plug-ins."""
-        batch = buffer.sample(self.cfg.batch_size, self.device)
-        metrics = self.update_critic(batch)
-        metrics.update(self.update_actor(batch))
-        if self.updates % self.cfg.target_update_interval == 0:
-            soft_update(self.critic_target, self.critic, self.cfg.polyak)
-        return metrics
+    # -- SAC's steps --------------------------------------------------------------------
+    def actor_step(self, batch: Batch) -> tuple[torch.Tensor, dict[str, Any]]:
+        """One Adam step of the policy on ``alpha * logp_w(a|s) - policy_q(s, a)``, ``a ~ pi(s)``.
 
-    def update_critic(self, batch: Batch) -> dict[str, Any]:
-        """One gradient step of all critics on :meth:`critic_loss` toward :meth:`critic_target_value`."""
-        target = self.critic_target_value(batch)
-        q = self.critic(batch.obs, batch.actions)  # (critics, B)
-        critic_loss, metrics = self.critic_loss(batch, q, target)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
-        return metrics
-
-    def critic_loss(self, batch: Batch, q: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, Any]]:
-        """``sum_j 0.5 * MSE(Q_j(s, a), y)`` for ``q = Q(s, a)`` ``(critics, B)`` and ``y``; and its metrics."""
-        critic_loss = 0.5 * ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum()
-        return critic_loss, {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
-
-    def update_actor(self, batch: Batch) -> dict[str, Any]:
-        """One policy step (ACE reset check right after its backward), then the temperature."""
-        cfg = self.cfg
+        Returns the (detached) weighted log-prob for the temperature step, and the metrics.
+        The ACE reset reads the gradients this step leaves: call it next.
+        """
         pi = self.actor.sample(batch.obs)
-        log_prob = self.log_prob(pi.log_prob)
+        log_prob = self.ace.log_prob(pi.log_prob)  # ACE: causality-aware entropy in the actor loss (Eq. 2)
         with frozen(self.critic):  # gradients to the action only, not to the critic's weights
             q_pi = self.policy_q(batch.obs, pi.action)
         actor_loss = (self.alpha.detach() * log_prob - q_pi).mean()
@@ -238,51 +236,40 @@ class SACAgent:
         self.actor_opt.step()
         self.updates += 1
         # metrics stay tensors: converting them here would force a device sync every update
-        metrics: dict[str, Any] = {
-            "actor_loss": actor_loss.detach(), "log_prob": log_prob.detach().mean(),
-        }
-        if self.updates % cfg.log_every == 0:
-            self.last_dormancy = gradient_dormancy(self.actor, cfg.dormancy_tau)
-        # ACE (3): reads the actor's fresh gradients; soft resets every reset_interval updates.
-        if self.reset is not None:
-            event = self.reset.step()
-            if event is not None and event.reset:
-                metrics["reset_eta"] = event.eta
-                metrics["reset_dormancy"] = event.dormancy
+        return log_prob.detach(), {"actor_loss": actor_loss.detach(), "log_prob": log_prob.detach().mean()}
 
-        if cfg.autotune_alpha:
-            alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
-            self.alpha_opt.zero_grad(set_to_none=True)
-            alpha_loss.backward()
-            self.alpha_opt.step()
-            metrics["alpha_loss"] = alpha_loss.detach()
-        return metrics
+    def temperature_step(self, log_prob: torch.Tensor) -> dict[str, Any]:
+        """One Adam step of ``log alpha`` on ``-log alpha * (logp_w + target entropy)`` (with
+        ``--autotune-alpha``); ``log_prob`` is the actor step's weighted log-prob."""
+        if not self.cfg.autotune_alpha:
+            return {}
+        alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean()
+        self.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_opt.step()
+        return {"alpha_loss": alpha_loss.detach()}
 
     # -- reporting and checkpoints --------------------------------------------------
     def progress(self) -> dict[str, Any]:
         """Scalars for the progress bar and the training log (read only at log time)."""
         out: dict[str, Any] = {"alpha": float(self.alpha.item())}
-        if self.use_causal:
-            out["weights"] = self.weights.cpu().numpy()
-        if math.isfinite(self.last_dormancy):
-            out["dorm"] = self.last_dormancy
+        if self.ace.causal_tracker is not None:
+            out["weights"] = self.ace.weights.cpu().numpy()
+        if math.isfinite(self.ace.dormancy):
+            out["dorm"] = self.ace.dormancy
         return out
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:
-        if self.causal is None:
-            return [], []
-        history = self.causal.history
-        return [h.step for h in history], [np.asarray(h.weights).tolist() for h in history]
+        """Steps (transitions observed at each fit's data snapshot) and weights of the fits."""
+        fits = self.ace.history["fits"]
+        return [h.step for h in fits], [np.asarray(h.weights).tolist() for h in fits]
 
     def state_dict(self) -> dict[str, Any]:
         return {
             "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
             "critic_target": self.critic_target.state_dict(), "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": self.critic_opt.state_dict(), "log_alpha": self.log_alpha.detach().clone(),
-            "alpha_opt": self.alpha_opt.state_dict(), "updates": self.updates, "weights": self.weights.cpu(),
-            "last_dormancy": self.last_dormancy,
-            "causal": self.causal.state_dict() if self.causal is not None else None,
-            "reset": self.reset.state_dict() if self.reset is not None else None,
+            "alpha_opt": self.alpha_opt.state_dict(), "updates": self.updates, "ace": self.ace.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -295,16 +282,74 @@ class SACAgent:
             self.log_alpha.copy_(state["log_alpha"])
         self.alpha_opt.load_state_dict(state["alpha_opt"])
         self.updates = int(state["updates"])
-        self.weights = state["weights"].to(self.device)
-        self.last_dormancy = float(state["last_dormancy"])
-        if self.causal is not None and state["causal"] is not None:
-            self.causal.load_state_dict(state["causal"])
-        if self.reset is not None and state["reset"] is not None:
-            self.reset.load_state_dict(state["reset"])
+        self.ace.load_state_dict(state["ace"])
 
     def close(self) -> None:
-        if self.causal is not None:
-            self.causal.close()
+        self.ace.close()
+
+
+class SACAgent(SACBase):
+    """SAC with the two ACE plug-ins switchable (see the module docstring).
+
+    Args:
+        obs_dim: flat observation size.
+        action_space: the environment's bounded ``Box`` action space.
+        cfg: the run configuration.
+        device: torch device of the networks.
+
+    Online backbones built on SAC (``redq_ace.py``, ``bac_ace.py``) subclass it and change
+    :attr:`VARIANTS`, the value hooks (:meth:`target_q`, :meth:`policy_q`,
+    :meth:`critic_target_value`, :meth:`critic_loss`), the construction hooks or, where
+    their update has other steps, :meth:`update`.
+    """
+
+    def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: SACConfig, device: torch.device) -> None:
+        super().__init__(obs_dim, action_space, cfg, device,
+                         causal_sample_size=cfg.causal_sample_size, causal_interval=cfg.causal_interval)
+        self.cfg: SACConfig = cfg
+
+    def learning_rates(self) -> tuple[float, float, float]:
+        """SAC uses ``--lr`` for actor, critics and temperature."""
+        return self.cfg.lr, self.cfg.lr, self.cfg.lr
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
+                terminated: bool, truncated: bool, info: dict[str, Any]) -> None:
+        # ACE: every transition feeds D_c; a refit every causal_interval steps (slow estimators in the background).
+        self.ace.observe(obs, action, reward)
+
+    # -- learning -------------------------------------------------------------------
+    def critic_loss(self, batch: Batch, q: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, Any]]:
+        """``sum_j 0.5 * MSE(Q_j(s, a), y)`` for ``q = Q(s, a)`` ``(critics, B)`` and ``y``; and its metrics."""
+        critic_loss = 0.5 * ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum()
+        return critic_loss, {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
+
+    def critic_step(self, batch: Batch, target: torch.Tensor) -> dict[str, Any]:
+        """One Adam step of all critics on :meth:`critic_loss` toward the target ``y``."""
+        q = self.critic(batch.obs, batch.actions)  # (critics, B)
+        critic_loss, metrics = self.critic_loss(batch, q, target)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        return metrics
+
+    def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
+        """One SAC update on a fresh minibatch (:meth:`learn`)."""
+        return self.learn(buffer.sample(self.cfg.batch_size, self.device))
+
+    def learn(self, batch: Batch) -> dict[str, Any]:
+        """SAC's update on ``batch``, as stable-baselines3's ``SAC.train()``: target, critic
+        step, actor step, ACE reset, temperature, Polyak."""
+        cfg = self.cfg
+        target = self.critic_target_value(batch)
+        metrics = self.critic_step(batch, target)
+        log_prob, actor_metrics = self.actor_step(batch)
+        metrics |= actor_metrics
+        # ACE: right after the actor's step: measure its gradient dormancy (when due) and soft reset (Eq. 4).
+        metrics |= reset_metrics(self.ace.after_actor_backward())
+        metrics |= self.temperature_step(log_prob)
+        if self.updates % cfg.target_update_interval == 0:
+            soft_update(self.critic_target, self.critic, cfg.polyak)
+        return metrics
 
 
 def train(cfg: SACConfig) -> dict[str, Any]:
@@ -321,7 +366,7 @@ def train(cfg: SACConfig) -> dict[str, Any]:
 
 def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str, Any]:
     """Build the envs, ``agent_cls(obs_dim, action_space, cfg, device)`` and the buffer, then
-    run the common loop; shared by every SAC-based agent (SAC, REDQ, BAC)."""
+    run the common loop; shared by every online SAC-based agent (SAC, REDQ, BAC)."""
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
     env = make_env(cfg.env, cfg.seed, sparse=cfg.sparse)

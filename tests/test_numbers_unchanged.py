@@ -28,7 +28,11 @@ SAME_MACHINE = RECORD["machine"] == machine()
 #: State paths renamed since the record, ``{recorded prefix: current prefix}`` (longest
 #: prefix wins). A refactor that moves a tensor in the agent's state dict says so here
 #: instead of re-recording, so that the values are still compared with the old code's.
-RENAMED: dict[str, str] = {}
+RENAMED: dict[str, str] = {
+    # the agents' causal weights and D_c now live in their ACE object, saved as "ace" (issue 11.1)
+    "weights": "ace.weights",
+    "causal": "ace.causal",
+}
 
 
 def _renamed(path: str) -> str:
