@@ -235,6 +235,20 @@ class ACE:
         self._weights = torch.as_tensor(self.causal_tracker.weights, device=self.device)
         return True
 
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until a pending background fit lands (at most ``timeout`` seconds), and use it.
+
+        Waiting on ``causal_tracker.wait()`` directly would collect the fit there and leave
+        :attr:`weights` at the previous fit's values; this updates them.
+
+        Returns:
+            True when new weights arrived (False without the causal piece or a pending fit).
+        """
+        if self.causal_tracker is None or not self.causal_tracker.wait(timeout):
+            return False
+        self._weights = torch.as_tensor(self.causal_tracker.weights, device=self.device)
+        return True
+
     def set_weights(self, weights: ArrayLike | torch.Tensor) -> None:
         """Use these weights (e.g. restored, or fitted elsewhere); shape ``(dim A,)``, finite."""
         w = torch.as_tensor(np.asarray(weights, dtype=np.float32) if not isinstance(weights, torch.Tensor)
