@@ -1,23 +1,13 @@
-"""ACE on DrM: causal noise scaling and gradient-dormancy-driven exploration (ACE paper,
-Appendix "ACE for visual RL"), on the DrM agent (Xu et al. 2023, "DrM: Mastering Visual
-Reinforcement Learning through Dormant Ratio Minimization").
+"""ACE-DrM: ACE's causal noise scaling and gradient dormancy on DrM (ACE paper, Appendix
+"ACE for visual RL"; DrM: Xu et al. 2023, "Mastering Visual Reinforcement Learning through
+Dormant Ratio Minimization").
 
-One file, one agent, CleanRL style. The backbone is DrM = DrQ-v2 (Yarats et al. 2021)
-plus dormancy-guided perturbation, exploration and exploitation:
-
-* DrQ-v2 encoder (4 conv layers, 32 channels, ``obs / 255 - 0.5``) on 84x84 frames,
-  frame stack 3, action repeat 2, random-shift augmentation (pad 4), trained through the
-  critic only; actor, critics and value each have a trunk ``Linear -> LayerNorm -> tanh``
-  to 50 features; a deterministic actor ``mu = tanh(MLP)`` explores with Gaussian noise
-  (clipped at 0.3 in the targets, the sample clamped to [-1, 1] with a straight-through
-  gradient: DrQ-v2's truncated normal); n-step (3) returns; twin critics.
-* every 100,000 agent steps, actor, critics, target critics and value network are
-  perturbed ``theta <- alpha theta + (1 - alpha) phi`` with ``alpha = perturb_factor(beta)``;
-* exploration std: DrM's awaken schedule of ``beta`` (:class:`ace_plug.noise.AwakenSchedule`);
-* exploitation: the critic target mixes the 0.9-expectile value ``V(s')`` with
-  ``min_j Qbar_j(s', a')`` by ``lambda(beta)`` (:func:`ace_plug.noise.exploitation_lambda`).
-
-``--algo`` picks the variant:
+DrM is DrQ-v2 (a deterministic actor exploring with Gaussian noise, twin critics, n-step
+returns, random-shift augmentation) plus three schedules driven by a dormancy ``beta``:
+the awaken exploration std (:class:`ace_plug.noise.AwakenSchedule`), the exploitation
+target that mixes an expectile value ``V(s')`` into the critic target by
+``lambda(beta)`` (:func:`ace_plug.noise.exploitation_lambda`), and a periodic perturbation
+of all networks by ``perturb_factor(beta)``. ``--algo`` picks the variant:
 
 ============  ====================================  ==============================
 ``--algo``    dormancy ``beta``                     exploration noise std
@@ -26,39 +16,27 @@ plus dormancy-guided perturbation, exploration and exploitation:
 ``ace-drm``   gradient dormancy degree (Def. 3.2)   ``causal_noise_std(std, w)``
 ============  ====================================  ==============================
 
-Where ACE plugs into DrM (search for "ACE:" below):
+What ACE adds is one :class:`ace_plug.ACE` object, ``agent.ace``; search for ``# ACE:`` to
+find its call sites: ``ace.observe`` (actor-trunk features or the state, action, reward of
+every step feed D_c; the causal weights ``w`` are refitted every ``causal_interval``
+steps), ``ace.noise_std`` (per-dimension std, more noise where ``w`` is larger, same mean)
+and ``ace.after_actor_backward`` (the actor's gradient dormancy, measured every update,
+is ``beta``).
 
-1. ``observe``: ``(encoder features, action, reward)`` of every step feed an
-   :class:`ace_plug.CausalWeights` (the 50 actor-trunk features of the current encoder,
-   detached; with ``--obs state`` the raw state). Every ``causal_interval`` steps it
-   refits the causal weights ``w`` of the action dimensions on the reward.
-2. ``noise_std``: the per-dimension std is :func:`ace_plug.causal_noise_std` of DrM's
-   scheduled std and ``w`` (more noise on the actions that matter for the reward, same
-   mean std), in acting, in the critic target and in the actor loss.
-3. ``update``: ``beta`` is :func:`ace_plug.gradient_dormancy` of the actor's gradients
-   (measured right after the actor's backward pass) instead of DrM's activation dormant
-   ratio, which stays near zero on state inputs (paper Figure 24); it drives the awaken
-   schedule, ``lambda(beta)`` and the perturbation factor.
-
-``--obs pixels`` (default) renders DeepMind Control off-screen (EGL with CUDA, OSMesa on
-a CPU: see :mod:`integrations.common.pixels`); ``--obs state`` runs the same agent, with
-an identity encoder, on state vectors. Run ``python integrations/drm_ace.py --help``.
-
-Known differences from DrM's released code: critics are one batched
-:class:`~integrations.common.networks.EnsembleCritic` (default ``nn.Linear`` init instead
-of orthogonal); the perturbation re-draws the target critics from the critic's fresh init
-(:func:`ace_plug.soft_reset` ``targets``) instead of an own one; the awaken std's scale is
-the paper's 1.0 (the code: 0.8, ``--awaken-scale``).
+``--obs pixels`` (default) renders DeepMind Control off-screen (see
+:mod:`integrations.common.pixels`); ``--obs state`` runs the same agent with an identity
+encoder on state vectors. Run ``python integrations/drm_ace.py --help``.
 """
 
 from __future__ import annotations
 
 import copy
 import sys
+from collections.abc import Sequence
 from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -69,20 +47,44 @@ from torch import nn
 if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ace_plug import CausalWeights, gradient_dormancy, soft_reset
-from ace_plug.noise import AwakenSchedule, causal_noise_std, exploitation_lambda, perturb_factor
+from ace_plug import ACE, soft_reset
+from ace_plug.dormancy import activation_dormant_ratio
+from ace_plug.noise import AwakenSchedule, exploitation_lambda, perturb_factor
 from integrations.common.config import flag, parse_config
 from integrations.common.envs import env_suite, make_env
-from integrations.common.loop import CommonConfig, print_summary, resolve_device, run_off_policy, seed_everything
-from integrations.common.networks import EnsembleCritic, EnsembleLinear, adam, mlp, soft_update
-from integrations.common.nstep import FrameStackReplayBuffer, NStepBatch, NStepReplayBuffer
+from integrations.common.loop import (
+    CommonConfig,
+    print_summary,
+    resolve_device,
+    run_off_policy,
+    seed_everything,
+)
+from integrations.common.losses import expectile_loss
+from integrations.common.networks import (
+    EnsembleCritic,
+    EnsembleLinear,
+    adam,
+    mlp,
+    orthogonal_init_,
+    soft_update,
+)
+from integrations.common.nstep import (
+    FrameStackReplayBuffer,
+    NStepBatch,
+    NStepReplayBuffer,
+)
 from integrations.common.pixels import RandomShift, make_pixel_env
 
 __all__ = [
     "DrMConfig", "DrMAgent", "Encoder", "activation_dormant_ratio", "clipped_noise_action", "train", "main", "ALGOS",
-]
+    "VARIANTS",
+]  # activation_dormant_ratio lives in ace_plug.dormancy; re-exported here
 
-ALGOS = ("ace-drm", "drm")
+#: The variants (the table in the module docstring): True where ACE drives the exploration
+#: (causal noise std, beta = the actor's gradient dormancy), False for DrM's own (uniform
+#: std, beta = the activation dormant ratio). ``--algo`` takes these names.
+VARIANTS: dict[str, bool] = {"ace-drm": True, "drm": False}
+ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
 
 @dataclass
@@ -90,7 +92,7 @@ class DrMConfig(CommonConfig):
     """ACE-DrM / DrM settings. Defaults: DrM's (Xu et al. 2023) for DeepMind Control."""
 
     env: str = flag("dmc/cheetah-run", "environment: dmc/<domain>-<task> (pixels); any Box env with --obs state")
-    algo: Literal["ace-drm", "drm"] = flag("ace-drm", "variant: ace-drm, drm")
+    algo: str = flag("ace-drm", f"variant: {', '.join(ALGOS)}", choices=ALGOS)
     obs: Literal["pixels", "state"] = flag("pixels", "observations: rendered pixels or the state vector")
     out: str = flag("runs/drm_ace", "run directory: logs, checkpoints, plots")
     learning_starts: int = flag(2_000, "random-action agent steps before learning (DrM: 4,000 frames)", low=0)
@@ -134,22 +136,15 @@ class DrMConfig(CommonConfig):
 # ----------------------------------------------------------------------------- networks
 
 
-def _orthogonal_init(m: nn.Module) -> None:
-    """DrQ-v2's init: orthogonal weights (gain relu for conv), zero bias."""
-    if isinstance(m, nn.Linear):
-        nn.init.orthogonal_(m.weight)
-        if m.bias is not None:
-            nn.init.zeros_(m.bias)
-    elif isinstance(m, nn.Conv2d):
-        nn.init.orthogonal_(m.weight, nn.init.calculate_gain("relu"))
-        if m.bias is not None:
-            nn.init.zeros_(m.bias)
+def _drq_init(module: nn.Module) -> nn.Module:
+    """DrQ-v2's init: orthogonal weights (gain 1; relu gain for conv), zero biases."""
+    return orthogonal_init_(module, conv_gain=nn.init.calculate_gain("relu"))
 
 
 def _perturb_init(m: nn.Module) -> None:
-    """Fresh weights for DrM's perturbation: its Linear layers only (LayerNorm, conv kept)."""
+    """Fresh weights for DrM's perturbation (``phi.apply``): its Linear layers only (LayerNorm, conv kept)."""
     if isinstance(m, nn.Linear):
-        _orthogonal_init(m)
+        _drq_init(m)
     elif isinstance(m, EnsembleLinear):
         m.reset_parameters()
 
@@ -173,7 +168,7 @@ class Encoder(nn.Module):
         )
         with torch.no_grad():
             self.repr_dim = int(self.convnet(torch.zeros(1, *obs_shape)).numel())
-        self.apply(_orthogonal_init)
+        _drq_init(self)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         h = self.convnet(obs.float() / 255.0 - 0.5)
@@ -191,7 +186,7 @@ class Actor(nn.Module):
         super().__init__()
         self.trunk = _trunk(repr_dim, feature_dim)
         self.policy = mlp(feature_dim, action_dim, (hidden, hidden))
-        self.apply(_orthogonal_init)
+        _drq_init(self)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.policy(self.trunk(h)))
@@ -204,7 +199,7 @@ class Critic(nn.Module):
         super().__init__()
         self.trunk = _trunk(repr_dim, feature_dim)
         self.q = EnsembleCritic(feature_dim, action_dim, 2, (hidden, hidden))
-        self.trunk.apply(_orthogonal_init)
+        _drq_init(self.trunk)
 
     def forward(self, h: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.q(self.trunk(h), action)
@@ -217,7 +212,7 @@ class ValueNet(nn.Module):
         super().__init__()
         self.trunk = _trunk(repr_dim, feature_dim)
         self.v = mlp(feature_dim, 1, (hidden, hidden))
-        self.apply(_orthogonal_init)
+        _drq_init(self)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
         return self.v(self.trunk(h)).squeeze(-1)
@@ -237,46 +232,34 @@ def clipped_noise_action(mu: torch.Tensor, std: torch.Tensor | float, clip: floa
     return a - a.detach() + a.detach().clamp(-1.0 + eps, 1.0 - eps)
 
 
-def activation_dormant_ratio(module: nn.Module, inputs: torch.Tensor, tau: float = 0.025) -> float:
-    """DrM's (activation) dormant ratio: the share of ``nn.Linear`` output units whose mean
-    ``|output|`` over the batch is below ``tau`` times their layer's average (Sokar et al.
-    2023, Definition 3.1, as DrM computes it on the actor).
-
-    Example:
-        >>> torch.manual_seed(0); net = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))  # doctest: +ELLIPSIS
-        <torch._C.Generator object at ...>
-        >>> with torch.no_grad(): net[0].weight[:4] = 0; net[0].bias[:4] = 0   # 4 dead units
-        >>> activation_dormant_ratio(net, torch.randn(64, 4))   # 4 of 10 units
-        0.4
-    """
-    dormant, total = 0, 0
-    outputs: list[torch.Tensor] = []
-    handles = [m.register_forward_hook(lambda _m, _i, out: outputs.append(out)) for m in module.modules()
-               if isinstance(m, nn.Linear)]
-    try:
-        with torch.no_grad():
-            module(inputs)
-    finally:
-        for h in handles:
-            h.remove()
-    for out in outputs:
-        score = out.abs().mean(0)
-        dormant += int((score < tau * score.mean()).sum().item())
-        total += score.numel()
-    return dormant / total if total else 0.0
-
-
 # ----------------------------------------------------------------------------- agent
 
 
 class DrMAgent:
     """DrM with the ACE plug-ins switchable by ``cfg.algo`` (see the module docstring).
 
+    The backbone is DrQ-v2's (Yarats et al. 2021): a 4-conv encoder (32 channels,
+    ``obs / 255 - 0.5``) on stacked frames with random-shift augmentation, trained through
+    the critic only; actor, twin critics and value each start with a
+    ``Linear -> LayerNorm -> tanh`` trunk; the deterministic actor ``mu = tanh(MLP)``
+    explores with Gaussian noise (clipped at ``std_clip`` in the targets, the sample
+    clamped to [-1, 1] with a straight-through gradient); n-step returns. DrM adds the
+    value ``V`` (expectile regression on ``min_j Q_j``), the exploitation target and the
+    perturbation ``theta <- alpha theta + (1 - alpha) phi`` of actor, critic (+ target)
+    and value every ``perturb_interval`` agent steps, ``alpha = perturb_factor(beta)``.
+
     Args:
         obs_shape: ``(stack * 3, H, W)`` for pixels, ``(obs_dim,)`` for states.
         action_space: a ``Box`` with bounds ``[-1, 1]`` (``make_env(normalize_actions=True)``).
         cfg: the run configuration.
         device: torch device of the networks.
+
+    Attributes:
+        ace: the :class:`ace_plug.ACE` object: causal weights and noise std (``ace-drm``),
+            the actor's gradient dormancy measured every update (``ace-drm``); for ``drm``
+            it holds uniform weights and measures nothing.
+        beta: the dormancy that drives DrM's schedules (1.0 until first measured).
+        schedule: DrM's awaken schedule of the exploration std.
     """
 
     def __init__(self, obs_shape: Sequence[int], action_space: gym.spaces.Box, cfg: DrMConfig,
@@ -310,27 +293,24 @@ class DrMAgent:
         self.updates = 0
         self.last_perturb = 0
         self.perturbations = 0
-        self._metrics: dict[str, float] = {}
-        self._cache: tuple[Any, torch.Tensor] | None = None  # (obs, features) of the last act()
 
-        self.use_ace = cfg.algo == "ace-drm"
-        # ACE (1): causal weights of the action dimensions, all 1 until the first fit.
-        self.causal: CausalWeights | None = None
-        if self.use_ace:
-            self.causal = CausalWeights(
-                self.action_dim, sample_size=cfg.causal_sample_size, interval=cfg.causal_interval,
-                method=cfg.causal_method, temperature=cfg.causal_temperature,
-                background=False if cfg.causal_sync else None,  # --causal-sync: fit in the foreground
-            )
-        self.weights = torch.ones(self.action_dim, device=device)
+        self.use_causal_noise = VARIANTS[cfg.algo]
+        # ACE: causal weights (all 1 until the first fit) and the actor's gradient dormancy every
+        # update for ace-drm; DrM's perturbation is its own, so ACE's reset stays off.
+        self.ace = ACE(
+            self.action_dim, self.actor, self.actor_opt, causal=self.use_causal_noise, reset=False,
+            causal_sample_size=cfg.causal_sample_size, causal_interval=cfg.causal_interval,
+            causal_method=cfg.causal_method, causal_temperature=cfg.causal_temperature, causal_sync=cfg.causal_sync,
+            tau=cfg.dormancy_tau, measure_every=1 if self.use_causal_noise else None, device=device,
+        )
 
     # -- exploration ----------------------------------------------------------------
     def noise_std(self) -> torch.Tensor:
         """Per-dimension exploration std at the current step and dormancy."""
         std = self.schedule.std(self.beta, self.steps)
-        if self.use_ace:
-            # ACE (2): more noise on the action dimensions with larger causal weight, same mean.
-            return causal_noise_std(std, self.weights, min_std=self.cfg.noise_min_std, max_std=self.cfg.noise_max_std)
+        if self.use_causal_noise:
+            # ACE: more noise on the action dimensions with larger causal weight, same mean.
+            return self.ace.noise_std(std, min_std=self.cfg.noise_min_std, max_std=self.cfg.noise_max_std)
         return torch.full((self.action_dim,), std, device=self.device)
 
     def _features(self, obs: np.ndarray) -> torch.Tensor:
@@ -341,30 +321,23 @@ class DrMAgent:
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        h = self._features(obs)
-        mu = self.actor(h)
-        if not deterministic:
-            self._cache = (obs, h)
+        mu = self.actor(self._features(obs))
         action = mu if deterministic else clipped_noise_action(mu, self.noise_std())
         return action[0].cpu().numpy()
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
                 terminated: bool, truncated: bool, info: dict[str, Any]) -> None:
         self.steps += 1
-        if self.causal is None:
+        if self.ace.causal_tracker is None:
             return
-        # ACE (1): causal data: (actor-trunk features of the current encoder, detached; or
-        # the raw state), action, reward. Refit every causal_interval steps.
+        # the causal data of a step: the actor-trunk features of the current encoder (pixels;
+        # recomputed here, one encoder forward of one frame stack) or the raw state
         if self.pixels:
             with torch.no_grad():
-                h = self._cache[1] if self._cache is not None and self._cache[0] is obs else self._features(obs)
-                x = self.actor.trunk(h)[0].cpu().numpy()
+                x = self.actor.trunk(self._features(obs))[0].cpu().numpy()
         else:
             x = np.asarray(obs, dtype=np.float64).ravel()
-        self._cache = None
-        self.causal.add(x, action, reward)
-        if self.causal.maybe_refit():
-            self.weights = torch.as_tensor(self.causal.weights, device=self.device)
+        self.ace.observe(x, action, reward)  # ACE: feeds D_c; refits w every causal_interval steps
 
     # -- learning -------------------------------------------------------------------
     def lambda_(self) -> float:
@@ -401,19 +374,24 @@ class DrMAgent:
             obs = self.aug(obs)
         return self.encoder(obs)
 
-    def update(self, buffer: NStepReplayBuffer) -> dict[str, float]:
-        """One DrM update every ``update_every`` calls (value, critic + encoder, actor, target)."""
+    def update(self, buffer: NStepReplayBuffer) -> dict[str, Any]:
+        """One DrM update every ``update_every`` calls: value, critic + encoder, actor, target.
+
+        Returns:
+            The update's metrics (0-dim tensors and floats, read at log time), or an empty
+            dict on a call that did not update.
+        """
         cfg = self.cfg
         if self.steps % cfg.update_every != 0:
-            return self._metrics
-        metrics: dict[str, float] = {}
+            return {}
+        metrics: dict[str, Any] = {}
         if self.steps - self.last_perturb >= cfg.perturb_interval:
             metrics["perturb_eta"] = self.perturb()
         batch = buffer.sample_nstep(cfg.batch_size, cfg.nstep, cfg.gamma, self.device)
         h = self._encode(batch.obs)
         with torch.no_grad():
             next_h = self._encode(batch.next_obs)
-        if not self.use_ace:
+        if not self.use_causal_noise:  # DrM: activation dormant ratio of the actor on this batch
             self.beta = activation_dormant_ratio(self.actor, h.detach(), cfg.dormancy_tau)
             self.schedule.update(self.beta, self.steps)
         std = self.noise_std()
@@ -421,9 +399,7 @@ class DrMAgent:
         # exploitation value: expectile regression of V(s) on min_j Q_j(s, a)
         with torch.no_grad():
             q_data = self.critic(h.detach(), batch.actions).min(dim=0).values
-        err = self.value(h.detach()) - q_data
-        weight = torch.where(err > 0, 1.0 - cfg.expectile, cfg.expectile)
-        value_loss = (weight * err.pow(2)).mean()
+        value_loss = expectile_loss(self.value(h.detach()), q_data, cfg.expectile)
         self.value_opt.zero_grad(set_to_none=True)
         value_loss.backward()
         self.value_opt.step()
@@ -446,35 +422,30 @@ class DrMAgent:
         actor_loss = -self.critic(hd, action).min(dim=0).values.mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
-        if self.use_ace:
-            # ACE (3): beta = gradient dormancy degree of the actor's fresh gradients.
-            self.beta = gradient_dormancy(self.actor, cfg.dormancy_tau)
-            self.schedule.update(self.beta, self.steps)
         self.actor_opt.step()
+        event = self.ace.after_actor_backward()  # ACE: the actor's gradient dormancy (ace-drm: every update)
+        if event is not None:  # ace-drm: beta is the gradient dormancy degree (Def. 3.2)
+            self.beta = event.dormancy
+            self.schedule.update(self.beta, self.steps)
         soft_update(self.critic_target, self.critic, cfg.polyak)
         self.updates += 1
 
         metrics.update({
-            "critic_loss": critic_loss.item(), "actor_loss": actor_loss.item(), "value_loss": value_loss.item(),
-            "q_mean": q.mean().item(), "target_mean": target.mean().item(), "dormancy": float(self.beta),
-            "lambda": self.lambda_(), "noise_std": float(std.mean().item()),
+            "critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "value_loss": value_loss.detach(),
+            "q_mean": q.detach().mean(), "target_mean": target.mean(), "dormancy": float(self.beta),
+            "lambda": self.lambda_(), "noise_std": std.mean(),
         })
-        for i, w in enumerate(self.weights.tolist()):
-            metrics[f"causal_weight_{i}"] = w
-        self._metrics = metrics
         return metrics
 
     # -- reporting and checkpoints --------------------------------------------------
     def progress(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"dorm": float(self.beta), "std": float(self.noise_std().mean().item())}
-        if self.use_ace:
-            out["weights"] = self.weights.cpu().numpy()
-        return out
+        """``dorm`` (beta), ``std`` (mean noise std) and ``weights`` (the causal weights; DrM: ones)."""
+        return {"dorm": float(self.beta), "std": float(self.noise_std().mean()),
+                "weights": self.ace.weights.cpu().numpy()}
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:
-        if self.causal is None:
-            return [], []
-        return [h.step for h in self.causal.history], [np.asarray(h.weights).tolist() for h in self.causal.history]
+        fits = self.ace.history["fits"]
+        return [h.step for h in fits], [np.asarray(h.weights).tolist() for h in fits]
 
     def state_dict(self) -> dict[str, Any]:
         nets = ("encoder", "actor", "critic", "critic_target", "value")
@@ -483,8 +454,7 @@ class DrMAgent:
         state.update({n: (getattr(self, n).state_dict() if getattr(self, n) is not None else None) for n in opts})
         state.update(
             schedule=self.schedule.state_dict(), beta=self.beta, steps=self.steps, updates=self.updates,
-            last_perturb=self.last_perturb, perturbations=self.perturbations, weights=self.weights.cpu(),
-            causal=self.causal.state_dict() if self.causal is not None else None,
+            last_perturb=self.last_perturb, perturbations=self.perturbations, ace=self.ace.state_dict(),
         )
         return state
 
@@ -497,13 +467,15 @@ class DrMAgent:
         self.schedule.load_state_dict(state["schedule"])
         self.beta, self.steps, self.updates = float(state["beta"]), int(state["steps"]), int(state["updates"])
         self.last_perturb, self.perturbations = int(state["last_perturb"]), int(state["perturbations"])
-        self.weights = state["weights"].to(self.device)
-        if self.causal is not None and state["causal"] is not None:
-            self.causal.load_state_dict(state["causal"])
+        if "ace" in state:
+            self.ace.load_state_dict(state["ace"])
+        else:  # a checkpoint of the code before the ACE object: "weights" and "causal" at the top
+            self.ace.set_weights(state["weights"])
+            if self.ace.causal_tracker is not None and state.get("causal") is not None:
+                self.ace.causal_tracker.load_state_dict(state["causal"])
 
     def close(self) -> None:
-        if self.causal is not None:
-            self.causal.close()
+        self.ace.close()
 
 
 # ----------------------------------------------------------------------------- running

@@ -18,19 +18,13 @@ import pytest
 import torch
 
 from ace_plug import causal_noise_std, gradient_dormancy
+from ace_plug.dormancy import activation_dormant_ratio
 from ace_plug.noise import awaken_std, exploitation_lambda, perturb_factor
 from integrations.common.checkpoint import load_checkpoint
 from integrations.common.nstep import FrameStackReplayBuffer, NStepReplayBuffer
 from integrations.common.pixels import RandomShift
 from integrations.common.runlog import read_csv
-from integrations.drm_ace import (
-    DrMAgent,
-    DrMConfig,
-    activation_dormant_ratio,
-    clipped_noise_action,
-    main,
-    train,
-)
+from integrations.drm_ace import ALGOS, DrMAgent, DrMConfig, clipped_noise_action, main, train
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -169,15 +163,18 @@ def _agent(tmp_path: Path, algo: str, obs_dim: int = 5, action_dim: int = 3) -> 
 
 
 def test_noise_std_ace_is_causal_drm_is_uniform(tmp_path):
-    ace, drm = _agent(tmp_path, "ace-drm"), _agent(tmp_path, "drm")
-    for a in (ace, drm):
+    ace_drm, drm = _agent(tmp_path, "ace-drm"), _agent(tmp_path, "drm")
+    for a in (ace_drm, drm):
         a.beta, a.steps = 0.3, 100
     base = awaken_std(0.3)
     torch.testing.assert_close(drm.noise_std(), torch.full((3,), base))
-    torch.testing.assert_close(ace.noise_std(), torch.full((3,), base))  # weights 1 before the first fit
-    ace.weights = torch.tensor([2.0, 0.5, 0.5])
-    torch.testing.assert_close(ace.noise_std(), causal_noise_std(base, ace.weights, max_std=1.0))
-    assert ace.noise_std()[0] > ace.noise_std()[1] and ace.noise_std().mean().item() == pytest.approx(base, rel=1e-5)
+    torch.testing.assert_close(ace_drm.noise_std(), torch.full((3,), base))  # weights 1 before the first fit
+    ace_drm.ace.set_weights(torch.tensor([2.0, 0.5, 0.5]))
+    torch.testing.assert_close(ace_drm.noise_std(), causal_noise_std(base, torch.tensor([2.0, 0.5, 0.5]), max_std=1.0))
+    assert ace_drm.noise_std()[0] > ace_drm.noise_std()[1]
+    assert ace_drm.noise_std().mean().item() == pytest.approx(base, rel=1e-5)
+    assert drm.ace.causal_tracker is None and ace_drm.ace.causal_tracker is not None
+    assert ALGOS == ("ace-drm", "drm")
 
 
 def test_critic_target_equals_hand_computation(tmp_path):
@@ -224,6 +221,43 @@ def test_beta_is_gradient_dormancy_for_ace_and_activation_ratio_for_drm(tmp_path
         assert agent.schedule.awaken_step == (30 if agent.beta < 0.2 else None)
 
 
+def test_update_metrics_are_tensors_and_a_call_without_update_returns_none(tmp_path):
+    buf = NStepReplayBuffer(5, 3, 100, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        buf.add(rng.normal(size=5), rng.uniform(-1, 1, 3), rng.normal(), rng.normal(size=5), False, False)
+    agent = _agent(tmp_path, "ace-drm")
+    agent.steps = 30
+    metrics = agent.update(buf)  # update_every = 2: steps 30 updates
+    for key in ("critic_loss", "actor_loss", "value_loss", "q_mean", "target_mean", "noise_std"):
+        assert isinstance(metrics[key], torch.Tensor) and metrics[key].dim() == 0, key  # no host sync per update
+        assert not metrics[key].requires_grad, key
+    assert metrics["dormancy"] == agent.beta == agent.ace.dormancy
+    assert agent.updates == 1 and agent.ace.updates == 1
+    agent.steps = 31
+    assert agent.update(buf) == {}  # no update, no metrics (not the previous update's again)
+    assert agent.updates == 1
+    agent.close()
+
+
+def test_pixel_observe_feeds_the_trunk_features_of_the_observed_frame(tmp_path):
+    torch.manual_seed(0)
+    space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    agent = DrMAgent((9, 16, 16), space, tiny(tmp_path, algo="ace-drm"), torch.device("cpu"))
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (9, 16, 16), dtype=np.uint8) for _ in range(3)]
+    agent.act(frames[0])  # acting on one frame stack, observing another: the features are the observed one's
+    agent.observe(frames[1], np.array([0.5, -0.5]), 1.0, frames[2], False, False, {})
+    agent.observe(frames[2], np.array([0.1, 0.2]), 0.0, frames[0], False, False, {})  # random steps: no act()
+    obs, actions, rewards = agent.ace.causal_tracker.buffer()
+    with torch.no_grad():
+        for row, frame in zip(obs, frames[1:], strict=True):
+            want = agent.actor.trunk(agent.encoder(torch.as_tensor(frame).unsqueeze(0)))[0].numpy()
+            np.testing.assert_allclose(row, want, rtol=1e-6)
+    assert obs.shape == (2, 8) and rewards.tolist() == [1.0, 0.0] and actions[0].tolist() == [0.5, -0.5]
+    agent.close()
+
+
 def test_perturbation_uses_beta_and_blends_linear_layers_only(tmp_path):
     agent = _agent(tmp_path, "ace-drm")
     agent.beta = 0.1
@@ -234,16 +268,6 @@ def test_perturbation_uses_beta_and_blends_linear_layers_only(tmp_path):
     assert not torch.equal(after["trunk.0.weight"], before["trunk.0.weight"])
     assert torch.equal(after["trunk.1.weight"], before["trunk.1.weight"])  # LayerNorm kept, as in DrM
     assert agent.perturbations == 1 and agent.last_perturb == agent.steps
-
-
-def test_activation_dormant_ratio_hand_case():
-    net = torch.nn.Sequential(torch.nn.Linear(2, 4), torch.nn.ReLU(), torch.nn.Linear(4, 1))
-    with torch.no_grad():
-        net[0].weight.copy_(torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0], [1.0, 1.0]]))
-        net[0].bias.zero_()
-    x = torch.tensor([[1.0, 2.0], [3.0, 4.0]])
-    # layer 0 |outputs| mean per unit: 2, 3, 0, 5 -> unit 2 dormant (0 < 0.025 * 2.5); layer 1: 1 unit, not dormant
-    assert activation_dormant_ratio(net, x) == pytest.approx(1 / 5)
 
 
 def test_bad_input_is_refused(tmp_path):
@@ -270,22 +294,39 @@ def test_state_run_has_finite_losses_and_causal_weights(tmp_path, algo):
     assert agent.updates == (64 - 24) // 2  # one update every 2 agent steps after the random steps
     assert agent.perturbations == 1  # at 40 agent steps
     if algo == "ace-drm":
-        assert [h.step for h in agent.causal.history] == [64]  # walker: 6 actions on the 24-dim state
-        assert not torch.allclose(agent.weights, torch.ones(6))
-        assert agent.weights.sum().item() == pytest.approx(6.0, rel=1e-5)
+        assert [h.step for h in agent.ace.causal_tracker.history] == [64]  # walker: 6 actions on the 24-dim state
+        assert not torch.allclose(agent.ace.weights, torch.ones(6))
+        assert agent.ace.weights.sum().item() == pytest.approx(6.0, rel=1e-5)
+    else:
+        assert agent.ace.causal_tracker is None and torch.equal(agent.ace.weights, torch.ones(6))
 
 
 @pytest.mark.slow
 def test_resume_from_checkpoint_continues(tmp_path):
-    first = train(tiny(tmp_path, total_steps=64, checkpoint_every=32))
+    # stopped at an episode boundary (20-step episodes): the resumed run can then equal an unstopped one
+    first = train(tiny(tmp_path, total_steps=60, checkpoint_every=30))
     saved = load_checkpoint(Path(first["out"]) / "checkpoint.pt")
-    assert saved["step"] == 64 and saved["buffer"]["size"] == 64
-    resumed = train(tiny(tmp_path, total_steps=96, resume=True, checkpoint_every=32))
+    assert saved["step"] == 60 and saved["buffer"]["size"] == 60
+    # the awaken schedule woke up after the random steps (beta < 0.2): the comparisons below are not trivial
+    assert saved["agent"]["schedule"] == {"awaken_step": 26}
+    restored = DrMAgent((24,), gym.spaces.Box(-1.0, 1.0, (6,), np.float32), tiny(tmp_path), torch.device("cpu"))
+    restored.load_state_dict(saved["agent"])
+    assert restored.schedule.state_dict() == saved["agent"]["schedule"] and restored.beta == saved["agent"]["beta"]
+    assert restored.ace.state_dict()["updates"] == saved["agent"]["ace"]["updates"] == 18
+    restored.close()
+
+    resumed = train(tiny(tmp_path, total_steps=96, resume=True, checkpoint_every=30))
     agent = resumed["agent"]
     assert resumed["step"] == 96
-    assert agent.steps == 96 and agent.updates == saved["agent"]["updates"] + 16
-    assert agent.causal.steps == 96
-    assert agent.schedule.awaken_step == saved["agent"]["schedule"]["awaken_step"] or saved["agent"]["schedule"]["awaken_step"] is None
+    assert agent.steps == 96 and agent.updates == saved["agent"]["updates"] + 18
+    assert agent.ace.causal_tracker.steps == 96
+    # the whole schedule state (and beta, the networks) equal those of a run that was never stopped
+    straight = train(tiny(tmp_path / "straight", total_steps=96, checkpoint_every=30))["agent"]
+    assert agent.schedule.state_dict() == straight.schedule.state_dict() == {"awaken_step": 26}
+    assert agent.beta == straight.beta and agent.ace.updates == straight.ace.updates == 36
+    for a, b in zip(agent.actor.parameters(), straight.actor.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert torch.equal(agent.ace.weights, straight.ace.weights)
     final = load_checkpoint(Path(resumed["out"]) / "checkpoint.pt")
     assert final["buffer"]["size"] == 96 and final["agent"]["perturbations"] == 2  # at 40 and 80
 
@@ -304,8 +345,8 @@ for algo in ("ace-drm", "drm"):
     rows = read_csv(s["out"] + "/train.csv")
     a = s["agent"]
     out[algo] = {"losses": [[float(r[k]) for k in ("critic_loss", "actor_loss", "value_loss")] for r in rows],
-                 "updates": a.updates, "fits": [h.step for h in a.causal.history] if a.causal else [],
-                 "weights": a.weights.tolist(), "repr_dim": a.encoder.repr_dim}
+                 "updates": a.updates, "fits": [h.step for h in a.ace.history["fits"]],
+                 "weights": a.ace.weights.tolist(), "repr_dim": a.encoder.repr_dim}
 print("RESULT" + json.dumps(out))
 """
 
