@@ -1,18 +1,13 @@
 """ACE on CQL: conservative Q-learning for offline continuous control, with ACE's plug-ins.
 
-One file, one agent, CleanRL style. ``--algo`` picks the variant from the same code:
-
-============  ===========================================================================
-``--algo``    what it is
-============  ===========================================================================
-``cql``       CQL(H) on a SAC backbone (Kumar et al. 2020, "Conservative Q-Learning for
-              Offline Reinforcement Learning", Eq. 4 with the importance-sampled
-              log-sum-exp of their Appendix F; hyperparameters of CORL, Tarasov et al. 2022)
-``cql-ace``   the same, plus causality-aware entropy and the dormancy-guided soft reset
-============  ===========================================================================
+CQL(H) (Kumar et al. 2020, "Conservative Q-Learning for Offline Reinforcement Learning",
+Eq. 4 with the importance-sampled log-sum-exp of their Appendix F; hyperparameters of
+CORL, Tarasov et al. 2022) on SAC's actor and temperature (:class:`~integrations.sac_ace.SACBase`).
+``--algo`` picks a row of :data:`VARIANTS`: ``cql``, or ``cql-ace`` with the causality-aware
+entropy and the dormancy-guided soft reset.
 
 The conservative penalty of each critic ``Q_j`` on a batch of dataset transitions
-``(s, a, r, s')`` is (CQL(H), importance sampled, ``N = --cql-n-actions``)::
+``(s, a, r, s')`` is (``N = --cql-n-actions``)::
 
     gap_j = mean_b [ T log sum_{k=1..3N} exp(x_k / T)  -  Q_j(s, a) ]
     x     = { Q_j(s, u_k) - log U(u_k) }                 u_k ~ Uniform(action box)
@@ -23,31 +18,15 @@ and the critic loss is ``sum_j [ MSE(Q_j(s, a), y) + cql_alpha * gap_j ]`` with 
 ``y = r + gamma (1 - terminal) min_j Qbar_j(s', a')`` (no entropy term unless
 ``--backup-entropy``). With ``--cql-lagrange`` the weight is ``alpha' * cql_alpha`` and
 ``alpha'`` is learned to keep ``gap_j`` near ``--cql-target-action-gap`` (Kumar et al.,
-Eq. 30). As in the authors' and CORL's code, the policy samples drawn at ``s'`` are
-evaluated by ``Q_j(s, .)``.
+Eq. 30). :meth:`CQLAgent.update` is the whole gradient step, top to bottom.
 
-:class:`CQLAgent` is :class:`integrations.sac_ace.SACAgent` with CQL's changes (like
-``redq_ace.py`` and ``bac_ace.py``): separate learning rates, orthogonal initialisation,
-state normalisation, the penalty in the critic loss, no entropy in the backup by default,
-and causal weights fitted on the dataset. The actor, temperature, ACE reset and target
-updates are SAC's, unchanged.
-
-Where ACE plugs into CQL (search for "ACE:" below and in ``sac_ace.py``):
-
-1. Causal weights ``w`` of the action dimensions on the reward are fitted on the
-   dataset's ``(s, a, r)`` with :class:`ace_plug.CausalWeights`, on ``N_c =
-   --causal-sample-size`` transitions drawn at random. **Choice:** by default they are
-   fitted once, before the first gradient step: the dataset does not change, so a refit
-   only redraws the subset (``--causal-refit-every K`` refreshes them on a new random
-   subset every ``K`` gradient steps, in a background worker for the slow estimators).
-   States are the normalised ones the networks see.
-2. ``causal_log_prob(per_dim_log_prob, w)`` replaces ``log pi(a|s)`` in the actor loss,
-   the temperature loss, the soft target (only with ``--backup-entropy``) and the
-   importance-sampling corrections ``- log pi(a_k|s)`` of the policy samples in the
-   penalty (``--no-causal-importance-sampling`` keeps the plain density there).
-3. :class:`ace_plug.DormancyGuidedReset` soft resets policy, critics and target critics
-   by the policy's gradient dormancy every ``--reset-interval`` gradient steps (SAC's
-   actor update, inherited).
+ACE is one :class:`ace_plug.ACE` object, ``agent.ace``; search for ``# ACE:`` to find its
+call sites: the causal weights are fitted on ``--causal-sample-size`` random dataset
+transitions before the first gradient step (``--causal-refit-every K``: again on a fresh
+subset every ``K`` steps), the weighted log-prob replaces ``log pi`` in the actor loss, the
+temperature loss, the soft target (with ``--backup-entropy``) and the penalty's
+importance-sampling densities (unless ``--no-causal-importance-sampling``), and the soft
+reset follows the actor's step every ``--reset-interval`` gradient steps.
 
 Run ``python integrations/cql_ace.py --help`` for every flag. Datasets: a Minari id or a
 D4RL-format file (see :mod:`integrations.common.datasets`; make one with
@@ -58,10 +37,11 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Sequence
 from contextlib import closing
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, ClassVar, Literal, NamedTuple, Sequence
+from typing import Any, ClassVar, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -72,47 +52,48 @@ from torch import nn
 if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ace_plug import CausalWeights
+from integrations.common import networks
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.datasets import OfflineDataset, load_dataset
 from integrations.common.loop import print_summary, resolve_device, seed_everything
-from integrations.common.networks import EnsembleLinear, adam
+from integrations.common.networks import adam, soft_update
 from integrations.common.offline_loop import run_offline
-from integrations.sac_ace import SACAgent, SACConfig
+from integrations.sac_ace import SACBase, SACBaseConfig, Variant, reset_metrics, variants_help
 
-__all__ = ["CQLConfig", "CQLAgent", "CQLPenalty", "orthogonal_init_", "dataset_buffer", "train", "main", "ALGOS"]
+__all__ = [
+    "CQLConfig", "CQLAgent", "CQLPenalty", "orthogonal_init_", "state_normalization", "dataset_buffer", "train", "main",
+    "VARIANTS", "ALGOS",
+]
 
-ALGOS = ("cql", "cql-ace")
+#: ``--algo`` -> the ACE plug-ins it uses (the CLI choices come from it).
+VARIANTS: dict[str, Variant] = {"cql": Variant(causal=False, reset=False), "cql-ace": Variant(causal=True, reset=True)}
+ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
 
 @dataclass
-class CQLConfig(SACConfig):
+class CQLConfig(SACBaseConfig):
     """CQL / CQL+ACE settings. Defaults: CORL's CQL for D4RL MuJoCo (Tarasov et al. 2022).
 
-    The SAC flags it inherits (``--gamma``, ``--polyak``, ``--init-alpha``, the reset and
-    dormancy flags, ...) mean what they mean in ``sac_ace.py``; those with no meaning offline
-    say so in ``--help``.
+    An offline run has no environment steps: no random start, updates per step, sparse
+    reward, replay capacity or causal refit interval; steps count gradient steps. The
+    SAC flags it shares (``--gamma``, ``--polyak``, ``--init-alpha``, the reset and
+    dormancy flags, ...) mean what they mean in ``sac_ace.py``.
     """
 
     env: str = flag("ace/halfcheetah/medium-v0", "dataset: a Minari dataset id or a D4RL-format .hdf5/.npz file")
-    algo: Literal["cql", "cql-ace"] = flag("cql-ace", "variant: cql or cql-ace")
+    algo: str = flag("cql-ace", variants_help(VARIANTS), choices=ALGOS)
     out: str = flag("runs/cql_ace", "run directory: logs, checkpoints, plots")
     total_steps: int = flag(1_000_000, "gradient steps to train for", low=1)
     eval_every: int = flag(5_000, "evaluate every this many gradient steps", low=1)
     checkpoint_every: int = flag(50_000, "save a checkpoint every this many gradient steps", low=1)
     log_every: int = flag(1_000, "write training metrics every this many gradient steps", low=1)
-    learning_starts: int = flag(0, "unused offline (there are no environment steps)", low=0)
-    updates_per_step: int = flag(1, "unused offline (must be 1)", low=1, high=1, reason="it has no meaning offline")
-    sparse: bool = flag(False, "unused offline (the dataset's rewards are what they are)")
-    buffer_size: int = flag(1_000_000, "unused offline (the buffer holds the whole dataset)", low=1)
-    lr: float = flag(3e-4, "unused by CQL (see --policy-lr, --critic-lr, --alpha-lr)", low=0.0, low_exclusive=True)
-    causal_interval: int = flag(10_000, "unused offline (see --causal-refit-every)", low=1)
     hidden: int = flag(256, "hidden units per layer", low=1)
     layers: int = flag(3, "hidden layers of actor and critics (0: linear)", low=0)
     batch_size: int = flag(256, "minibatch size", low=1)
     target_update_interval: int = flag(1, "gradient steps between soft target updates", low=1)
-    causal_sample_size: int = flag(10_000, "N_c: random dataset transitions the causal weights are fitted on", low=10)
+    causal_sample_size: int = flag(10_000, "N_c: random dataset transitions the causal weights are fitted on "
+                                   "(at most the dataset)", low=10)
     reset_interval: int = flag(200_000, "gradient steps between soft resets (cql-ace)", low=1)
     eval_env: str | None = flag(None, "environment to evaluate in (default: the dataset's own)")
     policy_lr: float = flag(3e-5, "actor learning rate (CORL 3e-5; Kumar et al. 1e-4)", low=0.0, low_exclusive=True)
@@ -134,9 +115,9 @@ class CQLConfig(SACConfig):
 
 
 def orthogonal_init_(module: nn.Module, hidden_gain: float = math.sqrt(2.0), output_gain: float = 1e-2) -> nn.Module:
-    """CORL's initialisation: orthogonal weights (gain ``sqrt 2`` on hidden layers, ``0.01``
-    on the output layer) and zero biases, for ``nn.Linear`` and each member of
-    :class:`EnsembleLinear` (in place; returns ``module``).
+    """CORL's initialisation: :func:`integrations.common.networks.orthogonal_init_` with gain
+    ``sqrt 2`` on hidden layers and ``0.01`` on the output layer, zero biases (in place;
+    returns ``module``).
 
     Example:
         >>> net = orthogonal_init_(torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.ReLU(), torch.nn.Linear(4, 2)))
@@ -144,19 +125,17 @@ def orthogonal_init_(module: nn.Module, hidden_gain: float = math.sqrt(2.0), out
         >>> torch.allclose(w.T @ w, 2.0 * torch.eye(3), atol=1e-5), float(net[2].bias.detach().abs().sum())
         (True, 0.0)
     """
-    layers = [m for m in module.modules() if isinstance(m, (nn.Linear, EnsembleLinear))]
-    with torch.no_grad():
-        for i, layer in enumerate(layers):
-            gain = output_gain if i == len(layers) - 1 else hidden_gain
-            if isinstance(layer, EnsembleLinear):
-                for j in range(layer.ensemble_size):  # stored (in, out): init the (out, in) matrix
-                    w = torch.empty(layer.out_features, layer.in_features)
-                    nn.init.orthogonal_(w, gain=gain)
-                    layer.weight[j].copy_(w.T)
-            else:
-                nn.init.orthogonal_(layer.weight, gain=gain)
-            layer.bias.zero_()
-    return module
+    return networks.orthogonal_init_(module, hidden_gain=hidden_gain, output_gain=output_gain)
+
+
+def state_normalization(dataset: OfflineDataset, normalize: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """float32 ``(mean, std)`` the observations are normalised by: the dataset's ``(mean,
+    std + 1e-3)`` (CORL), or ``(0, 1)`` with ``normalize=False``."""
+    if normalize:
+        mean, std = dataset.state_stats()
+    else:
+        mean, std = np.zeros(dataset.obs_dim), np.ones(dataset.obs_dim)
+    return np.asarray(mean, np.float32), np.asarray(std, np.float32)
 
 
 class CQLPenalty(NamedTuple):
@@ -178,50 +157,43 @@ class CQLPenalty(NamedTuple):
     next_log_prob: torch.Tensor
 
 
-class CQLAgent(SACAgent):
-    """CQL on a SAC backbone, with the ACE plug-ins for ``algo="cql-ace"``.
+class CQLAgent(SACBase):
+    """CQL on SAC's actor and temperature, with the ACE plug-ins for ``algo="cql-ace"``.
 
-    :class:`~integrations.sac_ace.SACAgent` with CQL's changes: separate learning rates,
-    orthogonal initialisation, normalised states, the conservative penalty in the critic
-    loss (:meth:`critic_loss`), no entropy in the backup unless ``--backup-entropy``, and
-    causal weights fitted on the dataset (:meth:`update`). The actor, temperature, ACE reset
-    and target updates are SAC's.
+    From :class:`~integrations.sac_ace.SACBase` it keeps the networks, the actor and
+    temperature steps and the ACE object; CQL adds separate learning rates, orthogonal
+    initialisation, normalised states, the conservative penalty and its Lagrange multiplier,
+    a backup without entropy unless ``--backup-entropy``, and causal weights fitted on the
+    dataset (:meth:`fit_causal_weights`).
 
     Args:
-        obs_dim: flat observation size.
+        dataset: the offline dataset: its observation size, its state statistics (with
+            ``--normalize-states``) and its size, which caps the causal subset.
         action_space: bounded ``Box`` action space.
         cfg: the run configuration.
         device: torch device.
-        obs_mean, obs_std: observation normalisation (applied in :meth:`act`; the
-            buffer holds normalised observations).
-        dataset_size: transitions in the dataset (caps the causal subset size).
+
+    Attributes:
+        obs_mean, obs_std: the observation normalisation (applied in :meth:`act`; the
+            buffer of :func:`dataset_buffer` holds normalised observations).
     """
 
-    VARIANTS: ClassVar[dict[str, tuple[bool, bool]]] = {"cql": (False, False), "cql-ace": (True, True)}
+    VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
 
-    def __init__(
-        self,
-        obs_dim: int,
-        action_space: gym.spaces.Box,
-        cfg: CQLConfig,
-        device: torch.device,
-        obs_mean: np.ndarray | None = None,
-        obs_std: np.ndarray | None = None,
-        dataset_size: int | None = None,
-    ) -> None:
-        if cfg.cql_n_actions < 1:
-            raise ValueError(f"cql_n_actions must be >= 1, got {cfg.cql_n_actions}")
-        self.dataset_size = dataset_size  # read by make_causal_weights during SAC's construction
-        super().__init__(obs_dim, action_space, cfg, device)
+    def __init__(self, dataset: OfflineDataset, action_space: gym.spaces.Box, cfg: CQLConfig,
+                 device: torch.device) -> None:
+        if not isinstance(dataset, OfflineDataset):
+            raise TypeError(f"CQLAgent needs an OfflineDataset, got {type(dataset).__name__}")
+        if isinstance(action_space, gym.spaces.Box) and int(np.prod(action_space.shape)) != dataset.action_dim:
+            raise ValueError(f"the action space has {action_space.shape} actions, the dataset {dataset.action_dim}")
+        n = min(cfg.causal_sample_size, len(dataset))  # the causal fit's random subset of the dataset
+        super().__init__(dataset.obs_dim, action_space, cfg, device, causal_sample_size=n, causal_interval=n)
         self.cfg: CQLConfig = cfg
-        self.use_ace = self.use_causal
         self.log_alpha_prime = torch.zeros((), device=device, requires_grad=True)  # Lagrange multiplier, starts at 1
         self.alpha_prime_opt = adam([self.log_alpha_prime], cfg.critic_lr)
-        mean = np.zeros(obs_dim, np.float32) if obs_mean is None else np.asarray(obs_mean, np.float32)
-        std = np.ones(obs_dim, np.float32) if obs_std is None else np.asarray(obs_std, np.float32)
+        mean, std = state_normalization(dataset, cfg.normalize_states)
         self.obs_mean = torch.as_tensor(mean, device=device)
         self.obs_std = torch.as_tensor(std, device=device)
-        self.weight_history: list[tuple[int, list[float]]] = []
 
     # -- construction: CQL's settings in SAC's hooks --------------------------------------
     def init_networks(self) -> None:
@@ -234,14 +206,6 @@ class CQLAgent(SACAgent):
         """``--policy-lr``, ``--critic-lr`` and ``--alpha-lr`` (default: the policy's)."""
         cfg = self.cfg
         return cfg.policy_lr, cfg.critic_lr, cfg.alpha_lr or cfg.policy_lr
-
-    def make_causal_weights(self) -> CausalWeights:
-        """ACE (1): causal weights fitted on ``N_c`` dataset transitions (at most the dataset), all 1 until then."""
-        cfg = self.cfg
-        n = cfg.causal_sample_size if self.dataset_size is None else min(cfg.causal_sample_size, self.dataset_size)
-        return CausalWeights(self.action_dim, sample_size=n, interval=n, method=cfg.causal_method,
-                             temperature=cfg.causal_temperature,
-                             background=False if cfg.causal_sync else None)  # --causal-sync: fit in the foreground
 
     @property
     def alpha_prime(self) -> torch.Tensor:
@@ -256,31 +220,37 @@ class CQLAgent(SACAgent):
         return self.actor.sample(o, deterministic=deterministic).action[0].cpu().numpy()
 
     # -- ACE: causal weights from the dataset -------------------------------------------
-    def _refresh_causal(self, buffer: ReplayBuffer) -> None:
-        """ACE (1): fit once before the first update, then (optionally) on a schedule."""
-        assert self.causal is not None
-        first = self.updates == 0 and not self.weight_history
-        due = self.cfg.causal_refit_every > 0 and self.updates > 0 and self.updates % self.cfg.causal_refit_every == 0
-        if first or due:
-            idx = buffer.rng.choice(len(buffer), size=self.causal.sample_size, replace=False)
-            self.causal.add(buffer.obs[idx], buffer.actions[idx], buffer.rewards[idx])
-        changed = self.causal.refit() if first else self.causal.maybe_refit()
-        if changed:
-            self.weights = torch.as_tensor(self.causal.weights, device=self.device)
-            self.weight_history.append((self.updates, self.causal.weights.tolist()))
+    def fit_causal_weights(self, buffer: ReplayBuffer) -> None:
+        """Fit ``w`` on a random subset of the dataset before the first gradient step (in the
+        foreground, whatever the estimator); with ``--causal-refit-every K`` again on a fresh
+        subset every ``K`` steps; at other steps collect a background fit that finished."""
+        tracker = self.ace.causal_tracker
+        if tracker is None:
+            return
+        every = self.cfg.causal_refit_every
+        if self.updates == 0 or (every > 0 and self.updates % every == 0):
+            idx = buffer.rng.choice(len(buffer), size=tracker.sample_size, replace=False)
+            subset = buffer.obs[idx], buffer.actions[idx], buffer.rewards[idx]
+            if self.updates == 0:
+                self.ace.fit_on(*subset)  # ACE: the first fit, ready before the first gradient step
+            else:
+                self.ace.observe(*subset)  # ACE: a refit on a fresh subset
+        else:
+            self.ace.maybe_refit()  # ACE: collect a background fit
 
-    def is_log_prob(self, per_dim_log_prob: torch.Tensor) -> torch.Tensor:
-        """Log-density of the importance-sampling correction: weighted for cql-ace
-        (unless ``--no-causal-importance-sampling``), the plain density otherwise."""
-        if self.use_ace and self.cfg.causal_importance_sampling:
-            return self.log_prob(per_dim_log_prob)  # ACE (2)
+    def proposal_log_prob(self, per_dim_log_prob: torch.Tensor) -> torch.Tensor:
+        """``log pi(a_k|s)`` of the policy's samples in the importance-sampled log-sum-exp (the
+        proposal density of the correction): causally weighted for cql-ace (unless
+        ``--no-causal-importance-sampling``), the plain summed log-density otherwise."""
+        if self.ace.causal_tracker is not None and self.cfg.causal_importance_sampling:
+            return self.ace.log_prob(per_dim_log_prob)  # ACE: the weighted log-prob in the penalty's correction
         return per_dim_log_prob.sum(-1)
 
     # -- CQL ------------------------------------------------------------------------------
     def _policy_samples(self, obs: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         b = obs.shape[0]
         sample = self.actor.sample(obs.repeat_interleave(n, dim=0))
-        return sample.action.view(b, n, -1), self.is_log_prob(sample.log_prob).view(b, n)
+        return sample.action.view(b, n, -1), self.proposal_log_prob(sample.log_prob).view(b, n)
 
     def _q_many(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``Q_j(s_b, a_bk)`` for actions ``(B, N, A)`` -> ``(critics, B, N)``."""
@@ -318,43 +288,69 @@ class CQLAgent(SACAgent):
         """``y = r + gamma (1 - terminal) min_j Qbar_j(s', a')``; SAC's soft target (``- alpha
         logp_w(a'|s')``) only with ``--backup-entropy``."""
         if self.cfg.backup_entropy:
-            return super().critic_target_value(batch)  # ACE (2): the causal weighted log-prob
+            return super().critic_target_value(batch)  # ACE: SAC's soft target, with the causal weighted log-prob
         q_next = self.target_q(batch.next_obs, self.actor.sample(batch.next_obs).action)
         return batch.rewards + self.cfg.gamma * (1.0 - batch.terminated) * q_next
 
-    def critic_loss(self, batch: Batch, q: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, Any]]:
-        """CQL: ``sum_j [MSE(Q_j(s, a), y) + cql_alpha * gap_j]`` (with ``--cql-lagrange`` the
-        weight is ``alpha' * cql_alpha`` on ``gap_j - target gap``, and ``alpha'`` takes its step here)."""
+    def critic_loss(self, q: torch.Tensor, target: torch.Tensor, penalty: CQLPenalty,
+                    alpha_prime: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, Any]]:
+        """``sum_j [MSE(Q_j(s, a), y) + cql_alpha * gap_j]`` for ``q = Q(s, a)`` ``(critics, B)``;
+        with the multiplier ``alpha_prime`` (``--cql-lagrange``, detached) the penalty is
+        ``alpha' * cql_alpha * (gap_j - target gap)``. Returns the loss and its metrics."""
         cfg = self.cfg
         td_loss = F.mse_loss(q, target.unsqueeze(0).expand_as(q), reduction="none").mean(dim=1).sum()
-        pen = self.cql_penalty(batch, q)
-        metrics: dict[str, Any] = {}
-        if cfg.cql_lagrange:
-            alpha_prime = self.alpha_prime
-            cql_loss = (alpha_prime.detach() * cfg.cql_alpha * (pen.gap - cfg.cql_target_action_gap)).sum()
-            alpha_prime_loss = -0.5 * (alpha_prime * cfg.cql_alpha * (pen.gap.detach() - cfg.cql_target_action_gap)).sum()
-            self.alpha_prime_opt.zero_grad(set_to_none=True)
-            alpha_prime_loss.backward()
-            self.alpha_prime_opt.step()
-            metrics["alpha_prime"] = alpha_prime.detach()
-            metrics["alpha_prime_loss"] = alpha_prime_loss.detach()
+        if alpha_prime is None:
+            cql_loss = cfg.cql_alpha * penalty.gap.sum()
         else:
-            cql_loss = cfg.cql_alpha * pen.gap.sum()
+            cql_loss = (alpha_prime * cfg.cql_alpha * (penalty.gap - cfg.cql_target_action_gap)).sum()
         critic_loss = td_loss + cql_loss
-        metrics.update({
+        return critic_loss, {
             "critic_loss": critic_loss.detach(), "td_loss": td_loss.detach(), "cql_loss": cql_loss.detach(),
-            "cql_gap": pen.gap.detach().mean(), "q_data": q.detach().mean(), "q_target": target.mean(),
-        })
-        return critic_loss, metrics
+            "cql_gap": penalty.gap.detach().mean(), "q_data": q.detach().mean(), "q_target": target.mean(),
+        }
+
+    def lagrange_step(self, alpha_prime: torch.Tensor, gap: torch.Tensor) -> dict[str, Any]:
+        """One Adam step of ``log alpha'`` on ``-0.5 * sum_j alpha' * cql_alpha * (gap_j - target gap)``
+        (Kumar et al. 2020, Eq. 30): ``alpha'`` grows while the gap exceeds its target.
+
+        Args:
+            alpha_prime: :attr:`alpha_prime` as the critic loss used it (with its graph).
+            gap: the penalty's ``(critics,)`` gaps, detached.
+        """
+        cfg = self.cfg
+        alpha_prime_loss = -0.5 * (alpha_prime * cfg.cql_alpha * (gap - cfg.cql_target_action_gap)).sum()
+        self.alpha_prime_opt.zero_grad(set_to_none=True)
+        alpha_prime_loss.backward()
+        self.alpha_prime_opt.step()
+        return {"alpha_prime": alpha_prime.detach(), "alpha_prime_loss": alpha_prime_loss.detach()}
 
     def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
-        """One CQL gradient step: SAC's update (critics on :meth:`critic_loss`, actor, ACE reset,
-        temperature, targets), after ACE (1) has fitted the weights on the dataset."""
-        if self.causal is not None:
-            self._refresh_causal(buffer)
-        metrics = super().update(buffer)
-        metrics.update({"alpha": self.alpha.detach(), "dormancy": self.last_dormancy})
-        metrics.update({f"causal_weight_{i}": w for i, w in enumerate(self.weights.tolist())})
+        """One CQL gradient step: ACE's fit on the dataset (when due), target, critic loss with the
+        conservative penalty, Lagrange multiplier, critic step, actor step, ACE reset,
+        temperature, Polyak."""
+        cfg = self.cfg
+        self.fit_causal_weights(buffer)
+        batch = buffer.sample(cfg.batch_size, self.device)
+        target = self.critic_target_value(batch)
+        q = self.critic(batch.obs, batch.actions)  # (critics, B)
+        penalty = self.cql_penalty(batch, q)
+        alpha_prime = self.alpha_prime if cfg.cql_lagrange else None
+        critic_loss, metrics = self.critic_loss(q, target, penalty, None if alpha_prime is None else alpha_prime.detach())
+        if alpha_prime is not None:
+            metrics |= self.lagrange_step(alpha_prime, penalty.gap.detach())
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        log_prob, actor_metrics = self.actor_step(batch)
+        metrics |= actor_metrics
+        # ACE: right after the actor's step: measure its gradient dormancy (when due) and soft reset (Eq. 4).
+        metrics |= reset_metrics(self.ace.after_actor_backward())
+        metrics |= self.temperature_step(log_prob)
+        if self.updates % cfg.target_update_interval == 0:
+            soft_update(self.critic_target, self.critic, cfg.polyak)
+        # the offline loop logs these metrics only (no progress()): alpha, dormancy and weights go with them
+        metrics |= {"alpha": self.alpha.detach(), "dormancy": self.ace.dormancy}
+        metrics |= {f"causal_weight_{i}": w for i, w in enumerate(self.ace.weights)}
         return metrics
 
     # -- reporting and checkpoints ------------------------------------------------------
@@ -365,13 +361,19 @@ class CQLAgent(SACAgent):
         return out
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:
-        """The fits by gradient step (the dataset fit is at step 0)."""
-        return [s for s, _ in self.weight_history], [w for _, w in self.weight_history]
+        """The fits by the gradient step of their data (the first fit is at step 0)."""
+        tracker = self.ace.causal_tracker
+        if tracker is None:
+            return [], []
+        fits = self.ace.history["fits"]
+        # fit k (k = 1, 2, ...) was on the k-th subset: drawn at step 0, then every causal_refit_every steps
+        steps = [(h.step // tracker.sample_size - 1) * self.cfg.causal_refit_every for h in fits]
+        return steps, [np.asarray(h.weights).tolist() for h in fits]
 
     def state_dict(self) -> dict[str, Any]:
         return super().state_dict() | {
             "log_alpha_prime": self.log_alpha_prime.detach().clone(), "alpha_prime_opt": self.alpha_prime_opt.state_dict(),
-            "obs_mean": self.obs_mean.cpu(), "obs_std": self.obs_std.cpu(), "weight_history": list(self.weight_history),
+            "obs_mean": self.obs_mean.cpu(), "obs_std": self.obs_std.cpu(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -381,7 +383,6 @@ class CQLAgent(SACAgent):
         self.alpha_prime_opt.load_state_dict(state["alpha_prime_opt"])
         self.obs_mean = state["obs_mean"].to(self.device)
         self.obs_std = state["obs_std"].to(self.device)
-        self.weight_history = [(int(s), list(w)) for s, w in state["weight_history"]]
 
 
 def dataset_buffer(dataset: OfflineDataset, obs_mean: np.ndarray, obs_std: np.ndarray, seed: int) -> ReplayBuffer:
@@ -421,8 +422,6 @@ def train(cfg: CQLConfig, dataset: OfflineDataset | None = None) -> dict[str, An
         train(CQLConfig(env="datasets/pendulum-random.hdf5", algo="cql-ace", total_steps=500,
                         eval_every=250, hidden=64, batch_size=64, out="runs/cql_demo"))
     """
-    if cfg.updates_per_step != 1 or cfg.sparse:
-        raise ValueError("--updates-per-step and --sparse have no meaning offline; leave them at 1 / off")
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
     if dataset is None:
@@ -430,12 +429,8 @@ def train(cfg: CQLConfig, dataset: OfflineDataset | None = None) -> dict[str, An
     if cfg.eval_env:
         dataset = replace(dataset, env_id=cfg.eval_env)
     eval_env = dataset.make_env(cfg.seed + 10_000)
-    if cfg.normalize_states:
-        obs_mean, obs_std = dataset.state_stats()
-    else:
-        obs_mean, obs_std = np.zeros(dataset.obs_dim, np.float32), np.ones(dataset.obs_dim, np.float32)
-    buffer = dataset_buffer(dataset, obs_mean, obs_std, cfg.seed)
-    agent = CQLAgent(dataset.obs_dim, _action_space(dataset, eval_env), cfg, device, obs_mean, obs_std, len(dataset))
+    agent = CQLAgent(dataset, _action_space(dataset, eval_env), cfg, device)
+    buffer = dataset_buffer(dataset, agent.obs_mean.cpu().numpy(), agent.obs_std.cpu().numpy(), cfg.seed)
     fingerprint = f"{dataset.name}:{len(dataset)}:{float(dataset.rewards.sum(dtype=np.float64)):.6f}"
     with closing(agent), closing(eval_env):
         summary = run_offline(agent, buffer, eval_env, cfg, normalized_score=lambda r: float(dataset.normalized_score(r)),
