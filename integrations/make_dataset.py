@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Literal, Sequence
 
@@ -45,6 +45,7 @@ from integrations.common.checkpoint import load_checkpoint
 from integrations.common.config import flag, parse_config, validate
 from integrations.common.datasets import OfflineDataset, d4rl_reference_scores, save_d4rl, save_minari
 from integrations.common.envs import make_env
+from integrations.sac_ace import ALGOS as SAC_ALGOS
 
 __all__ = ["MakeDatasetConfig", "collect", "load_sac_policy", "make_dataset", "main"]
 
@@ -61,7 +62,7 @@ class MakeDatasetConfig:
     seed: int = flag(0, "seed of the environment episodes and random actions", low=0, high=2**31 - 1)
     checkpoint: str | None = flag(None, "SAC checkpoint (integrations/sac_ace.py run dir/checkpoint.pt) to act with")
     sac_steps: int = flag(50_000, "without --checkpoint: train SAC for this many environment steps first", low=1)
-    sac_algo: str = flag("sac", "variant of integrations/sac_ace.py to train: sac, ace, causal-sac, sac-reset")
+    sac_algo: str = flag("sac", "variant of integrations/sac_ace.py to train", choices=SAC_ALGOS)
     sac_hidden: int = flag(256, "hidden units of the SAC networks trained here", low=1)
     sac_batch_size: int = flag(256, "minibatch of the SAC trained here", low=1)
     sac_out: str = flag("runs/make_dataset_sac", "run directory of the SAC trained here")
@@ -97,10 +98,11 @@ def load_sac_policy(checkpoint: str | Path, env: gym.Env, device: str = "cpu") -
     from integrations.sac_ace import SACAgent, SACConfig
 
     state = load_checkpoint(checkpoint, require=("agent", "config"))
-    cfg = SACConfig(**{k: v for k, v in state["config"].items() if k in SACConfig.__dataclass_fields__})
+    # plain SAC: acting needs neither the causal weights nor the reset (their saved state is ignored)
+    saved = {k: v for k, v in state["config"].items() if k in SACConfig.__dataclass_fields__ and k != "algo"}
+    cfg = SACConfig(**saved, algo="sac")
     obs_dim = int(np.prod(env.observation_space.shape))
-    agent = SACAgent(obs_dim, env.action_space, replace(cfg, algo="sac"), torch.device(device))
-    state["agent"]["causal"], state["agent"]["reset"] = None, None  # acting needs neither
+    agent = SACAgent(obs_dim, env.action_space, cfg, torch.device(device))
     agent.load_state_dict(state["agent"])
     return agent
 
