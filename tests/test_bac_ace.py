@@ -121,17 +121,17 @@ def test_bee_target_equals_hand_computation(tmp_path, lam):
     space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
     torch.manual_seed(0)
     agent = BACAgent(3, space, tiny(tmp_path, algo="ace-bac", bee_lambda=lam, init_alpha=0.3), CPU)
-    agent.weights = torch.tensor([2.0, 0.5, 0.5])  # ACE: the causal weights enter the exploration half
+    agent.ace.set_weights([2.0, 0.5, 0.5])  # ACE: the causal weights enter the exploration half
     batch = _batch(3)
     torch.manual_seed(11)
     y = agent.critic_target_value(batch)
     torch.manual_seed(11)
-    expected = _hand_bee_target(agent, batch, lam, agent.weights)
+    expected = _hand_bee_target(agent, batch, lam, agent.ace.weights)
     torch.testing.assert_close(y, expected, rtol=1e-5, atol=1e-5)
     terminal = batch.terminated == 1
     assert torch.equal(y[terminal], batch.rewards[terminal])  # no bootstrap through a termination
     torch.manual_seed(11)
-    other = _hand_bee_target(agent, batch, 1.0 - lam, agent.weights)
+    other = _hand_bee_target(agent, batch, 1.0 - lam, agent.ace.weights)
     if lam != 0.5:
         assert not torch.allclose(expected, other)  # lambda really selects between the two halves
 
@@ -148,20 +148,20 @@ def test_value_regresses_toward_min_target_q_on_buffer_actions(tmp_path):
     torch.testing.assert_close(q_data, torch.full((8,), -0.5))
     with torch.no_grad():
         v_before = agent.v(batch.obs)
-    metrics = agent.update_value(batch)
+    metrics = agent.value_step(batch)
     assert float(metrics["value_loss"]) == pytest.approx(expectile_loss(v_before, q_data, 0.7).item(), rel=1e-6)
     assert float(metrics["q_minus_v"]) == pytest.approx((q_data - v_before).mean().item(), rel=1e-5, abs=1e-6)
     for _ in range(300):
-        agent.update_value(batch)
+        agent.value_step(batch)
     torch.testing.assert_close(agent.v(batch.obs).detach(), q_data, atol=2e-2, rtol=0)
 
 
 def test_ace_bac_resets_v_with_policy_critics_and_targets(tmp_path):
     space = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
     agent = BACAgent(3, space, tiny(tmp_path, algo="ace-bac", reset_interval=1, reset_start=0), CPU)
-    modules = [g.module for g in agent.reset.others]
+    modules = [g.module for g in agent.ace.ace_reset.others]
     assert modules == [agent.critic, agent.value]
-    assert list(agent.reset.others[0].targets) == [agent.critic_target]
+    assert list(agent.ace.ace_reset.others[0].targets) == [agent.critic_target]
     buf = ReplayBuffer(3, 1, 100, seed=0)
     rng = np.random.default_rng(0)
     for _ in range(40):
@@ -176,7 +176,7 @@ def test_ace_bac_resets_v_with_policy_critics_and_targets(tmp_path):
 
     agent.value_opt.step = record_step
     agent.update(buf)
-    (event,) = agent.reset.history
+    (event,) = agent.ace.ace_reset.history
     assert event.reset and 0.0 <= event.eta <= 0.8
     # the reset came after V's step: it cleared V's Adam state and moved V by eta toward a fresh init
     assert len(agent.value_opt.state) == 0
@@ -184,7 +184,33 @@ def test_ace_bac_resets_v_with_policy_critics_and_targets(tmp_path):
         assert any(not torch.equal(v_after_step[id(p)], p) for p in agent.value.parameters())
     plain = BACAgent(3, space, tiny(tmp_path, algo="bac"), CPU)
     plain.update(buf)
-    assert plain.reset is None and len(plain.value_opt.state) > 0
+    assert plain.ace.ace_reset is None and len(plain.value_opt.state) > 0
+
+
+def test_update_is_v_step_then_sacs_update_on_the_same_minibatch(tmp_path, monkeypatch):
+    """V's step comes first (the BEE target reads the new V), then SAC's steps, on one minibatch."""
+    from integrations import sac_ace
+
+    agent = BACAgent(3, gym.spaces.Box(-2.0, 2.0, (1,), np.float32),
+                     tiny(tmp_path, algo="ace-bac", reset_interval=1, reset_start=0, target_update_interval=1), CPU)
+    order: list[str] = []
+    batches: list[Batch] = []
+    for obj, name, label in ((agent.value_opt, "step", "value"), (agent.critic_opt, "step", "critic"),
+                             (agent.actor_opt, "step", "actor"), (agent.ace, "after_actor_backward", "reset"),
+                             (agent.alpha_opt, "step", "temperature"), (sac_ace, "soft_update", "polyak")):
+        real = getattr(obj, name)
+        monkeypatch.setattr(obj, name, lambda *a, _real=real, _label=label, **k: (order.append(_label), _real(*a, **k))[1])
+    for name in ("value_step", "critic_target_value", "actor_step"):
+        real = getattr(agent, name)
+        monkeypatch.setattr(agent, name, lambda batch, *a, _real=real: (batches.append(batch), _real(batch, *a))[1])
+    buf = ReplayBuffer(3, 1, 100, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        buf.add(rng.normal(size=3), rng.uniform(-2, 2, 1), rng.normal(), rng.normal(size=3), False, False)
+    metrics = agent.update(buf)
+    assert order == ["value", "critic", "actor", "reset", "temperature", "polyak"]
+    assert len(batches) == 3 and all(b is batches[0] for b in batches)
+    assert {"value_loss", "q_minus_v", "critic_loss", "actor_loss", "reset_eta", "alpha_loss"} <= set(metrics)
 
 
 def test_bad_settings_are_refused(tmp_path):
@@ -193,7 +219,7 @@ def test_bad_settings_are_refused(tmp_path):
         BACAgent(3, space, tiny(tmp_path, bee_lambda=1.5), CPU)
     with pytest.raises(ValueError, match="expectile"):
         BACAgent(3, space, tiny(tmp_path, expectile=1.0), CPU)
-    with pytest.raises(ValueError, match="unknown algo"):
+    with pytest.raises(ValueError, match="algo must be one of 'ace-bac', 'bac', got 'redq'"):
         BACAgent(3, space, tiny(tmp_path, algo="redq"), CPU)
     with pytest.raises(TypeError, match="Box"):
         BACAgent(3, gym.spaces.Discrete(2), tiny(tmp_path), CPU)
@@ -210,10 +236,10 @@ def test_every_variant_trains_with_finite_losses(tmp_path, algo):
     for key in ("critic_loss", "actor_loss", "value_loss", "q_minus_v", "alpha"):
         assert all(math.isfinite(r[key]) for r in rows), key
     if algo == "ace-bac":
-        assert [h.step for h in agent.causal.history] == [200, 400]
-        assert [e.update for e in agent.reset.history] == [150, 300]
+        assert [h.step for h in agent.ace.causal_tracker.history] == [200, 400]
+        assert [e.update for e in agent.ace.ace_reset.history] == [150, 300]
     else:
-        assert agent.causal is None and agent.reset is None
+        assert agent.ace.causal_tracker is None and agent.ace.ace_reset is None
 
 
 @pytest.mark.slow

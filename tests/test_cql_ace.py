@@ -15,6 +15,7 @@ from torch import nn
 
 from integrations.common.buffer import Batch
 from integrations.common.checkpoint import load_checkpoint
+from integrations.common.datasets import OfflineDataset
 from integrations.common.networks import EnsembleLinear
 from integrations.common.runlog import read_csv
 from integrations.cql_ace import ALGOS, CQLAgent, CQLConfig, main, orthogonal_init_, train
@@ -30,6 +31,16 @@ def tiny(tmp_path: Path, **kw) -> CQLConfig:
                      eval_every=20, eval_episodes=1, checkpoint_every=20, log_every=10, out=str(tmp_path / "run"),
                      progress=False, device="cpu", causal_sample_size=300, reset_interval=15, reset_start=10)
     return replace(base, **kw)
+
+
+def _toy_dataset(obs_dim: int = 3, action_dim: int = 2, n: int = 100, seed: int = 0) -> OfflineDataset:
+    """Random transitions of the right shapes, for agents whose dataset is not trained on."""
+    rng = np.random.default_rng(seed)
+    return OfflineDataset(rng.normal(size=(n, obs_dim)), rng.uniform(-1, 1, (n, action_dim)), rng.normal(size=n),
+                          rng.normal(size=(n, obs_dim)), np.zeros(n), np.zeros(n), name="toy")
+
+
+TOY = _toy_dataset()
 
 
 @pytest.fixture(scope="module")
@@ -78,9 +89,9 @@ def _batch(n: int = 4, seed: int = 0) -> Batch:
 def test_cql_penalty_equals_hand_computation(tmp_path, algo, weights):
     torch.manual_seed(0)
     cfg = tiny(tmp_path, algo=algo, cql_n_actions=3, cql_temp=1.0)
-    agent = CQLAgent(3, SPACE, cfg, torch.device("cpu"))
+    agent = CQLAgent(TOY, SPACE, cfg, torch.device("cpu"))
     agent.critic = KnownCritic()
-    agent.weights = torch.tensor(weights)
+    agent.ace.set_weights(weights)
     batch = _batch()
     q_data = agent.critic(batch.obs, batch.actions)
     pen = agent.cql_penalty(batch, q_data)
@@ -115,20 +126,21 @@ def test_cql_penalty_equals_hand_computation(tmp_path, algo, weights):
 
 def test_causal_weights_enter_only_the_policy_corrections(tmp_path):
     torch.manual_seed(0)
-    agent = CQLAgent(3, SPACE, tiny(tmp_path, algo="cql-ace"), torch.device("cpu"))
+    agent = CQLAgent(TOY, SPACE, tiny(tmp_path, algo="cql-ace"), torch.device("cpu"))
     lp = torch.tensor([[-1.0, -3.0]])
-    agent.weights = torch.tensor([1.5, 0.5])
-    assert agent.log_prob(lp).item() == pytest.approx(-3.0)
-    assert agent.is_log_prob(lp).item() == pytest.approx(-3.0)
+    agent.ace.set_weights([1.5, 0.5])
+    assert agent.ace.log_prob(lp).item() == pytest.approx(-3.0)
+    assert agent.proposal_log_prob(lp).item() == pytest.approx(-3.0)
     agent.cfg = replace(agent.cfg, causal_importance_sampling=False)
-    assert agent.is_log_prob(lp).item() == pytest.approx(-4.0)
-    plain = CQLAgent(3, SPACE, tiny(tmp_path, algo="cql"), torch.device("cpu"))
-    assert plain.causal is None and plain.reset is None and plain.log_prob(lp).item() == pytest.approx(-4.0)
+    assert agent.proposal_log_prob(lp).item() == pytest.approx(-4.0)
+    plain = CQLAgent(TOY, SPACE, tiny(tmp_path, algo="cql"), torch.device("cpu"))
+    assert plain.ace.causal_tracker is None and plain.ace.ace_reset is None
+    assert plain.ace.log_prob(lp).item() == pytest.approx(-4.0) == plain.proposal_log_prob(lp).item()
 
 
 def test_critic_target_has_no_entropy_unless_asked(tmp_path):
     torch.manual_seed(0)
-    agent = CQLAgent(3, SPACE, tiny(tmp_path, algo="cql", init_alpha=0.5), torch.device("cpu"))
+    agent = CQLAgent(TOY, SPACE, tiny(tmp_path, algo="cql", init_alpha=0.5), torch.device("cpu"))
     batch = _batch()
     torch.manual_seed(1)
     y = agent.critic_target_value(batch)
@@ -154,8 +166,9 @@ def test_dataset_buffer_and_act_use_the_state_normalisation(tmp_path, data_path)
     np.testing.assert_array_equal(buf.terminated, ds.terminals)
     np.testing.assert_array_equal(buf.truncated, ds.timeouts)
     torch.manual_seed(0)
-    agent = CQLAgent(3, gym.spaces.Box(-2.0, 2.0, (1,), np.float32), tiny(tmp_path, algo="cql"), torch.device("cpu"),
-                     mean, std)
+    agent = CQLAgent(ds, gym.spaces.Box(-2.0, 2.0, (1,), np.float32), tiny(tmp_path, algo="cql"), torch.device("cpu"))
+    np.testing.assert_array_equal(agent.obs_mean.numpy(), mean)  # the agent normalises by the dataset's statistics
+    np.testing.assert_array_equal(agent.obs_std.numpy(), std)
     raw = ds.observations[7]
     expected = agent.actor.sample(torch.as_tensor((raw - mean) / std).unsqueeze(0), deterministic=True).action[0]
     np.testing.assert_allclose(agent.act(raw, deterministic=True), expected.detach().numpy(), rtol=1e-6)
@@ -170,11 +183,40 @@ def test_lagrange_multiplier_moves_toward_the_target_gap(tmp_path, data_path):
     space = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
     for target, direction in ((-1e3, 1), (1e3, -1)):
         torch.manual_seed(0)
-        agent = CQLAgent(3, space, tiny(tmp_path, algo="cql", cql_lagrange=True, cql_target_action_gap=target),
+        agent = CQLAgent(ds, space, tiny(tmp_path, algo="cql", cql_lagrange=True, cql_target_action_gap=target),
                          torch.device("cpu"))
         m = agent.update(buf)
         assert float(m["alpha_prime"]) == pytest.approx(1.0)
         assert direction * (agent.alpha_prime.item() - 1.0) > 0
+
+
+def test_critic_loss_is_a_loss_and_the_lagrange_step_belongs_to_update(tmp_path):
+    """Computing CQL's critic loss changes nothing; alpha' moves only in update's Lagrange step."""
+    torch.manual_seed(0)
+    agent = CQLAgent(TOY, SPACE, tiny(tmp_path, algo="cql", cql_lagrange=True, cql_target_action_gap=-1e3),
+                     torch.device("cpu"))
+    batch = _batch()
+    q = agent.critic(batch.obs, batch.actions)
+    penalty = agent.cql_penalty(batch, q)
+    target = agent.critic_target_value(batch)
+    loss, metrics = agent.critic_loss(q, target, penalty, agent.alpha_prime.detach())
+    assert agent.log_alpha_prime.item() == 0.0 and len(agent.alpha_prime_opt.state) == 0
+    expected_td = ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum()
+    expected_cql = (1.0 * 10.0 * (penalty.gap - (-1e3))).sum()  # alpha' = 1 at the start, cql_alpha 10
+    torch.testing.assert_close(loss, expected_td + expected_cql)
+    assert "alpha_prime" not in metrics
+    gap = penalty.gap.detach()
+    step = agent.lagrange_step(agent.alpha_prime, gap)
+    assert float(step["alpha_prime"]) == 1.0 and agent.log_alpha_prime.item() > 0.0  # gap above its target: grows
+    assert float(step["alpha_prime_loss"]) == pytest.approx(-0.5 * 10.0 * float((gap + 1e3).sum()), rel=1e-6)
+
+
+def test_cql_config_has_no_online_fields():
+    fields = set(CQLConfig.__dataclass_fields__)
+    for online in ("learning_starts", "updates_per_step", "sparse", "buffer_size", "causal_interval", "lr"):
+        assert online not in fields, online
+    with pytest.raises(TypeError, match="updates_per_step"):
+        CQLConfig(updates_per_step=2)
 
 
 def test_orthogonal_init_covers_ensemble_members():
@@ -205,13 +247,15 @@ def test_both_variants_train_with_finite_losses(tmp_path, data_path, algo):
     assert (out / "learning_curve.png").is_file()
     if algo == "cql-ace":
         # fitted once on the dataset before the first update; weights sum to dim A
-        assert [s for s, _ in agent.weight_history] == [0]
-        np.testing.assert_array_equal(agent.weights.numpy(), agent.causal.weights)
-        assert agent.causal.diagnostics["status"] == "fitted" and len(agent.causal) == 300
-        assert [e.update for e in agent.reset.history] == [15, 30]
+        assert agent.causal_history()[0] == [0]
+        tracker = agent.ace.causal_tracker
+        np.testing.assert_array_equal(agent.ace.weights.numpy(), tracker.weights)
+        assert tracker.diagnostics["status"] == "fitted" and len(tracker) == 300
+        assert [e.update for e in agent.ace.ace_reset.history] == [15, 30]
         assert (out / "causal_weights.png").is_file()
+        assert rows[-1]["causal_weight_0"] == pytest.approx(float(tracker.weights[0]))
     else:
-        assert torch.equal(agent.weights, torch.ones(1)) and agent.reset is None
+        assert torch.equal(agent.ace.weights, torch.ones(1)) and agent.ace.ace_reset is None
 
 
 def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, data_path):
@@ -219,11 +263,11 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, data_path)
     full = train(tiny(tmp_path, out=str(tmp_path / "full"), **kw))
     first = train(tiny(tmp_path, out=str(tmp_path / "cut"), total_steps=20, **kw))
     assert load_checkpoint(tmp_path / "cut" / "checkpoint.pt")["step"] == 20
-    assert [s for s, _ in first["agent"].weight_history] == [0, 15]
+    assert first["agent"].causal_history()[0] == [0, 15]
     resumed = train(tiny(tmp_path, out=str(tmp_path / "cut"), resume=True, **kw))
     a, b = full["agent"], resumed["agent"]
-    assert b.updates == 40 and [s for s, _ in b.weight_history] == [0, 15, 30]
-    assert a.weight_history == b.weight_history
+    assert b.updates == 40 and b.causal_history()[0] == [0, 15, 30]
+    assert a.causal_history() == b.causal_history()
     for p, q in zip([*a.actor.parameters(), *a.critic.parameters(), *a.critic_target.parameters()],
                     [*b.actor.parameters(), *b.critic.parameters(), *b.critic_target.parameters()]):
         torch.testing.assert_close(p, q, rtol=0, atol=0)
@@ -242,12 +286,14 @@ def test_resume_refuses_another_dataset(tmp_path, data_path):
 
 
 def test_bad_configs_fail_clearly(tmp_path, data_path):
-    with pytest.raises(ValueError, match="unknown algo"):
-        CQLAgent(3, SPACE, tiny(tmp_path, algo="sac"), torch.device("cpu"))
+    with pytest.raises(ValueError, match="algo must be one of 'cql', 'cql-ace', got 'sac'"):
+        CQLAgent(TOY, SPACE, tiny(tmp_path, algo="sac"), torch.device("cpu"))
     with pytest.raises(TypeError, match="continuous Box"):
-        CQLAgent(3, gym.spaces.Discrete(3), tiny(tmp_path), torch.device("cpu"))
-    with pytest.raises(ValueError, match="no meaning offline"):
-        train(tiny(tmp_path, env=str(data_path), updates_per_step=2))
+        CQLAgent(TOY, gym.spaces.Discrete(3), tiny(tmp_path), torch.device("cpu"))
+    with pytest.raises(TypeError, match="needs an OfflineDataset"):
+        CQLAgent(3, SPACE, tiny(tmp_path), torch.device("cpu"))
+    with pytest.raises(ValueError, match="the dataset 2"):
+        CQLAgent(TOY, gym.spaces.Box(-1.0, 1.0, (3,), np.float32), tiny(tmp_path), torch.device("cpu"))
     with pytest.raises(FileNotFoundError):
         train(tiny(tmp_path, env=str(tmp_path / "missing.hdf5")))
 

@@ -130,6 +130,21 @@ def test_one_update_is_g_critic_steps_with_polyak_each_and_one_policy_step(tmp_p
     assert agent.critic_updates == 10 and agent.updates == 2
 
 
+def test_ace_reset_follows_the_policy_step_after_all_critic_steps(tmp_path, monkeypatch):
+    agent = REDQAgent(3, SPACE, tiny(tmp_path, algo="ace-redq", utd_ratio=3, critics=4, reset_interval=1,
+                                     reset_start=0), CPU)
+    order: list[str] = []
+    for obj, name, label in ((agent.critic_opt, "step", "critic"), (agent.actor_opt, "step", "actor"),
+                             (agent.ace, "after_actor_backward", "reset"), (agent.alpha_opt, "step", "temperature"),
+                             (redq_ace, "soft_update", "polyak")):
+        real = getattr(obj, name)
+        monkeypatch.setattr(obj, name, lambda *a, _real=real, _label=label, **k: (order.append(_label), _real(*a, **k))[1])
+    metrics = agent.update(_buffer())
+    assert order == ["critic", "polyak"] * 3 + ["actor", "reset", "temperature"]
+    (event,) = agent.ace.ace_reset.history
+    assert metrics["reset_eta"] == event.eta and event.update == 1
+
+
 def test_target_entropy_auto_mbpo_number_and_errors(tmp_path):
     assert resolve_target_entropy("auto", "Walker2d-v5", 6) == -6.0
     assert resolve_target_entropy("mbpo", "Hopper-v5", 3) == -1.0
@@ -149,7 +164,7 @@ def test_bad_settings_are_refused(tmp_path):
         REDQAgent(3, SPACE, tiny(tmp_path, critics=3, target_critics=4), CPU)
     with pytest.raises(ValueError, match="utd_ratio"):
         REDQAgent(3, SPACE, tiny(tmp_path, utd_ratio=0), CPU)
-    with pytest.raises(ValueError, match="unknown algo"):
+    with pytest.raises(ValueError, match="algo must be one of 'ace-redq', 'redq', got 'ace'"):
         REDQAgent(3, SPACE, tiny(tmp_path, algo="ace"), CPU)
     with pytest.raises(TypeError, match="Box"):
         REDQAgent(3, gym.spaces.Discrete(3), tiny(tmp_path), CPU)
@@ -157,11 +172,11 @@ def test_bad_settings_are_refused(tmp_path):
 
 def test_ace_redq_resets_policy_and_the_whole_ensemble(tmp_path):
     agent = REDQAgent(3, SPACE, tiny(tmp_path, algo="ace-redq", critics=10), CPU)
-    (group,) = agent.reset.others
+    (group,) = agent.ace.ace_reset.others
     assert group.module is agent.critic and list(group.targets) == [agent.critic_target]
     assert group.module.net[0].weight.shape[0] == 10  # all N members are in the reset module
     plain = REDQAgent(3, SPACE, tiny(tmp_path, algo="redq"), CPU)
-    assert plain.reset is None and plain.causal is None
+    assert plain.ace.ace_reset is None and plain.ace.causal_tracker is None
 
 
 @pytest.mark.slow
@@ -176,11 +191,11 @@ def test_every_variant_trains_with_finite_losses(tmp_path, algo):
     for key in ("critic_loss", "actor_loss", "alpha", "q_mean"):
         assert all(math.isfinite(r[key]) for r in rows), key
     if algo == "ace-redq":
-        assert [h.step for h in agent.causal.history] == [200, 400]
-        np.testing.assert_array_equal(agent.weights.numpy(), agent.causal.weights)
-        assert [e.update for e in agent.reset.history] == [100, 200]
+        assert [h.step for h in agent.ace.causal_tracker.history] == [200, 400]
+        np.testing.assert_array_equal(agent.ace.weights.numpy(), agent.ace.causal_tracker.weights)
+        assert [e.update for e in agent.ace.ace_reset.history] == [100, 200]
     else:
-        assert agent.causal is None and agent.reset is None
+        assert agent.ace.causal_tracker is None and agent.ace.ace_reset is None
 
 
 @pytest.mark.slow
@@ -201,7 +216,7 @@ def test_resume_continues_counters_buffer_and_subset_generator(tmp_path):
     assert summary["step"] == 400
     assert agent.updates == 200 and agent.critic_updates == 800
     assert load_checkpoint(Path(summary["out"]) / "checkpoint.pt")["buffer"]["size"] == 400
-    assert [h.step for h in agent.causal.history] == [200, 400]
+    assert [h.step for h in agent.ace.causal_tracker.history] == [200, 400]
 
 
 def test_cli_help_lists_the_redq_flags(capsys):

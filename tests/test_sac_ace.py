@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from integrations.common.buffer import Batch
+from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint
 from integrations.common.runlog import read_csv
 from integrations.sac_ace import ALGOS, SACAgent, SACConfig, main, train
@@ -88,16 +88,16 @@ def test_agent_feeds_the_tracker_and_uses_its_weights(tmp_path):
     for t in range(400):
         agent.observe(data.states[t], data.actions[t], float(data.rewards[t]), data.states[t], False, False, {})
         if t == 298:
-            assert torch.equal(agent.weights, torch.ones(4))  # before the first fit
-    assert [h.step for h in agent.causal.history] == [300]
-    np.testing.assert_array_equal(agent.weights.numpy(), agent.causal.weights)
+            assert torch.equal(agent.ace.weights, torch.ones(4))  # before the first fit
+    assert [h.step for h in agent.ace.causal_tracker.history] == [300]
+    np.testing.assert_array_equal(agent.ace.weights.numpy(), agent.ace.causal_tracker.weights)
     effective = np.flatnonzero(data.action_effects)
-    ranked = np.argsort(-agent.weights.numpy())
+    ranked = np.argsort(-agent.ace.weights.numpy())
     assert set(ranked[: len(effective)]) == set(effective)
-    assert agent.weights.sum().item() == pytest.approx(4.0)
+    assert agent.ace.weights.sum().item() == pytest.approx(4.0)
     plain = SACAgent(3, space, tiny(tmp_path, algo="sac"), torch.device("cpu"))
     plain.observe(data.states[0], data.actions[0], 1.0, data.states[0], False, False, {})
-    assert plain.causal is None and torch.equal(plain.weights, torch.ones(4))
+    assert plain.ace.causal_tracker is None and torch.equal(plain.ace.weights, torch.ones(4))
 
 
 def test_sac_target_equals_hand_computation(tmp_path):
@@ -117,7 +117,7 @@ def test_causal_weights_enter_the_target(tmp_path):
     space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
     torch.manual_seed(0)
     agent = SACAgent(3, space, tiny(tmp_path, algo="causal-sac", init_alpha=0.3), torch.device("cpu"))
-    agent.weights = torch.tensor([2.0, 0.5, 0.5])
+    agent.ace.set_weights([2.0, 0.5, 0.5])
     batch = _batch(action_dim=3)
     torch.manual_seed(1)
     y = agent.critic_target_value(batch)
@@ -144,17 +144,17 @@ def test_every_variant_trains_with_finite_losses(tmp_path, algo):
     assert agent.updates == 400
     if algo in ("ace", "causal-sac"):
         # the weights used in the loss are the tracker's, refitted every 200 steps
-        assert [h.step for h in agent.causal.history] == [200, 400, 600]
-        np.testing.assert_array_equal(agent.weights.numpy(), agent.causal.weights)
-        assert agent.causal.weights.sum() == pytest.approx(1.0)  # softmax * dim A, dim A = 1
+        assert [h.step for h in agent.ace.causal_tracker.history] == [200, 400, 600]
+        np.testing.assert_array_equal(agent.ace.weights.numpy(), agent.ace.causal_tracker.weights)
+        assert agent.ace.causal_tracker.weights.sum() == pytest.approx(1.0)  # softmax * dim A, dim A = 1
         assert (Path(summary["out"]) / "causal_weights.png").is_file()
     else:
-        assert agent.causal is None and torch.equal(agent.weights, torch.ones(1))
+        assert agent.ace.causal_tracker is None and torch.equal(agent.ace.weights, torch.ones(1))
     if algo in ("ace", "sac-reset"):
-        assert [e.update for e in agent.reset.history] == [150, 300]
-        assert all(0.0 <= e.eta <= 0.8 for e in agent.reset.history)
+        assert [e.update for e in agent.ace.ace_reset.history] == [150, 300]
+        assert all(0.0 <= e.eta <= 0.8 for e in agent.ace.ace_reset.history)
     else:
-        assert agent.reset is None
+        assert agent.ace.ace_reset is None
 
 
 @pytest.mark.slow
@@ -203,9 +203,10 @@ def test_resume_after_kill_continues_from_checkpoint(tmp_path):
     assert summary["step"] == step + 200
     agent = summary["agent"]
     assert agent.updates == saved["agent"]["updates"] + 200
-    assert agent.causal.steps == step + 200
-    assert [h.step for h in agent.causal.history][: len(saved["agent"]["causal"]["history"])] == [
-        h["step"] if isinstance(h, dict) else h.step for h in saved["agent"]["causal"]["history"]
+    assert agent.ace.causal_tracker.steps == step + 200
+    saved_fits = saved["agent"]["ace"]["causal"]["history"]
+    assert [h.step for h in agent.ace.causal_tracker.history][: len(saved_fits)] == [
+        h["step"] if isinstance(h, dict) else h.step for h in saved_fits
     ]
     final = load_checkpoint(ckpt)
     assert final["buffer"]["size"] == step + 200
@@ -218,3 +219,91 @@ def test_cli_help_documents_the_shared_flags(capsys):
     for name in ("--env", "--algo", "--total-steps", "--seed", "--device", "--out", "--resume", "--eval-every",
                  "--checkpoint-every", "--causal-method"):
         assert name in text
+
+
+def _filled_buffer(obs_dim: int = 3, action_dim: int = 1, n: int = 64) -> ReplayBuffer:
+    rng = np.random.default_rng(0)
+    buf = ReplayBuffer(obs_dim, action_dim, 1000, seed=0)
+    for _ in range(n):
+        buf.add(rng.normal(size=obs_dim), rng.uniform(-2, 2, action_dim), rng.normal(), rng.normal(size=obs_dim),
+                False, False)
+    return buf
+
+
+def test_dormancy_is_measured_once_per_update_and_logged_from_ace(tmp_path, monkeypatch):
+    """An update that is both a reset and a log update reads the policy's gradients once
+    (issue 11.1): the schedule's measurement is the logged one."""
+    from ace_plug import dormancy
+
+    calls = []
+    real = dormancy.dormant_neuron_counts
+
+    def counting(module, tau):
+        calls.append(module)
+        return real(module, tau)
+
+    monkeypatch.setattr(dormancy, "dormant_neuron_counts", counting)
+    agent = SACAgent(3, gym.spaces.Box(-2.0, 2.0, (1,), np.float32),
+                     tiny(tmp_path, algo="ace", reset_interval=2, reset_start=0, log_every=2), torch.device("cpu"))
+    buf = _filled_buffer()
+    agent.update(buf)
+    assert calls == []  # update 1: neither due
+    metrics = agent.update(buf)
+    assert calls == [agent.actor]  # update 2: reset and log measurement, one reading
+    (event,) = agent.ace.ace_reset.history
+    assert metrics["reset_dormancy"] == event.dormancy == agent.progress()["dorm"] == agent.ace.dormancy
+    assert not hasattr(agent, "weights") and "weights" not in agent.state_dict()  # the weights live in agent.ace
+
+
+def test_learn_runs_sacs_steps_in_order(tmp_path, monkeypatch):
+    """Target, critic step, actor step, ACE reset, temperature, Polyak (SB3's SAC.train order)."""
+    from integrations import sac_ace
+
+    agent = SACAgent(3, gym.spaces.Box(-2.0, 2.0, (1,), np.float32),
+                     tiny(tmp_path, algo="ace", reset_interval=1, reset_start=0, target_update_interval=1),
+                     torch.device("cpu"))
+    order: list[str] = []
+
+    def spy(obj, name, label):
+        real = getattr(obj, name)
+
+        def wrapped(*args, **kwargs):
+            order.append(label)
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(obj, name, wrapped)
+
+    spy(agent, "critic_target_value", "target")
+    spy(agent.critic_opt, "step", "critic")
+    spy(agent.actor_opt, "step", "actor")
+    spy(agent.ace, "after_actor_backward", "reset")
+    spy(agent.alpha_opt, "step", "temperature")
+    spy(sac_ace, "soft_update", "polyak")
+    agent.update(_filled_buffer())
+    assert order == ["target", "critic", "actor", "reset", "temperature", "polyak"]
+
+
+def test_algo_choices_come_from_the_variants_table(capsys):
+    from integrations.common.config import build_parser
+    from integrations.sac_ace import VARIANTS
+
+    assert ALGOS == tuple(VARIANTS) == ("ace", "causal-sac", "sac-reset", "sac")
+    action = next(a for a in build_parser(SACConfig)._actions if a.dest == "algo")
+    assert tuple(action.choices) == ALGOS
+    with pytest.raises(ValueError, match="algo must be one of 'ace', 'causal-sac', 'sac-reset', 'sac', got 'td3'"):
+        SACConfig(algo="td3")
+    with pytest.raises(SystemExit):
+        main(["--algo", "td3"])
+    assert "invalid choice: 'td3'" in capsys.readouterr().err
+
+
+def test_causal_sync_reaches_the_ace_tracker(tmp_path, monkeypatch):
+    from ace_plug.causal import tracker
+
+    monkeypatch.setattr(tracker, "preload_estimator", lambda method: None)  # a foreground import costs seconds
+    space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    for sync, background in ((True, False), (False, True)):
+        agent = SACAgent(3, space, tiny(tmp_path, algo="causal-sac", causal_method="dagma", causal_sync=sync),
+                         torch.device("cpu"))
+        assert agent.ace.causal_tracker.background is background
+        agent.close()
