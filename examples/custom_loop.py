@@ -1,18 +1,21 @@
-"""ACE in a hand-written SAC loop: causal weights, causality-aware entropy, soft reset.
+"""ACE in a hand-written SAC loop, through one :class:`ace_plug.ACE` object.
 
-Everything ACE adds to SAC is marked ``# ACE``:
+What ACE adds to SAC is marked ``# ACE:``:
 
-1. the environment is wrapped with :class:`ace_plug.CausalWeightTracker`, which keeps the
-   local buffer D_c and refits the causal weights ``w`` of the action dimensions on the
-   reward every ``interval`` steps (paper Section 3.1, Algorithm 1);
-2. the weighted log-probability ``sum_i w_i log pi(a_i|s)`` (:func:`ace_plug.causal_log_prob`,
-   Eq. 2) replaces SAC's summed log-probability in the critic target, the actor loss and
+1. ``ace.observe(obs, action, reward)`` every environment step: the local buffer D_c, and a
+   refit of the causal weights ``w`` of the action dimensions on the reward every
+   ``causal_interval`` steps (paper Section 3.1, Algorithm 1);
+2. ``ace.log_prob(per_dim_log_prob)``, the weighted log-probability ``sum_i w_i log pi(a_i|s)``
+   (Eq. 2), replaces SAC's summed log-probability in the critic target, the actor loss and
    the temperature loss;
-3. :class:`ace_plug.DormancyGuidedReset` is stepped once per update, after the actor's
-   ``backward()`` and ``optimizer.step()`` and before the next ``zero_grad()`` (it reads the
-   gradients still in ``.grad``); every ``reset_every`` updates the policy's gradient
-   dormancy sets the factor of a soft reset (Eq. 4) of the policy, the critics and the
-   target critics.
+3. ``ace.after_actor_backward()`` once per update, after the actor's ``backward()`` and
+   ``optimizer.step()`` and before the next ``zero_grad()`` (it reads the gradients still in
+   ``.grad``): every ``reset_every`` updates the policy's gradient dormancy sets the factor
+   of a soft reset (Eq. 4) of the policy, the critics and the target critics.
+
+The bare pieces (:func:`ace_plug.causal_log_prob`, :class:`ace_plug.DormancyGuidedReset`,
+:class:`ace_plug.CausalWeightTracker`) do the same one at a time
+(``examples/cleanrl_sac_ace.py`` uses them).
 
 The task is :class:`ace_plug.synthetic.SyntheticCausalEnv`: a linear reward with known
 per-dimension effects (2.0, 1.25, 0, 0.5 for the 4 action dimensions), so the printed
@@ -75,10 +78,7 @@ def main(
     torch.manual_seed(seed)
     torch.set_num_threads(1)  # small networks: one thread is the fastest on a busy CPU
     rng = np.random.default_rng(seed)
-    env = ace_plug.CausalWeightTracker(  # ACE 1: the causal weights follow the data
-        SyntheticCausalEnv(state_dim=6, action_dim=4, episode_length=200),
-        sample_size=causal_interval, interval=causal_interval,
-    )
+    env = SyntheticCausalEnv(state_dim=6, action_dim=4, episode_length=200)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     actor, critic = Actor(obs_dim, act_dim, hidden), Critic(obs_dim, act_dim, hidden)
     critic_target = copy.deepcopy(critic).requires_grad_(False)
@@ -87,8 +87,11 @@ def main(
     log_alpha = torch.zeros((), requires_grad=True)
     alpha_opt = torch.optim.Adam([log_alpha], lr=3e-4)
     target_entropy, gamma, polyak = -float(act_dim), 0.99, 0.005
-    reset = ace_plug.DormancyGuidedReset(  # ACE 3: soft reset of actor, critics and target, by the actor's dormancy
-        actor, actor_opt, others=[(critic, critic_opt, critic_target)], interval=reset_every, start=0,
+    # ACE: causal weights (refitted on D_c of N_c = causal_interval steps) and the soft reset of actor,
+    # critics and target by the actor's gradient dormancy every reset_every updates
+    ace = ace_plug.ACE(
+        act_dim, actor, actor_opt, others=[(critic, critic_opt, critic_target)],
+        causal_sample_size=causal_interval, causal_interval=causal_interval, reset_interval=reset_every, reset_start=0,
     )
 
     buf_o = np.zeros((total_steps, obs_dim), np.float32)
@@ -106,7 +109,8 @@ def main(
         else:
             with torch.no_grad():
                 action = actor(torch.as_tensor(obs, dtype=torch.float32)).action.numpy()
-        next_obs, reward, terminated, truncated, info = env.step(action)
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        ace.observe(obs, action, reward)  # ACE: D_c; new weights every causal_interval steps
         buf_o[t], buf_a[t], buf_r[t], buf_o2[t], buf_d[t] = obs, action, reward, next_obs, float(terminated)
         episode_return += float(reward)
         obs = next_obs
@@ -117,7 +121,6 @@ def main(
 
         if t < random_steps:
             continue
-        weights = torch.as_tensor(info["causal_weights"])  # ACE 1: w, shape (act_dim,)
         idx = rng.integers(0, t + 1, batch_size)
         o, a, r, o2, d = (torch.as_tensor(x[idx]) for x in (buf_o, buf_a, buf_r, buf_o2, buf_d))
         alpha = log_alpha.exp().detach()
@@ -125,7 +128,7 @@ def main(
         with torch.no_grad():  # soft target with the causality-aware entropy (operator T_c)
             nxt = actor(o2)
             q1_t, q2_t = critic_target(o2, nxt.action)
-            logp_next = ace_plug.causal_log_prob(nxt.log_prob, weights)  # ACE 2
+            logp_next = ace.log_prob(nxt.log_prob)  # ACE: sum_i w_i log pi(a_i|s') (Eq. 2)
             target = r + gamma * (1.0 - d) * (torch.min(q1_t, q2_t) - alpha * logp_next)
         q1, q2 = critic(o, a)
         critic_loss = ((q1 - target) ** 2).mean() + ((q2 - target) ** 2).mean()
@@ -134,14 +137,14 @@ def main(
         critic_opt.step()
 
         pi = actor(o)
-        logp = ace_plug.causal_log_prob(pi.log_prob, weights)  # ACE 2
+        logp = ace.log_prob(pi.log_prob)  # ACE: the same weighted log-prob in the actor loss
         actor_loss = (alpha * logp - torch.min(*critic(o, pi.action))).mean()
         actor_opt.zero_grad()
         actor_loss.backward()
         actor_opt.step()
-        reset.step()  # ACE 3: after backward() and step(), before the next zero_grad(); resets when due
+        ace.after_actor_backward()  # ACE: after backward() and step(), before the next zero_grad(); resets when due
 
-        alpha_loss = -(log_alpha * (logp.detach() + target_entropy)).mean()  # ACE 2
+        alpha_loss = -(log_alpha * (logp.detach() + target_entropy)).mean()  # and in the temperature loss
         alpha_opt.zero_grad()
         alpha_loss.backward()
         alpha_opt.step()
@@ -153,19 +156,20 @@ def main(
             recent = np.mean(returns[-5:]) if returns else float("nan")
             print(
                 f"step {t + 1:6d}  return(last 5) {recent:8.1f}  alpha {alpha.item():.3f}  "
-                f"weights {[round(float(w), 2) for w in env.causal_weights]}  "
-                f"resets {len(reset.history)}  {time.perf_counter() - start:5.1f} s",
+                f"weights {[round(float(w), 2) for w in ace.weights]}  "
+                f"resets {len(ace.history['resets'])}  {time.perf_counter() - start:5.1f} s",
                 flush=True,
             )
-    tracker = env.tracker
     env.close()
+    ace.close()
+    history = ace.history
     return {
         "returns": returns,
-        "weights": tracker.weights,
-        "effects": tracker.effects,
+        "weights": ace.weights.cpu().numpy(),
+        "effects": ace.causal_tracker.effects,
         "true_effects": env.unwrapped.action_effects,
-        "fits": len(tracker.history),
-        "etas": [event.eta for event in reset.history],
+        "fits": len(history["fits"]),
+        "etas": [event.eta for event in history["resets"]],
     }
 
 

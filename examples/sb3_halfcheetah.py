@@ -23,7 +23,7 @@ from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
-from integrations.sb3_ace import PAPER_KWARGS, ACESAC
+from integrations.sb3_ace import ACESAC, PAPER_KWARGS
 
 
 def main(argv: Sequence[str] | None = None) -> float:
@@ -36,15 +36,15 @@ def main(argv: Sequence[str] | None = None) -> float:
     args = p.parse_args(argv)
 
     if args.paper:  # Appendix D: N_c = I = 10,000, reset every 200,000 updates, hidden 512, batch 512
-        ace: dict = dict(PAPER_KWARGS)
+        ace_kwargs: dict = dict(PAPER_KWARGS)
     else:  # ACE schedules scaled to a short run, so that refits and resets do happen
-        ace = dict(causal_sample_size=5_000, causal_interval=5_000, reset_interval=10_000, reset_start=10_000)
-    model = ACESAC("MlpPolicy", args.env, seed=args.seed, verbose=1, tensorboard_log=f"{args.out}/tb", **ace)
+        ace_kwargs = dict(causal_sample_size=5_000, causal_interval=5_000, reset_interval=10_000, reset_start=10_000)
+    model = ACESAC("MlpPolicy", args.env, seed=args.seed, verbose=1, tensorboard_log=f"{args.out}/tb", **ace_kwargs)
     eval_cb = EvalCallback(Monitor(gym.make(args.env)), eval_freq=max(args.steps // 5, 1), n_eval_episodes=3,
                            best_model_save_path=args.out, verbose=1)
     model.learn(args.steps, callback=eval_cb)
-    print("causal weights:", [round(w, 3) for w in model.actor.causal_weights.tolist()])
-    print("soft resets (update, eta):", [(e.update, round(e.eta, 3)) for e in model.ace_reset.history])
+    print("causal weights:", [round(w, 3) for w in model.ace.weights.tolist()])
+    print("soft resets (update, eta):", [(e.update, round(e.eta, 3)) for e in model.ace.history["resets"]])
     model.save(f"{args.out}/acesac")
     model.close()
 

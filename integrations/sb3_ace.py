@@ -7,45 +7,23 @@ loggers (stdout, CSV, TensorBoard) and ``save`` / ``load``::
     model = ACESAC("MlpPolicy", "HalfCheetah-v5", verbose=1)
     model.learn(1_000_000)
 
-Where ACE plugs into SB3's SAC (search for "ACE:" below); SB3's ``SAC.train()`` is not
-copied or changed:
+What ACE adds is one :class:`ace_plug.ACE` object, ``model.ace``; SB3's ``SAC.train()`` is
+not copied or changed. Search for ``# ACE:`` to find the call sites:
 
-1. :class:`ACEActor` (the policy's actor) returns the causality-weighted log-probability
-   ``sum_i w_i log pi(a_i|s)`` from ``action_log_prob``: SB3's own per-dimension terms of
-   its tanh-squashed Gaussian (``log N(u_i) - log(1 - tanh(u_i)^2 + eps)``), weighted by
-   :func:`ace_plug.causal_log_prob`. SB3's ``train()`` calls ``action_log_prob`` for the
-   actor loss, the critic's soft target (the operator T_c, paper Eq. 3) and the
-   temperature loss, so all three get the weighted form (paper Eq. 2, as in the authors'
-   code). The target entropy stays ``-dim A``.
-2. ``ACESAC._store_transition`` feeds every collected transition ``(s_t, a_t, r_t)`` of
-   every env of the ``VecEnv`` to an :class:`ace_plug.CausalWeights` (the local buffer
-   D_c). ``s_t`` is the observation *before* the step (SB3's ``_last_obs``, unnormalised
-   under ``VecNormalize``), so auto-reset boundaries need no special case: the terminal
-   observation is a next state, never a ``s_t``. Every ``causal_interval`` transitions the
-   weights are refitted and copied into the actor's ``causal_weights`` buffer.
-3. A step post-hook on the actor's optimiser runs right after the actor's backward pass
-   and step (its gradients are still in ``.grad``): :class:`ace_plug.DormancyGuidedReset`
-   measures the actor's gradient dormancy (Definitions 3.1-3.2) and, every
-   ``reset_interval`` updates, soft resets actor, critic and critic target by it (Eq. 4).
+1. ``_store_transition``: every collected transition ``(s_t, a_t, r_t)`` of every env
+   feeds D_c (``ace.observe``); new causal weights are copied into the actor.
+2. :class:`ACEActor`: ``action_log_prob`` returns ``sum_i w_i log pi(a_i|s)`` (Eq. 2);
+   SB3's ``train()`` uses it in the actor loss, the soft target and the temperature loss.
+3. a step post-hook on the actor's optimiser, right after the actor's backward pass and
+   step: ``ace.after_actor_backward()`` measures the actor's gradient dormancy and soft
+   resets actor, critic and critic target when due (Eq. 4).
 
-The options mirror ``integrations/sac_ace.py``: ``causal`` and ``reset`` switch the two
-plug-ins (``ACESAC(causal=False, reset=False)`` is SB3's SAC, parameter for parameter,
-also with ``use_sde=True``); every SB3 ``SAC`` argument keeps its SB3 default. gSDE
-(``use_sde=True``) is accepted only with both plug-ins off: it has no per-dimension
-squashed-Gaussian log-probs to weight, and its actor holds the sampled noise matrix (a
-non-leaf tensor) that the soft reset's fresh copy cannot deep-copy. SB3's logger gets ``ace/causal_weight_i``,
-``ace/dormancy`` and, at each reset, ``ace/reset_eta``.
-
-Fine-tuning a plain SB3 SAC with ACE: ``ACESAC.load("sac.zip", env=env)`` loads an SB3
-``SAC`` checkpoint (``MlpPolicy``/``CnnPolicy``/``MultiInputPolicy``) into the matching ACE
-policy, with its networks, optimisers and temperature; the ACE state starts fresh (causal
-weights all 1 and an empty D_c, reset schedule at update 0), and a ``UserWarning`` says so.
-ACE options can be passed to ``load`` as keywords (``reset_interval=...``).
-
-Loading is SB3's ``load``: the zip's data (spaces, classes, the ACE state) is unpickled
-with cloudpickle, which can run code, so load only checkpoints you trust. This module
-itself has no ``torch.load`` or ``pickle`` call; SB3 reads the network weights with
-``torch.load(weights_only=True)``.
+``causal`` and ``reset`` switch the two plug-ins (``ACESAC(causal=False, reset=False)`` is
+SB3's SAC, parameter for parameter, also with ``use_sde=True``, which the plug-ins do not
+support). Logs: ``ace/causal_weight_i``, ``ace/dormancy``, ``ace/reset_eta``, ... .
+``ACESAC.load`` also takes a plain SB3 ``SAC`` checkpoint (the ACE state starts fresh,
+with a warning). Loading is SB3's cloudpickle ``load``, which can run code: load only
+checkpoints you trust.
 """
 
 from __future__ import annotations
@@ -53,12 +31,12 @@ from __future__ import annotations
 import math
 import sys
 import warnings
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, ClassVar, Mapping, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer as SB3ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
@@ -69,7 +47,7 @@ from stable_baselines3.sac.policies import Actor, CnnPolicy, MultiInputPolicy, S
 if __package__ in (None, ""):  # run as a script: make `ace_plug` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ace_plug import CausalWeights, DormancyGuidedReset, causal_log_prob, gradient_dormancy
+from ace_plug import ACE, CausalWeights, DormancyGuidedReset, causal_log_prob
 from ace_plug.dormancy import ResetEvent, ResetGroup
 
 __all__ = [
@@ -159,11 +137,11 @@ class ACEActor(Actor):
         return actions, gaussian - squash
 
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
-        """ACE: ``(actions, sum_i w_i log pi(a_i|s))``; SB3's own sum when ``causal`` is off."""
+        """``(actions, sum_i w_i log pi(a_i|s))``; SB3's own sum when ``causal`` is off."""
         if not self.causal:
             return super().action_log_prob(obs)
         actions, per_dim = self.per_dim_log_prob(obs)
-        return actions, causal_log_prob(per_dim, self.causal_weights)
+        return actions, causal_log_prob(per_dim, self.causal_weights)  # ACE: the causality-aware log-prob (Eq. 2)
 
 
 class ACEPolicyMixin:
@@ -241,16 +219,19 @@ class ACESAC(SAC):
     loading only trusted files.
 
     Attributes:
-        causal_tracker: the :class:`ace_plug.CausalWeights` (None when ``causal=False``).
-        ace_reset: the :class:`ace_plug.DormancyGuidedReset` (None when ``reset=False``).
-        last_dormancy: the last measured gradient dormancy degree of the actor.
+        ace: the :class:`ace_plug.ACE` object (causal weights, reset schedule, dormancy).
+        causal_tracker: ``ace.causal_tracker``, the :class:`ace_plug.CausalWeights`
+            (None when ``causal=False``).
+        ace_reset: ``ace.ace_reset``, the :class:`ace_plug.DormancyGuidedReset` (None when
+            ``reset=False``).
+        last_dormancy: the last measured gradient dormancy degree of the actor (nan before).
 
     Example (a second on 2 CPU cores):
         >>> from integrations.sb3_ace import ACESAC
         >>> model = ACESAC("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=16,
         ...                policy_kwargs={"net_arch": [16]}, causal_sample_size=64, causal_interval=64, seed=0)
         >>> model = model.learn(100)
-        >>> model.causal_tracker.steps, model.actor.causal_weights.tolist()  # 1 action dim: w = 1
+        >>> model.ace.causal_tracker.steps, model.actor.causal_weights.tolist()  # 1 action dim: w = 1
         (100, [1.0])
     """
 
@@ -303,10 +284,7 @@ class ACESAC(SAC):
         self.eta_max = float(eta_max)
         self.eta_min = float(eta_min)
         self.dormancy_log_every = int(dormancy_log_every)
-        self.causal_tracker: CausalWeights | None = None
-        self.ace_reset: DormancyGuidedReset | None = None
-        self.last_dormancy = math.nan
-        self._ace_updates = 0
+        self.ace: ACE | None = None  # built by _setup_model, on the policy's networks
         self._ace_hook: Any = None
         # SB3's load() builds the model with _init_setup_model=False, then _setup_model()
         self._ace_loading = not kwargs.get("_init_setup_model", True)
@@ -327,23 +305,19 @@ class ACESAC(SAC):
             )
         self.actor.causal = self.causal
         action_dim = int(np.prod(self.action_space.shape))  # type: ignore[union-attr]
-        # ACE (1): D_c and the causal weights, all 1 until the first fit.
-        if self.causal:
-            self.causal_tracker = CausalWeights(
-                action_dim, sample_size=self.causal_sample_size, interval=self.causal_interval,
-                method=self.causal_method, temperature=self.causal_temperature, **self.causal_options,
-            )
-        # ACE (3): soft reset of actor, critic and critic target, guided by the actor's dormancy.
-        if self.reset:
-            self.ace_reset = DormancyGuidedReset(
-                self.actor, self.actor.optimizer,
-                others=[ResetGroup(self.critic, self.critic.optimizer, [self.critic_target])],
-                interval=self.reset_interval, start=self.reset_start, tau=self.dormancy_tau,
-                eta_max=self.eta_max, eta_min=self.eta_min,
-                measure_every=self.dormancy_log_every or None, generator=self.seed,
-            )
-        if self.reset or self.dormancy_log_every:
-            self._ace_hook = self.actor.optimizer.register_step_post_hook(self._after_actor_step)
+        # ACE: D_c and the causal weights (all 1 until the first fit); the soft reset of actor,
+        # critic and critic target guided by the actor's gradient dormancy.
+        self.ace = ACE(
+            action_dim, self.actor, self.actor.optimizer,
+            others=[ResetGroup(self.critic, self.critic.optimizer, [self.critic_target])],
+            causal=self.causal, reset=self.reset, causal_method=self.causal_method,
+            causal_sample_size=self.causal_sample_size, causal_interval=self.causal_interval,
+            causal_temperature=self.causal_temperature, causal_options=self.causal_options,
+            reset_interval=self.reset_interval, reset_start=self.reset_start, tau=self.dormancy_tau,
+            eta_max=self.eta_max, eta_min=self.eta_min, measure_every=self.dormancy_log_every or None,
+            generator=self.seed,
+        )
+        self._ace_hook = self.actor.optimizer.register_step_post_hook(self._after_actor_step)
         if saved is not None:
             self._load_ace_state(saved)
         elif loading:
@@ -356,7 +330,23 @@ class ACESAC(SAC):
                 UserWarning, stacklevel=3,
             )
 
-    # -- ACE (1): every collected transition feeds D_c ---------------------------
+    # -- the ACE object's pieces, under the names the other agents use ----------------
+    @property
+    def causal_tracker(self) -> CausalWeights | None:
+        """``ace.causal_tracker``: D_c and the fits (None when ``causal=False``)."""
+        return self.ace.causal_tracker if self.ace is not None else None
+
+    @property
+    def ace_reset(self) -> DormancyGuidedReset | None:
+        """``ace.ace_reset``: the reset schedule (None when ``reset=False``)."""
+        return self.ace.ace_reset if self.ace is not None else None
+
+    @property
+    def last_dormancy(self) -> float:
+        """The actor's last measured gradient dormancy degree (nan before the first)."""
+        return self.ace.dormancy if self.ace is not None else math.nan
+
+    # -- every collected transition feeds D_c ---------------------------------------
     def _store_transition(
         self,
         replay_buffer: SB3ReplayBuffer,
@@ -368,7 +358,7 @@ class ACESAC(SAC):
     ) -> None:
         # (s_t, a_t, r_t) uses the observation before the step (SB3 has already put the
         # reset observation of finished episodes in new_obs); unnormalised under VecNormalize.
-        if self.causal_tracker is not None:
+        if self.ace is not None and self.ace.causal_tracker is not None:
             if self._vec_normalize_env is not None:
                 obs, reward_ = self._last_original_obs, self._vec_normalize_env.get_original_reward()
             else:
@@ -376,33 +366,31 @@ class ACESAC(SAC):
             n = len(buffer_action)
             # the action the env received: SB3 stores it rescaled to [-1, 1]
             env_action = self.policy.unscale_action(np.asarray(buffer_action))
-            self.causal_tracker.add(_flat_obs(obs, n), env_action.reshape(n, -1), np.asarray(reward_).reshape(n))
-            if self.causal_tracker.maybe_refit():
+            # ACE: D_c gets every env's transition; a refit every causal_interval transitions
+            if self.ace.observe(_flat_obs(obs, n), env_action.reshape(n, -1), np.asarray(reward_).reshape(n)):
                 self._apply_causal_weights()
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
     def _apply_causal_weights(self) -> None:
-        assert self.causal_tracker is not None
-        w = th.as_tensor(self.causal_tracker.weights, dtype=th.float32)
-        self.actor.causal_weights.copy_(w)
-        for i, wi in enumerate(w.tolist()):
+        """Copy the ACE object's causal weights into the actor's ``causal_weights`` and log them."""
+        if self.ace is None:
+            raise RuntimeError("ACESAC has no ACE object yet (the model is not set up)")
+        self.actor.causal_weights.copy_(self.ace.weights)
+        for i, wi in enumerate(self.ace.weights.tolist()):
             self.logger.record(f"ace/causal_weight_{i}", wi)
         if self.verbose >= 1:
-            print(f"ACE: causal weights {np.round(w.numpy(), 3).tolist()} at {self.num_timesteps} steps")
+            print(f"ACE: causal weights {np.round(self.ace.weights.cpu().numpy(), 3).tolist()} "
+                  f"at {self.num_timesteps} steps")
 
-    # -- ACE (3): right after the actor's backward pass and step ---------------------
+    # -- right after the actor's backward pass and step -------------------------------
     def _after_actor_step(self, optimizer: th.optim.Optimizer, args: Any, kwargs: Any) -> None:
-        self._ace_updates += 1
-        if self.ace_reset is not None:
-            event = self.ace_reset.step()
-            if event is not None:
-                self._record_dormancy(event)
-        elif self.dormancy_log_every and self._ace_updates % self.dormancy_log_every == 0:
-            self.last_dormancy = gradient_dormancy(self.actor, self.dormancy_tau)
-            self.logger.record("ace/dormancy", self.last_dormancy)
+        if self.ace is None:
+            return
+        event = self.ace.after_actor_backward()  # ACE: the actor's gradient dormancy; a soft reset when due (Eq. 4)
+        if event is not None:
+            self._record_dormancy(event)
 
     def _record_dormancy(self, event: ResetEvent) -> None:
-        self.last_dormancy = event.dormancy
         self.logger.record("ace/dormancy", event.dormancy)
         if event.reset:
             self.logger.record("ace/reset_eta", event.eta)
@@ -412,13 +400,14 @@ class ACESAC(SAC):
                 print(f"ACE: soft reset at update {event.update}, dormancy {event.dormancy:.3f}, eta {event.eta:.3f}")
 
     def dump_logs(self) -> None:
-        """SB3's logs plus the current causal weights and the fit status."""
-        if self.causal_tracker is not None:
-            for i, wi in enumerate(self.actor.causal_weights.tolist()):
-                self.logger.record(f"ace/causal_weight_{i}", wi)
-            self.logger.record("ace/causal_fits", len(self.causal_tracker.history))
-        if math.isfinite(self.last_dormancy):
-            self.logger.record("ace/dormancy", self.last_dormancy)
+        """SB3's logs plus the ACE object's progress: causal weights, fit counts, dormancy, resets."""
+        if self.ace is not None:
+            for key, value in self.ace.progress().items():
+                if key == "weights":
+                    for i, wi in enumerate(np.asarray(value).ravel().tolist()):
+                        self.logger.record(f"ace/causal_weight_{i}", wi)
+                elif math.isfinite(value):  # reset_eta is nan before the first reset
+                    self.logger.record(f"ace/{key}", value)
         super().dump_logs()
 
     def learn(
@@ -440,7 +429,7 @@ class ACESAC(SAC):
     def _excluded_save_params(self) -> list[str]:
         # The tracker may own a worker process and the schedule holds the networks: their
         # state dicts travel instead (see save), the objects are rebuilt by _setup_model.
-        return super()._excluded_save_params() + ["causal_tracker", "ace_reset", "_ace_hook", "_ace_loading"]  # noqa: RUF005
+        return [*super()._excluded_save_params(), "ace", "_ace_hook", "_ace_loading"]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
         """SB3's ``set_parameters``; a plain SAC policy's state (no ``actor.causal_weights``) is accepted.
@@ -461,21 +450,23 @@ class ACESAC(SAC):
         super().set_parameters(params, exact_match=exact_match, device=device)
 
     def _ace_state(self) -> dict[str, Any]:
-        return {
-            "causal": self.causal_tracker.state_dict() if self.causal_tracker is not None else None,
-            "reset": self.ace_reset.state_dict() if self.ace_reset is not None else None,
-            "updates": self._ace_updates,
-            "last_dormancy": self.last_dormancy,
-        }
+        return {"ace": self.ace.state_dict() if self.ace is not None else None}
 
     def _load_ace_state(self, state: Mapping[str, Any]) -> None:
-        if self.causal_tracker is not None and state.get("causal") is not None:
-            self.causal_tracker.load_state_dict(state["causal"])
-            self.actor.causal_weights.copy_(th.as_tensor(self.causal_tracker.weights))
-        if self.ace_reset is not None and state.get("reset") is not None:
-            self.ace_reset.load_state_dict(state["reset"])
-        self._ace_updates = int(state.get("updates", 0))
-        self.last_dormancy = float(state.get("last_dormancy", math.nan))
+        if self.ace is None:
+            return
+        if state.get("ace") is not None:
+            self.ace.load_state_dict(state["ace"])
+        else:  # saved before the ACE object: the tracker's and schedule's states at the top
+            if self.ace.causal_tracker is not None and state.get("causal") is not None:
+                self.ace.causal_tracker.load_state_dict(state["causal"])
+                self.ace.set_weights(self.ace.causal_tracker.weights)
+            if self.ace.ace_reset is not None and state.get("reset") is not None:
+                self.ace.ace_reset.load_state_dict(state["reset"])
+            self.ace.updates = int(state.get("updates", 0))
+            self.ace.dormancy = float(state.get("last_dormancy", math.nan))
+        if self.ace.causal_tracker is not None:
+            self.actor.causal_weights.copy_(self.ace.weights)
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
         """SB3's ``save``, plus the causal tracker (D_c, weights, history) and reset schedule.
@@ -491,5 +482,5 @@ class ACESAC(SAC):
 
     def close(self) -> None:
         """Stop the causal tracker's background worker, if any (safe to call twice)."""
-        if self.causal_tracker is not None:
-            self.causal_tracker.close()
+        if self.ace is not None:
+            self.ace.close()

@@ -110,10 +110,17 @@ def test_cleanrl_example_argparse_is_built_from_the_dataclass() -> None:
 @pytest.mark.slow
 def test_custom_loop_steps_the_optimizer_then_the_reset(monkeypatch: pytest.MonkeyPatch) -> None:
     spy = _StepSpy(monkeypatch)
+    observed = []
+    original_observe = ace_plug.ACE.observe
+    monkeypatch.setattr(ace_plug.ACE, "observe", lambda ace, *a: observed.append(1) or original_observe(ace, *a))
     out = _load("custom_loop").main(total_steps=400, random_steps=200, causal_interval=200, reset_every=100,
                                     batch_size=32, hidden=32, log_every=10**9)
-    assert len(spy.calls) == 200  # one reset.step() per update
+    assert len(spy.calls) == 200  # one reset.step() per update, through ace.after_actor_backward()
+    assert len(observed) == 400  # ace.observe on every environment step, random ones included
     assert len(out["etas"]) == 2 and all(0.0 <= e <= 0.8 for e in out["etas"])
+    # fits at 200 and 400 steps; the weights rank the known effects (2.0, 1.25, 0, 0.5) and sum to dim A
+    assert out["fits"] == 2 and abs(float(out["weights"].sum()) - 4.0) < 1e-4
+    assert int(np.argmax(out["weights"])) == 0 and int(np.argmin(out["weights"])) == 2
     _assert_rule_followed(spy)
 
 

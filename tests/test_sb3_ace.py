@@ -277,7 +277,7 @@ def test_soft_reset_blends_actor_critic_and_target_toward_fresh_init(tmp_path: P
 
 def test_dormancy_logged_without_reset() -> None:
     model = ACESAC("MlpPolicy", "Pendulum-v1", seed=0, reset=False, dormancy_log_every=10, **TINY).learn(80)
-    assert model.ace_reset is None and model._ace_updates == 30
+    assert model.ace_reset is None and model.ace.updates == 30
     # measured at update 30, the last one: its gradients are still in .grad
     assert model.last_dormancy == gradient_dormancy(model.actor, 0.025)
     assert model.logger.name_to_value["ace/dormancy"] == model.last_dormancy
@@ -289,7 +289,8 @@ def test_save_load_keeps_weights_tracker_and_reset_schedule(tmp_path: Path) -> N
     model = ACESAC("MlpPolicy", synthetic(), seed=0, causal_sample_size=200, causal_interval=200,
                    causal_options={"background": True}, reset_interval=40, reset_start=40, **TINY)
     model.learn(250)  # background fits in a worker process: the worker must not be pickled
-    model.causal_tracker.wait(60)
+    model.ace.wait(60)  # a fit still pending in the worker lands in ACE's weights
+    assert torch.equal(model.ace.weights, torch.as_tensor(model.causal_tracker.weights))
     assert model.causal_tracker.history and model.causal_tracker.diagnostics["worker_pid"] is not None
     model._apply_causal_weights()
     model.save(tmp_path / "ace.zip")
@@ -315,6 +316,26 @@ def test_save_load_keeps_weights_tracker_and_reset_schedule(tmp_path: Path) -> N
         model.close()
         loaded.close()
     assert model.causal_tracker.diagnostics["worker_pid"] is None
+
+
+def test_ace_state_saved_before_the_ace_object_still_loads() -> None:
+    kw = dict(causal_sample_size=64, causal_interval=64, reset_interval=20, reset_start=20,
+              causal_method="reward-ols", **TINY)
+    src = ACESAC("MlpPolicy", synthetic(), seed=0, **kw).learn(90)
+    assert len(src.causal_tracker.history) == 1 and not torch.equal(src.ace.weights, torch.ones(3))
+    # the layout of ACESAC's saved ACE state before issue 11: tracker and schedule at the top
+    old = {"causal": src.causal_tracker.state_dict(), "reset": src.ace_reset.state_dict(),
+           "updates": src.ace.updates, "last_dormancy": src.last_dormancy}
+    dst = ACESAC("MlpPolicy", synthetic(), seed=1, **kw)
+    dst._load_ace_state(old)
+    assert torch.equal(dst.ace.weights, src.ace.weights) and torch.equal(dst.actor.causal_weights, src.ace.weights)
+    assert dst.ace.updates == src.ace.updates == 40 and dst.last_dormancy == src.last_dormancy
+    assert dst.ace_reset.state_dict()["history"] == src.ace_reset.state_dict()["history"]
+    new = ACESAC("MlpPolicy", synthetic(), seed=2, **kw)
+    new._load_ace_state(src._ace_state())  # today's layout: the ACE object's state dict
+    assert torch.equal(new.actor.causal_weights, src.ace.weights) and new.ace.updates == 40
+    for model in (src, dst, new):
+        model.close()
 
 
 # -- bad input -----------------------------------------------------------------------------
