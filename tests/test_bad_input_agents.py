@@ -2,13 +2,13 @@
 
 Guarantees held here:
 
-1. Every numeric field of every agent config (``CommonConfig``, SAC, REDQ, BAC, DrM, CQL)
+1. Every numeric field of every agent config (``RunConfig``, ``OnlineConfig``, SAC, REDQ, BAC, DrM, CQL)
    declares its range on its ``flag(...)``, or is explicitly marked unbounded with a reason
    (a new field without either fails :func:`test_every_numeric_field_declares_a_range`).
 2. A config built in Python with a value outside its range, a nan / inf float, or a value of
    the wrong type is refused at construction (``ValueError`` / ``TypeError`` naming the
    field), also through ``dataclasses.replace``: every agent config inherits
-   ``CommonConfig.__post_init__``. The bound itself is accepted where it is inclusive.
+   ``RunConfig.__post_init__``. The bound itself is accepted where it is inclusive.
 3. The real ``main(argv)`` of every agent refuses an out-of-range, non-finite or
    cross-field-inconsistent flag with argparse's exit status 2 and the flag's name on
    stderr, before any environment, network or run directory is made.
@@ -34,7 +34,8 @@ import torch
 from integrations import bac_ace, cql_ace, drm_ace, redq_ace, sac_ace
 from integrations.bac_ace import BACAgent, BACConfig
 from integrations.common.config import Bounds, build_parser, field_bounds, numeric_fields, parse_config
-from integrations.common.loop import CommonConfig
+from integrations.common.datasets import OfflineDataset
+from integrations.common.loop import OnlineConfig, RunConfig
 from integrations.cql_ace import CQLAgent, CQLConfig
 from integrations.drm_ace import DrMAgent, DrMConfig
 from integrations.make_dataset import MakeDatasetConfig
@@ -43,7 +44,7 @@ from integrations.sac_ace import SACAgent, SACConfig
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny networks (tests/conftest.py)
 
-CONFIGS = (CommonConfig, SACConfig, REDQConfig, BACConfig, DrMConfig, CQLConfig, MakeDatasetConfig)
+CONFIGS = (RunConfig, OnlineConfig, SACConfig, REDQConfig, BACConfig, DrMConfig, CQLConfig, MakeDatasetConfig)
 CPU = torch.device("cpu")
 
 
@@ -100,7 +101,7 @@ def test_every_agent_config_inherits_the_check():
             with pytest.raises(ValueError, match="steps must be >= 1"):
                 cls(steps=0)
             continue
-        assert cls.__post_init__ is CommonConfig.__post_init__, cls.__name__
+        assert cls.__post_init__ is RunConfig.__post_init__, cls.__name__
 
 
 def test_the_ranges_that_matter():
@@ -112,8 +113,8 @@ def test_the_ranges_that_matter():
     assert field_bounds(SACConfig, "polyak") == Bounds(low=0.0, high=1.0, low_exclusive=True)
     assert field_bounds(SACConfig, "eta_min").at_most == "eta_max"
     assert field_bounds(REDQConfig, "target_critics").at_most == "critics"
-    assert field_bounds(CommonConfig, "learning_starts").low == 0  # 0 is a valid setting
-    assert field_bounds(CommonConfig, "threads").low == 0  # 0: torch's default
+    assert field_bounds(OnlineConfig, "learning_starts").low == 0  # 0 is a valid setting
+    assert field_bounds(RunConfig, "threads").low == 0  # 0: torch's default
     assert field_bounds(DrMConfig, "max_episode_steps").low == 0  # 0: the suite's limit
     assert field_bounds(CQLConfig, "causal_refit_every").low == 0  # 0: fit once
     assert field_bounds(CQLConfig, "cql_target_action_gap").unbounded
@@ -146,7 +147,7 @@ def test_python_construction_refuses_out_of_range_values_naming_the_field():
         dataclasses.replace(BACConfig(), eta_min=0.9, eta_max=0.5)
     with pytest.raises(ValueError, match=r"gamma must be in \[0, 1\], got 1.5"):
         dataclasses.replace(DrMConfig(), gamma=1.5)
-    with pytest.raises(ValueError, match=r"updates_per_step must be 1 \(it has no meaning offline\), got 2"):
+    with pytest.raises(TypeError, match="updates_per_step"):  # an online field: offline CQL has none
         CQLConfig(updates_per_step=2)
     with pytest.raises(ValueError) as err:  # every problem is listed, not just the first
         SACConfig(hidden=0, total_steps=-1, polyak=0.0)
@@ -266,7 +267,7 @@ _BAD = {
         (["--cql-temp", "0"], "--cql-temp must be > 0"),
         (["--alpha-lr", "0"], "--alpha-lr must be > 0"),
         (["--policy-lr", "-0.0001"], "--policy-lr must be > 0"),
-        (["--updates-per-step", "2"], "--updates-per-step must be 1 (it has no meaning offline), got 2"),
+        (["--updates-per-step", "2"], "unrecognized arguments: --updates-per-step 2"),  # no online fields offline
         (["--cql-target-action-gap", "nan"], "--cql-target-action-gap must be finite"),
         (["--causal-refit-every", "-1"], "--causal-refit-every must be >= 0"),
     ],
@@ -335,13 +336,17 @@ def test_new_flags_default_off():
 def _agents(tmp_path: Path, **kw: Any) -> dict[str, Any]:
     """One agent of every kind with causal weights, built from configs with ``kw``."""
     space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
-    small = dict(hidden=8, batch_size=8, causal_sample_size=20, causal_interval=20, out=str(tmp_path), **kw)
+    small = dict(hidden=8, batch_size=8, causal_sample_size=20, out=str(tmp_path), **kw)
+    online = dict(small, causal_interval=20)
+    rng = np.random.default_rng(0)
+    dataset = OfflineDataset(rng.normal(size=(100, 3)), rng.uniform(-1, 1, (100, 2)), rng.normal(size=100),
+                             rng.normal(size=(100, 3)), np.zeros(100), np.zeros(100), name="toy")
     agents = {
-        "sac": SACAgent(3, space, SACConfig(algo="ace", **small), CPU),
-        "redq": REDQAgent(3, space, REDQConfig(algo="ace-redq", critics=3, **small), CPU),
-        "bac": BACAgent(3, space, BACConfig(algo="ace-bac", **small), CPU),
-        "cql": CQLAgent(3, space, CQLConfig(algo="cql-ace", **small), CPU, dataset_size=100),
-        "drm": DrMAgent((3,), space, DrMConfig(algo="ace-drm", obs="state", feature_dim=4, **small), CPU),
+        "sac": SACAgent(3, space, SACConfig(algo="ace", **online), CPU),
+        "redq": REDQAgent(3, space, REDQConfig(algo="ace-redq", critics=3, **online), CPU),
+        "bac": BACAgent(3, space, BACConfig(algo="ace-bac", **online), CPU),
+        "cql": CQLAgent(dataset, space, CQLConfig(algo="cql-ace", **small), CPU),
+        "drm": DrMAgent((3,), space, DrMConfig(algo="ace-drm", obs="state", feature_dim=4, **online), CPU),
     }
     return agents
 
@@ -357,8 +362,8 @@ def test_causal_sync_fits_every_agents_weights_in_the_foreground(tmp_path, monke
     agents = _agents(tmp_path, causal_method=method, causal_sync=sync)
     try:
         for name, agent in agents.items():
-            assert agent.causal is not None, name
-            assert agent.causal.background is background, name
+            assert agent.ace.causal_tracker is not None, name
+            assert agent.ace.causal_tracker.background is background, name
     finally:
         for agent in agents.values():
             agent.close()
@@ -402,7 +407,7 @@ def test_causal_sync_directlingam_runs_are_reproducible(tmp_path):
     runs = [sac_ace.main([*argv, "--out", str(tmp_path / f"run{i}")]) for i in range(2)]
     histories = []
     for summary in runs:
-        causal = summary["agent"].causal
+        causal = summary["agent"].ace.causal_tracker
         assert causal.background is False and causal.method_name == "directlingam"
         histories.append([(h.step, np.asarray(h.weights).tolist()) for h in causal.history])
     assert [step for step, _ in histories[0]] == [100, 150, 200]  # every fit at its trigger step
