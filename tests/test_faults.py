@@ -323,7 +323,7 @@ class TestSignalsOnARealRun:
         if sig == signal.SIGKILL:
             assert k % 300 == 0
         # the checkpoint holds exactly k environment steps and the updates that followed them
-        assert saved["buffer"]["size"] == k and saved["agent"]["causal"]["steps"] == k
+        assert saved["buffer"]["size"] == k and saved["agent"]["ace"]["causal"]["steps"] == k
         assert saved["agent"]["updates"] == max(0, k - 200), f"delay {delay:.2f}s"
 
         cfg = SACConfig(**{f.name: saved["config"][f.name] for f in dataclasses.fields(SACConfig)})
