@@ -260,8 +260,8 @@ def bench_ace_overhead(args: argparse.Namespace, threads: int, workdir: Path) ->
                     agent = summary["agent"]
                     inside.append(dict(timer.seconds))
                     events.append({
-                        "causal_fits": len(agent.causal.history) if agent.causal is not None else 0,
-                        "resets": len(agent.reset.history) if agent.reset is not None else 0,
+                        "causal_fits": len(agent.ace.history["fits"]),
+                        "resets": len(agent.ace.history["resets"]),
                         "updates": agent.updates,
                     })
             ratios.append(this["ace"] / this["sac"] - 1.0)
