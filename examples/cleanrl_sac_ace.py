@@ -218,7 +218,7 @@ def train(args: Args) -> dict[str, Any]:
     qf1_target, qf2_target = copy.deepcopy(qf1), copy.deepcopy(qf2)
     q_optimizer = torch.optim.Adam(list(qf1.parameters()) + list(qf2.parameters()), lr=args.q_lr)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr)
-    reset = ace_plug.DormancyGuidedReset(  # ACE: soft reset of actor, Q nets and targets by the actor's dormancy
+    ace_reset = ace_plug.DormancyGuidedReset(  # ACE: soft reset of actor, Q nets and targets by the actor's dormancy
         actor, actor_optimizer, others=[(qf1, q_optimizer, qf1_target), (qf2, q_optimizer, qf2_target)],
         interval=args.reset_interval, start=args.reset_start, tau=args.dormancy_tau,
         eta_max=args.eta_max, eta_min=args.eta_min, generator=args.seed)
@@ -244,7 +244,7 @@ def train(args: Args) -> dict[str, Any]:
     start_time = time.time()
     returns: list[float] = []
     losses: dict[str, list[float]] = {"qf_loss": [], "actor_loss": [], "alpha_loss": []}
-    weights = torch.ones(act_dim, device=device)  # ACE: w, all ones until the first fit
+    causal_weights = torch.ones(act_dim, device=device)  # ACE: w, all ones until the first fit
 
     # TRY NOT TO MODIFY: start the game
     obs, _ = envs.reset(seed=args.seed)
@@ -261,7 +261,7 @@ def train(args: Args) -> dict[str, Any]:
 
         # TRY NOT TO MODIFY: execute the game and log data.
         next_obs, rewards, terminations, truncations, infos = envs.step(actions)
-        weights = torch.as_tensor(infos["causal_weights"], device=device)  # ACE: the current w, shape (A,)
+        causal_weights = torch.as_tensor(infos["causal_weights"], device=device)  # ACE: the current w, shape (A,)
         if "episode" in infos:
             for i in np.flatnonzero(infos["_episode"]):
                 returns.append(float(infos["episode"]["r"][i]))
@@ -282,7 +282,7 @@ def train(args: Args) -> dict[str, Any]:
                 torch.as_tensor(x[idx], device=device) for x in (rb_obs, rb_next_obs, rb_actions, rb_rewards, rb_dones))
             with torch.no_grad():
                 nxt = actor.get_action(b_next_obs)
-                next_log_pi = ace_plug.causal_log_prob(nxt.log_prob, weights, keepdim=True)  # ACE: (B, 1), Eq. 2
+                next_log_pi = ace_plug.causal_log_prob(nxt.log_prob, causal_weights, keepdim=True)  # ACE: (B, 1), Eq. 2
                 min_qf_next_target = torch.min(qf1_target(b_next_obs, nxt.action), qf2_target(b_next_obs, nxt.action))
                 min_qf_next_target = min_qf_next_target - alpha * next_log_pi  # the operator T_c (Eq. 3)
                 next_q_value = b_rewards + (1 - b_dones) * args.gamma * min_qf_next_target  # (B, 1)
@@ -297,13 +297,13 @@ def train(args: Args) -> dict[str, Any]:
             if global_step % args.policy_frequency == 0:  # TD3-style delayed update
                 for _ in range(args.policy_frequency):  # compensate for the delay: as many policy updates
                     pi = actor.get_action(b_obs)
-                    log_pi = ace_plug.causal_log_prob(pi.log_prob, weights, keepdim=True)  # ACE: (B, 1)
+                    log_pi = ace_plug.causal_log_prob(pi.log_prob, causal_weights, keepdim=True)  # ACE: (B, 1)
                     min_qf_pi = torch.min(qf1(b_obs, pi.action), qf2(b_obs, pi.action))
                     actor_loss = (alpha * log_pi - min_qf_pi).mean()
                     actor_optimizer.zero_grad()
                     actor_loss.backward()
                     actor_optimizer.step()
-                    event = reset.step()  # ACE: after backward() and step(), before the next zero_grad()
+                    event = ace_reset.step()  # ACE: after backward() and step(), before the next zero_grad()
                     if event is not None and event.reset:
                         print(f"step {global_step}: soft reset at policy update {event.update}, "
                               f"dormancy {event.dormancy:.3f}, eta {event.eta:.3f}", flush=True)
@@ -329,7 +329,7 @@ def train(args: Args) -> dict[str, Any]:
             sps = int(global_step / (time.time() - start_time))
             print(f"{run_name} step {global_step}: return(last 5) {recent:.1f}, alpha {alpha:.3f}, "
                   f"qf_loss {losses['qf_loss'][-1] if losses['qf_loss'] else float('nan'):.3f}, "
-                  f"w {[round(float(w), 2) for w in envs.causal_weights]}, resets {len(reset.history)}, SPS {sps}", flush=True)
+                  f"w {[round(float(w), 2) for w in envs.causal_weights]}, resets {len(ace_reset.history)}, SPS {sps}", flush=True)
 
     tracker = envs.tracker
     envs.close()
@@ -340,8 +340,8 @@ def train(args: Args) -> dict[str, Any]:
         "alpha": alpha,
         "weights": tracker.weights.copy(),
         "fits": len(tracker.history),
-        "resets": list(reset.history),
-        "policy_updates": reset.updates,
+        "resets": list(ace_reset.history),
+        "policy_updates": ace_reset.updates,
     }
 
 
