@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
-import numpy as np
+import numpy as np  # noqa: F401 - the doctests use it
 import torch
 
 if __package__ in (None, ""):  # run as a script: make `integrations` importable
@@ -54,7 +54,10 @@ from integrations.sac_ace import SACAgent, SACConfig, Variant, report, train_age
 __all__ = ["BACConfig", "BACAgent", "expectile_loss", "train", "main", "VARIANTS", "ALGOS"]
 
 #: ``--algo`` -> the ACE plug-ins it uses (the CLI choices come from it).
-VARIANTS: dict[str, Variant] = {"ace-bac": Variant(causal=True, reset=True), "bac": Variant(causal=False, reset=False)}
+VARIANTS: dict[str, Variant] = {
+    "ace-bac": Variant(causal_entropy=True, soft_reset=True),
+    "bac": Variant(causal_entropy=False, soft_reset=False),
+}
 ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
 

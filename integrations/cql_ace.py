@@ -67,7 +67,10 @@ __all__ = [
 ]
 
 #: ``--algo`` -> the ACE plug-ins it uses (the CLI choices come from it).
-VARIANTS: dict[str, Variant] = {"cql": Variant(causal=False, reset=False), "cql-ace": Variant(causal=True, reset=True)}
+VARIANTS: dict[str, Variant] = {
+    "cql": Variant(causal_entropy=False, soft_reset=False),
+    "cql-ace": Variant(causal_entropy=True, soft_reset=True),
+}
 ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
 

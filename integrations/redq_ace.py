@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
-import numpy as np
+import numpy as np  # noqa: F401 - the doctests use it
 import torch
 
 if __package__ in (None, ""):  # run as a script: make `integrations` importable
@@ -51,7 +51,10 @@ __all__ = [
 ]
 
 #: ``--algo`` -> the ACE plug-ins it uses (the CLI choices come from it).
-VARIANTS: dict[str, Variant] = {"ace-redq": Variant(causal=True, reset=True), "redq": Variant(causal=False, reset=False)}
+VARIANTS: dict[str, Variant] = {
+    "ace-redq": Variant(causal_entropy=True, soft_reset=True),
+    "redq": Variant(causal_entropy=False, soft_reset=False),
+}
 ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
 #: Target entropies of MBPO (Janner et al. 2019) that the REDQ release uses by default.

@@ -38,7 +38,12 @@ from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.envs import make_env
 from integrations.common.loop import (
-    OnlineConfig, RunConfig, print_summary, resolve_device, run_off_policy, seed_everything,
+    OnlineConfig,
+    RunConfig,
+    print_summary,
+    resolve_device,
+    run_off_policy,
+    seed_everything,
 )
 from integrations.common.networks import EnsembleCritic, SquashedGaussianActor, adam, frozen, soft_update
 
@@ -51,16 +56,16 @@ __all__ = [
 class Variant(NamedTuple):
     """Which ACE plug-ins an ``--algo`` variant uses."""
 
-    causal: bool  #: the causality-aware entropy with refitted causal weights (Eq. 1-3)
-    reset: bool  #: the gradient-dormancy-guided soft reset (Eq. 4)
+    causal_entropy: bool  #: the causality-aware entropy, with causal weights refitted on D_c (Eq. 1-3)
+    soft_reset: bool  #: the gradient-dormancy-guided soft reset (Eq. 4)
 
 
 #: ``--algo`` -> the plug-ins it uses: the one list of SAC's variants (the CLI choices come from it).
 VARIANTS: dict[str, Variant] = {
-    "ace": Variant(causal=True, reset=True),
-    "causal-sac": Variant(causal=True, reset=False),
-    "sac-reset": Variant(causal=False, reset=True),
-    "sac": Variant(causal=False, reset=False),
+    "ace": Variant(causal_entropy=True, soft_reset=True),
+    "causal-sac": Variant(causal_entropy=True, soft_reset=False),
+    "sac-reset": Variant(causal_entropy=False, soft_reset=True),
+    "sac": Variant(causal_entropy=False, soft_reset=False),
 }
 ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
@@ -73,7 +78,7 @@ def variants_help(variants: dict[str, Variant]) -> str:
         'variant: ace (causal entropy + reset), sac (neither)'
     """
     def what(v: Variant) -> str:
-        parts = [name for name, on in (("causal entropy", v.causal), ("reset", v.reset)) if on]
+        parts = [name for name, on in (("causal entropy", v.causal_entropy), ("reset", v.soft_reset)) if on]
         return " + ".join(parts) or "neither"
 
     return "variant: " + ", ".join(f"{name} ({what(v)})" for name, v in variants.items())
@@ -172,9 +177,9 @@ class SACBase:
         # dormancy, and that dormancy measured every log_every updates for the logs.
         self.ace = ACE(
             action_dim, self.actor, self.actor_opt, others=self.reset_groups(),
-            causal=variant.causal, causal_sample_size=causal_sample_size, causal_interval=causal_interval,
+            causal=variant.causal_entropy, causal_sample_size=causal_sample_size, causal_interval=causal_interval,
             causal_method=cfg.causal_method, causal_temperature=cfg.causal_temperature, causal_sync=cfg.causal_sync,
-            reset=variant.reset, reset_interval=cfg.reset_interval, reset_start=cfg.reset_start,
+            reset=variant.soft_reset, reset_interval=cfg.reset_interval, reset_start=cfg.reset_start,
             tau=cfg.dormancy_tau, eta_max=cfg.eta_max, eta_min=cfg.eta_min, measure_every=cfg.log_every,
             generator=cfg.seed,
         )

@@ -249,7 +249,7 @@ def test_resume_restores_v_counters_and_buffer(tmp_path):
     assert saved["step"] == 300 and saved["buffer"]["size"] == 300 and saved["agent"]["updates"] == 100
     fresh = BACAgent(3, gym.spaces.Box(-2.0, 2.0, (1,), np.float32), tiny(tmp_path), CPU)
     fresh.load_state_dict(saved["agent"])
-    for p, q in zip(fresh.value.parameters(), first["agent"].value.parameters()):
+    for p, q in zip(fresh.value.parameters(), first["agent"].value.parameters(), strict=True):
         assert torch.equal(p, q)
     assert fresh.value_opt.state_dict()["state"].keys() == first["agent"].value_opt.state_dict()["state"].keys()
     summary = train(tiny(tmp_path, total_steps=400, resume=True, checkpoint_every=300, eval_every=300))

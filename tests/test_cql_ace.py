@@ -269,7 +269,7 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, data_path)
     assert b.updates == 40 and b.causal_history()[0] == [0, 15, 30]
     assert a.causal_history() == b.causal_history()
     for p, q in zip([*a.actor.parameters(), *a.critic.parameters(), *a.critic_target.parameters()],
-                    [*b.actor.parameters(), *b.critic.parameters(), *b.critic_target.parameters()]):
+                    [*b.actor.parameters(), *b.critic.parameters(), *b.critic_target.parameters()], strict=True):
         torch.testing.assert_close(p, q, rtol=0, atol=0)
     assert a.log_alpha_prime.item() == b.log_alpha_prime.item()
     np.testing.assert_equal(read_csv(tmp_path / "full" / "eval.csv"), read_csv(tmp_path / "cut" / "eval.csv"))

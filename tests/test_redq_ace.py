@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import torch
 
+from integrations import redq_ace
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint
 from integrations.common.runlog import read_csv
-from integrations import redq_ace
 from integrations.redq_ace import ALGOS, REDQAgent, REDQConfig, main, resolve_target_entropy, train
 
 SPACE = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
@@ -123,7 +123,7 @@ def test_one_update_is_g_critic_steps_with_polyak_each_and_one_policy_step(tmp_p
     actor_steps = {int(s["step"]) for s in agent.actor_opt.state.values()}
     alpha_steps = {int(s["step"]) for s in agent.alpha_opt.state.values()}
     assert critic_steps == {5} and actor_steps == {1} and alpha_steps == {1}
-    assert all(not torch.equal(b, p) for b, p in zip(before, agent.critic_target.parameters()))
+    assert all(not torch.equal(b, p) for b, p in zip(before, agent.critic_target.parameters(), strict=True))
     for key in ("critic_loss", "actor_loss", "q_mean", "alpha_loss"):
         assert math.isfinite(float(metrics[key])), key
     agent.update(buf)
@@ -209,7 +209,7 @@ def test_resume_continues_counters_buffer_and_subset_generator(tmp_path):
     fresh.load_state_dict(saved["agent"])
     assert fresh.critic_updates == 400
     assert torch.equal(fresh.subset_rng.get_state(), first["agent"].subset_rng.get_state())
-    for p, q in zip(fresh.critic_target.parameters(), first["agent"].critic_target.parameters()):
+    for p, q in zip(fresh.critic_target.parameters(), first["agent"].critic_target.parameters(), strict=True):
         assert torch.equal(p, q)
     summary = train(tiny(tmp_path, total_steps=400, resume=True, checkpoint_every=300, eval_every=300))
     agent = summary["agent"]

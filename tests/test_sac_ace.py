@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -11,6 +10,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -19,8 +19,6 @@ from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint
 from integrations.common.runlog import read_csv
 from integrations.sac_ace import ALGOS, SACAgent, SACConfig, main, train
-
-import gymnasium as gym
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -161,7 +159,7 @@ def test_every_variant_trains_with_finite_losses(tmp_path, algo):
 def test_seeding_makes_runs_identical(tmp_path):
     a = train(tiny(tmp_path / "a", total_steps=400, eval_every=400, checkpoint_every=400))
     b = train(tiny(tmp_path / "b", total_steps=400, eval_every=400, checkpoint_every=400))
-    for p, q in zip(a["agent"].actor.parameters(), b["agent"].actor.parameters()):
+    for p, q in zip(a["agent"].actor.parameters(), b["agent"].actor.parameters(), strict=True):
         assert torch.equal(p, q)
     assert a["last_eval"] == b["last_eval"]
 

@@ -27,8 +27,9 @@ import dataclasses
 import json
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -36,7 +37,14 @@ import numpy as np
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.loop import (
-    RunConfig, advance_progress, check_resume_config, evaluate, interruptible, load_into, progress_bar, seed_everything,
+    RunConfig,
+    advance_progress,
+    check_resume_config,
+    evaluate,
+    interruptible,
+    load_into,
+    progress_bar,
+    seed_everything,
     set_threads,
 )
 from integrations.common.plots import plot_causal_weights, plot_learning_curve
