@@ -22,7 +22,7 @@ Eq. 30). :meth:`CQLAgent.update` is the whole gradient step, top to bottom.
 
 ACE is one :class:`ace_plug.ACE` object, ``agent.ace``; search for ``# ACE:`` to find its
 call sites: the causal weights are fitted on ``--causal-sample-size`` random dataset
-transitions before the first gradient step (``--causal-refit-every K``: again on a fresh
+transitions (normalised states, as the networks see them) before the first gradient step (``--causal-refit-every K``: again on a fresh
 subset every ``K`` steps), the weighted log-prob replaces ``log pi`` in the actor loss, the
 temperature loss, the soft target (with ``--backup-entropy``) and the penalty's
 importance-sampling densities (unless ``--no-causal-importance-sampling``), and the soft
