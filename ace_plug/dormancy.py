@@ -40,8 +40,9 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence, Union
+from typing import Any
 
 import torch
 from torch import nn
@@ -396,7 +397,7 @@ def _blend_(dst: nn.Module, phi: nn.Module, eta: float, names: Sequence[str]) ->
             p.mul_(1.0 - eta).add_(fresh, alpha=eta)
 
 
-TargetsLike = Union[nn.Module, Sequence[nn.Module], None]
+TargetsLike = nn.Module | Sequence[nn.Module] | None
 
 
 def _as_targets(targets: TargetsLike, where: str = "targets") -> list[nn.Module]:
@@ -546,7 +547,7 @@ class ResetEvent:
     dormancy_by_layer: dict[str, float] = field(default_factory=dict)
 
 
-GroupLike = Union[nn.Module, ResetGroup, tuple]
+GroupLike = nn.Module | ResetGroup | tuple
 
 
 def _as_group(item: GroupLike) -> ResetGroup:
@@ -652,7 +653,7 @@ class DormancyGuidedReset:
     @classmethod
     def authors_defaults(
         cls, policy: nn.Module, policy_optim: torch.optim.Optimizer | None = None, **kwargs: Any
-    ) -> "DormancyGuidedReset":
+    ) -> DormancyGuidedReset:
         """The released ACE code's schedule: interval 100,000, start 5,000, tau 0.05, eta in [0.1, 0.8].
 
         Compared with the class defaults (the paper's Table: interval 200,000, tau 0.025,

@@ -31,7 +31,8 @@ kind out as in).
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, TypeVar, Union
+from collections.abc import Mapping
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -46,7 +47,7 @@ __all__ = [
 ]
 
 ArrayLike = TypeVar("ArrayLike", float, np.ndarray, torch.Tensor)
-Number = Union[float, np.ndarray, torch.Tensor]
+Number = float | np.ndarray | torch.Tensor
 
 
 def _sigmoid(x: Any) -> Any:
@@ -223,7 +224,9 @@ def exploitation_lambda(beta: ArrayLike, *, target_lambda: float = 0.6, temperat
     return target_lambda * _sigmoid(-temperature * (beta - target))
 
 
-def perturb_factor(beta: ArrayLike, *, rate: float = 2.0, min_factor: float = 0.2, max_factor: float = 0.9) -> ArrayLike:
+def perturb_factor(
+    beta: ArrayLike, *, rate: float = 2.0, min_factor: float = 0.2, max_factor: float = 0.9
+) -> ArrayLike:
     """DrM's perturbation factor ``alpha = clip(1 - rate * beta, min_factor, max_factor)``.
 
     DrM perturbs ``theta <- alpha theta + (1 - alpha) phi``; in :func:`ace_plug.soft_reset`

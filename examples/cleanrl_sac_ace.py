@@ -121,8 +121,9 @@ def _field_docs(cls: type) -> dict[str, str]:
     body = ast.parse(inspect.getsource(cls)).body[0].body  # type: ignore[attr-defined]
     for node, nxt in itertools.pairwise(body):
         is_field = isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
-        if is_field and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str):
-            docs[node.target.id] = nxt.value.value  # type: ignore[union-attr]
+        doc = nxt.value.value if isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant) else None
+        if is_field and isinstance(doc, str):
+            docs[node.target.id] = doc  # type: ignore[union-attr]
     return docs
 
 
@@ -136,7 +137,8 @@ def parse_args(argv: Sequence[str] | None = None) -> Args:
             parser.add_argument(flag, type=lambda s: s.lower() in ("1", "true", "yes"), default=default,
                                 metavar="BOOL", help=f"{docs.get(f.name, '')} (default {default})")
         else:
-            parser.add_argument(flag, type=type(default), default=default, help=f"{docs.get(f.name, '')} (default {default})")
+            help_text = f"{docs.get(f.name, '')} (default {default})"
+            parser.add_argument(flag, type=type(default), default=default, help=help_text)
     return Args(**vars(parser.parse_args(argv)))
 
 
@@ -214,7 +216,8 @@ def train(args: Args) -> dict[str, Any]:
     low, high = envs.single_action_space.low, envs.single_action_space.high
 
     actor = Actor(obs_dim, act_dim, args.hidden, low, high, args.tanh_correction).to(device)
-    qf1, qf2 = SoftQNetwork(obs_dim, act_dim, args.hidden).to(device), SoftQNetwork(obs_dim, act_dim, args.hidden).to(device)
+    qf1 = SoftQNetwork(obs_dim, act_dim, args.hidden).to(device)
+    qf2 = SoftQNetwork(obs_dim, act_dim, args.hidden).to(device)
     qf1_target, qf2_target = copy.deepcopy(qf1), copy.deepcopy(qf2)
     q_optimizer = torch.optim.Adam(list(qf1.parameters()) + list(qf2.parameters()), lr=args.q_lr)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr)
@@ -257,7 +260,8 @@ def train(args: Args) -> dict[str, Any]:
             actions = envs.action_space.sample()
         else:
             with torch.no_grad():
-                actions = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device)).action.cpu().numpy()
+                obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device)
+                actions = actor.get_action(obs_t).action.cpu().numpy()
 
         # TRY NOT TO MODIFY: execute the game and log data.
         next_obs, rewards, terminations, truncations, infos = envs.step(actions)
@@ -321,7 +325,7 @@ def train(args: Args) -> dict[str, Any]:
             if global_step % args.target_network_frequency == 0:
                 with torch.no_grad():
                     for net, target in ((qf1, qf1_target), (qf2, qf2_target)):
-                        for p, p_t in zip(net.parameters(), target.parameters()):
+                        for p, p_t in zip(net.parameters(), target.parameters(), strict=True):
                             p_t.lerp_(p, args.tau)
 
         if args.log_every and global_step % args.log_every < args.num_envs:
@@ -329,7 +333,8 @@ def train(args: Args) -> dict[str, Any]:
             sps = int(global_step / (time.time() - start_time))
             print(f"{run_name} step {global_step}: return(last 5) {recent:.1f}, alpha {alpha:.3f}, "
                   f"qf_loss {losses['qf_loss'][-1] if losses['qf_loss'] else float('nan'):.3f}, "
-                  f"w {[round(float(w), 2) for w in envs.causal_weights]}, resets {len(ace_reset.history)}, SPS {sps}", flush=True)
+                  f"w {[round(float(w), 2) for w in envs.causal_weights]}, resets {len(ace_reset.history)}, "
+                  f"SPS {sps}", flush=True)
 
     tracker = envs.tracker
     envs.close()

@@ -56,7 +56,8 @@ def main(phases: int = 4, steps_per_phase: int = 400, tau: float = 0.025, seed: 
         before = gradient_dormancy(model, tau)
         eta = soft_reset(model, optim, tau=tau)  # after backward() and step(), before zero_grad()
         after = dormancy_on_batch(model, x, y, tau)  # the reset network on the same batch
-        log.append({"phase": phase, "loss": loss.item(), "dormancy_before": before, "eta": eta, "dormancy_after": after})
+        log.append({"phase": phase, "loss": loss.item(), "dormancy_before": before, "eta": eta,
+                    "dormancy_after": after})
         print(
             f"phase {phase}: loss {loss.item():8.4f} | dormancy before reset {before:6.1%} "
             f"-> eta {eta:.3f} -> dormancy after {after:6.1%}"

@@ -122,14 +122,17 @@ class DrMConfig(CommonConfig):
     perturb_interval: int = flag(100_000, "agent steps between perturbations (DrM: 200,000 frames)", low=1)
     perturb_rate: float = flag(2.0, "perturbation factor alpha = clip(1 - rate * beta, min, max)", low=0.0)
     perturb_min: float = flag(0.2, "minimum perturbation factor alpha", low=0.0, high=1.0, at_most="perturb_max")
-    perturb_max: float = flag(0.9, "maximum perturbation factor alpha (DrM: 0.9 cheetah/walker, else 0.6)", low=0.0, high=1.0)
-    expectile: float = flag(0.9, "expectile of the exploitation value V", low=0.0, high=1.0, low_exclusive=True, high_exclusive=True)
+    perturb_max: float = flag(0.9, "maximum perturbation factor alpha (DrM: 0.9 cheetah/walker, else 0.6)",
+                              low=0.0, high=1.0)
+    expectile: float = flag(0.9, "expectile of the exploitation value V", low=0.0, high=1.0, low_exclusive=True,
+                            high_exclusive=True)
     target_lambda: float = flag(0.6, "maximum weight lambda of V in the critic target", low=0.0, high=1.0)
     lambda_temperature: float = flag(50.0, "temperature of lambda(beta)", low=0.0)
     causal_sample_size: int = flag(10_000, "N_c: transitions in the local buffer D_c", low=10)
     causal_interval: int = flag(10_000, "I: agent steps between causal refits", low=1)
     causal_temperature: float = flag(1.0, "softmax temperature of the causal weights", low=0.0, low_exclusive=True)
-    noise_min_std: float = flag(0.0, "lower bound of each dimension's noise std (ace-drm)", low=0.0, at_most="noise_max_std")
+    noise_min_std: float = flag(0.0, "lower bound of each dimension's noise std (ace-drm)", low=0.0,
+                                at_most="noise_max_std")
     noise_max_std: float = flag(1.0, "upper bound of each dimension's noise std (ace-drm)", low=0.0)
 
 
@@ -358,7 +361,8 @@ class DrMAgent:
     def perturb(self) -> float:
         """DrM's perturbation of actor, critic (+ target) and value by ``alpha(beta)``; returns eta."""
         c = self.cfg
-        alpha = float(perturb_factor(self.beta, rate=c.perturb_rate, min_factor=c.perturb_min, max_factor=c.perturb_max))
+        alpha = float(perturb_factor(self.beta, rate=c.perturb_rate, min_factor=c.perturb_min,
+                                     max_factor=c.perturb_max))
         eta = 1.0 - alpha
         seed = c.seed * 1_000 + self.perturbations
         soft_reset(self.actor, self.actor_opt, eta, init_fn=_perturb_init, generator=seed)

@@ -431,7 +431,9 @@ class ACESAC(SAC):
         # state dicts travel instead (see save), the objects are rebuilt by _setup_model.
         return [*super()._excluded_save_params(), "ace", "_ace_hook", "_ace_loading"]
 
-    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
+    def set_parameters(
+        self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto"
+    ) -> None:
         """SB3's ``set_parameters``; a plain SAC policy's state (no ``actor.causal_weights``) is accepted.
 
         The actor's ``causal_weights`` buffer is then kept as it is (all ones on a fresh

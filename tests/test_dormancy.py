@@ -96,7 +96,7 @@ def test_fresh_init_matches_a_newly_constructed_model():
     torch.manual_seed(11)
     reference = _mlp()
     phi = fresh_init(model, generator=11)
-    for p, q in zip(phi.parameters(), reference.parameters()):
+    for p, q in zip(phi.parameters(), reference.parameters(), strict=True):
         assert torch.equal(p, q)
     # the model itself is untouched and the global RNG is not consumed
     state = torch.random.get_rng_state()
@@ -111,7 +111,7 @@ def test_soft_reset_is_the_convex_blend_with_seeded_phi():
     phi = fresh_init(model, generator=5)
     eta = soft_reset(model, eta=0.3, generator=5)
     assert eta == 0.3
-    for p, t, f in zip(model.parameters(), theta.parameters(), phi.parameters()):
+    for p, t, f in zip(model.parameters(), theta.parameters(), phi.parameters(), strict=True):
         torch.testing.assert_close(p, 0.7 * t + 0.3 * f, rtol=0, atol=1e-7)
         assert not torch.equal(p, t)
 
@@ -226,9 +226,9 @@ def test_targets_move_toward_the_same_phi():
     theta, theta_target = copy.deepcopy(model), copy.deepcopy(target)
     phi = fresh_init(model, generator=9)
     soft_reset(model, eta=0.4, generator=9, targets=[target])
-    for p, t, f in zip(target.parameters(), theta_target.parameters(), phi.parameters()):
+    for p, t, f in zip(target.parameters(), theta_target.parameters(), phi.parameters(), strict=True):
         torch.testing.assert_close(p, 0.6 * t + 0.4 * f, rtol=0, atol=1e-7)
-    for p, t, f in zip(model.parameters(), theta.parameters(), phi.parameters()):
+    for p, t, f in zip(model.parameters(), theta.parameters(), phi.parameters(), strict=True):
         torch.testing.assert_close(p, 0.6 * t + 0.4 * f, rtol=0, atol=1e-7)
     with pytest.raises(ValueError, match="targets"):
         soft_reset(model, eta=0.1, targets=[nn.Linear(3, 4)])
@@ -264,7 +264,7 @@ def test_schedule_resets_at_interval_after_start_with_policy_dormancy():
     assert len(critic_opt.state) == 0
     assert schedule.history == events
     # critic and its target moved toward the same fresh network: they stay equal
-    for p, q in zip(critic.parameters(), critic_target.parameters()):
+    for p, q in zip(critic.parameters(), critic_target.parameters(), strict=True):
         torch.testing.assert_close(p, q)
 
 
@@ -402,7 +402,8 @@ def test_step_without_gradients_at_a_due_update_raises_and_resets_nothing():
     assert schedule.step() is None  # not due: only counts, gradients are not read
     opt.zero_grad()  # set_to_none=True: the gradients are gone before the due update
     before = [p.detach().clone() for p in (*policy.parameters(), *critic.parameters())]
-    with pytest.raises(RuntimeError, match=r"update 2 \(a reset\).*after the actor's loss.backward\(\) and optimizer.step\(\)"):
+    rule = r"update 2 \(a reset\).*after the actor's loss.backward\(\) and optimizer.step\(\)"
+    with pytest.raises(RuntimeError, match=rule):
         schedule.step()
     assert schedule.updates == 2 and schedule.history == [] and len(opt.state) == 2
     after = [p.detach() for p in (*policy.parameters(), *critic.parameters())]

@@ -49,7 +49,7 @@ def test_random_shift_equals_hand_shifted_image():
     y, (dy, dx) = aug(x, generator=torch.Generator().manual_seed(1), return_shifts=True)
     assert y.shape == x.shape and y.dtype == torch.float32
     assert int(dy.abs().max()) <= 4 and int(dx.abs().max()) <= 4
-    assert len({(int(a), int(b)) for a, b in zip(dy, dx)}) > 5  # shifts differ across the batch
+    assert len({(int(a), int(b)) for a, b in zip(dy, dx, strict=True)}) > 5  # shifts differ across the batch
     for i in range(x.shape[0]):
         # hand shift: replicate-pad by 4, crop the window starting at (4 + dy, 4 + dx)
         padded = np.pad(x[i].numpy(), ((0, 0), (4, 4), (4, 4)), mode="edge")
@@ -71,7 +71,7 @@ def test_nstep_returns_equal_hand_computation():
     b = buf.sample_nstep(512, n=3, gamma=0.9)
     seen = set()
     for o, r, nxt, d, k in zip(b.obs[:, 0].tolist(), b.rewards.tolist(), b.next_obs[:, 0].tolist(),
-                               b.discounts.tolist(), b.steps.tolist()):
+                               b.discounts.tolist(), b.steps.tolist(), strict=True):
         t = int(o)
         end = 5 if t <= 5 else 9
         m = min(3, end - t + 1)
@@ -87,7 +87,7 @@ def test_nstep_stops_at_newest_step_and_resume_ends_the_episode():
     for t in range(7):  # ring of 5: steps 2..6 kept, newest 6, episode still running
         buf.add([t], [0.0], 1.0, [t + 1], False, False)
     b = buf.sample_nstep(256, n=3, gamma=1.0)
-    for o, k in zip(b.obs[:, 0].tolist(), b.steps.tolist()):
+    for o, k in zip(b.obs[:, 0].tolist(), b.steps.tolist(), strict=True):
         assert k == min(3, 6 - int(o) + 1)  # never runs past the newest step into old data
     fresh = NStepReplayBuffer(obs_dim=1, action_dim=1, capacity=5, seed=0)
     fresh.load_state_dict(buf.state_dict())
@@ -119,7 +119,7 @@ def test_frame_stack_buffer_rebuilds_the_stacks_it_was_given(tmp_path):
     assert len(buf) == 9 and buf.frames_stored == 9 + 2 * 3  # one frame a step + 3 per reset
     b = buf.sample_nstep(64, n=1, gamma=0.99)
     assert b.obs.shape == (64, 9, 4, 4) and b.obs.dtype == torch.uint8
-    for o, r, n in zip(b.obs, b.rewards.tolist(), b.next_obs):
+    for o, r, n in zip(b.obs, b.rewards.tolist(), b.next_obs, strict=True):
         np.testing.assert_array_equal(o.numpy(), given[r][0])
         np.testing.assert_array_equal(n.numpy(), given[r][1])
     # checkpoint round trip (what --resume does)
@@ -136,7 +136,7 @@ def test_frame_stack_buffer_never_samples_overwritten_frames():
         for t, (o, n) in enumerate(_episode_stacks(10 * ep, 2)):
             buf.add(o, [0.0], float(10 * ep + t), n, False, t == 1)
     b = buf.sample_nstep(64, n=1)
-    for o, r in zip(b.obs, b.rewards.tolist()):
+    for o, r in zip(b.obs, b.rewards.tolist(), strict=True):
         ep, t = divmod(int(r), 10)
         np.testing.assert_array_equal(o.numpy(), _episode_stacks(10 * ep, 2)[t][0])
 
@@ -203,7 +203,7 @@ def test_critic_target_equals_hand_computation(tmp_path):
 def test_beta_is_gradient_dormancy_for_ace_and_activation_ratio_for_drm(tmp_path):
     buf = NStepReplayBuffer(5, 3, 100, seed=0)
     rng = np.random.default_rng(0)
-    for t in range(40):
+    for _ in range(40):
         buf.add(rng.normal(size=5), rng.uniform(-1, 1, 3), rng.normal(), rng.normal(size=5), False, False)
     for algo in ("ace-drm", "drm"):
         agent = _agent(tmp_path, algo)

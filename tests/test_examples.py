@@ -98,7 +98,8 @@ def test_cleanrl_example_argparse_is_built_from_the_dataclass() -> None:
     args = module.parse_args(["--env-id", "Pendulum-v1", "--reset-interval", "50", "--autotune", "false",
                               "--tanh-correction", "epsilon"])
     assert isinstance(args, module.Args)
-    assert (args.env_id, args.reset_interval, args.autotune, args.tanh_correction) == ("Pendulum-v1", 50, False, "epsilon")
+    got = (args.env_id, args.reset_interval, args.autotune, args.tanh_correction)
+    assert got == ("Pendulum-v1", 50, False, "epsilon")
     assert args.seed == module.Args().seed and args.q_lr == module.Args().q_lr
     docs = module._field_docs(module.Args)
     import dataclasses

@@ -118,7 +118,8 @@ def test_awaken_std_values_at_known_beta(kind):
 
 def test_schedule_functions_work_on_arrays_and_tensors():
     b = np.array([0.0, 0.2, 1.0])
-    np.testing.assert_allclose(exploitation_lambda(b), [0.6 / (1 + math.exp(-10)), 0.3, 0.6 / (1 + math.exp(40))], atol=1e-12)
+    want = [0.6 / (1 + math.exp(-10)), 0.3, 0.6 / (1 + math.exp(40))]
+    np.testing.assert_allclose(exploitation_lambda(b), want, atol=1e-12)
     torch.testing.assert_close(perturb_factor(torch.tensor([0.0, 0.2, 0.6])), torch.tensor([0.9, 0.6, 0.2]))
     np.testing.assert_allclose(linear_decay(np.array([0, 250, 500, 1000]), 1.0, 0.1, 500), [1.0, 0.55, 0.1, 0.1])
     with pytest.raises(ValueError):

@@ -7,7 +7,6 @@ import copy
 import math
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -19,7 +18,7 @@ from stable_baselines3.common.logger import configure
 from ace_plug import causal_log_prob, gradient_dormancy
 from ace_plug.dormancy import fresh_init
 from ace_plug.synthetic import SyntheticCausalEnv
-from integrations.sb3_ace import ACEActor, ACESAC
+from integrations.sb3_ace import ACESAC, ACEActor
 
 TINY = dict(learning_starts=50, batch_size=32, policy_kwargs={"net_arch": [32, 32]}, device="cpu")
 
@@ -139,13 +138,13 @@ def test_weighted_losses_equal_hand_computation_and_differ_from_sb3(tmp_path: Pa
     hand_1 = _hand_losses(ace, torch.ones(3), 11, 12, 64)
     got_ace = _train_once(ace, 11, 12, 64)
     got_ref = _train_once(ref, 11, 12, 64)
-    for (crit, alpha_loss, a_pi, lp_pi, alpha), got in ((hand_w, got_ace), (hand_1, got_ref)):
+    for (crit, alpha_loss, _a_pi, _lp_pi, _alpha), got in ((hand_w, got_ace), (hand_1, got_ref)):
         assert got["train/critic_loss"] == pytest.approx(crit, rel=1e-5)
         assert got["train/ent_coef_loss"] == pytest.approx(alpha_loss, rel=1e-5, abs=1e-7)
     # actor loss = mean(alpha * logp_w - min Q(s, a_pi)), with the critic after its update (SB3's order)
     np.random.seed(11)
     data = ace.replay_buffer.sample(64)
-    for (crit, alpha_loss, a_pi, lp_pi, alpha), model, got in ((hand_w, ace, got_ace), (hand_1, ref, got_ref)):
+    for (_crit, _alpha_loss, a_pi, lp_pi, alpha), model, got in ((hand_w, ace, got_ace), (hand_1, ref, got_ref)):
         with torch.no_grad():
             q_pi = torch.min(*model.critic(data.observations, a_pi)).squeeze(1)
         actor_loss = (alpha * lp_pi - q_pi).mean().item()
@@ -264,7 +263,8 @@ def test_soft_reset_blends_actor_critic_and_target_toward_fresh_init(tmp_path: P
         torch.testing.assert_close(p, (1 - eta) * q + eta * f)
     # target: blended toward the critic's phi, then SB3's polyak update of that update
     for pt, qt, qc, f, pc in zip(ace.critic_target.parameters(), base.critic_target.parameters(),
-                                 base.critic.parameters(), phi_critic.parameters(), ace.critic.parameters()):
+                                 base.critic.parameters(), phi_critic.parameters(), ace.critic.parameters(),
+                                 strict=True):
         before = (qt - tau * qc) / (1 - tau)
         torch.testing.assert_close(pt, (1 - tau) * ((1 - eta) * before + eta * f) + tau * pc, rtol=1e-4, atol=1e-5)
     assert len(ace.actor.optimizer.state) == 0 and len(ace.critic.optimizer.state) == 0  # Adam moments cleared
