@@ -11,7 +11,7 @@ Two workloads per network size:
 
 * ``step``: forward of the N critics on a minibatch, sum of the members' MSE to a fixed
   target, backward, optimiser step.
-* ``redq``: REDQ's whole critic update (``integrations.redq_ace.REDQAgent.update_critic``
+* ``redq``: REDQ's whole critic update (``integrations.redq_ace.REDQAgent.critic_step``
   without the policy sample): the in-target min over M = 2 randomly drawn target critics
   (the ensemble evaluates all N targets and picks M; the loop evaluates only the M drawn),
   the ``step`` above, then Polyak on all N targets.

@@ -4,12 +4,13 @@
 * :mod:`~integrations.common.buffer`: :class:`ReplayBuffer`.
 * :mod:`~integrations.common.networks`: actor, batched critic ensemble, Polyak update.
 * :mod:`~integrations.common.loop`: the off-policy training loop (eval, logs, checkpoints,
-  resume, plots) and the shared command-line flags (:class:`CommonConfig`).
+  resume, plots) and the shared command-line flags (:class:`RunConfig` for every agent,
+  :class:`OnlineConfig` for the online ones; :class:`CommonConfig` is its alias).
 """
 
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.envs import list_suites, make_env, success_from_info
-from integrations.common.loop import CommonConfig, evaluate, run_off_policy
+from integrations.common.loop import CommonConfig, OnlineConfig, RunConfig, evaluate, run_off_policy
 from integrations.common.networks import EnsembleCritic, EnsembleLinear, SquashedGaussianActor, soft_update
 
 __all__ = [
@@ -19,6 +20,8 @@ __all__ = [
     "make_env",
     "success_from_info",
     "CommonConfig",
+    "OnlineConfig",
+    "RunConfig",
     "evaluate",
     "run_off_policy",
     "EnsembleCritic",
