@@ -108,20 +108,26 @@ def dormant_neuron_counts(module: nn.Module, tau: float = 0.025) -> dict[str, tu
     if not tau >= 0.0:
         raise ValueError(f"tau must be >= 0, got {tau}")
     counts: dict[str, tuple[int, int]] = {}
-    any_grad = False
+    measured: list[tuple[str, int, torch.Tensor]] = []  # (name, neurons, [dormant, non-finite]) per layer
     for name, layer in _neuron_layers(module):
         norms = _neuron_grad_norms(layer)
         n_neurons = _num_neurons(layer)
+        counts[name] = (n_neurons, n_neurons)  # no gradient: all dormant; replaced below when measured
         if norms is None:
-            counts[name] = (n_neurons, n_neurons)
             continue
-        any_grad = True
         mean = norms.mean(dim=1, keepdim=True)  # one mean per layer (per ensemble member)
-        if not torch.isfinite(mean).all():
-            raise ValueError(f"layer {name!r} has non-finite gradients; dormancy is undefined")
         # a zero mean (all gradients zero) makes every neuron of that layer dormant
         ratio = torch.where(mean > 0, norms / mean.clamp_min(torch.finfo(norms.dtype).tiny), torch.zeros_like(norms))
-        counts[name] = (int((ratio <= tau).sum().item()), n_neurons)
+        stats = torch.stack([(ratio <= tau).sum(), (~torch.isfinite(mean)).sum()])
+        measured.append((name, n_neurons, stats))
+    any_grad = bool(measured)
+    if measured:  # one host sync for all layers
+        device = measured[0][2].device
+        values = torch.stack([stats.to(device) for _, _, stats in measured]).tolist()
+        for (name, n_neurons, _), (dormant, non_finite) in zip(measured, values, strict=True):
+            if non_finite:
+                raise ValueError(f"layer {name!r} has non-finite gradients; dormancy is undefined")
+            counts[name] = (int(dormant), n_neurons)
     if not counts:
         raise ValueError(
             f"{type(module).__name__} has no trainable nn.Linear or nn.Conv* layer to "

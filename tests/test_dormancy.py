@@ -500,3 +500,21 @@ def test_activation_dormant_ratio_refuses_bad_input(args, kwargs, error, match):
 
     with pytest.raises(error, match=match):
         activation_dormant_ratio(*args, **kwargs)
+
+
+def test_gradient_dormancy_reads_the_device_once(monkeypatch):
+    """One host sync per measurement, whatever the number of layers (DrM measures every update)."""
+    net = nn.Sequential(nn.Linear(3, 8), nn.ReLU(), nn.Linear(8, 8), nn.ReLU(), nn.Linear(8, 8), nn.ReLU(),
+                        nn.Linear(8, 2))
+    net(torch.randn(16, 3)).square().sum().backward()
+    want = gradient_dormancy(net, 0.3)
+    syncs = []
+    for name in ("item", "tolist", "__bool__", "__int__", "__float__"):
+        original = getattr(torch.Tensor, name)
+        monkeypatch.setattr(torch.Tensor, name,
+                            lambda t, *a, _o=original, _n=name: syncs.append(_n) or _o(t, *a))
+    got = gradient_dormancy(net, 0.3)
+    monkeypatch.undo()
+    assert got == want and syncs == ["tolist"]
+    counts = dormant_neuron_counts(net, 0.3)
+    assert list(counts) == ["0", "2", "4", "6"] and sum(d for d, _ in counts.values()) / 26 == want
