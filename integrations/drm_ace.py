@@ -53,7 +53,7 @@ from ace_plug.noise import AwakenSchedule, exploitation_lambda, perturb_factor
 from integrations.common.config import flag, parse_config
 from integrations.common.envs import env_suite, make_env
 from integrations.common.loop import (
-    CommonConfig,
+    OnlineConfig,
     print_summary,
     resolve_device,
     run_off_policy,
@@ -88,7 +88,7 @@ ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
 
 @dataclass
-class DrMConfig(CommonConfig):
+class DrMConfig(OnlineConfig):
     """ACE-DrM / DrM settings. Defaults: DrM's (Xu et al. 2023) for DeepMind Control."""
 
     env: str = flag("dmc/cheetah-run", "environment: dmc/<domain>-<task> (pixels); any Box env with --obs state")
