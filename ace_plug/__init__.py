@@ -20,6 +20,7 @@ from ace_plug.entropy import (
 )
 from ace_plug.dormancy import (
     DormancyGuidedReset,
+    activation_dormant_ratio,
     ResetEvent,
     gradient_dormancy,
     gradient_dormancy_by_layer,
@@ -36,6 +37,7 @@ __all__ = [
     "squashed_gaussian_log_prob",
     "DormancyGuidedReset",
     "ResetEvent",
+    "activation_dormant_ratio",
     "gradient_dormancy",
     "gradient_dormancy_by_layer",
     "soft_reset",

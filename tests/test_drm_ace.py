@@ -368,3 +368,11 @@ def test_pixel_run_of_both_variants_in_a_fresh_process(tmp_path):
         assert len(r["losses"]) >= 2 and all(math.isfinite(x) for row in r["losses"] for x in row)
     assert res["ace-drm"]["fits"] == [40]  # causal weights fitted on the 8 encoder features
     assert abs(sum(res["ace-drm"]["weights"]) - 6.0) < 1e-4
+
+
+def test_a_log_step_without_an_update_still_logs_the_last_update(tmp_path):
+    """DrM updates every 2nd step and returns {} between: an odd log_every still logs every row."""
+    train(tiny(tmp_path, algo="drm", log_every=15))
+    rows = read_csv(tmp_path / "run" / "train.csv")
+    assert [int(r["step"]) for r in rows] == [30, 45, 60]
+    assert all(math.isfinite(float(r["critic_loss"])) for r in rows)

@@ -472,7 +472,9 @@ def run_off_policy(
             obs = next_obs
             if step > cfg.learning_starts:
                 for _ in range(cfg.updates_per_step):
-                    metrics = agent.update(buffer)
+                    # an agent that did not update on this call (DrM every update_every
+                    # steps) returns {}: the last update's metrics stay the ones logged
+                    metrics = agent.update(buffer) or metrics
             if terminated or truncated:
                 last_return = ep_return
                 ep_log = {"return": ep_return, "length": ep_len}
