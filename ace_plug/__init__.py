@@ -11,39 +11,7 @@ Three backbone-independent pieces (paper Section 3):
 :class:`ACE` (:mod:`ace_plug.ace`) composes the three for any training loop.
 """
 
-from ace_plug.entropy import (
-    SquashedGaussianSample,
-    causal_entropy,
-    causal_log_prob,
-    squashed_gaussian,
-    squashed_gaussian_log_prob,
-)
-from ace_plug.dormancy import (
-    DormancyGuidedReset,
-    activation_dormant_ratio,
-    ResetEvent,
-    gradient_dormancy,
-    gradient_dormancy_by_layer,
-    soft_reset,
-)
-
-__version__ = "0.1.0"
-
-__all__ = [
-    "SquashedGaussianSample",
-    "causal_entropy",
-    "causal_log_prob",
-    "squashed_gaussian",
-    "squashed_gaussian_log_prob",
-    "DormancyGuidedReset",
-    "ResetEvent",
-    "activation_dormant_ratio",
-    "gradient_dormancy",
-    "gradient_dormancy_by_layer",
-    "soft_reset",
-]
-
-# --- causal weights (ace_plug.causal): exports are added below this line ---
+from ace_plug.ace import ACE
 from ace_plug.causal import (
     ActionEffectsFit,
     CausalFitError,
@@ -53,9 +21,50 @@ from ace_plug.causal import (
     estimate_action_effects,
     fit_action_effects,
 )
+from ace_plug.dormancy import (
+    DormancyGuidedReset,
+    ResetEvent,
+    activation_dormant_ratio,
+    gradient_dormancy,
+    gradient_dormancy_by_layer,
+    soft_reset,
+)
+from ace_plug.entropy import (
+    SquashedGaussianSample,
+    causal_entropy,
+    causal_log_prob,
+    squashed_gaussian,
+    squashed_gaussian_log_prob,
+)
+from ace_plug.noise import (
+    AwakenSchedule,
+    awaken_std,
+    causal_noise_std,
+    exploitation_lambda,
+    linear_decay,
+    perturb_factor,
+)
 from ace_plug.wrappers import CausalWeightTracker, VectorCausalWeightTracker
 
-__all__ += [
+__version__ = "0.1.0"
+
+__all__ = [
+    # the three plug-ins composed (ace_plug.ace)
+    "ACE",
+    # causality-aware entropy (ace_plug.entropy)
+    "SquashedGaussianSample",
+    "causal_entropy",
+    "causal_log_prob",
+    "squashed_gaussian",
+    "squashed_gaussian_log_prob",
+    # gradient dormancy and the soft reset (ace_plug.dormancy)
+    "DormancyGuidedReset",
+    "ResetEvent",
+    "activation_dormant_ratio",
+    "gradient_dormancy",
+    "gradient_dormancy_by_layer",
+    "soft_reset",
+    # causal weights (ace_plug.causal, ace_plug.wrappers)
     "ActionEffectsFit",
     "CausalFitError",
     "CausalWeights",
@@ -65,19 +74,7 @@ __all__ += [
     "causal_weights",
     "estimate_action_effects",
     "fit_action_effects",
-]
-
-# --- DrM-style noise scaling and dormancy-driven schedules (ace_plug.noise) ---
-from ace_plug.noise import (
-    AwakenSchedule,
-    awaken_std,
-    causal_noise_std,
-    exploitation_lambda,
-    linear_decay,
-    perturb_factor,
-)
-
-__all__ += [
+    # DrM-style noise scaling and dormancy-driven schedules (ace_plug.noise)
     "AwakenSchedule",
     "awaken_std",
     "causal_noise_std",
@@ -85,8 +82,3 @@ __all__ += [
     "linear_decay",
     "perturb_factor",
 ]
-
-# --- the three plug-ins composed for any loop (ace_plug.ace) ---
-from ace_plug.ace import ACE
-
-__all__ += ["ACE"]

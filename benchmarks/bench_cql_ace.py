@@ -49,10 +49,10 @@ def main(argv: list[str] | None = None) -> dict:
 
     torch.set_num_threads(args.threads)
 
+    from integrations.common.datasets import load_d4rl
     from integrations.common.runlog import read_csv
     from integrations.cql_ace import CQLConfig, train
     from integrations.make_dataset import MakeDatasetConfig, make_dataset
-    from integrations.common.datasets import load_d4rl
 
     data = out / "halfcheetah-medium.hdf5"
     t0 = time.perf_counter()

@@ -111,11 +111,11 @@ def main(argv: list[str] | None = None) -> None:
     for algo in ("ace-drm", "drm"):
         rs = [r for r in results if r["algo"] == algo]
         fin, best = [r["final"] for r in rs], [r["best"] for r in rs]
-        curve = [statistics.mean(c) for c in zip(*(r["curve"] for r in rs))]
+        curve = [statistics.mean(c) for c in zip(*(r["curve"] for r in rs), strict=False)]
         steps = rs[0]["steps"]
         lines.append(f"| {algo} | {statistics.mean(fin):.1f} +- {statistics.pstdev(fin):.1f} | "
                      f"{statistics.mean(best):.1f} +- {statistics.pstdev(best):.1f} | "
-                     + ", ".join(f"{s}: {c:.1f}" for s, c in zip(steps, curve)) + " |")
+                     + ", ".join(f"{s}: {c:.1f}" for s, c in zip(steps, curve, strict=True)) + " |")
     lines += ["", "beta: gradient dormancy degree of the actor (ace-drm) or DrM's activation dormant ratio (drm)."]
     text = "\n".join(lines) + "\n"
     print(text)

@@ -37,8 +37,9 @@ import shlex
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from torch import nn
@@ -96,7 +97,7 @@ def build_loop(n: int, m: int, hidden: int, batch: int, workload: str, seed: int
     torch.manual_seed(seed)
     critics = [mlp(OBS_DIM + ACTION_DIM, 1, (hidden, hidden)) for _ in range(n)]
     targets: list[nn.Module] = [mlp(OBS_DIM + ACTION_DIM, 1, (hidden, hidden)).requires_grad_(False) for _ in range(n)]
-    for c, t in zip(critics, targets):
+    for c, t in zip(critics, targets, strict=True):
         t.load_state_dict(c.state_dict())
     opts = [torch.optim.Adam(c.parameters(), lr=LR) for c in critics]
     d = _data(batch, seed)
@@ -119,7 +120,7 @@ def build_loop(n: int, m: int, hidden: int, batch: int, workload: str, seed: int
         for o in opts:
             o.step()
         if workload == "redq":
-            for t, c in zip(targets, critics):
+            for t, c in zip(targets, critics, strict=True):
                 soft_update(t, c, POLYAK)
 
     return update

@@ -34,8 +34,9 @@ import platform
 import statistics
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -91,7 +92,7 @@ def throughput(rounds: int, window: int, warmup: int) -> dict[str, Any]:
         "fit_seconds": [round(h.seconds, 4) for h in ace.causal_tracker.history],
     }
     # ratio per round (the two windows of a round are next to each other in time)
-    ratios = [a / s for a, s in zip(per_window["ACESAC"], per_window["SAC"])]
+    ratios = [a / s for a, s in zip(per_window["ACESAC"], per_window["SAC"], strict=True)]
     out["ratio_per_round"] = ratios
     out["median_ratio"] = statistics.median(ratios)
     for m in models.values():
@@ -149,7 +150,7 @@ def write(results: dict[str, Any]) -> str:
             "| | SAC | ACESAC | ACESAC / SAC |", "|---|---:|---:|---:|",
             f"| median steps/s | {med['SAC']:.1f} | {med['ACESAC']:.1f} | {tp['median_ratio']:.3f} |",
         ]
-        for i, (s, a, r) in enumerate(zip(tp["steps_per_s"]["SAC"], tp["steps_per_s"]["ACESAC"], tp["ratio_per_round"])):
+        for i, (s, a, r) in enumerate(zip(tp["steps_per_s"]["SAC"], tp["steps_per_s"]["ACESAC"], tp["ratio_per_round"], strict=True)):
             lines.append(f"| round {i + 1} | {s:.1f} | {a:.1f} | {r:.3f} |")
         slower = (1 - tp["median_ratio"]) * 100
         verdict = "meets" if slower < 5 else "misses"

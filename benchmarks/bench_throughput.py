@@ -40,9 +40,10 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -88,7 +89,7 @@ def collect_transitions(n: int, seed: int = 0) -> Transitions:
     for _ in range(n):
         action = rng.uniform(low, high).astype(np.float32)
         next_obs, reward, terminated, truncated, _ = env.step(action)
-        for key, value in zip(rows, (obs, action, reward, next_obs, terminated, truncated)):
+        for key, value in zip(rows, (obs, action, reward, next_obs, terminated, truncated), strict=True):
             rows[key].append(value)
         obs = env.reset()[0] if (terminated or truncated) else next_obs
     env.close()
@@ -271,7 +272,7 @@ def bench_ace_overhead(args: argparse.Namespace, threads: int, workdir: Path) ->
                   f"({events[-1]['causal_fits']} fits, {events[-1]['resets']} resets)", flush=True)
     finally:
         timer.restore()
-    shares = [sum(s.values()) / w for s, w in zip(inside, wall["ace"])]
+    shares = [sum(s.values()) / w for s, w in zip(inside, wall["ace"], strict=True)]
     return {
         "threads": threads, "rounds": args.train_rounds, "first_fit_import_s": first_fit_s, "ace_wall_s": wall["ace"], "sac_wall_s": wall["sac"],
         "wall_overhead_per_round": ratios, "wall_overhead_median": statistics.median(ratios),
@@ -348,7 +349,7 @@ def write_report(result: dict[str, Any], args: argparse.Namespace) -> str:
             "|---:|---:|---:|---:|---:|",
         ]
         for i, (wa, ws, ov, sh) in enumerate(zip(a["ace_wall_s"], a["sac_wall_s"], a["wall_overhead_per_round"],
-                                                  a["ace_call_share_per_round"])):
+                                                  a["ace_call_share_per_round"], strict=True)):
             lines.append(f"| {i + 1} | {wa:.1f} | {ws:.1f} | {100 * ov:+.1f}% | {100 * sh:.2f}% |")
         calls = a["ace_call_seconds_per_round"][0]
         ok = "met" if a["ace_call_share_median"] <= 0.05 else "NOT met"

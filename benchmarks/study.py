@@ -39,10 +39,11 @@ import shlex
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -127,7 +128,7 @@ def check_passthrough(passthrough: Sequence[str], algos: Sequence[str] = ("ace",
 
     from integrations.common.config import build_parser
 
-    for script, module, config in dict.fromkeys(AGENTS[a] for a in algos if a in AGENTS):
+    for _script, module, config in dict.fromkeys(AGENTS[a] for a in algos if a in AGENTS):
         cfg_cls = getattr(importlib.import_module(module), config)
         build_parser(cfg_cls).parse_args(list(passthrough))  # exits with argparse's message on error
 
@@ -221,7 +222,7 @@ def collect(runs: Sequence[Run]) -> dict[tuple[str, str], Curves]:
             continue
         steps = np.asarray(common)
 
-        def on_common(ev: dict[str, np.ndarray], col: str) -> np.ndarray:
+        def on_common(ev: dict[str, np.ndarray], col: str, common: list[int] = common) -> np.ndarray:
             index = {s: i for i, s in enumerate(ev["step"].tolist())}
             return np.array([ev[col][index[s]] for s in common]) if col in ev else np.full(len(common), math.nan)
 
@@ -296,7 +297,7 @@ def plot(curves: dict[tuple[str, str], Curves], path: Path) -> Path | None:
     fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.6), squeeze=False)
     algos = list(dict.fromkeys(algo for _, algo in curves))
     colors = {a: f"C{i}" for i, a in enumerate(algos)}
-    for ax, (env, metric) in zip(axes[0], panels):
+    for ax, (env, metric) in zip(axes[0], panels, strict=True):
         for (e, algo), c in curves.items():
             values = c.returns if metric == "return" else c.success
             if e != env or values is None:

@@ -326,7 +326,7 @@ class TestUnpicklableEstimatorIsRefusedAtOnce:
     @pytest.mark.parametrize("kind", ["lambda", "local", "main"])
     def test_type_error_names_the_estimator(self, kind: str) -> None:
         if kind == "lambda":
-            method = lambda s, a, r: np.zeros(a.shape[1])
+            method = lambda s, a, r: np.zeros(a.shape[1])  # noqa: E731 - the case under test
         elif kind == "local":
             method = _local_factory()
         else:

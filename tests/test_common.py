@@ -68,7 +68,7 @@ def test_ensemble_critic_equals_separate_networks():
     for j in range(3):
         ref = nn.Sequential(nn.Linear(5, 16), nn.ReLU(), nn.Linear(16, 8), nn.ReLU(), nn.Linear(8, 1))
         with torch.no_grad():
-            for lin, ens in zip([ref[0], ref[2], ref[4]], layers):
+            for lin, ens in zip([ref[0], ref[2], ref[4]], layers, strict=True):
                 lin.weight.copy_(ens.weight[j].T)
                 lin.bias.copy_(ens.bias[j, 0])
         torch.testing.assert_close(out[j], ref(torch.cat([obs, act], -1)).squeeze(-1))
@@ -253,7 +253,7 @@ class TestCheckpointRoundTrip:
         assert type(loaded["nested"][1]["k"][0]) is np.int64
         other = nn.Linear(3, 2)
         other.load_state_dict(loaded["net"])  # _metadata and all
-        assert all(torch.equal(p, q) for p, q in zip(net.parameters(), other.parameters()))
+        assert all(torch.equal(p, q) for p, q in zip(net.parameters(), other.parameters(), strict=True))
         opt2 = torch.optim.Adam(other.parameters())
         opt2.load_state_dict(loaded["opt"])
         assert torch.equal(opt2.state_dict()["state"][0]["exp_avg"], opt.state_dict()["state"][0]["exp_avg"])

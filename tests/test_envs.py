@@ -495,9 +495,8 @@ def test_sparse_check_follows_the_registry_success_flags() -> None:
 
 
 def test_registry_pins_equal_the_extras_of_pyproject() -> None:
-    from pathlib import Path
-
     import tomllib
+    from pathlib import Path
 
     project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]
     extras = project["optional-dependencies"]

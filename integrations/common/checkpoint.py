@@ -112,7 +112,7 @@ def _encode(obj: Any, where: str) -> Any:
         items = [(k, _encode(v, f"{where}[{k!r}]")) for k, v in obj.items()]
         if _TAG in obj:
             return {_TAG: "dict", "items": [[k, v] for k, v in items]}
-        if all(new is old for (_, new), old in zip(items, obj.values())):
+        if all(new is old for (_, new), old in zip(items, obj.values(), strict=True)):
             return obj
         out = type(obj)(items)
         if type(obj) is OrderedDict and hasattr(obj, "_metadata"):  # nn.Module.state_dict()
@@ -120,7 +120,7 @@ def _encode(obj: Any, where: str) -> Any:
         return out
     if type(obj) in (list, tuple, set, frozenset):
         items = [_encode(v, f"{where}[{i}]") for i, v in enumerate(obj)]
-        if all(new is old for new, old in zip(items, obj)):
+        if all(new is old for new, old in zip(items, obj, strict=True)):
             return obj
         return type(obj)(items)
     raise TypeError(
@@ -150,7 +150,7 @@ def _decode(obj: Any, path: Path) -> Any:
                 return {k: _decode(v, path) for k, v in obj["items"]}
             raise CheckpointError(f"{path}: unknown encoded entry {kind!r} (written by a newer ace-plug?)")
         items = [(k, _decode(v, path)) for k, v in obj.items()]
-        if all(new is old for (_, new), old in zip(items, obj.values())):
+        if all(new is old for (_, new), old in zip(items, obj.values(), strict=True)):
             return obj
         out = type(obj)(items)
         if hasattr(obj, "_metadata"):
@@ -158,7 +158,7 @@ def _decode(obj: Any, path: Path) -> Any:
         return out
     if type(obj) in (list, tuple, set, frozenset):
         items = [_decode(v, path) for v in obj]
-        if all(new is old for new, old in zip(items, obj)):
+        if all(new is old for new, old in zip(items, obj, strict=True)):
             return obj
         return type(obj)(items)
     return obj
