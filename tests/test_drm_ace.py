@@ -376,3 +376,10 @@ def test_a_log_step_without_an_update_still_logs_the_last_update(tmp_path):
     rows = read_csv(tmp_path / "run" / "train.csv")
     assert [int(r["step"]) for r in rows] == [30, 45, 60]
     assert all(math.isfinite(float(r["critic_loss"])) for r in rows)
+
+
+def test_flatten_frame_stack_refuses_what_is_not_stacked_frames():
+    from integrations.common.pixels import FlattenFrameStack
+
+    with pytest.raises(TypeError, match=r"stacked frames.*\(stack, C, H, W\)"):
+        FlattenFrameStack(gym.make("Pendulum-v1"))

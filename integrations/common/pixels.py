@@ -110,7 +110,8 @@ class FlattenFrameStack(gym.ObservationWrapper):
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
         space = env.observation_space
-        assert isinstance(space, spaces.Box) and len(space.shape) == 4, space
+        if not (isinstance(space, spaces.Box) and len(space.shape) == 4):
+            raise TypeError(f"FlattenFrameStack needs stacked frames, a Box of shape (stack, C, H, W); got {space}")
         s, c, h, w = space.shape
         self.observation_space = spaces.Box(0, 255, (s * c, h, w), space.dtype)
 
