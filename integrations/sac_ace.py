@@ -16,6 +16,7 @@ Run ``python integrations/sac_ace.py --help`` for every flag.
 
 from __future__ import annotations
 
+import abc
 import copy
 import math
 import sys
@@ -127,7 +128,7 @@ def reset_metrics(event: ResetEvent | None) -> dict[str, Any]:
     return {"reset_eta": event.eta, "reset_dormancy": event.dormancy}
 
 
-class SACBase:
+class SACBase(abc.ABC):
     """SAC's networks, temperature and ACE object, with SAC's actor and temperature steps:
     what the online SAC agents (:class:`SACAgent`) and the offline CQL agent share.
 
@@ -188,10 +189,11 @@ class SACBase:
     def init_networks(self) -> None:
         """Called on the new actor and critics, before the target copy and the optimisers:
         initialise them (SAC keeps PyTorch's init) and build a backbone's own networks."""
+        return None
 
+    @abc.abstractmethod
     def learning_rates(self) -> tuple[float, float, float]:
-        """Adam learning rates of (actor, critics, temperature)."""
-        raise NotImplementedError
+        """Adam learning rates of (actor, critics, temperature): each backbone says its own."""
 
     def reset_groups(self) -> list[GroupLike]:
         """What the dormancy-guided reset resets with the policy: the critics and their targets."""
