@@ -284,6 +284,11 @@ def _sac_cmd(out: Path) -> list[str]:
 
 
 @pytest.mark.slow
+def _default_stop_signals() -> None:
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        signal.signal(getattr(signal, name), signal.SIG_DFL)
+
+
 class TestSignalsOnARealRun:
     """``integrations/sac_ace.py`` stopped by SIGTERM, SIGHUP, SIGINT or SIGKILL at a random
     moment: the checkpoint holds exactly the steps and updates applied, equals bit for bit
@@ -297,7 +302,11 @@ class TestSignalsOnARealRun:
 
         out = tmp_path / "signalled"
         delay = random.uniform(0.0, 1.5)
-        proc = subprocess.Popen(_sac_cmd(out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        # default dispositions in the child: a test runner started under nohup (SIGHUP
+        # ignored) or as a background job (SIGINT ignored) would pass its SIG_IGN on, and
+        # the loop rightly keeps a signal that was ignored when it started ignored
+        proc = subprocess.Popen(_sac_cmd(out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                preexec_fn=_default_stop_signals)
         ckpt = out / "checkpoint.pt"
         deadline = time.time() + 450
         try:
