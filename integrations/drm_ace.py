@@ -100,7 +100,6 @@ class DrMConfig(OnlineConfig):
     image_size: int = flag(84, "rendered frame height and width (the 4-conv encoder needs >= 15)", low=15)
     frame_stack: int = flag(3, "frames per observation", low=1)
     action_repeat: int = flag(2, "control steps per agent step (DeepMind Control only; other envs: 1)", low=1)
-    max_episode_steps: int = flag(0, "truncate episodes after this many agent steps (0: the suite's limit)", low=0)
     aug_pad: int = flag(4, "random-shift augmentation: max shift in pixels", low=0)
     feature_dim: int = flag(50, "trunk features (LayerNorm + tanh)", low=1)
     hidden: int = flag(1024, "hidden units of actor, critic and value MLPs", low=1)

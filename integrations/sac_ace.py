@@ -376,9 +376,10 @@ def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str,
     run the common loop; shared by every online SAC-based agent (SAC, REDQ, BAC)."""
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
-    env = make_env(cfg.env, cfg.seed, sparse=cfg.sparse)
+    kw = dict(sparse=cfg.sparse, max_episode_steps=cfg.max_episode_steps or None)
+    env = make_env(cfg.env, cfg.seed, **kw)
     # the evaluation env has its own seed but the training env's task (Meta-World's fixed goal)
-    eval_env = make_env(cfg.env, cfg.seed + 10_000, sparse=cfg.sparse, task_seed=cfg.seed)
+    eval_env = make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, **kw)
     obs_dim = int(np.prod(env.observation_space.shape))
     agent = agent_cls(obs_dim, env.action_space, cfg, device)
     buffer = ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)

@@ -130,6 +130,10 @@ class OnlineConfig(RunConfig):
     sparse: bool = flag(False, "sparse reward: 1 on task success, else 0")
     learning_starts: int = flag(5_000, "random-action steps before learning starts (0: learn from the first step)", low=0)
     updates_per_step: int = flag(1, "gradient updates per environment step", low=1)
+    max_episode_steps: int = flag(
+        0, "truncate episodes after this many agent steps (0: the suite's own limit: MuJoCo 1,000, "
+           "Meta-World 500 (the authors' code: 200), DMC 1,000 control steps, Adroit 200)", low=0,
+    )
 
 
 #: The online agents' config under its name before the online / offline split (kept for
