@@ -53,6 +53,8 @@ __all__ = [
     "gradient_dormancy_by_layer",
     "dormant_neuron_counts",
     "fresh_init",
+    "orthogonal_init",
+    "TARGET_INITS",
     "soft_reset",
     "ResetGroup",
     "ResetEvent",
@@ -93,8 +95,14 @@ def _neuron_grad_norms(layer: nn.Module) -> torch.Tensor | None:
     return torch.linalg.vector_norm(grad.reshape(grad.shape[0], -1).float(), dim=1).unsqueeze(0)
 
 
-def dormant_neuron_counts(module: nn.Module, tau: float = 0.025) -> dict[str, tuple[int, int]]:
+def dormant_neuron_counts(module: nn.Module, tau: float = 0.025, *, strict: bool = False) -> dict[str, tuple[int, int]]:
     """``{layer name: (dormant neurons, neurons)}`` under Definition 3.1.
+
+    A neuron is dormant when its ratio ``||grad W_i|| / mean_k ||grad W_k||`` is ``<= tau``
+    (Definition 3.1), or ``< tau`` with ``strict=True`` (the authors' released code,
+    ``model/dormant_utils.py`` ``cal_dormant_grad``: ``grad_norm < avg_grad_norm * percentage``).
+    The two differ only for a ratio exactly equal to ``tau`` (e.g. ``tau=0``: with
+    ``strict`` no neuron is dormant, without it every neuron with a zero gradient is).
 
     A layer whose trainable weight has no gradient (``.grad is None``, e.g. it was not
     used in the forward pass) or whose gradients are all zero counts all its neurons
@@ -118,7 +126,8 @@ def dormant_neuron_counts(module: nn.Module, tau: float = 0.025) -> dict[str, tu
         mean = norms.mean(dim=1, keepdim=True)  # one mean per layer (per ensemble member)
         # a zero mean (all gradients zero) makes every neuron of that layer dormant
         ratio = torch.where(mean > 0, norms / mean.clamp_min(torch.finfo(norms.dtype).tiny), torch.zeros_like(norms))
-        stats = torch.stack([(ratio <= tau).sum(), (~torch.isfinite(mean)).sum()])
+        dormant = (ratio < tau) if strict else (ratio <= tau)
+        stats = torch.stack([dormant.sum(), (~torch.isfinite(mean)).sum()])
         measured.append((name, n_neurons, stats))
     any_grad = bool(measured)
     if measured:  # one host sync for all layers
@@ -150,12 +159,13 @@ def _num_neurons(layer: nn.Module) -> int:
     return int(layer.weight.shape[0])
 
 
-def gradient_dormancy_by_layer(module: nn.Module, tau: float = 0.025) -> dict[str, float]:
+def gradient_dormancy_by_layer(module: nn.Module, tau: float = 0.025, *, strict: bool = False) -> dict[str, float]:
     """Fraction of gradient-dormant neurons of each layer (Definition 3.1).
 
     Args:
         module: any module; every ``nn.Linear``/``nn.Conv*`` layer in it is measured.
         tau: dormancy threshold on ``||grad W_i|| / mean_k ||grad W_k||`` (paper: 0.025).
+        strict: ``ratio < tau`` (the authors' code) instead of ``<= tau`` (Definition 3.1).
 
     Returns:
         ``{qualified layer name: fraction in [0, 1]}``.
@@ -167,10 +177,10 @@ def gradient_dormancy_by_layer(module: nn.Module, tau: float = 0.025) -> dict[st
         >>> sorted(gradient_dormancy_by_layer(net))
         ['0', '2']
     """
-    return {name: d / n for name, (d, n) in dormant_neuron_counts(module, tau).items()}
+    return {name: d / n for name, (d, n) in dormant_neuron_counts(module, tau, strict=strict).items()}
 
 
-def gradient_dormancy(module: nn.Module, tau: float = 0.025) -> float:
+def gradient_dormancy(module: nn.Module, tau: float = 0.025, *, strict: bool = False) -> float:
     """The tau-dormancy degree ``alpha_tau`` of a network (Definition 3.2).
 
     Dormant neurons over all ``Linear``/``Conv*`` layers divided by all their neurons
@@ -181,6 +191,7 @@ def gradient_dormancy(module: nn.Module, tau: float = 0.025) -> float:
     Args:
         module: the network whose current ``.grad`` are inspected.
         tau: dormancy threshold (paper Table: 0.025; the authors' code: 0.05).
+        strict: ``ratio < tau`` (the authors' code) instead of ``<= tau`` (Definition 3.1).
 
     Returns:
         A float in ``[0, 1]``.
@@ -195,7 +206,7 @@ def gradient_dormancy(module: nn.Module, tau: float = 0.025) -> float:
         >>> gradient_dormancy(layer)  # row 4 has norm 0 <= 0.025 * mean
         0.25
     """
-    counts = dormant_neuron_counts(module, tau)
+    counts = dormant_neuron_counts(module, tau, strict=strict)
     dormant = sum(d for d, _ in counts.values())
     total = sum(n for _, n in counts.values())
     return dormant / total
@@ -357,6 +368,44 @@ def fresh_init(
     return phi
 
 
+def orthogonal_init(module: nn.Module, gain: float = 1.0) -> None:
+    """A per-module initialiser for :func:`fresh_init` / :func:`soft_reset` (``init_fn``):
+    orthogonal weights with gain ``gain`` and zero biases, as the authors' released code
+    draws the fresh network of its reset (``model/dormant_utils.py`` ``weight_init``,
+    applied with ``net.apply``: ``nn.init.orthogonal_(m.weight)``, bias 0, on every
+    ``nn.Linear``).
+
+    ``nn.Linear`` and ``nn.Conv*`` layers are handled here; a custom layer takes part by
+    defining ``orthogonal_init_(gain)`` (e.g. a batched ensemble of linear layers that
+    draws each member as one ``nn.Linear``); any other module is left alone (its
+    parameters are then not re-initialised, hence not blended, by a soft reset).
+
+    Example:
+        >>> layer = nn.Linear(3, 4)
+        >>> orthogonal_init(layer)
+        >>> torch.allclose(layer.weight.T @ layer.weight, torch.eye(3), atol=1e-5), float(layer.bias.abs().sum())
+        (True, 0.0)
+    """
+    if not (isinstance(gain, (int, float)) and math.isfinite(gain) and gain >= 0):
+        raise ValueError(f"gain must be a finite number >= 0, got {gain!r}")
+    custom = getattr(module, "orthogonal_init_", None)
+    if callable(custom):
+        custom(gain)
+        return
+    if isinstance(module, (nn.Linear, *_CONV_TYPES, *_TRANSPOSED_CONV_TYPES)):
+        with torch.no_grad():
+            nn.init.orthogonal_(module.weight, gain=gain)
+            if module.bias is not None:
+                module.bias.zero_()
+
+
+#: How :func:`soft_reset` draws the fresh network a target is blended toward: ``"shared"``
+#: the online model's ``phi`` (the paper's reading of Eq. 4), ``"own"`` a fresh init of the
+#: target's own (the authors' released code perturbs the target critic with its own random
+#: network: ``perturb(self.critic_target, ...)`` draws a new one).
+TARGET_INITS: tuple[str, ...] = ("shared", "own")
+
+
 def _check_eta(eta: float, name: str = "eta") -> float:
     eta = float(eta)
     if not (0.0 <= eta <= 1.0) or math.isnan(eta):
@@ -447,6 +496,8 @@ def soft_reset(
     init_fn: Callable[[nn.Module], None] | None = None,
     generator: torch.Generator | int | None = None,
     targets: TargetsLike = (),
+    target_init: str = "shared",
+    strict: bool = False,
 ) -> float:
     """Soft reset ``theta <- (1 - eta) theta + eta phi`` (Eq. 4), in place.
 
@@ -476,9 +527,19 @@ def soft_reset(
             submodule's ``reset_parameters()``.
         generator: ``torch.Generator`` or int seed making ``phi`` reproducible.
         targets: a target network, or a list of them, with the model's parameter names
-            and shapes, blended toward the same ``phi`` with the same eta (the paper's
-            reading; the authors' code draws a separate random init for the target). One
-            ``nn.Module`` is one target (also an ``nn.Sequential``); None or ``()``: none.
+            and shapes, blended with the same eta toward ``phi`` or toward a fresh init of
+            their own (``target_init``). One ``nn.Module`` is one target (also an
+            ``nn.Sequential``); None or ``()``: none.
+        target_init: ``"shared"`` (default, the paper's reading): the targets move toward
+            the model's ``phi``; ``"own"`` (the authors' code): each target moves toward a
+            fresh init of its own, ``fresh_init(target, init_fn)`` drawn after ``phi``
+            (with a ``torch.Generator``, one seed drawn from it per network, in the order
+            model, targets; with an int seed ``s``, ``phi`` under ``s`` as with
+            ``"shared"`` and the targets' seeds drawn from ``torch.Generator().manual_seed(s)``;
+            with None, the global RNG). The parameters blended are still those the
+            initialiser changes on the online model.
+        strict: with ``eta=None``, count a neuron dormant when its ratio is ``< tau``
+            (the authors' code) instead of ``<= tau``.
 
     Returns:
         The eta used.
@@ -503,8 +564,10 @@ def soft_reset(
     if eta is None:
         if not 0.0 <= eta_min <= eta_max <= 1.0:
             raise ValueError(f"need 0 <= eta_min <= eta_max <= 1, got eta_min={eta_min}, eta_max={eta_max}")
-        eta = min(max(gradient_dormancy(model, tau), eta_min), eta_max)
+        eta = min(max(gradient_dormancy(model, tau, strict=strict), eta_min), eta_max)
     eta = _check_eta(eta)
+    if target_init not in TARGET_INITS:
+        raise ValueError(f"target_init must be one of {TARGET_INITS}, got {target_init!r}")
     target_list = _as_targets(targets)
     for i, target in enumerate(target_list):  # check all before changing any
         if target is model:
@@ -512,8 +575,14 @@ def soft_reset(
         _check_like_model(target, model, what=f"targets[{i}]")
     phi = fresh_init(model, init_fn=init_fn, generator=generator)
     names = _reinitialised_names(model, phi)  # decided on the online model, before it moves
-    for target in target_list:
-        _blend_(target, phi, eta, names)
+    if target_init == "own" and target_list:
+        # the targets' own seeds: the same generator advanced, or a generator of the int seed
+        target_gen = torch.Generator().manual_seed(generator) if isinstance(generator, int) else generator
+        for target in target_list:
+            _blend_(target, fresh_init(target, init_fn=init_fn, generator=target_gen), eta, names)
+    else:
+        for target in target_list:
+            _blend_(target, phi, eta, names)
     _blend_(model, phi, eta, names)
     if optim is not None:
         _clear_optimizer_state(optim, model.parameters())
@@ -603,6 +672,12 @@ class DormancyGuidedReset:
         measure_every: also measure (and record in :attr:`last`) the dormancy every this
             many updates for logging, without resetting; None measures only at resets.
         generator: ``torch.Generator`` or int seed for reproducible fresh initialisations.
+        strict: a neuron is dormant when its ratio is ``< tau`` (the authors' code)
+            instead of ``<= tau`` (Definition 3.1).
+        init_fn: per-module initialiser of the fresh networks (``phi.apply(init_fn)``),
+            e.g. :func:`orthogonal_init` (the authors' code); None: each layer's
+            ``reset_parameters()`` (PyTorch's default init).
+        target_init: ``"shared"`` or ``"own"``, see :func:`soft_reset`.
 
     Example:
         >>> import torch
@@ -631,6 +706,9 @@ class DormancyGuidedReset:
         eta_min: float = 0.0,
         measure_every: int | None = None,
         generator: torch.Generator | int | None = None,
+        strict: bool = False,
+        init_fn: Callable[[nn.Module], None] | None = None,
+        target_init: str = "shared",
     ) -> None:
         if interval < 1:
             raise ValueError(f"interval must be >= 1, got {interval}")
@@ -640,6 +718,13 @@ class DormancyGuidedReset:
             raise ValueError(f"measure_every must be >= 1 or None, got {measure_every}")
         if not 0.0 <= eta_min <= eta_max <= 1.0:
             raise ValueError(f"need 0 <= eta_min <= eta_max <= 1, got {eta_min}, {eta_max}")
+        if target_init not in TARGET_INITS:
+            raise ValueError(f"target_init must be one of {TARGET_INITS}, got {target_init!r}")
+        if init_fn is not None and not callable(init_fn):
+            raise TypeError(f"init_fn must be callable or None, got {type(init_fn).__name__}")
+        self.strict = bool(strict)
+        self.init_fn = init_fn
+        self.target_init = target_init
         self.policy = policy
         self.policy_optim = policy_optim
         self.others = [_as_group(o) for o in others]
@@ -660,7 +745,12 @@ class DormancyGuidedReset:
     def authors_defaults(
         cls, policy: nn.Module, policy_optim: torch.optim.Optimizer | None = None, **kwargs: Any
     ) -> DormancyGuidedReset:
-        """The released ACE code's schedule: interval 100,000, start 5,000, tau 0.05, eta in [0.1, 0.8].
+        """The released ACE code's schedule: interval 100,000, start 5,000, tau 0.05 with a
+        strict ``<``, eta in [0.1, 0.8], orthogonal fresh init (gain 1, zero bias:
+        :func:`orthogonal_init`) and a fresh init of their own for the targets
+        (``target_init="own"``); read from ``model/algorithm.py`` and
+        ``model/dormant_utils.py`` of the release (its ``perturb_factor`` keeps
+        ``clip(1 - ratio, 0.2, 0.9)`` of the old weights: ``eta = clip(ratio, 0.1, 0.8)``).
 
         Compared with the class defaults (the paper's Table: interval 200,000, tau 0.025,
         no floor on eta), a larger tau finds more dormant neurons and the floor makes every
@@ -669,7 +759,8 @@ class DormancyGuidedReset:
         changes almost nothing. The interval still counts updates: scale ``interval`` and ``start`` to your
         run (``kwargs`` override any of these, e.g. ``interval=20_000``).
         """
-        options: dict[str, Any] = dict(interval=100_000, start=5_000, tau=0.05, eta_min=0.1, eta_max=0.8)
+        options: dict[str, Any] = dict(interval=100_000, start=5_000, tau=0.05, eta_min=0.1, eta_max=0.8,
+                                       strict=True, init_fn=orthogonal_init, target_init="own")
         options.update(kwargs)
         return cls(policy, policy_optim, **options)
 
@@ -695,7 +786,7 @@ class DormancyGuidedReset:
         if not measure:
             return None
         try:
-            counts = dormant_neuron_counts(self.policy, self.tau)
+            counts = dormant_neuron_counts(self.policy, self.tau, strict=self.strict)
         except RuntimeError as err:
             what = "reset" if reset else "dormancy measurement"
             raise RuntimeError(
@@ -707,9 +798,10 @@ class DormancyGuidedReset:
         dormancy = sum(d for d, _ in counts.values()) / sum(n for _, n in counts.values())
         eta = min(max(dormancy, self.eta_min), self.eta_max)
         if reset:
-            soft_reset(self.policy, self.policy_optim, eta, generator=self.generator)
+            soft_reset(self.policy, self.policy_optim, eta, generator=self.generator, init_fn=self.init_fn)
             for group in self.others:
-                soft_reset(group.module, group.optim, eta, generator=self.generator, targets=group.targets)
+                soft_reset(group.module, group.optim, eta, generator=self.generator, targets=group.targets,
+                           init_fn=self.init_fn, target_init=self.target_init)
         event = ResetEvent(self.updates, dormancy, eta if reset else 0.0, reset, by_layer)
         self.last = event
         if reset:
