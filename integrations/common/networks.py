@@ -6,7 +6,11 @@
 * :class:`EnsembleCritic`: ``E`` Q-functions evaluated in one batched matmul per layer
   (:class:`EnsembleLinear`), not a Python loop over networks (E = 2 for SAC, 10 for REDQ).
 
-Paper sizes by default (hidden 512, two hidden layers).
+Paper sizes by default (hidden 512, two hidden layers). The authors' released code
+(``model/model.py`` as read, see ``docs/paper-vs-code.md``) differs in ways each class takes
+as an option: activations per layer (``activation=("elu", "relu", "relu")``), separate mean
+and log-std heads (``SquashedGaussianActor(separate_heads=True)``), log-std in ``[-20, 2]``
+and xavier-uniform weights with zero biases (:func:`init_weights_` with ``"xavier"``).
 """
 
 from __future__ import annotations
@@ -24,8 +28,11 @@ from ace_plug import SquashedGaussianSample, squashed_gaussian
 
 __all__ = [
     "mlp", "EnsembleLinear", "EnsembleCritic", "SquashedGaussianActor", "soft_update", "adam", "frozen",
-    "orthogonal_init_", "ACTIVATIONS",
+    "orthogonal_init_", "ACTIVATIONS", "INITS", "init_weights_", "activations_for",
 ]
+
+#: Weight initialisations of :func:`init_weights_` (``--init``).
+INITS: tuple[str, ...] = ("default", "xavier", "orthogonal")
 
 ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {"relu": nn.ReLU, "elu": nn.ELU, "tanh": nn.Tanh, "silu": nn.SiLU}
 
@@ -37,14 +44,39 @@ def _activation(name: str) -> nn.Module:
         raise ValueError(f"unknown activation {name!r}; choose one of {sorted(ACTIVATIONS)}") from None
 
 
-def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (512, 512), activation: str = "relu") -> nn.Sequential:
-    """``Linear -> act -> ... -> Linear`` with the given hidden sizes."""
+def activations_for(activation: str | Sequence[str], n_layers: int) -> list[str]:
+    """One activation name per hidden layer: a single name (``"relu"``) is repeated, a
+    comma-separated string (``"elu,relu,relu"``) or a sequence must have one per layer.
+
+    Example:
+        >>> activations_for("relu", 2), activations_for("elu,relu,relu", 3)
+        (['relu', 'relu'], ['elu', 'relu', 'relu'])
+    """
+    if isinstance(activation, str):
+        names = [a.strip() for a in activation.split(",")]
+        acts = names * n_layers if len(names) == 1 else names
+    else:
+        acts = list(activation)
+    if len(acts) != n_layers:
+        raise ValueError(f"{len(acts)} activations ({','.join(acts)}) for {n_layers} hidden layers")
+    for a in acts:
+        if a not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {a!r}; choose one of {sorted(ACTIVATIONS)}")
+    return acts
+
+
+def mlp(in_dim: int, out_dim: int | None, hidden: Sequence[int] = (512, 512),
+        activation: str | Sequence[str] = "relu") -> nn.Sequential:
+    """``Linear -> act -> ... -> Linear`` with the given hidden sizes; ``activation`` one
+    name for all hidden layers or one per layer (:func:`activations_for`). ``out_dim=None``
+    leaves out the output layer (a trunk that ends with the last activation)."""
     layers: list[nn.Module] = []
     last = in_dim
-    for h in hidden:
-        layers += [nn.Linear(last, h), _activation(activation)]
+    for h, act in zip(hidden, activations_for(activation, len(hidden)), strict=True):
+        layers += [nn.Linear(last, h), _activation(act)]
         last = h
-    layers.append(nn.Linear(last, out_dim))
+    if out_dim is not None:
+        layers.append(nn.Linear(last, out_dim))
     return nn.Sequential(*layers)
 
 
@@ -66,6 +98,25 @@ class EnsembleLinear(nn.Module):
         bound = 1.0 / math.sqrt(self.in_features)  # nn.Linear's kaiming_uniform(a=sqrt(5)) bound
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
+
+    def _init_members_(self, init: Callable[[torch.Tensor], object]) -> None:
+        """Each member's ``(out, in)`` matrix drawn by ``init`` (as one ``nn.Linear``'s
+        weight) and stored transposed; biases zero."""
+        with torch.no_grad():
+            for j in range(self.ensemble_size):
+                w = torch.empty(self.out_features, self.in_features)
+                init(w)
+                self.weight[j].copy_(w.T)
+            self.bias.zero_()
+
+    def orthogonal_init_(self, gain: float = 1.0) -> None:
+        """Orthogonal members (gain ``gain``), zero biases; used by
+        :func:`ace_plug.dormancy.orthogonal_init` for the fresh networks of a reset."""
+        self._init_members_(lambda w: nn.init.orthogonal_(w, gain=gain))
+
+    def xavier_init_(self) -> None:
+        """Xavier-uniform members (fan in ``in_features``, fan out ``out_features``), zero biases."""
+        self._init_members_(nn.init.xavier_uniform_)
 
     @property
     def num_neurons(self) -> int:
@@ -112,9 +163,7 @@ class EnsembleCritic(nn.Module):
         activation: str | Sequence[str] = "relu",
     ) -> None:
         super().__init__()
-        acts = [activation] * len(hidden) if isinstance(activation, str) else list(activation)
-        if len(acts) != len(hidden):
-            raise ValueError(f"{len(acts)} activations for {len(hidden)} hidden layers")
+        acts = activations_for(activation, len(hidden))
         self.ensemble_size = ensemble_size
         layers: list[nn.Module] = []
         last = obs_dim + action_dim
@@ -139,8 +188,23 @@ class EnsembleCritic(nn.Module):
 class SquashedGaussianActor(nn.Module):
     """Gaussian MLP policy squashed by tanh into the action box ``[low, high]``.
 
-    ``log_std`` is clamped to ``[log_std_min, log_std_max]`` (SAC practice). :meth:`sample`
-    returns :class:`ace_plug.SquashedGaussianSample` with per-dimension log-probabilities.
+    ``log_std`` is clamped to ``[log_std_min, log_std_max]`` (SAC practice; the authors'
+    code: ``[-20, 2]``). :meth:`sample` returns :class:`ace_plug.SquashedGaussianSample`
+    with per-dimension log-probabilities.
+
+    Heads: by default one output layer of ``2 * dim A`` units whose halves are the mean and
+    the log-std (``self.trunk`` is the whole MLP). With ``separate_heads=True`` (the
+    authors' code) ``self.trunk`` ends at the last hidden activation and two layers
+    ``mean_head`` and ``log_std_head`` of ``dim A`` units each follow. The two compute the
+    same family of functions (stacking the two heads' rows gives the joint layer), but not
+    the same initial network: the random draws come in another order, and a fan-out-aware
+    init (xavier) sees a fan out of ``dim A`` per head instead of ``2 dim A``.
+
+    Example:
+        >>> actor = SquashedGaussianActor(3, 2, hidden=(8, 8, 8), activation="elu,relu,relu", separate_heads=True,
+        ...                               log_std_min=-20.0)
+        >>> [type(m).__name__ for m in actor.trunk], actor.mean_head.out_features
+        (['Linear', 'ELU', 'Linear', 'ReLU', 'Linear', 'ReLU'], 2)
     """
 
     def __init__(
@@ -150,12 +214,22 @@ class SquashedGaussianActor(nn.Module):
         action_low: np.ndarray | float = -1.0,
         action_high: np.ndarray | float = 1.0,
         hidden: Sequence[int] = (512, 512),
-        activation: str = "relu",
+        activation: str | Sequence[str] = "relu",
         log_std_min: float = -5.0,
         log_std_max: float = 2.0,
+        separate_heads: bool = False,
     ) -> None:
         super().__init__()
-        self.trunk = mlp(obs_dim, 2 * action_dim, hidden, activation)
+        if not (math.isfinite(log_std_min) and math.isfinite(log_std_max) and log_std_min <= log_std_max):
+            raise ValueError(f"need finite log_std_min <= log_std_max, got {log_std_min}, {log_std_max}")
+        self.separate_heads = bool(separate_heads)
+        if self.separate_heads:
+            self.trunk = mlp(obs_dim, None, hidden, activation)
+            last = hidden[-1] if len(hidden) else obs_dim
+            self.mean_head = nn.Linear(last, action_dim)
+            self.log_std_head = nn.Linear(last, action_dim)
+        else:
+            self.trunk = mlp(obs_dim, 2 * action_dim, hidden, activation)
         low = torch.tensor(np.broadcast_to(action_low, (action_dim,)), dtype=torch.float32)
         high = torch.tensor(np.broadcast_to(action_high, (action_dim,)), dtype=torch.float32)
         if not torch.isfinite(low).all() or not torch.isfinite(high).all():
@@ -166,7 +240,11 @@ class SquashedGaussianActor(nn.Module):
         self.action_dim = action_dim
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, log_std = self.trunk(obs).chunk(2, dim=-1)
+        if self.separate_heads:
+            h = self.trunk(obs)
+            mean, log_std = self.mean_head(h), self.log_std_head(h)
+        else:
+            mean, log_std = self.trunk(obs).chunk(2, dim=-1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
     def sample(self, obs: torch.Tensor, deterministic: bool = False) -> SquashedGaussianSample:
@@ -219,15 +297,50 @@ def orthogonal_init_(
             if isinstance(layer, nn.Conv2d):
                 nn.init.orthogonal_(layer.weight, gain=c_gain)
             elif isinstance(layer, EnsembleLinear):
-                gain = out_gain if layer is last else hidden_gain
-                for j in range(layer.ensemble_size):
-                    w = torch.empty(layer.out_features, layer.in_features)
-                    nn.init.orthogonal_(w, gain=gain)
-                    layer.weight[j].copy_(w.T)
+                layer.orthogonal_init_(out_gain if layer is last else hidden_gain)
             else:
                 nn.init.orthogonal_(layer.weight, gain=out_gain if layer is last else hidden_gain)
             if layer.bias is not None:
                 layer.bias.zero_()
+    return module
+
+
+def init_weights_(module: nn.Module, scheme: str = "default") -> nn.Module:
+    """Initialise every ``nn.Linear`` and :class:`EnsembleLinear` of ``module`` in place
+    (in ``module.modules()`` order; returns it) by ``scheme``:
+
+    * ``"default"``: nothing (PyTorch's ``nn.Linear`` init from the constructor stays);
+    * ``"xavier"``: xavier-uniform weights, zero biases (the authors' released code,
+      ``model/model.py`` ``weights_init_``: ``xavier_uniform_(gain=1)``, bias 0);
+    * ``"orthogonal"``: orthogonal weights with gain 1, zero biases.
+
+    An ensemble member is drawn as one ``nn.Linear(in, out)`` weight would be.
+
+    Example:
+        >>> net = init_weights_(nn.Sequential(nn.Linear(4, 6), nn.ReLU(), nn.Linear(6, 2)), "xavier")
+        >>> bound = math.sqrt(6 / (4 + 6))
+        >>> w, b = net[0].weight.detach(), net[0].bias.detach()
+        >>> bool(w.abs().max() <= bound), float(b.abs().sum())
+        (True, 0.0)
+    """
+    if scheme not in INITS:
+        raise ValueError(f"unknown init {scheme!r}; choose one of {INITS}")
+    if scheme == "default":
+        return module
+    with torch.no_grad():
+        for layer in module.modules():
+            if isinstance(layer, EnsembleLinear):
+                if scheme == "xavier":
+                    layer.xavier_init_()
+                else:
+                    layer.orthogonal_init_(1.0)
+            elif isinstance(layer, nn.Linear):
+                if scheme == "xavier":
+                    nn.init.xavier_uniform_(layer.weight)
+                else:
+                    nn.init.orthogonal_(layer.weight, gain=1.0)
+                if layer.bias is not None:
+                    layer.bias.zero_()
     return module
 
 
