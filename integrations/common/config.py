@@ -37,6 +37,27 @@ Example:
     ValueError: Demo: gamma must be finite, got nan
     >>> parse_config(Demo, ["--gamma", "0.9"])
     Demo(batch_size=256, gamma=0.9)
+
+**Presets.** A config class that mixes in :class:`Presets` and has a ``preset`` field
+takes a named set of values at once (``--preset authors``, ``SACConfig(preset="authors")``):
+its ``PRESETS`` table maps each preset name to ``{field: value}``. A value given explicitly
+(a flag on the command line, a keyword in Python) wins over the preset's; a preset value
+may be :class:`Derived` from the other resolved values (``update_after = batch_size``, an
+episode limit that depends on the environment's suite). The resolved values are ordinary
+field values: ``dataclasses.asdict`` (a run's ``config.json``) records every one of them
+and the preset's name.
+
+    >>> @dataclass
+    ... class Net(Presets):
+    ...     PRESETS = {"paper": {}, "big": {"hidden": 1024, "batch": Derived(lambda c: c.hidden // 2, "hidden / 2")}}
+    ...     preset: str = flag("paper", "named defaults", choices=("paper", "big"))
+    ...     hidden: int = flag(512, "units", low=1)
+    ...     batch: int = flag(256, "batch", low=1)
+    ...     def __post_init__(self) -> None:
+    ...         apply_preset(self)
+    ...         validate(self)
+    >>> Net(preset="big"), Net(preset="big", hidden=64), parse_config(Net, ["--preset", "big", "--batch", "7"])
+    (Net(preset='big', hidden=1024, batch=512), Net(preset='big', hidden=64, batch=32), Net(preset='big', hidden=1024, batch=7))
 """
 
 from __future__ import annotations
@@ -49,9 +70,12 @@ import numbers
 import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
-__all__ = ["parse_config", "build_parser", "flag", "validate", "Bounds", "field_bounds", "numeric_fields"]
+__all__ = [
+    "parse_config", "build_parser", "flag", "validate", "Bounds", "field_bounds", "numeric_fields",
+    "Presets", "Derived", "apply_preset", "explicit_fields", "preset_values",
+]
 
 T = TypeVar("T")
 
@@ -275,6 +299,89 @@ def validate(cfg: Any) -> None:
         raise kind(f"{cls.__name__}: " + "; ".join(msg for _, msg in problems))
 
 
+class Derived:
+    """A preset value computed from the config being resolved: ``Derived(fn, text)``
+    gives ``fn(cfg)`` once every explicit and constant preset value is in place (derived
+    values are computed in table order, each seeing the ones before). ``text`` says what
+    it is in help texts and docs (``"--batch-size"``, ``"200 on metaworld/*, else 0"``).
+    """
+
+    def __init__(self, fn: Callable[[Any], Any], text: str) -> None:
+        if not callable(fn):
+            raise TypeError(f"Derived needs a callable, got {type(fn).__name__}")
+        self.fn, self.text = fn, str(text)
+
+    def __call__(self, cfg: Any) -> Any:
+        return self.fn(cfg)
+
+    def __repr__(self) -> str:
+        return self.text
+
+
+class Presets:
+    """Mixin of a config dataclass with named presets (see the module docstring).
+
+    ``PRESETS`` maps a preset name to ``{field: value or Derived}``; entries naming a field
+    the class does not have are skipped (one table serves the agents that share most of
+    their fields). The mixin records which fields a construction gave explicitly (keywords
+    or positional arguments: :func:`explicit_fields`), so that :func:`apply_preset`, called
+    by the class's ``__post_init__``, leaves them alone. ``dataclasses.replace`` passes every
+    field, so a replaced config keeps its values (changing ``preset`` there re-applies
+    nothing; build a new config instead).
+    """
+
+    PRESETS: ClassVar[Mapping[str, Mapping[str, Any]]] = {"paper": {}}
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Any:
+        self = super().__new__(cls)
+        names = [f.name for f in dataclasses.fields(cls) if f.init] if dataclasses.is_dataclass(cls) else []
+        object.__setattr__(self, "_explicit_fields", frozenset(names[: len(args)]) | frozenset(kwargs))
+        return self
+
+
+def explicit_fields(cfg: Any) -> frozenset[str]:
+    """The fields given explicitly when ``cfg`` was built (empty for a class without :class:`Presets`)."""
+    return getattr(cfg, "_explicit_fields", frozenset())
+
+
+def preset_values(cls: type, preset: str) -> dict[str, Any]:
+    """``{field: value or Derived}`` of the preset ``preset`` of ``cls``, for the fields ``cls`` has.
+
+    Raises:
+        ValueError: ``cls`` has no such preset (the message lists those it has).
+    """
+    table: Mapping[str, Mapping[str, Any]] = getattr(cls, "PRESETS", {"paper": {}})
+    if preset not in table:
+        raise ValueError(f"{cls.__name__} has no preset {preset!r}; presets: {', '.join(table)}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    return {k: v for k, v in table[preset].items() if k in names}
+
+
+def apply_preset(cfg: Any) -> None:
+    """Set the fields of the preset named ``cfg.preset`` that were not given explicitly:
+    constants first, then :class:`Derived` values in table order. Call it from
+    ``__post_init__`` before :func:`validate` (``RunConfig`` does).
+
+    Raises:
+        ValueError: the class has no preset of that name.
+    """
+    preset = getattr(cfg, "preset", "paper")
+    values = preset_values(type(cfg), preset)
+    given = explicit_fields(cfg)
+    todo = {k: v for k, v in values.items() if k not in given}
+    for name, value in todo.items():
+        if not isinstance(value, Derived):
+            setattr(cfg, name, value)
+    for name, value in todo.items():
+        if isinstance(value, Derived):
+            setattr(cfg, name, value(cfg))
+
+
+#: The default of every flag of :func:`parse_config`'s second parse: a value that is still
+#: this object was not given on the command line.
+_UNSET: Any = object()
+
+
 class _ConfigParser(argparse.ArgumentParser):
     """An ``ArgumentParser`` that, after parsing, range-checks the whole config (its
     declared :class:`Bounds`) and exits through :meth:`error` naming the flags."""
@@ -285,7 +392,8 @@ class _ConfigParser(argparse.ArgumentParser):
 
     def parse_known_args(self, args: Sequence[str] | None = None, namespace: Any = None) -> Any:  # type: ignore[override]
         ns, extras = super().parse_known_args(args, namespace)
-        values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(self.config_cls) if hasattr(ns, f.name)}
+        values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(self.config_cls)
+                  if getattr(ns, f.name, _UNSET) is not _UNSET}
         problems = _problems(self.config_cls, values, _cli_name)
         if problems:
             self.error("; ".join(msg for _, msg in problems))
@@ -299,6 +407,7 @@ def build_parser(cls: type, description: str | None = None) -> argparse.Argument
     range with argparse's error (exit status 2) naming the flag.
     """
     parser = _ConfigParser(cls, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    table: Mapping[str, Mapping[str, Any]] = getattr(cls, "PRESETS", {})
     for f, tp, optional in _fields(cls):
         name = _cli_name(f.name)
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
@@ -309,6 +418,9 @@ def build_parser(cls: type, description: str | None = None) -> argparse.Argument
             if bounds.at_most:
                 rng += (", " if rng else "") + f"<= {_cli_name(bounds.at_most)}"
             help_text += f"; must be {rng}"
+        for preset_name, values in table.items():
+            if f.name in values:
+                help_text += f"; --preset {preset_name}: {values[f.name]!r}"
         if tp is bool:
             parser.add_argument(name, action=argparse.BooleanOptionalAction, default=default, help=help_text)
             continue
@@ -330,7 +442,19 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: s
     """Parse ``argv`` (default ``sys.argv[1:]``) into an instance of the dataclass ``cls``.
 
     Out-of-range values exit with status 2 and argparse's message naming the flag
-    (``--batch-size must be >= 1, got 0``), before anything is built.
+    (``--batch-size must be >= 1, got 0``), before anything is built. Only the flags given
+    on the command line are passed to ``cls``, so a ``--preset`` fills in the others (a
+    flag given explicitly, even at its default value, wins over the preset); a config the
+    preset makes inconsistent (``--preset authors --eta-max 0.05`` against its eta floor
+    0.1) exits the same way, with the class's message.
     """
-    args = build_parser(cls, description).parse_args(argv)
-    return cls(**vars(args))
+    parser = build_parser(cls, description)
+    args = parser.parse_args(argv)
+    detector = build_parser(cls, description)  # the same flags, with no defaults: what was given
+    detector.set_defaults(**{f.name: _UNSET for f in dataclasses.fields(cls)})
+    given = {k for k, v in vars(detector.parse_args(argv)).items() if v is not _UNSET}
+    try:
+        return cls(**{k: v for k, v in vars(args).items() if k in given})
+    except (ValueError, TypeError) as err:
+        parser.error(str(err))
+        raise  # unreachable: error() exits
