@@ -1,7 +1,8 @@
 """The off-policy training loop every reference agent shares.
 
 Random actions for the first ``learning_starts`` steps, then the agent's policy; one or
-more updates per environment step; evaluation every ``eval_every`` steps (mean return and
+more updates per environment step once ``update_after`` steps are stored (by default when
+the random steps end; the authors' code updates during them); evaluation every ``eval_every`` steps (mean return and
 success rate); a live tqdm bar (steps, steps/s, last return, success, causal weights);
 CSV + TensorBoard logs; atomic checkpoints every ``checkpoint_every`` steps and
 ``--resume`` (agent, optimisers, causal tracker, replay buffer, RNG states, counters); and
@@ -54,7 +55,7 @@ import torch
 
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from integrations.common.config import flag
+from integrations.common.config import Presets, apply_preset, flag
 from integrations.common.envs import success_from_info
 from integrations.common.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.runlog import RunLogger
@@ -64,6 +65,7 @@ __all__ = [
     "set_threads", "resolve_device",
     "progress_postfix", "advance_progress", "print_summary", "RESUME_MAY_DIFFER", "STOP_SIGNALS",
     "resume_config_differences", "check_resume_config", "interruptible", "progress_bar", "load_into",
+    "PRESET_NAMES", "update_start",
 ]
 
 #: Configuration fields that may differ between a checkpoint and the run resuming it:
@@ -82,8 +84,14 @@ STOP_SIGNALS: tuple[signal.Signals, ...] = tuple(
 )
 
 
+#: Names of the presets (``--preset``): ``paper`` is every config's defaults (for the ACE
+#: agents, the paper's hyperparameter table); a config class says in its ``PRESETS`` what
+#: the others set (``integrations.sac_ace.AUTHORS_PRESET``: the authors' released code).
+PRESET_NAMES: tuple[str, ...] = ("paper", "authors")
+
+
 @dataclass
-class RunConfig:
+class RunConfig(Presets):
     """Flags shared, with these names, by every agent script, online or offline.
 
     Every numeric field declares the range it accepts (``flag(..., low=, high=)``, see
@@ -93,10 +101,18 @@ class RunConfig:
     configs inherit the check (they must not define a ``__post_init__`` that skips it).
     Online agents use :class:`OnlineConfig`, which adds the environment-step fields;
     offline ones (CQL) build on this class directly.
+
+    ``preset`` names a set of values (the class's ``PRESETS``; see
+    :mod:`integrations.common.config`): fields given explicitly win, the preset fills in the
+    others, before the range checks.
     """
 
     env: str = flag("HalfCheetah-v5", "environment name (see integrations.common.make_env)")
     algo: str = flag("ace", "algorithm variant")
+    preset: str = flag(
+        "paper", "named defaults: paper (the paper's hyperparameter table) or authors (the authors' released "
+                 "code, where the agent has one); flags given explicitly win", choices=PRESET_NAMES,
+    )
     total_steps: int = flag(1_000_000, "environment steps to train for", low=1)
     seed: int = flag(0, "random seed (environment, networks, sampling)", low=0, high=2**31 - 1)
     device: str = flag("auto", "torch device: auto, cpu, cuda, cuda:1, mps")
@@ -116,9 +132,11 @@ class RunConfig:
     resume_override: bool = flag(False, "with --resume: accept settings that differ from the checkpoint's (listed in a warning)")
 
     def __post_init__(self) -> None:
-        """Range-check every field against its declared bounds (``config.validate``)."""
+        """Fill in the preset's values (``config.apply_preset``), then range-check every
+        field against its declared bounds (``config.validate``)."""
         from integrations.common.config import validate  # the module's imports belong to loop.py's other owner
 
+        apply_preset(self)
         validate(self)
 
 
@@ -128,7 +146,12 @@ class OnlineConfig(RunConfig):
     :func:`run_off_policy`'s random start, updates per step and the sparse-reward option."""
 
     sparse: bool = flag(False, "sparse reward: 1 on task success, else 0")
-    learning_starts: int = flag(5_000, "random-action steps before learning starts (0: learn from the first step)", low=0)
+    learning_starts: int = flag(5_000, "random-action steps at the start (0: the policy acts from the first step)",
+                                low=0)
+    update_after: int = flag(
+        -1, "updates start once this many environment steps are stored (-1: after the --learning-starts random "
+            "steps; the authors' code: once the buffer holds more than a batch, during the random steps)", low=-1,
+    )
     updates_per_step: int = flag(1, "gradient updates per environment step", low=1)
     max_episode_steps: int = flag(
         0, "truncate episodes after this many agent steps (0: the suite's own limit: MuJoCo 1,000, "
@@ -162,6 +185,17 @@ class OffPolicyAgent(Protocol):
     def state_dict(self) -> dict[str, Any]: ...
 
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+def update_start(cfg: OnlineConfig) -> int:
+    """The environment steps after which :func:`run_off_policy` updates: ``update_after``,
+    or ``learning_starts`` when it is -1 (updates start when the random steps end).
+
+    Example:
+        >>> update_start(OnlineConfig(learning_starts=100)), update_start(OnlineConfig(learning_starts=100, update_after=32))
+        (100, 32)
+    """
+    return cfg.learning_starts if cfg.update_after < 0 else cfg.update_after
 
 
 def resolve_device(name: str) -> torch.device:
@@ -451,6 +485,7 @@ def run_off_policy(
     ep_return, ep_len, ep_success = 0.0, 0, None
     last_return = math.nan
     metrics: dict[str, Any] = {}
+    update_after = update_start(cfg)
     bar = progress_bar(cfg, step)
     t0, steps_at_t0 = time.perf_counter(), step
     with interruptible(checkpoint, bar, logger, ckpt_path) as stop:
@@ -474,7 +509,7 @@ def run_off_policy(
             if s is not None:
                 ep_success = bool(ep_success) or s
             obs = next_obs
-            if step > cfg.learning_starts:
+            if step > update_after:
                 for _ in range(cfg.updates_per_step):
                     # an agent that did not update on this call (DrM every update_every
                     # steps) returns {}: the last update's metrics stay the ones logged
