@@ -18,6 +18,9 @@ with exactly that change:
 
   (``gamma`` times ``1 - terminated``); ``lambda = 0.5`` fixed (``--bee-lambda``).
 
+``--preset authors`` is SAC's (:data:`~integrations.sac_ace.AUTHORS_PRESET`: the ACE
+authors' code shares BAC's code base), policy delay 2 included; V is built like a critic.
+
 ``--algo`` picks a row of :data:`VARIANTS`. ACE plugs in as in SAC (search for ``# ACE:``
 here and in ``sac_ace.py``): the causal weighted log-prob replaces ``log pi`` wherever it
 appears (the exploration half of the BEE target, the actor loss, the temperature loss), and
@@ -48,7 +51,7 @@ from ace_plug.dormancy import GroupLike, ResetGroup
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.losses import expectile_loss
-from integrations.common.networks import adam, mlp
+from integrations.common.networks import adam, init_weights_, mlp
 from integrations.sac_ace import SACAgent, SACConfig, Variant, report, train_agent, variants_help
 
 __all__ = ["BACConfig", "BACAgent", "expectile_loss", "train", "main", "VARIANTS", "ALGOS"]
@@ -100,7 +103,9 @@ class BACAgent(SACAgent):
     def init_networks(self) -> None:
         """BAC's state-value network ``V(s)`` and its optimiser, built after the actor and critics."""
         cfg = self.cfg
-        self.value = mlp(self.obs_dim, 1, (cfg.hidden,) * cfg.layers).to(self.device)
+        # V is built like a critic: --critic-activation per layer, --init
+        self.value = init_weights_(mlp(self.obs_dim, 1, (cfg.hidden,) * cfg.layers, cfg.critic_activation), cfg.init)
+        self.value = self.value.to(self.device)
         self.value_opt = adam(self.value.parameters(), cfg.lr)
 
     def reset_groups(self) -> list[GroupLike]:

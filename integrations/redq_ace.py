@@ -15,6 +15,13 @@ ICLR 2021, Algorithm 1) is SAC with three changes, and :class:`REDQAgent` is
    of all targets, then **one** policy and temperature update (``--utd-ratio``; the loop's
    ``--updates-per-step`` still multiplies the whole block).
 
+``--preset authors`` takes from the ACE authors' code what ACE adds and how networks are
+initialised (:data:`REDQ_AUTHORS_PRESET`: the reset's schedule, threshold, eta floor and
+fresh inits, xavier init, separate actor heads, log-std in [-20, 2], 10,000 random steps
+with updates during them, 200-step Meta-World episodes, the estimator) and keeps REDQ's own
+backbone (N, M, G, 256 x 2 networks with ReLU, batch 256, Polyak every critic update);
+``--policy-delay`` is 1 here: REDQ's ratio of critic to policy updates is ``--utd-ratio``.
+
 ``--algo`` picks a row of :data:`VARIANTS`. ACE plugs in as in SAC (search for ``# ACE:``
 here and in ``sac_ace.py``); the soft reset covers the policy and **all N critics and N
 targets**, and its interval counts policy updates, i.e. environment steps.
@@ -44,10 +51,20 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.networks import soft_update
-from integrations.sac_ace import SACAgent, SACConfig, Variant, report, reset_metrics, train_agent, variants_help
+from integrations.sac_ace import (
+    AUTHORS_PRESET,
+    SACAgent,
+    SACConfig,
+    Variant,
+    report,
+    reset_metrics,
+    train_agent,
+    variants_help,
+)
 
 __all__ = [
     "REDQConfig", "REDQAgent", "MBPO_TARGET_ENTROPY", "resolve_target_entropy", "train", "main", "VARIANTS", "ALGOS",
+    "REDQ_AUTHORS_PRESET",
 ]
 
 #: ``--algo`` -> the ACE plug-ins it uses (the CLI choices come from it).
@@ -105,6 +122,17 @@ class REDQConfig(SACConfig):
     utd_ratio: int = flag(20, "G: critic updates per policy update, i.e. per environment step (REDQ: 20)", low=1)
     target_update_interval: int = flag(1, "critic updates between Polyak updates of all targets (REDQ: 1)", low=1)
     target_entropy: str = flag("auto", "temperature target: auto (-dim A), mbpo (REDQ's per-task values) or a number")
+    policy_delay: int = flag(1, "must be 1: REDQ makes one policy update per --utd-ratio critic updates", low=1, high=1,
+                             reason="REDQ's policy schedule is --utd-ratio")
+
+
+#: ``--preset authors`` on REDQ: the ACE authors' values of :data:`~integrations.sac_ace.AUTHORS_PRESET`
+#: except those of REDQ's own backbone (network size and activations, policy delay, Polyak schedule).
+REDQ_AUTHORS_PRESET: dict[str, object] = {
+    k: v for k, v in AUTHORS_PRESET.items()
+    if k not in ("hidden", "layers", "actor_activation", "critic_activation", "policy_delay", "target_update_interval")
+}
+REDQConfig.PRESETS = {"paper": {}, "authors": REDQ_AUTHORS_PRESET}
 
 
 class REDQAgent(SACAgent):

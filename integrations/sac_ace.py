@@ -8,8 +8,15 @@ call sites: ``observe`` feeds every transition to the causal weights (refitted e
 ``causal_interval`` steps, Eq. 1), ``ace.log_prob`` replaces ``log pi(a|s)`` in the soft
 target, the actor loss and the temperature loss (Eq. 2-3), and ``ace.after_actor_backward``,
 right after the actor's step, soft resets policy, critics and targets by the policy's
-gradient dormancy every ``reset_interval`` updates (Eq. 4). :meth:`SACAgent.update` is SAC's
-update top to bottom.
+gradient dormancy every ``reset_interval`` policy updates (Eq. 4). :meth:`SACAgent.learn` is
+SAC's update top to bottom.
+
+``--preset paper`` (the default) is the paper's hyperparameter table; ``--preset authors``
+is the authors' released code (:data:`AUTHORS_PRESET`: 3 x 1024 networks with ELU, ReLU,
+ReLU, separate mean and log-std heads, xavier init, log-std in [-20, 2], a policy delay of
+2, 10,000 random steps with updates already running on them, the reset's strict threshold
+0.05, eta in [0.1, 0.8], orthogonal fresh init and the target's own, 200-step Meta-World
+episodes). Flags given explicitly win over either; ``config.json`` records what ran.
 
 Run ``python integrations/sac_ace.py --help`` for every flag.
 """
@@ -34,9 +41,10 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ace_plug import ACE
-from ace_plug.dormancy import GroupLike, ResetEvent, ResetGroup
+from ace_plug.causal.estimators import ESTIMATORS
+from ace_plug.dormancy import TARGET_INITS, DormancyGuidedReset, GroupLike, ResetEvent, ResetGroup, orthogonal_init
 from integrations.common.buffer import Batch, ReplayBuffer
-from integrations.common.config import flag, parse_config
+from integrations.common.config import Derived, flag, parse_config
 from integrations.common.envs import make_env
 from integrations.common.loop import (
     OnlineConfig,
@@ -46,12 +54,27 @@ from integrations.common.loop import (
     run_off_policy,
     seed_everything,
 )
-from integrations.common.networks import EnsembleCritic, SquashedGaussianActor, adam, frozen, soft_update
+from integrations.common.networks import (
+    INITS,
+    EnsembleCritic,
+    SquashedGaussianActor,
+    adam,
+    frozen,
+    init_weights_,
+    soft_update,
+)
 
 __all__ = [
     "Variant", "VARIANTS", "ALGOS", "SACBaseConfig", "SACConfig", "SACBase", "SACAgent", "reset_metrics",
-    "variants_help", "train", "train_agent", "report", "main",
+    "variants_help", "train", "train_agent", "report", "main", "AUTHORS_PRESET", "AUTHORS_CAUSAL_METHOD",
+    "RESET_INITS", "ACTOR_HEADS",
 ]
+
+#: ``--reset-init``: the fresh network of a soft reset drawn by each layer's
+#: ``reset_parameters()`` (PyTorch's default) or orthogonally (gain 1, zero bias, the authors').
+RESET_INITS: tuple[str, ...] = ("default", "orthogonal")
+#: ``--actor-heads``: one output layer of 2 dim A (mean and log-std halves) or two of dim A.
+ACTOR_HEADS: tuple[str, ...] = ("joint", "separate")
 
 
 class Variant(NamedTuple):
@@ -92,21 +115,37 @@ class SACBaseConfig(RunConfig):
 
     hidden: int = flag(512, "hidden units per layer (paper: 512; the authors' code: 1024)", low=1)
     layers: int = flag(2, "hidden layers of actor and critics (0: linear)", low=0)
-    critic_activation: str = flag("relu", "critic activation(s), comma separated per layer, e.g. elu,relu")
+    critic_activation: str = flag("relu", "critic activation(s): one for all layers or one per layer, comma "
+                                          "separated (the authors' code: elu,relu,relu)")
+    actor_activation: str = flag("relu", "actor activation(s): one for all layers or one per layer, comma separated")
+    actor_heads: str = flag("joint", "actor output: joint (one layer of 2 dim A: mean and log-std halves) or "
+                                     "separate (a mean head and a log-std head, the authors' code)", choices=ACTOR_HEADS)
+    init: str = flag("default", "weight init of actor and critics: default (PyTorch's), xavier (xavier-uniform, "
+                                "zero biases: the authors' code) or orthogonal (gain 1, zero biases)", choices=INITS)
+    log_std_min: float = flag(-5.0, "lower clamp of the actor's log-std (the authors' code: -20)", at_most="log_std_max")
+    log_std_max: float = flag(2.0, "upper clamp of the actor's log-std", unbounded="a log-std bound is any real number")
     critics: int = flag(2, "Q-networks in the critic ensemble (SAC: 2, clipped double Q)", low=1)
     batch_size: int = flag(512, "minibatch size (sampled with replacement: may exceed the buffer's fill)", low=1)
     gamma: float = flag(0.99, "discount factor", low=0.0, high=1.0)
     polyak: float = flag(0.005, "soft target update factor (1: hard copy)", low=0.0, high=1.0, low_exclusive=True)
-    target_update_interval: int = flag(2, "updates between soft target updates", low=1)
+    target_update_interval: int = flag(2, "policy updates between soft target updates (paper: 2; the authors' "
+                                          "code: Polyak with every policy update, which come every 2nd update)", low=1)
     init_alpha: float = flag(1.0, "initial entropy temperature (learned as its log)", low=0.0, low_exclusive=True)
     autotune_alpha: bool = flag(True, "learn the temperature toward target entropy -dim A")
     causal_sample_size: int = flag(10_000, "N_c: transitions in the local buffer D_c (a fit needs max(10, 2 x variables))", low=10)
     causal_temperature: float = flag(1.0, "softmax temperature of the causal weights", low=0.0, low_exclusive=True)
-    reset_interval: int = flag(200_000, "updates between soft resets (authors' code: 100,000)", low=1)
-    reset_start: int = flag(5_000, "no reset before this many updates", low=0)
+    reset_interval: int = flag(200_000, "policy updates between soft resets (the authors' code: 100,000 updates, "
+                                        "i.e. 50,000 policy updates at its policy delay 2)", low=1)
+    reset_start: int = flag(5_000, "no reset before this many policy updates", low=0)
     dormancy_tau: float = flag(0.025, "gradient dormancy threshold tau (authors' code: 0.05)", low=0.0)
+    dormancy_strict: bool = flag(False, "a neuron is dormant when its gradient ratio is < tau (the authors' code) "
+                                        "instead of <= tau (the paper's Definition 3.1)")
     eta_max: float = flag(0.8, "maximum reset factor", low=0.0, high=1.0)
     eta_min: float = flag(0.0, "minimum reset factor (authors' code: 0.1)", low=0.0, high=1.0, at_most="eta_max")
+    reset_init: str = flag("default", "fresh network of a soft reset: default (PyTorch's init) or orthogonal "
+                                      "(gain 1, zero biases: the authors' code)", choices=RESET_INITS)
+    target_reset: str = flag("shared", "target critics move toward the critic's fresh network (shared) or toward "
+                                       "a fresh init of their own (own: the authors' code)", choices=TARGET_INITS)
 
 
 @dataclass
@@ -118,6 +157,54 @@ class SACConfig(SACBaseConfig, OnlineConfig):
     buffer_size: int = flag(1_000_000, "replay buffer capacity", low=1)
     lr: float = flag(3e-4, "learning rate of actor, critics and temperature", low=0.0, low_exclusive=True)
     causal_interval: int = flag(10_000, "I: environment steps between causal refits", low=1)
+    policy_delay: int = flag(1, "updates per policy update: the critic steps every update; actor, temperature and "
+                                "Polyak every policy_delay-th (the 1st, (1 + d)-th, ...; the authors' code: 2)", low=1)
+
+    PRESETS: ClassVar[dict[str, dict[str, Any]]]  # set below the class: {"paper": {}, "authors": AUTHORS_PRESET}
+
+
+#: The estimator of the authors' preset: their unconstrained DirectLiNGAM with the
+#: causal-learn adaptive lasso (``authors-lingam``) once registered; until then
+#: ``directlingam``, the unconstrained DirectLiNGAM of the lingam package.
+AUTHORS_CAUSAL_METHOD: str = "authors-lingam" if "authors-lingam" in ESTIMATORS else "directlingam"
+
+
+def _authors_episode_limit(cfg: Any) -> int:
+    """200 on Meta-World (the authors' ``max_path_length``), else the suite's own limit (0)."""
+    return 200 if str(cfg.env).lower().startswith("metaworld/") else 0
+
+
+#: ``--preset authors``: the authors' released code as read (``model/model.py``,
+#: ``model/algorithm.py``, ``model/dormant_utils.py``, ``main_causal.py``; see
+#: ``docs/paper-vs-code.md``). Every other field keeps the paper's value (batch 512, lr
+#: 3e-4, gamma 0.99, Polyak 0.005, N_c = I = 10,000 agree). Reset counters count policy
+#: updates here, the authors' count every update: at policy delay d, their 100,000 / 5,000
+#: updates are 100,000 / d and 5,000 / d policy updates.
+AUTHORS_PRESET: dict[str, Any] = {
+    "hidden": 1024,
+    "layers": 3,
+    "actor_activation": "elu,relu,relu",
+    "critic_activation": "elu,relu,relu",
+    "actor_heads": "separate",
+    "init": "xavier",
+    "log_std_min": -20.0,
+    "log_std_max": 2.0,
+    "policy_delay": 2,
+    "target_update_interval": 1,
+    "learning_starts": 10_000,
+    "update_after": Derived(lambda c: c.batch_size, "--batch-size (updates once the buffer holds more than a batch)"),
+    "reset_interval": Derived(lambda c: max(1, 100_000 // c.policy_delay), "100,000 / --policy-delay"),
+    "reset_start": Derived(lambda c: 5_000 // c.policy_delay, "5,000 / --policy-delay"),
+    "dormancy_tau": 0.05,
+    "dormancy_strict": True,
+    "eta_min": 0.1,
+    "eta_max": 0.8,
+    "reset_init": "orthogonal",
+    "target_reset": "own",
+    "max_episode_steps": Derived(_authors_episode_limit, "200 on metaworld/*, else 0 (the suite's limit)"),
+    "causal_method": AUTHORS_CAUSAL_METHOD,
+}
+SACConfig.PRESETS = {"paper": {}, "authors": AUTHORS_PRESET}
 
 
 def reset_metrics(event: ResetEvent | None) -> dict[str, Any]:
@@ -158,10 +245,13 @@ class SACBase(abc.ABC):
         action_dim = int(np.prod(action_space.shape))
         self.action_dim = action_dim
         hidden = (cfg.hidden,) * cfg.layers
-        acts = cfg.critic_activation.split(",")
-        critic_act: str | Sequence[str] = acts[0] if len(acts) == 1 else acts
-        self.actor = SquashedGaussianActor(obs_dim, action_dim, action_space.low, action_space.high, hidden).to(device)
-        self.critic = EnsembleCritic(obs_dim, action_dim, cfg.critics, hidden, critic_act).to(device)
+        self.actor = SquashedGaussianActor(
+            obs_dim, action_dim, action_space.low, action_space.high, hidden, cfg.actor_activation,
+            log_std_min=cfg.log_std_min, log_std_max=cfg.log_std_max, separate_heads=cfg.actor_heads == "separate",
+        ).to(device)
+        self.critic = EnsembleCritic(obs_dim, action_dim, cfg.critics, hidden, cfg.critic_activation).to(device)
+        init_weights_(self.actor, cfg.init)  # --init: PyTorch's (default), xavier (the authors') or orthogonal
+        init_weights_(self.critic, cfg.init)
         self.init_networks()
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         actor_lr, critic_lr, alpha_lr = self.learning_rates()
@@ -173,16 +263,23 @@ class SACBase(abc.ABC):
         self.updates = 0  # policy updates
 
         variant = self.VARIANTS[cfg.algo]
-        # ACE: the causal weights (all 1 until the first fit, or for good without the causal
-        # piece), the soft reset of the policy and reset_groups() by the policy's gradient
-        # dormancy, and that dormancy measured every log_every updates for the logs.
+        # ACE: the soft reset of the policy and reset_groups() by the policy's gradient dormancy
+        # every reset_interval policy updates (Eq. 4), that dormancy measured every log_every
+        # updates for the logs; the fresh networks by --reset-init, the targets' by --target-reset.
+        reset: DormancyGuidedReset | bool = False
+        if variant.soft_reset:
+            reset = DormancyGuidedReset(
+                self.actor, self.actor_opt, others=self.reset_groups(), interval=cfg.reset_interval,
+                start=cfg.reset_start, tau=cfg.dormancy_tau, eta_max=cfg.eta_max, eta_min=cfg.eta_min,
+                measure_every=cfg.log_every, generator=cfg.seed, strict=cfg.dormancy_strict,
+                init_fn=orthogonal_init if cfg.reset_init == "orthogonal" else None, target_init=cfg.target_reset,
+            )
+        # ACE: the causal weights (all 1 until the first fit, or for good without the causal piece).
         self.ace = ACE(
-            action_dim, self.actor, self.actor_opt, others=self.reset_groups(),
+            action_dim, self.actor, self.actor_opt,
             causal=variant.causal_entropy, causal_sample_size=causal_sample_size, causal_interval=causal_interval,
             causal_method=cfg.causal_method, causal_temperature=cfg.causal_temperature, causal_sync=cfg.causal_sync,
-            reset=variant.soft_reset, reset_interval=cfg.reset_interval, reset_start=cfg.reset_start,
-            tau=cfg.dormancy_tau, eta_max=cfg.eta_max, eta_min=cfg.eta_min, measure_every=cfg.log_every,
-            generator=cfg.seed,
+            reset=reset, tau=cfg.dormancy_tau, measure_every=cfg.log_every, generator=cfg.seed,
         )
 
     # -- construction hooks (defaults: SAC's) ---------------------------------------
@@ -314,6 +411,9 @@ class SACAgent(SACBase):
         super().__init__(obs_dim, action_space, cfg, device,
                          causal_sample_size=cfg.causal_sample_size, causal_interval=cfg.causal_interval)
         self.cfg: SACConfig = cfg
+        self.critic_updates = 0  # every update's critic step; self.updates counts the policy's
+        self.polyak_updates = 0
+        self._policy_metrics: dict[str, Any] = {}  # the last policy update's, logged with critic-only updates
 
     def learning_rates(self) -> tuple[float, float, float]:
         """SAC uses ``--lr`` for actor, critics and temperature."""
@@ -345,18 +445,35 @@ class SACAgent(SACBase):
 
     def learn(self, batch: Batch) -> dict[str, Any]:
         """SAC's update on ``batch``, as stable-baselines3's ``SAC.train()``: target, critic
-        step, actor step, ACE reset, temperature, Polyak."""
+        step, then (on every ``policy_delay``-th update, the first included, as the authors'
+        ``updates % target_update_interval == 0`` with a 0-based count) actor step, ACE reset,
+        temperature, and Polyak every ``target_update_interval`` policy updates."""
         cfg = self.cfg
         target = self.critic_target_value(batch)
         metrics = self.critic_step(batch, target)
+        self.critic_updates += 1
+        if (self.critic_updates - 1) % cfg.policy_delay != 0:  # a critic-only update (policy delay)
+            return metrics | self._policy_metrics
         log_prob, actor_metrics = self.actor_step(batch)
-        metrics |= actor_metrics
+        policy_metrics = actor_metrics
         # ACE: right after the actor's step: measure its gradient dormancy (when due) and soft reset (Eq. 4).
-        metrics |= reset_metrics(self.ace.after_actor_backward())
-        metrics |= self.temperature_step(log_prob)
+        policy_metrics |= reset_metrics(self.ace.after_actor_backward())
+        policy_metrics |= self.temperature_step(log_prob)
         if self.updates % cfg.target_update_interval == 0:
             soft_update(self.critic_target, self.critic, cfg.polyak)
-        return metrics
+            self.polyak_updates += 1
+        if cfg.policy_delay > 1:
+            self._policy_metrics = {k: v for k, v in policy_metrics.items() if not k.startswith("reset_")}
+        return metrics | policy_metrics
+
+    def state_dict(self) -> dict[str, Any]:
+        return super().state_dict() | {"critic_updates": self.critic_updates, "polyak_updates": self.polyak_updates}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        # checkpoints from before the policy delay: every update was a policy update
+        self.critic_updates = int(state.get("critic_updates", self.updates))
+        self.polyak_updates = int(state.get("polyak_updates", self.updates // self.cfg.target_update_interval))
 
 
 def train(cfg: SACConfig) -> dict[str, Any]:
@@ -367,6 +484,9 @@ def train(cfg: SACConfig) -> dict[str, Any]:
         from integrations.sac_ace import SACConfig, train
         train(SACConfig(env="Pendulum-v1", total_steps=2_000, learning_starts=500, hidden=64,
                         batch_size=64, causal_sample_size=500, causal_interval=500, out="runs/demo"))
+
+    The authors' settings with a small network: ``SACConfig(preset="authors", hidden=64, ...)``
+    (keywords given win over the preset).
     """
     return train_agent(SACAgent, cfg)
 
