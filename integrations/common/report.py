@@ -246,6 +246,27 @@ def probability_of_improvement_interval(x: Any, y: Any, reps: int = 2000, seed: 
     return Interval(point, float(low), float(high))
 
 
+def probability_of_improvement_tasks(xs: Sequence[Any], ys: Sequence[Any], reps: int = 2000, seed: int = 0,
+                                     size: float = 0.95) -> Interval:
+    """P(X > Y) averaged over tasks whose numbers of runs may differ from task to task.
+
+    ``xs[k]`` and ``ys[k]`` are the runs of X and Y on task k (1-D). The point is the mean
+    of the per-task :func:`probability_of_improvement`; each bootstrap replication resamples
+    X's and Y's runs independently within every task (the stratified independent
+    bootstrap), so no task has to drop runs to fit a runs x tasks matrix.
+    """
+    if len(xs) != len(ys) or not xs:
+        raise ValueError(f"need the same non-zero number of tasks for X and Y, got {len(xs)} and {len(ys)}")
+    points, samples = [], []
+    for k, (x, y) in enumerate(zip(xs, ys, strict=True)):
+        a, b = _as_matrix(x, f"xs[{k}]"), _as_matrix(y, f"ys[{k}]")
+        points.append(probability_of_improvement(a, b))
+        samples.append(_poi_batched(stratified_bootstrap(a, reps, seed + 2 * k),
+                                    stratified_bootstrap(b, reps, seed + 2 * k + 1)))
+    low, high = _percentile_ci(np.mean(samples, axis=0), size)
+    return Interval(float(np.mean(points)), float(low), float(high))
+
+
 def iqm_curve(scores: Any, reps: int = 2000, seed: int = 0, size: float = 0.95
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """IQM at every evaluation step with pointwise CIs, from a (runs, tasks, steps) array.
@@ -386,7 +407,7 @@ def find_runs(out: Path) -> list[RunLog]:
     if not out.is_dir():
         raise FileNotFoundError(f"no run folder {out}")
     runs: list[RunLog] = []
-    seen: dict[tuple[str, str, int], Path] = {}
+    from_path: list[bool] = []
     for path in sorted(out.rglob("eval.csv")):
         folder = path.parent
         config: dict[str, Any] = {}
@@ -406,10 +427,8 @@ def find_runs(out: Path) -> list[RunLog]:
                 raise ValueError(f"{folder}: cannot read a seed from {folder.name!r}") from None
             algo = folder.parent.name if algo is None else algo
             env = folder.parent.parent.name if env is None else env
+        from_path.append("env" not in config)
         key = (str(env), str(algo), int(seed))
-        if key in seen:
-            raise ValueError(f"run {key} found twice: {seen[key]} and {folder}")
-        seen[key] = folder
         rows = _read_csv(path)
         steps = np.array([_num(r.get("step")) for r in rows])
         keep = np.isfinite(steps)
@@ -420,6 +439,16 @@ def find_runs(out: Path) -> list[RunLog]:
             train=_read_csv(folder / "train.csv")))
     if not runs:
         raise FileNotFoundError(f"no runs under {out}: no */eval.csv found (expected <env>/<algo>/seed_<seed>/eval.csv)")
+    # a run without config.json knows only its env's folder name: give it the env name of
+    # the runs whose config.json has one with that folder name
+    named = {env_slug(e): e for e in {r.env for r, p in zip(runs, from_path, strict=True) if not p}}
+    for run, p in zip(runs, from_path, strict=True):
+        if p and run.env in named:
+            run.env = named[run.env]
+    keys = [(r.env, r.algo, r.seed) for r in runs]
+    for key in set(keys):
+        if keys.count(key) > 1:
+            raise ValueError(f"run {key} found twice: " + ", ".join(str(r.path) for r in runs if (r.env, r.algo, r.seed) == key))
     return runs
 
 
@@ -864,11 +893,10 @@ def write_report(out: Path, results: Path, *, name: str = "study", refs: Mapping
         if len(shared) >= 2:
             mx = [t.final(x) for t in shared]
             my = [t.final(y) for t in shared]
-            nx, ny = min(map(len, mx)), min(map(len, my))
-            iv = probability_of_improvement_interval(np.stack([c[:nx] for c in mx], 1),
-                                                     np.stack([c[:ny] for c in my], 1), reps, seed)
+            iv = probability_of_improvement_tasks(mx, my, reps, seed)
             improvement.append({"x": x, "y": y, "task": f"all {len(shared)} tasks", "tasks": len(shared),
-                                "runs_x": nx, "runs_y": ny, "p": iv.point, "low": iv.low, "high": iv.high})
+                                "runs_x": _span(len(c) for c in mx), "runs_y": _span(len(c) for c in my),
+                                "p": iv.point, "low": iv.low, "high": iv.high})
         if not shared:
             notes.append(f"P({x} > {y}): no task has runs of both.")
 
@@ -894,6 +922,12 @@ def write_report(out: Path, results: Path, *, name: str = "study", refs: Mapping
     return {"md": md_path, "csv": csv_path, "improvement_csv": imp_path, "pngs": pngs,
             "tasks": {t.env: t.kind for t in tasks}, "rows": rows, "aggregate": aggregates,
             "improvement": improvement, "notes": notes, "reps": reps, "seed": seed, "text": text}
+
+
+def _span(counts: Any) -> str:
+    """``3`` or ``2-4``: the numbers of runs of the tasks."""
+    c = sorted(set(counts))
+    return str(c[0]) if len(c) == 1 else f"{c[0]}-{c[-1]}"
 
 
 def _csv_value(v: Any) -> Any:
