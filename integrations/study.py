@@ -843,8 +843,12 @@ def write_study_report(study: Study, args: argparse.Namespace, header: str) -> P
     except ImportError as exc:
         print(f"no report: integrations.common.report is not available ({exc})", file=sys.stderr)
         return None
-    write_report(study.root, results, name=args.name, refs=parse_refs(args.ref) if args.ref else None,
-                 compare=parse_compare(args.compare) if args.compare else (), header=header)
+    try:
+        write_report(study.root, results, name=args.name, refs=parse_refs(args.ref) if args.ref else None,
+                     compare=parse_compare(args.compare) if args.compare else (), header=header)
+    except FileNotFoundError as exc:  # no run has logged an evaluation yet
+        print(f"no report: {exc}", file=sys.stderr)
+        return None
     path = results / f"{args.name}.md"
     if path.is_file():
         print("\n" + path.read_text())
@@ -904,4 +908,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run the importable module's main, not this __main__ copy: Ray pickles functions by
+    # their module, and its workers import integrations.study, never this script.
+    from integrations.study import main as _main
+
+    sys.exit(_main())
