@@ -2,8 +2,10 @@
 
 * :func:`estimate_action_effects` / :func:`fit_action_effects`: ``B_{a->r|s}`` from
   transitions, by DirectLiNGAM, DAGMA, the fast ``"reward-row"`` estimator (DirectLiNGAM's
-  reward row under "the reward has no children", :func:`adaptive_lasso_row`) or its
-  least-squares variant ``"reward-ols"``.
+  reward row under "the reward has no children", :func:`adaptive_lasso_row`), its
+  least-squares variant ``"reward-ols"``, or ``"authors-lingam"``, what the authors'
+  released code computes (unconstrained DirectLiNGAM, causal-learn's shrunk adaptive
+  lasso on the raw data, :func:`authors_lingam_effects`).
 * :func:`causal_weights`: ``w = softmax(B / T) * dim A``, the ``w_i`` of Eq. 2.
 * :class:`CausalWeights`: the rolling local buffer D_c with periodic (background) refits,
   for any training loop. The gymnasium wrappers are in :mod:`ace_plug.wrappers`.
@@ -20,9 +22,11 @@ from ace_plug.causal.estimators import (
     ActionEffectsFit,
     CausalFitError,
     adaptive_lasso_row,
+    authors_lingam_effects,
     causal_weights,
     estimate_action_effects,
     fit_action_effects,
+    shrunk_adaptive_lasso,
 )
 from ace_plug.causal.tracker import CausalWeights, FitRecord
 from ace_plug.causal.worker import FitWorker, WorkerOutcome
@@ -37,7 +41,9 @@ __all__ = [
     "FitWorker",
     "WorkerOutcome",
     "adaptive_lasso_row",
+    "authors_lingam_effects",
     "causal_weights",
     "estimate_action_effects",
     "fit_action_effects",
+    "shrunk_adaptive_lasso",
 ]

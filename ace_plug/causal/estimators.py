@@ -27,8 +27,14 @@ Estimators (``method=``):
   lasso's pruning. The lasso (BIC-selected) sets small effects to exactly 0, and when it
   prunes every action the weights fall back to all ones; least squares keeps every
   dimension's (noisier) effect. Not DirectLiNGAM's answer: an option, never the default.
-* ``"directlingam"``: ``lingam.DirectLiNGAM`` on all of X, as the paper and the authors'
-  code do (``reward_is_sink=True`` adds the prior knowledge above).
+* ``"directlingam"``: ``lingam.DirectLiNGAM`` on all of X, as the paper does
+  (``reward_is_sink=True`` adds the prior knowledge above). Its coefficients are
+  lingam's: standardised adaptive lasso, then an OLS refit of the kept ones.
+* ``"authors-lingam"``: what the authors' released code computes
+  (``utilis/causal_weight.py`` with its bundled causal-learn): an unconstrained
+  DirectLiNGAM causal order on X, then the reward's row by causal-learn's adaptive
+  lasso on the *raw* data, shrunk coefficients kept, no OLS refit
+  (:func:`shrunk_adaptive_lasso`). An action that the order puts after r gets 0.
 * ``"dagma"``: ``dagma.linear.DagmaLinear`` (l2 loss) on X; effects are
   ``W[action, reward]`` (shrunk by DAGMA's l1 penalty, thresholded at ``w_threshold``).
 * ``"dagma-mlp"``: nonlinear DAGMA (``dagma.nonlinear.DagmaMLP``); effects are the
@@ -55,7 +61,7 @@ import dataclasses
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -69,6 +75,7 @@ __all__ = [
     "EstimatorSpec",
     "PreparedData",
     "adaptive_lasso_row",
+    "authors_lingam_effects",
     "causal_weights",
     "check_temperature",
     "estimate_action_effects",
@@ -77,6 +84,7 @@ __all__ = [
     "is_slow_estimator",
     "preload_estimator",
     "prepare_data",
+    "shrunk_adaptive_lasso",
 ]
 
 Estimator = Callable[..., ArrayLike]
@@ -303,6 +311,127 @@ def _directlingam(
     return model.adjacency_matrix_[d - 1, n_state : n_state + n_action]
 
 
+def shrunk_adaptive_lasso(
+    X: ArrayLike, predictors: Sequence[int], target: int, gamma: float = 1.0
+) -> NDArray[np.float64]:
+    """Adaptive lasso of ``X[:, target]`` on ``X[:, predictors]`` as causal-learn computes it.
+
+    The coefficients of causal-learn's ``predict_adaptive_lasso``
+    (``causallearn/search/FCMBased/lingam/utils``, bundled with the authors' ACE code and
+    used there for every row of DirectLiNGAM's adjacency matrix), written on scikit-learn:
+
+    1. least squares (with intercept) of the target on the predictors, on the *raw*
+       columns: ``w_j = |beta_j|^gamma``;
+    2. ``LassoLarsIC(criterion="bic")`` (with intercept) of the target on the predictors
+       times ``w``;
+    3. the result is the lasso's coefficients times ``w``: *shrunk*, not refitted.
+
+    Against :func:`adaptive_lasso_row` (``lingam.utils.predict_adaptive_lasso``, the
+    ``"reward-row"`` estimator): no standardisation, and no least-squares refit of the kept
+    predictors, so every kept effect is pulled towards 0 by the l1 penalty. The
+    authors pinned scikit-learn 1.2.2, where ``LassoLarsIC`` no longer normalises its
+    input by default (``normalize=False`` since 1.2), as in the scikit-learn used here.
+    On the raw scale, scikit-learn's least squares in step 1 returns 0 for a column whose
+    scale is about 1e-6 of the largest, and such a predictor is then pruned: the authors'
+    behaviour, kept.
+
+    Args:
+        X: ``(n, d)`` data.
+        predictors: column indices of the regressors (non-empty).
+        target: column index of the regressand.
+        gamma: exponent of the adaptive weights.
+
+    Returns:
+        ``(len(predictors),)`` coefficients in the order of ``predictors`` (0 where pruned).
+
+    Raises:
+        ValueError: no predictors, or an index out of range / the target among them.
+
+    Example:
+        >>> rng = np.random.default_rng(1)
+        >>> x = rng.uniform(-1, 1, (2000, 3))
+        >>> y = 2.0 * x[:, 0] - 1.0 * x[:, 2] + rng.uniform(-0.5, 0.5, 2000)
+        >>> coef = shrunk_adaptive_lasso(np.column_stack([x, y]), [0, 1, 2], 3)
+        >>> coef[1], bool(0 < coef[0] < 2.0), bool(-1.0 < coef[2] < 0)  # pruned; shrunk
+        (0.0, True, True)
+    """
+    from sklearn.linear_model import LassoLarsIC, LinearRegression
+
+    X = np.asarray(X, dtype=np.float64)
+    pred = [int(j) for j in predictors]
+    d = X.shape[1] if X.ndim == 2 else -1
+    if not pred:
+        raise ValueError("predictors must name at least one column")
+    if X.ndim != 2 or not 0 <= int(target) < d or any(not 0 <= j < d for j in pred) or int(target) in pred:
+        raise ValueError(
+            f"target {target} and predictors {pred} must be distinct columns of X with shape {X.shape}"
+        )
+    Xp, y = X[:, pred], X[:, int(target)]
+    weight = np.power(np.abs(LinearRegression().fit(Xp, y).coef_), gamma)
+    lasso = LassoLarsIC(criterion="bic").fit(Xp * weight, y)
+    return np.asarray(lasso.coef_ * weight, dtype=np.float64)
+
+
+def authors_lingam_effects(
+    X: ArrayLike, n_state: int, n_action: int, gamma: float = 1.0, **options: Any
+) -> NDArray[np.float64]:
+    """``B_{a->r|s}`` as the authors' released code computes it (``"authors-lingam"``).
+
+    The authors (``utilis/causal_weight.py::get_sa2r_weight``) fit causal-learn's
+    ``DirectLiNGAM()`` on ``[s, a, r]`` and read ``adjacency_matrix_[-1, S:S+A]``. Here:
+
+    1. the causal order of an unconstrained DirectLiNGAM (``lingam.DirectLiNGAM``, whose
+       pairwise-likelihood order search is causal-learn's; no prior knowledge);
+    2. the reward's row: :func:`shrunk_adaptive_lasso` of ``r`` on the variables before
+       it in that order (raw data, shrunk, no refit); an action after ``r`` in the order
+       gets 0, and so does every action when ``r`` comes first.
+
+    How it differs from ``"reward-row"`` (:func:`adaptive_lasso_row`), which is the sink
+    row of the paper's time-ordered model:
+
+    * no sink prior: the order may put ``r`` before some actions (measured on trained
+      HalfCheetah agents: before 2 and 4 of the 6 actions in 2 of 4 runs), and those
+      actions get effect 0 whatever their regression coefficient;
+    * raw data instead of standardised columns for the adaptive lasso;
+    * the kept coefficients stay shrunk by the lasso; reward-row (and lingam) refit them by
+      least squares.
+
+    It is also as slow as DirectLiNGAM (its O(d^3 n) order search), so it fits in the
+    background worker by default.
+
+    Args:
+        X: ``(n, S + A + 1)``: states, actions, reward last (prepared data).
+        n_state: ``S``; ``n_action``: ``A``.
+        gamma: exponent of the adaptive weights.
+        **options: passed to ``lingam.DirectLiNGAM`` (e.g. ``measure="kernel"``).
+
+    Returns:
+        ``(A,)`` effects.
+
+    Raises:
+        ValueError: ``prior_knowledge`` among the options (the authors' fit is
+            unconstrained: use ``"directlingam"`` for a constrained one).
+    """
+    if "prior_knowledge" in options or "reward_is_sink" in options:
+        raise ValueError(
+            "authors-lingam is the authors' unconstrained DirectLiNGAM and takes no prior knowledge; "
+            "use method='directlingam' (reward_is_sink=True) or 'reward-row' for the sink prior"
+        )
+    X = np.asarray(X, dtype=np.float64)
+    d = X.shape[1]
+    import lingam
+
+    order = [int(i) for i in lingam.DirectLiNGAM(**options).fit(X).causal_order_]
+    predictors = order[: order.index(d - 1)]
+    effects = np.zeros(int(n_action))
+    if predictors:
+        coef = shrunk_adaptive_lasso(X, predictors, d - 1, gamma=gamma)
+        for j, c in zip(predictors, coef, strict=True):
+            if n_state <= j < n_state + n_action:
+                effects[j - n_state] = c
+    return effects
+
+
 _DAGMA_LOCK = threading.Lock()
 
 
@@ -398,6 +527,7 @@ ESTIMATORS: dict[str, EstimatorSpec] = {
         EstimatorSpec("reward-row", _reward_row, imports="sklearn.linear_model"),
         EstimatorSpec("reward-ols", _reward_ols),
         EstimatorSpec("directlingam", _directlingam, imports="lingam", slow=True),
+        EstimatorSpec("authors-lingam", authors_lingam_effects, imports="lingam", slow=True),
         EstimatorSpec("dagma", _dagma, imports="dagma.linear", slow=True),
         EstimatorSpec("dagma-mlp", _dagma_mlp, imports="dagma.nonlinear", slow=True),
     )
@@ -530,8 +660,9 @@ def fit_action_effects(
         states: ``(n, dim S)`` (``(n, 0)`` for none).
         actions: ``(n, dim A)``.
         rewards: ``(n,)`` or ``(n, 1)``.
-        method: ``"reward-row"``, ``"reward-ols"``, ``"directlingam"``, ``"dagma"``,
-            ``"dagma-mlp"`` or a callable (see the module docstring).
+        method: ``"reward-row"``, ``"reward-ols"``, ``"directlingam"``,
+            ``"authors-lingam"``, ``"dagma"``, ``"dagma-mlp"`` or a callable (see the
+            module docstring).
         min_samples: usable rows needed; default ``max(10, 2 * n_variables)`` over the
             non-constant variables.
         threads: BLAS / OpenMP threads during the fit (``threadpoolctl``); None keeps

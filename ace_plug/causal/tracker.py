@@ -145,7 +145,7 @@ class CausalWeights:
     :func:`~ace_plug.causal.causal_weights`). The first fit happens once D_c holds
     ``warmup`` transitions (default: full, as in the paper).
 
-    Slow estimators (``"directlingam"``, ``"dagma"``, ``"dagma-mlp"``) run by default in
+    Slow estimators (``"directlingam"``, ``"authors-lingam"``, ``"dagma"``, ``"dagma-mlp"``) run by default in
     a background worker process on a snapshot of D_c: :meth:`maybe_refit` returns at
     once and a later call swaps the new weights in (:attr:`history` records the step of
     the data they came from). A fit that fails, crashes, hangs past ``fit_timeout`` or is
@@ -175,7 +175,7 @@ class CausalWeights:
         interval: ``I``, transitions between refits (paper: 10,000).
         warmup: transitions in D_c before the first fit (default ``sample_size``).
         method: estimator name (``"reward-row"``, ``"reward-ols"``, ``"directlingam"``,
-            ``"dagma"``, ``"dagma-mlp"``) or a module-level callable, see
+            ``"authors-lingam"``, ``"dagma"``, ``"dagma-mlp"``) or a module-level callable, see
             :func:`~ace_plug.causal.estimate_action_effects`.
         method_options: keyword options for the estimator.
         temperature: softmax temperature of the weights (any value > 0).
