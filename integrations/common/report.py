@@ -57,6 +57,8 @@ import numpy as np
 METRICS: tuple[str, ...] = ("iqm", "mean", "median", "optimality_gap")
 #: Score kinds that are comparable across tasks (0 = nothing, 1 = solved / expert).
 COMPARABLE: tuple[str, ...] = ("success", "normalised")
+#: How the report names each score kind.
+KINDS: dict[str, str] = {"success": "success rate", "normalised": "normalised return", "return": "raw return"}
 #: A fit whose weights are all within this of 1 is uniform (ACE's entropy is SAC's).
 UNIFORM_TOL = 1e-6
 
@@ -728,13 +730,13 @@ def _plot(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores], algos: 
         notes.append("matplotlib is not installed: no plots.")
         return []
     colors = {a: f"C{i}" for i, a in enumerate(algos)}
-    panels: list[tuple[str, str, list[TaskScores]]] = [(t.env, t.kind, [t]) for t in tasks]
+    panels: list[tuple[str, str, list[TaskScores]]] = [(t.env, KINDS[t.kind], [t]) for t in tasks]
     agg_steps: np.ndarray | None = None
     if len(comparable) >= 2:
         shared = sorted(set.intersection(*(set(t.steps.tolist()) for t in comparable)))
         if len(shared) >= 2:
             agg_steps = np.asarray(shared)
-            panels.append((f"aggregate of {len(comparable)} tasks", "/".join(sorted({t.kind for t in comparable})),
+            panels.append((f"aggregate of {len(comparable)} tasks", "score",
                            list(comparable)))
         else:
             notes.append("no aggregate IQM curve: the comparable tasks share fewer than 2 evaluation steps.")
@@ -759,7 +761,7 @@ def _plot(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores], algos: 
             point, low, high = iqm_curve(curves, reps, seed)
             ax.plot(steps, point, color=colors[algo], label=f"{algo} (n={curves.shape[0]})")
             ax.fill_between(steps, low, high, color=colors[algo], alpha=0.2, linewidth=0)
-        ax.set_title(f"{title}: IQM {kind}", fontsize=9)
+        ax.set_title(f"{title}: IQM of {kind}", fontsize=9)
         ax.set_xlabel("environment steps")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
@@ -776,7 +778,7 @@ def _plot(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores], algos: 
             continue
         values = np.concatenate([m.ravel() for m in mats.values()])
         lo, hi = float(values.min()), float(values.max())
-        if kind in COMPARABLE:
+        if all(t.kind in COMPARABLE for t in group):  # scores on [0, 1]: show the whole range
             lo, hi = min(lo, 0.0), max(hi, 1.0)
         taus = np.linspace(lo, hi, 81) if hi > lo else np.array([lo - 0.5, lo, lo + 0.5])
         for algo, m in mats.items():
@@ -947,7 +949,7 @@ def _pm(row: Mapping[str, Any], key: str, digits: int) -> str:
 
 def _markdown(tasks: Sequence[TaskScores], rows: Sequence[Mapping[str, Any]], improvement: Sequence[Mapping[str, Any]],
               notes: Sequence[str], header: str, reps: int, seed: int, name: str, pngs: Sequence[Path]) -> str:
-    kinds = {"success": "success rate", "normalised": "normalised return", "return": "raw return"}
+    kinds = KINDS
     lines = [header, ""] if header else []
     lines += ["## Per task", "",
               "| env | algo | score | seeds | steps (evals) | final mean ± std | final IQM [95% CI] | "
@@ -965,7 +967,7 @@ def _markdown(tasks: Sequence[TaskScores], rows: Sequence[Mapping[str, Any]], im
     if agg:
         lines += ["", f"## Aggregate over {agg[0]['tasks']} tasks ({agg[0]['score']} scores)", "",
                   "| algo | runs per task | score | IQM [95% CI] | mean [95% CI] | median [95% CI] | "
-                  "optimality gap [95% CI] | mean ± std over runs | uniform causal fits |",
+                  "optimality gap [95% CI] | mean ± std over seeds | uniform causal fits |",
                   "|---|---:|---|---:|---:|---:|---:|---:|---|"]
         for row in agg:
             for p in ("final", "auc"):
@@ -988,7 +990,8 @@ def _markdown(tasks: Sequence[TaskScores], rows: Sequence[Mapping[str, Any]], im
               "",
               "Final: the score at the last evaluation step every run of the task reached ('steps'; 'evals' is the "
               "number of common evaluations). AUC: the area under the score's evaluation curve over those steps "
-              "divided by their span (the time-averaged score). Mean ± std: over seeds, sample std (ddof 1).",
+              "divided by their span (the time-averaged score). Mean ± std: over seeds, sample std (ddof 1); in "
+              "the aggregate table, of each run's mean over the tasks (the k-th lowest seed of every task form run k).",
               "",
               "IQM: interquartile mean (25% trimmed mean over runs x tasks, int(0.25 N) values cut at each end, as "
               "scipy.stats.trim_mean and rliable). Median: of the per-task means. Optimality gap: 1 - mean(min(score, "
