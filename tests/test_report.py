@@ -312,7 +312,12 @@ def test_report_numbers_from_a_fake_study(study: Path, tmp_path: Path) -> None:
     assert "different numbers of seeds (ace 3, sac 2)" in md
     assert "every task is scored by its raw return" not in md and "only 1 task has success" in md
     assert "| metaworld/reach | ace | success rate | 3 | 2,000 (2) | 0.67 ± 0.29 |" in md
-    assert "3 of 4 (75%); 1 skipped" in md
+    assert "3 of 4 (75%); 1 skipped; max/min w 1.11" in md  # seeds 0, 1: spreads 1.1/0.9 and 1 -> mean 1.111
+    only = rp.write_report(study, tmp_path / "res2", algos=["ace"], envs=["metaworld/reach"], reps=REPS, plots=False)
+    assert only["tasks"] == {"metaworld/reach": "success"} and [r["algo"] for r in only["rows"]] == ["ace"]
+    assert "7 runs under" in only["text"]  # 10 runs, 3 of them ace on reach
+    with pytest.raises(FileNotFoundError, match="no runs under .* for envs"):
+        rp.write_report(study, tmp_path / "res3", algos=["td3"], plots=False)
 
 
 def test_report_aggregates_normalised_and_success_tasks(study: Path, tmp_path: Path) -> None:

@@ -715,7 +715,9 @@ def _uniform_cell(row: Mapping[str, Any]) -> str:
         return "–"
     fits, uniform, skipped = row["causal_fits"], row["uniform_fits"], row["skipped_fits"]
     share = f"{uniform / fits:.0%}" if fits else "–"
-    return f"{int(uniform)} of {int(fits)} ({share}); {int(skipped)} skipped"
+    spread = row.get("weight_spread", math.nan)
+    return (f"{int(uniform)} of {int(fits)} ({share}); {int(skipped)} skipped"
+            + (f"; max/min w {spread:.2f}" if math.isfinite(spread) else ""))
 
 
 def _plot(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores], algos: Sequence[str], results: Path,
@@ -800,7 +802,8 @@ def _plot(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores], algos: 
 
 def write_report(out: Path, results: Path, *, name: str = "study", refs: Mapping[str, tuple[float, float]] | None = None,
                  compare: Sequence[tuple[str, str]] = (), header: str = "", reps: int = 2000, seed: int = 0,
-                 plots: bool = True) -> dict[str, Any]:
+                 plots: bool = True, envs: Sequence[str] | None = None, algos: Sequence[str] | None = None
+                 ) -> dict[str, Any]:
     """Read every run under ``out`` and write ``<name>.md``, ``<name>.csv``,
     ``<name>_improvement.csv`` and the plots into ``results``.
 
@@ -814,6 +817,8 @@ def write_report(out: Path, results: Path, *, name: str = "study", refs: Mapping
         reps: bootstrap replications of every interval.
         seed: seed of the bootstrap draws.
         plots: also write the PNGs (needs matplotlib).
+        envs, algos: report only these tasks / algorithms (None: every run under ``out``;
+            a study folder can hold runs of earlier studies).
 
     Returns:
         A summary: ``{"md", "csv", "improvement_csv", "pngs", "tasks": {env: kind}, "rows",
@@ -827,6 +832,15 @@ def write_report(out: Path, results: Path, *, name: str = "study", refs: Mapping
     refs = dict(refs or {})
     notes: list[str] = []
     runs = find_runs(Path(out))
+    if envs is not None or algos is not None:
+        wanted_envs = None if envs is None else {k for e in envs for k in (e, env_slug(e))}
+        kept = [r for r in runs if (wanted_envs is None or r.env in wanted_envs) and (algos is None or r.algo in algos)]
+        if not kept:
+            raise FileNotFoundError(f"no runs under {out} for envs {envs} and algos {algos} "
+                                    f"(found {sorted({(r.env, r.algo) for r in runs})})")
+        if len(kept) < len(runs):
+            notes.append(f"{len(runs) - len(kept)} runs under {out} of other tasks / algorithms are left out.")
+        runs = kept
     tasks = build_tasks(runs, refs, notes)
     algos = list(dict.fromkeys(a for t in tasks for a in sorted(t.algos)))
     for x, y in compare:
@@ -994,7 +1008,7 @@ def _markdown(tasks: Sequence[TaskScores], rows: Sequence[Mapping[str, Any]], im
               "the aggregate table, of each run's mean over the tasks (the k-th lowest seed of every task form run k).",
               "",
               "IQM: interquartile mean (25% trimmed mean over runs x tasks, int(0.25 N) values cut at each end, as "
-              "scipy.stats.trim_mean and rliable). Median: of the per-task means. Optimality gap: 1 - mean(min(score, "
+              "scipy.stats.trim_mean and rliable). Median: of the per-task means (rliable's; for one task, its mean). Optimality gap: 1 - mean(min(score, "
               "1)), for success / normalised scores only. P(X > Y): the chance that a run of X beats a run of Y on a "
               "task (ties 1/2), averaged over tasks; it is scale-free, so it covers raw-return tasks too.",
               "",
@@ -1006,7 +1020,8 @@ def _markdown(tasks: Sequence[TaskScores], rows: Sequence[Mapping[str, Any]], im
               "is plain SAC's, summed over the cell's seeds, with the skipped fits (constant reward, e.g. before a "
               "sparse task's first success); from each run's last train.csv row (counter 'causal/uniform_fits' / "
               "'causal_fits'), or detected in the logged causal_weight_* rows where the counter is absent (only "
-              "the fits current at a logged row are seen). Source per cell: "
+              "the fits current at a logged row are seen). 'max/min w': the spread of the last logged weights, mean "
+              "over the seeds (1 = uniform). Source per cell: "
               + ("; ".join(f"{r['env']} {r['algo']}: {r['uniform_source']}" for r in rows
                            if r["env"] != "aggregate" and r["uniform_source"] != "none") or "no causal fits logged")
               + "."]
