@@ -26,7 +26,7 @@ import torch
 from numpy.typing import ArrayLike
 from torch import nn
 
-from ace_plug.causal import CausalWeights, FitRecord
+from ace_plug.causal import CausalWeights, FitRecord, weight_spread
 from ace_plug.dormancy import DormancyGuidedReset, GroupLike, ResetEvent, gradient_dormancy
 from ace_plug.entropy import causal_log_prob
 from ace_plug.noise import causal_noise_std
@@ -109,7 +109,9 @@ class ACE:
         >>> event.reset, 0.0 <= event.eta <= 0.8
         (True, True)
         >>> sorted(ace.progress())
-        ['causal_fits', 'dormancy', 'reset_eta', 'resets', 'weights']
+        ['causal/skipped_fits', 'causal/uniform_fits', 'causal/weight_spread', 'causal_fits', 'dormancy', 'reset_eta', 'resets', 'weights']
+        >>> ace.causal_summary()
+        '0 of 1 fits gave uniform weights (0 skipped)'
         >>> ace.close()
     """
 
@@ -299,11 +301,18 @@ class ACE:
     def progress(self) -> dict[str, Any]:
         """Numbers for logs and progress bars.
 
-        Keys: ``weights`` (numpy, with the causal piece), ``causal_fits`` /
-        ``causal_skips`` / ``causal_failures`` (counts, with the causal piece; skips and
-        failures only once there are any), ``dormancy`` (the last measured gradient dormancy
-        degree, once measured), ``resets`` and ``reset_eta`` (the last reset's eta, nan
-        before one), with the reset piece.
+        Keys, with the causal piece: ``weights`` (numpy), ``causal_fits`` (fits that
+        produced weights), ``causal/uniform_fits`` (those whose weights came out all 1:
+        every effect pruned), ``causal/skipped_fits`` (fits the data refused, e.g. a
+        constant reward before a sparse task's first success), ``causal/weight_spread``
+        (``max(w) / min(w)`` of the current :attr:`weights`, 1.0 when uniform): while the
+        weights are uniform, ACE's entropy is plain SAC's. The three ``causal/`` keys are
+        always there (0 / 1.0 before a fit), so a CSV gets its columns from the first row.
+        ``causal_skips`` / ``causal_failures`` only once there are any (``causal_skips``
+        is the older name of ``causal/skipped_fits``, kept for existing logs). Then
+        ``dormancy`` (the last measured gradient dormancy degree, once measured), and
+        ``resets`` and ``reset_eta`` (the last reset's eta, nan before one), with the
+        reset piece.
         """
         out: dict[str, Any] = {}
         if self.causal_tracker is not None:
@@ -313,6 +322,9 @@ class ACE:
             for key in ("skips", "failures"):
                 if diag[key]:
                     out[f"causal_{key}"] = int(diag[key])
+            out["causal/uniform_fits"] = int(diag["uniform_fits"])
+            out["causal/skipped_fits"] = int(diag["skips"])
+            out["causal/weight_spread"] = weight_spread(out["weights"])
         if self.dormancy == self.dormancy:  # not nan
             out["dormancy"] = self.dormancy
         if self.ace_reset is not None:
@@ -320,6 +332,12 @@ class ACE:
             out["resets"] = len(events)
             out["reset_eta"] = float(events[-1].eta) if events else float("nan")
         return out
+
+    def causal_summary(self) -> str | None:
+        """The end-of-run line on the causal weights, e.g. "3 of 5 fits gave uniform weights
+        (1 skipped)" (:meth:`CausalWeights.summary_line
+        <ace_plug.causal.CausalWeights.summary_line>`); None without the causal piece."""
+        return self.causal_tracker.summary_line() if self.causal_tracker is not None else None
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

@@ -35,6 +35,12 @@ RENAMED: dict[str, str] = {
 }
 
 
+#: Logged training metrics added since the record: a run may log these beyond the recorded
+#: ones (the recorded ones still compare exactly). Issue 13: the counts that say when ACE's
+#: entropy is plain SAC's (``ACE.progress()``).
+ADDED_METRICS = frozenset({"causal/uniform_fits", "causal/skipped_fits", "causal/weight_spread"})
+
+
 def _renamed(path: str) -> str:
     for old in sorted(RENAMED, key=len, reverse=True):
         if path == old or path.startswith(old + "."):
@@ -64,6 +70,6 @@ def test_same_seed_same_numbers(name: str) -> None:
     bad = [(path, got["state"][path], ref) for path, ref in want["state"].items()
            if not all(_close(x, y) for x, y in zip(got["state"][path], ref, strict=True))]
     assert not bad, f"{len(bad)} tensors differ from the record (path, now, recorded): {bad[:4]}"
-    assert sorted(got["train"]) == sorted(want["train"])
+    assert sorted(set(got["train"]) - ADDED_METRICS) == sorted(want["train"])
     bad_metrics = {k: (got["train"][k], v) for k, v in want["train"].items() if not _close(got["train"][k], v)}
     assert not bad_metrics, f"logged metrics differ (now, recorded): {bad_metrics}"

@@ -8,7 +8,9 @@
   lasso on the raw data, :func:`authors_lingam_effects`).
 * :func:`causal_weights`: ``w = softmax(B / T) * dim A``, the ``w_i`` of Eq. 2.
 * :class:`CausalWeights`: the rolling local buffer D_c with periodic (background) refits,
-  for any training loop. The gymnasium wrappers are in :mod:`ace_plug.wrappers`.
+  for any training loop; it counts the fits whose weights came out all 1
+  (:func:`is_uniform`: ACE's entropy is then plain SAC's). The gymnasium wrappers are in
+  :mod:`ace_plug.wrappers`.
 
 Example:
     >>> from ace_plug.causal import causal_weights
@@ -28,12 +30,13 @@ from ace_plug.causal.estimators import (
     fit_action_effects,
     shrunk_adaptive_lasso,
 )
-from ace_plug.causal.tracker import CausalWeights, FitRecord
+from ace_plug.causal.tracker import UNIFORM_ATOL, CausalWeights, FitRecord, is_uniform, weight_spread
 from ace_plug.causal.worker import FitWorker, WorkerOutcome
 
 __all__ = [
     "DATA_REASONS",
     "ESTIMATORS",
+    "UNIFORM_ATOL",
     "ActionEffectsFit",
     "CausalFitError",
     "CausalWeights",
@@ -45,5 +48,7 @@ __all__ = [
     "causal_weights",
     "estimate_action_effects",
     "fit_action_effects",
+    "is_uniform",
     "shrunk_adaptive_lasso",
+    "weight_spread",
 ]

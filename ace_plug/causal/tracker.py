@@ -33,12 +33,53 @@ from ace_plug.causal.estimators import (
 )
 from ace_plug.causal.worker import FitWorker, WorkerOutcome
 
-__all__ = ["CausalWeights", "FitRecord"]
+__all__ = ["UNIFORM_ATOL", "CausalWeights", "FitRecord", "is_uniform", "weight_spread"]
 
 _log = logging.getLogger("ace_plug.causal")
 
 #: Estimators that run in the background worker unless ``background=False``.
 SLOW_METHODS = frozenset(name for name, spec in ESTIMATORS.items() if spec.slow)
+
+#: Weights within this of 1 everywhere are uniform: ``w = softmax(B) * dim A`` is all ones
+#: exactly when every effect is equal (typically: the lasso pruned every action to 0),
+#: and then the causality-aware entropy (Eq. 2) is plain SAC's. 1e-6 is a few float32
+#: roundings of 1; effects whose differences move no weight by more are uniform too.
+UNIFORM_ATOL = 1e-6
+
+#: The once-per-run WARNING when ACE's entropy is plain SAC's (see :class:`CausalWeights`).
+SAC_WARNING = "ACE's entropy is plain SAC's until a fit finds an effect"
+
+
+def is_uniform(weights: ArrayLike) -> bool:
+    """Whether causal weights are all 1 (to :data:`UNIFORM_ATOL`): ACE's entropy is SAC's.
+
+    Example:
+        >>> is_uniform([1.0, 1.0, 1.0]), is_uniform([0.9, 1.1, 1.0])
+        (True, False)
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    return bool(w.size > 0 and np.all(np.abs(w - 1.0) <= UNIFORM_ATOL))
+
+
+def weight_spread(weights: ArrayLike) -> float:
+    """``max(w) / min(w)``: 1.0 for uniform weights, ``inf`` when a weight is 0 (or below).
+
+    Softmax weights are > 0 unless a tiny temperature underflows one to 0.
+
+    Raises:
+        ValueError: empty or non-finite weights.
+
+    Example:
+        >>> weight_spread([1.0, 1.0]), round(weight_spread([0.8, 1.2]), 3)
+        (1.0, 1.5)
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    if w.size == 0 or not np.isfinite(w).all():
+        raise ValueError(f"weights must be a non-empty array of finite values, got {w}")
+    if is_uniform(w):
+        return 1.0
+    lo = float(w.min())
+    return float(w.max()) / lo if lo > 0 else float("inf")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +99,8 @@ class FitRecord:
         method: estimator name; ``background``: fitted in the worker process.
         warnings: warnings the estimator raised (counted, not shown; e.g.
             scikit-learn's ``ConvergenceWarning`` on 0/1 rewards).
+
+    :attr:`uniform` tells whether the fit gave all-ones weights (every effect pruned).
     """
 
     step: int
@@ -73,6 +116,11 @@ class FitRecord:
     method: str
     background: bool
     warnings: int = 0
+
+    @property
+    def uniform(self) -> bool:
+        """The fit gave weights all 1 (:func:`is_uniform`): plain SAC's entropy."""
+        return is_uniform(self.weights)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain types (lists, ints, floats), for checkpoints and logs."""
@@ -163,6 +211,21 @@ class CausalWeights:
     ``background=False`` fits every method in the foreground, at exactly the step it is
     due: the reproducible mode (same seed, same weights at the same steps), also for
     ``"directlingam"``, at the price of a pause of the fit's length every ``interval``.
+
+    When ACE is SAC. A fit that prunes every effect to 0 gives weights all 1 (uniform,
+    :func:`is_uniform`), and a skipped fit before any effect was found leaves them so;
+    either way the causality-aware entropy is plain SAC's. :attr:`diagnostics` counts
+    the uniform fits (``uniform_fits``) and the skipped ones (``skips``), and the first
+    time per run that a fit is uniform, or is skipped while the weights are uniform, one
+    WARNING is logged on the ``"ace_plug.causal"`` logger ("ACE's entropy is plain
+    SAC's until a fit finds an effect"). A logging WARNING, not ``warnings.warn``: fit
+    failures and late fits already report there; a warning filter such as ``-W error``
+    would turn ``warnings.warn`` into an exception that stops a training run; and the
+    warnings module's once-per-location registry would also silence the next run in the
+    same process, where "once" here is per :class:`CausalWeights` (and survives
+    :meth:`state_dict` / :meth:`load_state_dict`, so a resumed run does not repeat it).
+    :meth:`summary_line` gives the end-of-run line "k of n fits gave uniform weights
+    (s skipped)".
 
     Copies. ``copy.deepcopy`` and ``pickle`` work at any time: the worker process is
     not copied (the copy starts its own when it next needs one) and a fit pending in
@@ -289,7 +352,8 @@ class CausalWeights:
             "fit_warnings": 0,
             "fit_warning_messages": (),
         }
-        self._counts = {"fits": 0, "skips": 0, "failures": 0, "late_fits": 0}
+        self._counts = {"fits": 0, "skips": 0, "failures": 0, "late_fits": 0, "uniform_fits": 0}
+        self._sac_warned = False  # the once-per-run "ACE is SAC" warning was logged
 
     # ------------------------------------------------------------------ data in
 
@@ -446,7 +510,10 @@ class CausalWeights:
         ``dropped_nonfinite`` and ``constant_*_columns`` of the last attempt,
         ``fit_warnings`` / ``fit_warning_messages`` (warnings the last fit raised,
         counted instead of shown), ``fits`` / ``skips`` / ``failures`` /
-        ``late_fits`` counts, ``steps``, ``buffer_size``, ``worker_pid``, and for a
+        ``late_fits`` / ``uniform_fits`` counts (``uniform_fits``: fits whose weights
+        came out all 1, so ACE's entropy was SAC's; ``skips``: fits the data refused),
+        ``weight_spread`` (``max(w) / min(w)`` of the current weights, 1.0 when
+        uniform), ``steps``, ``buffer_size``, ``worker_pid``, and for a
         pending background fit: ``pending_steps`` (steps since its data snapshot),
         ``late`` (``pending_steps > interval``: the next fit is already due) and
         ``steps_late`` (``pending_steps - interval``, 0 when not late).
@@ -455,6 +522,7 @@ class CausalWeights:
         d.update(self._counts)
         pending_steps = self._steps - self._pending[1] if self._pending is not None else 0
         d.update(
+            weight_spread=weight_spread(self._weights),
             steps=self._steps,
             buffer_size=self._size,
             worker_pid=self._worker.pid if self._worker is not None else None,
@@ -616,6 +684,12 @@ class CausalWeights:
             )
         )
         self._counts["fits"] += 1
+        if self.history[-1].uniform:
+            self._counts["uniform_fits"] += 1
+            self._warn_sac(
+                f"the causal fit of the data at step {data_step} ({fit.method} on {fit.n_samples} "
+                "samples) found no effect of any action on the reward: the weights are all 1"
+            )
         self._diag.update(
             status="fitted", reason=None,
             message=f"{fit.method} on {fit.n_samples} samples in {fit.seconds:.3g} s",
@@ -630,6 +704,38 @@ class CausalWeights:
         self._counts["skips"] += 1
         self._diag.update(status="skipped", reason=reason, message=message + "; weights kept")
         _log.info("causal fit skipped at step %d (%s): %s", self._steps, reason, message)
+        if is_uniform(self._weights):
+            self._warn_sac(f"the causal fit at step {self._steps} was skipped ({reason}) and the weights are all 1")
+
+    def _warn_sac(self, what: str) -> None:
+        """One WARNING per run: the weights are uniform, so ACE's entropy is SAC's."""
+        if self._sac_warned:
+            return
+        self._sac_warned = True
+        _log.warning(
+            "%s; %s (logged once per run; diagnostics['uniform_fits'] and ['skips'] count them)",
+            what, SAC_WARNING,
+        )
+
+    def summary_line(self) -> str:
+        """The end-of-run line: ``"k of n fits gave uniform weights (s skipped)"``.
+
+        ``n`` counts the fits that produced weights, ``k`` those whose weights were all 1
+        (every effect pruned), ``s`` the fits the data refused (e.g. a constant reward);
+        failures are added when there were any. When no fit found an effect, the line
+        says that ACE's entropy was plain SAC's for the whole run.
+
+        Example:
+            >>> CausalWeights(2, sample_size=10, interval=10).summary_line()
+            "0 of 0 fits gave uniform weights (0 skipped): no fit found an effect, so ACE's entropy was plain SAC's throughout"
+        """
+        c = self._counts
+        n, k = c["fits"], c["uniform_fits"]
+        line = f"{k} of {n} fits gave uniform weights ({c['skips']} skipped"
+        line += f", {c['failures']} failed)" if c["failures"] else ")"
+        if k == n:
+            line += ": no fit found an effect, so ACE's entropy was plain SAC's throughout"
+        return line
 
     def _fail(self, reason: str, message: str) -> None:
         self._counts["failures"] += 1
@@ -680,10 +786,11 @@ class CausalWeights:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         # defaults for attributes newer than the pickle
-        self.__dict__.update(max_lag=None, _last_job=0, _late_warned=False)
+        self.__dict__.update(max_lag=None, _last_job=0, _late_warned=False, _sac_warned=False)
         self.__dict__.update(state)
         self.__dict__.pop("_job_ids", None)  # an itertools.count in older versions
         self._counts.setdefault("late_fits", 0)
+        self._counts.setdefault("uniform_fits", sum(rec.uniform for rec in self.history))
 
     # ------------------------------------------------------------------ checkpoints
 
@@ -708,10 +815,14 @@ class CausalWeights:
             "history": [rec.to_dict() for rec in self.history],
             "counts": dict(self._counts),
             "diagnostics": dict(self._diag),
+            "sac_warned": self._sac_warned,
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restore what :meth:`state_dict` saved (a pending background fit is dropped).
+
+        A state saved before the uniform-fit counter existed gets it from its history
+        (the fits whose weights were all 1), and the once-per-run warning not yet given.
 
         Raises:
             ValueError: if the action dimension differs.
@@ -741,5 +852,7 @@ class CausalWeights:
         self._counts = {k: int(v) for k, v in state["counts"].items()}
         self._diag = dict(state["diagnostics"])
         self._counts.setdefault("late_fits", 0)
+        self._counts.setdefault("uniform_fits", sum(rec.uniform for rec in self.history))
+        self._sac_warned = bool(state.get("sac_warned", False))
         if self._diag.get("status") == "pending":
             self._diag.update(status="waiting", reason="restored", message="pending fit dropped on load")
