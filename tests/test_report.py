@@ -157,6 +157,13 @@ def test_iqm_curve_and_performance_profile() -> None:
     point, low, high = rp.iqm_curve(curves, reps=REPS)
     np.testing.assert_allclose(point, np.linspace(0, 1, 5) + 1.5)  # IQM of {0,1,2,3}+c: mean(1, 2) + c
     assert np.all(low <= point) and np.all(point <= high)
+    # the curve's bands are the per-step intervals of the same resampled runs
+    rng = np.random.default_rng(2)
+    noisy = rng.normal(size=(6, 2, 4))
+    _, low, high = rp.iqm_curve(noisy, reps=REPS, seed=4)
+    for t in range(4):
+        iv = rp.interval_estimates(noisy[:, :, t], ("iqm",), reps=REPS, seed=4)["iqm"]
+        assert (low[t], high[t]) == pytest.approx((iv.low, iv.high))
     s = np.array([0.1, 0.5, 0.9, 1.0])
     np.testing.assert_allclose(rp.score_distribution(s, [0.0, 0.5, 0.95]), [1.0, 0.5, 0.25])
     p, lo, hi = rp.performance_profile(s, [0.0, 0.5, 0.95], reps=REPS)
@@ -209,6 +216,15 @@ def test_uniform_fits_detected_from_logged_weights() -> None:
     # fits seen at rows 2 (uniform within 1e-6), 4 (not), 5 (uniform), 6 (not); row 1 is before any fit
     assert (out["fits"], out["uniform"], out["skipped"], out["source"]) == (4, 2, 4, "rows")
     assert out["spread"] == pytest.approx(3.0)
+
+
+def test_uniform_fits_from_weight_changes_without_a_fit_counter() -> None:
+    weights = [[1, 1], [1, 1], [0.8, 1.2], [0.8, 1.2], [1, 1], [0.7, 1.3]]
+    rows = [{k: v for k, v in r.items() if k != "causal_fits"} for r in _train_rows([0] * 6, weights)]
+    out = rp.uniform_fits(rows)
+    # changes at rows 3 (to 0.8/1.2), 5 (to all 1: uniform) and 6
+    assert (out["fits"], out["uniform"], out["source"]) == (3, 1, "weight changes")
+    assert out["spread"] == pytest.approx(1.3 / 0.7)
 
 
 def test_uniform_fits_from_counters_win() -> None:

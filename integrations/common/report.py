@@ -279,10 +279,16 @@ def iqm_curve(scores: Any, reps: int = 2000, seed: int = 0, size: float = 0.95
     a = np.asarray(scores, dtype=float)
     if a.ndim != 3 or not np.isfinite(a).all():
         raise ValueError(f"scores must be a finite (runs, tasks, steps) array, got shape {a.shape}")
-    point = _trimmed_mean_last(np.moveaxis(a, -1, 0).reshape(a.shape[-1], -1))
-    boot = stratified_bootstrap(a, reps, seed)  # (reps, runs, tasks, steps)
-    flat = np.moveaxis(boot, -1, 1).reshape(reps, a.shape[-1], -1)
-    low, high = _percentile_ci(_trimmed_mean_last(flat), size)
+    runs, tasks, steps = a.shape
+    point = _trimmed_mean_last(np.moveaxis(a, -1, 0).reshape(steps, -1))
+    idx = np.random.default_rng(seed).integers(0, runs, size=(reps, runs, tasks))  # as stratified_bootstrap
+    low, high = np.empty(steps), np.empty(steps)
+    chunk = max(1, 4_000_000 // (reps * runs * tasks))  # bounded memory on long curves
+    for start in range(0, steps, chunk):
+        part = np.ascontiguousarray(a[:, :, start : start + chunk])
+        boot = part[idx, np.arange(tasks)[None, None, :]]  # (reps, runs, tasks, chunk)
+        flat = np.moveaxis(boot, -1, 1).reshape(reps, part.shape[-1], -1)
+        low[start : start + chunk], high[start : start + chunk] = _percentile_ci(_trimmed_mean_last(flat), size)
     return point, low, high
 
 
@@ -477,6 +483,9 @@ def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
     the logged rows (``source="rows"``): a row where ``causal_fits`` grew shows the newest
     fit's weights, uniform when every ``causal_weight_<i>`` is within 1e-6 of 1; fits that a
     later fit replaced before the next row are not seen, so ``fits`` counts the seen ones.
+    Without even ``causal_fits`` (an agent that logs only its weights), a fit is a change of
+    the logged weights (``source="weight changes"``): the changes seen and those to all 1;
+    a uniform fit that follows a uniform one cannot be seen there.
     Runs without causal columns (plain SAC) give ``source="none"`` and nan counts.
     ``spread`` is max/min of the last logged weights (``causal/weight_spread`` if logged).
     """
@@ -501,7 +510,24 @@ def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
     if math.isfinite(uniform) and math.isfinite(fits):
         out.update(fits=fits, uniform=uniform, skipped=skipped if math.isfinite(skipped) else 0.0, source="counter")
         return out
-    if not math.isfinite(fits) or not wcols:
+    if not wcols:
+        return out
+    if not math.isfinite(fits):
+        # no fit counter (an agent that logs only its weights): a fit shows as a change of
+        # the logged weights; a uniform fit after a uniform one (or before any change) is
+        # invisible, so this counts the changes seen
+        changes = n_uniform = 0
+        prev: np.ndarray | None = None
+        for row in train:
+            w = np.array([_num(row.get(c)) for c in wcols])
+            if not np.isfinite(w).all():
+                continue
+            if prev is not None and np.any(np.abs(w - prev) > UNIFORM_TOL):
+                changes += 1
+                n_uniform += int(np.all(np.abs(w - 1.0) <= UNIFORM_TOL))
+            prev = w
+        out.update(fits=float(changes), uniform=float(n_uniform), skipped=skipped if math.isfinite(skipped) else 0.0,
+                   source="weight changes")
         return out
     seen = n_uniform = 0
     previous = 0.0
@@ -1020,7 +1046,8 @@ def _markdown(tasks: Sequence[TaskScores], rows: Sequence[Mapping[str, Any]], im
               "is plain SAC's, summed over the cell's seeds, with the skipped fits (constant reward, e.g. before a "
               "sparse task's first success); from each run's last train.csv row (counter 'causal/uniform_fits' / "
               "'causal_fits'), or detected in the logged causal_weight_* rows where the counter is absent (only "
-              "the fits current at a logged row are seen). 'max/min w': the spread of the last logged weights, mean "
+              "the fits current at a logged row are seen; 'weight changes': without a fit counter, the changes of "
+              "the logged weights, where a uniform fit after a uniform one is invisible). 'max/min w': the spread of the last logged weights, mean "
               "over the seeds (1 = uniform). Source per cell: "
               + ("; ".join(f"{r['env']} {r['algo']}: {r['uniform_source']}" for r in rows
                            if r["env"] != "aggregate" and r["uniform_source"] != "none") or "no causal fits logged")
