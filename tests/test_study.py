@@ -272,3 +272,27 @@ def test_ray_missing_gives_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(SystemExit, match=r"pip install 'ace-plug\[study\]'"):
         S._import_ray()
+
+
+def test_sync_dir_through_a_pyarrow_uri(tmp_path):
+    """The object-store path of --storage, on pyarrow's file:// file system: a run folder goes
+    up whole and comes back down without the names skipped (checkpoints, TensorBoard)."""
+    pytest.importorskip("pyarrow")
+    run = tmp_path / "scratch" / "run"
+    (run / "tb").mkdir(parents=True)
+    (run / "eval.csv").write_text("step,return_mean\n100,-1.0\n")
+    (run / "checkpoint.pt").write_bytes(b"\x00" * 10)
+    (run / "tb" / "events").write_text("e")
+    uri = (tmp_path / "store").as_uri()
+    fs, base = S._fs(uri)
+    S.sync_dir(str(run), f"{base}/Pendulum-v1/sac/seed_0", upload=True, fs=fs)
+    stored = tmp_path / "store" / "Pendulum-v1" / "sac" / "seed_0"
+    assert sorted(p.name for p in stored.rglob("*") if p.is_file()) == ["checkpoint.pt", "eval.csv", "events"]
+    (stored / S.DONE).write_text(json.dumps({"argv": ["--env", "x"]}))
+    assert S._uri_marker_matches(uri, "Pendulum-v1/sac/seed_0", ["--env", "x"])
+    assert not S._uri_marker_matches(uri, "Pendulum-v1/sac/seed_0", ["--env", "y"])
+    assert not S._uri_marker_matches(uri, "Pendulum-v1/sac/seed_1", ["--env", "x"])
+    back = tmp_path / "back"
+    S.sync_dir(f"{base}/Pendulum-v1/sac/seed_0", str(back), upload=False, fs=fs, skip=("checkpoint.pt", "tb"))
+    assert sorted(p.name for p in back.rglob("*") if p.is_file()) == ["eval.csv", S.DONE]
+    assert (back / "eval.csv").read_text() == (run / "eval.csv").read_text()
