@@ -318,13 +318,16 @@ def test_report_numbers_from_a_fake_study(study: Path, tmp_path: Path) -> None:
     # P(ace > sac): reach 3 x 2 pairs: (1 vs 0, 0.5): 2; (0.5 vs 0): 1, (0.5 vs 0.5): 1/2, twice -> 5/6
     # HalfCheetah at step 2000: ace 100, 200, 300 vs sac 100, 50: 0.5+1 + 1+1 + 1+1 = 5.5 / 6
     imp = {r["task"]: r for r in _read(res / "study_improvement.csv")}
-    assert float(imp["metaworld/reach"]["p"]) == pytest.approx(5 / 6)
-    assert float(imp["HalfCheetah-v5"]["p"]) == pytest.approx(5.5 / 6)
-    assert float(imp["all 2 tasks"]["p"]) == pytest.approx((5 / 6 + 5.5 / 6) / 2)
+    assert float(imp["metaworld/reach"]["final_p"]) == pytest.approx(5 / 6)
+    assert float(imp["HalfCheetah-v5"]["final_p"]) == pytest.approx(5.5 / 6)
+    assert float(imp["all 2 tasks"]["final_p"]) == pytest.approx((5 / 6 + 5.5 / 6) / 2)
+    # AUC on reach: ace 0.5, 0.25, 0.5 vs sac 0, 0.25: 2 + (1 + 0.5) + 2 = 5.5 / 6
+    assert float(imp["metaworld/reach"]["auc_p"]) == pytest.approx(5.5 / 6)
     md = (res / "study.md").read_text()
     assert md.startswith("# Tiny")
     assert f"{REPS} replications, seed 3" in md
-    assert "truncated to the 2 steps they share (to step 2,000), set by sac seed 1" in md
+    assert ("HalfCheetah-v5: runs have different evaluation steps (up to step 3,000); all runs of the task are "
+            "truncated to the 2 steps they share (to step 2,000), set by sac seed 1 (2 evals to step 2,000).") in md
     assert "different numbers of seeds (ace 3, sac 2)" in md
     assert "every task is scored by its raw return" not in md and "only 1 task has success" in md
     assert "| metaworld/reach | ace | success rate | 3 | 2,000 (2) | 0.67 ± 0.29 |" in md
@@ -358,7 +361,7 @@ def test_report_aggregates_normalised_and_success_tasks(study: Path, tmp_path: P
     assert "aggregate of ace: tasks have different numbers of seeds" in md and "3 lowest seeds are used" in md
     # P(ace > sac) over both tasks keeps all 4 HalfCheetah seeds: reach 5/6, cheetah (5.5 + 2) / 8
     imp = {r["task"]: r for r in _read(res / "study_improvement.csv")}
-    assert float(imp["all 2 tasks"]["p"]) == pytest.approx((5 / 6 + 7.5 / 8) / 2)
+    assert float(imp["all 2 tasks"]["final_p"]) == pytest.approx((5 / 6 + 7.5 / 8) / 2)
     assert imp["all 2 tasks"]["runs_x"] == "3-4"
 
 

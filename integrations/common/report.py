@@ -604,12 +604,15 @@ def build_tasks(runs: Sequence[RunLog], refs: Mapping[str, tuple[float, float]],
             notes.append(f"{env}: its runs share no evaluation step; task left out.")
             continue
         last = common[-1]
-        short = [r for r in env_runs if r.steps.max() == last]
-        if any(r.steps.max() > last or len(r.steps) > len(common) for r in env_runs):
-            names = ", ".join(f"{r.algo} seed {r.seed} ({len(r.steps)} evals to step {int(r.steps.max()):,})"
-                              for r in short)
-            notes.append(f"{env}: runs have different evaluation steps; all runs of the task are truncated to the "
-                         f"{len(common)} steps they share (to step {last:,}), set by {names}.")
+        if any(len(r.steps) > len(common) for r in env_runs):
+            limiting = [r for r in env_runs if len(set(r.steps.tolist())) == len(common)]
+            names = [f"{r.algo} seed {r.seed} ({len(r.steps)} evals to step {int(r.steps.max()):,})" for r in limiting]
+            if len(names) > 6:
+                names = [*names[:6], f"{len(names) - 6} more"]
+            others = max(int(r.steps.max()) for r in env_runs)
+            notes.append(f"{env}: runs have different evaluation steps (up to step {others:,}); all runs of the task "
+                         f"are truncated to the {len(common)} steps they share (to step {last:,}), "
+                         + (f"set by {', '.join(names)}." if names else "as their evaluation grids differ."))
         steps = np.asarray(common, dtype=np.int64)
 
         def on_common(r: RunLog, values: np.ndarray, steps: np.ndarray = steps) -> np.ndarray:
@@ -672,10 +675,6 @@ def _mean_std(values: np.ndarray) -> tuple[float, float]:
     if v.size == 0:
         return math.nan, math.nan
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
-
-
-def _fmt(x: float, digits: int) -> str:
-    return "–" if not math.isfinite(x) else f"{x:.{digits}f}"
 
 
 def _digits(kind: str) -> int:
@@ -929,16 +928,20 @@ def write_report(out: Path, results: Path, *, name: str = "study", refs: Mapping
     for x, y in compare:
         shared = [t for t in tasks if x in t.algos and y in t.algos]
         for t in shared:
-            iv = probability_of_improvement_interval(t.final(x), t.final(y), reps, seed)
-            improvement.append({"x": x, "y": y, "task": t.env, "tasks": 1, "runs_x": len(t.final(x)),
-                                "runs_y": len(t.final(y)), "p": iv.point, "low": iv.low, "high": iv.high})
+            item: dict[str, Any] = {"x": x, "y": y, "task": t.env, "tasks": 1, "runs_x": len(t.final(x)),
+                                    "runs_y": len(t.final(y))}
+            for which in ("final", "auc"):
+                iv = probability_of_improvement_interval(getattr(t, which)(x), getattr(t, which)(y), reps, seed)
+                item |= {f"{which}_p": iv.point, f"{which}_low": iv.low, f"{which}_high": iv.high}
+            improvement.append(item)
         if len(shared) >= 2:
-            mx = [t.final(x) for t in shared]
-            my = [t.final(y) for t in shared]
-            iv = probability_of_improvement_tasks(mx, my, reps, seed)
-            improvement.append({"x": x, "y": y, "task": f"all {len(shared)} tasks", "tasks": len(shared),
-                                "runs_x": _span(len(c) for c in mx), "runs_y": _span(len(c) for c in my),
-                                "p": iv.point, "low": iv.low, "high": iv.high})
+            item = {"x": x, "y": y, "task": f"all {len(shared)} tasks", "tasks": len(shared),
+                    "runs_x": _span(len(t.final(x)) for t in shared), "runs_y": _span(len(t.final(y)) for t in shared)}
+            for which in ("final", "auc"):
+                iv = probability_of_improvement_tasks([getattr(t, which)(x) for t in shared],
+                                                      [getattr(t, which)(y) for t in shared], reps, seed)
+                item |= {f"{which}_p": iv.point, f"{which}_low": iv.low, f"{which}_high": iv.high}
+            improvement.append(item)
         if not shared:
             notes.append(f"P({x} > {y}): no task has runs of both.")
 
@@ -953,7 +956,8 @@ def write_report(out: Path, results: Path, *, name: str = "study", refs: Mapping
             writer.writerow({k: _csv_value(row.get(k, "")) for k in columns})
     imp_path = results / f"{name}_improvement.csv"
     with open(imp_path, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=["x", "y", "task", "tasks", "runs_x", "runs_y", "p", "low", "high"])
+        writer = csv.DictWriter(fh, fieldnames=["x", "y", "task", "tasks", "runs_x", "runs_y", "final_p", "final_low",
+                                                "final_high", "auc_p", "auc_low", "auc_high"])
         writer.writeheader()
         for item in improvement:
             writer.writerow({k: _csv_value(v) for k, v in item.items()})
@@ -1016,12 +1020,13 @@ def _markdown(tasks: Sequence[TaskScores], rows: Sequence[Mapping[str, Any]], im
                              f"{_iv(row, f'{p}_optimality_gap', 2)} | {_pm(row, p, 2)} | "
                              f"{_uniform_cell(row) if p == 'final' else ''} |")
     if improvement:
-        lines += ["", "## Probability of improvement (final score)", "",
-                  "| X | Y | task | runs X / Y | P(X > Y) [95% CI] |", "|---|---|---|---:|---:|"]
+        lines += ["", "## Probability of improvement", "",
+                  "| X | Y | task | runs X / Y | P(X > Y), final [95% CI] | P(X > Y), AUC [95% CI] |",
+                  "|---|---|---|---:|---:|---:|"]
         for item in improvement:
-            iv = Interval(item["p"], item["low"], item["high"])
+            final, auc = (Interval(item[f"{w}_p"], item[f"{w}_low"], item[f"{w}_high"]) for w in ("final", "auc"))
             lines.append(f"| {item['x']} | {item['y']} | {item['task']} | {item['runs_x']} / {item['runs_y']} | "
-                         f"{iv.format(2)} |")
+                         f"{final.format(2)} | {auc.format(2)} |")
     lines += ["", "## How to read this", "",
               "Score per task: " + "; ".join(f"{t.env}: {kinds[t.kind]}" for t in tasks) + ". The success rate is the "
               "fraction of evaluation episodes that reached the task's success flag; the normalised return is "
