@@ -88,7 +88,7 @@ ROOT = Path(__file__).resolve().parent.parent
 DONE = "study_done.json"
 #: Flags the study sets for every run itself; passing them through would be ambiguous.
 OWNED_FLAGS = ("--env", "--algo", "--seed", "--total-steps", "--eval-every", "--out", "--resume", "--progress",
-               "--no-progress", "--no-resume")
+               "--no-progress", "--no-resume", "--threads")
 #: How often (seconds) a running run's eval.csv is read for new rows.
 POLL_S = 0.5
 
@@ -197,6 +197,8 @@ class Study:
     env_settings: dict[str, EnvSettings] = field(default_factory=dict)
     #: A command-line ``--total-steps`` wins over the spec's per-env budgets.
     steps_forced: bool = False
+    #: torch / OpenMP threads of each run (the agents' ``--threads`` and OMP_NUM_THREADS).
+    threads: int = 1
 
     def steps_for(self, env: str) -> int:
         """The step budget of ``env``."""
@@ -263,7 +265,8 @@ def plan_runs(study: Study) -> list[Run]:
                 agent_of(algo)
                 out = study.root / env_slug(env) / algo / f"seed_{seed}"
                 argv = ("--env", env, "--algo", algo, "--seed", str(seed), "--total-steps", str(study.steps_for(env)),
-                        "--eval-every", str(study.eval_every), "--out", str(out), "--no-progress", *study.flags_for(env))
+                        "--eval-every", str(study.eval_every), "--out", str(out), "--threads", str(study.threads),
+                        "--no-progress", *study.flags_for(env))
                 runs.append(Run(env, algo, seed, out, argv))
     return runs
 
@@ -785,7 +788,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, list[str
     p.add_argument("--name", default="study", help="stem of the report files (<name>.md/.csv, plots)")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--jobs", type=int, default=1, help="local: runs in parallel (processes)")
-    p.add_argument("--threads", type=int, default=1, help="OpenMP / torch threads per run")
+    p.add_argument("--threads", type=int, default=1, help="torch / OpenMP threads per run (the agents' --threads)")
     p.add_argument("--address", default=None, help="ray: cluster to join ('auto', 'ray://host:10001'); none: embedded")
     p.add_argument("--num-cpus", type=float, default=None, help="ray, embedded: CPUs Ray may use (default: all)")
     p.add_argument("--cpus-per-run", type=float, default=1.0, help="ray: CPUs of each run (fractions allowed)")
@@ -831,7 +834,7 @@ def build_study(args: argparse.Namespace, passthrough: Sequence[str]) -> Study:
     return Study(algos=list(merged["algos"]), envs=list(merged["envs"]), seeds=[int(s) for s in merged["seeds"]],
                  total_steps=int(merged["total_steps"]), eval_every=int(merged["eval_every"]), root=root,
                  flags=[*merged["flags"], *passthrough], env_settings=env_settings,
-                 steps_forced=args.total_steps is not None)
+                 steps_forced=args.total_steps is not None, threads=args.threads)
 
 
 def write_study_report(study: Study, args: argparse.Namespace, header: str) -> Path | None:

@@ -20,7 +20,7 @@ SPEC = ROOT / "benchmarks" / "specs" / "paper_grid.toml"
 #: A few hundred steps of a 16-unit agent: seconds of training, most of a run is imports.
 TINY = ["--learning-starts", "100", "--hidden", "16", "--batch-size", "32", "--causal-sample-size", "100",
         "--causal-interval", "100", "--eval-episodes", "1", "--checkpoint-every", "100", "--buffer-size", "1000",
-        "--device", "cpu", "--threads", "1", "--causal-sync"]
+        "--device", "cpu", "--causal-sync"]
 
 
 def _study(tmp_path: Path, **kw) -> S.Study:
@@ -54,7 +54,7 @@ def test_plan_is_seed_major_with_the_run_layout(tmp_path):
     r = runs[2]
     assert r.out == tmp_path / "metaworld-reach" / "ace" / "seed_0" and r.rel == "metaworld-reach/ace/seed_0"
     assert r.argv == ("--env", "metaworld/reach", "--algo", "ace", "--seed", "0", "--total-steps", "300",
-                      "--eval-every", "100", "--out", str(r.out), "--no-progress", "--hidden", "16")
+                      "--eval-every", "100", "--out", str(r.out), "--threads", "1", "--no-progress", "--hidden", "16")
     assert r.command("py") == ["py", "-m", "integrations.sac_ace", *r.argv, "--resume"]
 
 
@@ -83,8 +83,9 @@ def test_spec_budgets_per_env_and_the_command_line_wins(tmp_path):
 
 def test_passthrough_is_checked_for_every_agent_up_front():
     S.check_passthrough(["--hidden", "16"], ["ace", "redq", "drm"])
-    with pytest.raises(SystemExit, match="--seed is set by the study"):
-        S.check_passthrough(["--seed", "3"], ["ace"])
+    for owned in ("--seed", "--threads", "--out"):
+        with pytest.raises(SystemExit, match=f"{owned} is set by the study"):
+            S.check_passthrough([owned, "3"], ["ace"])
     with pytest.raises(SystemExit):  # argparse: unrecognized arguments
         S.check_passthrough(["--hiden", "16"], ["ace"])
     with pytest.raises(SystemExit):  # REDQ's own flag is not SAC's
@@ -168,6 +169,13 @@ def _eval_rows(root: Path) -> dict[str, str]:
     return {str(p.parent.relative_to(root)): p.read_text() for p in sorted(root.glob("*/*/seed_*/eval.csv"))}
 
 
+def _numbers(path: Path) -> list[dict[str, float]]:
+    """eval.csv rows as numbers (a resumed run rewrites its rows as floats: ``100.0``)."""
+    from integrations.common.runlog import read_csv
+
+    return [{k: (v if v == v else "nan") for k, v in row.items()} for row in read_csv(path)]
+
+
 @pytest.fixture(scope="module")
 def ray_session():
     """One embedded Ray for the module (starting it costs seconds)."""
@@ -222,6 +230,8 @@ def test_killed_ray_worker_is_retried_and_resumes_from_its_checkpoint(tmp_path, 
     killed: list[int] = []
 
     def killer() -> None:
+        from integrations.common.checkpoint import load_checkpoint
+
         deadline = time.time() + 240
         while time.time() < deadline and not killed:
             pid_file, ckpt = run / "study_agent.pid", run / "checkpoint.pt"
@@ -229,7 +239,8 @@ def test_killed_ray_worker_is_retried_and_resumes_from_its_checkpoint(tmp_path, 
                 agent = int(pid_file.read_text())
                 worker = int(Path(f"/proc/{agent}/stat").read_text().rsplit(")", 1)[1].split()[1])
                 os.kill(worker, signal.SIGKILL)
-                killed.append(worker)
+                time.sleep(1.0)  # the agent dies with its worker; the retry needs seconds to start
+                killed.append(int(load_checkpoint(ckpt)["step"]))
             time.sleep(0.05)
 
     thread = threading.Thread(target=killer)
@@ -239,12 +250,19 @@ def test_killed_ray_worker_is_retried_and_resumes_from_its_checkpoint(tmp_path, 
     finally:
         thread.join()
     assert killed and rc == 0
+    k = killed[0]  # the step of the checkpoint the retry resumed from
+    assert 100 <= k < 800
     log = (run / "study_stdout.log").read_text()
     assert log.count("\n$ ") == 2  # the first attempt and the retry
-    steps = [line.split(",")[0] for line in (run / "eval.csv").read_text().splitlines()[1:]]
-    assert steps == [str(s) for s in range(100, 801, 100)]  # none lost, none twice
+    resumed = _numbers(run / "eval.csv")
+    assert [row["step"] for row in resumed] == list(range(100, 801, 100))  # none lost, none twice
     assert S.main([*common, "--out", str(tmp_path / "local")]) == 0
-    assert _eval_rows(tmp_path / "ray") == _eval_rows(tmp_path / "local")
+    local = _numbers(tmp_path / "local" / "Pendulum-v1" / "sac" / "seed_0" / "eval.csv")
+    done = [i for i, row in enumerate(local) if row["step"] <= k]
+    assert [resumed[i] for i in done] == [local[i] for i in done]  # the first attempt's, kept
+    # a fresh start would repeat the seeded local run exactly; the retry resumed at step k
+    # with a fresh episode (integrations.common.loop), so its later evaluations differ
+    assert resumed[len(done):] != local[len(done):]
 
 
 @pytest.mark.slow
