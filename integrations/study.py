@@ -878,13 +878,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         dims = parse_space(args.space, [agent_of(a).config_class() for a in study.algos])
         _, started = init_ray(args.address, args.num_cpus)
         try:
-            run_search(runs, dims=dims, num_samples=args.num_samples, threads=args.threads,
+            rows = run_search(runs, dims=dims, num_samples=args.num_samples, threads=args.threads,
                        cpus_per_run=args.cpus_per_run, gpus_per_run=args.gpus_per_run, max_retries=args.max_retries,
                        eval_every=study.eval_every, root=study.root, results=args.results or study.root, name=args.name)
         finally:
             if started:
                 _import_ray().shutdown()
-        return 0
+        errors = [r for r in rows if r["error"]]
+        if errors:
+            print(f"{len(errors)} of {len(rows)} trials failed: " + ", ".join(str(r["trial"]) for r in errors),
+                  file=sys.stderr)
+        return 1 if errors else 0
     if not args.report_only:
         if args.backend == "ray":
             ray, started = init_ray(args.address, args.num_cpus)
