@@ -545,7 +545,9 @@ def init_ray(address: str | None, num_cpus: float | None) -> tuple[Any, bool]:
     ray = _import_ray()
     if ray.is_initialized():
         return ray, False
-    if address:
+    if address and address.startswith("ray://"):  # Ray Client: the cluster's own logging settings
+        ray.init(address=address)
+    elif address:
         ray.init(address=address, log_to_driver=True)
     else:
         ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=True)
