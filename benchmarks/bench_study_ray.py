@@ -1,6 +1,7 @@
 """Benchmark of the study command's Ray backend against its local one (issue 12, "Measure").
 
-Three timings of the same tiny runs (SAC on Pendulum-v1, a 16-unit network, a few hundred
+Three timings of the same tiny runs (the runs only; the report is the same work on both
+backends and is not timed) (SAC on Pendulum-v1, a 16-unit network, a few hundred
 steps: most of a run is its process start and imports, which is what a backend's overhead
 adds to):
 
@@ -40,11 +41,17 @@ TINY = ["--algos", "sac", "--envs", "Pendulum-v1", "--eval-every", "100", "--lea
 
 
 def timed_study(argv: Sequence[str]) -> float:
-    """Wall seconds of one ``integrations.study.main`` call (must succeed)."""
+    """Wall seconds of the runs of one study command line (its report is not timed: it is
+    the same work on both backends); every run must succeed."""
+    args, rest = study.parse_args(list(argv))
+    runs = study.plan_runs(study.build_study(args, rest))
     t0 = time.perf_counter()
-    rc = study.main(list(argv))
-    if rc != 0:
-        raise SystemExit(f"study failed ({rc}): {argv}")
+    if args.backend == "ray":
+        failed = study.run_ray(runs, threads=args.threads, cpus_per_run=args.cpus_per_run)
+    else:
+        failed = study.run_local(runs, args.jobs, args.threads)
+    if failed:
+        raise SystemExit(f"runs failed: {[r.name for r in failed]}")
     return time.perf_counter() - t0
 
 
