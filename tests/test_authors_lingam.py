@@ -192,27 +192,66 @@ def test_bad_input_gets_the_same_errors_as_the_other_methods() -> None:
         assert got[0] == reason
 
 
-def test_nonfinite_rows_and_constant_columns_are_handled_before_lingam() -> None:
+def _authors_by_hand_on_all_columns(X: np.ndarray, S: int, A: int) -> np.ndarray:
+    """What the authors' code does with constant columns kept: lingam's order on all of X
+    (NaN scores), then the raw lasso of r on what precedes it, constant columns included."""
+    import warnings
+
+    d = X.shape[1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the zero std the authors' code divides by
+        order = [int(i) for i in lingam.DirectLiNGAM().fit(X).causal_order_]
+    before = order[: order.index(d - 1)]
+    w = np.abs(LinearRegression().fit(X[:, before], X[:, -1]).coef_)
+    coef = LassoLarsIC(criterion="bic").fit(X[:, before] * w, X[:, -1]).coef_ * w
+    effects = np.zeros(A)
+    for j, c in zip(before, coef, strict=True):
+        if S <= j < S + A:
+            effects[j - S] = c
+    return effects
+
+
+def test_nonfinite_rows_and_constant_columns_as_the_authors_code_sees_them() -> None:
+    """A constant column (Meta-World's zero padding) turns the authors' order search into
+    the index order [s, a, r]: r last, a sink row after all (and a2 then gets an effect)."""
     s, a, r, _ = _action_caused_by_r(0, n=800)
-    s = np.column_stack([s, np.zeros(len(r))])  # a zero-padded observation (Meta-World)
+    s = np.column_stack([s, np.zeros(len(r))])  # a zero-padded observation
     a = np.column_stack([a, np.full(len(r), 0.2)])  # a constant action dimension
     s[3, 0], r[10] = np.nan, np.inf
     fit = fit_action_effects(s, a, r, method="authors-lingam")
     assert (fit.n_dropped, fit.constant_state_columns, fit.constant_action_columns) == (2, (2,), (3,))
     keep = np.isfinite(r) & np.isfinite(s).all(axis=1)
-    want, _ = _by_hand(np.column_stack([s[keep][:, :2], a[keep][:, :3], r[keep]]), 2, 3)
-    np.testing.assert_allclose(fit.effects, [*want, 0.0], rtol=0, atol=1e-12)
+    full = np.column_stack([s[keep], a[keep], r[keep]])  # what the authors' code fits
+    want = _authors_by_hand_on_all_columns(full, 3, 4)
+    np.testing.assert_allclose(fit.effects, want, rtol=0, atol=1e-12)
+    assert want[2] > 0.5 and want[3] == 0.0  # r came last: a2 regressed on, the constant action 0
     assert fit.n_warnings == 0  # nothing reached lingam that it warns about
+    # constant_columns="search": the order search on the non-constant columns instead
+    searched = fit_action_effects(s, a, r, method="authors-lingam", constant_columns="search")
+    kept = np.column_stack([s[keep][:, :2], a[keep][:, :3], r[keep]])
+    np.testing.assert_allclose(searched.effects, [*_by_hand(kept, 2, 3)[0], 0.0], rtol=0, atol=1e-12)
+    assert searched.effects[2] == 0.0  # a2 after r again
+    with pytest.raises(ValueError, match="constant_columns must be 'authors' or 'search', got 'drop'"):
+        fit_action_effects(s, a, r, method="authors-lingam", constant_columns="drop")
 
 
 def test_equals_causal_learn_where_it_is_installed() -> None:
     """The package the authors bundled (not a dependency of ace-plug: skipped without it).
 
     Checked by hand with causal-learn 0.1.4.8 and with the copy bundled in the authors'
-    repository: the effects agreed exactly (difference 0.0) on the datasets of this file.
+    repository: the effects agreed exactly (difference 0.0) on the datasets of this file,
+    and to 1e-14 with a zero column added at the start, after the states or after the
+    actions.
     """
+    import warnings
+
     cl = pytest.importorskip("causallearn.search.FCMBased.lingam")
     for s, a, r, X in (_random_sem(3), _action_caused_by_r(0)):
         S, A = s.shape[1], a.shape[1]
         ref = cl.DirectLiNGAM().fit(X).adjacency_matrix_[-1, S : S + A]
         np.testing.assert_allclose(estimate_action_effects(s, a, r, method="authors-lingam"), ref, rtol=0, atol=1e-12)
+        padded = np.column_stack([s, np.zeros(len(r))])  # with a constant column, as on Meta-World
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ref = cl.DirectLiNGAM().fit(np.column_stack([padded, a, r])).adjacency_matrix_[-1, S + 1 : S + 1 + A]
+        np.testing.assert_allclose(estimate_action_effects(padded, a, r, method="authors-lingam"), ref, atol=1e-12)

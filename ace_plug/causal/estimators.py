@@ -34,7 +34,9 @@ Estimators (``method=``):
   (``utilis/causal_weight.py`` with its bundled causal-learn): an unconstrained
   DirectLiNGAM causal order on X, then the reward's row by causal-learn's adaptive
   lasso on the *raw* data, shrunk coefficients kept, no OLS refit
-  (:func:`shrunk_adaptive_lasso`). An action that the order puts after r gets 0.
+  (:func:`shrunk_adaptive_lasso`). An action that the order puts after r gets 0. With a
+  constant column (Meta-World's zero padding) the authors' order search degenerates to
+  the index order, r last, and so does this one (:func:`authors_lingam_effects`).
 * ``"dagma"``: ``dagma.linear.DagmaLinear`` (l2 loss) on X; effects are
   ``W[action, reward]`` (shrunk by DAGMA's l1 penalty, thresholded at ``w_threshold``).
 * ``"dagma-mlp"``: nonlinear DAGMA (``dagma.nonlinear.DagmaMLP``); effects are the
@@ -373,7 +375,13 @@ def shrunk_adaptive_lasso(
 
 
 def authors_lingam_effects(
-    X: ArrayLike, n_state: int, n_action: int, gamma: float = 1.0, **options: Any
+    X: ArrayLike,
+    n_state: int,
+    n_action: int,
+    gamma: float = 1.0,
+    n_constant: int = 0,
+    constant_columns: str = "authors",
+    **options: Any,
 ) -> NDArray[np.float64]:
     """``B_{a->r|s}`` as the authors' released code computes it (``"authors-lingam"``).
 
@@ -385,6 +393,19 @@ def authors_lingam_effects(
     2. the reward's row: :func:`shrunk_adaptive_lasso` of ``r`` on the variables before
        it in that order (raw data, shrunk, no refit); an action after ``r`` in the order
        gets 0, and so does every action when ``r`` comes first.
+
+    Constant columns. Like every method, this one gets the data with constant columns
+    excluded (:func:`prepare_data`). The authors' code keeps them, and one constant
+    column (Meta-World pads its observations with zeros) makes every score of the order
+    search NaN (a division by its zero std, then residuals divided by its zero
+    variance), so the search returns the columns in their index order, ``[s, a, r]``:
+    ``r`` comes last and its row is the shrunk adaptive lasso of ``r`` on all of
+    ``[s, a]``, a sink row after all. With ``constant_columns="authors"`` (default) and
+    ``n_constant > 0`` this is what is computed (no order search); the constant columns
+    themselves would get coefficient 0 there (zero least-squares weight), which leaves
+    the other coefficients as they are (checked against the authors' bundled
+    causal-learn to 1e-14). ``constant_columns="search"`` runs the order search on the
+    non-constant columns instead (what the authors' code would do without the padding).
 
     How it differs from ``"reward-row"`` (:func:`adaptive_lasso_row`), which is the sink
     row of the paper's time-ordered model:
@@ -403,6 +424,9 @@ def authors_lingam_effects(
         X: ``(n, S + A + 1)``: states, actions, reward last (prepared data).
         n_state: ``S``; ``n_action``: ``A``.
         gamma: exponent of the adaptive weights.
+        n_constant: state and action columns excluded as constant before this call
+            (:func:`fit_action_effects` passes it).
+        constant_columns: ``"authors"`` or ``"search"``, see above.
         **options: passed to ``lingam.DirectLiNGAM`` (e.g. ``measure="kernel"``).
 
     Returns:
@@ -410,18 +434,24 @@ def authors_lingam_effects(
 
     Raises:
         ValueError: ``prior_knowledge`` among the options (the authors' fit is
-            unconstrained: use ``"directlingam"`` for a constrained one).
+            unconstrained: use ``"directlingam"`` for a constrained one), or an unknown
+            ``constant_columns``.
     """
     if "prior_knowledge" in options or "reward_is_sink" in options:
         raise ValueError(
             "authors-lingam is the authors' unconstrained DirectLiNGAM and takes no prior knowledge; "
             "use method='directlingam' (reward_is_sink=True) or 'reward-row' for the sink prior"
         )
+    if constant_columns not in ("authors", "search"):
+        raise ValueError(f"constant_columns must be 'authors' or 'search', got {constant_columns!r}")
     X = np.asarray(X, dtype=np.float64)
     d = X.shape[1]
-    import lingam
+    if n_constant > 0 and constant_columns == "authors":
+        order = list(range(d))  # the authors' NaN-poisoned search: index order, r last
+    else:
+        import lingam
 
-    order = [int(i) for i in lingam.DirectLiNGAM(**options).fit(X).causal_order_]
+        order = [int(i) for i in lingam.DirectLiNGAM(**options).fit(X).causal_order_]
     predictors = order[: order.index(d - 1)]
     effects = np.zeros(int(n_action))
     if predictors:
@@ -508,12 +538,16 @@ class EstimatorSpec:
             :func:`preload_estimator`, so that the import does not stall a training step).
         slow: fitted in a background worker process by default
             (:class:`~ace_plug.causal.CausalWeights` ``background=None``).
+        counts_constant: ``fit`` also gets ``n_constant=``, how many state and action
+            columns :func:`prepare_data` excluded as constant (``"authors-lingam"``:
+            the authors' code keeps them, and they change its answer).
     """
 
     name: str
     fit: Callable[..., ArrayLike]
     imports: str | None = None
     slow: bool = False
+    counts_constant: bool = False
 
     def __call__(self, X: NDArray[np.float64], n_state: int, n_action: int, **options: Any) -> ArrayLike:
         return self.fit(X, n_state, n_action, **options)
@@ -527,7 +561,7 @@ ESTIMATORS: dict[str, EstimatorSpec] = {
         EstimatorSpec("reward-row", _reward_row, imports="sklearn.linear_model"),
         EstimatorSpec("reward-ols", _reward_ols),
         EstimatorSpec("directlingam", _directlingam, imports="lingam", slow=True),
-        EstimatorSpec("authors-lingam", authors_lingam_effects, imports="lingam", slow=True),
+        EstimatorSpec("authors-lingam", authors_lingam_effects, imports="lingam", slow=True, counts_constant=True),
         EstimatorSpec("dagma", _dagma, imports="dagma.linear", slow=True),
         EstimatorSpec("dagma-mlp", _dagma_mlp, imports="dagma.nonlinear", slow=True),
     )
@@ -568,7 +602,9 @@ def _run_estimator(
 ) -> NDArray[np.float64]:
     X, ns, na = prep.X, prep.n_state, prep.n_action
     if isinstance(method, str):
-        raw = ESTIMATORS[method](X, ns, na, **dict(options))
+        spec = ESTIMATORS[method]
+        extra = {"n_constant": len(prep.constant_state) + len(prep.constant_action)} if spec.counts_constant else {}
+        raw = spec(X, ns, na, **dict(options), **extra)
     else:
         raw = method(X[:, :ns], X[:, ns : ns + na], X[:, -1], **dict(options))
     name = estimator_name(method)
