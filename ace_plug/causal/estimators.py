@@ -353,9 +353,11 @@ def shrunk_adaptive_lasso(
         >>> rng = np.random.default_rng(1)
         >>> x = rng.uniform(-1, 1, (2000, 3))
         >>> y = 2.0 * x[:, 0] - 1.0 * x[:, 2] + rng.uniform(-0.5, 0.5, 2000)
-        >>> coef = shrunk_adaptive_lasso(np.column_stack([x, y]), [0, 1, 2], 3)
-        >>> coef[1], bool(0 < coef[0] < 2.0), bool(-1.0 < coef[2] < 0)  # pruned; shrunk
-        (0.0, True, True)
+        >>> X = np.column_stack([x, y])
+        >>> np.round(shrunk_adaptive_lasso(X, [0, 1, 2], 3), 4).tolist()  # x_1 pruned
+        [1.9939, 0.0, -1.0255]
+        >>> np.round(adaptive_lasso_row(X), 4).tolist()  # reward-row refits: larger in size
+        [1.9942, 0.0, -1.026]
     """
     from sklearn.linear_model import LassoLarsIC, LinearRegression
 
