@@ -18,6 +18,9 @@ not copied or changed. Search for ``# ACE:`` to find the call sites:
    step: ``ace.after_actor_backward()`` measures the actor's gradient dormancy and soft
    resets actor, critic and critic target when due (Eq. 4).
 
+``ACESAC(..., preset="authors")`` takes the ACE authors' settings where SB3 can express them
+(:data:`SB3_PRESETS`); ACE options and SB3 keywords given explicitly win.
+
 ``causal`` and ``reset`` switch the two plug-ins (``ACESAC(causal=False, reset=False)`` is
 SB3's SAC, parameter for parameter, also with ``use_sde=True``, which the plug-ins do not
 support). Logs: ``ace/causal_weight_i``, ``ace/dormancy``, ``ace/reset_eta``, ... .
@@ -28,6 +31,7 @@ checkpoints you trust.
 
 from __future__ import annotations
 
+import copy
 import math
 import sys
 import warnings
@@ -48,7 +52,8 @@ if __package__ in (None, ""):  # run as a script: make `ace_plug` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ace_plug import ACE, CausalWeights, DormancyGuidedReset, causal_log_prob
-from ace_plug.dormancy import ResetEvent, ResetGroup
+from ace_plug.causal.estimators import ESTIMATORS
+from ace_plug.dormancy import ResetEvent, ResetGroup, orthogonal_init
 
 __all__ = [
     "ACEActor",
@@ -58,16 +63,47 @@ __all__ = [
     "ACEMultiInputPolicy",
     "ACESAC",
     "PAPER_KWARGS",
+    "SB3_PRESETS",
 ]
 
 SelfACESAC = TypeVar("SelfACESAC", bound="ACESAC")
 
 #: SB3 settings closer to the paper's hyperparameter table (Appendix D): hidden 512,
-#: batch 512, 5,000 random steps. ``ACESAC`` keeps SB3's defaults unless you pass these.
+#: batch 512; 5,000 random steps is the ACE release's default config (its training script
+#: overrides it to 10,000). ``ACESAC`` keeps SB3's defaults unless you pass these.
 PAPER_KWARGS: dict[str, Any] = {
     "batch_size": 512,
     "learning_starts": 5_000,
     "policy_kwargs": {"net_arch": [512, 512]},
+}
+
+
+#: ``ACESAC(preset=...)``: the ACE options (``"ace"``) and SB3 keywords (``"sb3"``) of each
+#: preset; an option or keyword given explicitly wins. ``"paper"`` is ACESAC's defaults (the
+#: paper's table for ACE, SB3's own defaults otherwise). ``"authors"`` is the ACE release as
+#: read (``docs/paper-vs-code.md``) where SB3 expresses it: 3 x 1024 networks, batch 512,
+#: 10,000 random steps, the reset every 100,000 updates (SB3 updates the actor with every
+#: gradient step, so updates are the authors' count) from 5,000, tau 0.05 with a strict
+#: ``<``, eta in [0.1, 0.8], orthogonal fresh init and the target's own; the estimator
+#: ``authors-lingam`` once registered (else ``directlingam``). SB3's actor already has
+#: separate mean and log-std heads and clamps the log-std to [-20, 2]. Not expressible in SB3,
+#: so left as SB3 has them: ELU in the first layer (SB3 takes one ``activation_fn``), the
+#: xavier init (SB3 keeps PyTorch's), the policy delay of 2 (SB3 updates the actor every
+#: step; ``target_update_interval`` only spaces Polyak) and updates during the random steps
+#: (SB3 trains only after ``learning_starts``).
+SB3_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": {
+        "ace": {"causal_method": "reward-row", "reset_interval": 200_000, "reset_start": 5_000,
+                "dormancy_tau": 0.025, "dormancy_strict": False, "eta_max": 0.8, "eta_min": 0.0,
+                "reset_init": "default", "target_reset": "shared"},
+        "sb3": {},
+    },
+    "authors": {
+        "ace": {"causal_method": "authors-lingam" if "authors-lingam" in ESTIMATORS else "directlingam",
+                "reset_interval": 100_000, "reset_start": 5_000, "dormancy_tau": 0.05, "dormancy_strict": True,
+                "eta_max": 0.8, "eta_min": 0.1, "reset_init": "orthogonal", "target_reset": "own"},
+        "sb3": {"learning_starts": 10_000, "batch_size": 512, "policy_kwargs": {"net_arch": [1024, 1024, 1024]}},
+    },
 }
 
 
@@ -194,6 +230,9 @@ class ACESAC(SAC):
         env: the environment (a Gymnasium id, env or SB3 ``VecEnv``) with a ``Box`` action space.
         causal: causality-aware entropy on (Eq. 2). Off: the actor's log-prob is SB3's.
         reset: dormancy-guided soft reset of actor, critic and critic target on (Eq. 4).
+        preset: ``"paper"`` (default) or ``"authors"``: the values of :data:`SB3_PRESETS` for
+            every ACE option left at None and every SB3 keyword not given (with
+            ``"authors"``, pass SB3's settings as keywords, not positionally).
         causal_method: estimator of ``B_{a->r|s}`` (``"reward-row"``, ``"directlingam"``,
             ``"dagma"``, ...; see :class:`ace_plug.CausalWeights`).
         causal_sample_size: N_c, transitions in D_c (paper: 10,000).
@@ -204,7 +243,13 @@ class ACESAC(SAC):
         reset_interval: gradient updates between soft resets (paper: 200,000; authors' code: 100,000).
         reset_start: no reset before this many updates (authors' code: 5,000).
         dormancy_tau: gradient dormancy threshold tau (paper: 0.025; authors' code: 0.05).
+        dormancy_strict: dormant when the gradient ratio is ``< tau`` (authors' code) instead of ``<= tau``.
         eta_max, eta_min: clip of the reset factor eta (paper: 0.8; authors' code floors at 0.1).
+        reset_init: fresh networks of a reset by PyTorch's init (``"default"``) or orthogonal
+            (``"orthogonal"``, gain 1, zero biases: the authors' code).
+        target_reset: the critic target moves toward the critic's fresh network (``"shared"``)
+            or toward its own (``"own"``, the authors' code).
+        (Every ACE option above that defaults to None takes the preset's value.)
         dormancy_log_every: measure and log the actor's gradient dormancy every this many
             updates (0: only at resets).
         *args, **kwargs: every other :class:`stable_baselines3.SAC` argument, in SB3's
@@ -249,19 +294,39 @@ class ACESAC(SAC):
         *args: Any,
         causal: bool = True,
         reset: bool = True,
-        causal_method: str = "reward-row",
+        preset: str = "paper",
+        causal_method: str | None = None,
         causal_sample_size: int = 10_000,
         causal_interval: int = 10_000,
         causal_temperature: float = 1.0,
         causal_options: Mapping[str, Any] | None = None,
-        reset_interval: int = 200_000,
-        reset_start: int = 5_000,
-        dormancy_tau: float = 0.025,
-        eta_max: float = 0.8,
-        eta_min: float = 0.0,
+        reset_interval: int | None = None,
+        reset_start: int | None = None,
+        dormancy_tau: float | None = None,
+        dormancy_strict: bool | None = None,
+        eta_max: float | None = None,
+        eta_min: float | None = None,
+        reset_init: str | None = None,
+        target_reset: str | None = None,
         dormancy_log_every: int = 1_000,
         **kwargs: Any,
     ) -> None:
+        if preset not in SB3_PRESETS:
+            raise ValueError(f"unknown preset {preset!r}; choose one of {tuple(SB3_PRESETS)}")
+        given = dict(causal_method=causal_method, reset_interval=reset_interval, reset_start=reset_start,
+                     dormancy_tau=dormancy_tau, dormancy_strict=dormancy_strict, eta_max=eta_max, eta_min=eta_min,
+                     reset_init=reset_init, target_reset=target_reset)
+        ace_options = {k: SB3_PRESETS[preset]["ace"][k] if v is None else v for k, v in given.items()}
+        sb3_values = {k: v for k, v in SB3_PRESETS[preset]["sb3"].items() if k not in kwargs}
+        if sb3_values and args:
+            raise ValueError(f"ACESAC(preset={preset!r}) sets SB3's {sorted(sb3_values)}: pass SB3's settings as "
+                             "keywords, not positionally")
+        kwargs.update(copy.deepcopy(sb3_values))
+        if ace_options["reset_init"] not in ("default", "orthogonal"):
+            raise ValueError(f"reset_init must be 'default' or 'orthogonal', got {ace_options['reset_init']!r}")
+        if ace_options["target_reset"] not in ("shared", "own"):
+            raise ValueError(f"target_reset must be 'shared' or 'own', got {ace_options['target_reset']!r}")
+        self.preset = preset
         if kwargs.get("use_sde", False) and (causal or reset):
             raise ValueError(
                 f"ACESAC supports use_sde=True only with causal=False, reset=False (got causal={causal}, "
@@ -273,16 +338,19 @@ class ACESAC(SAC):
             raise ValueError(f"dormancy_log_every must be >= 0, got {dormancy_log_every}")
         self.causal = bool(causal)
         self.reset = bool(reset)
-        self.causal_method = causal_method
+        self.causal_method = str(ace_options["causal_method"])
         self.causal_sample_size = int(causal_sample_size)
         self.causal_interval = int(causal_interval)
         self.causal_temperature = float(causal_temperature)
         self.causal_options = dict(causal_options or {})
-        self.reset_interval = int(reset_interval)
-        self.reset_start = int(reset_start)
-        self.dormancy_tau = float(dormancy_tau)
-        self.eta_max = float(eta_max)
-        self.eta_min = float(eta_min)
+        self.reset_interval = int(ace_options["reset_interval"])
+        self.reset_start = int(ace_options["reset_start"])
+        self.dormancy_tau = float(ace_options["dormancy_tau"])
+        self.dormancy_strict = bool(ace_options["dormancy_strict"])
+        self.eta_max = float(ace_options["eta_max"])
+        self.eta_min = float(ace_options["eta_min"])
+        self.reset_init = str(ace_options["reset_init"])
+        self.target_reset = str(ace_options["target_reset"])
         self.dormancy_log_every = int(dormancy_log_every)
         self.ace: ACE | None = None  # built by _setup_model, on the policy's networks
         self._ace_hook: Any = None
@@ -305,17 +373,24 @@ class ACESAC(SAC):
             )
         self.actor.causal = self.causal
         action_dim = int(np.prod(self.action_space.shape))  # type: ignore[union-attr]
-        # ACE: D_c and the causal weights (all 1 until the first fit); the soft reset of actor,
-        # critic and critic target guided by the actor's gradient dormancy.
+        # ACE: the soft reset of actor, critic and critic target guided by the actor's gradient dormancy.
+        reset: DormancyGuidedReset | bool = False
+        if self.reset:
+            reset = DormancyGuidedReset(
+                self.actor, self.actor.optimizer,
+                others=[ResetGroup(self.critic, self.critic.optimizer, [self.critic_target])],
+                interval=self.reset_interval, start=self.reset_start, tau=self.dormancy_tau, eta_max=self.eta_max,
+                eta_min=self.eta_min, measure_every=self.dormancy_log_every or None, generator=self.seed,
+                strict=self.dormancy_strict, init_fn=orthogonal_init if self.reset_init == "orthogonal" else None,
+                target_init=self.target_reset,
+            )
+        # ACE: D_c and the causal weights (all 1 until the first fit).
         self.ace = ACE(
             action_dim, self.actor, self.actor.optimizer,
-            others=[ResetGroup(self.critic, self.critic.optimizer, [self.critic_target])],
-            causal=self.causal, reset=self.reset, causal_method=self.causal_method,
+            causal=self.causal, reset=reset, causal_method=self.causal_method,
             causal_sample_size=self.causal_sample_size, causal_interval=self.causal_interval,
             causal_temperature=self.causal_temperature, causal_options=self.causal_options,
-            reset_interval=self.reset_interval, reset_start=self.reset_start, tau=self.dormancy_tau,
-            eta_max=self.eta_max, eta_min=self.eta_min, measure_every=self.dormancy_log_every or None,
-            generator=self.seed,
+            tau=self.dormancy_tau, measure_every=self.dormancy_log_every or None, generator=self.seed,
         )
         self._ace_hook = self.actor.optimizer.register_step_post_hook(self._after_actor_step)
         if saved is not None:

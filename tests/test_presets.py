@@ -364,3 +364,30 @@ def test_update_after_starts_updates_independently_of_the_random_steps(tmp_path,
     run_off_policy(agent, env, eval_env, buffer, cfg)
     assert agent.update_steps == list(range(first, 51))  # one update per step once `update_after` are stored
     assert agent.acted == 20  # the policy acts after the 30 random steps, whenever updates began
+
+
+# ---------------------------------------------------------------- stable-baselines3
+def test_acesac_presets_and_explicit_keywords() -> None:
+    pytest.importorskip("stable_baselines3")
+    from integrations.sb3_ace import ACESAC
+
+    paper = ACESAC("MlpPolicy", "Pendulum-v1", policy_kwargs={"net_arch": [8]}, seed=0)
+    r = paper.ace_reset
+    assert (paper.learning_starts, paper.batch_size, r.interval, r.tau, r.strict, r.eta_min) == (100, 256, 200_000,
+                                                                                                 0.025, False, 0.0)
+    assert (r.init_fn, r.target_init, paper.causal_method) == (None, "shared", "reward-row")
+    authors = ACESAC("MlpPolicy", "Pendulum-v1", preset="authors", policy_kwargs={"net_arch": [8]}, reset_start=7,
+                     seed=0)
+    r = authors.ace_reset
+    assert (authors.learning_starts, authors.batch_size) == (10_000, 512)
+    assert [m.out_features for m in authors.actor.latent_pi if isinstance(m, nn.Linear)] == [8]  # explicit wins
+    assert (r.interval, r.start, r.tau, r.strict, r.eta_min, r.eta_max) == (100_000, 7, 0.05, True, 0.1, 0.8)
+    assert r.init_fn is orthogonal_init and r.target_init == "own"
+    big = ACESAC("MlpPolicy", "Pendulum-v1", preset="authors", seed=0)
+    assert [m.out_features for m in big.actor.latent_pi if isinstance(m, nn.Linear)] == [1024, 1024, 1024]
+    with pytest.raises(ValueError, match="as keywords"):
+        ACESAC("MlpPolicy", "Pendulum-v1", 3e-4, preset="authors")
+    with pytest.raises(ValueError, match="unknown preset"):
+        ACESAC("MlpPolicy", "Pendulum-v1", preset="nature")
+    for model in (paper, authors, big):
+        model.close()
