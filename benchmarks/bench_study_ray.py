@@ -112,8 +112,10 @@ def main(argv: Sequence[str] | None = None) -> dict:
         f"| Ray, {args.runs} runs on 2 CPUs, `--cpus-per-run 1` | {ray_par:.1f} |",
         "", f"Parallel / sequential: **{ray_par / local:.2f}x** (2 runs at a time; ideal 0.5x on 2 idle cores). "
         f"eval.csv of the parallel Ray runs equal the local ones: {same}.", "",
-        "The machine is shared (the load average above): another job on one of the two cores makes both "
-        "ratios noisy; rerun on a quiet machine for a firm number.",
+        "The machine is shared (the load average above) and the ratios are noisy. When the load average is "
+        f"well above the {os.cpu_count()} cores, the cores are already split among that many runnable processes, "
+        "so two runs at a time get little more CPU than one and the ratio moves toward 1x; the 0.5x of the "
+        "issue needs idle cores. Rerun on a quiet machine for a firm number.",
     ]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_study_ray.md").write_text("\n".join(lines) + "\n")
