@@ -255,3 +255,17 @@ def test_equals_causal_learn_where_it_is_installed() -> None:
             warnings.simplefilter("ignore", RuntimeWarning)
             ref = cl.DirectLiNGAM().fit(np.column_stack([padded, a, r])).adjacency_matrix_[-1, S + 1 : S + 1 + A]
         np.testing.assert_allclose(estimate_action_effects(padded, a, r, method="authors-lingam"), ref, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_background_fit_in_the_worker_equals_the_foreground_one() -> None:
+    s, a, r, X = _action_caused_by_r(1, n=600)
+    s = np.column_stack([s, np.zeros(len(r))])  # n_constant reaches the worker's fit too
+    with CausalWeights(3, sample_size=600, method="authors-lingam") as cw:
+        assert cw.background
+        cw.add(s, a, r)
+        cw.maybe_refit()
+        assert cw.wait(timeout=120)
+        rec = cw.history[-1]
+    assert rec.background and rec.method == "authors-lingam"
+    np.testing.assert_allclose(rec.effects, estimate_action_effects(s, a, r, method="authors-lingam"), rtol=0, atol=1e-12)
