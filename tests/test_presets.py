@@ -298,7 +298,7 @@ def test_orthogonal_reset_and_the_targets_own_init_equal_a_seeded_reference(targ
                                           phi[name].parameters(), strict=True):
             assert torch.allclose(p, 0.7 * old + 0.3 * fresh, atol=1e-6), (name, pname)
     w = phi["policy"][0].weight.detach()  # orthogonal with gain 1 (8 x 3: orthonormal columns), zero bias
-    assert torch.allclose(w.T @ w, torch.eye(3), atol=1e-5) and float(phi["policy"][0].bias.abs().sum()) == 0.0
+    assert torch.allclose(w.T @ w, torch.eye(3), atol=1e-5) and float(phi["policy"][0].bias.detach().abs().sum()) == 0.0
     m = phi["critic"].net[0].weight.detach()[0]  # a member, stored (in, out) = (5, 8): orthonormal rows
     assert torch.allclose(m @ m.T, torch.eye(5), atol=1e-5)
     own_differs = not torch.allclose(phi["target"].net[0].weight, phi["critic"].net[0].weight)
@@ -391,3 +391,11 @@ def test_acesac_presets_and_explicit_keywords() -> None:
         ACESAC("MlpPolicy", "Pendulum-v1", preset="nature")
     for model in (paper, authors, big):
         model.close()
+
+
+def test_authors_estimator_is_authors_lingam_once_registered() -> None:
+    from ace_plug.causal.estimators import ESTIMATORS
+
+    want = "authors-lingam" if "authors-lingam" in ESTIMATORS else "directlingam"  # TODO(issue 13): helper C's
+    assert SACConfig(preset="authors").causal_method == want
+    assert SACConfig(preset="authors", causal_method="reward-row").causal_method == "reward-row"

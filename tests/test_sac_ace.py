@@ -236,9 +236,9 @@ def test_dormancy_is_measured_once_per_update_and_logged_from_ace(tmp_path, monk
     calls = []
     real = dormancy.dormant_neuron_counts
 
-    def counting(module, tau):
+    def counting(module, tau, **kw):
         calls.append(module)
-        return real(module, tau)
+        return real(module, tau, **kw)
 
     monkeypatch.setattr(dormancy, "dormant_neuron_counts", counting)
     agent = SACAgent(3, gym.spaces.Box(-2.0, 2.0, (1,), np.float32),
