@@ -82,6 +82,8 @@ class ACE:
         reset_interval: updates between resets (paper 200,000; choose for your run length).
         reset_start: no reset before this many updates.
         tau: dormancy threshold of Definition 3.1 (paper 0.025).
+        strict: count a neuron dormant when its ratio is ``< tau`` (the authors' code) instead
+            of ``<= tau`` (Definition 3.1); also for the dormancy measured without the reset.
         eta_max, eta_min: clip of the reset factor ``eta`` (paper ``[0, 0.8]``).
         measure_every: also measure the policy's gradient dormancy every this many
             updates for :meth:`progress` (None: only at resets).
@@ -133,6 +135,7 @@ class ACE:
         reset_interval: int = 200_000,
         reset_start: int = 5_000,
         tau: float = 0.025,
+        strict: bool = False,
         eta_max: float = 0.8,
         eta_min: float = 0.0,
         measure_every: int | None = None,
@@ -148,6 +151,7 @@ class ACE:
         self.action_dim = int(action_dim)
         self.actor = actor
         self.tau = float(tau)
+        self.strict = bool(strict)
         self.measure_every = None if measure_every is None else int(measure_every)
         self.device = torch.device(device) if device is not None else _device_of(actor)
 
@@ -178,6 +182,7 @@ class ACE:
             self.ace_reset = DormancyGuidedReset(
                 actor, actor_optimizer, others=others, interval=reset_interval, start=reset_start,
                 tau=tau, eta_max=eta_max, eta_min=eta_min, measure_every=measure_every, generator=generator,
+                strict=strict,
             )
         elif reset is False or reset is None:
             self.ace_reset = None
@@ -283,7 +288,7 @@ class ACE:
         if self.ace_reset is not None:
             event = self.ace_reset.step()
         elif self.measure_every is not None and self.updates % self.measure_every == 0 and self.actor is not None:
-            event = ResetEvent(self.updates, gradient_dormancy(self.actor, self.tau), 0.0, False)
+            event = ResetEvent(self.updates, gradient_dormancy(self.actor, self.tau, strict=self.strict), 0.0, False)
         else:
             event = None
         if event is not None:

@@ -444,7 +444,8 @@ class DrMAgent:
     def progress(self) -> dict[str, Any]:
         """``dorm`` (beta), ``std`` (mean noise std) and ``weights`` (the causal weights; DrM: ones)."""
         return {"dorm": float(self.beta), "std": float(self.noise_std().mean()),
-                "weights": self.ace.weights.cpu().numpy()}
+                "weights": self.ace.weights.cpu().numpy(),
+                **{k: v for k, v in self.ace.progress().items() if k.startswith("causal/")}}
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:
         fits = self.ace.history["fits"]

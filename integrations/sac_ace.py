@@ -279,7 +279,8 @@ class SACBase(abc.ABC):
             action_dim, self.actor, self.actor_opt,
             causal=variant.causal_entropy, causal_sample_size=causal_sample_size, causal_interval=causal_interval,
             causal_method=cfg.causal_method, causal_temperature=cfg.causal_temperature, causal_sync=cfg.causal_sync,
-            reset=reset, tau=cfg.dormancy_tau, measure_every=cfg.log_every, generator=cfg.seed,
+            reset=reset, tau=cfg.dormancy_tau, strict=cfg.dormancy_strict, measure_every=cfg.log_every,
+            generator=cfg.seed,
         )
 
     # -- construction hooks (defaults: SAC's) ---------------------------------------
@@ -359,6 +360,8 @@ class SACBase(abc.ABC):
         out: dict[str, Any] = {"alpha": float(self.alpha.item())}
         if self.ace.causal_tracker is not None:
             out["weights"] = self.ace.weights.cpu().numpy()
+            # causal/uniform_fits, causal/skipped_fits, causal/weight_spread: when ACE was SAC
+            out.update({k: v for k, v in self.ace.progress().items() if k.startswith("causal/")})
         if math.isfinite(self.ace.dormancy):
             out["dorm"] = self.ace.dormancy
         return out

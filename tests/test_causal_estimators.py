@@ -249,7 +249,7 @@ def test_one_registry_says_what_each_estimator_imports_and_whether_it_is_slow():
     from ace_plug.causal.estimators import ESTIMATORS, EstimatorSpec, estimator_name, is_slow_estimator
     from ace_plug.causal.tracker import SLOW_METHODS
 
-    assert SLOW_METHODS == {"directlingam", "dagma", "dagma-mlp"}
+    assert SLOW_METHODS == {"directlingam", "authors-lingam", "dagma", "dagma-mlp"}
     for name, spec in ESTIMATORS.items():
         assert isinstance(spec, EstimatorSpec) and spec.name == name and estimator_name(name) == name
         assert is_slow_estimator(name) is spec.slow is (name in SLOW_METHODS)

@@ -399,3 +399,14 @@ def test_authors_estimator_is_authors_lingam_once_registered() -> None:
     want = "authors-lingam" if "authors-lingam" in ESTIMATORS else "directlingam"  # TODO(issue 13): helper C's
     assert SACConfig(preset="authors").causal_method == want
     assert SACConfig(preset="authors", causal_method="reward-row").causal_method == "reward-row"
+
+
+def test_ace_without_the_reset_measures_dormancy_with_the_same_threshold() -> None:
+    """``ACE(strict=...)`` reaches the dormancy logged when the reset is off (causal-sac)."""
+    from ace_plug import ACE
+
+    layer = _layer_with_row_norms([0.5, 3.5, 3.5, 0.5])  # ratios 0.25, 1.75, 1.75, 0.25
+    for strict, want in ((False, 0.5), (True, 0.0)):
+        ace = ACE(1, layer, None, causal=False, reset=False, tau=0.25, strict=strict, measure_every=1)
+        event = ace.after_actor_backward()
+        assert event is not None and ace.dormancy == want == event.dormancy

@@ -121,7 +121,8 @@ class RunConfig(Presets):
     eval_every: int = flag(10_000, "evaluate every this many environment steps", low=1)
     eval_episodes: int = flag(10, "episodes per evaluation", low=1)
     checkpoint_every: int = flag(50_000, "save a checkpoint every this many environment steps", low=1)
-    causal_method: str = flag("reward-row", "causal estimator: reward-row, reward-ols (no lasso pruning), directlingam or dagma")
+    causal_method: str = flag("reward-row", "causal estimator: reward-row, reward-ols (no lasso pruning), directlingam, authors-lingam "
+                                   "(the authors' code: unconstrained DirectLiNGAM, shrunk adaptive lasso on raw data) or dagma")
     log_every: int = flag(1_000, "write training metrics every this many steps", low=1)
     progress: bool = flag(True, "show a live progress bar")
     threads: int = flag(0, "torch CPU threads (0: torch's default); 1 is often fastest for small networks on a busy CPU", low=0)
@@ -534,7 +535,8 @@ def run_off_policy(
             advance_progress(bar, step, cfg.total_steps, agent, last_eval, ret=last_return)
             stop.at_step_boundary(step)
     plots = _final_plots(agent, out, cfg.env)
-    return {"step": step, "episodes": episode, "last_eval": last_eval, "out": str(out), "plots": plots}
+    return {"step": step, "episodes": episode, "last_eval": last_eval, "out": str(out), "plots": plots,
+            "causal_summary": causal_summary(agent)}
 
 
 @contextmanager
@@ -582,7 +584,7 @@ def progress_postfix(progress: dict[str, Any], last_eval: dict[str, float], **he
         post["eval"] = f"{last_eval['return_mean']:.1f}"
         if math.isfinite(last_eval.get("success_rate", math.nan)):
             post["succ"] = f"{last_eval['success_rate']:.2f}"
-    extra = dict(progress)
+    extra = {k: v for k, v in progress.items() if not k.startswith("causal/")}  # the log's, not the bar's
     if "weights" in extra:
         post["w"] = _format_weights(extra.pop("weights"))
     post.update({k: (f"{v:.3g}" if isinstance(v, float) else str(v)) for k, v in extra.items()})
@@ -619,8 +621,17 @@ def print_summary(summary: dict[str, Any], run: str, unit: str = "step") -> dict
     if "normalized_score" in ev:
         line += f", normalised score {ev['normalized_score']:.1f}"
     print(line)
+    if summary.get("causal_summary"):
+        print(summary["causal_summary"])
     print(f"logs, checkpoint and plots in {summary['out']}/: " + ", ".join(Path(p).name for p in summary["plots"].values()))
     return summary
+
+
+def causal_summary(agent: Any) -> str | None:
+    """The end-of-run line of an agent's causal weights, "k of n fits gave uniform weights
+    (s skipped)" (:meth:`ace_plug.ACE.causal_summary`); None for an agent without them."""
+    ace = getattr(agent, "ace", None)
+    return ace.causal_summary() if ace is not None else None
 
 
 def _final_plots(agent: OffPolicyAgent, out: Path, env_name: str) -> dict[str, str]:

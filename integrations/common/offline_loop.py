@@ -39,6 +39,7 @@ from integrations.common.checkpoint import load_checkpoint, rng_state, save_chec
 from integrations.common.loop import (
     RunConfig,
     advance_progress,
+    causal_summary,
     check_resume_config,
     evaluate,
     interruptible,
@@ -161,7 +162,8 @@ def run_offline(
                 stop.save()
             advance_progress(bar, step, cfg.total_steps, agent, last_eval)
             stop.at_step_boundary(step)
-    return {"step": step, "last_eval": last_eval, "out": str(out), "plots": _final_plots(agent, out, cfg.env, last_eval)}
+    return {"step": step, "last_eval": last_eval, "out": str(out), "plots": _final_plots(agent, out, cfg.env, last_eval),
+            "causal_summary": causal_summary(agent)}
 
 
 def _final_plots(agent: OfflineAgent, out: Path, name: str, last_eval: dict[str, float]) -> dict[str, str]:
