@@ -113,23 +113,26 @@ class BACAgent(SACAgent):
         return [*super().reset_groups(), ResetGroup(self.value, self.value_opt)]
 
     def v(self, obs: torch.Tensor) -> torch.Tensor:
-        """``V(s)``, shape ``(B,)``."""
-        return self.value(obs).squeeze(-1)
+        """``V(s)``, shape ``(B,)``, float32 (also under ``--precision bf16``'s autocast)."""
+        return self.value(obs).squeeze(-1).float()
 
     # -- the BEE operator -----------------------------------------------------------------
     @torch.no_grad()
     def critic_target_value(self, batch: Batch) -> torch.Tensor:
         """BEE: ``lambda (r + gamma V(s')) + (1 - lambda) (SAC's soft target with logp_w)``."""
         lam, not_done = self.cfg.bee_lambda, 1.0 - batch.terminated
-        exploit = batch.rewards + self.cfg.gamma * not_done * self.v(batch.next_obs)
+        with self.amp():  # --precision bf16: V's forward pass (its output is float32)
+            v_next = self.v(batch.next_obs)
+        exploit = batch.rewards + self.cfg.gamma * not_done * v_next
         explore = super().critic_target_value(batch)  # ACE: SAC's soft target, with the causal weighted log-prob
         return lam * exploit + (1.0 - lam) * explore
 
     def value_step(self, batch: Batch) -> dict[str, Any]:
         """One Adam step of the expectile regression of ``V(s)`` toward ``min_j Qbar_j(s, a_D)`` on buffer actions."""
-        with torch.no_grad():
-            q_data = self.target_q(batch.obs, batch.actions)
-        v = self.v(batch.obs)
+        with self.amp():  # --precision bf16: the forward passes (their outputs are float32)
+            with torch.no_grad():
+                q_data = self.target_q(batch.obs, batch.actions)
+            v = self.v(batch.obs)
         value_loss = expectile_loss(v, q_data, self.cfg.expectile)
         self.value_opt.zero_grad(set_to_none=True)
         value_loss.backward()

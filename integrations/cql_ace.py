@@ -292,7 +292,8 @@ class CQLAgent(SACBase):
         logp_w(a'|s')``) only with ``--backup-entropy``."""
         if self.cfg.backup_entropy:
             return super().critic_target_value(batch)  # ACE: SAC's soft target, with the causal weighted log-prob
-        q_next = self.target_q(batch.next_obs, self.actor.sample(batch.next_obs).action)
+        with self.amp():  # --precision bf16: the forward passes (their outputs are float32)
+            q_next = self.target_q(batch.next_obs, self.actor.sample(batch.next_obs).action)
         return batch.rewards + self.cfg.gamma * (1.0 - batch.terminated) * q_next
 
     def critic_loss(self, q: torch.Tensor, target: torch.Tensor, penalty: CQLPenalty,
@@ -335,8 +336,9 @@ class CQLAgent(SACBase):
         self.fit_causal_weights(buffer)
         batch = buffer.sample(cfg.batch_size, self.device)
         target = self.critic_target_value(batch)
-        q = self.critic(batch.obs, batch.actions)  # (critics, B)
-        penalty = self.cql_penalty(batch, q)
+        with self.amp():  # --precision bf16: the forward passes; q and the penalty come out float32
+            q = self.critic(batch.obs, batch.actions)  # (critics, B)
+            penalty = self.cql_penalty(batch, q)
         alpha_prime = self.alpha_prime if cfg.cql_lagrange else None
         critic_loss, metrics = self.critic_loss(q, target, penalty, None if alpha_prime is None else alpha_prime.detach())
         if alpha_prime is not None:

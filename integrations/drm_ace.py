@@ -30,6 +30,7 @@ encoder on state vectors. Run ``python integrations/drm_ace.py --help``.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import sys
 from collections.abc import Sequence
@@ -74,6 +75,7 @@ from integrations.common.nstep import (
     NStepReplayBuffer,
 )
 from integrations.common.pixels import RandomShift, make_pixel_env
+from integrations.common.precision import autocast_for, check_precision
 
 __all__ = [
     "DrMConfig", "DrMAgent", "Encoder", "activation_dormant_ratio", "clipped_noise_action", "train", "main", "ALGOS",
@@ -174,7 +176,7 @@ class Encoder(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         h = self.convnet(obs.float() / 255.0 - 0.5)
-        return h.flatten(1)
+        return h.flatten(1).float()  # float32 out of a bf16 autocast (--precision bf16); a no-op on float32
 
 
 def _trunk(in_dim: int, feature_dim: int) -> nn.Sequential:
@@ -191,7 +193,7 @@ class Actor(nn.Module):
         _drq_init(self)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.policy(self.trunk(h)))
+        return torch.tanh(self.policy(self.trunk(h)).float())  # .float(): see Encoder.forward
 
 
 class Critic(nn.Module):
@@ -217,7 +219,7 @@ class ValueNet(nn.Module):
         _drq_init(self)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        return self.v(self.trunk(h)).squeeze(-1)
+        return self.v(self.trunk(h)).squeeze(-1).float()  # .float(): see Encoder.forward
 
 
 def clipped_noise_action(mu: torch.Tensor, std: torch.Tensor | float, clip: float | None = None,
@@ -273,6 +275,7 @@ class DrMAgent:
         if cfg.algo not in ALGOS:
             raise ValueError(f"unknown algo {cfg.algo!r}; choose one of {ALGOS}")
         self.cfg, self.device = cfg, device
+        check_precision(cfg.precision, device)  # --precision bf16 on a CPU without AMX: a warning (slower)
         self.pixels = len(obs_shape) == 3
         self.action_dim = int(np.prod(action_space.shape))
         self.encoder: nn.Module = Encoder(obs_shape).to(device) if self.pixels else nn.Identity()
@@ -342,6 +345,11 @@ class DrMAgent:
         self.ace.observe(x, action, reward)  # ACE: feeds D_c; refits w every causal_interval steps
 
     # -- learning -------------------------------------------------------------------
+    def amp(self) -> contextlib.AbstractContextManager[Any]:
+        """The context of the update's forward passes (``--precision``): bfloat16 autocast for
+        ``bf16``, nothing for ``fp32`` (:func:`integrations.common.precision.autocast_for`)."""
+        return autocast_for(self.cfg.precision, self.device)
+
     def lambda_(self) -> float:
         """DrM's exploitation weight ``lambda(beta)``."""
         c = self.cfg
@@ -351,9 +359,10 @@ class DrMAgent:
     @torch.no_grad()
     def critic_target_value(self, batch: NStepBatch, next_h: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
         """``y = R_n + gamma^n (1 - d) [(1 - lambda) min_j Qbar_j(s', a') + lambda V(s')]``."""
-        next_action = clipped_noise_action(self.actor(next_h), std, self.cfg.std_clip)
-        explore = self.critic_target(next_h, next_action).min(dim=0).values
-        exploit = self.value(next_h)
+        with self.amp():  # --precision bf16: the forward passes (their outputs are float32)
+            next_action = clipped_noise_action(self.actor(next_h), std, self.cfg.std_clip)
+            explore = self.critic_target(next_h, next_action).min(dim=0).values
+            exploit = self.value(next_h)
         lam = self.lambda_()
         return batch.rewards + batch.discounts * (lam * exploit + (1.0 - lam) * explore)
 
@@ -391,25 +400,29 @@ class DrMAgent:
         if self.steps - self.last_perturb >= cfg.perturb_interval:
             metrics["perturb_eta"] = self.perturb()
         batch = buffer.sample_nstep(cfg.batch_size, cfg.nstep, cfg.gamma, self.device)
-        h = self._encode(batch.obs)
-        with torch.no_grad():
-            next_h = self._encode(batch.next_obs)
+        with self.amp():  # --precision bf16: the encoder's forward passes (h comes out float32)
+            h = self._encode(batch.obs)
+            with torch.no_grad():
+                next_h = self._encode(batch.next_obs)
         if not self.use_causal_noise:  # DrM: activation dormant ratio of the actor on this batch
             self.beta = activation_dormant_ratio(self.actor, h.detach(), cfg.dormancy_tau)
             self.schedule.update(self.beta, self.steps)
         std = self.noise_std()
 
         # exploitation value: expectile regression of V(s) on min_j Q_j(s, a)
-        with torch.no_grad():
-            q_data = self.critic(h.detach(), batch.actions).min(dim=0).values
-        value_loss = expectile_loss(self.value(h.detach()), q_data, cfg.expectile)
+        with self.amp():  # --precision bf16 (the outputs are float32)
+            with torch.no_grad():
+                q_data = self.critic(h.detach(), batch.actions).min(dim=0).values
+            v = self.value(h.detach())
+        value_loss = expectile_loss(v, q_data, cfg.expectile)
         self.value_opt.zero_grad(set_to_none=True)
         value_loss.backward()
         self.value_opt.step()
 
         # critic (and encoder, through it)
         target = self.critic_target_value(batch, next_h, std)
-        q = self.critic(h, batch.actions)  # (2, B)
+        with self.amp():  # --precision bf16: the forward pass; q comes out float32
+            q = self.critic(h, batch.actions)  # (2, B)
         critic_loss = F.mse_loss(q[0], target) + F.mse_loss(q[1], target)
         if self.encoder_opt is not None:
             self.encoder_opt.zero_grad(set_to_none=True)
@@ -421,8 +434,10 @@ class DrMAgent:
 
         # actor on detached features
         hd = h.detach()
-        action = clipped_noise_action(self.actor(hd), std, cfg.std_clip)
-        actor_loss = -self.critic(hd, action).min(dim=0).values.mean()
+        with self.amp():  # --precision bf16: the forward passes (their outputs are float32)
+            action = clipped_noise_action(self.actor(hd), std, cfg.std_clip)
+            q_pi = self.critic(hd, action)
+        actor_loss = -q_pi.min(dim=0).values.mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()

@@ -24,6 +24,7 @@ Run ``python integrations/sac_ace.py --help`` for every flag.
 from __future__ import annotations
 
 import abc
+import contextlib
 import copy
 import math
 import sys
@@ -63,6 +64,7 @@ from integrations.common.networks import (
     init_weights_,
     soft_update,
 )
+from integrations.common.precision import autocast_for, check_precision
 
 __all__ = [
     "Variant", "VARIANTS", "ALGOS", "SACBaseConfig", "SACConfig", "SACBase", "SACAgent", "reset_metrics",
@@ -242,6 +244,7 @@ class SACBase(abc.ABC):
         if cfg.algo not in self.VARIANTS:
             raise ValueError(f"unknown algo {cfg.algo!r}; choose one of {tuple(self.VARIANTS)}")
         self.cfg, self.device, self.obs_dim = cfg, device, obs_dim
+        check_precision(cfg.precision, device)  # --precision bf16 on a CPU without AMX: a warning (slower)
         action_dim = int(np.prod(action_space.shape))
         self.action_dim = action_dim
         hidden = (cfg.hidden,) * cfg.layers
@@ -301,6 +304,12 @@ class SACBase(abc.ABC):
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.exp()
 
+    def amp(self) -> contextlib.AbstractContextManager[Any]:
+        """The context of the update's forward passes (``--precision``): bfloat16 autocast for
+        ``bf16``, nothing for ``fp32`` (:func:`integrations.common.precision.autocast_for`).
+        The networks return float32, so what is computed from their outputs stays float32."""
+        return autocast_for(self.cfg.precision, self.device)
+
     # -- acting -----------------------------------------------------------------------
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
@@ -319,8 +328,9 @@ class SACBase(abc.ABC):
     @torch.no_grad()
     def critic_target_value(self, batch: Batch) -> torch.Tensor:
         """``y = r + gamma (1 - terminated) (min_j Qbar_j(s', a') - alpha * logp_w(a'|s'))``, ``a' ~ pi(s')``."""
-        nxt = self.actor.sample(batch.next_obs)
-        q_next = self.target_q(batch.next_obs, nxt.action)
+        with self.amp():  # --precision bf16: the forward passes; y itself is float32
+            nxt = self.actor.sample(batch.next_obs)
+            q_next = self.target_q(batch.next_obs, nxt.action)
         soft_value = q_next - self.alpha * self.ace.log_prob(nxt.log_prob)  # ACE: the causal weighted log-prob (Eq. 3)
         return batch.rewards + self.cfg.gamma * (1.0 - batch.terminated) * soft_value
 
@@ -331,10 +341,11 @@ class SACBase(abc.ABC):
         Returns the (detached) weighted log-prob for the temperature step, and the metrics.
         The ACE reset reads the gradients this step leaves: call it next.
         """
-        pi = self.actor.sample(batch.obs)
-        log_prob = self.ace.log_prob(pi.log_prob)  # ACE: causality-aware entropy in the actor loss (Eq. 2)
-        with frozen(self.critic):  # gradients to the action only, not to the critic's weights
-            q_pi = self.policy_q(batch.obs, pi.action)
+        with self.amp():  # --precision bf16: the forward passes (outputs, log-probs and q_pi are float32)
+            pi = self.actor.sample(batch.obs)
+            log_prob = self.ace.log_prob(pi.log_prob)  # ACE: causality-aware entropy in the actor loss (Eq. 2)
+            with frozen(self.critic):  # gradients to the action only, not to the critic's weights
+                q_pi = self.policy_q(batch.obs, pi.action)
         actor_loss = (self.alpha.detach() * log_prob - q_pi).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
@@ -435,7 +446,8 @@ class SACAgent(SACBase):
 
     def critic_step(self, batch: Batch, target: torch.Tensor) -> dict[str, Any]:
         """One Adam step of all critics on :meth:`critic_loss` toward the target ``y``."""
-        q = self.critic(batch.obs, batch.actions)  # (critics, B)
+        with self.amp():  # --precision bf16: the forward pass; q comes out float32
+            q = self.critic(batch.obs, batch.actions)  # (critics, B)
         critic_loss, metrics = self.critic_loss(batch, q, target)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()

@@ -58,6 +58,7 @@ from integrations.common.checkpoint import CheckpointError, load_checkpoint, rng
 from integrations.common.config import Presets, apply_preset, flag
 from integrations.common.envs import success_from_info
 from integrations.common.plots import plot_causal_weights, plot_learning_curve
+from integrations.common.precision import PRECISIONS
 from integrations.common.runlog import RunLogger
 
 __all__ = [
@@ -126,6 +127,11 @@ class RunConfig(Presets):
     log_every: int = flag(1_000, "write training metrics every this many steps", low=1)
     progress: bool = flag(True, "show a live progress bar")
     threads: int = flag(0, "torch CPU threads (0: torch's default); 1 is often fastest for small networks on a busy CPU", low=0)
+    precision: str = flag(
+        "fp32", "update precision: fp32, or bf16 (bfloat16 autocast in the update's forward passes; weights, Adam "
+                "state, targets, losses, log-probs and temperature stay float32; fast with AMX CPUs and GPUs, slower "
+                "on CPUs without AMX / AVX512-BF16: see integrations.common.precision)", choices=PRECISIONS,
+    )
     causal_sync: bool = flag(
         False, "fit the causal model in the foreground (blocks at every refit; reproducible with slow estimators "
                "such as directlingam, whose background fits land at machine-dependent steps)",

@@ -177,12 +177,13 @@ class EnsembleCritic(nn.Module):
         """``Q_j(s, a)`` for every member, or only for ``members`` (index tensor), e.g. REDQ's
         random target subset: ``critic(s, a, members=idx)`` equals ``critic(s, a)[idx]``
         without computing the other members."""
+        # .float(): float32 out of a bf16 autocast region (--precision bf16); a no-op on float32
         if members is None:
-            return self.net(torch.cat([obs, action], dim=-1)).squeeze(-1)
+            return self.net(torch.cat([obs, action], dim=-1)).squeeze(-1).float()
         x = torch.cat([obs, action], dim=-1)
         for layer in self.net:
             x = layer(x, members) if isinstance(layer, EnsembleLinear) else layer(x)
-        return x.squeeze(-1)
+        return x.squeeze(-1).float()
 
 
 class SquashedGaussianActor(nn.Module):
@@ -245,7 +246,9 @@ class SquashedGaussianActor(nn.Module):
             mean, log_std = self.mean_head(h), self.log_std_head(h)
         else:
             mean, log_std = self.trunk(obs).chunk(2, dim=-1)
-        return mean, log_std.clamp(self.log_std_min, self.log_std_max)
+        # .float(): the Gaussian, its sample and log-probs in float32 under a bf16 autocast
+        # (--precision bf16); a no-op on float32
+        return mean.float(), log_std.float().clamp(self.log_std_min, self.log_std_max)
 
     def sample(self, obs: torch.Tensor, deterministic: bool = False) -> SquashedGaussianSample:
         mean, log_std = self(obs)

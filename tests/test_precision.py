@@ -1,0 +1,316 @@
+"""``--precision {fp32,bf16}`` (issue 19): fp32 unchanged, bf16 keeps what must be float32 in float32."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from ace_plug.dormancy import gradient_dormancy
+from integrations.bac_ace import BACAgent, BACConfig
+from integrations.common import precision as prec
+from integrations.common.buffer import ReplayBuffer
+from integrations.common.checkpoint import load_checkpoint
+from integrations.common.config import parse_config
+from integrations.common.datasets import OfflineDataset
+from integrations.common.nstep import NStepReplayBuffer
+from integrations.common.precision import PRECISIONS, autocast_dtype, autocast_for, check_precision, cpu_bf16_support
+from integrations.cql_ace import CQLAgent, CQLConfig, dataset_buffer
+from integrations.drm_ace import DrMAgent, DrMConfig
+from integrations.redq_ace import REDQAgent, REDQConfig
+from integrations.sac_ace import SACAgent, SACConfig, train
+
+CPU = torch.device("cpu")
+SPACE = gym.spaces.Box(np.array([-2.0, -1.0], np.float32), np.array([2.0, 1.0], np.float32))
+SMALL = dict(hidden=16, batch_size=16, env="Pendulum-v1", device="cpu", progress=False)
+
+
+@pytest.fixture(autouse=True)
+def _quiet_cpu_warning():
+    """This test machine may lack AMX: the bf16 speed warning is tested on its own below."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="--precision bf16", category=RuntimeWarning)
+        yield
+
+
+def _tiny(tmp_path: Path, **kw: Any) -> SACConfig:
+    base = dict(SMALL, total_steps=300, learning_starts=100, buffer_size=1_000, causal_sample_size=100,
+                causal_interval=100, reset_interval=50, reset_start=20, eval_every=300, eval_episodes=1,
+                checkpoint_every=150, log_every=50, out=str(tmp_path / "run"), threads=1, causal_method="reward-ols")
+    return SACConfig(**(base | kw))
+
+
+def _filled(obs_dim: int = 3, action_dim: int = 2, n: int = 64) -> ReplayBuffer:
+    rng = np.random.default_rng(0)
+    buf = ReplayBuffer(obs_dim, action_dim, 200, seed=0)
+    for _ in range(n):
+        buf.add(rng.normal(size=obs_dim), rng.uniform(-1, 1, action_dim), float(rng.normal()),
+                rng.normal(size=obs_dim), False, False)
+    return buf
+
+
+def _float_tensors(tree: Any, prefix: str = "") -> list[tuple[str, torch.Tensor]]:
+    if isinstance(tree, torch.Tensor):
+        return [(prefix, tree)] if tree.is_floating_point() else []
+    if isinstance(tree, dict):
+        return [t for k, v in tree.items() for t in _float_tensors(v, f"{prefix}.{k}")]
+    if isinstance(tree, (list, tuple)):
+        return [t for i, v in enumerate(tree) for t in _float_tensors(v, f"{prefix}.{i}")]
+    return []
+
+
+# ---------------------------------------------------------------------------- the helper
+def test_autocast_for_fp32_is_a_no_op_and_bf16_autocasts_matmuls():
+    assert PRECISIONS == ("fp32", "bf16")
+    assert isinstance(autocast_for("fp32", CPU), contextlib.nullcontext)
+    assert autocast_dtype("fp32") is None and autocast_dtype("bf16") is torch.bfloat16
+    lin = nn.Linear(4, 3)
+    x = torch.randn(5, 4)
+    with autocast_for("bf16", "cpu"):
+        y = lin(x)
+        z = torch.exp(y.float())  # elementwise on float32 stays float32 inside the region
+    assert y.dtype == torch.bfloat16 and z.dtype == torch.float32
+    # the bf16 product is the float32 one rounded: close, but not equal
+    torch.testing.assert_close(y.float(), lin(x), rtol=2e-2, atol=2e-2)
+    with pytest.raises(ValueError, match="precision must be one of fp32, bf16, got 'fp16'"):
+        autocast_for("fp16", CPU)
+
+
+def test_precision_is_a_config_flag_with_choices():
+    assert SACConfig().precision == "fp32"
+    assert parse_config(SACConfig, ["--precision", "bf16"]).precision == "bf16"
+    for cls in (SACConfig, REDQConfig, BACConfig, CQLConfig, DrMConfig):
+        assert cls().precision == "fp32", cls
+    with pytest.raises(ValueError, match="precision must be one of 'fp32', 'bf16', got 'fp16'"):
+        SACConfig(precision="fp16")
+    with pytest.raises(SystemExit):
+        parse_config(SACConfig, ["--precision", "fp16"])
+
+
+def test_cpu_support_matches_proc_cpuinfo():
+    support = cpu_bf16_support()
+    assert set(support) == {"capability", "amx_bf16", "avx512_bf16"}
+    assert support["capability"] == torch.backends.cpu.get_cpu_capability()
+    flags = prec._cpu_flags()
+    if flags:  # Linux: torch's probe and the kernel's flags agree
+        assert support["amx_bf16"] == ("amx_bf16" in flags)
+        assert support["avx512_bf16"] == ("avx512_bf16" in flags)
+
+
+def test_bf16_warns_once_where_it_is_slow(monkeypatch):
+    monkeypatch.setattr(prec, "_WARNED", set())
+    monkeypatch.setattr(prec, "bf16_is_fast", lambda device: False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_precision("fp32", CPU)  # never warns
+        SACAgent(3, SPACE, SACConfig(**SMALL, precision="bf16"), CPU)
+        SACAgent(3, SPACE, SACConfig(**SMALL, precision="bf16"), CPU)  # once per process and device type
+    msgs = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    assert len(msgs) == 1 and "neither AMX" in msgs[0] and "--precision fp32" in msgs[0]
+    monkeypatch.setattr(prec, "_WARNED", set())
+    monkeypatch.setattr(prec, "bf16_is_fast", lambda device: True)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_precision("bf16", CPU)
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)]
+
+
+# ------------------------------------------------------------------------ fp32 unchanged
+def _agent_tensors(summary: dict[str, Any]) -> dict[str, torch.Tensor]:
+    return dict(_float_tensors(summary["agent"].state_dict()))
+
+
+@pytest.mark.slow
+def test_explicit_fp32_equals_the_default_bit_for_bit(tmp_path):
+    default = train(_tiny(tmp_path / "a", algo="ace"))
+    flagged = parse_config(SACConfig, [
+        f"--{k.replace('_', '-')}={v}" for k, v in dataclasses.asdict(_tiny(tmp_path / "b", algo="ace")).items()
+        if k in ("env", "total_steps", "learning_starts", "hidden", "batch_size", "buffer_size", "causal_sample_size",
+                 "causal_interval", "reset_interval", "reset_start", "eval_every", "eval_episodes",
+                 "checkpoint_every", "log_every", "out", "threads", "causal_method", "device", "algo")
+    ] + ["--no-progress", "--precision", "fp32"])
+    assert flagged.precision == "fp32" and "precision" in flagged._explicit_fields
+    explicit = train(flagged)
+    a, b = _agent_tensors(default), _agent_tensors(explicit)
+    assert sorted(a) == sorted(b)
+    assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])][:3]
+    assert default["last_eval"] == explicit["last_eval"]
+
+
+# --------------------------------------------------------------------- bf16: what is float32
+def test_bf16_sac_steps_keep_targets_losses_log_probs_and_state_float32():
+    torch.manual_seed(0)
+    agent = SACAgent(3, SPACE, SACConfig(**SMALL, precision="bf16", algo="sac"), CPU)
+    batch = _filled().sample(16, CPU)
+    target = agent.critic_target_value(batch)
+    assert target.dtype == torch.float32
+    critic_metrics = agent.critic_step(batch, target)
+    assert critic_metrics["critic_loss"].dtype == torch.float32 and critic_metrics["q_mean"].dtype == torch.float32
+    for name, p in agent.critic.named_parameters():
+        assert p.grad is not None and p.grad.dtype == torch.float32 and p.grad.abs().sum() > 0, name
+    log_prob, actor_metrics = agent.actor_step(batch)
+    assert log_prob.dtype == torch.float32 and actor_metrics["actor_loss"].dtype == torch.float32
+    for name, p in agent.actor.named_parameters():
+        assert p.grad is not None and p.grad.dtype == torch.float32 and p.grad.abs().sum() > 0, name
+    alpha_metrics = agent.temperature_step(log_prob)
+    assert alpha_metrics["alpha_loss"].dtype == torch.float32 and agent.log_alpha.grad.dtype == torch.float32
+    with agent.amp():
+        sample = agent.actor.sample(batch.obs)
+    assert sample.log_prob.dtype == torch.float32 and sample.action.dtype == torch.float32
+    for opt in (agent.actor_opt, agent.critic_opt, agent.alpha_opt):
+        for state in opt.state.values():
+            for key, value in state.items():
+                if key != "step":
+                    assert value.dtype == torch.float32, key
+    for net in (agent.actor, agent.critic, agent.critic_target):
+        assert all(p.dtype == torch.float32 for p in net.parameters())
+
+
+def test_bf16_forward_is_bf16_rounded_fp32_forward():
+    """The critic's bf16 forward is the float32 one up to bfloat16 rounding (so autocast did run)."""
+    torch.manual_seed(0)
+    agent = SACAgent(3, SPACE, SACConfig(**SMALL, precision="bf16", algo="sac"), CPU)
+    obs, act = torch.randn(32, 3), torch.rand(32, 2) - 0.5
+    q32 = agent.critic(obs, act)
+    with agent.amp():
+        q16 = agent.critic(obs, act)
+    assert q16.dtype == torch.float32
+    assert not torch.equal(q16, q32)
+    torch.testing.assert_close(q16, q32, rtol=5e-2, atol=2e-2)
+
+
+def _redq() -> tuple[Any, Any]:
+    cfg = REDQConfig(**SMALL, precision="bf16", utd_ratio=2, critics=4, algo="ace-redq")
+    return REDQAgent(3, SPACE, cfg, CPU), _filled()
+
+
+def _bac() -> tuple[Any, Any]:
+    return BACAgent(3, SPACE, BACConfig(**SMALL, precision="bf16", algo="ace-bac"), CPU), _filled()
+
+
+def _cql(lagrange: bool = False) -> tuple[Any, Any]:
+    rng = np.random.default_rng(0)
+    n = 100
+    data = OfflineDataset(rng.normal(size=(n, 3)), rng.uniform(-1, 1, (n, 2)), rng.normal(size=n),
+                          rng.normal(size=(n, 3)), np.zeros(n), np.zeros(n), name="toy")
+    cfg = CQLConfig(hidden=16, batch_size=16, device="cpu", progress=False, precision="bf16", algo="cql-ace",
+                    causal_sample_size=50, cql_lagrange=lagrange)
+    agent = CQLAgent(data, SPACE, cfg, CPU)
+    return agent, dataset_buffer(data, np.zeros(3), np.ones(3), seed=0)
+
+
+def _drm() -> tuple[Any, Any]:
+    cfg = DrMConfig(env="dmc/walker-walk", obs="state", hidden=16, feature_dim=8, batch_size=16, device="cpu",
+                    progress=False, precision="bf16", algo="ace-drm", update_every=1, nstep=2)
+    space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    agent = DrMAgent((3,), space, cfg, CPU)
+    buf = NStepReplayBuffer(3, 2, 200, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(64):
+        buf.add(rng.normal(size=3), rng.uniform(-1, 1, 2), float(rng.normal()), rng.normal(size=3), False, False)
+    agent.steps = 64
+    return agent, buf
+
+
+AGENTS: dict[str, Callable[[], tuple[Any, Any]]] = {
+    "redq": _redq, "bac": _bac, "cql": _cql, "cql-lagrange": lambda: _cql(True), "drm": _drm,
+}
+
+
+@pytest.mark.parametrize("name", list(AGENTS))
+def test_bf16_update_of_every_agent_keeps_float32(name):
+    torch.manual_seed(0)
+    agent, buffer = AGENTS[name]()
+    metrics = agent.update(buffer)
+    assert metrics
+    for key, value in metrics.items():
+        if isinstance(value, torch.Tensor) and value.is_floating_point():
+            assert value.dtype == torch.float32, key
+            assert torch.isfinite(value).all(), key
+    for path, tensor in _float_tensors(agent.state_dict()):
+        assert tensor.dtype == torch.float32, path
+    nets = {"actor": agent.actor, "critic": agent.critic}
+    if hasattr(agent, "value"):
+        nets["value"] = agent.value
+    for net_name, net in nets.items():
+        for pname, p in net.named_parameters():
+            assert p.grad is not None, f"{net_name}.{pname} got no gradient"
+            assert p.grad.dtype == torch.float32, f"{net_name}.{pname}"
+
+
+# ----------------------------------------------------------------- dormancy and the reset
+def _dormancy_by_hand(module: nn.Module, tau: float) -> float:
+    """Definition 3.1-3.2 in float64 from the gradients: row norms of each layer's weight
+    gradient over their layer mean, dormant where <= tau, over all neurons."""
+    dormant = total = 0
+    for layer in module.modules():
+        if isinstance(layer, nn.Linear):
+            norms = layer.weight.grad.double().norm(dim=1)
+            ratio = norms / norms.mean()
+            dormant += int((ratio <= tau).sum())
+            total += norms.numel()
+    return dormant / total
+
+
+def test_bf16_dormancy_and_reset_read_float32_gradients():
+    torch.manual_seed(0)
+    tau = 0.6  # high enough that some neurons count, so the comparison means something
+    cfg = SACConfig(**SMALL, precision="bf16", algo="sac-reset", dormancy_tau=tau, reset_interval=1, reset_start=0,
+                    log_every=1)
+    agent = SACAgent(3, SPACE, cfg, CPU)
+    batch = _filled().sample(16, CPU)
+    agent.critic_step(batch, agent.critic_target_value(batch))
+    with agent.amp():  # the actor step's loss, as actor_step computes it
+        pi = agent.actor.sample(batch.obs)
+        q = agent.policy_q(batch.obs, pi.action)
+    (agent.alpha.detach() * agent.ace.log_prob(pi.log_prob) - q).mean().backward()
+    grads = [p.grad for p in agent.actor.parameters()]
+    assert all(g.dtype == torch.float32 for g in grads)
+    want = _dormancy_by_hand(agent.actor, tau)
+    assert 0.0 < want < 1.0
+    assert gradient_dormancy(agent.actor, tau) == pytest.approx(want, abs=1e-12)
+    before = [p.detach().clone() for p in agent.actor.parameters()]
+    event = agent.ace.after_actor_backward()  # the soft reset, due at every update here
+    assert event is not None and event.reset
+    assert event.dormancy == pytest.approx(want, abs=1e-12)
+    assert any(not torch.equal(b, p) for b, p in zip(before, agent.actor.parameters(), strict=True))
+    assert all(p.dtype == torch.float32 for p in agent.actor.parameters())
+    assert all(p.dtype == torch.float32 for p in agent.critic_target.parameters())
+
+
+# --------------------------------------------------------------- run, checkpoint, resume
+@pytest.mark.slow
+def test_bf16_run_trains_checkpoints_and_resumes(tmp_path):
+    cfg = _tiny(tmp_path, algo="ace", precision="bf16", total_steps=200, checkpoint_every=200, eval_every=200)
+    first = train(cfg)
+    out = Path(first["out"])
+    assert json.loads((out / "config.json").read_text())["precision"] == "bf16"
+    state = load_checkpoint(out / "checkpoint.pt")
+    assert state["config"]["precision"] == "bf16" and state["step"] == 200
+    assert state["agent"]["critic_updates"] == 100
+    assert all(t.dtype == torch.float32 for _, t in _float_tensors(state["agent"]))
+    assert all(math.isfinite(float(t.sum())) for _, t in _float_tensors(state["agent"]))
+    w0 = state["agent"]["actor"]["trunk.0.weight"].clone()
+
+    with pytest.raises(ValueError, match=r"precision: 'bf16' in the checkpoint, 'fp32' now"):
+        train(dataclasses.replace(cfg, resume=True, total_steps=260, precision="fp32"))
+    resumed = train(dataclasses.replace(cfg, resume=True, total_steps=260))
+    assert resumed["step"] == 260
+    again = load_checkpoint(out / "checkpoint.pt")
+    assert again["agent"]["critic_updates"] == 160 and again["config"]["precision"] == "bf16"
+    assert not torch.equal(again["agent"]["actor"]["trunk.0.weight"], w0)  # it trained on
+
+    overridden = train(dataclasses.replace(cfg, resume=True, total_steps=280, precision="fp32", resume_override=True))
+    assert overridden["step"] == 280
+    assert load_checkpoint(out / "checkpoint.pt")["config"]["precision"] == "fp32"
