@@ -190,29 +190,29 @@ def test_bf16_forward_is_bf16_rounded_fp32_forward():
     torch.testing.assert_close(q16, q32, rtol=5e-2, atol=2e-2)
 
 
-def _redq() -> tuple[Any, Any]:
-    cfg = REDQConfig(**SMALL, precision="bf16", utd_ratio=2, critics=4, algo="ace-redq")
+def _redq(precision: str = "bf16") -> tuple[Any, Any]:
+    cfg = REDQConfig(**SMALL, precision=precision, utd_ratio=2, critics=4, algo="ace-redq")
     return REDQAgent(3, SPACE, cfg, CPU), _filled()
 
 
-def _bac() -> tuple[Any, Any]:
-    return BACAgent(3, SPACE, BACConfig(**SMALL, precision="bf16", algo="ace-bac"), CPU), _filled()
+def _bac(precision: str = "bf16") -> tuple[Any, Any]:
+    return BACAgent(3, SPACE, BACConfig(**SMALL, precision=precision, algo="ace-bac"), CPU), _filled()
 
 
-def _cql(lagrange: bool = False) -> tuple[Any, Any]:
+def _cql(precision: str = "bf16", lagrange: bool = False) -> tuple[Any, Any]:
     rng = np.random.default_rng(0)
     n = 100
     data = OfflineDataset(rng.normal(size=(n, 3)), rng.uniform(-1, 1, (n, 2)), rng.normal(size=n),
                           rng.normal(size=(n, 3)), np.zeros(n), np.zeros(n), name="toy")
-    cfg = CQLConfig(hidden=16, batch_size=16, device="cpu", progress=False, precision="bf16", algo="cql-ace",
+    cfg = CQLConfig(hidden=16, batch_size=16, device="cpu", progress=False, precision=precision, algo="cql-ace",
                     causal_sample_size=50, cql_lagrange=lagrange)
     agent = CQLAgent(data, SPACE, cfg, CPU)
     return agent, dataset_buffer(data, np.zeros(3), np.ones(3), seed=0)
 
 
-def _drm() -> tuple[Any, Any]:
+def _drm(precision: str = "bf16") -> tuple[Any, Any]:
     cfg = DrMConfig(env="dmc/walker-walk", obs="state", hidden=16, feature_dim=8, batch_size=16, device="cpu",
-                    progress=False, precision="bf16", algo="ace-drm", update_every=1, nstep=2)
+                    progress=False, precision=precision, algo="ace-drm", update_every=1, nstep=2)
     space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
     agent = DrMAgent((3,), space, cfg, CPU)
     buf = NStepReplayBuffer(3, 2, 200, seed=0)
@@ -223,8 +223,9 @@ def _drm() -> tuple[Any, Any]:
     return agent, buf
 
 
-AGENTS: dict[str, Callable[[], tuple[Any, Any]]] = {
-    "redq": _redq, "bac": _bac, "cql": _cql, "cql-lagrange": lambda: _cql(True), "drm": _drm,
+AGENTS: dict[str, Callable[..., tuple[Any, Any]]] = {
+    "redq": _redq, "bac": _bac, "cql": _cql, "cql-lagrange": lambda precision="bf16": _cql(precision, True),
+    "drm": _drm,
 }
 
 
@@ -314,3 +315,18 @@ def test_bf16_run_trains_checkpoints_and_resumes(tmp_path):
     overridden = train(dataclasses.replace(cfg, resume=True, total_steps=280, precision="fp32", resume_override=True))
     assert overridden["step"] == 280
     assert load_checkpoint(out / "checkpoint.pt")["config"]["precision"] == "fp32"
+
+
+@pytest.mark.parametrize("name", list(AGENTS))
+def test_bf16_update_of_every_agent_runs_under_autocast(name):
+    """Same seed, same batch: the bf16 update moves the weights as the fp32 one does up to
+    bfloat16 rounding, and not identically (the update's forward passes did autocast)."""
+    after = {}
+    for precision in PRECISIONS:
+        torch.manual_seed(0)
+        agent, buffer = AGENTS[name](precision)
+        agent.update(buffer)
+        after[precision] = torch.cat([p.detach().flatten() for p in [*agent.actor.parameters(),
+                                                                     *agent.critic.parameters()]])
+    assert not torch.equal(after["fp32"], after["bf16"])
+    torch.testing.assert_close(after["bf16"], after["fp32"], rtol=0.0, atol=5e-3)
