@@ -144,7 +144,8 @@ class EnsembleLinear(nn.Module):
 
 
 class EnsembleCritic(nn.Module):
-    """``E`` Q-networks ``Q_j(s, a)`` evaluated in one pass; returns shape ``(E, B)``.
+    """``E`` Q-networks ``Q_j(s, a)`` evaluated in one pass; returns shape ``(E, B)``, in
+    float32 also under a bfloat16 autocast (``--precision bf16``, :mod:`integrations.common.precision`).
 
     Example:
         >>> critic = EnsembleCritic(obs_dim=3, action_dim=2, ensemble_size=4, hidden=(8, 8))
@@ -190,7 +191,8 @@ class SquashedGaussianActor(nn.Module):
     """Gaussian MLP policy squashed by tanh into the action box ``[low, high]``.
 
     ``log_std`` is clamped to ``[log_std_min, log_std_max]`` (SAC practice; the authors'
-    code: ``[-20, 2]``). :meth:`sample` returns :class:`ace_plug.SquashedGaussianSample`
+    code: ``[-20, 2]``). Mean and log-std come out float32 also under a bfloat16 autocast
+    (``--precision bf16``), so the sample and its log-probabilities are float32. :meth:`sample` returns :class:`ace_plug.SquashedGaussianSample`
     with per-dimension log-probabilities.
 
     Heads: by default one output layer of ``2 * dim A`` units whose halves are the mean and
