@@ -130,8 +130,10 @@ def compare(agent: str, size: Size, threads: int, rounds: int, calls: int, warmu
     """fp32 and bf16 critic updates per second of one agent, size and thread count."""
     torch.set_num_threads(threads)
     sides = {p: build(agent, size, p, utd_ratio) for p in ("fp32", "bf16")}
+    per_call = sides["fp32"][2]
+    calls = max(1, calls // per_call)  # REDQ: about `calls` critic steps per round, as the others
     for a, buf, _ in sides.values():
-        for _ in range(warmup):
+        for _ in range(max(1, warmup // per_call) if warmup else 0):
             a.update(buf)
     rates: dict[str, list[float]] = {"fp32": [], "bf16": []}
     for r in range(rounds):
@@ -181,7 +183,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--sizes", nargs="+", default=list(SIZES), help="HIDDENxLAYERS/BATCH")
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds per side")
-    parser.add_argument("--updates", type=int, default=40, help="update calls per round")
+    parser.add_argument("--updates", type=int, default=40,
+                        help="critic updates per round (REDQ: this many / --utd-ratio update calls)")
     parser.add_argument("--warmup", type=int, default=5, help="untimed update calls per side first")
     parser.add_argument("--utd-ratio", type=int, default=20, help="REDQ's critic steps per update (REDQ: 20)")
     parser.add_argument("--quick", action="store_true",
