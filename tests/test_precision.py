@@ -330,3 +330,23 @@ def test_bf16_update_of_every_agent_runs_under_autocast(name):
                                                                      *agent.critic.parameters()]])
     assert not torch.equal(after["fp32"], after["bf16"])
     torch.testing.assert_close(after["bf16"], after["fp32"], rtol=0.0, atol=5e-3)
+
+
+def test_bench_precision_quick_writes_consistent_records(tmp_path):
+    import importlib.util
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_precision.py"
+    spec = importlib.util.spec_from_file_location("bench_precision", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    with pytest.raises(ValueError, match="HIDDENxLAYERS/BATCH"):
+        bench.Size.parse("512/2")
+    record = bench.main(["--quick", "--agents", "sac", "--out", str(tmp_path / "p")])
+    saved = json.loads((tmp_path / "p.json").read_text())
+    assert saved["results"] == json.loads(json.dumps(record["results"]))
+    (row,) = saved["results"]
+    assert (row["agent"], row["size"], row["threads"]) == ("sac", "32x2/32", 1)
+    assert row["speedup"] == pytest.approx(row["bf16"] / row["fp32"])
+    assert row["fp32"] == pytest.approx(np.median(row["rounds"]["fp32"]))
+    assert saved["machine"]["amx_bf16"] == cpu_bf16_support()["amx_bf16"] and len(saved["load_before"]) == 3
+    assert "| sac | 32x2/32 | 1 |" in (tmp_path / "p.md").read_text()
