@@ -6,6 +6,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import sys
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -332,13 +333,15 @@ def test_bf16_update_of_every_agent_runs_under_autocast(name):
     torch.testing.assert_close(after["bf16"], after["fp32"], rtol=0.0, atol=5e-3)
 
 
-def test_bench_precision_quick_writes_consistent_records(tmp_path):
+def test_bench_precision_quick_writes_consistent_records(tmp_path, monkeypatch):
     import importlib.util
 
     path = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_precision.py"
     spec = importlib.util.spec_from_file_location("bench_precision", path)
     bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "bench_precision", bench)  # its dataclass looks itself up there
     spec.loader.exec_module(bench)
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)  # keep this process's threads
     with pytest.raises(ValueError, match="HIDDENxLAYERS/BATCH"):
         bench.Size.parse("512/2")
     record = bench.main(["--quick", "--agents", "sac", "--out", str(tmp_path / "p")])
