@@ -383,7 +383,8 @@ def orthogonal_init(module: nn.Module, gain: float = 1.0) -> None:
     Example:
         >>> layer = nn.Linear(3, 4)
         >>> orthogonal_init(layer)
-        >>> torch.allclose(layer.weight.T @ layer.weight, torch.eye(3), atol=1e-5), float(layer.bias.abs().sum())
+        >>> w = layer.weight.detach()
+        >>> torch.allclose(w.T @ w, torch.eye(3), atol=1e-5), float(layer.bias.detach().abs().sum())
         (True, 0.0)
     """
     if not (isinstance(gain, (int, float)) and math.isfinite(gain) and gain >= 0):
