@@ -78,6 +78,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from integrations.common.report import env_slug  # one folder naming for runs and their report
+
 __all__ = [
     "AgentSpec", "AGENT_SCRIPTS", "agent_table", "Run", "Study", "EnvSettings", "env_slug", "plan_runs",
     "check_passthrough", "run_agent", "run_local", "run_ray", "run_search", "parse_space", "load_spec",
@@ -248,11 +250,6 @@ def marker_matches(marker: Path, argv: Sequence[str]) -> bool:
         return tuple(json.loads(marker.read_text()).get("argv", ())) == tuple(argv)
     except (OSError, json.JSONDecodeError):
         return False
-
-
-def env_slug(env: str) -> str:
-    """A folder name for an environment name (``metaworld/reach`` -> ``metaworld-reach``)."""
-    return env.replace("/", "-")
 
 
 def plan_runs(study: Study) -> list[Run]:
