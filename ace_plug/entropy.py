@@ -133,6 +133,7 @@ def squashed_gaussian(
     *,
     tanh_correction: str = "exact",
     epsilon: float = 1e-6,
+    noise: torch.Tensor | None = None,
 ) -> SquashedGaussianSample:
     """Reparameterised sample of a tanh-squashed diagonal Gaussian policy.
 
@@ -154,6 +155,9 @@ def squashed_gaussian(
             :func:`squashed_gaussian_log_prob`. On saturated samples they differ by up to
             tens of nats, so keep ``"epsilon"`` when dropping this into code that used it.
         epsilon: the constant of the ``"epsilon"`` form (CleanRL and SB3: 1e-6).
+        noise: the standard normal draw ``eps`` itself, shape of ``mean`` (then
+            ``generator`` is not used): e.g. one draw per member of a population, each from
+            its own generator.
 
     Returns:
         :class:`SquashedGaussianSample` ``(action, log_prob, mean_action)``; ``log_prob``
@@ -185,9 +189,12 @@ def squashed_gaussian(
     if deterministic:
         pre_tanh = mean
     else:
-        noise = torch.randn(
-            mean.shape, dtype=mean.dtype, device=mean.device, generator=generator
-        )
+        if noise is None:
+            noise = torch.randn(
+                mean.shape, dtype=mean.dtype, device=mean.device, generator=generator
+            )
+        elif noise.shape != mean.shape:
+            raise ValueError(f"noise has shape {tuple(noise.shape)}, mean {tuple(mean.shape)}")
         pre_tanh = mean + log_std.exp() * noise
     scale = _as_scale(action_scale, mean)
     bias = _as_scale(action_bias, mean)

@@ -209,6 +209,13 @@ AUTHORS_PRESET: dict[str, Any] = {
 SACConfig.PRESETS = {"paper": {}, "authors": AUTHORS_PRESET}
 
 
+def total(loss: torch.Tensor) -> torch.Tensor:
+    """The loss to differentiate: ``loss`` itself (one agent, a 0-dim loss) or the sum of a
+    population's per-agent losses ``(P,)``, which gives each agent the gradient of its own
+    loss alone (its parameters appear in no other agent's term)."""
+    return loss if loss.dim() == 0 else loss.sum()
+
+
 def reset_metrics(event: ResetEvent | None) -> dict[str, Any]:
     """The metrics of a soft reset (``reset_eta``, ``reset_dormancy``) from what
     :meth:`ace_plug.ACE.after_actor_backward` returned; empty unless it reset."""
@@ -318,12 +325,13 @@ class SACBase(abc.ABC):
 
     # -- value hooks -------------------------------------------------------------------
     def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """``min_j Qbar_j(s, a)`` over the target critics (clipped double Q), shape ``(B,)``."""
-        return self.critic_target(obs, action).min(dim=0).values
+        """``min_j Qbar_j(s, a)`` over the target critics (clipped double Q), shape ``(B,)``
+        (``(P, B)`` in a population, whose critics return ``(P, E, B)``)."""
+        return self.critic_target(obs, action).min(dim=-2).values
 
     def policy_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The value the policy maximises: ``min_j Q_j(s, a)`` over the online critics."""
-        return self.critic(obs, action).min(dim=0).values
+        return self.critic(obs, action).min(dim=-2).values
 
     @torch.no_grad()
     def critic_target_value(self, batch: Batch) -> torch.Tensor:
@@ -346,22 +354,22 @@ class SACBase(abc.ABC):
             log_prob = self.ace.log_prob(pi.log_prob)  # ACE: causality-aware entropy in the actor loss (Eq. 2)
             with frozen(self.critic):  # gradients to the action only, not to the critic's weights
                 q_pi = self.policy_q(batch.obs, pi.action)
-        actor_loss = (self.alpha.detach() * log_prob - q_pi).mean()
+        actor_loss = (self.alpha.detach() * log_prob - q_pi).mean(dim=-1)  # (P,) in a population
         self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
+        total(actor_loss).backward()
         self.actor_opt.step()
         self.updates += 1
         # metrics stay tensors: converting them here would force a device sync every update
-        return log_prob.detach(), {"actor_loss": actor_loss.detach(), "log_prob": log_prob.detach().mean()}
+        return log_prob.detach(), {"actor_loss": actor_loss.detach(), "log_prob": log_prob.detach().mean(dim=-1)}
 
     def temperature_step(self, log_prob: torch.Tensor) -> dict[str, Any]:
         """One Adam step of ``log alpha`` on ``-log alpha * (logp_w + target entropy)`` (with
         ``--autotune-alpha``); ``log_prob`` is the actor step's weighted log-prob."""
         if not self.cfg.autotune_alpha:
             return {}
-        alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean()
+        alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean(dim=-1)
         self.alpha_opt.zero_grad(set_to_none=True)
-        alpha_loss.backward()
+        total(alpha_loss).backward()
         self.alpha_opt.step()
         return {"alpha_loss": alpha_loss.detach()}
 
@@ -440,9 +448,10 @@ class SACAgent(SACBase):
 
     # -- learning -------------------------------------------------------------------
     def critic_loss(self, batch: Batch, q: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, Any]]:
-        """``sum_j 0.5 * MSE(Q_j(s, a), y)`` for ``q = Q(s, a)`` ``(critics, B)`` and ``y``; and its metrics."""
-        critic_loss = 0.5 * ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum()
-        return critic_loss, {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
+        """``sum_j 0.5 * MSE(Q_j(s, a), y)`` for ``q = Q(s, a)`` ``(critics, B)`` and ``y``; and its
+        metrics. In a population ``q`` is ``(P, critics, B)``, ``y`` ``(P, B)`` and the loss ``(P,)``."""
+        critic_loss = 0.5 * ((q - target.unsqueeze(-2)) ** 2).mean(dim=-1).sum(dim=-1)
+        return critic_loss, {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean(dim=(-2, -1))}
 
     def critic_step(self, batch: Batch, target: torch.Tensor) -> dict[str, Any]:
         """One Adam step of all critics on :meth:`critic_loss` toward the target ``y``."""
@@ -450,7 +459,7 @@ class SACAgent(SACBase):
             q = self.critic(batch.obs, batch.actions)  # (critics, B)
         critic_loss, metrics = self.critic_loss(batch, q, target)
         self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
+        total(critic_loss).backward()
         self.critic_opt.step()
         return metrics
 

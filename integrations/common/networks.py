@@ -173,11 +173,28 @@ class EnsembleCritic(nn.Module):
             last = h
         layers.append(EnsembleLinear(ensemble_size, last, 1))
         self.net = nn.Sequential(*layers)
+        #: agents batched in a population (:mod:`integrations.common.population`): the
+        #: layers then hold ``population * ensemble_size`` members, agent ``k`` owning
+        #: members ``k E .. (k + 1) E - 1``, and inputs carry a leading population axis.
+        self.population = 1
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
         """``Q_j(s, a)`` for every member, or only for ``members`` (index tensor), e.g. REDQ's
         random target subset: ``critic(s, a, members=idx)`` equals ``critic(s, a)[idx]``
-        without computing the other members."""
+        without computing the other members.
+
+        In a population of ``P`` agents (:attr:`population` > 1) ``obs`` and ``action`` are
+        ``(P, B, .)`` and the result ``(P, E, B)``: agent ``k``'s ``E`` critics see only agent
+        ``k``'s batch."""
+        if self.population > 1:
+            if members is not None:
+                raise ValueError("members= is not supported on a population critic")
+            x = torch.cat([obs, action], dim=-1)  # (P, B, in)
+            p, b = x.shape[0], x.shape[1]
+            if p != self.population:
+                raise ValueError(f"a population critic of {self.population} agents got inputs of {p}")
+            x = x.unsqueeze(1).expand(p, self.ensemble_size, b, x.shape[-1]).reshape(p * self.ensemble_size, b, -1)
+            return self.net(x).view(p, self.ensemble_size, b).float()
         # .float(): float32 out of a bf16 autocast region (--precision bf16); a no-op on float32
         if members is None:
             return self.net(torch.cat([obs, action], dim=-1)).squeeze(-1).float()
@@ -241,6 +258,9 @@ class SquashedGaussianActor(nn.Module):
         self.register_buffer("action_bias", (high + low) / 2)
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
         self.action_dim = action_dim
+        #: one generator per agent of a population (:mod:`integrations.common.population`):
+        #: agent ``k``'s noise comes from ``generators[k]``; None: torch's global generator.
+        self.generators: list[torch.Generator] | None = None
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.separate_heads:
@@ -254,7 +274,12 @@ class SquashedGaussianActor(nn.Module):
 
     def sample(self, obs: torch.Tensor, deterministic: bool = False) -> SquashedGaussianSample:
         mean, log_std = self(obs)
-        return squashed_gaussian(mean, log_std, self.action_scale, self.action_bias, deterministic=deterministic)
+        noise = None
+        if self.generators is not None and not deterministic:  # a population: (P, ..., A), one stream per agent
+            noise = torch.stack([torch.randn(mean.shape[1:], dtype=mean.dtype, device=mean.device, generator=g)
+                                 for g in self.generators])
+        return squashed_gaussian(mean, log_std, self.action_scale, self.action_bias, deterministic=deterministic,
+                                 noise=noise)
 
 
 def orthogonal_init_(
