@@ -66,7 +66,7 @@ __all__ = [
     "set_threads", "resolve_device",
     "progress_postfix", "advance_progress", "print_summary", "RESUME_MAY_DIFFER", "STOP_SIGNALS",
     "resume_config_differences", "check_resume_config", "interruptible", "progress_bar", "load_into",
-    "PRESET_NAMES", "update_start",
+    "PRESET_NAMES", "update_start", "TrainingRun", "train_runs",
 ]
 
 #: Configuration fields that may differ between a checkpoint and the run resuming it:
@@ -450,99 +450,192 @@ def run_off_policy(
     The summary has the last evaluation, the step reached, the run directory and the
     paths of the plots.
     """
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out / "checkpoint.pt"
-    seed_everything(cfg.seed)
-    set_threads(cfg.threads)
-    action_rng = np.random.default_rng(cfg.seed)
-    step, episode, resumed = 0, 0, False
-    last_eval: dict[str, float] = {}
-    if cfg.resume and ckpt_path.is_file():
-        state = load_checkpoint(ckpt_path, require=("agent", "buffer", "rng", "action_rng", "step", "episode", "config"))
-        check_resume_config(state, cfg, ckpt_path)
-        load_into("agent state", agent.load_state_dict, state["agent"], ckpt_path)
-        load_into("replay buffer", buffer.load_state_dict, state["buffer"], ckpt_path)
-        load_into("RNG state", set_rng_state, state["rng"], ckpt_path)
-        load_into("action RNG state", lambda s: setattr(action_rng.bit_generator, "state", s), state["action_rng"],
-                   ckpt_path)
-        step, episode, last_eval = int(state["step"]), int(state["episode"]), dict(state.get("last_eval", {}))
-        resumed = True
-    logger = RunLogger(out, resume_step=step if resumed else None)
-    (out / "config.json").write_text(_to_json(cfg))
+    run = TrainingRun(agent, env, eval_env, buffer, cfg)
+    return train_runs([run], cfg, act=lambda obs: [agent.act(obs[0])], update=lambda: [agent.update(buffer)],
+                      on_checkpoint=on_checkpoint)[0]
 
-    saved_at = -1
 
-    def checkpoint() -> None:
-        nonlocal saved_at
-        if saved_at == step:  # already written at this step (periodic, then a stop signal)
+@dataclass
+class TrainingRun:
+    """One run's side of :func:`train_runs`: its agent (for acting bookkeeping, logs,
+    evaluation and checkpoints), environments, replay buffer, configuration (seed, run
+    directory), and how its random streams are seeded, saved and restored.
+
+    The defaults are a ``P = 1`` run's: torch's, numpy's and Python's global generators
+    (:func:`seed_everything`, :func:`~integrations.common.checkpoint.rng_state`). A member of
+    a population (:mod:`integrations.common.population`) gives its own.
+    """
+
+    agent: Any
+    env: gym.Env
+    eval_env: gym.Env
+    buffer: Any
+    cfg: Any
+    seed_streams: Callable[[int], None] = seed_everything
+    rng_get: Callable[[], dict[str, Any]] = rng_state
+    rng_set: Callable[[dict[str, Any]], None] = set_rng_state
+
+    def open(self, on_checkpoint: Callable[[dict[str, Any]], None] | None) -> None:
+        """Seed, resume from the run's checkpoint when asked, open the logs, first reset."""
+        cfg = self.cfg
+        self.out = Path(cfg.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.ckpt_path = self.out / "checkpoint.pt"
+        self.on_checkpoint = on_checkpoint
+        self.seed_streams(cfg.seed)
+        self.action_rng = np.random.default_rng(cfg.seed)
+        self.step, self.episode, resumed = 0, 0, False
+        self.last_eval: dict[str, float] = {}
+        if cfg.resume and self.ckpt_path.is_file():
+            path = self.ckpt_path
+            state = load_checkpoint(path, require=("agent", "buffer", "rng", "action_rng", "step", "episode", "config"))
+            check_resume_config(state, cfg, path)
+            load_into("agent state", self.agent.load_state_dict, state["agent"], path)
+            load_into("replay buffer", self.buffer.load_state_dict, state["buffer"], path)
+            load_into("RNG state", self.rng_set, state["rng"], path)
+            load_into("action RNG state", lambda s: setattr(self.action_rng.bit_generator, "state", s),
+                      state["action_rng"], path)
+            self.step, self.episode = int(state["step"]), int(state["episode"])
+            self.last_eval = dict(state.get("last_eval", {}))
+            resumed = True
+        self.logger = RunLogger(self.out, resume_step=self.step if resumed else None)
+        (self.out / "config.json").write_text(_to_json(cfg))
+        self.saved_at = -1
+        self.low, self.high = self.env.action_space.low, self.env.action_space.high
+        self.obs, _ = self.env.reset(seed=_episode_seed(cfg.seed, self.episode))
+        self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
+        self.last_return = math.nan
+        self.metrics: dict[str, Any] = {}
+
+    def checkpoint(self, step: int) -> None:
+        """Write the run's checkpoint at ``step`` (once per step)."""
+        if self.saved_at == step:  # already written at this step (periodic, then a stop signal)
             return
         state = {
-            "agent": agent.state_dict(), "buffer": buffer.state_dict(), "rng": rng_state(),
-            "action_rng": action_rng.bit_generator.state, "step": step, "episode": episode,
-            "last_eval": last_eval, "config": dataclasses.asdict(cfg),
+            "agent": self.agent.state_dict(), "buffer": self.buffer.state_dict(), "rng": self.rng_get(),
+            "action_rng": self.action_rng.bit_generator.state, "step": step, "episode": self.episode,
+            "last_eval": self.last_eval, "config": dataclasses.asdict(self.cfg),
         }
-        save_checkpoint(ckpt_path, state)
-        saved_at = step
-        if on_checkpoint is not None:
-            on_checkpoint(state)
+        save_checkpoint(self.ckpt_path, state)
+        self.saved_at = step
+        if self.on_checkpoint is not None:
+            self.on_checkpoint(state)
 
-    low, high = env.action_space.low, env.action_space.high
-    obs, _ = env.reset(seed=_episode_seed(cfg.seed, episode))
-    ep_return, ep_len, ep_success = 0.0, 0, None
-    last_return = math.nan
-    metrics: dict[str, Any] = {}
+    def random_action(self) -> np.ndarray:
+        return self.action_rng.uniform(self.low, self.high).astype(np.float32)
+
+    def env_step(self, action: np.ndarray, step: int) -> None:
+        """Step the environment, store the transition, feed the agent's ``observe``."""
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        if not np.isfinite(reward):
+            raise ValueError(
+                f"{self.cfg.env} returned a non-finite reward {reward!r} at step {step}: refusing to "
+                "store it (it would turn every value estimate into NaN)"
+            )
+        self.buffer.add(self.obs, action, reward, next_obs, terminated, truncated)
+        self.agent.observe(self.obs, action, float(reward), next_obs, bool(terminated), bool(truncated), info)
+        self.ep_return += float(reward)
+        self.ep_len += 1
+        s = _success(info)
+        if s is not None:
+            self.ep_success = bool(self.ep_success) or s
+        self.obs = next_obs
+        self.done = bool(terminated or truncated)
+
+    def after_updates(self, step: int, sps: Callable[[], float]) -> None:
+        """End of the step: episode bookkeeping, the training log, an evaluation when due."""
+        cfg = self.cfg
+        if self.done:
+            self.last_return = self.ep_return
+            ep_log = {"return": self.ep_return, "length": self.ep_len}
+            if self.ep_success is not None:
+                ep_log["success"] = float(self.ep_success)
+            self.logger.log("episodes", step, ep_log)
+            self.episode += 1
+            self.obs, _ = self.env.reset(seed=_episode_seed(cfg.seed, self.episode))
+            self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
+        if step % cfg.log_every == 0 and self.metrics:
+            self.logger.log("train", step, {**self.metrics, **_scalars(self.agent.progress()),
+                                            "steps_per_second": sps()})
+        if step % cfg.eval_every == 0 or step == cfg.total_steps:
+            self.last_eval = evaluate(self.agent, self.eval_env, cfg.eval_episodes, cfg.seed + 10_000)
+            self.logger.log("eval", step, self.last_eval)
+
+    def summary(self, step: int) -> dict[str, Any]:
+        plots = _final_plots(self.agent, self.out, self.cfg.env)
+        return {"step": step, "episodes": self.episode, "last_eval": self.last_eval, "out": str(self.out),
+                "plots": plots, "causal_summary": causal_summary(self.agent)}
+
+
+class _Loggers:
+    """The runs' loggers closed together (what :func:`interruptible` closes)."""
+
+    def __init__(self, runs: list[TrainingRun]) -> None:
+        self.runs = runs
+
+    def close(self) -> None:
+        for run in self.runs:
+            run.logger.close()
+
+
+def train_runs(
+    runs: list[TrainingRun],
+    cfg: OnlineConfig,
+    act: Callable[[list[np.ndarray]], list[np.ndarray]],
+    update: Callable[[], list[dict[str, Any]]],
+    on_checkpoint: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """The off-policy loop over one run (:func:`run_off_policy`) or the members of a
+    population in lockstep: each step, every run acts (random for the first
+    ``learning_starts`` steps, else ``act`` of all their observations), steps its
+    environment and stores the transition; then ``update()`` (once ``update_after`` steps
+    are stored, ``updates_per_step`` times) returns each run's metrics; then each run does
+    its episode bookkeeping, logs and evaluation; checkpoints of every run when due.
+    ``cfg`` gives the shared schedule (steps, cadences, threads, the bar's label).
+    Returns each run's summary.
+    """
+    set_threads(cfg.threads)
+    for run in runs:
+        run.open(on_checkpoint)
+    if len({run.step for run in runs}) > 1:
+        raise CheckpointError("the members' checkpoints are at different steps: "
+                              + ", ".join(f"{run.ckpt_path}: {run.step}" for run in runs))
+    step = runs[0].step
+
+    def checkpoint() -> None:
+        for run in runs:
+            run.checkpoint(step)
+
     update_after = update_start(cfg)
     bar = progress_bar(cfg, step)
     t0, steps_at_t0 = time.perf_counter(), step
-    with interruptible(checkpoint, bar, logger, ckpt_path) as stop:
+
+    def sps() -> float:
+        return (step - steps_at_t0) / max(time.perf_counter() - t0, 1e-9)
+
+    lead = runs[0]
+    with interruptible(checkpoint, bar, _Loggers(runs), lead.ckpt_path) as stop:
         while step < cfg.total_steps:
             if step < cfg.learning_starts:
-                action = action_rng.uniform(low, high).astype(np.float32)
+                actions = [run.random_action() for run in runs]
             else:
-                action = agent.act(obs)
-            next_obs, reward, terminated, truncated, info = env.step(action)
-            if not np.isfinite(reward):
-                raise ValueError(
-                    f"{cfg.env} returned a non-finite reward {reward!r} at step {step}: refusing to "
-                    "store it (it would turn every value estimate into NaN)"
-                )
-            buffer.add(obs, action, reward, next_obs, terminated, truncated)
-            agent.observe(obs, action, float(reward), next_obs, bool(terminated), bool(truncated), info)
+                actions = act([run.obs for run in runs])
+            for run, action in zip(runs, actions, strict=True):
+                run.env_step(action, step)
             step += 1
-            ep_return += float(reward)
-            ep_len += 1
-            s = _success(info)
-            if s is not None:
-                ep_success = bool(ep_success) or s
-            obs = next_obs
             if step > update_after:
                 for _ in range(cfg.updates_per_step):
                     # an agent that did not update on this call (DrM every update_every
                     # steps) returns {}: the last update's metrics stay the ones logged
-                    metrics = agent.update(buffer) or metrics
-            if terminated or truncated:
-                last_return = ep_return
-                ep_log = {"return": ep_return, "length": ep_len}
-                if ep_success is not None:
-                    ep_log["success"] = float(ep_success)
-                logger.log("episodes", step, ep_log)
-                episode += 1
-                obs, _ = env.reset(seed=_episode_seed(cfg.seed, episode))
-                ep_return, ep_len, ep_success = 0.0, 0, None
-            if step % cfg.log_every == 0 and metrics:
-                sps = (step - steps_at_t0) / max(time.perf_counter() - t0, 1e-9)
-                logger.log("train", step, {**metrics, **_scalars(agent.progress()), "steps_per_second": sps})
-            if step % cfg.eval_every == 0 or step == cfg.total_steps:
-                last_eval = evaluate(agent, eval_env, cfg.eval_episodes, cfg.seed + 10_000)
-                logger.log("eval", step, last_eval)
+                    for run, metrics in zip(runs, update(), strict=True):
+                        run.metrics = metrics or run.metrics
+            for run in runs:
+                run.after_updates(step, sps)
             if step % cfg.checkpoint_every == 0 or step == cfg.total_steps:
                 stop.save()
-            advance_progress(bar, step, cfg.total_steps, agent, last_eval, ret=last_return)
+            advance_progress(bar, step, cfg.total_steps, lead.agent, lead.last_eval, ret=lead.last_return)
             stop.at_step_boundary(step)
-    plots = _final_plots(agent, out, cfg.env)
-    return {"step": step, "episodes": episode, "last_eval": last_eval, "out": str(out), "plots": plots,
-            "causal_summary": causal_summary(agent)}
+    return [run.summary(step) for run in runs]
 
 
 @contextmanager

@@ -1,0 +1,464 @@
+"""Population training: ``P`` independent agents in one process, every network batched.
+
+A study of ten seeds runs ten copies of small networks whose updates cost per-operation
+overhead, not arithmetic. A population stacks the ``P`` agents' networks along a leading
+axis, as :class:`~integrations.common.networks.EnsembleCritic` stacks critics, so one
+kernel serves every agent (``--population P`` on ``sac_ace.py``, ``redq_ace.py``,
+``bac_ace.py``).
+
+How it stays exact and uses the agents' own code:
+
+1. **Members are ordinary agents.** Member ``k`` is the agent a ``P = 1`` run with seed
+   ``seed + k`` builds (under that seed, so its initial networks are that run's), with its
+   own environment, replay buffer, causal weights (its ``ACE`` object), temperature and
+   reset schedule.
+2. **Fused networks.** :func:`stack_modules` builds one network per role (actor, critics,
+   targets) whose every ``nn.Linear`` is an ``EnsembleLinear`` of ``P`` members (an
+   ``EnsembleLinear`` of ``E`` critics becomes one of ``P E``), initialised from the members'
+   weights. :func:`bind_members` then makes each member's parameters *views* of its slice
+   of the fused ones, so whatever touches a member (its soft reset, its evaluation, its
+   ``state_dict``) reads and writes the fused storage.
+3. **One update, the agent's own.** The fused agent is the agent class itself (same
+   ``learn``, same losses) on fused networks and a stacked batch ``(P, B, .)``; its losses
+   are per agent ``(P,)`` and their sum is differentiated, so each member's parameters get
+   exactly its own loss's gradient. :class:`PopulationAdam` is Adam with a step count per
+   member (a member's soft reset restarts its own bias correction only).
+4. **Own random streams.** Minibatches come from each member's buffer (seeded ``seed + k``),
+   policy noise from a generator per member (``torch.Generator`` seeded ``seed + k``,
+   drawn in the order a ``P = 1`` run draws from torch's global generator), random actions
+   and environments as in a ``P = 1`` run with that seed. Member ``k`` therefore follows the
+   ``P = 1`` run of seed ``seed + k`` up to floating-point reassociation (batched kernels
+   sum in another order); ``tests/test_population.py`` holds it to that.
+
+Limits: the global numpy and Python generators are shared (no agent here draws from them
+while training; an estimator that did would couple the members); a population runs its
+members in lockstep, so they share ``total_steps`` and the update schedule.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Iterator, MutableMapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import nn
+
+from integrations.common.buffer import Batch, ReplayBuffer
+from integrations.common.networks import EnsembleLinear
+
+__all__ = [
+    "stack_modules", "bind_members", "MemberLink", "PopulationAdam", "FusedOptimizerState", "PopulationACE",
+    "PopulationBuffer", "split_metrics",
+]
+
+
+@dataclass
+class MemberLink:
+    """One member parameter and the slice of the fused parameter it is a view of."""
+
+    member: torch.Tensor  #: the member's parameter (its ``.data`` is a view of ``fused``)
+    fused: torch.Tensor  #: the fused parameter, leading axis ``P`` or ``P E``
+    view: Callable[[torch.Tensor], torch.Tensor]  #: fused-shaped tensor -> the member's view of it
+    index: int  #: the member
+
+
+def _batched_layers(module: nn.Module) -> list[str]:
+    return [name for name, m in module.named_modules() if isinstance(m, (nn.Linear, EnsembleLinear))]
+
+
+def stack_modules(members: Sequence[nn.Module]) -> nn.Module:
+    """One module computing all ``members`` at once, initialised from their weights.
+
+    A deep copy of ``members[0]`` whose every ``nn.Linear(in, out)`` becomes an
+    :class:`EnsembleLinear` of ``P = len(members)`` (member ``k``'s weight transposed, as
+    ``EnsembleLinear`` stores ``(in, out)``), and every ``EnsembleLinear`` of ``E`` members
+    one of ``P E`` (member ``k`` owning rows ``k E .. (k + 1) E - 1``). Inputs then carry a
+    leading population axis ``(P, B, .)``. An :class:`~integrations.common.networks.EnsembleCritic`
+    gets ``population = P``.
+
+    Raises:
+        ValueError: members of different structure or shapes, a parameter outside a linear
+            layer (it could not be batched), a linear layer without bias, or buffers that
+            differ between members (e.g. different action boxes).
+
+    Example:
+        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
+        <torch._C.Generator object at ...>
+        >>> nets = [nn.Sequential(nn.Linear(3, 4), nn.ReLU(), nn.Linear(4, 2)) for _ in range(5)]
+        >>> fused = stack_modules(nets)
+        >>> x = torch.randn(5, 7, 3)
+        >>> torch.allclose(fused(x)[2], nets[2](x[2]), atol=1e-6)
+        True
+    """
+    if len(members) < 1:
+        raise ValueError("a population needs at least one member")
+    first = members[0]
+    names = _batched_layers(first)
+    for k, m in enumerate(members[1:], 1):
+        if _batched_layers(m) != names or [n for n, _ in m.named_parameters()] != [n for n, _ in first.named_parameters()]:
+            raise ValueError(f"member {k} does not have member 0's structure")
+    layer_params = {f"{n}.{p}" if n else p for n in names for p in ("weight", "bias")}
+    loose = [n for n, _ in first.named_parameters() if n not in layer_params]
+    if loose:
+        raise ValueError(f"cannot batch parameters outside linear layers: {loose}")
+    for name, buf in first.named_buffers():
+        for k, m in enumerate(members[1:], 1):
+            if not torch.equal(buf, m.get_buffer(name)):
+                raise ValueError(f"buffer {name!r} differs between member 0 and member {k}")
+    p = len(members)
+    fused = copy.deepcopy(first)
+    with torch.no_grad(), torch.random.fork_rng(devices=[]):  # building layers must not draw from the global RNG
+        for name in names:
+            layers = [m.get_submodule(name) for m in members]
+            ref = layers[0]
+            if getattr(ref, "bias", None) is None:
+                raise ValueError(f"linear layer {name!r} has no bias: cannot batch it")
+            if isinstance(ref, EnsembleLinear):
+                new = EnsembleLinear(p * ref.ensemble_size, ref.in_features, ref.out_features)
+                new.weight.copy_(torch.cat([lay.weight for lay in layers]))
+                new.bias.copy_(torch.cat([lay.bias for lay in layers]))
+            else:
+                new = EnsembleLinear(p, ref.in_features, ref.out_features)
+                new.weight.copy_(torch.stack([lay.weight.t() for lay in layers]))
+                new.bias.copy_(torch.stack([lay.bias for lay in layers]).unsqueeze(1))
+            new = new.to(device=ref.weight.device, dtype=ref.weight.dtype)
+            for shape in {tuple(lay.weight.shape) for lay in layers}:
+                if shape != tuple(ref.weight.shape):
+                    raise ValueError(f"layer {name!r} has shapes that differ between members")
+            parent_name, _, child = name.rpartition(".")
+            parent = fused.get_submodule(parent_name) if parent_name else fused
+            if not child:  # the module itself is one linear layer
+                fused = new
+            else:
+                setattr(parent, child, new)
+    if hasattr(fused, "population"):
+        fused.population = p
+    return fused
+
+
+def bind_members(fused: nn.Module, members: Sequence[nn.Module]) -> list[MemberLink]:
+    """Make every member parameter a view of its slice of the fused module's (in place).
+
+    After this, in-place changes through a member (a soft reset's blend, ``load_state_dict``)
+    change the fused parameters and the other way round; the member modules stay usable on
+    their own (``member(x)`` computes with the fused weights). Returns the links, used to
+    hand the fused gradients to the members (:func:`share_grads`) and to view optimiser
+    state (:class:`FusedOptimizerState`).
+    """
+    links: list[MemberLink] = []
+    single = isinstance(fused, EnsembleLinear) and not isinstance(members[0], EnsembleLinear)
+    for name in _batched_layers(members[0]):
+        fused_layer = fused if single else fused.get_submodule(name)
+        for k, m in enumerate(members):
+            layer = m.get_submodule(name)
+            if isinstance(layer, EnsembleLinear):
+                e = layer.ensemble_size
+
+                def view(t: torch.Tensor, k: int = k, e: int = e) -> torch.Tensor:
+                    return t[k * e:(k + 1) * e]
+
+                pairs = [(layer.weight, fused_layer.weight, view), (layer.bias, fused_layer.bias, view)]
+            else:
+                pairs = [(layer.weight, fused_layer.weight, lambda t, k=k: t[k].t()),
+                         (layer.bias, fused_layer.bias, lambda t, k=k: t[k, 0])]
+            for member_p, fused_p, v in pairs:
+                member_p.data = v(fused_p.data)
+                links.append(MemberLink(member_p, fused_p, v, k))
+    return links
+
+
+def share_grads(links: Sequence[MemberLink]) -> None:
+    """Give each member parameter its view of the fused gradient (None where it has none),
+    so per-member gradient dormancy (Definition 3.1) reads the member's own gradients."""
+    for link in links:
+        g = link.fused.grad
+        link.member.grad = None if g is None else link.view(g)
+
+
+class PopulationAdam(torch.optim.Optimizer):
+    """Adam (Kingma & Ba 2015; ``torch.optim.Adam``'s update without weight decay or
+    amsgrad) on fused parameters of ``population`` members, with one step count per member.
+
+    Adam is elementwise, so on a parameter whose leading axis holds the members (``P`` or
+    ``P E`` rows) one Adam is ``P`` independent ones, except for the bias correction, which
+    needs each member's own step count: after a member's optimiser state is cleared (its
+    soft reset, :meth:`clear_member`) its moments restart at zero and its corrections at
+    step 1, the others' are untouched. ``tests/test_population.py`` checks it against
+    ``torch.optim.Adam`` per member.
+    """
+
+    def __init__(self, params: Any, population: int, lr: float = 1e-3, betas: tuple[float, float] = (0.9, 0.999),
+                 eps: float = 1e-8) -> None:
+        if population < 1:
+            raise ValueError(f"population must be >= 1, got {population}")
+        if not lr > 0:
+            raise ValueError(f"lr must be > 0, got {lr}")
+        super().__init__(params, dict(lr=lr, betas=betas, eps=eps))
+        self.population = int(population)
+        for group in self.param_groups:
+            for p in group["params"]:
+                if p.dim() == 0 or p.shape[0] % self.population:
+                    raise ValueError(f"a parameter of shape {tuple(p.shape)} has no leading axis of "
+                                     f"{self.population} members")
+
+    def _state(self, p: torch.Tensor) -> dict[str, torch.Tensor]:
+        state = self.state[p]
+        if not state:
+            state["step"] = torch.zeros(self.population, dtype=torch.float64)
+            state["exp_avg"] = torch.zeros_like(p, memory_format=torch.contiguous_format)
+            state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.contiguous_format)
+        return state
+
+    @torch.no_grad()
+    def step(self, closure: Callable[[], float] | None = None) -> float | None:  # type: ignore[override]
+        loss = None
+        if closure is not None:
+            with torch.enable_grad():
+                loss = closure()
+        n = self.population
+        for group in self.param_groups:
+            beta1, beta2 = group["betas"]
+            lr, eps = group["lr"], group["eps"]
+            cache: dict[bytes, tuple[torch.Tensor, torch.Tensor]] = {}
+            for p in group["params"]:
+                if p.grad is None:
+                    continue
+                state = self._state(p)
+                step = state["step"]
+                step += 1
+                key = step.numpy().tobytes() + str(p.device).encode()
+                if key not in cache:  # per-member corrections, shared by parameters at the same steps
+                    bc1 = 1.0 - beta1 ** step
+                    bc2 = 1.0 - beta2 ** step
+                    cache[key] = ((lr / bc1).to(device=p.device, dtype=p.dtype).view(n, 1),
+                                  bc2.sqrt().to(device=p.device, dtype=p.dtype).view(n, 1))
+                step_size, bc2_sqrt = cache[key]
+                grad = p.grad.reshape(n, -1)
+                exp_avg, exp_avg_sq = state["exp_avg"].view(n, -1), state["exp_avg_sq"].view(n, -1)
+                exp_avg.lerp_(grad, 1.0 - beta1)
+                exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
+                denom = (exp_avg_sq.sqrt() / bc2_sqrt).add_(eps)
+                p.view(n, -1).addcdiv_(exp_avg * step_size, denom, value=-1.0)
+        return loss
+
+    def clear_member(self, p: torch.Tensor, member: int) -> None:
+        """Forget member ``member``'s Adam state of the fused parameter ``p`` (moments and step)."""
+        state = self.state.get(p)
+        if not state:
+            return
+        n = self.population
+        state["exp_avg"].view(n, -1)[member].zero_()
+        state["exp_avg_sq"].view(n, -1)[member].zero_()
+        state["step"][member] = 0.0
+
+
+class FusedOptimizerState(MutableMapping):
+    """A member optimiser's ``state``, read from and written to a :class:`PopulationAdam`.
+
+    Installed as ``member_optimizer.state`` (a ``torch.optim.Adam`` built by the member and
+    never stepped), so that what the member does with its optimiser acts on its slice of the
+    fused one: a soft reset clearing the policy's state (``del optim.state[p]``) clears that
+    member's moments and step only, and ``member_optimizer.state_dict()`` is an ordinary
+    ``torch.optim.Adam`` state dict of the member (a ``P = 1`` run can load it).
+    """
+
+    def __init__(self, fused: PopulationAdam, links: Sequence[MemberLink]) -> None:
+        self.fused = fused
+        self.links = {id(link.member): link for link in links}
+
+    def _link(self, p: Any) -> MemberLink | None:
+        return self.links.get(id(p)) if isinstance(p, torch.Tensor) else None
+
+    def __contains__(self, p: object) -> bool:
+        link = self._link(p)
+        if link is None:
+            return False
+        state = self.fused.state.get(link.fused)
+        return bool(state) and float(state["step"][link.index]) > 0
+
+    def __getitem__(self, p: Any) -> dict[str, torch.Tensor]:
+        if p not in self:
+            raise KeyError("no optimiser state for this parameter")
+        link = self._link(p)
+        assert link is not None
+        state = self.fused.state[link.fused]
+        return {"step": torch.tensor(float(state["step"][link.index]), dtype=torch.float32),
+                "exp_avg": link.view(state["exp_avg"]), "exp_avg_sq": link.view(state["exp_avg_sq"])}
+
+    def __setitem__(self, p: Any, value: dict[str, torch.Tensor]) -> None:
+        link = self._link(p)
+        if link is None:
+            raise KeyError("not a parameter of this member")
+        state = self.fused._state(link.fused)
+        with torch.no_grad():
+            link.view(state["exp_avg"]).copy_(value["exp_avg"])
+            link.view(state["exp_avg_sq"]).copy_(value["exp_avg_sq"])
+        state["step"][link.index] = float(value["step"])
+
+    def __delitem__(self, p: Any) -> None:
+        if p not in self:
+            raise KeyError("no optimiser state for this parameter")
+        link = self._link(p)
+        assert link is not None
+        self.fused.clear_member(link.fused, link.index)
+
+    def __iter__(self) -> Iterator[torch.Tensor]:
+        return iter([link.member for link in self.links.values() if link.member in self])
+
+    def __len__(self) -> int:
+        return sum(1 for _ in self)
+
+
+def attach_member_optimizer(member_opt: torch.optim.Optimizer, fused: PopulationAdam,
+                            links: Sequence[MemberLink]) -> None:
+    """Point ``member_opt.state`` at the member's slice of ``fused`` (see
+    :class:`FusedOptimizerState`); also after ``member_opt.load_state_dict``, which replaces
+    ``state`` with a plain dict: what it loaded is written into the fused state first."""
+    view = FusedOptimizerState(fused, links)
+    loaded = member_opt.state
+    if not isinstance(loaded, FusedOptimizerState):
+        for p, value in list(loaded.items()):
+            if value:
+                view[p] = value
+    member_opt.state = view  # type: ignore[assignment]
+
+
+class PopulationACE:
+    """The fused agent's ``ace``: the members' :class:`ace_plug.ACE` objects behind the
+    calls an agent's update makes (``log_prob``, ``after_actor_backward``).
+
+    ``log_prob`` weights member ``k``'s per-dimension log-probabilities by member ``k``'s
+    causal weights (Eq. 2, each agent its own ``w``); ``after_actor_backward`` hands the
+    fused policy gradients to the members and runs each member's dormancy measurement and
+    soft reset (Eq. 4) on its own slice, returning one event (or None) per member.
+    """
+
+    def __init__(self, members: Sequence[Any], actor_links: Sequence[MemberLink]) -> None:
+        self.members = list(members)
+        self.actor_links = list(actor_links)
+        self._ids: list[int] = []
+        self._stacked: torch.Tensor | None = None
+
+    @property
+    def weights(self) -> torch.Tensor:
+        """``(P, dim A)``: each member's causal weights (restacked only after a member refits)."""
+        current = [m.weights for m in self.members]
+        ids = [id(w) for w in current]
+        if ids != self._ids or self._stacked is None:
+            self._stacked, self._ids = torch.stack(current), ids
+        return self._stacked
+
+    @property
+    def causal_tracker(self) -> Any:
+        return self.members[0].causal_tracker
+
+    @property
+    def dormancy(self) -> float:
+        return float("nan")
+
+    def log_prob(self, per_dim_log_prob: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
+        """``sum_i w_{k,i} log pi_k(a_i|s)`` for every member ``k``: ``(P, B, A)`` -> ``(P, B)``."""
+        return (per_dim_log_prob * self.weights.unsqueeze(1)).sum(dim=-1, keepdim=keepdim)
+
+    def after_actor_backward(self) -> list[Any]:
+        share_grads(self.actor_links)
+        return [m.after_actor_backward() for m in self.members]
+
+    def close(self) -> None:
+        for m in self.members:
+            m.close()
+
+
+class PopulationBuffer:
+    """The members' replay buffers sampled together: ``sample`` draws each member's minibatch
+    from its own buffer (its own generator, as a ``P = 1`` run) and stacks them ``(P, B, .)``."""
+
+    def __init__(self, buffers: Sequence[ReplayBuffer]) -> None:
+        self.buffers = list(buffers)
+
+    def __len__(self) -> int:
+        return min(len(b) for b in self.buffers)
+
+    def sample(self, batch_size: int, device: torch.device | str = "cpu") -> Batch:
+        batches = [b.sample(batch_size, device) for b in self.buffers]
+        return Batch(*(torch.stack(parts) for parts in zip(*batches, strict=True)))
+
+
+def split_metrics(metrics: dict[str, Any], population: int) -> list[dict[str, Any]]:
+    """One metrics dict per member from the fused update's: a ``(P,)`` tensor gives member
+    ``k`` its ``k``-th entry, a list (per-member reset metrics) its ``k``-th item (None:
+    left out), anything else is shared."""
+    out: list[dict[str, Any]] = [{} for _ in range(population)]
+    for key, value in metrics.items():
+        if isinstance(value, torch.Tensor) and value.dim() == 1 and value.shape[0] == population:
+            for k in range(population):
+                out[k][key] = value[k]
+        elif isinstance(value, list) and len(value) == population:
+            for k in range(population):
+                if value[k] is not None:
+                    out[k][key] = value[k]
+        else:
+            for k in range(population):
+                out[k][key] = value
+    return out
+
+
+@dataclass
+class FusedParts:
+    """What :func:`fuse` built: the fused modules by attribute and their member links."""
+
+    modules: dict[str, nn.Module] = field(default_factory=dict)
+    links: dict[str, list[MemberLink]] = field(default_factory=dict)
+
+
+def fuse_agents(members: Sequence[Any], networks: dict[str, str | None], scalars: dict[str, str | None]) -> Any:
+    """The fused agent of ``members``: a shallow copy of ``members[0]`` whose networks
+    (``networks``: attribute -> its optimiser's attribute, or None for a target network)
+    and learned scalars (``scalars``: e.g. ``{"log_alpha": "alpha_opt"}``) are the fused
+    ones, with a :class:`PopulationAdam` per optimiser and a :class:`PopulationACE`.
+
+    Every member's networks, scalars and optimisers become views of their slices
+    (:func:`bind_members`, :func:`attach_member_optimizer`), so the members stay the
+    bookkeeping agents (evaluation, progress, ``state_dict``) and the fused agent runs the
+    class's own update on all of them at once.
+    """
+    p = len(members)
+    fused = copy.copy(members[0])
+    parts = FusedParts()
+    for attr, opt_attr in networks.items():
+        mods = [getattr(m, attr) for m in members]
+        fm = stack_modules(mods)
+        links = bind_members(fm, mods)
+        setattr(fused, attr, fm)
+        parts.modules[attr], parts.links[attr] = fm, links
+        if opt_attr is not None:
+            _fuse_optimizer(fused, members, opt_attr, list(fm.parameters()), links, p)
+    for attr, opt_attr in scalars.items():
+        values = [getattr(m, attr) for m in members]
+        if any(v.dim() != 0 for v in values):
+            raise ValueError(f"{attr} must be a scalar tensor to be fused")
+        stacked = torch.stack([v.detach() for v in values]).view(p, 1).clone().requires_grad_(values[0].requires_grad)
+        links = []
+        for k, v in enumerate(values):
+            v.data = stacked.data[k, 0]
+            links.append(MemberLink(v, stacked, lambda t, k=k: t[k, 0], k))
+        setattr(fused, attr, stacked)
+        parts.links[attr] = links
+        if opt_attr is not None:
+            _fuse_optimizer(fused, members, opt_attr, [stacked], links, p)
+    fused.population_parts = parts
+    return fused
+
+
+def _fuse_optimizer(fused: Any, members: Sequence[Any], opt_attr: str, params: list[torch.Tensor],
+                    links: Sequence[MemberLink], p: int) -> None:
+    ref = getattr(members[0], opt_attr)
+    group = ref.param_groups[0]
+    if group.get("weight_decay", 0) or group.get("amsgrad", False) or group.get("maximize", False):
+        raise ValueError(f"{opt_attr}: a population supports plain Adam only")
+    fopt = PopulationAdam(params, p, lr=group["lr"], betas=group["betas"], eps=group["eps"])
+    setattr(fused, opt_attr, fopt)
+    for k, m in enumerate(members):
+        attach_member_optimizer(getattr(m, opt_attr), fopt, [link for link in links if link.index == k])
