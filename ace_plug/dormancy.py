@@ -346,6 +346,10 @@ def fresh_init(
         True
     """
     phi = copy.deepcopy(model)
+    with torch.no_grad():  # a copy of a strided view (e.g. a population member's slice) keeps its strides:
+        for p in phi.parameters():  # make it contiguous, so an initialiser draws in a constructor's order
+            if not p.is_contiguous():
+                p.data = p.data.contiguous()
     seed = _resolve_seed(generator)
 
     def _init() -> None:

@@ -52,7 +52,7 @@ from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.losses import expectile_loss
 from integrations.common.networks import adam, init_weights_, mlp
-from integrations.sac_ace import SACAgent, SACConfig, Variant, report, train_agent, variants_help
+from integrations.sac_ace import SACAgent, SACConfig, Variant, report, total, train_agent, variants_help
 
 __all__ = ["BACConfig", "BACAgent", "expectile_loss", "train", "main", "VARIANTS", "ALGOS"]
 
@@ -90,6 +90,9 @@ class BACAgent(SACAgent):
     """
 
     VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
+
+    #: --population batches V and its optimiser with SAC's networks.
+    POPULATION_NETWORKS: ClassVar[dict[str, str | None]] = {**SACAgent.POPULATION_NETWORKS, "value": "value_opt"}
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: BACConfig, device: torch.device) -> None:
         if not 0.0 <= cfg.bee_lambda <= 1.0:
@@ -133,11 +136,11 @@ class BACAgent(SACAgent):
             with torch.no_grad():
                 q_data = self.target_q(batch.obs, batch.actions)
             v = self.v(batch.obs)
-        value_loss = expectile_loss(v, q_data, self.cfg.expectile)
+        value_loss = expectile_loss(v, q_data, self.cfg.expectile, dim=-1)  # (P,) in a population
         self.value_opt.zero_grad(set_to_none=True)
-        value_loss.backward()
+        total(value_loss).backward()
         self.value_opt.step()
-        return {"value_loss": value_loss.detach(), "q_minus_v": (q_data - v.detach()).mean()}
+        return {"value_loss": value_loss.detach(), "q_minus_v": (q_data - v.detach()).mean(dim=-1)}
 
     def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
         """One BAC update: V's step, then SAC's update (:meth:`~integrations.sac_ace.SACAgent.learn`)

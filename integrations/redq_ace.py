@@ -153,6 +153,12 @@ class REDQAgent(SACAgent):
 
     VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
 
+    #: REDQ draws each update's target critics from one generator; a population would need a
+    #: subset per member and a population critic evaluating per-member subsets (not built yet).
+    POPULATION_UNSUPPORTED: ClassVar[str | None] = (
+        "its random target subset (M of N critics per update) is not batched per member yet; run seeds as "
+        "separate processes (python -m integrations.study --algos redq ...)")
+
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: REDQConfig, device: torch.device) -> None:
         if not 1 <= cfg.target_critics <= cfg.critics:
             raise ValueError(f"need 1 <= target_critics (M) <= critics (N), got M={cfg.target_critics}, N={cfg.critics}")

@@ -69,7 +69,7 @@ from integrations.common.precision import autocast_for, check_precision
 __all__ = [
     "Variant", "VARIANTS", "ALGOS", "SACBaseConfig", "SACConfig", "SACBase", "SACAgent", "reset_metrics",
     "variants_help", "train", "train_agent", "report", "main", "AUTHORS_PRESET", "AUTHORS_CAUSAL_METHOD",
-    "RESET_INITS", "ACTOR_HEADS",
+    "RESET_INITS", "ACTOR_HEADS", "build_run", "total",
 ]
 
 #: ``--reset-init``: the fresh network of a soft reset drawn by each layer's
@@ -161,6 +161,9 @@ class SACConfig(SACBaseConfig, OnlineConfig):
     causal_interval: int = flag(10_000, "I: environment steps between causal refits", low=1)
     policy_delay: int = flag(1, "updates per policy update: the critic steps every update; actor, temperature and "
                                 "Polyak every policy_delay-th (the 1st, (1 + d)-th, ...; the authors' code: 2)", low=1)
+    population: int = flag(1, "train this many agents of seeds seed, seed+1, ... in one process with batched "
+                              "networks, each writing a run of its own to <out>/seed_<seed+k>/ "
+                              "(integrations.common.population); 1: one agent", low=1)
 
     PRESETS: ClassVar[dict[str, dict[str, Any]]]  # set below the class: {"paper": {}, "authors": AUTHORS_PRESET}
 
@@ -216,9 +219,16 @@ def total(loss: torch.Tensor) -> torch.Tensor:
     return loss if loss.dim() == 0 else loss.sum()
 
 
-def reset_metrics(event: ResetEvent | None) -> dict[str, Any]:
+def reset_metrics(event: ResetEvent | None | list[ResetEvent | None]) -> dict[str, Any]:
     """The metrics of a soft reset (``reset_eta``, ``reset_dormancy``) from what
-    :meth:`ace_plug.ACE.after_actor_backward` returned; empty unless it reset."""
+    :meth:`ace_plug.ACE.after_actor_backward` returned; empty unless it reset. For a
+    population (a list, one event per member): lists with None for the members that did
+    not reset (:func:`integrations.common.population.split_metrics` leaves those out)."""
+    if isinstance(event, list):
+        per_member = [reset_metrics(e) for e in event]
+        if not any(per_member):
+            return {}
+        return {key: [m.get(key) for m in per_member] for key in ("reset_eta", "reset_dormancy")}
     if event is None or not event.reset:
         return {}
     return {"reset_eta": event.eta, "reset_dormancy": event.dormancy}
@@ -429,6 +439,16 @@ class SACAgent(SACBase):
     their update has other steps, :meth:`update`.
     """
 
+    #: What ``--population`` batches (:mod:`integrations.common.population`): network ->
+    #: its optimiser (None: a target), learned scalars -> theirs, and the update counters.
+    #: A subclass whose update uses more (or other) state says so here, or sets
+    #: :attr:`POPULATION_UNSUPPORTED` to the reason it cannot be batched.
+    POPULATION_NETWORKS: ClassVar[dict[str, str | None]] = {
+        "actor": "actor_opt", "critic": "critic_opt", "critic_target": None}
+    POPULATION_SCALARS: ClassVar[dict[str, str | None]] = {"log_alpha": "alpha_opt"}
+    POPULATION_COUNTERS: ClassVar[tuple[str, ...]] = ("updates", "critic_updates", "polyak_updates")
+    POPULATION_UNSUPPORTED: ClassVar[str | None] = None
+
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: SACConfig, device: torch.device) -> None:
         super().__init__(obs_dim, action_space, cfg, device,
                          causal_sample_size=cfg.causal_sample_size, causal_interval=cfg.causal_interval)
@@ -515,9 +535,10 @@ def train(cfg: SACConfig) -> dict[str, Any]:
     return train_agent(SACAgent, cfg)
 
 
-def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str, Any]:
-    """Build the envs, ``agent_cls(obs_dim, action_space, cfg, device)`` and the buffer, then
-    run the common loop; shared by every online SAC-based agent (SAC, REDQ, BAC)."""
+def build_run(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> tuple[SACAgent, gym.Env, gym.Env, ReplayBuffer]:
+    """The agent, training and evaluation envs and replay buffer of one run of seed
+    ``cfg.seed`` (the global generators seeded with it first, as the networks' init draws
+    from them)."""
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
     kw = dict(sparse=cfg.sparse, max_episode_steps=cfg.max_episode_steps or None)
@@ -527,6 +548,26 @@ def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str,
     obs_dim = int(np.prod(env.observation_space.shape))
     agent = agent_cls(obs_dim, env.action_space, cfg, device)
     buffer = ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)
+    return agent, env, eval_env, buffer
+
+
+def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str, Any]:
+    """Build the envs, ``agent_cls(obs_dim, action_space, cfg, device)`` and the buffer, then
+    run the common loop; shared by every online SAC-based agent (SAC, REDQ, BAC).
+
+    With ``cfg.population = P > 1``: ``P`` such runs of seeds ``seed .. seed + P - 1`` in
+    one process, their networks batched (:func:`integrations.common.population.train_population`);
+    the summary is member 0's with ``members`` (every member's).
+    """
+    if cfg.population > 1:
+        reason = getattr(agent_cls, "POPULATION_UNSUPPORTED", None)
+        if reason:
+            raise ValueError(f"--population {cfg.population}: {agent_cls.__name__} cannot be batched: {reason}")
+        from integrations.common.population import train_population
+
+        return train_population(cfg, lambda mc: build_run(agent_cls, mc), networks=agent_cls.POPULATION_NETWORKS,
+                                scalars=agent_cls.POPULATION_SCALARS, counters=agent_cls.POPULATION_COUNTERS)
+    agent, env, eval_env, buffer = build_run(agent_cls, cfg)
     with closing(agent), closing(env), closing(eval_env):
         return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent}
 
@@ -537,8 +578,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
 
 def report(cfg: SACConfig, summary: dict[str, Any]) -> dict[str, Any]:
-    """Print the end-of-run lines of a script (last evaluation, where the files are)."""
-    return print_summary(summary, f"{cfg.algo} on {cfg.env}")
+    """Print the end-of-run lines of a script (last evaluation, where the files are); one
+    block per member of a population."""
+    for k, member in enumerate(summary.get("members", [])[1:], 1):
+        print_summary(member, f"{cfg.algo} on {cfg.env}, seed {cfg.seed + k}")
+    return print_summary(summary, f"{cfg.algo} on {cfg.env}" + (f", seed {cfg.seed}" if "members" in summary else ""))
 
 
 if __name__ == "__main__":

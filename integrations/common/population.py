@@ -38,10 +38,14 @@ members in lockstep, so they share ``total_steps`` and the update schedule.
 from __future__ import annotations
 
 import copy
+import dataclasses
+import random
 from collections.abc import Callable, Iterator, MutableMapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -50,7 +54,8 @@ from integrations.common.networks import EnsembleLinear
 
 __all__ = [
     "stack_modules", "bind_members", "MemberLink", "PopulationAdam", "FusedOptimizerState", "PopulationACE",
-    "PopulationBuffer", "split_metrics",
+    "PopulationBuffer", "split_metrics", "fuse_agents", "Population", "MemberAgent", "train_population",
+    "member_configs",
 ]
 
 
@@ -127,6 +132,7 @@ def stack_modules(members: Sequence[nn.Module]) -> nn.Module:
             for shape in {tuple(lay.weight.shape) for lay in layers}:
                 if shape != tuple(ref.weight.shape):
                     raise ValueError(f"layer {name!r} has shapes that differ between members")
+            new.requires_grad_(ref.weight.requires_grad)  # a target network stays frozen
             parent_name, _, child = name.rpartition(".")
             parent = fused.get_submodule(parent_name) if parent_name else fused
             if not child:  # the module itself is one linear layer
@@ -460,5 +466,174 @@ def _fuse_optimizer(fused: Any, members: Sequence[Any], opt_attr: str, params: l
         raise ValueError(f"{opt_attr}: a population supports plain Adam only")
     fopt = PopulationAdam(params, p, lr=group["lr"], betas=group["betas"], eps=group["eps"])
     setattr(fused, opt_attr, fopt)
+    fused.population_optimizer_links = {**getattr(fused, "population_optimizer_links", {}), opt_attr: list(links)}
     for k, m in enumerate(members):
         attach_member_optimizer(getattr(m, opt_attr), fopt, [link for link in links if link.index == k])
+
+
+def _cloned(state: Any) -> Any:
+    """``state`` with every tensor copied: a member's tensors are views of the fused ones,
+    and ``torch.save`` of a view writes the whole fused storage."""
+    if isinstance(state, torch.Tensor):
+        return state.detach().clone()
+    if isinstance(state, dict):
+        return type(state)((k, _cloned(v)) for k, v in state.items())
+    if isinstance(state, list):
+        return [_cloned(v) for v in state]
+    if isinstance(state, tuple):
+        return tuple(_cloned(v) for v in state)
+    return state
+
+
+class Population:
+    """``P`` agents of one class trained together (see the module docstring).
+
+    Args:
+        members: the member agents, member ``k`` built as a ``P = 1`` run of seed
+            ``seed + k`` builds it.
+        buffers: their replay buffers.
+        networks, scalars: what :func:`fuse_agents` fuses (the agent class's
+            ``POPULATION_NETWORKS`` / ``POPULATION_SCALARS``).
+        counters: the update counters the fused agent advances and each member's
+            ``state_dict`` reports (``POPULATION_COUNTERS``).
+        seeds: member ``k``'s seed: its policy-noise generator starts there.
+    """
+
+    def __init__(self, members: Sequence[Any], buffers: Sequence[ReplayBuffer], *, networks: dict[str, str | None],
+                 scalars: dict[str, str | None], counters: Sequence[str], seeds: Sequence[int]) -> None:
+        if len(members) < 2:
+            raise ValueError("a population needs at least 2 members (P = 1 is the plain agent)")
+        self.members = list(members)
+        self.size = len(self.members)
+        self.counters = tuple(counters)
+        self.fused = fuse_agents(self.members, networks, scalars)
+        device = next(self.fused.actor.parameters()).device
+        self.device = device
+        self.generators = [torch.Generator(device=device).manual_seed(int(s)) for s in seeds]
+        self.fused.actor.generators = self.generators
+        self.fused.ace = PopulationACE([m.ace for m in self.members], self.fused.population_parts.links["actor"])
+        self.buffer = PopulationBuffer(buffers)
+        #: optimiser attribute -> the fused PopulationAdam
+        self.optimizers: dict[str, PopulationAdam] = {
+            opt: getattr(self.fused, opt) for opt in {**networks, **scalars}.values() if opt is not None}
+
+    @torch.no_grad()
+    def act(self, observations: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Every member's stochastic action for its observation, one batched forward pass;
+        member ``k``'s noise from its own generator (as a ``P = 1`` run's ``act``)."""
+        obs = torch.as_tensor(np.stack([np.asarray(o, dtype=np.float32) for o in observations]), device=self.device)
+        actions = self.fused.actor.sample(obs.unsqueeze(1)).action[:, 0].cpu().numpy()
+        return list(actions)
+
+    def update(self) -> list[dict[str, Any]]:
+        """One update of every member (the agent class's ``update`` on the fused agent);
+        each member's metrics."""
+        metrics = self.fused.update(self.buffer)
+        self.sync_counters()
+        return split_metrics(metrics, self.size) if metrics else [{} for _ in self.members]
+
+    def sync_counters(self) -> None:
+        for m in self.members:
+            for c in self.counters:
+                setattr(m, c, getattr(self.fused, c))
+
+    def member_agent(self, k: int) -> MemberAgent:
+        return MemberAgent(self, k)
+
+    def close(self) -> None:
+        for m in self.members:
+            m.close()
+
+
+class MemberAgent:
+    """Member ``k`` as :func:`~integrations.common.loop.train_runs` sees an agent: its own
+    ``observe`` (its causal weights), evaluation, progress and checkpoints (an ordinary
+    ``P = 1`` state dict, tensors copied out of the fused storage), the updates done by the
+    population."""
+
+    def __init__(self, population: Population, k: int) -> None:
+        self.population, self.k = population, k
+        self.agent = population.members[k]
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.agent, name)
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        return self.agent.act(obs, deterministic=deterministic)
+
+    def observe(self, *args: Any) -> None:
+        self.agent.observe(*args)
+
+    def progress(self) -> dict[str, Any]:
+        return self.agent.progress()
+
+    def causal_history(self) -> tuple[list[int], list[list[float]]]:
+        return self.agent.causal_history()
+
+    def state_dict(self) -> dict[str, Any]:
+        self.population.sync_counters()
+        return _cloned(self.agent.state_dict())
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pop = self.population
+        self.agent.load_state_dict(state)  # writes through the views into the fused networks
+        for opt_attr, fused_opt in pop.optimizers.items():  # load_state_dict replaced the member optimiser's state
+            links = [lk for lk in pop.fused.population_optimizer_links[opt_attr] if lk.index == self.k]
+            attach_member_optimizer(getattr(self.agent, opt_attr), fused_opt, links)
+        for c in pop.counters:
+            value = getattr(self.agent, c)
+            if self.k == 0:
+                setattr(pop.fused, c, value)
+            elif getattr(pop.fused, c) != value:
+                raise ValueError(f"member {self.k}'s checkpoint has {c} = {value}, member 0's {getattr(pop.fused, c)}")
+
+
+def member_configs(cfg: Any) -> list[Any]:
+    """The members' configurations: seed ``seed + k``, run directory ``<out>/seed_<seed + k>``."""
+    out = Path(cfg.out)
+    return [dataclasses.replace(cfg, seed=cfg.seed + k, out=str(out / f"seed_{cfg.seed + k}"))
+            for k in range(cfg.population)]
+
+
+def train_population(cfg: Any, build: Callable[[Any], tuple[Any, Any, Any, ReplayBuffer]], *,
+                     networks: dict[str, str | None], scalars: dict[str, str | None],
+                     counters: Sequence[str]) -> dict[str, Any]:
+    """Train ``cfg.population`` members of seeds ``cfg.seed, cfg.seed + 1, ...`` together.
+
+    ``build(member_cfg)`` returns ``(agent, env, eval_env, buffer)`` of one member, built as
+    a ``P = 1`` run builds them (it is called right after seeding the global generators
+    with the member's seed). Each member writes a ``P = 1`` run's files to its directory
+    (:func:`member_configs`); ``--resume`` resumes every member. Returns member 0's summary
+    with ``members``, every member's.
+    """
+    from integrations.common.loop import TrainingRun, seed_everything, train_runs
+
+    cfgs = member_configs(cfg)
+    built = []
+    for mc in cfgs:
+        seed_everything(mc.seed)
+        built.append(build(mc))
+    agents = [b[0] for b in built]
+    pop = Population(agents, [b[3] for b in built], networks=networks, scalars=scalars, counters=counters,
+                     seeds=[mc.seed for mc in cfgs])
+    runs = []
+    for k, (mc, (_, env, eval_env, buffer)) in enumerate(zip(cfgs, built, strict=True)):
+        gen = pop.generators[k]
+
+        def rng_get(gen: torch.Generator = gen) -> dict[str, Any]:
+            return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": gen.get_state()}
+
+        def rng_set(state: dict[str, Any], gen: torch.Generator = gen) -> None:
+            gen.set_state(state["torch"])
+
+        runs.append(TrainingRun(pop.member_agent(k), env, eval_env, buffer, mc,
+                                seed_streams=lambda s, gen=gen: gen.manual_seed(s), rng_get=rng_get, rng_set=rng_set))
+    seed_everything(cfg.seed)
+    try:
+        summaries = train_runs(runs, cfg, act=pop.act, update=pop.update)
+    finally:
+        pop.close()
+        for _, env, eval_env, _ in built:
+            env.close()
+            eval_env.close()
+    return summaries[0] | {"members": summaries, "population": pop}
