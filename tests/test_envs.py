@@ -62,6 +62,11 @@ SUITE_CASES = [
     ("HandManipulateBlock-v1", 61, 20, True),
     ("HandManipulateEgg-v1", 61, 20, True),
     ("HandManipulatePen-v1", 61, 20, True),
+    ("panda/PandaReach-v3", 12, 3, True),
+    ("panda/PandaPush-v3", 24, 3, True),
+    ("panda/PandaSlide-v3", 24, 3, True),
+    ("panda/PandaPickAndPlace-v3", 25, 4, True),
+    ("panda/PandaStack-v3", 43, 4, True),
 ]
 
 
@@ -98,6 +103,7 @@ SEED_CASES = [
     "dmc/finger-turn_hard",
     "AdroitHandDoor-v1",
     "HandManipulateBlock-v1",
+    "panda/PandaPush-v3",
 ]
 
 
@@ -439,7 +445,7 @@ def test_action_space_as_is_by_default_or_normalised() -> None:
 
 def test_list_suites_examples_are_classified_consistently() -> None:
     suites = list_suites()
-    assert set(suites) == {"mujoco", "metaworld", "dmc", "adroit", "shadow_hand", "gymnasium"}
+    assert set(suites) == {"mujoco", "metaworld", "dmc", "adroit", "shadow_hand", "panda", "gymnasium"}
     for suite_name, info in suites.items():
         assert info.examples
         for example in info.examples:
@@ -471,7 +477,7 @@ def test_registry_shapes_agree_with_the_hand_list() -> None:
             if example in known:
                 assert shape == known[example], example
                 checked += 1
-    assert checked == 19  # every hand-listed name but metaworld/reach-v3 (a spelling of metaworld/reach)
+    assert checked == 24  # every hand-listed name but metaworld/reach-v3 (a spelling of metaworld/reach)
 
 
 def test_registry_examples_outside_the_hand_list_build_with_their_shapes() -> None:
@@ -488,7 +494,7 @@ def test_registry_examples_outside_the_hand_list_build_with_their_shapes() -> No
 
 def test_sparse_check_follows_the_registry_success_flags() -> None:
     assert SPARSE_UNSUPPORTED_SUITES == {"mujoco", "dmc"}
-    assert [n for n, s in SUITES.items() if s.has_success] == ["metaworld", "adroit", "shadow_hand"]
+    assert [n for n, s in SUITES.items() if s.has_success] == ["metaworld", "adroit", "shadow_hand", "panda"]
     assert SUITES["gymnasium"].has_success is None  # decided per environment, see the scripted tests
     with pytest.raises(ValueError, match="'metaworld/<task>', 'AdroitHand<Task>-v1', 'HandManipulate<Object>-v1'"):
         make_env("dmc/cheetah-run", 0, sparse=True)
@@ -587,7 +593,7 @@ def test_shadow_hand_mujoco_mismatch_names_versions_and_pins(monkeypatch: pytest
 @pytest.mark.parametrize(
     ("module", "name", "extra"),
     [("metaworld", "metaworld/reach", "metaworld"), ("dm_control", "dmc/cheetah-run", "dmc"),
-     ("gymnasium_robotics", "AdroitHandNoSuchTask-v1", "robotics")],
+     ("gymnasium_robotics", "AdroitHandNoSuchTask-v1", "robotics"), ("panda_gym", "panda/PandaReach-v3", "panda")],
 )
 def test_missing_package_names_the_extra_and_pins(
     monkeypatch: pytest.MonkeyPatch, module: str, name: str, extra: str

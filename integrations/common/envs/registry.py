@@ -23,6 +23,7 @@ from integrations.common.envs.builders import (
     build_metaworld,
 )
 from integrations.common.envs.dmc import DMC_PREFIX, build_dmc
+from integrations.common.envs.panda import PANDA_PREFIX, PANDA_TASKS, build_panda
 from integrations.common.envs.spec import Suite
 
 __all__ = [
@@ -115,6 +116,19 @@ SUITES: dict[str, Suite] = {
             prefixes=("HandManipulate", "HandReach"),
         ),
         Suite(
+            name="panda",
+            title="panda-gym (pybullet, headless; goal in the observation)",
+            pattern=f"{PANDA_PREFIX}Panda<Task>-v3",
+            examples=tuple(f"{PANDA_PREFIX}Panda{task}-v3" for task in PANDA_TASKS),
+            shapes=((12, 3), (24, 3), (24, 3), (25, 4), (43, 4)),
+            has_success=True,
+            extra="panda",
+            requires=("panda-gym>=3.0.7,<3.1", "pybullet>=3.2.7"),
+            build=build_panda,
+            prefixes=(PANDA_PREFIX,),
+            entry_points=("panda_gym.",),
+        ),
+        Suite(
             name="gymnasium",
             title="any other gymnasium id",
             pattern="<registered id>",
@@ -134,7 +148,7 @@ FALLBACK_SUITE = "gymnasium"
 #: Name prefixes that :func:`~integrations.common.envs.make_env` resolves itself; any
 #: other name must be a registered gymnasium id (gymnasium-robotics' ids are registered
 #: on demand).
-SUPPORTED_PREFIXES: tuple[str, ...] = (METAWORLD_PREFIX, DMC_PREFIX)
+SUPPORTED_PREFIXES: tuple[str, ...] = (METAWORLD_PREFIX, DMC_PREFIX, PANDA_PREFIX)
 
 #: Suites whose environments report no task success: ``sparse=True`` needs a
 #: ``success_threshold`` there.
@@ -148,7 +162,7 @@ def list_suites() -> dict[str, Suite]:
     the paper's examples.
 
     >>> sorted(list_suites())
-    ['adroit', 'dmc', 'gymnasium', 'metaworld', 'mujoco', 'shadow_hand']
+    ['adroit', 'dmc', 'gymnasium', 'metaworld', 'mujoco', 'panda', 'shadow_hand']
     >>> list_suites()["dmc"].examples[0]
     'dmc/cheetah-run'
     """
@@ -168,6 +182,8 @@ def env_suite(name: str) -> str:
     ('dmc', 'metaworld', 'mujoco')
     >>> env_suite("AdroitHandDoor-v1"), env_suite("HandManipulateBlock-v1"), env_suite("Pendulum-v1")
     ('adroit', 'shadow_hand', 'gymnasium')
+    >>> env_suite("panda/PandaPush-v3")
+    'panda'
     """
     if not isinstance(name, str):
         raise TypeError(f"environment name must be a string, got {type(name).__name__} {name!r}")

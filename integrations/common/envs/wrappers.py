@@ -82,21 +82,26 @@ class DictObservationPart(gym.ObservationWrapper):
     """Keeps the ``observation`` part of a goal-conditioned Dict observation (``float64``).
 
     The paper trains Shadow Hand agents without goal information; with
-    ``include_goal=True`` the ``desired_goal`` part is appended.
+    ``include_goal=True`` the ``desired_goal`` part is appended. ``keys`` names the parts
+    to keep, in order, instead (panda-gym keeps ``observation``, ``achieved_goal`` and
+    ``desired_goal``).
 
     Raises:
         TypeError: the observation space is not a Dict with an ``observation`` entry, or
             a part kept is not a Box.
     """
 
-    def __init__(self, env: gym.Env, include_goal: bool = False) -> None:
+    def __init__(self, env: gym.Env, include_goal: bool = False, keys: tuple[str, ...] | None = None) -> None:
         super().__init__(env)
         space = env.observation_space
         if not isinstance(space, spaces.Dict) or "observation" not in space.spaces:
             raise TypeError(
                 f"DictObservationPart needs a Dict observation space with an 'observation' entry, got {space}"
             )
-        self.keys: tuple[str, ...] = ("observation", "desired_goal") if include_goal else ("observation",)
+        if keys is not None:
+            self.keys: tuple[str, ...] = tuple(keys)
+        else:
+            self.keys = ("observation", "desired_goal") if include_goal else ("observation",)
         parts = []
         for key in self.keys:
             part = space.spaces.get(key)
@@ -104,8 +109,10 @@ class DictObservationPart(gym.ObservationWrapper):
                 raise TypeError(f"observation part {key!r} is not a Box: {part}")
             parts.append(part)
         self.observation_space = spaces.Box(
-            np.concatenate([p.low.reshape(-1) for p in parts]),
-            np.concatenate([p.high.reshape(-1) for p in parts]),
+            # float64 bounds: gymnasium's range check of float32 bounds against float64's
+            # limits overflows (a RuntimeWarning) otherwise
+            np.concatenate([p.low.astype(np.float64).reshape(-1) for p in parts]),
+            np.concatenate([p.high.astype(np.float64).reshape(-1) for p in parts]),
             dtype=np.float64,
         )
 
