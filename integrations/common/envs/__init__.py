@@ -2,7 +2,7 @@
 
 One call, :func:`make_env`, builds any environment of the suites that the ACE paper
 evaluates on (paper, Appendix "Environment setup": MuJoCo, Meta-World, DeepMind Control,
-Adroit, Shadow Dexterous Hand, plus sparse-reward variants), behind one contract:
+Adroit, Shadow Dexterous Hand, panda-gym, plus sparse-reward variants), behind one contract:
 
 * a :class:`gymnasium.Env` whose observation is a flat ``float32`` vector in a
   :class:`~gymnasium.spaces.Box` and whose action space is a ``Box`` exposed as the suite
@@ -29,6 +29,7 @@ The modules:
 * :mod:`~integrations.common.envs.factory`: :func:`make_env`.
 * :mod:`~integrations.common.envs.wrappers`: the generic wrappers of the contract.
 * :mod:`~integrations.common.envs.dmc`: :class:`DMCEnv`, the DeepMind Control adapter.
+* :mod:`~integrations.common.envs.panda`: the panda-gym builder (pybullet, headless).
 * :mod:`~integrations.common.envs.builders`: the Meta-World and gymnasium / robotics
   builders with their version diagnostics (and each suite's notes).
 * :mod:`~integrations.common.envs.spec`: what one suite is (:class:`Suite`) and the errors.
@@ -45,6 +46,7 @@ from integrations.common.envs.builders import (
 )
 from integrations.common.envs.dmc import DMC_PREFIX, DMCEnv
 from integrations.common.envs.factory import make_env
+from integrations.common.envs.panda import PANDA_PREFIX
 from integrations.common.envs.registry import (
     SPARSE_UNSUPPORTED_SUITES,
     SUITES,
@@ -75,6 +77,7 @@ __all__ = [
     "DMC_PREFIX",
     "METAWORLD_MAX_STEPS",
     "METAWORLD_PREFIX",
+    "PANDA_PREFIX",
     "SPARSE_UNSUPPORTED_SUITES",
     "SUITES",
     "SUPPORTED_PREFIXES",

@@ -55,7 +55,8 @@ def make_env(
 
     Args:
         name: ``HalfCheetah-v5`` (any gymnasium id), ``metaworld/<task>``,
-            ``dmc/<domain>-<task>``, ``AdroitHandDoor-v1``, ``HandManipulateBlock-v1``, ...
+            ``dmc/<domain>-<task>``, ``AdroitHandDoor-v1``, ``HandManipulateBlock-v1``,
+            ``panda/PandaPush-v3``, ...
             (see :func:`~integrations.common.envs.list_suites` and the README's table,
             :func:`~integrations.common.envs.suite_table_markdown`).
         seed: seeds the first ``reset()`` and the action and observation spaces; for
@@ -71,10 +72,11 @@ def make_env(
             space is ``[-1, 1]``. Default ``False``: the suite's own action space.
         max_episode_steps: truncate episodes after this many steps instead of the suite's
             own limit (MuJoCo 1000, Meta-World 500, DMC 1000 control steps, Adroit 200,
-            Shadow Hand 100).
+            Shadow Hand 100, panda-gym 50, Stack 100).
         action_repeat: DeepMind Control only: control steps per agent step.
         include_goal: goal-conditioned envs (Shadow Hand) only: append ``desired_goal`` to
-            the observation. Default ``False``, the paper's goal-free setting.
+            the observation. Default ``False``, the paper's goal-free setting. panda-gym
+            always has its goals in the observation (its goal changes every episode).
         task_seed: seed of the environment's fixed task, default ``seed``: Meta-World's
             goal and object placement. Give an evaluation environment the training env's
             seed here, ``make_env(name, seed + 10_000, task_seed=seed)``, so that it
