@@ -11,16 +11,13 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import panda_gym  # noqa: F401 - registers panda-gym's own ids; no skip without it ([all] has [panda])
+import pybullet
 import pytest
 
-pytest.importorskip("panda_gym", reason="the panda-gym suite needs the [panda] extra")
-
-import panda_gym  # noqa: E402, F401 - registers panda-gym's own ids for the reference envs
-import pybullet  # noqa: E402
-
-from integrations.common.envs import PANDA_PREFIX, SUITES, env_suite, make_env  # noqa: E402
-from integrations.common.envs.panda import PANDA_OBSERVATION_KEYS, panda_gym_id  # noqa: E402
-from integrations.common.runlog import read_csv  # noqa: E402
+from integrations.common.envs import PANDA_PREFIX, SUITES, env_suite, make_env
+from integrations.common.envs.panda import PANDA_OBSERVATION_KEYS, panda_gym_id
+from integrations.common.runlog import read_csv
 
 # name, observation / achieved_goal / desired_goal dims, action dim (panda-gym 3.0.7)
 PANDA_CASES = [
