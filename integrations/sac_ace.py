@@ -1,7 +1,8 @@
 """ACE on SAC: the reference agent of the paper (Algorithm 1) and its ablations.
 
 One file, one agent, CleanRL style. ``--algo`` picks a row of :data:`VARIANTS` (ACE,
-CausalSAC, SAC + reset, plain SAC), all from the same code so comparisons are fair.
+CausalSAC, SAC + reset, plain SAC, and SAC+RND / ACE+RND with the intrinsic reward of
+random network distillation), all from the same code so comparisons are fair.
 
 ACE is one :class:`ace_plug.ACE` object, ``agent.ace``; search for ``# ACE:`` to find its
 call sites: ``observe`` feeds every transition to the causal weights (refitted every
@@ -10,6 +11,12 @@ target, the actor loss and the temperature loss (Eq. 2-3), and ``ace.after_actor
 right after the actor's step, soft resets policy, critics and targets by the policy's
 gradient dormancy every ``reset_interval`` policy updates (Eq. 4). :meth:`SACAgent.learn` is
 SAC's update top to bottom.
+
+RND (``sac-rnd``, the paper's exploration baseline, and ``ace-rnd``): ``agent.rnd``
+(:class:`integrations.common.rnd.RND`) and, in :func:`train_agent`, the replay buffer
+wrapped in :class:`~integrations.common.rnd.IntrinsicRewardBuffer`, so every sampled batch
+has ``r + rnd_coef * r_int(s')`` and trains RND's predictor; the buffer stores the
+environment's reward and ACE's causal model (fed in ``observe``) sees only that.
 
 ``--preset paper`` (the default) is the paper's hyperparameter table; ``--preset authors``
 is the authors' released code (:data:`AUTHORS_PRESET`: 3 x 1024 networks with ELU, ReLU,
@@ -65,6 +72,7 @@ from integrations.common.networks import (
     soft_update,
 )
 from integrations.common.precision import autocast_for, check_precision
+from integrations.common.rnd import RND, IntrinsicRewardBuffer
 
 __all__ = [
     "Variant", "VARIANTS", "ALGOS", "SACBaseConfig", "SACConfig", "SACBase", "SACAgent", "reset_metrics",
@@ -84,6 +92,8 @@ class Variant(NamedTuple):
 
     causal_entropy: bool  #: the causality-aware entropy, with causal weights refitted on D_c (Eq. 1-3)
     soft_reset: bool  #: the gradient-dormancy-guided soft reset (Eq. 4)
+    #: RND's intrinsic reward (Burda et al. 2018, :mod:`integrations.common.rnd`) added to sampled batches
+    rnd: bool = False
 
 
 #: ``--algo`` -> the plug-ins it uses: the one list of SAC's variants (the CLI choices come from it).
@@ -92,6 +102,8 @@ VARIANTS: dict[str, Variant] = {
     "causal-sac": Variant(causal_entropy=True, soft_reset=False),
     "sac-reset": Variant(causal_entropy=False, soft_reset=True),
     "sac": Variant(causal_entropy=False, soft_reset=False),
+    "sac-rnd": Variant(causal_entropy=False, soft_reset=False, rnd=True),  # the paper's exploration baseline
+    "ace-rnd": Variant(causal_entropy=True, soft_reset=True, rnd=True),  # both together (an ablation)
 }
 ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
@@ -100,11 +112,12 @@ def variants_help(variants: dict[str, Variant]) -> str:
     """The ``--algo`` help text of a table of variants.
 
     Example:
-        >>> variants_help({"ace": Variant(True, True), "sac": Variant(False, False)})
-        'variant: ace (causal entropy + reset), sac (neither)'
+        >>> variants_help({"ace": Variant(True, True), "sac": Variant(False, False), "sac-rnd": Variant(False, False, rnd=True)})
+        'variant: ace (causal entropy + reset), sac (neither), sac-rnd (RND)'
     """
     def what(v: Variant) -> str:
-        parts = [name for name, on in (("causal entropy", v.causal_entropy), ("reset", v.soft_reset)) if on]
+        plugs = (("causal entropy", v.causal_entropy), ("reset", v.soft_reset), ("RND", v.rnd))
+        parts = [name for name, on in plugs if on]
         return " + ".join(parts) or "neither"
 
     return "variant: " + ", ".join(f"{name} ({what(v)})" for name, v in variants.items())
@@ -161,6 +174,12 @@ class SACConfig(SACBaseConfig, OnlineConfig):
     causal_interval: int = flag(10_000, "I: environment steps between causal refits", low=1)
     policy_delay: int = flag(1, "updates per policy update: the critic steps every update; actor, temperature and "
                                 "Polyak every policy_delay-th (the 1st, (1 + d)-th, ...; the authors' code: 2)", low=1)
+    rnd_coef: float = flag(1.0, "sac-rnd / ace-rnd: weight of RND's normalised intrinsic reward in sampled batches "
+                                "(the paper gives none for its SAC+RND)", low=0.0)
+    rnd_hidden: int = flag(256, "sac-rnd / ace-rnd: hidden units of RND's target and predictor (2 layers)", low=1)
+    rnd_features: int = flag(128, "sac-rnd / ace-rnd: output size of RND's target and predictor", low=1)
+    rnd_lr: float = flag(1e-4, "sac-rnd / ace-rnd: Adam learning rate of RND's predictor (the RND paper's)", low=0.0,
+                         low_exclusive=True)
 
     PRESETS: ClassVar[dict[str, dict[str, Any]]]  # set below the class: {"paper": {}, "authors": AUTHORS_PRESET}
 
@@ -428,6 +447,12 @@ class SACAgent(SACBase):
         self.critic_updates = 0  # every update's critic step; self.updates counts the policy's
         self.polyak_updates = 0
         self._policy_metrics: dict[str, Any] = {}  # the last policy update's, logged with critic-only updates
+        # RND (sac-rnd, ace-rnd): the intrinsic reward model; train_agent wraps the replay buffer with it
+        # (IntrinsicRewardBuffer: the bonus enters sampled batches only), its state is checkpointed here.
+        self.rnd: RND | None = None
+        if self.VARIANTS[cfg.algo].rnd:
+            self.rnd = RND(obs_dim, hidden=cfg.rnd_hidden, features=cfg.rnd_features, lr=cfg.rnd_lr, device=device,
+                           seed=cfg.seed + 7_919)
 
     def learning_rates(self) -> tuple[float, float, float]:
         """SAC uses ``--lr`` for actor, critics and temperature."""
@@ -481,11 +506,17 @@ class SACAgent(SACBase):
             self._policy_metrics = {k: v for k, v in policy_metrics.items() if not k.startswith("reset_")}
         return metrics | policy_metrics
 
+    def progress(self) -> dict[str, Any]:
+        return super().progress() | (self.rnd.progress() if self.rnd is not None else {})
+
     def state_dict(self) -> dict[str, Any]:
-        return super().state_dict() | {"critic_updates": self.critic_updates, "polyak_updates": self.polyak_updates}
+        rnd = {"rnd": self.rnd.state_dict()} if self.rnd is not None else {}
+        return super().state_dict() | {"critic_updates": self.critic_updates, "polyak_updates": self.polyak_updates} | rnd
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
+        if self.rnd is not None:
+            self.rnd.load_state_dict(state["rnd"])
         # checkpoints from before the policy delay: every update was a policy update
         self.critic_updates = int(state.get("critic_updates", self.updates))
         self.polyak_updates = int(state.get("polyak_updates", self.updates // self.cfg.target_update_interval))
@@ -517,7 +548,11 @@ def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str,
     eval_env = make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, **kw)
     obs_dim = int(np.prod(env.observation_space.shape))
     agent = agent_cls(obs_dim, env.action_space, cfg, device)
-    buffer = ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)
+    buffer: ReplayBuffer | IntrinsicRewardBuffer = ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)
+    if getattr(agent, "rnd", None) is not None:
+        # RND: sampled batches get r + rnd_coef * r_int(s'); the buffer keeps (and ACE's causal model, fed in
+        # agent.observe, sees) the environment's reward only.
+        buffer = IntrinsicRewardBuffer(buffer, agent.rnd, cfg.rnd_coef)
     with closing(agent), closing(env), closing(eval_env):
         return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent}
 

@@ -18,7 +18,7 @@ import torch
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint
 from integrations.common.runlog import read_csv
-from integrations.sac_ace import ALGOS, SACAgent, SACConfig, main, train
+from integrations.sac_ace import ALGOS, VARIANTS, SACAgent, SACConfig, main, train
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -127,7 +127,7 @@ def test_causal_weights_enter_the_target(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", [a for a in ALGOS if not VARIANTS[a].rnd])  # sac-rnd, ace-rnd: tests/test_rnd.py
 def test_every_variant_trains_with_finite_losses(tmp_path, algo):
     summary = train(tiny(tmp_path, algo=algo))
     agent: SACAgent = summary["agent"]
@@ -283,12 +283,10 @@ def test_learn_runs_sacs_steps_in_order(tmp_path, monkeypatch):
 
 def test_algo_choices_come_from_the_variants_table(capsys):
     from integrations.common.config import build_parser
-    from integrations.sac_ace import VARIANTS
-
-    assert ALGOS == tuple(VARIANTS) == ("ace", "causal-sac", "sac-reset", "sac")
+    assert ALGOS == tuple(VARIANTS) == ("ace", "causal-sac", "sac-reset", "sac", "sac-rnd", "ace-rnd")
     action = next(a for a in build_parser(SACConfig)._actions if a.dest == "algo")
     assert tuple(action.choices) == ALGOS
-    with pytest.raises(ValueError, match="algo must be one of 'ace', 'causal-sac', 'sac-reset', 'sac', got 'td3'"):
+    with pytest.raises(ValueError, match="algo must be one of 'ace', 'causal-sac', 'sac-reset', 'sac', 'sac-rnd', 'ace-rnd', got 'td3'"):
         SACConfig(algo="td3")
     with pytest.raises(SystemExit):
         main(["--algo", "td3"])

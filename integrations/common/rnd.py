@@ -233,10 +233,11 @@ class RND:
 
     # -- reporting and checkpoints --------------------------------------------------------
     def progress(self) -> dict[str, float]:
-        """``rnd/intrinsic`` (mean normalised bonus of the last batch), ``rnd/error`` (its
-        raw prediction error) and ``rnd/loss`` (the last predictor loss), once there are any."""
-        names = {"intrinsic": "rnd/intrinsic", "raw_error": "rnd/error", "loss": "rnd/loss"}
-        return {names[k]: float(v) for k, v in self._last.items()}
+        """``rnd/intrinsic`` (the mean normalised bonus of the last batch) and ``rnd/error``
+        (its mean raw prediction error, which is also the predictor's loss on that batch
+        before its step), once a bonus was computed; read at log time only."""
+        names = {"intrinsic": "rnd/intrinsic", "raw_error": "rnd/error"}
+        return {names[k]: float(v) for k, v in self._last.items() if k in names}
 
     def state_dict(self) -> dict[str, Any]:
         """Target and predictor weights, the predictor's Adam state, both running statistics
