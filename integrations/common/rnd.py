@@ -249,6 +249,15 @@ class RND:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s values.
+
+        Raises:
+            ValueError: a state of another observation size.
+            RuntimeError: networks of other sizes (torch's message).
+        """
+        saved_dim = tuple(torch.as_tensor(state["obs_rms"]["mean"]).shape)
+        if saved_dim != (self.obs_dim,):
+            raise ValueError(f"RND state for observations of shape {saved_dim} does not fit obs_dim {self.obs_dim}")
         self.target.load_state_dict(state["target"])
         self.predictor.load_state_dict(state["predictor"])
         self.opt.load_state_dict(state["opt"])
