@@ -61,16 +61,16 @@ def test_bonus_of_a_state_seen_over_and_over_falls_while_a_novel_states_stays_hi
     first_seen = rnd.prediction_error(seen[:1]).item()
     first_novel = rnd.prediction_error(novel).mean().item()
     errors = []
-    for _ in range(300):
+    for _ in range(200):
         errors.append(rnd.intrinsic_reward(seen[:1], update_stats=False).item())
         rnd.train_step(seen)
     last_seen = rnd.prediction_error(seen[:1]).item()
     last_novel = rnd.prediction_error(novel).mean().item()
     assert last_seen < 0.01 * first_seen  # the repeated state's bonus has collapsed ...
-    assert errors[-1] < errors[100] < errors[0]  # ... steadily
+    assert errors[-1] < errors[60] < errors[0]  # ... steadily
     assert last_novel > 0.2 * first_novel  # the novel states' stays of its order
     assert last_novel > 100 * last_seen
-    assert rnd.train_steps == 300
+    assert rnd.train_steps == 200
 
 
 def test_statistics_and_networks_resume_from_a_checkpoint(tmp_path):
