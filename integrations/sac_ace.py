@@ -604,7 +604,7 @@ def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str,
                                 scalars=agent_cls.POPULATION_SCALARS, counters=agent_cls.POPULATION_COUNTERS)
     agent, env, eval_env, buffer = build_run(agent_cls, cfg)
     with closing(agent), closing(env), closing(eval_env):
-        return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent}
+        return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent, "buffer": buffer}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
