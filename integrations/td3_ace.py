@@ -1,0 +1,431 @@
+"""ACE on TD3: ACE's causal exploration noise and dormancy-guided reset on a deterministic policy.
+
+TD3 (Fujimoto, van Hoof and Meger 2018, "Addressing Function Approximation Error in
+Actor-Critic Methods", Algorithm 1 and the authors' ``TD3.py`` / ``main.py``): a
+deterministic actor ``mu(s)`` (tanh, scaled to the action box), clipped double Q
+(``y = r + gamma min_j Qbar_j(s', a')``, two critics: one :class:`EnsembleCritic` of 2
+members), target policy smoothing (``a' = clip(mubar(s') + clip(0.2 eps, -0.5, 0.5) h)``,
+``eps ~ N(0, I)``, ``h`` the action half-range), a policy delay of 2 (actor and both Polyak
+target updates, factor 0.005, on every 2nd critic update: the 2nd, 4th, ... as in
+``TD3.py``'s ``total_it % policy_freq == 0``), the actor loss ``-Q_1(s, mu(s))``, Gaussian
+exploration ``a = clip(mu(s) + N(0, (0.1 h)^2))``, 256 x 2 ReLU networks, Adam 3e-4, batch
+256 and 25,000 uniform random steps before the policy acts (``start_timesteps``).
+
+``--algo`` picks a row of :data:`VARIANTS`:
+
+=============  ==========================================  ==========================
+``--algo``     exploration noise std of dimension ``i``    dormancy-guided soft reset
+=============  ==========================================  ==========================
+``ace-td3``    ``causal_noise_std(0.1, w)_i * h_i``        actor, critics, both targets
+``td3-reset``  ``0.1 * h_i``                               actor, critics, both targets
+``td3``        ``0.1 * h_i``                               none
+=============  ==========================================  ==========================
+
+TD3 has no entropy term, so ACE's causality-aware entropy (Eq. 2) has nowhere to go; as for
+DrM (the paper's Appendix "ACE for visual RL") the causal weights ``w`` scale the
+exploration noise instead: ``std_i = c w_i`` with the mean over dimensions kept at the
+base std (:func:`ace_plug.noise.causal_noise_std`; ACE's weights have mean 1, so
+``std_i = 0.1 w_i``), the noise itself of mean zero. More noise goes where the action
+matters more for the reward. ACE is one :class:`ace_plug.ACE` object, ``agent.ace``;
+search for ``# ACE:`` to find its call sites: ``observe`` (every transition feeds D_c, a
+refit every ``causal_interval`` steps, Eq. 1), ``ace.noise_std`` (the per-dimension std
+above) and ``ace.after_actor_backward`` right after the actor's step (the actor's gradient
+dormancy; every ``reset_interval`` policy updates a soft reset of actor, critics, critic
+targets and actor target with ``eta = clip(dormancy, eta_min, eta_max)``, Eq. 4).
+
+**The target smoothing noise stays isotropic** by default (``--causal-target-noise``
+scales it by the causal weights too). It is not exploration: it regularises the critic's
+target by averaging ``Qbar`` over a small neighbourhood of the target action, so that the
+actor cannot exploit narrow, overestimated peaks of the critic (Fujimoto et al. 2018,
+Section 5.3). The causal weights are largest on the dimensions along which the return
+changes most; a wider smoothing there averages over a steeper slope (a larger bias of the
+target), a narrower one on the other dimensions weakens the regulariser exactly where
+spurious peaks are not corrected by the reward, and the target would change whenever the
+weights are refitted. ACE's claim is about where to *explore*, which in TD3 is the
+behaviour noise only.
+
+The actor target is reset with the others. :class:`ace_plug.dormancy.DormancyGuidedReset`
+blends the policy itself without targets, so the actor target is one more group of its
+reset (``ResetGroup(actor_target)``): it moves with the same eta toward a fresh
+initialisation of its own (as the authors' code treats its critic target, ``--target-reset
+own``), not toward the actor's fresh network.
+
+Run ``python integrations/td3_ace.py --help`` for every flag.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import math
+import sys
+from collections.abc import Sequence
+from contextlib import closing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+if __package__ in (None, ""):  # run as a script: make `integrations` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from ace_plug import ACE
+from ace_plug.dormancy import TARGET_INITS, DormancyGuidedReset, ResetGroup, orthogonal_init
+from integrations.common.buffer import Batch, ReplayBuffer
+from integrations.common.config import flag, parse_config
+from integrations.common.envs import make_env
+from integrations.common.loop import OnlineConfig, print_summary, resolve_device, run_off_policy, seed_everything
+from integrations.common.networks import INITS, EnsembleCritic, adam, frozen, init_weights_, mlp, soft_update
+from integrations.common.precision import autocast_for, check_precision
+from integrations.sac_ace import AUTHORS_PRESET, RESET_INITS, Variant, reset_metrics, variants_help
+
+__all__ = [
+    "VARIANTS", "ALGOS", "TD3Config", "TD3Agent", "DeterministicActor", "TD3_AUTHORS_PRESET", "train", "main",
+]
+
+#: ``--algo`` -> the ACE plug-ins it uses. For TD3 ``causal_entropy`` means the causal
+#: exploration noise (TD3 has no entropy term); ``soft_reset`` the dormancy-guided reset.
+VARIANTS: dict[str, Variant] = {
+    "ace-td3": Variant(causal_entropy=True, soft_reset=True),
+    "td3-reset": Variant(causal_entropy=False, soft_reset=True),
+    "td3": Variant(causal_entropy=False, soft_reset=False),
+}
+ALGOS: tuple[str, ...] = tuple(VARIANTS)
+
+#: ``--preset authors``: the reset and causal settings of the ACE authors' released code
+#: (their SAC; see :data:`integrations.sac_ace.AUTHORS_PRESET`); TD3's own networks,
+#: schedule and random steps stay TD3's. ``reset_interval`` / ``reset_start`` are their
+#: 100,000 / 5,000 updates in policy updates (``/ --policy-delay``).
+TD3_AUTHORS_PRESET: dict[str, Any] = {
+    k: AUTHORS_PRESET[k] for k in (
+        "reset_interval", "reset_start", "dormancy_tau", "dormancy_strict", "eta_min", "eta_max", "reset_init",
+        "target_reset", "max_episode_steps", "causal_method",
+    )
+}
+
+
+@dataclass
+class TD3Config(OnlineConfig):
+    """TD3 / ACE-TD3 settings. Defaults: TD3's (Fujimoto et al. 2018 and its code), ACE's
+    causal and reset settings as in the ACE paper's table."""
+
+    algo: str = flag("ace-td3", variants_help(VARIANTS).replace("causal entropy", "causal noise"), choices=ALGOS)
+    out: str = flag("runs/td3_ace", "run directory: logs, checkpoints, plots")
+    learning_starts: int = flag(25_000, "uniform random-action steps at the start (TD3's start_timesteps)", low=0)
+    hidden: int = flag(256, "hidden units per layer of actor and critics (TD3: 256)", low=1)
+    layers: int = flag(2, "hidden layers of actor and critics (0: linear)", low=0)
+    actor_activation: str = flag("relu", "actor activation(s): one for all layers or one per layer, comma separated")
+    critic_activation: str = flag("relu", "critic activation(s): one for all layers or one per layer, comma separated")
+    init: str = flag("default", "weight init of actor and critics: default (PyTorch's, TD3's), xavier or orthogonal",
+                     choices=INITS)
+    buffer_size: int = flag(1_000_000, "replay buffer capacity", low=1)
+    batch_size: int = flag(256, "minibatch size", low=1)
+    lr: float = flag(3e-4, "Adam learning rate of actor and critics", low=0.0, low_exclusive=True)
+    gamma: float = flag(0.99, "discount factor", low=0.0, high=1.0)
+    polyak: float = flag(0.005, "soft update factor of actor and critic targets", low=0.0, high=1.0,
+                         low_exclusive=True)
+    policy_delay: int = flag(2, "critic updates per actor (and target) update: the d-th, 2d-th, ...", low=1)
+    exploration_noise: float = flag(0.1, "std of the Gaussian exploration noise, in action half-ranges (ace-td3: "
+                                          "the mean std over dimensions)", low=0.0)
+    target_noise: float = flag(0.2, "std of the target policy smoothing noise, in action half-ranges", low=0.0)
+    target_noise_clip: float = flag(0.5, "clip of the target policy smoothing noise, in action half-ranges", low=0.0)
+    causal_target_noise: bool = flag(False, "ace-td3: scale the smoothing noise's std by the causal weights too "
+                                            "(default: isotropic, see the module docstring)")
+    noise_min_std: float = flag(0.0, "ace-td3: lower bound of each dimension's noise std, in half-ranges", low=0.0,
+                                at_most="noise_max_std")
+    noise_max_std: float = flag(1.0, "ace-td3: upper bound of each dimension's noise std, in half-ranges", low=0.0)
+    causal_sample_size: int = flag(10_000, "N_c: transitions in the local buffer D_c", low=10)
+    causal_interval: int = flag(10_000, "I: environment steps between causal refits", low=1)
+    causal_temperature: float = flag(1.0, "softmax temperature of the causal weights", low=0.0, low_exclusive=True)
+    reset_interval: int = flag(200_000, "policy updates between soft resets", low=1)
+    reset_start: int = flag(5_000, "no reset before this many policy updates", low=0)
+    dormancy_tau: float = flag(0.025, "gradient dormancy threshold tau (authors' code: 0.05)", low=0.0)
+    dormancy_strict: bool = flag(False, "a neuron is dormant when its gradient ratio is < tau (the authors' code) "
+                                        "instead of <= tau (the paper's Definition 3.1)")
+    eta_max: float = flag(0.8, "maximum reset factor", low=0.0, high=1.0)
+    eta_min: float = flag(0.0, "minimum reset factor (authors' code: 0.1)", low=0.0, high=1.0, at_most="eta_max")
+    reset_init: str = flag("default", "fresh network of a soft reset: default (PyTorch's init) or orthogonal "
+                                      "(gain 1, zero biases: the authors' code)", choices=RESET_INITS)
+    target_reset: str = flag("shared", "critic targets move toward the critic's fresh network (shared) or toward a "
+                                       "fresh init of their own (own: the authors' code); the actor target always "
+                                       "moves toward its own", choices=TARGET_INITS)
+
+    PRESETS: ClassVar[dict[str, dict[str, Any]]]  # set below the class
+
+
+TD3Config.PRESETS = {"paper": {}, "authors": TD3_AUTHORS_PRESET}
+
+
+class DeterministicActor(nn.Module):
+    """``mu(s) = tanh(MLP(s)) * h + m``: a deterministic policy bounded to the action box
+    ``[low, high]`` (``h = (high - low) / 2``, ``m = (high + low) / 2``), TD3's actor.
+
+    Example:
+        >>> actor = DeterministicActor(3, 2, np.array([-1.0, 0.0]), np.array([1.0, 4.0]), hidden=(8,))
+        >>> a = actor(torch.randn(5, 3))
+        >>> a.shape, bool((a[:, 0].abs() <= 1).all() and (a[:, 1] >= 0).all() and (a[:, 1] <= 4).all())
+        (torch.Size([5, 2]), True)
+    """
+
+    def __init__(self, obs_dim: int, action_dim: int, action_low: np.ndarray | float = -1.0,
+                 action_high: np.ndarray | float = 1.0, hidden: Sequence[int] = (256, 256),
+                 activation: str | Sequence[str] = "relu") -> None:
+        super().__init__()
+        low = torch.tensor(np.broadcast_to(action_low, (action_dim,)), dtype=torch.float32)
+        high = torch.tensor(np.broadcast_to(action_high, (action_dim,)), dtype=torch.float32)
+        if not (torch.isfinite(low).all() and torch.isfinite(high).all() and (low < high).all()):
+            raise ValueError(f"a tanh-bounded actor needs a finite action box with low < high, got {low} .. {high}")
+        self.trunk = mlp(obs_dim, action_dim, hidden, activation)
+        self.register_buffer("action_scale", (high - low) / 2)
+        self.register_buffer("action_bias", (high + low) / 2)
+        self.register_buffer("action_low", low)
+        self.register_buffer("action_high", high)
+        self.action_dim = action_dim
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        # .float(): float32 out of a bf16 autocast region (--precision bf16); a no-op on float32
+        return torch.tanh(self.trunk(obs).float()) * self.action_scale + self.action_bias
+
+
+class TD3Agent:
+    """TD3 with ACE's causal noise and soft reset switchable (see the module docstring).
+
+    Args:
+        obs_dim: flat observation size.
+        action_space: the environment's bounded ``Box`` action space.
+        cfg: the run configuration.
+        device: torch device of the networks.
+
+    Randomness: the exploration noise comes from a numpy generator and the smoothing noise
+    from a torch generator on ``device``, both seeded by ``cfg.seed`` and checkpointed.
+    """
+
+    VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
+
+    def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: TD3Config, device: torch.device) -> None:
+        if not isinstance(action_space, gym.spaces.Box):
+            raise TypeError(f"{type(self).__name__} needs a continuous Box action space, got {action_space}")
+        if cfg.algo not in self.VARIANTS:
+            raise ValueError(f"unknown algo {cfg.algo!r}; choose one of {tuple(self.VARIANTS)}")
+        check_precision(cfg.precision, device)
+        self.cfg, self.device, self.obs_dim = cfg, device, obs_dim
+        self.action_dim = action_dim = int(np.prod(action_space.shape))
+        hidden = (cfg.hidden,) * cfg.layers
+        self.actor = DeterministicActor(obs_dim, action_dim, action_space.low, action_space.high, hidden,
+                                        cfg.actor_activation).to(device)
+        self.critic = EnsembleCritic(obs_dim, action_dim, 2, hidden, cfg.critic_activation).to(device)  # Q_1, Q_2
+        init_weights_(self.actor, cfg.init)
+        init_weights_(self.critic, cfg.init)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_opt = adam(self.actor.parameters(), cfg.lr)
+        self.critic_opt = adam(self.critic.parameters(), cfg.lr)
+        self.noise_rng = np.random.default_rng(cfg.seed)  # exploration noise
+        self.smoothing_gen = torch.Generator(device=device).manual_seed(cfg.seed)  # target smoothing noise
+        self._low, self._high = self.actor.action_low.cpu().numpy(), self.actor.action_high.cpu().numpy()
+        self._scale = self.actor.action_scale.cpu().numpy()
+        self.updates = 0  # actor (policy) updates
+        self.critic_updates = 0
+        self._policy_metrics: dict[str, Any] = {}  # the last policy update's, logged with critic-only updates
+
+        variant = self.VARIANTS[cfg.algo]
+        # ACE: the soft reset of the actor, the critics with their targets and the actor target,
+        # by the actor's gradient dormancy every reset_interval policy updates (Eq. 4).
+        reset: DormancyGuidedReset | bool = False
+        if variant.soft_reset:
+            reset = DormancyGuidedReset(
+                self.actor, self.actor_opt,
+                others=[ResetGroup(self.critic, self.critic_opt, [self.critic_target]), ResetGroup(self.actor_target)],
+                interval=cfg.reset_interval, start=cfg.reset_start, tau=cfg.dormancy_tau, eta_max=cfg.eta_max,
+                eta_min=cfg.eta_min, measure_every=cfg.log_every, generator=cfg.seed, strict=cfg.dormancy_strict,
+                init_fn=orthogonal_init if cfg.reset_init == "orthogonal" else None, target_init=cfg.target_reset,
+            )
+        # ACE: the causal weights (all 1 until the first fit, or for good without the causal piece).
+        self.ace = ACE(
+            action_dim, self.actor, self.actor_opt,
+            causal=variant.causal_entropy, causal_sample_size=cfg.causal_sample_size,
+            causal_interval=cfg.causal_interval, causal_method=cfg.causal_method,
+            causal_temperature=cfg.causal_temperature, causal_sync=cfg.causal_sync,
+            reset=reset, tau=cfg.dormancy_tau, strict=cfg.dormancy_strict, measure_every=cfg.log_every,
+            generator=cfg.seed,
+        )
+
+    def amp(self) -> contextlib.AbstractContextManager[Any]:
+        """The update's forward passes under ``--precision`` (bf16 autocast, or nothing)."""
+        return autocast_for(self.cfg.precision, self.device)
+
+    # -- noise ------------------------------------------------------------------------
+    def noise_std(self, base_std: float) -> torch.Tensor:
+        """Per-dimension std ``(dim A,)`` in action half-ranges: ``base_std`` in every
+        dimension, or with the causal piece ``causal_noise_std(base_std, w)`` (mean over
+        dimensions ``base_std``, clipped to ``[noise_min_std, noise_max_std]``)."""
+        if self.ace.causal_tracker is None:
+            return torch.full((self.action_dim,), float(base_std), device=self.device)
+        # ACE: more noise where the action's causal effect on the reward is larger, same mean std.
+        return self.ace.noise_std(base_std, min_std=self.cfg.noise_min_std, max_std=self.cfg.noise_max_std)
+
+    def exploration_std(self) -> np.ndarray:
+        """The exploration noise std of each action dimension, in action units: ``noise_std(0.1) * h``."""
+        return self.noise_std(self.cfg.exploration_noise).cpu().numpy() * self._scale
+
+    def target_noise_std(self) -> torch.Tensor:
+        """The target smoothing noise std in half-ranges: isotropic ``0.2``, or scaled by the
+        causal weights with ``--causal-target-noise``."""
+        if self.cfg.causal_target_noise:
+            return self.noise_std(self.cfg.target_noise)
+        return torch.full((self.action_dim,), self.cfg.target_noise, device=self.device)
+
+    # -- acting -----------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """``mu(s)``, or ``clip(mu(s) + N(0, diag(exploration_std()^2)), low, high)`` when
+        exploring; ``obs`` one observation or a batch ``(n, obs_dim)``."""
+        o = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+        single = o.dim() == 1
+        action = self.actor(o.unsqueeze(0) if single else o).cpu().numpy()
+        if not deterministic:
+            noise = self.noise_rng.standard_normal(action.shape).astype(np.float32) * self.exploration_std()
+            action = np.clip(action + noise, self._low, self._high).astype(np.float32)
+        return action[0] if single else action
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
+                terminated: bool, truncated: bool, info: dict[str, Any]) -> None:
+        # ACE: every transition feeds D_c; a refit every causal_interval steps (slow estimators in the background).
+        self.ace.observe(obs, action, reward)
+
+    # -- learning ---------------------------------------------------------------------
+    @torch.no_grad()
+    def critic_target_value(self, batch: Batch) -> torch.Tensor:
+        """``y = r + gamma (1 - terminated) min_j Qbar_j(s', a')`` with the smoothed target action
+        ``a' = clip(mubar(s') + clip(sigma * eps, -c, c) * h, low, high)``, ``eps ~ N(0, I)``
+        drawn from :attr:`smoothing_gen` (TD3 Eq. 15 and Section 5.3)."""
+        eps = torch.randn(batch.actions.shape, generator=self.smoothing_gen, device=self.device)
+        clip = self.cfg.target_noise_clip
+        noise = (eps * self.target_noise_std()).clamp(-clip, clip) * self.actor.action_scale
+        with self.amp():
+            next_action = self.actor_target(batch.next_obs) + noise
+            next_action = torch.max(torch.min(next_action, self.actor.action_high), self.actor.action_low)
+            q_next = self.critic_target(batch.next_obs, next_action).min(dim=0).values  # clipped double Q
+        return batch.rewards + self.cfg.gamma * (1.0 - batch.terminated) * q_next
+
+    def critic_step(self, batch: Batch, target: torch.Tensor) -> dict[str, Any]:
+        """One Adam step of both critics on ``MSE(Q_1, y) + MSE(Q_2, y)`` (``TD3.py``)."""
+        with self.amp():
+            q = self.critic(batch.obs, batch.actions)  # (2, B)
+        critic_loss = ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        return {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
+
+    def actor_step(self, batch: Batch) -> dict[str, Any]:
+        """One Adam step of the actor on ``-Q_1(s, mu(s))`` (the first critic, as ``TD3.py``)."""
+        first = torch.zeros(1, dtype=torch.long, device=self.device)
+        with self.amp(), frozen(self.critic):  # gradients to the action only, not to the critic's weights
+            q = self.critic(batch.obs, self.actor(batch.obs), members=first)[0]
+        actor_loss = -q.mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        self.updates += 1
+        return {"actor_loss": actor_loss.detach()}
+
+    def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
+        """One TD3 update on a fresh minibatch (:meth:`learn`)."""
+        return self.learn(buffer.sample(self.cfg.batch_size, self.device))
+
+    def learn(self, batch: Batch) -> dict[str, Any]:
+        """TD3's update on ``batch`` (``TD3.py``'s ``train``): target, critic step; on every
+        ``policy_delay``-th critic update the actor step, the ACE reset and Polyak of both targets."""
+        cfg = self.cfg
+        metrics = self.critic_step(batch, self.critic_target_value(batch))
+        self.critic_updates += 1
+        if self.critic_updates % cfg.policy_delay != 0:  # a critic-only update (policy delay)
+            return metrics | self._policy_metrics
+        policy_metrics = self.actor_step(batch)
+        # ACE: right after the actor's step: measure its gradient dormancy (when due) and soft reset (Eq. 4).
+        policy_metrics |= reset_metrics(self.ace.after_actor_backward())
+        soft_update(self.actor_target, self.actor, cfg.polyak)
+        soft_update(self.critic_target, self.critic, cfg.polyak)
+        self._policy_metrics = {k: v for k, v in policy_metrics.items() if not k.startswith("reset_")}
+        return metrics | policy_metrics
+
+    # -- reporting and checkpoints ----------------------------------------------------
+    def progress(self) -> dict[str, Any]:
+        """Scalars for the progress bar and the training log (read only at log time)."""
+        out: dict[str, Any] = {}
+        if self.ace.causal_tracker is not None:
+            out["weights"] = self.ace.weights.cpu().numpy()
+            out.update({k: v for k, v in self.ace.progress().items() if k.startswith("causal/")})
+            std = self.noise_std(self.cfg.exploration_noise)
+            out["noise_std_max"] = float(std.max())
+            out["noise_std_min"] = float(std.min())
+        if math.isfinite(self.ace.dormancy):
+            out["dorm"] = self.ace.dormancy
+        return out
+
+    def causal_history(self) -> tuple[list[int], list[list[float]]]:
+        """Steps (transitions observed at each fit's data snapshot) and weights of the fits."""
+        fits = self.ace.history["fits"]
+        return [h.step for h in fits], [np.asarray(h.weights).tolist() for h in fits]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "actor": self.actor.state_dict(), "actor_target": self.actor_target.state_dict(),
+            "critic": self.critic.state_dict(), "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+            "updates": self.updates, "critic_updates": self.critic_updates, "ace": self.ace.state_dict(),
+            "noise_rng": self.noise_rng.bit_generator.state, "smoothing_gen": self.smoothing_gen.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.actor_target.load_state_dict(state["actor_target"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.updates = int(state["updates"])
+        self.critic_updates = int(state["critic_updates"])
+        self.ace.load_state_dict(state["ace"])
+        self.noise_rng.bit_generator.state = state["noise_rng"]
+        self.smoothing_gen.set_state(state["smoothing_gen"])
+
+    def close(self) -> None:
+        self.ace.close()
+
+
+def train(cfg: TD3Config) -> dict[str, Any]:
+    """Train one run with the common loop; returns its summary (last evaluation, run
+    directory, plots) and ``"agent"``.
+
+    Example (a few seconds)::
+
+        from integrations.td3_ace import TD3Config, train
+        train(TD3Config(env="Pendulum-v1", algo="ace-td3", total_steps=2_000, learning_starts=500, hidden=64,
+                        batch_size=64, causal_sample_size=500, causal_interval=500, out="runs/demo"))
+    """
+    seed_everything(cfg.seed)
+    device = resolve_device(cfg.device)
+    kw = dict(sparse=cfg.sparse, max_episode_steps=cfg.max_episode_steps or None)
+    env = make_env(cfg.env, cfg.seed, **kw)
+    # the evaluation env has its own seed but the training env's task (Meta-World's fixed goal)
+    eval_env = make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, **kw)
+    obs_dim = int(np.prod(env.observation_space.shape))
+    agent = TD3Agent(obs_dim, env.action_space, cfg, device)
+    buffer = ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)
+    with closing(agent), closing(env), closing(eval_env):
+        return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent}
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    cfg = parse_config(TD3Config, argv, description=__doc__.split("\n\n")[0])
+    return print_summary(train(cfg), f"{cfg.algo} on {cfg.env}")
+
+
+if __name__ == "__main__":
+    main()
