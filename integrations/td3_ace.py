@@ -302,7 +302,7 @@ class TD3Agent:
     def critic_target_value(self, batch: Batch) -> torch.Tensor:
         """``y = r + gamma (1 - terminated) min_j Qbar_j(s', a')`` with the smoothed target action
         ``a' = clip(mubar(s') + clip(sigma * eps, -c, c) * h, low, high)``, ``eps ~ N(0, I)``
-        drawn from :attr:`smoothing_gen` (TD3 Eq. 15 and Section 5.3)."""
+        drawn from :attr:`smoothing_gen` (Fujimoto et al. 2018, Section 5.3)."""
         eps = torch.randn(batch.actions.shape, generator=self.smoothing_gen, device=self.device)
         clip = self.cfg.target_noise_clip
         noise = (eps * self.target_noise_std()).clamp(-clip, clip) * self.actor.action_scale

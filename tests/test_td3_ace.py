@@ -74,7 +74,7 @@ def _hand_q(critic: torch.nn.Module, obs: torch.Tensor, action: torch.Tensor) ->
 
 
 def _hand_target(agent: TD3Agent, batch: Batch, gen_state: torch.Tensor, sigma: torch.Tensor) -> tuple[torch.Tensor, int]:
-    """TD3's target (Fujimoto et al. 2018, Eq. 15 and Algorithm 1) written out from scratch;
+    """TD3's target (Fujimoto et al. 2018, Section 5.3 and Algorithm 1) written out from scratch;
     also how many noise entries the 0.5 clip cut."""
     low, high = torch.as_tensor(LOW), torch.as_tensor(HIGH)
     half, mid = (high - low) / 2, (high + low) / 2
