@@ -106,6 +106,8 @@ VARIANTS: dict[str, Variant] = {
     "ace-rnd": Variant(causal_entropy=True, soft_reset=True, rnd=True),  # both together (an ablation)
 }
 ALGOS: tuple[str, ...] = tuple(VARIANTS)
+#: ``--population P`` trains P seeds in one process (``python -m integrations.study --population``).
+SUPPORTS_POPULATION = True
 
 
 def variants_help(variants: dict[str, Variant]) -> str:

@@ -90,7 +90,7 @@ ROOT = Path(__file__).resolve().parent.parent
 DONE = "study_done.json"
 #: Flags the study sets for every run itself; passing them through would be ambiguous.
 OWNED_FLAGS = ("--env", "--algo", "--seed", "--total-steps", "--eval-every", "--out", "--resume", "--progress",
-               "--no-progress", "--no-resume", "--threads")
+               "--no-progress", "--no-resume", "--threads", "--population")
 #: How often (seconds) a running run's eval.csv is read for new rows.
 POLL_S = 0.5
 
@@ -201,6 +201,8 @@ class Study:
     steps_forced: bool = False
     #: torch / OpenMP threads of each run (the agents' ``--threads`` and OMP_NUM_THREADS).
     threads: int = 1
+    #: seeds packed per population run (agents with ``--population``); 1: a process per seed.
+    population: int = 1
 
     def steps_for(self, env: str) -> int:
         """The step budget of ``env``."""
@@ -223,15 +225,36 @@ class Run:
     seed: int
     out: Path
     argv: tuple[str, ...]
+    #: seeds ``seed .. seed + population - 1`` trained together in one process (the agent's
+    #: ``--population``): ``out`` is then ``<env-slug>/<algo>``, holding a ``seed_<s>`` per member
+    population: int = 1
 
     @property
     def name(self) -> str:
+        if self.population > 1:
+            return f"{self.algo} {self.env} seeds {self.seed}-{self.seed + self.population - 1}"
         return f"{self.algo} {self.env} seed {self.seed}"
 
     @property
     def rel(self) -> str:
-        """The run folder relative to the study root (``<env-slug>/<algo>/seed_<seed>``)."""
+        """The run folder relative to the study root (``<env-slug>/<algo>/seed_<seed>``;
+        ``<env-slug>/<algo>`` for a population)."""
+        if self.population > 1:
+            return f"{env_slug(self.env)}/{self.algo}"
         return f"{env_slug(self.env)}/{self.algo}/seed_{self.seed}"
+
+    @property
+    def marker(self) -> Path:
+        """The ``study_done`` marker of the run (one per population in its folder)."""
+        if self.population > 1:
+            return self.out / f"study_done_seeds_{self.seed}-{self.seed + self.population - 1}.json"
+        return self.out / DONE
+
+    @property
+    def watch(self) -> Path:
+        """The folder whose ``eval.csv`` is printed as it grows and where the process's
+        output goes (a population's first member)."""
+        return self.out / f"seed_{self.seed}" if self.population > 1 else self.out
 
     def command(self, python: str = sys.executable) -> list[str]:
         """The agent process, resuming from the run's checkpoint if there is one."""
@@ -239,7 +262,7 @@ class Run:
 
     def finished(self) -> bool:
         """Done before with exactly this command line."""
-        return marker_matches(self.out / DONE, self.argv)
+        return marker_matches(self.marker, self.argv)
 
 
 def marker_matches(marker: Path, argv: Sequence[str]) -> bool:
@@ -252,18 +275,55 @@ def marker_matches(marker: Path, argv: Sequence[str]) -> bool:
         return False
 
 
+def seed_groups(seeds: Sequence[int], size: int) -> list[tuple[int, int]]:
+    """``(first seed, count)`` of runs of consecutive seeds, at most ``size`` each (what one
+    population run can train: seeds ``s, s + 1, ...``).
+
+    Example:
+        >>> seed_groups([0, 1, 2, 3, 4, 7, 8], 3)
+        [(0, 3), (3, 2), (7, 2)]
+    """
+    groups: list[tuple[int, int]] = []
+    for seed in sorted(set(seeds)):
+        if groups and groups[-1][0] + groups[-1][1] == seed and groups[-1][1] < size:
+            groups[-1] = (groups[-1][0], groups[-1][1] + 1)
+        else:
+            groups.append((seed, 1))
+    return groups
+
+
+def supports_population(algo: str) -> bool:
+    """Whether the agent of ``algo`` trains a ``--population`` (its module says
+    ``SUPPORTS_POPULATION = True``)."""
+    spec = agent_of(algo)
+    return bool(getattr(importlib.import_module(spec.module), "SUPPORTS_POPULATION", False))
+
+
 def plan_runs(study: Study) -> list[Run]:
     """All runs, seed-major so that the algorithms of one (env, seed) run close together in
-    time (under parallel jobs they share the machine's load)."""
+    time (under parallel jobs they share the machine's load). With ``study.population`` > 1,
+    the consecutive seeds of an (env, algo) whose agent supports it are packed into
+    population runs of at most that many members (:func:`seed_groups`)."""
     runs = []
+    packed = {a for a in study.algos if study.population > 1 and supports_population(a)}
+    groups = seed_groups(study.seeds, study.population) if packed else []
     for seed in study.seeds:
         for env in study.envs:
             for algo in study.algos:
                 agent_of(algo)
+                common = ("--total-steps", str(study.steps_for(env)), "--eval-every", str(study.eval_every),
+                          "--threads", str(study.threads), "--no-progress", *study.flags_for(env))
+                group = next((g for g in groups if g[0] == seed), None) if algo in packed else None
+                if algo in packed and group is None:  # a later seed of a population started at an earlier one
+                    continue
+                if group is not None and group[1] > 1:
+                    out = study.root / env_slug(env) / algo
+                    argv = ("--env", env, "--algo", algo, "--seed", str(seed), "--population", str(group[1]),
+                            "--out", str(out), *common)
+                    runs.append(Run(env, algo, seed, out, argv, population=group[1]))
+                    continue
                 out = study.root / env_slug(env) / algo / f"seed_{seed}"
-                argv = ("--env", env, "--algo", algo, "--seed", str(seed), "--total-steps", str(study.steps_for(env)),
-                        "--eval-every", str(study.eval_every), "--out", str(out), "--threads", str(study.threads),
-                        "--no-progress", *study.flags_for(env))
+                argv = ("--env", env, "--algo", algo, "--seed", str(seed), "--out", str(out), *common)
                 runs.append(Run(env, algo, seed, out, argv))
     return runs
 
@@ -378,13 +438,13 @@ def run_agent(cmd: Sequence[str], out: Path, threads: int = 1, on_eval: Callable
 
 
 def _write_marker(run: Run, seconds: float) -> None:
-    (run.out / DONE).write_text(json.dumps({"argv": list(run.argv), "seconds": seconds}, indent=2))
+    run.marker.write_text(json.dumps({"argv": list(run.argv), "seconds": seconds}, indent=2))
 
 
 def execute(run: Run, threads: int, verbose: bool = True) -> tuple[Run, int, float]:
     """Run one training process (resuming from its checkpoint if any); returns its exit code."""
     t0 = time.perf_counter()
-    rc = run_agent(run.command(), run.out, threads, (lambda row: print(format_eval(run.name, row), flush=True))
+    rc = run_agent(run.command(), run.watch, threads, (lambda row: print(format_eval(run.name, row), flush=True))
                    if verbose else None)
     seconds = time.perf_counter() - t0
     if rc == 0:
@@ -405,7 +465,7 @@ def run_local(runs: Sequence[Run], jobs: int, threads: int, verbose: bool = True
         futures = [pool.submit(execute, r, threads, verbose) for r in todo]
         for done, fut in enumerate(as_completed(futures), 1):
             run, rc, seconds = fut.result()
-            status = "ok" if rc == 0 else f"FAILED (exit {rc}, see {run.out / 'study_stdout.log'})"
+            status = "ok" if rc == 0 else f"FAILED (exit {rc}, see {run.watch / 'study_stdout.log'})"
             print(f"[{done}/{len(todo)}] {run.name}: {status} in {seconds / 60:.1f} min "
                   f"(study {(time.perf_counter() - t0) / 60:.1f} min)", flush=True)
             if rc != 0:
@@ -489,10 +549,10 @@ def ray_execute(run: Run, threads: int, storage: str | None = None) -> dict[str,
     t0 = time.perf_counter()
     here = Path(importlib.import_module("integrations").__file__).resolve().parent.parent
     if storage is None:
-        rc = run_agent(run.command(), run.out, threads, lambda row: print(format_eval(run.name, row), flush=True),
+        rc = run_agent(run.command(), run.watch, threads, lambda row: print(format_eval(run.name, row), flush=True),
                        cwd=here)
         if rc != 0:
-            raise StudyError(f"{run.name}: exit {rc} (see {run.out / 'study_stdout.log'})")
+            raise StudyError(f"{run.name}: exit {rc} (see {run.watch / 'study_stdout.log'})")
         _write_marker(run, time.perf_counter() - t0)
         return {"run": run.rel, "seconds": time.perf_counter() - t0}
     fs, base = _fs(storage)
@@ -788,6 +848,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, list[str
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--jobs", type=int, default=1, help="local: runs in parallel (processes)")
     p.add_argument("--threads", type=int, default=1, help="torch / OpenMP threads per run (the agents' --threads)")
+    p.add_argument("--population", type=int, default=1,
+                   help="train up to this many consecutive seeds of an (env, algo) in one process with batched "
+                        "networks (the agents' --population; SAC variants and BAC); 1: one process per seed")
     p.add_argument("--address", default=None, help="ray: cluster to join ('auto', 'ray://host:10001'); none: embedded")
     p.add_argument("--num-cpus", type=float, default=None, help="ray, embedded: CPUs Ray may use (default: all)")
     p.add_argument("--cpus-per-run", type=float, default=1.0, help="ray: CPUs of each run (fractions allowed)")
@@ -803,7 +866,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, list[str
     p.add_argument("--report-only", action="store_true", help="only report the runs already in --out")
     p.add_argument("--dry-run", action="store_true", help="print the runs' commands and exit")
     args, passthrough = p.parse_known_args(argv)
-    for name in ("jobs", "threads", "max_retries", "num_samples", "total_steps", "eval_every"):
+    for name in ("jobs", "threads", "max_retries", "num_samples", "total_steps", "eval_every", "population"):
         value = getattr(args, name)
         if value is not None and value < (0 if name == "max_retries" else 1):
             p.error(f"--{name.replace('_', '-')} must be >= {0 if name == 'max_retries' else 1}, got {value}")
@@ -814,6 +877,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, list[str
         for name in ("address", "storage", "search"):
             if getattr(args, name) is not None:
                 p.error(f"--{name} needs --backend ray")
+    if args.population > 1 and (args.search or is_uri(args.storage)):
+        p.error("--population packs grid runs on a local or shared path: not with --search or a URI --storage")
     if args.search and not args.space:
         p.error("--search needs --space key=low:high[:log] ...")
     return args, passthrough
@@ -833,7 +898,7 @@ def build_study(args: argparse.Namespace, passthrough: Sequence[str]) -> Study:
     return Study(algos=list(merged["algos"]), envs=list(merged["envs"]), seeds=[int(s) for s in merged["seeds"]],
                  total_steps=int(merged["total_steps"]), eval_every=int(merged["eval_every"]), root=root,
                  flags=[*merged["flags"], *passthrough], env_settings=env_settings,
-                 steps_forced=args.total_steps is not None, threads=args.threads)
+                 steps_forced=args.total_steps is not None, threads=args.threads, population=args.population)
 
 
 def write_study_report(study: Study, args: argparse.Namespace, header: str) -> Path | None:

@@ -223,3 +223,55 @@ def test_refusals() -> None:
         stack_modules([nn.ParameterList([nn.Parameter(torch.zeros(2))]) for _ in range(2)])
     with pytest.raises(ValueError, match="no leading axis of 3"):
         PopulationAdam([nn.Parameter(torch.zeros(4, 2))], 3)
+
+
+# ---------------------------------------------------------------------------- commits and studies
+def _fake_checkpoint(path: Path, step: int) -> None:
+    from integrations.common.checkpoint import save_checkpoint
+
+    save_checkpoint(path, {"step": step})
+
+
+def _steps(paths: list[Path]) -> list[int]:
+    from integrations.common.checkpoint import load_checkpoint
+
+    return [int(load_checkpoint(p)["step"]) for p in paths]
+
+
+def test_an_interrupted_checkpoint_commit_is_finished_or_undone(tmp_path) -> None:
+    from integrations.common.loop import NEXT_CHECKPOINT, recover_checkpoints
+
+    paths = [tmp_path / f"seed_{k}" / "checkpoint.pt" for k in range(3)]
+    for p in paths:
+        _fake_checkpoint(p, 10)
+    # killed while renaming: member 0 renamed, members 1 and 2 still "next" at step 20 -> finish
+    _fake_checkpoint(paths[0], 20)
+    for p in paths[1:]:
+        _fake_checkpoint(p.with_name(NEXT_CHECKPOINT), 20)
+    recover_checkpoints(paths)
+    assert _steps(paths) == [20, 20, 20] and not any(p.with_name(NEXT_CHECKPOINT).exists() for p in paths)
+    # killed while writing: only member 0's "next" at step 30 exists -> undo, the commit at 20 stays
+    _fake_checkpoint(paths[0].with_name(NEXT_CHECKPOINT), 30)
+    recover_checkpoints(paths)
+    assert _steps(paths) == [20, 20, 20] and not paths[0].with_name(NEXT_CHECKPOINT).exists()
+
+
+def test_the_study_packs_seeds_into_population_runs(tmp_path) -> None:
+    from integrations.study import main as study
+
+    argv = ["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "1", "2", "--population", "2",
+            "--total-steps", "150", "--eval-every", "150", "--out", str(tmp_path), "--learning-starts", "100",
+            "--hidden", "16", "--batch-size", "16", "--eval-episodes", "1"]
+    assert study(argv) == 0
+    cell = tmp_path / "Pendulum-v1" / "sac"
+    assert sorted(p.name for p in cell.glob("seed_*")) == ["seed_0", "seed_1", "seed_2"]
+    assert sorted(p.name for p in cell.glob("study_done*")) == ["study_done_seeds_0-1.json"]
+    assert (cell / "seed_2" / "study_done.json").is_file()  # a group of one seed is an ordinary run
+    assert json.loads((cell / "seed_1" / "config.json").read_text())["population"] == 2
+    rows = (tmp_path / "study.csv").read_text()
+    assert "sac" in rows
+    assert sorted(r.seed for r in find_runs(tmp_path)) == [0, 1, 2]
+    # a second call finds every run finished
+    mtime = (cell / "seed_0" / "eval.csv").stat().st_mtime
+    assert study(argv) == 0
+    assert (cell / "seed_0" / "eval.csv").stat().st_mtime == mtime

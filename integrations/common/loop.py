@@ -66,7 +66,7 @@ __all__ = [
     "set_threads", "resolve_device",
     "progress_postfix", "advance_progress", "print_summary", "RESUME_MAY_DIFFER", "STOP_SIGNALS",
     "resume_config_differences", "check_resume_config", "interruptible", "progress_bar", "load_into",
-    "PRESET_NAMES", "update_start", "TrainingRun", "train_runs",
+    "PRESET_NAMES", "update_start", "TrainingRun", "train_runs", "recover_checkpoints", "NEXT_CHECKPOINT",
 ]
 
 #: Configuration fields that may differ between a checkpoint and the run resuming it:
@@ -507,8 +507,9 @@ class TrainingRun:
         self.last_return = math.nan
         self.metrics: dict[str, Any] = {}
 
-    def checkpoint(self, step: int) -> None:
-        """Write the run's checkpoint at ``step`` (once per step)."""
+    def checkpoint(self, step: int, path: Path | None = None) -> None:
+        """Write the run's checkpoint at ``step`` (once per step) to its ``checkpoint.pt``,
+        or to ``path`` (a population's first phase, see :func:`train_runs`)."""
         if self.saved_at == step:  # already written at this step (periodic, then a stop signal)
             return
         state = {
@@ -516,7 +517,7 @@ class TrainingRun:
             "action_rng": self.action_rng.bit_generator.state, "step": step, "episode": self.episode,
             "last_eval": self.last_eval, "config": dataclasses.asdict(self.cfg),
         }
-        save_checkpoint(self.ckpt_path, state)
+        save_checkpoint(self.ckpt_path if path is None else path, state)
         self.saved_at = step
         if self.on_checkpoint is not None:
             self.on_checkpoint(state)
@@ -567,6 +568,42 @@ class TrainingRun:
                 "plots": plots, "causal_summary": causal_summary(self.agent)}
 
 
+#: A population member's checkpoint written but not yet committed (see :func:`train_runs`).
+NEXT_CHECKPOINT = "checkpoint.next.pt"
+
+
+def recover_checkpoints(paths: list[Path]) -> None:
+    """Finish or undo a population's checkpoint commit that a kill interrupted.
+
+    The members' new checkpoints are all written as ``checkpoint.next.pt`` before any is
+    renamed over ``checkpoint.pt``. If every member has its newest state (a ``next`` file,
+    or an already renamed ``checkpoint.pt``) at one step, the renames are finished;
+    otherwise the writing did not finish and the ``next`` files are removed, which leaves
+    the previous commit.
+    """
+    def step_of(path: Path) -> int | None:
+        if not path.is_file():
+            return None
+        try:
+            return int(load_checkpoint(path, require=("step",))["step"])
+        except (CheckpointError, OSError, KeyError, ValueError):
+            return None
+
+    nexts = [p.with_name(NEXT_CHECKPOINT) for p in paths]
+    if not any(n.exists() for n in nexts):
+        return
+    newest = [step_of(n) if n.exists() else step_of(p) for p, n in zip(paths, nexts, strict=True)]
+    complete = None not in newest and len(set(newest)) == 1
+    for p, n in zip(paths, nexts, strict=True):
+        if n.exists():
+            if complete:
+                os.replace(n, p)
+            else:
+                n.unlink()
+    print(("finished" if complete else "undid") + f" an interrupted checkpoint commit of {len(paths)} members",
+          file=sys.stderr)
+
+
 class _Loggers:
     """The runs' loggers closed together (what :func:`interruptible` closes)."""
 
@@ -595,6 +632,8 @@ def train_runs(
     Returns each run's summary.
     """
     set_threads(cfg.threads)
+    if len(runs) > 1 and cfg.resume:
+        recover_checkpoints([Path(run.cfg.out) / "checkpoint.pt" for run in runs])
     for run in runs:
         run.open(on_checkpoint)
     if len({run.step for run in runs}) > 1:
@@ -603,8 +642,17 @@ def train_runs(
     step = runs[0].step
 
     def checkpoint() -> None:
-        for run in runs:
-            run.checkpoint(step)
+        if len(runs) == 1:
+            runs[0].checkpoint(step)
+            return
+        # a population commits its members' checkpoints together: all are written next to
+        # the old ones first, then renamed over them (recover_checkpoints finishes or undoes
+        # a commit that a kill interrupted)
+        pending = [run for run in runs if run.saved_at != step]
+        for run in pending:
+            run.checkpoint(step, path=run.ckpt_path.with_name(NEXT_CHECKPOINT))
+        for run in pending:
+            os.replace(run.ckpt_path.with_name(NEXT_CHECKPOINT), run.ckpt_path)
 
     update_after = update_start(cfg)
     bar = progress_bar(cfg, step)
