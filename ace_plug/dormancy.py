@@ -683,6 +683,9 @@ class DormancyGuidedReset:
             e.g. :func:`orthogonal_init` (the authors' code); None: each layer's
             ``reset_parameters()`` (PyTorch's default init).
         target_init: ``"shared"`` or ``"own"``, see :func:`soft_reset`.
+        policy_targets: target copies of the policy (TD3's and DDPG's actor target),
+            blended with the policy's eta toward its fresh network (``"shared"``) or a
+            fresh init of their own (``"own"``), like a group's targets.
 
     Example:
         >>> import torch
@@ -714,6 +717,7 @@ class DormancyGuidedReset:
         strict: bool = False,
         init_fn: Callable[[nn.Module], None] | None = None,
         target_init: str = "shared",
+        policy_targets: TargetsLike = (),
     ) -> None:
         if interval < 1:
             raise ValueError(f"interval must be >= 1, got {interval}")
@@ -732,6 +736,7 @@ class DormancyGuidedReset:
         self.target_init = target_init
         self.policy = policy
         self.policy_optim = policy_optim
+        self.policy_targets = _as_targets(policy_targets, "policy_targets")
         self.others = [_as_group(o) for o in others]
         self.interval = int(interval)
         self.start = int(start)
@@ -803,7 +808,8 @@ class DormancyGuidedReset:
         dormancy = sum(d for d, _ in counts.values()) / sum(n for _, n in counts.values())
         eta = min(max(dormancy, self.eta_min), self.eta_max)
         if reset:
-            soft_reset(self.policy, self.policy_optim, eta, generator=self.generator, init_fn=self.init_fn)
+            soft_reset(self.policy, self.policy_optim, eta, generator=self.generator, init_fn=self.init_fn,
+                       targets=self.policy_targets, target_init=self.target_init)
             for group in self.others:
                 soft_reset(group.module, group.optim, eta, generator=self.generator, targets=group.targets,
                            init_fn=self.init_fn, target_init=self.target_init)

@@ -44,11 +44,10 @@ spurious peaks are not corrected by the reward, and the target would change when
 weights are refitted. ACE's claim is about where to *explore*, which in TD3 is the
 behaviour noise only.
 
-The actor target is reset with the others. :class:`ace_plug.dormancy.DormancyGuidedReset`
-blends the policy itself without targets, so the actor target is one more group of its
-reset (``ResetGroup(actor_target)``): it moves with the same eta toward a fresh
-initialisation of its own (as the authors' code treats its critic target, ``--target-reset
-own``), not toward the actor's fresh network.
+The actor target is reset with the actor (``DormancyGuidedReset(policy_targets=...)``):
+with the same eta, toward the actor's fresh network (``--target-reset shared``, as the
+critic target moves toward the critic's) or toward a fresh initialisation of its own
+(``--target-reset own``, as the authors' code treats its critic target).
 
 Run ``python integrations/td3_ace.py --help`` for every flag.
 """
@@ -239,7 +238,7 @@ class TD3Agent:
         if variant.soft_reset:
             reset = DormancyGuidedReset(
                 self.actor, self.actor_opt,
-                others=[ResetGroup(self.critic, self.critic_opt, [self.critic_target]), ResetGroup(self.actor_target)],
+                others=[ResetGroup(self.critic, self.critic_opt, [self.critic_target])], policy_targets=[self.actor_target],
                 interval=cfg.reset_interval, start=cfg.reset_start, tau=cfg.dormancy_tau, eta_max=cfg.eta_max,
                 eta_min=cfg.eta_min, measure_every=cfg.log_every, generator=cfg.seed, strict=cfg.dormancy_strict,
                 init_fn=orthogonal_init if cfg.reset_init == "orthogonal" else None, target_init=cfg.target_reset,

@@ -41,10 +41,11 @@ from integrations.drm_ace import DrMAgent, DrMConfig
 from integrations.make_dataset import MakeDatasetConfig
 from integrations.redq_ace import REDQAgent, REDQConfig
 from integrations.sac_ace import SACAgent, SACConfig
+from integrations.td3_ace import TD3Config
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny networks (tests/conftest.py)
 
-CONFIGS = (RunConfig, OnlineConfig, SACConfig, REDQConfig, BACConfig, DrMConfig, CQLConfig, MakeDatasetConfig)
+CONFIGS = (RunConfig, OnlineConfig, SACConfig, REDQConfig, BACConfig, DrMConfig, CQLConfig, MakeDatasetConfig, TD3Config)
 CPU = torch.device("cpu")
 
 

@@ -31,6 +31,7 @@ from integrations.cql_ace import CQLAgent, CQLConfig, dataset_buffer
 from integrations.drm_ace import DrMAgent, DrMConfig
 from integrations.redq_ace import REDQAgent, REDQConfig
 from integrations.sac_ace import SACAgent, SACConfig, train
+from integrations.td3_ace import TD3Agent, TD3Config
 
 CPU = torch.device("cpu")
 SPACE = gym.spaces.Box(np.array([-2.0, -1.0], np.float32), np.array([2.0, 1.0], np.float32))
@@ -224,8 +225,12 @@ def _drm(precision: str = "bf16") -> tuple[Any, Any]:
     return agent, buf
 
 
+def _td3(precision: str = "bf16") -> tuple[Any, Any]:
+    return TD3Agent(3, SPACE, TD3Config(**SMALL, precision=precision, algo="ace-td3"), CPU), _filled()
+
+
 AGENTS: dict[str, Callable[..., tuple[Any, Any]]] = {
-    "redq": _redq, "bac": _bac, "cql": _cql, "cql-lagrange": lambda precision="bf16": _cql(precision, True),
+    "td3": _td3, "redq": _redq, "bac": _bac, "cql": _cql, "cql-lagrange": lambda precision="bf16": _cql(precision, True),
     "drm": _drm,
 }
 
@@ -234,7 +239,8 @@ AGENTS: dict[str, Callable[..., tuple[Any, Any]]] = {
 def test_bf16_update_of_every_agent_keeps_float32(name):
     torch.manual_seed(0)
     agent, buffer = AGENTS[name]()
-    metrics = agent.update(buffer)
+    for _ in range(getattr(agent.cfg, "policy_delay", 1)):  # TD3: the actor steps on every 2nd update
+        metrics = agent.update(buffer)
     assert metrics
     for key, value in metrics.items():
         if isinstance(value, torch.Tensor) and value.is_floating_point():

@@ -174,11 +174,11 @@ def test_reset_blends_actor_critics_and_targets_exactly(tmp_path):
     old = {name: copy.deepcopy(getattr(agent, name)) for name in ("actor", "critic", "actor_target", "critic_target")}
     gen = torch.Generator()
     gen.set_state(agent.ace.ace_reset.generator.get_state())
-    # the fresh networks, one seed per network from the reset's generator: actor, critic
-    # (shared by the critic target, --target-reset shared), actor target (its own)
+    # the fresh networks, one seed per network from the reset's generator: actor (shared by the
+    # actor target), critic (shared by the critic target): --target-reset shared
     phi = {"actor": fresh_init(old["actor"], generator=gen), "critic": fresh_init(old["critic"], generator=gen)}
     phi["critic_target"] = phi["critic"]
-    phi["actor_target"] = fresh_init(old["actor_target"], generator=gen)
+    phi["actor_target"] = phi["actor"]
     assert len(agent.actor_opt.state) > 0 and len(agent.critic_opt.state) > 0
     event = agent.ace.after_actor_backward()
     assert event.reset and event.eta == 0.5
