@@ -338,6 +338,18 @@ class ACE:
             out["reset_eta"] = float(events[-1].eta) if events else float("nan")
         return out
 
+    def causal_progress(self) -> dict[str, Any]:
+        """The ``causal/`` keys of :meth:`progress` (uniform and skipped fits, weight
+        spread: whether ACE's entropy is SAC's), for an agent's training log; empty
+        without the causal piece."""
+        return {k: v for k, v in self.progress().items() if k.startswith("causal/")}
+
+    def fit_history(self) -> tuple[list[int], list[list[float]]]:
+        """``(steps, weights)`` of the causal fits: the transitions observed at each fit's
+        data snapshot and the weights it gave (for a plot of the weights over training)."""
+        fits = self.history["fits"]
+        return [h.step for h in fits], [np.asarray(h.weights).tolist() for h in fits]
+
     def causal_summary(self) -> str | None:
         """The end-of-run line on the causal weights, e.g. "3 of 5 fits gave uniform weights
         (1 skipped)" (:meth:`CausalWeights.summary_line

@@ -460,11 +460,10 @@ class DrMAgent:
         """``dorm`` (beta), ``std`` (mean noise std) and ``weights`` (the causal weights; DrM: ones)."""
         return {"dorm": float(self.beta), "std": float(self.noise_std().mean()),
                 "weights": self.ace.weights.cpu().numpy(),
-                **{k: v for k, v in self.ace.progress().items() if k.startswith("causal/")}}
+                **self.ace.causal_progress()}
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:
-        fits = self.ace.history["fits"]
-        return [h.step for h in fits], [np.asarray(h.weights).tolist() for h in fits]
+        return self.ace.fit_history()
 
     def state_dict(self) -> dict[str, Any]:
         nets = ("encoder", "actor", "critic", "critic_target", "value")

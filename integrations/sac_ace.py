@@ -411,15 +411,14 @@ class SACBase(abc.ABC):
         if self.ace.causal_tracker is not None:
             out["weights"] = self.ace.weights.cpu().numpy()
             # causal/uniform_fits, causal/skipped_fits, causal/weight_spread: when ACE was SAC
-            out.update({k: v for k, v in self.ace.progress().items() if k.startswith("causal/")})
+            out.update(self.ace.causal_progress())
         if math.isfinite(self.ace.dormancy):
             out["dorm"] = self.ace.dormancy
         return out
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:
         """Steps (transitions observed at each fit's data snapshot) and weights of the fits."""
-        fits = self.ace.history["fits"]
-        return [h.step for h in fits], [np.asarray(h.weights).tolist() for h in fits]
+        return self.ace.fit_history()
 
     def state_dict(self) -> dict[str, Any]:
         return {

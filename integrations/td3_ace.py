@@ -359,7 +359,7 @@ class TD3Agent:
         out: dict[str, Any] = {}
         if self.ace.causal_tracker is not None:
             out["weights"] = self.ace.weights.cpu().numpy()
-            out.update({k: v for k, v in self.ace.progress().items() if k.startswith("causal/")})
+            out.update(self.ace.causal_progress())
             std = self.noise_std(self.cfg.exploration_noise)
             out["noise_std_max"] = float(std.max())
             out["noise_std_min"] = float(std.min())
@@ -369,8 +369,7 @@ class TD3Agent:
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:
         """Steps (transitions observed at each fit's data snapshot) and weights of the fits."""
-        fits = self.ace.history["fits"]
-        return [h.step for h in fits], [np.asarray(h.weights).tolist() for h in fits]
+        return self.ace.fit_history()
 
     def state_dict(self) -> dict[str, Any]:
         return {

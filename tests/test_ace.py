@@ -214,3 +214,18 @@ def test_fit_on_fits_at_once_and_maybe_refit_adds_nothing():
     off = ACE(A, causal=False, reset=False)
     assert not off.fit_on(s, a, r) and not off.maybe_refit() and torch.equal(off.weights, torch.ones(A))
     ace.close()
+
+
+def test_fit_history_and_causal_progress_come_from_the_fits():
+    ace = ACE(3, causal_sample_size=200, causal_interval=200, reset=False, causal_sync=True)
+    s, a, r, _ = synthetic_transitions(400, state_dim=4, action_dim=3)
+    ace.observe(s[:200], a[:200], r[:200])
+    ace.observe(s[200:], a[200:], r[200:])
+    steps, weights = ace.fit_history()
+    assert steps == [h.step for h in ace.history["fits"]] == [200, 400]
+    np.testing.assert_allclose(weights[-1], ace.weights.numpy(), rtol=1e-6)
+    progress = ace.causal_progress()
+    assert sorted(progress) == ["causal/skipped_fits", "causal/uniform_fits", "causal/weight_spread"]
+    assert progress["causal/weight_spread"] == pytest.approx(float(ace.weights.max() / ace.weights.min()), rel=1e-6)
+    assert ACE(3, causal=False, reset=False).causal_progress() == {}
+    ace.close()
