@@ -209,16 +209,21 @@ class PopulationAdam(torch.optim.Optimizer):
                     raise ValueError(f"a parameter of shape {tuple(p.shape)} has no leading axis of "
                                      f"{self.population} members")
 
-    def _state(self, p: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _state(self, p: torch.Tensor) -> dict[str, Any]:
         state = self.state[p]
         if not state:
-            state["step"] = torch.zeros(self.population, dtype=torch.float64)
+            n = self.population
+            state["step"] = np.zeros(n)  # one step count per member (float64, as torch's Python-side count)
             state["exp_avg"] = torch.zeros_like(p, memory_format=torch.contiguous_format)
             state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.contiguous_format)
+            state["views"] = (state["exp_avg"].view(n, -1), state["exp_avg_sq"].view(n, -1))
         return state
 
     @torch.no_grad()
     def step(self, closure: Callable[[], float] | None = None) -> float | None:  # type: ignore[override]
+        """One Adam step of every member: the moments with ``torch._foreach`` ops over all
+        parameters at once, the bias corrections per member (one ``(P, 1)`` factor per
+        parameter, shared by the parameters whose members are at the same steps)."""
         loss = None
         if closure is not None:
             with torch.enable_grad():
@@ -227,26 +232,37 @@ class PopulationAdam(torch.optim.Optimizer):
         for group in self.param_groups:
             beta1, beta2 = group["betas"]
             lr, eps = group["lr"], group["eps"]
-            cache: dict[bytes, tuple[torch.Tensor, torch.Tensor]] = {}
-            for p in group["params"]:
-                if p.grad is None:
-                    continue
+            params = [p for p in group["params"] if p.grad is not None]
+            if not params:
+                continue
+            cache: dict[tuple[bytes, Any, Any], tuple[torch.Tensor, torch.Tensor]] = {}
+            step_sizes, bc2_sqrts, flat, grads, avgs, avg_sqs = [], [], [], [], [], []
+            for p in params:
                 state = self._state(p)
                 step = state["step"]
-                step += 1
-                key = step.numpy().tobytes() + str(p.device).encode()
-                if key not in cache:  # per-member corrections, shared by parameters at the same steps
+                step += 1.0
+                key = (step.tobytes(), p.device, p.dtype)
+                if key not in cache:  # per-member corrections, as torch's Adam computes them (float64)
                     bc1 = 1.0 - beta1 ** step
                     bc2 = 1.0 - beta2 ** step
-                    cache[key] = ((lr / bc1).to(device=p.device, dtype=p.dtype).view(n, 1),
-                                  bc2.sqrt().to(device=p.device, dtype=p.dtype).view(n, 1))
+                    cache[key] = (torch.from_numpy(lr / bc1).to(device=p.device, dtype=p.dtype).view(n, 1),
+                                  torch.from_numpy(np.sqrt(bc2)).to(device=p.device, dtype=p.dtype).view(n, 1))
                 step_size, bc2_sqrt = cache[key]
-                grad = p.grad.reshape(n, -1)
-                exp_avg, exp_avg_sq = state["exp_avg"].view(n, -1), state["exp_avg_sq"].view(n, -1)
-                exp_avg.lerp_(grad, 1.0 - beta1)
-                exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
-                denom = (exp_avg_sq.sqrt() / bc2_sqrt).add_(eps)
-                p.view(n, -1).addcdiv_(exp_avg * step_size, denom, value=-1.0)
+                step_sizes.append(step_size)
+                bc2_sqrts.append(bc2_sqrt)
+                flat.append(p.view(n, -1))
+                grads.append(p.grad.reshape(n, -1))
+                avgs.append(state["views"][0])
+                avg_sqs.append(state["views"][1])
+            torch._foreach_lerp_(avgs, grads, 1.0 - beta1)
+            torch._foreach_mul_(avg_sqs, beta2)
+            torch._foreach_addcmul_(avg_sqs, grads, grads, value=1.0 - beta2)
+            denom = torch._foreach_sqrt(avg_sqs)
+            torch._foreach_div_(denom, bc2_sqrts)
+            torch._foreach_add_(denom, eps)
+            update = torch._foreach_mul(avgs, step_sizes)
+            torch._foreach_div_(update, denom)
+            torch._foreach_sub_(flat, update)
         return loss
 
     def clear_member(self, p: torch.Tensor, member: int) -> None:
@@ -289,7 +305,7 @@ class FusedOptimizerState(MutableMapping):
             raise KeyError("no optimiser state for this parameter")
         link = self._link(p)
         assert link is not None
-        state = self.fused.state[link.fused]
+        state = self.fused.state[link.fused]  # its "views" entry is the fused optimiser's own
         return {"step": torch.tensor(float(state["step"][link.index]), dtype=torch.float32),
                 "exp_avg": link.view(state["exp_avg"]), "exp_avg_sq": link.view(state["exp_avg_sq"])}
 
