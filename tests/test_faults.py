@@ -275,20 +275,26 @@ class TestStopSignalsCheckpointAtAStepBoundary:
 
 
 # ------------------------------------------------------ stop signals on a real run (slow)
+#: The first checkpoint (after which the signal comes) at step 150: after the first causal
+#: fit (step 100) and 50 updates, so the state compared holds a fit, Adam moments and a
+#: partly filled buffer; every step before it is paid twice (the run and its reference).
+CHECKPOINT_EVERY, LEARNING_STARTS = 150, 100
+
+
 def _sac_cmd(out: Path) -> list[str]:
     return [sys.executable, str(ROOT / "integrations" / "sac_ace.py"), "--env", "Pendulum-v1", "--algo", "ace",
-            "--total-steps", "20000", "--learning-starts", "200", "--hidden", "32", "--batch-size", "32",
-            "--causal-sample-size", "200", "--causal-interval", "200", "--checkpoint-every", "300",
+            "--total-steps", "20000", "--learning-starts", str(LEARNING_STARTS), "--hidden", "32", "--batch-size",
+            "32", "--causal-sample-size", "100", "--causal-interval", "100", "--checkpoint-every", str(CHECKPOINT_EVERY),
             "--eval-every", "100000", "--eval-episodes", "1", "--buffer-size", "10000", "--out", str(out),
             "--device", "cpu", "--no-progress", "--seed", "3", "--threads", "1"]
 
 
-@pytest.mark.slow
 def _default_stop_signals() -> None:
     for name in ("SIGINT", "SIGTERM", "SIGHUP"):
         signal.signal(getattr(signal, name), signal.SIG_DFL)
 
 
+@pytest.mark.slow
 class TestSignalsOnARealRun:
     """``integrations/sac_ace.py`` stopped by SIGTERM, SIGHUP, SIGINT or SIGKILL at a random
     moment: the checkpoint holds exactly the steps and updates applied, equals bit for bit
@@ -330,10 +336,10 @@ class TestSignalsOnARealRun:
         saved = load_checkpoint(ckpt)
         k = saved["step"]
         if sig == signal.SIGKILL:
-            assert k % 300 == 0
+            assert k % CHECKPOINT_EVERY == 0
         # the checkpoint holds exactly k environment steps and the updates that followed them
         assert saved["buffer"]["size"] == k and saved["agent"]["ace"]["causal"]["steps"] == k
-        assert saved["agent"]["updates"] == max(0, k - 200), f"delay {delay:.2f}s"
+        assert saved["agent"]["updates"] == max(0, k - LEARNING_STARTS), f"delay {delay:.2f}s"
 
         cfg = SACConfig(**{f.name: saved["config"][f.name] for f in dataclasses.fields(SACConfig)})
         ref_cfg = dataclasses.replace(cfg, out=str(tmp_path / "reference"), total_steps=k)

@@ -353,24 +353,37 @@ def test_use_sde_and_plain_policies_are_refused() -> None:
 
 
 # -- (3) it trains like SB3's SAC ----------------------------------------------------------
+def _pendulum_return(model: SAC) -> float:
+    """Mean return of 5 deterministic episodes on a separately seeded Pendulum."""
+    mean, _ = evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=1, seed=123), n_eval_episodes=5,
+                              deterministic=True)
+    return float(mean)
+
+
 @pytest.mark.slow
 def test_pendulum_acesac_reaches_what_sac_reaches() -> None:
-    """Same seed, same 5,500 steps: SAC gets past -400 (random: about -1,400; solved: about -150);
-    so must ACESAC, with its causal refits and a soft reset (Pendulum has 1 action dim: w = 1)."""
+    """Same seed, same 5,500 steps: ACESAC, with its causal refits and a soft reset (Pendulum has
+    1 action dim: w = 1), gets past -400 (random: about -1,400; solved: about -150), as SB3's SAC
+    does with these settings and seed.
+
+    SB3's SAC is trained only when ACESAC misses, to say in the failure whether the budget or
+    ACESAC is at fault: its passing the bar tests SB3, not this package, and it was half the
+    test's time. Measured with seed 0 and these settings: ACESAC's returns equal SAC's until
+    its reset at step 3,500 (w = 1 keeps its updates SAC's), e.g. -1,068 both at step 2,500; SAC
+    returns -808 at 3,500 and -376 at 4,000, so a shorter budget has no margin left."""
     kw = dict(learning_rate=1e-3, learning_starts=500, batch_size=64, policy_kwargs={"net_arch": [64, 64]},
               device="cpu", seed=0)
     budget, target = 5_500, -400.0
-    sac = SAC("MlpPolicy", "Pendulum-v1", **kw).learn(budget)
     ace = ACESAC("MlpPolicy", "Pendulum-v1", causal_sample_size=1_000, causal_interval=1_000,
                  reset_interval=3_000, reset_start=3_000, **kw).learn(budget)
     assert len(ace.ace_reset.history) == 1 and len(ace.causal_tracker.history) == 5
-    returns = {}
-    for name, model in (("SAC", sac), ("ACESAC", ace)):
-        eval_env = make_vec_env("Pendulum-v1", n_envs=1, seed=123)
-        returns[name], _ = evaluate_policy(model, eval_env, n_eval_episodes=5, deterministic=True)
-    print(f"Pendulum-v1 after {budget} steps: {returns}")
-    assert returns["SAC"] > target
-    assert returns["ACESAC"] > target
+    got = _pendulum_return(ace)
+    print(f"Pendulum-v1 after {budget} steps: ACESAC {got:.1f}")
+    if got <= target:
+        sac = _pendulum_return(SAC("MlpPolicy", "Pendulum-v1", **kw).learn(budget))
+        pytest.fail(f"ACESAC returns {got:.1f} <= {target} after {budget} steps; SB3's SAC with the same "
+                    f"settings and seed returns {sac:.1f} ({'so does SAC: the budget' if sac <= target else 'ACESAC'} "
+                    "is at fault)")
 
 
 # -- issue 17: fine-tune a plain SB3 SAC checkpoint; gSDE with ACE off -----------------------

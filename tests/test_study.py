@@ -202,21 +202,25 @@ def test_spec_smoke_run_on_the_local_backend(tmp_path):
 
 @pytest.mark.slow
 def test_ray_backend_equals_local_backend_and_feeds_the_same_report(tmp_path, ray_session):
-    common = ["--algos", "ace", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "1", "--total-steps", "300",
+    # two runs per backend (one agent process each, most of the test's time), side by side. On
+    # Pendulum ace and sac return the same numbers (one action dim: w = 1; no reset by step
+    # 300), so the two runs differ in seed; seeds 1 and 2, neither the default 0 nor their
+    # index: a backend that dropped, swapped or re-numbered a run's --seed gives other numbers
+    common = ["--algos", "ace", "--envs", "Pendulum-v1", "--seeds", "1", "2", "--total-steps", "300",
               "--eval-every", "100", *TINY]
     assert S.main([*common, "--out", str(tmp_path / "local"), "--jobs", "2"]) == 0
     assert S.main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray", "--cpus-per-run", "1"]) == 0
     local, remote = _eval_rows(tmp_path / "local"), _eval_rows(tmp_path / "ray")
-    assert sorted(local) == ["Pendulum-v1/ace/seed_0", "Pendulum-v1/ace/seed_1", "Pendulum-v1/sac/seed_0",
-                             "Pendulum-v1/sac/seed_1"]
+    assert sorted(local) == ["Pendulum-v1/ace/seed_1", "Pendulum-v1/ace/seed_2"]
     assert local == remote  # seeded, single-threaded runs: the same numbers on both backends
+    assert local["Pendulum-v1/ace/seed_1"] != local["Pendulum-v1/ace/seed_2"]  # the two runs are told apart
     for rel in local:
         assert local[rel].count("\n") == 4  # header + steps 100, 200, 300
     report = (tmp_path / "local" / "study.csv").read_text()
     assert report == (tmp_path / "ray" / "study.csv").read_text()
     # a second start skips every finished run
     assert S.main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
-    assert (tmp_path / "ray" / "Pendulum-v1" / "sac" / "seed_0" / "study_stdout.log").read_text().count("\n$ ") == 1
+    assert (tmp_path / "ray" / "Pendulum-v1" / "ace" / "seed_1" / "study_stdout.log").read_text().count("\n$ ") == 1
 
 
 @pytest.mark.slow
@@ -243,12 +247,18 @@ def test_killed_ray_worker_is_retried_and_resumes_from_its_checkpoint(tmp_path, 
                 killed.append(int(load_checkpoint(ckpt)["step"]))
             time.sleep(0.05)
 
+    # the uninterrupted local run to compare with goes on beside the Ray run (its own folder,
+    # its own process: the Ray run's worker and agent are the only ones the killer looks at)
+    local_rc: list[int] = []
+    reference = threading.Thread(target=lambda: local_rc.append(S.main([*common, "--out", str(tmp_path / "local")])))
+    reference.start()
     thread = threading.Thread(target=killer)
     thread.start()
     try:
         rc = S.main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray", "--max-retries", "2"])
     finally:
         thread.join()
+        reference.join()
     assert killed and rc == 0
     k = killed[0]  # the step of the checkpoint the retry resumed from
     assert 100 <= k < 800
@@ -256,7 +266,7 @@ def test_killed_ray_worker_is_retried_and_resumes_from_its_checkpoint(tmp_path, 
     assert log.count("\n$ ") == 2  # the first attempt and the retry
     resumed = _numbers(run / "eval.csv")
     assert [row["step"] for row in resumed] == list(range(100, 801, 100))  # none lost, none twice
-    assert S.main([*common, "--out", str(tmp_path / "local")]) == 0
+    assert local_rc == [0]
     local = _numbers(tmp_path / "local" / "Pendulum-v1" / "sac" / "seed_0" / "eval.csv")
     done = [i for i, row in enumerate(local) if row["step"] <= k]
     assert [resumed[i] for i in done] == [local[i] for i in done]  # the first attempt's, kept
