@@ -362,18 +362,22 @@ def _pendulum_return(model: SAC) -> float:
 
 @pytest.mark.slow
 def test_pendulum_acesac_reaches_what_sac_reaches() -> None:
-    """Same seed, same 5,500 steps: ACESAC, with its causal refits and a soft reset (Pendulum has
+    """Same seed, same 5,000 steps: ACESAC, with its causal refits and a soft reset (Pendulum has
     1 action dim: w = 1), gets past -400 (random: about -1,400; solved: about -150), as SB3's SAC
     does with these settings and seed.
 
     SB3's SAC is trained only when ACESAC misses, to say in the failure whether the budget or
     ACESAC is at fault: its passing the bar tests SB3, not this package, and it was half the
-    test's time. Measured with seed 0 and these settings: ACESAC's returns equal SAC's until
-    its reset at step 3,500 (w = 1 keeps its updates SAC's), e.g. -1,068 both at step 2,500; SAC
-    returns -808 at 3,500 and -376 at 4,000, so a shorter budget has no margin left."""
+    test's time. Measured with these settings (5 deterministic episodes every 500 steps):
+    ACESAC returns SAC's numbers until its reset at step 3,500 (w = 1 keeps the updates SAC's),
+    about -1,000 at 2,500 for seeds 0-2; after the reset seeds 0, 1, 2 return -265, -443, -404
+    at 4,000, -211, -370, -212 at 4,500, and -155, -152, -155 at 5,000 (-154, -150, -153 at
+    5,500, the former budget). The bar -400 leaves about 245 of margin at 5,000, more than the
+    largest drop measured between two evaluations 500 steps apart once learning took off (187,
+    seed 2 from 3,500 to 4,000, the reset's dip); 4,500 steps would leave 30."""
     kw = dict(learning_rate=1e-3, learning_starts=500, batch_size=64, policy_kwargs={"net_arch": [64, 64]},
               device="cpu", seed=0)
-    budget, target = 5_500, -400.0
+    budget, target = 5_000, -400.0
     ace = ACESAC("MlpPolicy", "Pendulum-v1", causal_sample_size=1_000, causal_interval=1_000,
                  reset_interval=3_000, reset_start=3_000, **kw).learn(budget)
     assert len(ace.ace_reset.history) == 1 and len(ace.causal_tracker.history) == 5
