@@ -247,18 +247,12 @@ def test_killed_ray_worker_is_retried_and_resumes_from_its_checkpoint(tmp_path, 
                 killed.append(int(load_checkpoint(ckpt)["step"]))
             time.sleep(0.05)
 
-    # the uninterrupted local run to compare with goes on beside the Ray run (its own folder,
-    # its own process: the Ray run's worker and agent are the only ones the killer looks at)
-    local_rc: list[int] = []
-    reference = threading.Thread(target=lambda: local_rc.append(S.main([*common, "--out", str(tmp_path / "local")])))
-    reference.start()
     thread = threading.Thread(target=killer)
     thread.start()
     try:
         rc = S.main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray", "--max-retries", "2"])
     finally:
         thread.join()
-        reference.join()
     assert killed and rc == 0
     k = killed[0]  # the step of the checkpoint the retry resumed from
     assert 100 <= k < 800
@@ -266,7 +260,7 @@ def test_killed_ray_worker_is_retried_and_resumes_from_its_checkpoint(tmp_path, 
     assert log.count("\n$ ") == 2  # the first attempt and the retry
     resumed = _numbers(run / "eval.csv")
     assert [row["step"] for row in resumed] == list(range(100, 801, 100))  # none lost, none twice
-    assert local_rc == [0]
+    assert S.main([*common, "--out", str(tmp_path / "local")]) == 0
     local = _numbers(tmp_path / "local" / "Pendulum-v1" / "sac" / "seed_0" / "eval.csv")
     done = [i for i, row in enumerate(local) if row["step"] <= k]
     assert [resumed[i] for i in done] == [local[i] for i in done]  # the first attempt's, kept
