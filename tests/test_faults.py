@@ -301,6 +301,12 @@ class TestSignalsOnARealRun:
     the checkpoint of a run that ended at that step, and both resume to the same final
     parameters and logs."""
 
+    @pytest.fixture(autouse=True)
+    def no_final_plots(self, monkeypatch):
+        """The in-process runs skip the loop's closing PNG plots (about 1-2 s of matplotlib
+        each, three runs a test): nothing here reads them, and tests/test_sac_ace.py checks them."""
+        monkeypatch.setattr(loop_module, "_final_plots", lambda agent, out, env_name: {})
+
     @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT, signal.SIGKILL],
                              ids=lambda s: signal.Signals(s).name)
     def test_random_moment_signal_resumes_with_nothing_lost_or_repeated(self, tmp_path, sig):
