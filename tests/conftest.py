@@ -20,3 +20,15 @@ def one_torch_thread() -> Iterator[None]:
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(autouse=True)
+def _no_final_plots(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """In-process online runs skip their closing PNG plots (matplotlib costs 1-2 s per run on
+    a busy machine, and about forty tests train in-process); a test that reads the plots says
+    so with ``@pytest.mark.plots``. Subprocess runs (studies, signals, examples) draw them."""
+    if request.node.get_closest_marker("plots") is not None:
+        return
+    from integrations.common import loop
+
+    monkeypatch.setattr(loop, "_final_plots", lambda agent, out, env_name: {})

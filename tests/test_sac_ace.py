@@ -127,6 +127,7 @@ def test_causal_weights_enter_the_target(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.plots
 @pytest.mark.parametrize("algo", [a for a in ALGOS if not VARIANTS[a].rnd])  # sac-rnd, ace-rnd: tests/test_rnd.py
 def test_every_variant_trains_with_finite_losses(tmp_path, algo):
     summary = train(tiny(tmp_path, algo=algo))
