@@ -275,3 +275,40 @@ def test_the_study_packs_seeds_into_population_runs(tmp_path) -> None:
     mtime = (cell / "seed_0" / "eval.csv").stat().st_mtime
     assert study(argv) == 0
     assert (cell / "seed_0" / "eval.csv").stat().st_mtime == mtime
+
+
+def test_a_members_reset_touches_only_its_slice_and_its_adam_state() -> None:
+    import gymnasium as gym
+
+    from ace_plug.dormancy import soft_reset
+    from integrations.common.buffer import ReplayBuffer
+    from integrations.common.population import Population
+    from integrations.sac_ace import SACAgent
+
+    space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    agents, buffers = [], []
+    for k in range(3):
+        torch.manual_seed(k)
+        agents.append(SACAgent(3, space, SACConfig(algo="sac", hidden=8, batch_size=8, seed=k), torch.device("cpu")))
+        buf = ReplayBuffer(3, 2, 100, seed=k)
+        rng = np.random.default_rng(k)
+        for _ in range(20):
+            buf.add(rng.normal(size=3), rng.uniform(-1, 1, 2), rng.normal(), rng.normal(size=3), False, False)
+        buffers.append(buf)
+    pop = Population(agents, buffers, networks=SACAgent.POPULATION_NETWORKS, scalars=SACAgent.POPULATION_SCALARS,
+                     counters=SACAgent.POPULATION_COUNTERS, seeds=[0, 1, 2])
+    for _ in range(3):
+        pop.update()
+    fused_opt = pop.fused.actor_opt
+    before = {id(p): (p.detach().clone(), fused_opt.state[p]["exp_avg"].clone(), fused_opt.state[p]["step"].copy())
+              for p in pop.fused.actor.parameters()}
+    soft_reset(agents[1].actor, agents[1].actor_opt, eta=0.5, generator=0)  # member 1's reset, through member 1
+    for p in pop.fused.actor.parameters():
+        old, avg, step = before[id(p)]
+        state = fused_opt.state[p]
+        for k in (0, 2):
+            assert torch.equal(p[k], old[k]) and torch.equal(state["exp_avg"][k], avg[k]) and state["step"][k] == 3
+        assert not torch.equal(p[1], old[1])
+        assert state["exp_avg"][1].abs().sum() == 0 and state["step"][1] == 0
+    assert len(agents[1].actor_opt.state) == 0 and len(agents[0].actor_opt.state) > 0
+    pop.close()
