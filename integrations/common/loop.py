@@ -782,15 +782,24 @@ def causal_summary(agent: Any) -> str | None:
 
 
 def _final_plots(agent: OffPolicyAgent, out: Path, env_name: str) -> dict[str, str]:
+    from integrations.common.plots import plot_dormancy
+
     plots: dict[str, str] = {}
     try:
-        curve = plot_learning_curve(out / "eval.csv", out / "learning_curve.png", title=env_name)
+        # the learning curve with the training episodes and the resets; the weights at each
+        # fit with the uniform / skipped fits marked; the dormancy (see integrations.common.plots)
+        curve = plot_learning_curve(out / "eval.csv", out / "learning_curve.png", title=env_name, ylabel="return",
+                                    episodes_csv=out / "episodes.csv", train_csv=out / "train.csv")
         if curve is not None:
             plots["learning_curve"] = str(curve)
         steps, weights = agent.causal_history()
-        fig = plot_causal_weights(steps, weights, out / "causal_weights.png", title=f"causal weights, {env_name}")
+        fig = plot_causal_weights(steps, weights, out / "causal_weights.png", title=f"causal weights, {env_name}",
+                                  train_csv=out / "train.csv")
         if fig is not None:
             plots["causal_weights"] = str(fig)
+        dorm = plot_dormancy(out / "train.csv", out / "dormancy.png", title=f"gradient dormancy, {env_name}")
+        if dorm is not None:
+            plots["dormancy"] = str(dorm)
     except ImportError:  # matplotlib is the optional `plots` extra
         pass
     return plots

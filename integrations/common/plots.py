@@ -1,20 +1,57 @@
-"""End-of-run figures: the learning curve and the causal weights over training
-(what the paper's Figures 2 and 16-19 show)."""
+"""End-of-run figures (what the paper's Figures 2 and 16-19 show), drawn from a run directory.
+
+* :func:`learning_curve_figure` - training-episode returns (raw, faint, and a trailing moving
+  average), the evaluation points on top, the success rate on a second axis where the task
+  has one, the soft resets (ACE paper Eq. 4) as vertical lines;
+* :func:`causal_weights_figure` - the causal weights of the action dimensions at each fit
+  (one line each, a heatmap when there are more than :data:`HEATMAP_ABOVE`), with the fits
+  that were uniform (every effect pruned) or skipped (the data refused) marked: there ACE's
+  entropy was plain SAC's;
+* :func:`dormancy_figure` - the policy's gradient dormancy degree (Definition 3.2) over
+  training, with the resets and their eta.
+
+The ``*_figure`` functions return the :class:`matplotlib.figure.Figure` (for tests and
+notebooks); the ``plot_*`` functions save it as a PNG. Marked artists carry a ``gid``
+(``"reset"``, ``"uniform_fit"``, ``"skipped_fit"``, ``"episode_return"``,
+``"episode_return_smoothed"``, ``"eval"``, ``"success_rate"``, ``"dormancy"``,
+``"causal_heatmap"``, ``"causal_weight_<i>"``). :func:`plot_run` redraws every figure of a
+run directory; from the shell::
+
+    python -m integrations.common.plots RUN_DIR [--out DIR] [--title TITLE]
+"""
 
 from __future__ import annotations
 
+import argparse
+import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from integrations.common.runlog import read_csv
 
-__all__ = ["plot_learning_curve", "plot_causal_weights"]
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+__all__ = [
+    "HEATMAP_ABOVE", "smooth", "reset_points", "count_increases", "train_causal_weights",
+    "learning_curve_figure", "causal_weights_figure", "dormancy_figure",
+    "plot_learning_curve", "plot_causal_weights", "plot_dormancy", "plot_run", "main",
+]
+
+#: Action dimensions above which the causal weights are a heatmap, not one line each
+#: (Adroit's 24-30 dimensions would be an unreadable tangle of lines).
+HEATMAP_ABOVE = 8
+
+Rows = Sequence[Mapping[str, float]]
+PathLike = str | os.PathLike[str]
 
 
-def _pyplot():
+def _pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -23,8 +60,26 @@ def _pyplot():
     return plt
 
 
-def _save(plt, fig, path: str | os.PathLike[str]) -> Path:
+def _rows(source: PathLike | Rows | None) -> list[Mapping[str, float]]:
+    """Rows of a CSV path (missing file -> none) or rows given as they are."""
+    if source is None:
+        return []
+    if isinstance(source, (str, os.PathLike)):
+        return list(read_csv(source))
+    return list(source)
+
+
+def _column(rows: Rows, key: str) -> np.ndarray:
+    return np.array([float(r.get(key, math.nan)) for r in rows], dtype=float)
+
+
+def _has(rows: Rows, key: str) -> bool:
+    return any(math.isfinite(float(r.get(key, math.nan))) for r in rows)
+
+
+def _save(fig: Figure, path: PathLike) -> Path:
     """Lay out, write the PNG and free the figure."""
+    plt = _pyplot()
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=120)
@@ -32,47 +87,281 @@ def _save(plt, fig, path: str | os.PathLike[str]) -> Path:
     return path
 
 
+def smooth(values: Sequence[float] | np.ndarray, window: int) -> np.ndarray:
+    """Trailing moving average: ``out[i]`` is the mean of ``values[max(0, i-window+1) : i+1]``
+    (the first points average what there is, so the line starts at the first episode).
+
+    Example:
+        >>> smooth([1.0, 2.0, 3.0, 4.0], 2).tolist()
+        [1.0, 1.5, 2.5, 3.5]
+    """
+    if window < 1:
+        raise ValueError(f"smooth: window must be >= 1, got {window}")
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return v
+    c = np.cumsum(np.insert(v, 0, 0.0))
+    idx = np.arange(1, v.size + 1)
+    lo = np.maximum(0, idx - window)
+    return (c[idx] - c[lo]) / (idx - lo)
+
+
+def count_increases(rows: Rows, key: str) -> list[float]:
+    """Steps of the rows where the counter column ``key`` rose above its previous value
+    (the first row counts as a rise when its count is above 0): where the fits were uniform
+    or skipped (``causal/uniform_fits``, ``causal/skipped_fits``), or a reset happened
+    (``resets``).
+
+    Example:
+        >>> count_increases([{"step": 1, "n": 0}, {"step": 2, "n": 1}, {"step": 3, "n": 1}, {"step": 4, "n": 3}], "n")
+        [2.0, 4.0]
+    """
+    out: list[float] = []
+    prev = 0.0
+    for r in rows:
+        v = float(r.get(key, math.nan))
+        if math.isfinite(v):
+            if v > prev:
+                out.append(float(r["step"]))
+            prev = v
+    return out
+
+
+def reset_points(rows: Rows) -> list[tuple[float, float]]:
+    """``(step, eta)`` of the soft resets a training log records.
+
+    With a ``resets`` counter column (an agent that logs :meth:`ace_plug.ACE.progress`,
+    where ``reset_eta`` is the last reset's eta on every row): the rows where it rises.
+    Otherwise the rows with a finite ``reset_eta``: the SAC family's update metrics carry it
+    only at the update that reset, so a train.csv row has it when that update was the last
+    before the row was logged.
+    """
+    if _has(rows, "resets"):
+        at = set(count_increases(rows, "resets"))
+        return [(float(r["step"]), float(r.get("reset_eta", math.nan))) for r in rows if float(r["step"]) in at]
+    return [(float(r["step"]), float(r["reset_eta"])) for r in rows if math.isfinite(float(r.get("reset_eta", math.nan)))]
+
+
+def train_causal_weights(rows: Rows) -> tuple[list[float], list[list[float]]]:
+    """``(steps, weights)`` from a train.csv's ``causal_weight_<i>`` columns (the weights in
+    use at each logged step), rows without them left out; empty without those columns."""
+    keys = sorted((k for r in rows[:1] for k in r if k.startswith("causal_weight_")), key=lambda k: int(k.rsplit("_", 1)[1]))
+    if not keys:
+        return [], []
+    steps, weights = [], []
+    for r in rows:
+        w = [float(r.get(k, math.nan)) for k in keys]
+        if all(math.isfinite(x) for x in w):
+            steps.append(float(r["step"]))
+            weights.append(w)
+    return steps, weights
+
+
+def _mark_resets(ax: Axes, resets: Sequence[tuple[float, float]], *, annotate: bool = False) -> None:
+    """One dotted vertical line per reset, labelled once in the legend; ``annotate`` writes
+    each reset's eta next to its line."""
+    for i, (step, eta) in enumerate(resets):
+        line = ax.axvline(step, color="tab:red", ls=":", lw=1.0, alpha=0.8, label="soft reset" if i == 0 else None)
+        line.set_gid("reset")
+        if annotate and math.isfinite(eta):
+            ax.annotate(f"eta={eta:.2f}", (step, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -10),
+                        textcoords="offset points", fontsize=7, color="tab:red", rotation=90, va="top")
+
+
+def learning_curve_figure(
+    eval_csv: PathLike | Rows | None, title: str = "", *, episodes_csv: PathLike | Rows | None = None,
+    train_csv: PathLike | Rows | None = None, metric: str = "return_mean", ylabel: str = "return",
+    xlabel: str = "environment steps", window: int = 10,
+) -> Figure | None:
+    """The learning curve: training-episode returns (raw, faint; a ``window``-episode
+    trailing mean, :func:`smooth`), evaluation ``metric`` (mean +- std when the CSV has
+    ``return_std``) on top, success rate on a right-hand axis when eval.csv (or, without
+    it, episodes.csv) has one, soft resets from ``train_csv`` as vertical lines
+    (:func:`reset_points`). None when there is nothing to draw."""
+    evals, episodes, train = _rows(eval_csv), _rows(episodes_csv), _rows(train_csv)
+    evals = [r for r in evals if math.isfinite(float(r.get(metric, math.nan)))] if _has(evals, metric) else []
+    episodes = [r for r in episodes if math.isfinite(float(r.get("return", math.nan)))]
+    if not evals and not episodes:
+        return None
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if episodes:
+        steps, ret = _column(episodes, "step"), _column(episodes, "return")
+        ax.plot(steps, ret, color="tab:blue", alpha=0.25, lw=0.8, label="training episodes", gid="episode_return")
+        ax.plot(steps, smooth(ret, min(window, len(ret))), color="tab:blue", lw=1.8,
+                label=f"training, mean of {min(window, len(ret))}", gid="episode_return_smoothed")
+    if evals:
+        steps, val = _column(evals, "step"), _column(evals, metric)
+        std = _column(evals, "return_std") if metric == "return_mean" else np.full_like(val, math.nan)
+        if np.isfinite(std).any():
+            ax.fill_between(steps, val - np.nan_to_num(std), val + np.nan_to_num(std), color="tab:orange", alpha=0.15)
+        ax.plot(steps, val, color="tab:orange", marker="o", ms=4, lw=1.2, label="evaluation", gid="eval", zorder=3)
+    _mark_resets(ax, reset_points(train))
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    ax.grid(alpha=0.3)
+    src = evals if _has(evals, "success_rate") else episodes if _has(episodes, "success") else []
+    handles, labels = ax.get_legend_handles_labels()
+    if src:
+        key = "success_rate" if src is evals else "success"
+        sx = [r for r in src if math.isfinite(float(r.get(key, math.nan)))]
+        ax2 = ax.twinx()
+        y = _column(sx, key)
+        if src is episodes:
+            y = smooth(y, min(window, len(y)))
+        line, = ax2.plot(_column(sx, "step"), y, color="tab:green", marker="s" if src is evals else None, ms=3,
+                         lw=1.2, label="success rate" + (" (eval)" if src is evals else " (training)"),
+                         gid="success_rate")
+        ax2.set(ylabel="success rate", ylim=(-0.05, 1.05))
+        handles.append(line)
+        labels.append(str(line.get_label()))
+    ax.legend(handles, labels, fontsize=7, loc="best")
+    return fig
+
+
+def causal_weights_figure(
+    steps: Sequence[float], weights: Sequence[Sequence[float]], title: str = "", *,
+    labels: Sequence[str] | None = None, xlabel: str = "environment steps", train_csv: PathLike | Rows | None = None,
+) -> Figure | None:
+    """The causal weights at each step of ``steps``: one line per action dimension, or a
+    heatmap (rows: dimensions, columns: fits) above :data:`HEATMAP_ABOVE` dimensions. The
+    steps where ``train_csv``'s ``causal/uniform_fits`` / ``causal/skipped_fits`` counts
+    rose are marked (grey dashed / black dash-dotted): fits after which ACE's weights were
+    all 1, that is plain SAC. None without any step."""
+    if len(steps) == 0:
+        return None
+    w = np.asarray(weights, dtype=float)
+    if w.ndim != 2 or w.shape[0] != len(steps):
+        raise ValueError(f"causal_weights_figure: weights must be (len(steps)={len(steps)}, dim A), got shape {w.shape}")
+    x = np.asarray(steps, dtype=float)
+    train = _rows(train_csv)
+    plt = _pyplot()
+    dim = w.shape[1]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if dim > HEATMAP_ABOVE:
+        # cell edges halfway between the fits (the first and last as wide as their neighbours)
+        mid = (x[1:] + x[:-1]) / 2 if len(x) > 1 else np.array([])
+        first = x[0] - (mid[0] - x[0] if mid.size else 0.5)
+        last = x[-1] + (x[-1] - mid[-1] if mid.size else 0.5)
+        edges = np.concatenate([[first], mid, [last]])
+        mesh = ax.pcolormesh(edges, np.arange(dim + 1) - 0.5, w.T, cmap="viridis", shading="flat")
+        mesh.set_gid("causal_heatmap")
+        fig.colorbar(mesh, ax=ax, label="causal weight")
+        ax.set_ylabel("action dimension")
+        ax.set_yticks(range(0, dim, max(1, dim // 10)))
+    else:
+        for i in range(dim):
+            ax.plot(x, w[:, i], marker=".", label=labels[i] if labels else f"a{i}", gid=f"causal_weight_{i}")
+        ax.axhline(1.0, color="grey", lw=0.8, ls="--", gid="uniform_level")
+        ax.set_ylabel("causal weight")
+    for key, gid, style, name in (("causal/uniform_fits", "uniform_fit", dict(color="grey", ls="--"), "uniform fit (= SAC)"),
+                                  ("causal/skipped_fits", "skipped_fit", dict(color="black", ls="-."), "skipped fit")):
+        for j, step in enumerate(count_increases(train, key)):
+            ax.axvline(step, lw=1.0, alpha=0.7, label=name if j == 0 else None, gid=gid, **style)
+    ax.set(xlabel=xlabel, title=title or "causal weights of action dimensions")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, ncol=max(1, dim // 4) if dim <= HEATMAP_ABOVE else 1, loc="best")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def dormancy_figure(
+    train_csv: PathLike | Rows | None, title: str = "", *, xlabel: str = "environment steps",
+) -> Figure | None:
+    """The policy's gradient dormancy degree (ACE paper Definition 3.2; the ``dorm`` column,
+    or ``dormancy``) over training, the soft resets as vertical lines annotated with their
+    eta (:func:`reset_points`). None when the log has no dormancy."""
+    rows = _rows(train_csv)
+    key = "dorm" if _has(rows, "dorm") else "dormancy" if _has(rows, "dormancy") else None
+    if key is None:
+        return None
+    rows_k = [r for r in rows if math.isfinite(float(r.get(key, math.nan)))]
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(_column(rows_k, "step"), _column(rows_k, key), color="tab:purple", marker=".", label="gradient dormancy",
+            gid="dormancy")
+    _mark_resets(ax, reset_points(rows), annotate=True)
+    ax.set(xlabel=xlabel, ylabel="gradient dormancy degree", title=title or "policy gradient dormancy")
+    ax.set_ylim(bottom=0.0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    return fig
+
+
 def plot_learning_curve(
-    eval_csv: str | os.PathLike[str], path: str | os.PathLike[str], title: str = "", *,
-    metric: str = "return_mean", ylabel: str = "evaluation return", xlabel: str = "environment steps",
+    eval_csv: PathLike, path: PathLike, title: str = "", *, metric: str = "return_mean",
+    ylabel: str = "evaluation return", xlabel: str = "environment steps",
+    episodes_csv: PathLike | None = None, train_csv: PathLike | None = None, window: int = 10,
 ) -> Path | None:
-    """Evaluation return (and success rate, when present) against environment steps.
+    """Save :func:`learning_curve_figure` to ``path``; None when there is nothing to draw.
 
     ``metric`` / ``ylabel`` / ``xlabel`` pick another column and axis names (offline RL
     plots the normalised score against gradient steps)."""
-    rows = read_csv(eval_csv)
-    if not rows:
-        return None
-    plt = _pyplot()
-    steps = np.array([r["step"] for r in rows])
-    has_success = "success_rate" in rows[0] and any(np.isfinite(r["success_rate"]) for r in rows)
-    fig, axes = plt.subplots(1, 2 if has_success else 1, figsize=(10 if has_success else 5.5, 3.8), squeeze=False)
-    ax = axes[0, 0]
-    ax.plot(steps, [r[metric] for r in rows], marker="o", ms=3)
-    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
-    ax.grid(alpha=0.3)
-    if has_success:
-        ax = axes[0, 1]
-        ax.plot(steps, [r["success_rate"] for r in rows], marker="o", ms=3, color="tab:green")
-        ax.set(xlabel=xlabel, ylabel="success rate", ylim=(-0.05, 1.05), title=title)
-        ax.grid(alpha=0.3)
-    return _save(plt, fig, path)
+    fig = learning_curve_figure(eval_csv, title, episodes_csv=episodes_csv, train_csv=train_csv, metric=metric,
+                                ylabel=ylabel, xlabel=xlabel, window=window)
+    return None if fig is None else _save(fig, path)
 
 
 def plot_causal_weights(
-    steps: Sequence[int], weights: Sequence[Sequence[float]], path: str | os.PathLike[str], title: str = "",
-    labels: Sequence[str] | None = None, xlabel: str = "environment steps",
+    steps: Sequence[float], weights: Sequence[Sequence[float]], path: PathLike, title: str = "",
+    labels: Sequence[str] | None = None, xlabel: str = "environment steps", *, train_csv: PathLike | None = None,
 ) -> Path | None:
-    """One line per action dimension: its causal weight at each refit."""
-    if len(steps) == 0:
-        return None
-    plt = _pyplot()
-    w = np.asarray(weights, dtype=float)
-    fig, ax = plt.subplots(figsize=(6, 3.8))
-    for i in range(w.shape[1]):
-        ax.plot(steps, w[:, i], marker=".", label=labels[i] if labels else f"a{i}")
-    ax.axhline(1.0, color="grey", lw=0.8, ls="--")
-    ax.set(xlabel=xlabel, ylabel="causal weight", title=title or "causal weights of action dimensions")
-    ax.legend(fontsize=7, ncol=max(1, w.shape[1] // 8), loc="best")
-    ax.grid(alpha=0.3)
-    return _save(plt, fig, path)
+    """Save :func:`causal_weights_figure` to ``path``; None without any step."""
+    fig = causal_weights_figure(steps, weights, title, labels=labels, xlabel=xlabel, train_csv=train_csv)
+    return None if fig is None else _save(fig, path)
+
+
+def plot_dormancy(train_csv: PathLike, path: PathLike, title: str = "", *, xlabel: str = "environment steps") -> Path | None:
+    """Save :func:`dormancy_figure` to ``path``; None when the log has no dormancy."""
+    fig = dormancy_figure(train_csv, title, xlabel=xlabel)
+    return None if fig is None else _save(fig, path)
+
+
+def plot_run(run_dir: PathLike, out_dir: PathLike | None = None, title: str | None = None) -> dict[str, Path]:
+    """Redraw a run directory's figures from its CSVs: ``learning_curve.png``,
+    ``causal_weights.png`` (the weights as train.csv logged them) and ``dormancy.png``,
+    written to ``out_dir`` (default: the run directory). An offline run (no episodes.csv)
+    is drawn against gradient steps, with the normalised score when eval.csv has one.
+    Returns name -> path of the figures drawn."""
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise FileNotFoundError(f"plot_run: run directory {str(run)!r} does not exist")
+    if not any(run.glob("*.csv")):
+        raise FileNotFoundError(f"plot_run: {str(run)!r} holds no eval.csv, episodes.csv or train.csv")
+    out = Path(out_dir) if out_dir is not None else run
+    out.mkdir(parents=True, exist_ok=True)
+    title = run.name if title is None else title
+    online = (run / "episodes.csv").is_file()
+    xlabel = "environment steps" if online else "gradient steps"
+    evals = read_csv(run / "eval.csv")
+    scored = _has(evals, "normalized_score")
+    train = read_csv(run / "train.csv")
+    plots: dict[str, Path | None] = {
+        "learning_curve": plot_learning_curve(
+            run / "eval.csv", out / "learning_curve.png", title=title, xlabel=xlabel,
+            metric="normalized_score" if scored else "return_mean", ylabel="normalised score" if scored else "return",
+            episodes_csv=run / "episodes.csv", train_csv=run / "train.csv"),
+    }
+    steps, weights = train_causal_weights(train)
+    plots["causal_weights"] = plot_causal_weights(steps, weights, out / "causal_weights.png",
+                                                  title=f"causal weights, {title}", xlabel=xlabel,
+                                                  train_csv=run / "train.csv")
+    plots["dormancy"] = plot_dormancy(run / "train.csv", out / "dormancy.png", title=f"gradient dormancy, {title}",
+                                      xlabel=xlabel)
+    return {k: v for k, v in plots.items() if v is not None}
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Path]:
+    """``python -m integrations.common.plots RUN_DIR [--out DIR] [--title TITLE]``."""
+    parser = argparse.ArgumentParser(prog="python -m integrations.common.plots",
+                                     description="Redraw a run directory's learning curve, causal weights and dormancy.")
+    parser.add_argument("run_dir", help="a run directory (eval.csv, episodes.csv, train.csv)")
+    parser.add_argument("--out", default=None, help="where to write the PNGs (default: the run directory)")
+    parser.add_argument("--title", default=None, help="figure title (default: the run directory's name)")
+    args = parser.parse_args(argv)
+    plots = plot_run(args.run_dir, args.out, args.title)
+    print(", ".join(f"{k}: {v}" for k, v in plots.items()) or "nothing to draw")
+    return plots
+
+
+if __name__ == "__main__":
+    main()
