@@ -17,7 +17,7 @@ notebooks); the ``plot_*`` functions save it as a PNG. Marked artists carry a ``
 ``"causal_heatmap"``, ``"causal_weight_<i>"``). :func:`plot_run` redraws every figure of a
 run directory; from the shell::
 
-    python -m integrations.common.plots RUN_DIR [--out DIR] [--title TITLE]
+    python -m integrations.common.plot_run RUN_DIR [--out DIR] [--title TITLE]
 """
 
 from __future__ import annotations
@@ -351,8 +351,8 @@ def plot_run(run_dir: PathLike, out_dir: PathLike | None = None, title: str | No
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Path]:
-    """``python -m integrations.common.plots RUN_DIR [--out DIR] [--title TITLE]``."""
-    parser = argparse.ArgumentParser(prog="python -m integrations.common.plots",
+    """``python -m integrations.common.plot_run RUN_DIR [--out DIR] [--title TITLE]``."""
+    parser = argparse.ArgumentParser(prog="python -m integrations.common.plot_run",
                                      description="Redraw a run directory's learning curve, causal weights and dormancy.")
     parser.add_argument("run_dir", help="a run directory (eval.csv, episodes.csv, train.csv)")
     parser.add_argument("--out", default=None, help="where to write the PNGs (default: the run directory)")
@@ -361,7 +361,3 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Path]:
     plots = plot_run(args.run_dir, args.out, args.title)
     print(", ".join(f"{k}: {v}" for k, v in plots.items()) or "nothing to draw")
     return plots
-
-
-if __name__ == "__main__":
-    main()
