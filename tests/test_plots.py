@@ -1,0 +1,165 @@
+"""The end-of-run figures (integrations.common.plots) on a synthetic run directory: what they
+draw (axis labels, lines, heatmap shape, reset and fit markers at the logged steps)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+import pytest
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from integrations.common import plots as P  # noqa: E402
+from integrations.common.runlog import read_csv  # noqa: E402
+
+NAN = math.nan
+
+
+def _write(path: Path, rows: list[dict[str, float]]) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows([{k: ("" if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()} for r in rows])
+
+
+def _run_dir(tmp_path: Path, dim: int = 2, success: bool = False) -> Path:
+    """A run as the loop writes it: 10 episodes, 3 evaluations, 5 train rows; resets logged
+    at steps 400 (eta 0.3) and 800 (eta 0.1); uniform fits rise at 200 and 600, a skip at 400."""
+    run = tmp_path / "run"
+    run.mkdir()
+    eps = [{"step": 100 * (i + 1), "return": float(i), "length": 100.0} for i in range(10)]
+    if success:
+        for i, e in enumerate(eps):
+            e["success"] = float(i >= 5)
+    _write(run / "episodes.csv", eps)
+    _write(run / "eval.csv", [{"step": s, "return_mean": m, "return_std": 1.0, "length_mean": 100.0,
+                               "success_rate": sr if success else NAN}
+                              for s, m, sr in ((300, 1.0, 0.0), (600, 4.0, 0.5), (1000, 8.0, 1.0))])
+    train = []
+    for j, step in enumerate((200, 400, 600, 800, 1000)):
+        row: dict[str, float] = {"step": step, "critic_loss": 1.0, "reset_eta": NAN, "reset_dormancy": NAN}
+        row.update({f"causal_weight_{i}": 1.0 + 0.1 * i * j for i in range(dim)})
+        row["causal/uniform_fits"] = (1, 1, 2, 2, 2)[j]
+        row["causal/skipped_fits"] = (0, 1, 1, 1, 1)[j]
+        row["dorm"] = (0.05, 0.3, 0.2, 0.1, 0.15)[j]
+        train.append(row)
+    train[1]["reset_eta"], train[3]["reset_eta"] = 0.3, 0.1
+    _write(run / "train.csv", train)
+    return run
+
+
+def _by_gid(ax, gid: str) -> list:
+    return [a for a in ax.get_children() if a.get_gid() == gid]
+
+
+def _vlines_x(ax, gid: str) -> list[float]:
+    return [float(np.asarray(line.get_xdata())[0]) for line in _by_gid(ax, gid)]
+
+
+@pytest.fixture(autouse=True)
+def _close_figures():
+    yield
+    plt.close("all")
+
+
+def test_smooth_is_the_trailing_mean() -> None:
+    np.testing.assert_allclose(P.smooth([2.0, 4.0, 6.0, 8.0, 10.0], 3), [2.0, 3.0, 4.0, 6.0, 8.0])
+    np.testing.assert_allclose(P.smooth([5.0], 10), [5.0])
+    with pytest.raises(ValueError, match="window must be >= 1, got 0"):
+        P.smooth([1.0], 0)
+
+
+def test_reset_points_from_reset_eta_or_from_a_resets_counter() -> None:
+    rows = [{"step": 1.0, "reset_eta": NAN}, {"step": 2.0, "reset_eta": 0.4}, {"step": 3.0, "reset_eta": NAN}]
+    assert P.reset_points(rows) == [(2.0, 0.4)]
+    # ACE.progress() style: reset_eta is the last reset's eta on every row; the counter tells when
+    rows = [{"step": 1.0, "resets": 0, "reset_eta": NAN}, {"step": 2.0, "resets": 1, "reset_eta": 0.4},
+            {"step": 3.0, "resets": 1, "reset_eta": 0.4}, {"step": 4.0, "resets": 2, "reset_eta": 0.2}]
+    assert P.reset_points(rows) == [(2.0, 0.4), (4.0, 0.2)]
+
+
+def test_learning_curve_draws_episodes_smoothed_evals_and_resets(tmp_path: Path) -> None:
+    run = _run_dir(tmp_path)
+    fig = P.learning_curve_figure(run / "eval.csv", "t", episodes_csv=run / "episodes.csv",
+                                  train_csv=run / "train.csv", window=4)
+    assert fig is not None and len(fig.axes) == 1  # no success rate: no second axis
+    ax = fig.axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel(), ax.get_title()) == ("environment steps", "return", "t")
+    raw, = _by_gid(ax, "episode_return")
+    sm, = _by_gid(ax, "episode_return_smoothed")
+    ev, = _by_gid(ax, "eval")
+    np.testing.assert_allclose(raw.get_ydata(), np.arange(10.0))
+    # trailing mean of 4 over 0..9: 0, 0.5, 1, 1.5, then i - 1.5
+    np.testing.assert_allclose(sm.get_ydata(), [0, 0.5, 1, 1.5, 2.5, 3.5, 4.5, 5.5, 6.5, 7.5])
+    assert raw.get_alpha() == 0.25 and sm.get_alpha() is None  # raw faint, smoothed opaque
+    np.testing.assert_allclose(ev.get_xdata(), [300, 600, 1000])
+    np.testing.assert_allclose(ev.get_ydata(), [1, 4, 8])
+    assert sorted(_vlines_x(ax, "reset")) == [400.0, 800.0]
+
+
+def test_learning_curve_success_rate_on_a_second_axis(tmp_path: Path) -> None:
+    run = _run_dir(tmp_path, success=True)
+    fig = P.learning_curve_figure(run / "eval.csv", episodes_csv=run / "episodes.csv", train_csv=run / "train.csv")
+    assert fig is not None and len(fig.axes) == 2
+    ax2 = fig.axes[1]
+    assert ax2.get_ylabel() == "success rate"
+    line, = _by_gid(ax2, "success_rate")
+    np.testing.assert_allclose(line.get_ydata(), [0.0, 0.5, 1.0])  # eval's, not training's
+    assert not _by_gid(ax2, "reset")  # the resets are on the return axis, once
+
+
+def test_causal_weights_lines_and_fit_markers(tmp_path: Path) -> None:
+    run = _run_dir(tmp_path, dim=3)
+    steps, weights = P.train_causal_weights(read_csv(run / "train.csv"))
+    assert steps == [200, 400, 600, 800, 1000]
+    np.testing.assert_allclose(np.asarray(weights)[:, 2], [1.0, 1.2, 1.4, 1.6, 1.8])
+    fig = P.causal_weights_figure(steps, weights, train_csv=run / "train.csv")
+    ax = fig.axes[0]
+    assert ax.get_ylabel() == "causal weight" and ax.get_xlabel() == "environment steps"
+    assert len([g for g in (a.get_gid() for a in ax.get_lines()) if g and g.startswith("causal_weight_")]) == 3
+    assert _vlines_x(ax, "uniform_fit") == [200.0, 600.0]  # the uniform-fit count rose there
+    assert _vlines_x(ax, "skipped_fit") == [400.0]
+    assert not _by_gid(ax, "causal_heatmap")
+
+
+def test_causal_weights_heatmap_above_eight_dimensions() -> None:
+    steps = [100, 200, 400]
+    w = np.arange(3 * 30, dtype=float).reshape(3, 30)
+    fig = P.causal_weights_figure(steps, w)
+    ax = fig.axes[0]
+    mesh, = _by_gid(ax, "causal_heatmap")
+    np.testing.assert_array_equal(np.asarray(mesh.get_array()).reshape(30, 3), w.T)  # rows: dimensions
+    assert ax.get_ylabel() == "action dimension"
+    assert not [a for a in ax.get_lines() if (a.get_gid() or "").startswith("causal_weight_")]
+    # cells centred on the fits: edges halfway between them
+    np.testing.assert_allclose(mesh.get_coordinates()[0, :, 0], [50, 150, 300, 500])
+    with pytest.raises(ValueError, match=r"len\(steps\)=2"):
+        P.causal_weights_figure([1, 2], w)
+
+
+def test_dormancy_with_resets_and_their_eta(tmp_path: Path) -> None:
+    run = _run_dir(tmp_path)
+    fig = P.dormancy_figure(run / "train.csv")
+    ax = fig.axes[0]
+    assert ax.get_ylabel() == "gradient dormancy degree"
+    line, = _by_gid(ax, "dormancy")
+    np.testing.assert_allclose(line.get_ydata(), [0.05, 0.3, 0.2, 0.1, 0.15])
+    assert _vlines_x(ax, "reset") == [400.0, 800.0]
+    assert [t.get_text() for t in ax.texts] == ["eta=0.30", "eta=0.10"]
+    assert P.dormancy_figure([{"step": 1.0, "critic_loss": 1.0}]) is None
+
+
+def test_plot_run_regenerates_every_figure(tmp_path: Path) -> None:
+    run = _run_dir(tmp_path)
+    out = P.main([str(run), "--out", str(tmp_path / "figs")])
+    assert sorted(out) == ["causal_weights", "dormancy", "learning_curve"]
+    for path in out.values():
+        assert path.parent == tmp_path / "figs"
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(FileNotFoundError, match="nope"):
+        P.plot_run(tmp_path / "nope")
