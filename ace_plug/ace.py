@@ -344,6 +344,15 @@ class ACE:
         without the causal piece."""
         return {k: v for k, v in self.progress().items() if k.startswith("causal/")}
 
+    def reset_progress(self) -> dict[str, Any]:
+        """``resets`` (soft resets so far) and ``reset/last_eta`` (the last one's eta, nan
+        before one), for an agent's training log: a plot finds the resets where the count
+        rises (:func:`integrations.common.plots.reset_points`); empty without the reset piece."""
+        if self.ace_reset is None:
+            return {}
+        events = self.ace_reset.history
+        return {"resets": len(events), "reset/last_eta": float(events[-1].eta) if events else float("nan")}
+
     def fit_history(self) -> tuple[list[int], list[list[float]]]:
         """``(steps, weights)`` of the causal fits: the transitions observed at each fit's
         data snapshot and the weights it gave (for a plot of the weights over training)."""

@@ -414,6 +414,7 @@ class SACBase(abc.ABC):
             out.update(self.ace.causal_progress())
         if math.isfinite(self.ace.dormancy):
             out["dorm"] = self.ace.dormancy
+        out.update(self.ace.reset_progress())  # resets, reset/last_eta: where the plots mark the resets
         return out
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:

@@ -365,6 +365,7 @@ class TD3Agent:
             out["noise_std_min"] = float(std.min())
         if math.isfinite(self.ace.dormancy):
             out["dorm"] = self.ace.dormancy
+        out.update(self.ace.reset_progress())  # resets, reset/last_eta: where the plots mark the resets
         return out
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:

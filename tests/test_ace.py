@@ -229,3 +229,18 @@ def test_fit_history_and_causal_progress_come_from_the_fits():
     assert progress["causal/weight_spread"] == pytest.approx(float(ace.weights.max() / ace.weights.min()), rel=1e-6)
     assert ACE(3, causal=False, reset=False).causal_progress() == {}
     ace.close()
+
+
+def test_reset_progress_counts_resets_and_keeps_the_last_eta():
+    actor = nn.Linear(3, 2)
+    opt = torch.optim.Adam(actor.parameters())
+    ace = ACE(2, actor, opt, causal=False, reset_interval=2, reset_start=0)
+    assert ace.reset_progress()["resets"] == 0 and math.isnan(ace.reset_progress()["reset/last_eta"])
+    for _ in range(4):
+        opt.zero_grad()
+        actor(torch.randn(8, 3)).pow(2).sum().backward()
+        opt.step()
+        ace.after_actor_backward()
+    events = ace.history["resets"]
+    assert ace.reset_progress() == {"resets": 2, "reset/last_eta": events[-1].eta}
+    assert ACE(2, causal=False, reset=False).reset_progress() == {}

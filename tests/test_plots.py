@@ -81,6 +81,12 @@ def test_reset_points_from_reset_eta_or_from_a_resets_counter() -> None:
     rows = [{"step": 1.0, "resets": 0, "reset_eta": NAN}, {"step": 2.0, "resets": 1, "reset_eta": 0.4},
             {"step": 3.0, "resets": 1, "reset_eta": 0.4}, {"step": 4.0, "resets": 2, "reset_eta": 0.2}]
     assert P.reset_points(rows) == [(2.0, 0.4), (4.0, 0.2)]
+    # the agents' logs (ACE.reset_progress): the update's reset_eta is NaN on most rows, the
+    # last eta rides along as reset/last_eta
+    rows = [{"step": 1.0, "resets": 0, "reset/last_eta": NAN, "reset_eta": NAN},
+            {"step": 2.0, "resets": 1, "reset/last_eta": 0.4, "reset_eta": NAN},
+            {"step": 3.0, "resets": 3, "reset/last_eta": 0.1, "reset_eta": 0.1}]
+    assert P.reset_points(rows) == [(2.0, 0.4), (3.0, 0.1)]
 
 
 def test_learning_curve_draws_episodes_smoothed_evals_and_resets(tmp_path: Path) -> None:

@@ -130,15 +130,17 @@ def count_increases(rows: Rows, key: str) -> list[float]:
 def reset_points(rows: Rows) -> list[tuple[float, float]]:
     """``(step, eta)`` of the soft resets a training log records.
 
-    With a ``resets`` counter column (an agent that logs :meth:`ace_plug.ACE.progress`,
-    where ``reset_eta`` is the last reset's eta on every row): the rows where it rises.
+    With a ``resets`` counter column (an agent that logs :meth:`ace_plug.ACE.reset_progress`,
+    with ``reset/last_eta`` the last reset's eta on every row; or :meth:`ace_plug.ACE.progress`,
+    with ``reset_eta``): the rows where it rises (the first row logged after the reset).
     Otherwise the rows with a finite ``reset_eta``: the SAC family's update metrics carry it
     only at the update that reset, so a train.csv row has it when that update was the last
     before the row was logged.
     """
     if _has(rows, "resets"):
         at = set(count_increases(rows, "resets"))
-        return [(float(r["step"]), float(r.get("reset_eta", math.nan))) for r in rows if float(r["step"]) in at]
+        eta_key = "reset/last_eta" if _has(rows, "reset/last_eta") else "reset_eta"
+        return [(float(r["step"]), float(r.get(eta_key, math.nan))) for r in rows if float(r["step"]) in at]
     return [(float(r["step"]), float(r["reset_eta"])) for r in rows if math.isfinite(float(r.get("reset_eta", math.nan)))]
 
 
