@@ -311,20 +311,21 @@ def plan_runs(study: Study) -> list[Run]:
         for env in study.envs:
             for algo in study.algos:
                 agent_of(algo)
-                common = ("--total-steps", str(study.steps_for(env)), "--eval-every", str(study.eval_every),
-                          "--threads", str(study.threads), "--no-progress", *study.flags_for(env))
                 group = next((g for g in groups if g[0] == seed), None) if algo in packed else None
                 if algo in packed and group is None:  # a later seed of a population started at an earlier one
                     continue
-                if group is not None and group[1] > 1:
-                    out = study.root / env_slug(env) / algo
-                    argv = ("--env", env, "--algo", algo, "--seed", str(seed), "--population", str(group[1]),
-                            "--out", str(out), *common)
-                    runs.append(Run(env, algo, seed, out, argv, population=group[1]))
-                    continue
-                out = study.root / env_slug(env) / algo / f"seed_{seed}"
-                argv = ("--env", env, "--algo", algo, "--seed", str(seed), "--out", str(out), *common)
-                runs.append(Run(env, algo, seed, out, argv))
+                size = group[1] if group is not None else 1
+                out = study.root / env_slug(env) / algo
+                if size == 1:
+                    out = out / f"seed_{seed}"
+                schedule = ("--total-steps", str(study.steps_for(env)), "--eval-every", str(study.eval_every))
+                rest = ("--threads", str(study.threads), "--no-progress", *study.flags_for(env))
+                if size > 1:
+                    argv = ("--env", env, "--algo", algo, "--seed", str(seed), "--population", str(size),
+                            "--out", str(out), *schedule, *rest)
+                else:  # the order of the argv that finished runs' markers hold
+                    argv = ("--env", env, "--algo", algo, "--seed", str(seed), *schedule, "--out", str(out), *rest)
+                runs.append(Run(env, algo, seed, out, argv, population=size))
     return runs
 
 
