@@ -257,21 +257,26 @@ def test_an_interrupted_checkpoint_commit_is_finished_or_undone(tmp_path) -> Non
 
 
 def test_the_study_packs_seeds_into_population_runs(tmp_path) -> None:
+    from integrations.study import Study, plan_runs
     from integrations.study import main as study
 
-    argv = ["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "1", "2", "--population", "2",
+    plan = plan_runs(Study(algos=["sac", "td3"], envs=["Pendulum-v1"], seeds=[0, 1, 2], total_steps=10, eval_every=10,
+                           root=tmp_path / "plan", population=2))
+    assert [(r.algo, r.seed, r.population) for r in plan] == [
+        ("sac", 0, 2), ("td3", 0, 1), ("td3", 1, 1), ("sac", 2, 1), ("td3", 2, 1)]  # TD3 has no --population
+    assert plan[0].out == tmp_path / "plan" / "Pendulum-v1" / "sac" and "--population" in plan[0].argv
+    assert plan[3].out.name == "seed_2" and "--population" not in plan[3].argv  # a group of one: an ordinary run
+    argv = ["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "1", "--population", "2",
             "--total-steps", "150", "--eval-every", "150", "--out", str(tmp_path), "--learning-starts", "100",
             "--hidden", "16", "--batch-size", "16", "--eval-episodes", "1"]
     assert study(argv) == 0
     cell = tmp_path / "Pendulum-v1" / "sac"
-    assert sorted(p.name for p in cell.glob("seed_*")) == ["seed_0", "seed_1", "seed_2"]
+    assert sorted(p.name for p in cell.glob("seed_*")) == ["seed_0", "seed_1"]
     assert sorted(p.name for p in cell.glob("study_done*")) == ["study_done_seeds_0-1.json"]
-    assert (cell / "seed_2" / "study_done.json").is_file()  # a group of one seed is an ordinary run
     assert json.loads((cell / "seed_1" / "config.json").read_text())["population"] == 2
-    rows = (tmp_path / "study.csv").read_text()
-    assert "sac" in rows
-    assert sorted(r.seed for r in find_runs(tmp_path)) == [0, 1, 2]
-    # a second call finds every run finished
+    assert "sac" in (tmp_path / "study.csv").read_text()
+    assert sorted(r.seed for r in find_runs(tmp_path)) == [0, 1]
+    # a second call finds the population finished
     mtime = (cell / "seed_0" / "eval.csv").stat().st_mtime
     assert study(argv) == 0
     assert (cell / "seed_0" / "eval.csv").stat().st_mtime == mtime
