@@ -235,6 +235,20 @@ def test_uniform_fits_from_counters_win() -> None:
     assert rp.uniform_fits([{"step": "1", "critic_loss": "0.1"}])["source"] == "none"
 
 
+def test_uniform_counters_without_a_fit_count_are_used_not_guessed() -> None:
+    """The agents log causal/uniform_fits and causal/skipped_fits but no fit count: the
+    counters are reported (not 'weight changes', which cannot see a uniform fit after a
+    uniform one), the number of fits stays unknown."""
+    rows = [{"step": "1000", "causal_weight_0": "1.0", "causal/uniform_fits": "1", "causal/skipped_fits": "0"},
+            {"step": "2000", "causal_weight_0": "1.0", "causal/uniform_fits": "3", "causal/skipped_fits": "1"}]
+    out = rp.uniform_fits(rows)
+    assert (out["uniform"], out["skipped"], out["source"]) == (3, 1, "counter, no fit count")
+    assert math.isnan(out["fits"])
+    cell = rp._uniform_cell({"uniform_source": "counter, no fit count", "causal_fits": math.nan, "uniform_fits": 3.0,
+                             "skipped_fits": 1.0, "weight_spread": 1.0})
+    assert cell == "3 uniform (fits not counted); 1 skipped; max/min w 1.00"
+
+
 # ----------------------------------------------------------------------------- the report
 
 

@@ -486,6 +486,8 @@ def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
     Without even ``causal_fits`` (an agent that logs only its weights), a fit is a change of
     the logged weights (``source="weight changes"``): the changes seen and those to all 1;
     a uniform fit that follows a uniform one cannot be seen there.
+    With the counters but no fit count (what the reference agents log), ``uniform`` and
+    ``skipped`` are the counters and ``fits`` is nan (``source="counter, no fit count"``).
     Runs without causal columns (plain SAC) give ``source="none"`` and nan counts.
     ``spread`` is max/min of the last logged weights (``causal/weight_spread`` if logged).
     """
@@ -509,6 +511,11 @@ def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
     uniform = _last(train, "causal/uniform_fits")
     if math.isfinite(uniform) and math.isfinite(fits):
         out.update(fits=fits, uniform=uniform, skipped=skipped if math.isfinite(skipped) else 0.0, source="counter")
+        return out
+    if math.isfinite(uniform):
+        # the reference agents log the uniform / skipped counters but not the number of fits:
+        # the counters are exact, the number of fits is unknown (nan), never guessed
+        out.update(uniform=uniform, skipped=skipped if math.isfinite(skipped) else 0.0, source="counter, no fit count")
         return out
     if not wcols:
         return out
@@ -739,10 +746,12 @@ def _uniform_cell(row: Mapping[str, Any]) -> str:
     if row["uniform_source"] == "none":
         return "–"
     fits, uniform, skipped = row["causal_fits"], row["uniform_fits"], row["skipped_fits"]
-    share = f"{uniform / fits:.0%}" if fits else "–"
     spread = row.get("weight_spread", math.nan)
-    return (f"{int(uniform)} of {int(fits)} ({share}); {int(skipped)} skipped"
-            + (f"; max/min w {spread:.2f}" if math.isfinite(spread) else ""))
+    tail = f"; {int(skipped)} skipped" + (f"; max/min w {spread:.2f}" if math.isfinite(spread) else "")
+    if not math.isfinite(fits):  # counters without a fit count
+        return f"{int(uniform)} uniform (fits not counted){tail}"
+    share = f"{uniform / fits:.0%}" if fits else "–"
+    return f"{int(uniform)} of {int(fits)} ({share}){tail}"
 
 
 def _plot(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores], algos: Sequence[str], results: Path,
