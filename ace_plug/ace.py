@@ -111,7 +111,7 @@ class ACE:
         >>> event.reset, 0.0 <= event.eta <= 0.8
         (True, True)
         >>> sorted(ace.progress())
-        ['causal/skipped_fits', 'causal/uniform_fits', 'causal/weight_spread', 'causal_fits', 'dormancy', 'reset_eta', 'resets', 'weights']
+        ['causal/fits', 'causal/skipped_fits', 'causal/uniform_fits', 'causal/weight_spread', 'causal_fits', 'dormancy', 'reset_eta', 'resets', 'weights']
         >>> ace.causal_summary()
         '0 of 1 fits gave uniform weights (0 skipped)'
         >>> ace.close()
@@ -307,11 +307,12 @@ class ACE:
         """Numbers for logs and progress bars.
 
         Keys, with the causal piece: ``weights`` (numpy), ``causal_fits`` (fits that
-        produced weights), ``causal/uniform_fits`` (those whose weights came out all 1:
+        produced weights; ``causal/fits`` is the same count under the ``causal/`` prefix
+        the agents log), ``causal/uniform_fits`` (those whose weights came out all 1:
         every effect pruned), ``causal/skipped_fits`` (fits the data refused, e.g. a
         constant reward before a sparse task's first success), ``causal/weight_spread``
         (``max(w) / min(w)`` of the current :attr:`weights`, 1.0 when uniform): while the
-        weights are uniform, ACE's entropy is plain SAC's. The three ``causal/`` keys are
+        weights are uniform, ACE's entropy is plain SAC's. The four ``causal/`` keys are
         always there (0 / 1.0 before a fit), so a CSV gets its columns from the first row.
         ``causal_skips`` / ``causal_failures`` only once there are any (``causal_skips``
         is the older name of ``causal/skipped_fits``, kept for existing logs). Then
@@ -327,6 +328,7 @@ class ACE:
             for key in ("skips", "failures"):
                 if diag[key]:
                     out[f"causal_{key}"] = int(diag[key])
+            out["causal/fits"] = int(diag["fits"])
             out["causal/uniform_fits"] = int(diag["uniform_fits"])
             out["causal/skipped_fits"] = int(diag["skips"])
             out["causal/weight_spread"] = weight_spread(out["weights"])

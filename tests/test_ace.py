@@ -225,7 +225,8 @@ def test_fit_history_and_causal_progress_come_from_the_fits():
     assert steps == [h.step for h in ace.history["fits"]] == [200, 400]
     np.testing.assert_allclose(weights[-1], ace.weights.numpy(), rtol=1e-6)
     progress = ace.causal_progress()
-    assert sorted(progress) == ["causal/skipped_fits", "causal/uniform_fits", "causal/weight_spread"]
+    assert sorted(progress) == ["causal/fits", "causal/skipped_fits", "causal/uniform_fits", "causal/weight_spread"]
+    assert progress["causal/fits"] == 2
     assert progress["causal/weight_spread"] == pytest.approx(float(ace.weights.max() / ace.weights.min()), rel=1e-6)
     assert ACE(3, causal=False, reset=False).causal_progress() == {}
     ace.close()

@@ -38,7 +38,7 @@ RENAMED: dict[str, str] = {
 #: Logged training metrics added since the record: a run may log these beyond the recorded
 #: ones (the recorded ones still compare exactly). Issue 13: the counts that say when ACE's
 #: entropy is plain SAC's (``ACE.progress()``).
-ADDED_METRICS = frozenset({"causal/uniform_fits", "causal/skipped_fits", "causal/weight_spread",
+ADDED_METRICS = frozenset({"causal/fits", "causal/uniform_fits", "causal/skipped_fits", "causal/weight_spread",
                            # issue 18: the reset count and last eta, where the plots mark resets
                            "resets", "reset/last_eta"})
 

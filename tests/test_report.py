@@ -249,6 +249,16 @@ def test_uniform_counters_without_a_fit_count_are_used_not_guessed() -> None:
     assert cell == "3 uniform (fits not counted); 1 skipped; max/min w 1.00"
 
 
+def test_the_agents_fit_count_gives_the_uniform_share() -> None:
+    """The agents now log ``causal/fits``: the counters are exact, fits included."""
+    rows = [{"step": "1000", "causal_weight_0": "1.0", "causal/fits": "2", "causal/uniform_fits": "1",
+             "causal/skipped_fits": "0"},
+            {"step": "2000", "causal_weight_0": "1.0", "causal/fits": "4", "causal/uniform_fits": "3",
+             "causal/skipped_fits": "1"}]
+    out = rp.uniform_fits(rows)
+    assert (out["fits"], out["uniform"], out["skipped"], out["source"]) == (4, 3, 1, "counter")
+
+
 # ----------------------------------------------------------------------------- the report
 
 

@@ -147,8 +147,8 @@ def test_the_loop_logs_the_keys_as_they_are(tmp_path) -> None:
     with ACE(3, causal_sample_size=N, causal_interval=N, reset=False) as ace:
         ace.observe(*_no_effect(0))
         flat = _scalars(ace.progress())
-    assert {k: flat[k] for k in ("causal/uniform_fits", "causal/skipped_fits", "causal/weight_spread")} == {
-        "causal/uniform_fits": 1.0, "causal/skipped_fits": 0.0, "causal/weight_spread": 1.0}
+    assert {k: flat[k] for k in ("causal/fits", "causal/uniform_fits", "causal/skipped_fits", "causal/weight_spread")} == {
+        "causal/fits": 1.0, "causal/uniform_fits": 1.0, "causal/skipped_fits": 0.0, "causal/weight_spread": 1.0}
     logger = RunLogger(tmp_path, tensorboard=False)
     logger.log("train", N, flat)
     logger.close()

@@ -478,7 +478,7 @@ def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
     """Uniform and skipped causal fits of one run from its ``train.csv`` rows.
 
     Returns ``{"fits", "uniform", "skipped", "spread", "source"}``. With the logged counters
-    (``causal/uniform_fits``, ``causal_fits``; ``causal/skipped_fits`` or ``causal_skips``)
+    (``causal/uniform_fits``, ``causal_fits`` or ``causal/fits``; ``causal/skipped_fits`` or ``causal_skips``)
     their last values are used (``source="counter"``). Otherwise the fits are detected in
     the logged rows (``source="rows"``): a row where ``causal_fits`` grew shows the newest
     fit's weights, uniform when every ``causal_weight_<i>`` is within 1e-6 of 1; fits that a
@@ -486,7 +486,7 @@ def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
     Without even ``causal_fits`` (an agent that logs only its weights), a fit is a change of
     the logged weights (``source="weight changes"``): the changes seen and those to all 1;
     a uniform fit that follows a uniform one cannot be seen there.
-    With the counters but no fit count (what the reference agents log), ``uniform`` and
+    With the counters but no fit count (logs written before the agents logged ``causal/fits``), ``uniform`` and
     ``skipped`` are the counters and ``fits`` is nan (``source="counter, no fit count"``).
     Runs without causal columns (plain SAC) give ``source="none"`` and nan counts.
     ``spread`` is max/min of the last logged weights (``causal/weight_spread`` if logged).
@@ -497,6 +497,8 @@ def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
         return out
     wcols = _weight_columns(train)
     fits = _last(train, "causal_fits")
+    if not math.isfinite(fits):
+        fits = _last(train, "causal/fits")  # the reference agents log the count under causal/
     skipped = _last(train, "causal/skipped_fits")
     if not math.isfinite(skipped):
         skipped = _last(train, "causal_skips")
