@@ -84,7 +84,8 @@ class ACE:
         tau: dormancy threshold of Definition 3.1 (paper 0.025).
         strict: count a neuron dormant when its ratio is ``< tau`` (the authors' code) instead
             of ``<= tau`` (Definition 3.1); also for the dormancy measured without the reset.
-        eta_max, eta_min: clip of the reset factor ``eta`` (paper ``[0, 0.8]``).
+        eta_max: upper clip of the reset factor ``eta`` (paper 0.8).
+        eta_min: lower clip of the reset factor ``eta`` (paper 0).
         measure_every: also measure the policy's gradient dormancy every this many
             updates for :meth:`progress` (None: only at resets).
         generator: ``torch.Generator`` or int seed of the fresh initialisations.

@@ -673,7 +673,9 @@ class DormancyGuidedReset:
             ``(module, optim, targets)``; ``targets`` is one module or a list of modules.
         interval: updates between resets (paper: 200,000; scale it to your run).
         start: no reset before this many updates (authors' code: 5,000).
-        tau, eta_max, eta_min: as in :func:`soft_reset`.
+        tau: as in :func:`soft_reset`.
+        eta_max: as in :func:`soft_reset`.
+        eta_min: as in :func:`soft_reset`.
         measure_every: also measure (and record in :attr:`last`) the dormancy every this
             many updates for logging, without resetting; None measures only at resets.
         generator: ``torch.Generator`` or int seed for reproducible fresh initialisations.

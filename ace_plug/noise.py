@@ -260,8 +260,10 @@ class AwakenSchedule:
         target: dormancy threshold ``beta_hat`` (DrM: 0.2).
         temperature: sigmoid temperature (DrM: 10).
         scale: std at full dormancy (DrM's paper 1.0; its code 0.8).
-        init, final, duration: the linear decay after awakening (DrQ-v2's
-            ``linear(1.0, 0.1, 500000)`` for medium tasks, in agent steps).
+        init: the std the linear decay after awakening starts from (DrQ-v2's
+            ``linear(1.0, 0.1, 500000)`` for medium tasks: 1.0).
+        final: the std it ends at (DrQ-v2: 0.1).
+        duration: its length in agent steps (DrQ-v2: 500,000).
         start: no awakening before this step (DrM: the random-exploration steps).
 
     Example:

@@ -244,16 +244,17 @@ class ACESAC(SAC):
         reset_start: no reset before this many updates (authors' code: 5,000).
         dormancy_tau: gradient dormancy threshold tau (paper: 0.025; authors' code: 0.05).
         dormancy_strict: dormant when the gradient ratio is ``< tau`` (authors' code) instead of ``<= tau``.
-        eta_max, eta_min: clip of the reset factor eta (paper: 0.8; authors' code floors at 0.1).
+        eta_max: upper clip of the reset factor eta (paper: 0.8).
+        eta_min: lower clip of the reset factor eta (paper: 0; the authors' code floors it at 0.1).
         reset_init: fresh networks of a reset by PyTorch's init (``"default"``) or orthogonal
             (``"orthogonal"``, gain 1, zero biases: the authors' code).
         target_reset: the critic target moves toward the critic's fresh network (``"shared"``)
-            or toward its own (``"own"``, the authors' code).
-        (Every ACE option above that defaults to None takes the preset's value.)
+            or toward its own (``"own"``, the authors' code). Every ACE option above that
+            defaults to None takes the preset's value.
         dormancy_log_every: measure and log the actor's gradient dormancy every this many
             updates (0: only at resets).
-        *args, **kwargs: every other :class:`stable_baselines3.SAC` argument, in SB3's
-            order. ``use_sde=True`` needs ``causal=False, reset=False`` (gSDE has its own
+        *args: every other :class:`stable_baselines3.SAC` argument, in SB3's order.
+        **kwargs: SB3's keyword arguments. ``use_sde=True`` needs ``causal=False, reset=False`` (gSDE has its own
             distribution, without per-dimension log-probs to weight, and an actor that the
             soft reset cannot copy); otherwise it raises ``ValueError``.
             ``ACESAC(..., causal=False, reset=False, use_sde=True)`` is SB3's SAC with gSDE,
