@@ -1,11 +1,11 @@
 site_name: ace-plug
 site_description: ACE (ICML 2024) as plug-ins for any reinforcement-learning code base
-repo_url: https://github.com/ace-plug/ace-plug
-edit_uri: ""
 strict: true
 docs_dir: docs
 exclude_docs: |
   *.py
+extra_css:
+  - stylesheets/extra.css
 theme:
   name: material
   features:
@@ -29,6 +29,7 @@ plugins:
               - docs/griffe_sphinx_roles.py:SphinxRoles
             docstring_style: google
             filters: public
+            show_root_toc_entry: false
             show_source: false
             show_root_heading: true
             show_root_full_path: false
@@ -73,7 +74,7 @@ nav:
       - stable-baselines3: integrations/sb3.md
   - Environments: suites.md
   - Reproducing the paper:
-      - reproducing.md
+      - Presets and the study command: reproducing.md
       - Paper vs code: paper-vs-code.md
       - "Evidence: HalfCheetah, 10 seeds": evidence/halfcheetah.md
       - "Evidence: pilot": evidence/pilot.md

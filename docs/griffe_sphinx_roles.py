@@ -10,6 +10,10 @@ mkdocstrings would print raw:
   doctest code blocks (``Example:`` alone is an admonition whose ``>>>`` lines would read
   as Markdown).
 
+It also leaves the protocol methods (``__len__``, ``__getstate__``, ...) out of the API pages:
+they are public to Python but not part of what a reader calls (``__init__`` is merged into its
+class; ``__call__`` stays).
+
 The source files are left as they are (pytest's doctests and ``help()`` read them there).
 """
 
@@ -22,6 +26,7 @@ from typing import Any
 import griffe
 
 ROLE = re.compile(r":(?:py:)?(?:class|func|meth|mod|attr|data|exc|obj):`(~?)([^`<>]+)`")
+KEEP = {"__init__", "__call__"}  # protocol methods a reader calls
 EXAMPLE = re.compile(r"^(\s*)Example:\s*$", re.MULTILINE)
 
 
@@ -61,4 +66,7 @@ class SphinxRoles(griffe.Extension):
             obj = stack.pop()
             if obj.docstring is not None:
                 obj.docstring.value = _rewrite(obj, obj.docstring.value)
+            if obj.is_class:
+                for name in [n for n in obj.members if n.startswith("__") and n.endswith("__") and n not in KEEP]:
+                    obj.del_member(name)
             stack.extend(m for m in obj.members.values() if not m.is_alias)
