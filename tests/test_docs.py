@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import doctest
 import importlib
+import importlib.util
 import io
 import os
 import re
@@ -273,3 +274,27 @@ def test_the_site_builds_strictly(tmp_path: Path) -> None:
     for cell in [c.strip() for c in row.strip("|").split("|")][-2:]:
         assert cell in page, cell
     assert "--8&lt;--" not in page and "--8<--" not in page
+
+
+def _site_extension():  # type: ignore[no-untyped-def]
+    spec = importlib.util.spec_from_file_location("griffe_sphinx_roles", DOCS / "griffe_sphinx_roles.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_site_extension_turns_rst_tables_and_roles_into_markdown() -> None:
+    griffe = pytest.importorskip("griffe")
+    ext = _site_extension()
+    table = "==  ====\nk   v\n==  ====\nx   1\n    2\ny   3\n==  ====\n"
+    assert ext.rst_tables_to_markdown(table) == "| k | v |\n|---|---|\n| x | 1 2 |\n| y | 3 |\n"
+    package = griffe.load("ace_plug", search_paths=[str(ROOT)], resolve_aliases=False)
+    ace = package["ace"]["ACE"]
+    out = ext._rewrite(ace, "see :func:`causal_log_prob`, :class:`~ace_plug.causal.CausalWeights`, "
+                            ":meth:`progress` and :func:`no_such_name`.\n\nExample:\n    >>> 1\n    1\n\nlist::\n")
+    assert '<autoref identifier="ace_plug.ace.causal_log_prob" optional><code>causal_log_prob</code></autoref>' in out
+    assert '<autoref identifier="ace_plug.causal.CausalWeights" optional><code>CausalWeights</code></autoref>' in out
+    assert '<autoref identifier="ace_plug.ace.ACE.progress" optional><code>progress</code></autoref>' in out
+    assert "<code>no_such_name</code>" in out and 'identifier="no_such_name"' not in out  # plain code, no link
+    assert "\nExamples:\n" in out and out.endswith("list:\n")
