@@ -288,3 +288,31 @@ def test_make_ace_refuses_a_target_actor() -> None:
     loss = CausalSACLoss(*build(), action_spec=SPEC, delay_actor=True)
     with pytest.raises(ValueError, match="delay_actor"):
         make_ace(loss, None, None, causal=False)
+
+
+# ---------------------------------------------------------------------- (4) the example loop
+@pytest.mark.slow
+def test_example_loop_fits_weights_resets_and_counts_frames() -> None:
+    import importlib.util
+    import math
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "torchrl_sac_ace.py"
+    spec = importlib.util.spec_from_file_location("example_torchrl_sac_ace", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    args = module.Args(total_frames=300, frames_per_batch=50, init_random_frames=100, updates_per_batch=4,
+                       batch_size=32, hidden=32, causal_sample_size=100, causal_interval=100,
+                       causal_method="reward-ols", reset_interval=10, reset_start=10, log_every=0, seed=1)
+    out = module.train(args)
+    assert out["frames"] == 300 == out["observed"]  # every collected frame went to D_c
+    assert out["updates"] == 5 * 4  # 4 updates after each of the batches at frames 100, 150, ..., 300
+    assert [e.update for e in out["resets"]] == [10, 20]
+    assert all(e.reset and e.eta == min(e.dormancy, 0.8) for e in out["resets"])
+    w = out["weights"]
+    assert out["fits"] == 3 and w.shape == (6,)  # refits at 100, 200, 300 frames on HalfCheetah's 6 actions
+    assert not np.allclose(w, 1.0) and abs(float(w.sum()) - 6.0) < 1e-4
+    assert all(len(v) == 20 and all(math.isfinite(x) for x in v) for v in out["losses"].values())
