@@ -62,6 +62,7 @@ __all__ = [
     "CausalSACLoss",
     "CausalTanhNormal",
     "FunctionalParams",
+    "action_dim_of",
     "make_ace",
     "observe_tensordict",
     "reset_groups",
@@ -108,11 +109,13 @@ class CausalTanhNormal(TanhNormal):
     def _weighted(self, preimage: torch.Tensor, sample: torch.Tensor) -> torch.Tensor:
         """``sum_i w_i [log N(u_i) - log|J_i|]`` as ``sum_i w_i log N(u_i) - sum_i w_i log|J_i|``
         (TanhNormal's own two sums, each weighted: equal to it at ``w = 1``)."""
+        w = self.causal_weights
+        assert w is not None  # the callers pass to TanhNormal's own methods without weights
         normal = self.root_dist.log_prob(preimage)  # per dimension, (..., A)
         jacobian = self.transforms[0].log_abs_det_jacobian(preimage, sample)
         if jacobian.shape != normal.shape:
             jacobian = jacobian.expand_as(normal)
-        return causal_log_prob(normal, self.causal_weights) - causal_log_prob(jacobian, self.causal_weights)
+        return causal_log_prob(normal, w) - causal_log_prob(jacobian, w)
 
     def rsample_and_log_prob(self, sample_shape: torch.Size | tuple[int, ...] = ()) -> tuple[torch.Tensor, torch.Tensor]:
         """As TanhNormal's (one reparameterised draw, scored on its exact pre-tanh value), weighted."""
@@ -153,6 +156,17 @@ def _probabilistic_module(actor: nn.Module) -> ProbabilisticTensorDictModule:
         f"CausalSACLoss needs a probabilistic actor (ProbabilisticActor / ProbabilisticTensorDictSequential), "
         f"got {type(actor).__name__}"
     )
+
+
+def action_dim_of(loss: SACLoss) -> int | None:
+    """``dim A`` of a SAC loss, from its ``action_spec`` or its actor's spec (None when neither says)."""
+    for spec in (getattr(loss, "_action_spec", None), getattr(loss.actor_network, "spec", None)):
+        if spec is not None and hasattr(spec, "keys"):  # a Composite: its action entry
+            spec = spec.get(loss.tensor_keys.action, None) if loss.tensor_keys.action in spec.keys(True) else None
+        shape = getattr(spec, "shape", None)
+        if shape is not None and len(shape):
+            return int(shape[-1])
+    return None
 
 
 class CausalSACLoss(SACLoss):
@@ -198,35 +212,29 @@ class CausalSACLoss(SACLoss):
         self.causal_weights = causal_weights
 
     @property
-    def weights(self) -> torch.Tensor:
-        """The causal weights used now: float tensor ``(dim A,)`` (ones without a source)."""
-        action_dim = self._action_dim()
+    def weights(self) -> torch.Tensor | None:
+        """The causal weights used now: float tensor ``(dim A,)``; None without a source (SACLoss's values)."""
         source = self.causal_weights
         if source is None:
-            return torch.ones(action_dim, device=self.log_alpha.device)
+            return None
         raw = source.weights if isinstance(source, (ACE, CausalWeights)) else source
         w = torch.as_tensor(np.asarray(raw, dtype=np.float32) if not isinstance(raw, torch.Tensor) else raw)
         w = w.detach().to(device=self.log_alpha.device, dtype=torch.float32)
-        if w.shape != (action_dim,) or not bool(torch.isfinite(w).all()):
-            raise ValueError(f"causal weights must be finite with shape ({action_dim},), got {tuple(w.shape)}: {w.tolist()}")
+        action_dim = action_dim_of(self)
+        expected = (action_dim,) if action_dim is not None else (w.numel(),)
+        if w.shape != expected or not bool(torch.isfinite(w).all()):
+            raise ValueError(f"causal weights must be finite with shape {expected}, got shape {tuple(w.shape)}: {w.tolist()}")
         return w
-
-    def _action_dim(self) -> int:
-        spec = self._action_spec
-        if spec is not None:
-            shape = getattr(spec, "shape", None)
-            if shape is None and hasattr(spec, "__getitem__"):  # a Composite: the action entry
-                shape = spec[self.tensor_keys.action].shape
-            if shape is not None and len(shape):
-                return int(shape[-1])
-        target = self.target_entropy  # "auto" is -prod(action shape)
-        return int(round(-float(target)))
 
     @contextmanager
     def _causal_distribution(self) -> Iterator[None]:
+        weights = self.weights
+        if weights is None:  # no source: SACLoss's own distribution
+            yield
+            return
         prob = self._prob_module
         original = prob.distribution_class
-        prob.distribution_class = partial(CausalTanhNormal, causal_weights=self.weights)
+        prob.distribution_class = partial(CausalTanhNormal, causal_weights=weights)
         try:
             yield
         finally:
@@ -377,7 +385,7 @@ class FunctionalParams(nn.Module):
             self._keys.append(key if isinstance(key, tuple) else (key,))
 
     def _draw(self, init_fn: Any) -> None:
-        template = self._template
+        template: nn.Module = self.__dict__["_template"]
         n = 1 if self.members is None else self.members
         fresh = [fresh_init(template, init_fn=init_fn) for _ in range(n)]  # global RNG: seeded by soft_reset
         with torch.no_grad():
@@ -419,7 +427,7 @@ def reset_groups(loss: SACLoss, qvalue_optimizer: torch.optim.Optimizer | None =
     """
     n = int(loss.num_qvalue_nets)
     groups: list[ResetGroup] = []
-    pairs = [("qvalue_network", n)]
+    pairs: list[tuple[str, int | None]] = [("qvalue_network", n)]
     if getattr(loss, "_version", 2) == 1:
         pairs.append(("value_network", None))
     for name, members in pairs:
@@ -458,5 +466,7 @@ def make_ace(
     if not loss_actor or any(id(p) not in own for p in loss_actor):
         raise ValueError("make_ace: loss.actor_network_params are not the actor module's own parameters; "
                          "resetting the module would not reset the loss's actor")
-    action_dim = int(round(-float(loss.target_entropy))) if "action_dim" not in ace_options else ace_options.pop("action_dim")
+    action_dim = ace_options.pop("action_dim", None) or action_dim_of(loss)
+    if action_dim is None:
+        raise ValueError("make_ace: the loss has no action_spec and its actor no spec; pass action_dim=")
     return ACE(action_dim, actor, actor_optimizer, others=reset_groups(loss, qvalue_optimizer), **ace_options)

@@ -77,6 +77,34 @@ def test_unit_weights_give_sacloss_values_exactly(weights: object) -> None:
     assert float(expected["loss_alpha"].detach()) != 0.0  # log alpha != 0: the temperature term is compared too
 
 
+def test_unit_weights_give_sacloss_v1_values_exactly_and_its_value_net_is_reset() -> None:
+    def value_net() -> ValueOperator:
+        torch.manual_seed(1)
+        return ValueOperator(MLP(in_features=S, out_features=1, num_cells=[16]), in_keys=["observation"])
+
+    ref = SACLoss(*build(), value_network=value_net(), action_spec=SPEC, alpha_init=0.7)
+    ours = CausalSACLoss(*build(), value_network=value_net(), action_spec=SPEC, alpha_init=0.7,
+                         causal_weights=torch.ones(A))
+    td = batch()
+    torch.manual_seed(2)
+    expected = ref(td.clone())
+    torch.manual_seed(2)
+    got = ours(td.clone())
+    assert "loss_value" in expected.keys()
+    for key in expected.keys():
+        assert torch.equal(got[key], expected[key]), key
+    groups = reset_groups(ours)
+    assert [len(g.targets) for g in groups] == [1, 1]  # critics and value net, each with its target
+    before = ours.value_network_params.detach().clone()
+    soft_reset(groups[1].module, eta=1.0, generator=4, targets=groups[1].targets)
+    torch.manual_seed(4)
+    phi = dict(fresh_init(ours.value_network).named_parameters())
+    for key, now in ours.value_network_params.items(True, True):
+        assert not torch.equal(now, before[key])
+        torch.testing.assert_close(now.detach(), phi[".".join(key)].detach())
+        torch.testing.assert_close(ours.target_value_network_params[key], phi[".".join(key)].detach())
+
+
 def test_causal_tanh_normal_is_tanh_normal_at_unit_weights_and_weights_each_dimension() -> None:
     loc, scale = torch.randn(4, A), torch.rand(4, A) + 0.1
     torch.manual_seed(0)
@@ -145,6 +173,7 @@ def test_fixed_weights_actor_loss_target_and_alpha_loss_by_hand() -> None:
 
 def test_weights_are_read_from_ace_or_causal_weights_at_each_call() -> None:
     _, ours = losses()
+    assert ours.weights is None  # no source: SACLoss's distribution, untouched
     cw = CausalWeights(A, sample_size=10, interval=10)
     ours.causal_weights = cw
     torch.testing.assert_close(ours.weights, torch.ones(A))
