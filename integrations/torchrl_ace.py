@@ -351,9 +351,11 @@ class FunctionalParams(nn.Module):
     """A module view of a TorchRL loss's functional parameters, so that :func:`ace_plug.soft_reset` resets them.
 
     Its parameters *are* the leaves of ``params`` (a ``TensorDictParams`` such as
-    ``loss.qvalue_network_params``): Parameters are registered as they are, buffers (target
-    parameters) as Parameters sharing their storage, so an in-place blend (Eq. 4) changes
-    the loss's tensors. ``reset_parameters()`` draws a fresh initialisation of ``template``
+    ``loss.qvalue_network_params``) that are parameters of ``template``: Parameters are
+    registered as they are, the detached copies of target parameters as Parameters sharing
+    their storage, so an in-place blend (Eq. 4) changes the loss's tensors. The template's
+    buffers (e.g. BatchNorm statistics) are left out, as :func:`ace_plug.soft_reset` never
+    changes buffers. ``reset_parameters()`` draws a fresh initialisation of ``template``
     (each submodule's ``reset_parameters()``, :func:`ace_plug.dormancy.fresh_init`) per
     member of a stacked ensemble (``members``: the leading dim of ``params``, e.g.
     ``num_qvalue_nets``), which is how :func:`~ace_plug.dormancy.fresh_init` makes
@@ -380,6 +382,8 @@ class FunctionalParams(nn.Module):
             expected = template_params[name].shape if members is None else (members, *template_params[name].shape)
             if tuple(value.shape) != tuple(expected):
                 raise ValueError(f"params entry {key!r} has shape {tuple(value.shape)}, expected {tuple(expected)}")
+            if not isinstance(template_params[name], nn.Parameter):
+                continue  # a buffer (e.g. BatchNorm statistics): a soft reset never changes buffers
             p = value if isinstance(value, nn.Parameter) else nn.Parameter(value, requires_grad=False)
             self.register_parameter(name, p)
             self._keys.append(key if isinstance(key, tuple) else (key,))

@@ -105,22 +105,25 @@ def test_unit_weights_give_sacloss_v1_values_exactly_and_its_value_net_is_reset(
         torch.testing.assert_close(ours.target_value_network_params[key], phi[".".join(key)].detach())
 
 
-def test_causal_tanh_normal_is_tanh_normal_at_unit_weights_and_weights_each_dimension() -> None:
+@pytest.mark.parametrize("bounds", [{}, {"low": torch.tensor([-2.0, 0.0, -1.0]), "high": torch.tensor([3.0, 1.0, 5.0])}])
+def test_causal_tanh_normal_is_tanh_normal_at_unit_weights_and_weights_each_dimension(bounds: dict) -> None:
     loc, scale = torch.randn(4, A), torch.rand(4, A) + 0.1
     torch.manual_seed(0)
-    a_ref, lp_ref = TanhNormal(loc, scale).rsample_and_log_prob()
+    a_ref, lp_ref = TanhNormal(loc, scale, **bounds).rsample_and_log_prob()
     torch.manual_seed(0)
-    a, lp = CausalTanhNormal(loc, scale, causal_weights=torch.ones(A)).rsample_and_log_prob()
+    a, lp = CausalTanhNormal(loc, scale, causal_weights=torch.ones(A), **bounds).rsample_and_log_prob()
     assert torch.equal(a, a_ref) and torch.equal(lp, lp_ref)
     w = torch.tensor([2.0, 0.5, 0.0])
     torch.manual_seed(0)
-    _, per_dim = TanhNormal(loc, scale, event_dims=0).rsample_and_log_prob()  # TorchRL's own per-dim terms
+    _, per_dim = TanhNormal(loc, scale, event_dims=0, **bounds).rsample_and_log_prob()  # TorchRL's per-dim terms
     torch.manual_seed(0)
-    _, lp_w = CausalTanhNormal(loc, scale, causal_weights=w).rsample_and_log_prob()
+    _, lp_w = CausalTanhNormal(loc, scale, causal_weights=w, **bounds).rsample_and_log_prob()
     torch.testing.assert_close(lp_w, (per_dim * w).sum(-1))
-    y = torch.tanh(torch.randn(4, A)) * 0.9
-    torch.testing.assert_close(CausalTanhNormal(loc, scale, causal_weights=w).log_prob(y),
-                               (TanhNormal(loc, scale, event_dims=0).log_prob(y) * w).sum(-1))
+    y = TanhNormal(loc, scale, **bounds).sample()
+    torch.testing.assert_close(CausalTanhNormal(loc, scale, causal_weights=w, **bounds).log_prob(y),
+                               (TanhNormal(loc, scale, event_dims=0, **bounds).log_prob(y) * w).sum(-1))
+    with pytest.raises(ValueError, match=r"causal_weights of shape \(2,\)"):
+        CausalTanhNormal(loc, scale, causal_weights=torch.ones(2))
 
 
 def _hand_per_dim(loss: CausalSACLoss, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -174,10 +177,10 @@ def test_fixed_weights_actor_loss_target_and_alpha_loss_by_hand() -> None:
 def test_weights_are_read_from_ace_or_causal_weights_at_each_call() -> None:
     _, ours = losses()
     assert ours.weights is None  # no source: SACLoss's distribution, untouched
-    cw = CausalWeights(A, sample_size=10, interval=10)
+    cw = CausalWeights(A, sample_size=10, interval=10, method="reward-ols")
     ours.causal_weights = cw
     torch.testing.assert_close(ours.weights, torch.ones(A))
-    ace = ACE(A, causal=True, reset=False)
+    ace = ACE(A, causal=True, reset=False, causal_method="reward-ols")
     ace.set_weights([0.5, 1.5, 1.0])
     ours.causal_weights = ace
     torch.testing.assert_close(ours.weights, torch.tensor([0.5, 1.5, 1.0]))
@@ -311,6 +314,30 @@ def test_ace_reset_moves_actor_and_critics_of_the_loss_by_hand() -> None:
         torch.testing.assert_close(now.detach(), (1 - eta) * critic_before[key] + eta * phi)
     assert len(actor_opt.state) == 0 and len(critic_opt.state) == 0
     assert ace.progress()["resets"] == 1
+
+
+def test_authors_reset_draws_orthogonal_members_and_own_targets() -> None:
+    from ace_plug import DormancyGuidedReset
+
+    _, loss = losses()
+    actor_opt = torch.optim.Adam(loss.actor_network_params.values(True, True))
+    critic_opt = torch.optim.Adam(loss.qvalue_network_params.values(True, True))
+    schedule = DormancyGuidedReset.authors_defaults(loss.actor_network, actor_opt, others=reset_groups(loss, critic_opt),
+                                                    interval=1, start=0)
+    ace = ACE(A, loss.actor_network, actor_opt, causal=False, reset=schedule)
+    _train_step(loss, actor_opt, critic_opt)
+    online, target = loss.qvalue_network_params.detach().clone(), loss.target_qvalue_network_params.detach().clone()
+    event = ace.after_actor_backward()
+    assert event is not None and event.reset and 0.1 <= event.eta <= 0.8
+    eta = event.eta
+    key = ("module", "0", "weight")  # (members, 16, S + A): rows orthonormal per member
+    phi = (loss.qvalue_network_params[key].detach() - (1 - eta) * online[key]) / eta
+    phi_target = (loss.target_qvalue_network_params[key] - (1 - eta) * target[key]) / eta
+    for member in phi:
+        torch.testing.assert_close(member.T @ member, torch.eye(S + A), atol=1e-4, rtol=0)
+    assert not torch.allclose(phi, phi_target, atol=1e-3)  # the target's own fresh init (the authors' code)
+    bias = ("module", "0", "bias")
+    torch.testing.assert_close(loss.qvalue_network_params[bias].detach(), (1 - eta) * online[bias])  # zero-bias init
 
 
 def test_make_ace_refuses_a_target_actor() -> None:
