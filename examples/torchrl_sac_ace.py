@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 import sys
 import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -114,7 +113,6 @@ def train(args: Args) -> dict[str, Any]:
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    warnings.filterwarnings("ignore", message="No target network updater")  # SoftUpdate is made below
     env = make_env(args)
     actor, qvalue = make_networks(env, args.hidden)
     with torch.no_grad():  # initialise lazy shapes with one rollout step, as TorchRL's examples do

@@ -89,6 +89,19 @@ class CausalTanhNormal(TanhNormal):
         loc, scale, **kwargs: as :class:`~torchrl.modules.TanhNormal` (``event_dims``
             must be 1, the action dimension).
         causal_weights: the weights ``w`` (a tensor or array of shape ``(dim A,)``), or None.
+
+    Example:
+        >>> loc, scale = torch.zeros(2, 3), torch.ones(2, 3)
+        >>> _ = torch.manual_seed(0); a, lp = TanhNormal(loc, scale).rsample_and_log_prob()
+        >>> _ = torch.manual_seed(0)
+        >>> a_w, lp_w = CausalTanhNormal(loc, scale, causal_weights=torch.ones(3)).rsample_and_log_prob()
+        >>> torch.equal(a, a_w), torch.equal(lp, lp_w)
+        (True, True)
+        >>> _ = torch.manual_seed(0)
+        >>> _, lp_2 = CausalTanhNormal(loc, scale, causal_weights=torch.tensor([3.0, 0.0, 0.0])).rsample_and_log_prob()
+        >>> _ = torch.manual_seed(0); _, per_dim = TanhNormal(loc, scale, event_dims=0).rsample_and_log_prob()
+        >>> torch.allclose(lp_2, 3 * per_dim[:, 0])
+        True
     """
 
     def __init__(self, loc: torch.Tensor, scale: Any, *args: Any,

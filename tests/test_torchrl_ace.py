@@ -3,8 +3,6 @@ computations, D_c fed from collector TensorDicts, the soft reset of the loss's f
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 import torch
@@ -29,8 +27,10 @@ from integrations.torchrl_ace import (  # noqa: E402
     tensordict_transitions,
 )
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")
-warnings.filterwarnings("ignore", message="No target network updater")
+pytestmark = [
+    pytest.mark.usefixtures("one_torch_thread"),
+    pytest.mark.filterwarnings("ignore:No target network updater"),  # these losses are used without SoftUpdate
+]
 
 S, A, B = 5, 3, 8
 SPEC = Bounded(-torch.ones(A), torch.ones(A), (A,))
