@@ -199,7 +199,8 @@ class CausalSACLoss(SACLoss):
 
     Args:
         actor_network: a probabilistic actor whose distribution is
-            :class:`~torchrl.modules.TanhNormal` (or a subclass) over one action vector.
+            :class:`~torchrl.modules.TanhNormal` (or a :class:`CausalTanhNormal` subclass)
+            over one action vector.
         qvalue_network, *args, **kwargs: as :class:`~torchrl.objectives.SACLoss`.
         causal_weights: where ``w`` comes from, read at each call: an :class:`ace_plug.ACE`
             (its ``.weights``), an :class:`ace_plug.CausalWeights` (its ``.weights``), a
@@ -215,13 +216,14 @@ class CausalSACLoss(SACLoss):
                  causal_weights: WeightsSource = None, **kwargs: Any) -> None:
         prob = _probabilistic_module(actor_network)
         dist_class = prob.distribution_class
-        if not (isinstance(dist_class, type) and issubclass(dist_class, TanhNormal)):
+        if not (dist_class is TanhNormal or isinstance(dist_class, type) and issubclass(dist_class, CausalTanhNormal)):
             raise TypeError(
                 f"CausalSACLoss weights TanhNormal's per-dimension log-probabilities: the actor's distribution_class "
-                f"must be torchrl.modules.TanhNormal (or a subclass), got {dist_class!r}"
+                f"must be torchrl.modules.TanhNormal or a subclass of CausalTanhNormal, got {dist_class!r}"
             )
         super().__init__(actor_network, qvalue_network, *args, **kwargs)
         self.__dict__["_prob_module"] = prob  # not a submodule: its params are the actor's
+        self.__dict__["_causal_class"] = CausalTanhNormal if dist_class is TanhNormal else dist_class
         self.causal_weights = causal_weights
 
     @property
@@ -247,7 +249,7 @@ class CausalSACLoss(SACLoss):
             return
         prob = self._prob_module
         original = prob.distribution_class
-        prob.distribution_class = partial(CausalTanhNormal, causal_weights=weights)
+        prob.distribution_class = partial(self._causal_class, causal_weights=weights)
         try:
             yield
         finally:
