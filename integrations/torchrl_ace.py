@@ -389,7 +389,7 @@ class FunctionalParams(nn.Module):
         self.__dict__["_template"] = template  # not a submodule: its own parameters are not the loss's
         self.members = members
         self._keys: list[tuple[str, ...]] = []
-        template_params = {_flat_name(k): v for k, v in _leaf_items(template_params_td(template))}
+        template_params = {_flat_name(k): v for k, v in _leaf_items(_template_params(template))}
         for key, value in _leaf_items(params):
             name = _flat_name(key)
             if name not in template_params:
@@ -424,7 +424,7 @@ class FunctionalParams(nn.Module):
         self._draw(partial(orthogonal_init, gain=gain))
 
 
-def template_params_td(module: nn.Module) -> TensorDictBase:
+def _template_params(module: nn.Module) -> TensorDictBase:
     """``TensorDict.from_module(module)``: the parameter and buffer tree TorchRL's losses use."""
     from tensordict import TensorDict
 
@@ -443,6 +443,8 @@ def reset_groups(loss: SACLoss, qvalue_optimizer: torch.optim.Optimizer | None =
     ``loss.target_qvalue_network_params`` (when the loss has target critics,
     ``delay_qvalue=True``, SACLoss's default); a v1 loss's value network is a second group.
     Soft-resetting the group blends the loss's own critic tensors in place (Eq. 4).
+    ``qvalue_optimizer`` holds the critics' (and a v1 value network's) parameters: at a
+    reset their state in it is cleared; parameters it does not hold are skipped.
     """
     n = int(loss.num_qvalue_nets)
     groups: list[ResetGroup] = []
