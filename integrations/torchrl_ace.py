@@ -285,7 +285,8 @@ def tensordict_transitions(
     Shapes: ``[frames]`` (a single env, or ``collector.rollout`` flattened) gives the rows
     in order; ``[envs, time]`` (a batched env, ``split_trajs=True`` padding) gives them
     time-major (all envs at t=0, then t=1, ...), so D_c's rolling window drops the oldest
-    steps first. More batch dims: the last is time, the others are flattened. Rows where
+    steps first. The time dim is the one named ``"time"`` (TorchRL's collectors name it),
+    else the last; the other dims are flattened. Rows where
     ``mask_key`` (a boolean ``[*batch]`` entry, the collector's ``("collector", "mask")``
     of padded trajectories) is False are dropped; an absent mask key keeps every row.
     Observations with more than one feature dim are flattened per row.
@@ -302,7 +303,12 @@ def tensordict_transitions(
         if key not in present:
             raise KeyError(f"{name}={key!r} is not in the TensorDict; its keys are {sorted(map(str, present))}")
     if td.batch_dims > 1:  # time first, then everything else: time-major rows
-        td = td.permute(td.batch_dims - 1, *range(td.batch_dims - 1))
+        try:
+            names = list(td.names)
+        except (AttributeError, RuntimeError, ValueError):  # a TensorDict type without dim names
+            names = []
+        time_dim = names.index("time") if "time" in names else td.batch_dims - 1
+        td = td.permute(time_dim, *(d for d in range(td.batch_dims) if d != time_dim))
     batch = td.batch_size
     flat = td.reshape(-1)
     obs = flat.get(obs_key).reshape(flat.shape[0], -1)

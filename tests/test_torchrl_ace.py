@@ -230,6 +230,13 @@ def test_envs_by_time_batch_is_fed_time_major_with_padding_masked() -> None:
     ace.close()
 
 
+def test_the_dim_named_time_leads_the_rows() -> None:
+    td = collector_like((3, 2))
+    td.names = ["time", None]  # time first: rows stay in storage order
+    obs, _, _ = tensordict_transitions(td)
+    np.testing.assert_array_equal(obs, td["observation"].reshape(6, S).double().numpy())
+
+
 def test_custom_keys_and_clear_errors() -> None:
     td = collector_like((6,))
     td["pixels_state"] = td["observation"] * 2
