@@ -285,7 +285,7 @@ def tensordict_transitions(
     Shapes: ``[frames]`` (a single env, or ``collector.rollout`` flattened) gives the rows
     in order; ``[envs, time]`` (a batched env, ``split_trajs=True`` padding) gives them
     time-major (all envs at t=0, then t=1, ...), so D_c's rolling window drops the oldest
-    steps first. The time dim is the one named ``"time"`` (TorchRL's collectors name it),
+    steps first (with ``split_trajs=True`` the rows are trajectories: step t of each). The time dim is the one named ``"time"`` (TorchRL's collectors name it),
     else the last; the other dims are flattened. Rows where
     ``mask_key`` (a boolean ``[*batch]`` entry, the collector's ``("collector", "mask")``
     of padded trajectories) is False are dropped; an absent mask key keeps every row.

@@ -379,3 +379,26 @@ def test_example_loop_fits_weights_resets_and_counts_frames() -> None:
     assert out["fits"] == 3 and w.shape == (6,)  # refits at 100, 200, 300 frames on HalfCheetah's 6 actions
     assert not np.allclose(w, 1.0) and abs(float(w.sum()) - 6.0) < 1e-4
     assert all(len(v) == 20 and all(math.isfinite(x) for x in v) for v in out["losses"].values())
+
+
+def test_a_real_collector_batch_of_two_envs_split_into_trajectories() -> None:
+    from torchrl.collectors import Collector
+    from torchrl.envs import GymEnv, SerialEnv
+
+    env = SerialEnv(2, lambda: GymEnv("Pendulum-v1", max_episode_steps=6))  # episodes end inside the batch
+    env.set_seed(0)
+    collector = Collector(env, None, frames_per_batch=20, total_frames=20, split_trajs=True)
+    try:
+        data = next(iter(collector))
+    finally:
+        collector.shutdown()
+    mask = data["collector", "mask"]
+    assert data.batch_dims == 2 and not bool(mask.all())  # padded trajectories
+    cw = CausalWeights(1, sample_size=100, interval=100, method="reward-ols")
+    observe_tensordict(cw, data)
+    obs, act, rew = cw.buffer()
+    assert len(cw) == int(mask.sum()) == 20
+    step_major = data.transpose(0, 1)[data["collector", "mask"].transpose(0, 1)]  # the rows by hand, time-major
+    np.testing.assert_array_equal(obs, step_major["observation"].double().numpy())
+    np.testing.assert_array_equal(act, step_major["action"].double().numpy())
+    np.testing.assert_array_equal(rew, step_major["next", "reward"].double().numpy().ravel())
