@@ -381,6 +381,7 @@ def test_example_loop_fits_weights_resets_and_counts_frames() -> None:
     assert all(len(v) == 20 and all(math.isfinite(x) for x in v) for v in out["losses"].values())
 
 
+@pytest.mark.filterwarnings("ignore:split_trajs=True produces")  # TorchRL's advisory on the padded layout
 def test_a_real_collector_batch_of_two_envs_split_into_trajectories() -> None:
     from torchrl.collectors import Collector
     from torchrl.envs import GymEnv, SerialEnv
