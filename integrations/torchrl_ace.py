@@ -28,9 +28,16 @@ Loop (``examples/torchrl_sac_ace.py`` runs it on HalfCheetah-v5)::
     loss.causal_weights = ace                     # ACE: the loss reads ace.weights
     for data in collector:
         observe_tensordict(ace, data)             # ACE: D_c and the refits
-        ...
-        actor_opt.zero_grad(); out["loss_actor"].backward(); actor_opt.step()
-        ace.after_actor_backward()                # ACE: dormancy and soft reset
+        buffer.extend(data.reshape(-1))
+        for _ in range(updates):
+            out = loss(buffer.sample())
+            ...zero_grad(); (out["loss_qvalue"] + out["loss_actor"] + out["loss_alpha"]).backward(); ...step()
+            ace.after_actor_backward()            # ACE: dormancy and soft reset, before the next zero_grad()
+            target_updater.step()
+
+One backward for the three losses, as TorchRL's own SAC: the actor loss reads the
+critics' weights detached but in place, so stepping the critics before the actor's
+``backward()`` makes autograd refuse it.
 
 TorchRL's references: ``torchrl/objectives/sac.py`` (SACLoss computes every log-prob
 through ``actor_network.get_dist`` and the distribution's ``rsample_and_log_prob``),
