@@ -72,6 +72,7 @@ nav:
       - CQL (offline): integrations/cql.md
       - DrM: integrations/drm.md
       - stable-baselines3: integrations/sb3.md
+      - TorchRL: integrations/torchrl.md
   - Environments: suites.md
   - Reproducing the paper:
       - Presets and the study command: reproducing.md

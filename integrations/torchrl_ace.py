@@ -93,8 +93,10 @@ class CausalTanhNormal(TanhNormal):
     ``causal_weights=None`` it *is* TanhNormal's.
 
     Args:
-        loc, scale, **kwargs: as :class:`~torchrl.modules.TanhNormal` (``event_dims``
-            must be 1, the action dimension).
+        loc: the Gaussian's mean, as :class:`~torchrl.modules.TanhNormal`'s.
+        scale: the Gaussian's std, as :class:`~torchrl.modules.TanhNormal`'s.
+        **kwargs: the rest of :class:`~torchrl.modules.TanhNormal`'s arguments
+            (``event_dims`` must be 1, the action dimension).
         causal_weights: the weights ``w`` (a tensor or array of shape ``(dim A,)``), or None.
 
     Example:
@@ -208,7 +210,9 @@ class CausalSACLoss(SACLoss):
         actor_network: a probabilistic actor whose distribution is
             :class:`~torchrl.modules.TanhNormal` (or a :class:`CausalTanhNormal` subclass)
             over one action vector.
-        qvalue_network, *args, **kwargs: as :class:`~torchrl.objectives.SACLoss`.
+        qvalue_network: the Q-value network, as :class:`~torchrl.objectives.SACLoss`'s.
+        *args: the rest of :class:`~torchrl.objectives.SACLoss`'s positional arguments.
+        **kwargs: the rest of :class:`~torchrl.objectives.SACLoss`'s keyword arguments.
         causal_weights: where ``w`` comes from, read at each call: an :class:`ace_plug.ACE`
             (its ``.weights``), an :class:`ace_plug.CausalWeights` (its ``.weights``), a
             fixed tensor / array of shape ``(dim A,)``, or None (``w = 1``: SACLoss's
