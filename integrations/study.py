@@ -87,6 +87,10 @@ __all__ = [
 ]
 
 ROOT = Path(__file__).resolve().parent.parent
+#: This file is in a source checkout (the repository's pyproject.toml beside ``integrations/``);
+#: False in an installed wheel, where ROOT is site-packages: runs then start in the caller's
+#: directory and the default ``--out`` is ``runs/study`` there, never inside site-packages.
+CHECKOUT = (ROOT / "pyproject.toml").is_file()
 DONE = "study_done.json"
 #: Flags the study sets for every run itself; passing them through would be ambiguous.
 OWNED_FLAGS = ("--env", "--algo", "--seed", "--total-steps", "--eval-every", "--out", "--resume", "--progress",
@@ -410,7 +414,7 @@ def run_agent(cmd: Sequence[str], out: Path, threads: int = 1, on_eval: Callable
     with open(out / "study_stdout.log", "a") as log:
         log.write(f"\n$ {shlex.join(cmd)}\n")
         log.flush()
-        proc = subprocess.Popen(list(cmd), cwd=cwd or ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+        proc = subprocess.Popen(list(cmd), cwd=cwd or (ROOT if CHECKOUT else None), env=env, stdout=log, stderr=subprocess.STDOUT,
                                 preexec_fn=_die_with_parent)
         if pid_file:
             (out / "study_agent.pid").write_text(f"{proc.pid}\n")
@@ -843,7 +847,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, list[str
     p.add_argument("--seeds", nargs="+", type=int, default=None)
     p.add_argument("--total-steps", type=int, default=None, help="steps per run (overrides the spec's per-env budgets)")
     p.add_argument("--eval-every", type=int, default=None)
-    p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "_runs" / "study", help="root of the run folders")
+    p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "_runs" / "study" if CHECKOUT else Path("runs", "study"),
+                   help="root of the run folders (installed: runs/study in the current directory)")
     p.add_argument("--results", type=Path, default=None, help="folder of the report (default: --out)")
     p.add_argument("--name", default="study", help="stem of the report files (<name>.md/.csv, plots)")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
