@@ -42,7 +42,7 @@ import copy
 import math
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -81,9 +81,9 @@ def _neuron_grad_norms(layer: nn.Module) -> torch.Tensor | None:
     """L2 norms of the neurons' weight gradients, shape ``(groups, neurons)``, or None."""
     custom = getattr(layer, "neuron_grad_norms", None)
     if callable(custom):
-        norms = custom()
+        norms = cast("torch.Tensor | None", custom())
         return None if norms is None else norms.float().reshape(-1, norms.shape[-1])
-    grad = layer.weight.grad
+    grad = cast(torch.Tensor, layer.weight).grad
     if grad is None:
         return None
     if isinstance(layer, _TRANSPOSED_CONV_TYPES):
@@ -91,8 +91,10 @@ def _neuron_grad_norms(layer: nn.Module) -> torch.Tensor | None:
         groups = layer.groups
         g = grad.reshape(groups, grad.shape[0] // groups, grad.shape[1], -1)
         g = g.permute(0, 2, 1, 3).reshape(groups * grad.shape[1], -1)
-        return torch.linalg.vector_norm(g.float(), dim=1).unsqueeze(0)
-    return torch.linalg.vector_norm(grad.reshape(grad.shape[0], -1).float(), dim=1).unsqueeze(0)
+    else:
+        g = grad.reshape(grad.shape[0], -1)
+    out: torch.Tensor = torch.linalg.vector_norm(g.float(), dim=1)  # torch.linalg is untyped
+    return out.unsqueeze(0)
 
 
 def dormant_neuron_counts(module: nn.Module, tau: float = 0.025, *, strict: bool = False) -> dict[str, tuple[int, int]]:
@@ -153,10 +155,11 @@ def dormant_neuron_counts(module: nn.Module, tau: float = 0.025, *, strict: bool
 
 def _num_neurons(layer: nn.Module) -> int:
     if callable(getattr(layer, "neuron_grad_norms", None)):
-        return int(layer.num_neurons)
+        return int(cast(Any, layer).num_neurons)
+    weight = cast(torch.Tensor, layer.weight)
     if isinstance(layer, _TRANSPOSED_CONV_TYPES):
-        return int(layer.weight.shape[1] * layer.groups)
-    return int(layer.weight.shape[0])
+        return int(weight.shape[1] * layer.groups)
+    return int(weight.shape[0])
 
 
 def gradient_dormancy_by_layer(module: nn.Module, tau: float = 0.025, *, strict: bool = False) -> dict[str, float]:
@@ -301,7 +304,7 @@ def activation_dormant_ratio(
     bad = [i for i, (_, non_finite) in enumerate(per_layer) if non_finite]
     if bad:
         raise ValueError(f"activation {bad[0]} has non-finite values; the dormant ratio is undefined")
-    return sum(d for d, _ in per_layer) / total
+    return float(sum(d for d, _ in per_layer) / total)
 
 
 def _resolve_seed(generator: torch.Generator | int | None) -> int | None:
@@ -627,7 +630,7 @@ class ResetEvent:
     dormancy_by_layer: dict[str, float] = field(default_factory=dict)
 
 
-GroupLike = nn.Module | ResetGroup | tuple
+GroupLike = nn.Module | ResetGroup | tuple[Any, ...]
 
 
 def _as_group(item: GroupLike) -> ResetGroup:

@@ -19,7 +19,7 @@ Functions here are backbone-independent: they take and return plain tensors.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -65,7 +65,7 @@ def _check_correction(tanh_correction: str, epsilon: float) -> None:
         raise ValueError(f"epsilon must be a finite number > 0 for tanh_correction='epsilon', got {epsilon!r}")
 
 
-def _as_scale(value: float | torch.Tensor | np.ndarray, like: torch.Tensor) -> torch.Tensor:
+def _as_scale(value: float | torch.Tensor | np.ndarray[Any, Any], like: torch.Tensor) -> torch.Tensor:
     return torch.as_tensor(value, dtype=like.dtype, device=like.device)
 
 
@@ -73,7 +73,7 @@ def squashed_gaussian_log_prob(
     pre_tanh: torch.Tensor,
     mean: torch.Tensor,
     log_std: torch.Tensor,
-    action_scale: float | torch.Tensor | np.ndarray = 1.0,
+    action_scale: float | torch.Tensor | np.ndarray[Any, Any] = 1.0,
     *,
     tanh_correction: str = "exact",
     epsilon: float = 1e-6,
@@ -126,8 +126,8 @@ def squashed_gaussian_log_prob(
 def squashed_gaussian(
     mean: torch.Tensor,
     log_std: torch.Tensor,
-    action_scale: float | torch.Tensor | np.ndarray = 1.0,
-    action_bias: float | torch.Tensor | np.ndarray = 0.0,
+    action_scale: float | torch.Tensor | np.ndarray[Any, Any] = 1.0,
+    action_bias: float | torch.Tensor | np.ndarray[Any, Any] = 0.0,
     deterministic: bool = False,
     generator: torch.Generator | None = None,
     *,
@@ -207,7 +207,7 @@ def squashed_gaussian(
 
 
 def _weights_like(
-    weights: torch.Tensor | np.ndarray | list[float] | tuple[float, ...],
+    weights: torch.Tensor | np.ndarray[Any, Any] | list[float] | tuple[float, ...],
     like: torch.Tensor,
 ) -> torch.Tensor:
     if isinstance(weights, torch.Tensor):
@@ -219,7 +219,7 @@ def _weights_like(
 
 def causal_log_prob(
     per_dim_log_prob: torch.Tensor,
-    weights: torch.Tensor | np.ndarray | list[float] | tuple[float, ...],
+    weights: torch.Tensor | np.ndarray[Any, Any] | list[float] | tuple[float, ...],
     keepdim: bool = False,
 ) -> torch.Tensor:
     """Causality-weighted log-probability ``sum_i w_i log pi(a_i|s)`` (the inside of Eq. 2).
@@ -273,7 +273,7 @@ def causal_log_prob(
 
 def causal_entropy(
     per_dim_log_prob: torch.Tensor,
-    weights: torch.Tensor | np.ndarray | list[float] | tuple[float, ...],
+    weights: torch.Tensor | np.ndarray[Any, Any] | list[float] | tuple[float, ...],
     reduce: bool = True,
     keepdim: bool = False,
 ) -> torch.Tensor:

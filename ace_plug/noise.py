@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import torch
@@ -46,8 +46,8 @@ __all__ = [
     "perturb_factor",
 ]
 
-ArrayLike = TypeVar("ArrayLike", float, np.ndarray, torch.Tensor)
-Number = float | np.ndarray | torch.Tensor
+ArrayLike = TypeVar("ArrayLike", float, "np.ndarray[Any, Any]", torch.Tensor)
+Number = float | np.ndarray[Any, Any] | torch.Tensor
 
 
 def _sigmoid(x: Any) -> Any:
@@ -69,7 +69,7 @@ def _check_beta(beta: Any) -> None:
 
 
 def causal_noise_std(
-    base_std: float | np.ndarray | torch.Tensor,
+    base_std: float | np.ndarray[Any, Any] | torch.Tensor,
     weights: ArrayLike,
     *,
     min_std: float = 0.0,
@@ -120,7 +120,9 @@ def causal_noise_std(
     if not (0.0 <= min_std <= max_std) or math.isnan(max_std):
         raise ValueError(f"need 0 <= min_std <= max_std, got min_std={min_std}, max_std={max_std}")
     is_torch = isinstance(weights, torch.Tensor)
-    if is_torch:
+    w: Any  # float64 weights and base std, as a tensor or an array (lib)
+    base: Any
+    if isinstance(weights, torch.Tensor):
         w = weights.detach().to(torch.float64)
         base = torch.as_tensor(base_std, dtype=torch.float64, device=w.device)
         lib: Any = torch
@@ -168,11 +170,11 @@ def causal_noise_std(
             # where base_std is outside the bounds no c reaches it: all dims at that bound
             out = lib.where(base < lo, lo + 0.0 * out, out)
             out = lib.where(base > hi, hi + 0.0 * out, out)
-    if is_torch:
-        return out.to(dtype=weights.dtype if weights.is_floating_point() else torch.float32)
+    if isinstance(weights, torch.Tensor):
+        return cast(ArrayLike, out.to(dtype=weights.dtype if weights.is_floating_point() else torch.float32))
     if isinstance(weights, np.ndarray) and np.issubdtype(weights.dtype, np.floating):
-        return out.astype(weights.dtype)
-    return out
+        return cast(ArrayLike, out.astype(weights.dtype))
+    return cast(ArrayLike, out)
 
 
 def awaken_std(beta: ArrayLike, *, target: float = 0.2, temperature: float = 10.0, scale: float = 1.0) -> ArrayLike:
@@ -187,7 +189,7 @@ def awaken_std(beta: ArrayLike, *, target: float = 0.2, temperature: float = 10.
         (0.5, 0.1192, 0.9997)
     """
     _check_beta(beta)
-    return scale * _sigmoid(temperature * (beta - target))
+    return cast(ArrayLike, scale * _sigmoid(temperature * (beta - target)))
 
 
 def linear_decay(step: ArrayLike, init: float = 1.0, final: float = 0.1, duration: float = 500_000) -> ArrayLike:
@@ -199,13 +201,14 @@ def linear_decay(step: ArrayLike, init: float = 1.0, final: float = 0.1, duratio
     """
     if duration <= 0:
         raise ValueError(f"duration must be > 0, got {duration}")
+    mix: Any  # the type of step
     if isinstance(step, torch.Tensor):
         mix = torch.clamp(step / duration, 0.0, 1.0)
     elif isinstance(step, np.ndarray):
         mix = np.clip(step / duration, 0.0, 1.0)
     else:
         mix = min(max(float(step) / duration, 0.0), 1.0)
-    return (1.0 - mix) * init + mix * final
+    return cast(ArrayLike, (1.0 - mix) * init + mix * final)
 
 
 def exploitation_lambda(beta: ArrayLike, *, target_lambda: float = 0.6, temperature: float = 50.0,
@@ -221,7 +224,7 @@ def exploitation_lambda(beta: ArrayLike, *, target_lambda: float = 0.6, temperat
         (0.3, 0.6, 0.0)
     """
     _check_beta(beta)
-    return target_lambda * _sigmoid(-temperature * (beta - target))
+    return cast(ArrayLike, target_lambda * _sigmoid(-temperature * (beta - target)))
 
 
 def perturb_factor(

@@ -112,7 +112,7 @@ class SyntheticCausalEnv(gym.Env[NDArray[np.float64], NDArray[np.float64]]):
         self.policy_gain[np.arange(action_dim), np.arange(action_dim) % state_dim] = 0.3
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (action_dim,), np.float64)
-        self._state = np.zeros(state_dim)
+        self._state: NDArray[np.float64] = np.zeros(state_dim)
         self._t = 0
 
     def reset(

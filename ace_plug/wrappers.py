@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import functools
 import logging
-from typing import Any, SupportsFloat
+from typing import Any, SupportsFloat, cast
 
 import gymnasium as gym
 import numpy as np
@@ -28,7 +28,7 @@ from gymnasium import spaces
 from gymnasium.core import ActType, ObsType
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import iterate
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ace_plug.causal import CausalWeights
 
@@ -165,7 +165,8 @@ class CausalWeightTracker(
             raise gym.error.ResetNeeded("call reset() before step() on CausalWeightTracker")
         obs, reward, terminated, truncated, info = self.env.step(action)
         tracker = self.tracker
-        tracker.add(self._last_obs, action, reward)
+        # an action of any Box-like space and a SupportsFloat reward: add() validates both
+        tracker.add(self._last_obs, cast("ArrayLike", action), cast("ArrayLike", reward))
         tracker.maybe_refit()
         self._last_obs = _own_copy(obs, self._flatten)
         if self._info_key is not None:
@@ -268,7 +269,8 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
         """Reset (all or ``options["reset_mask"]``) sub-environments."""
-        obs, info = self.env.reset(seed=seed, options=options)
+        # gymnasium annotates VectorEnv.reset(seed: int | None); its vector envs take a list too
+        obs, info = self.env.reset(seed=seed, options=options)  # type: ignore[arg-type]
         flat = self._flat(obs)
         mask = None if options is None else options.get("reset_mask")
         if mask is None or self._last_obs is None:

@@ -116,9 +116,10 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Installed:
     purelib = subprocess.run([str(venv / "bin" / "python"), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
                              check=True, capture_output=True, text=True).stdout.strip()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
-    # installed before the .pth exists: pip would otherwise see this environment's ace-plug as installed
+    # installed before the .pth exists, from outside the checkout (whose ace_plug.egg-info a build
+    # may have left): pip would otherwise see this environment's ace-plug as installed and skip it
     subprocess.run([sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install", "--no-deps",
-                    "--no-index", "--quiet", str(wheel)], check=True, capture_output=True, text=True, env=env)
+                    "--no-index", "--quiet", str(wheel)], check=True, capture_output=True, text=True, env=env, cwd=tmp)
     deps = dict.fromkeys(p for p in site.getsitepackages() if Path(p).is_dir())
     (Path(purelib) / "_ace_plug_test_deps.pth").write_text("".join(f"{p}\n" for p in deps))
     env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PATH=f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}")

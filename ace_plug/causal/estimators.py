@@ -64,7 +64,7 @@ import threading
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -189,7 +189,7 @@ def prepare_data(
         CausalFitError: bad shapes, a constant reward, constant actions or too few samples
             (the reason is one of :data:`DATA_REASONS` or ``"bad-shape"``).
     """
-    r = np.asarray(rewards, dtype=np.float64).reshape(-1)
+    r: NDArray[np.float64] = np.asarray(rewards, dtype=np.float64).reshape(-1)
     n = r.shape[0]
     s = _as_2d("states", states, n)
     a = _as_2d("actions", actions, n)
@@ -291,7 +291,7 @@ def _reward_ols(X: NDArray[np.float64], n_state: int, n_action: int) -> ArrayLik
     """Least squares of r on [s, a] (with intercept): the sink row without pruning."""
     Xc = X - X.mean(axis=0)
     coef, *_ = np.linalg.lstsq(Xc[:, :-1], Xc[:, -1], rcond=None)
-    return coef[n_state : n_state + n_action]
+    return cast(ArrayLike, coef[n_state : n_state + n_action])
 
 
 def _directlingam(
@@ -310,7 +310,7 @@ def _directlingam(
         options.setdefault("prior_knowledge", make_prior_knowledge(d, sink_variables=[d - 1]))
     model = lingam.DirectLiNGAM(**options)
     model.fit(X)
-    return model.adjacency_matrix_[d - 1, n_state : n_state + n_action]
+    return cast(ArrayLike, model.adjacency_matrix_[d - 1, n_state : n_state + n_action])
 
 
 def shrunk_adaptive_lasso(
@@ -506,7 +506,7 @@ def _dagma(
     with _dagma_guard(dagma.linear):
         # DagmaLinear centres X in place: give it a copy.
         W = dagma.linear.DagmaLinear(loss_type="l2").fit(X.copy(), **options)
-    return W[n_state : n_state + n_action, d - 1]
+    return cast(ArrayLike, W[n_state : n_state + n_action, d - 1])
 
 
 def _dagma_mlp(
@@ -525,7 +525,7 @@ def _dagma_mlp(
         model = dagma.nonlinear.DagmaMLP(dims=[d, hidden, 1], bias=True, dtype=torch.double)
         fitter = dagma.nonlinear.DagmaNonlinear(model, verbose=False, dtype=torch.double)
         W = fitter.fit(X.copy(), **options)
-    return W[n_state : n_state + n_action, d - 1]
+    return cast(ArrayLike, W[n_state : n_state + n_action, d - 1])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -577,10 +577,11 @@ def is_slow_estimator(method: str | Estimator) -> bool:
 
 def preload_estimator(method: str | Estimator) -> None:
     """Import an estimator's library now (seconds for lingam / sklearn), not mid-training."""
-    if isinstance(method, str) and method in ESTIMATORS and ESTIMATORS[method].imports:
+    imports = ESTIMATORS[method].imports if isinstance(method, str) and method in ESTIMATORS else None
+    if imports:
         import importlib
 
-        importlib.import_module(ESTIMATORS[method].imports)
+        importlib.import_module(imports)
 
 
 def estimator_name(method: str | Estimator) -> str:
@@ -828,7 +829,7 @@ def causal_weights(
         # -inf, never NaN, and exp of it lies in [0, 1] with exactly 1 at the maxima.
         z = (x - x.max()) / float(temperature)
         e = np.exp(z)
-    return (e / e.sum() * b.size).astype(np.float32)
+    return cast(NDArray[np.float32], (e / e.sum() * b.size).astype(np.float32))
 
 
 def check_temperature(temperature: object) -> None:

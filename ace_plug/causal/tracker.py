@@ -333,9 +333,9 @@ class CausalWeights:
         self._size = 0
         self._steps = 0
         self._last_trigger: int | None = None
-        self._weights = np.ones(self.action_dim, dtype=np.float32)
-        self._effects = np.zeros(self.action_dim)
-        self._standardized = np.zeros(self.action_dim)
+        self._weights: NDArray[np.float32] = np.ones(self.action_dim, dtype=np.float32)
+        self._effects: NDArray[np.float64] = np.zeros(self.action_dim)
+        self._standardized: NDArray[np.float64] = np.zeros(self.action_dim)
         self.history: list[FitRecord] = []
         self._worker: FitWorker | None = None
         self._last_job = 0
@@ -380,17 +380,17 @@ class CausalWeights:
                 raise ValueError(
                     f"action has {a.size} values (shape {a.shape}), expected {self.action_dim}"
                 )
-            o = np.ravel(obs)
+            o: NDArray[Any] = np.ravel(obs)
             buf = self._obs
             if buf is None:
                 buf = self._obs = np.zeros((self.sample_size, o.size))
             elif o.size != buf.shape[1]:
                 raise ValueError(f"observation has {o.size} values, expected {buf.shape[1]}")
-            r = reward if type(reward) is float else _one_reward(reward)
+            r1 = reward if type(reward) is float else _one_reward(reward)
             p = self._pos
             buf[p] = o
             self._act[p] = a
-            self._rew[p] = r
+            self._rew[p] = r1
             self._pos = p + 1 if p + 1 < self.sample_size else 0
             if self._size < self.sample_size:
                 self._size += 1

@@ -35,7 +35,7 @@ import threading
 import time
 import traceback
 import weakref
-from typing import Any
+from typing import Any, cast
 
 __all__ = ["FitWorker", "WorkerOutcome"]
 
@@ -106,7 +106,7 @@ class FitWorker:
         self.threads = int(threads)
         self.nice = int(nice)
         self._proc: subprocess.Popen[bytes] | None = None
-        self._finalizer: weakref.finalize | None = None
+        self._finalizer: weakref.finalize[..., FitWorker] | None = None
         self._results: queue.Queue[WorkerOutcome] = queue.Queue()
         self._job: tuple[int, float] | None = None  # (job id, submit time)
 
@@ -174,7 +174,8 @@ class FitWorker:
             assert proc.stdin is not None and proc.stdout is not None
             pickle.dump((job_id, blob), proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
             proc.stdin.flush()
-            reply = pickle.load(proc.stdout)
+            # the child's _run_job reply: (fit, reason, message)
+            reply = cast("tuple[Any, str | None, str]", pickle.load(proc.stdout))
             outcome = WorkerOutcome(job_id, *reply, seconds=time.monotonic() - start)
         except Exception as exc:  # EOF, broken pipe: the child died or was killed
             code = proc.poll()
