@@ -13,6 +13,7 @@ folder outside the checkout, without ``PYTHONPATH``, and the test asserts that t
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import math
 import os
@@ -21,6 +22,7 @@ import shutil
 import site
 import subprocess
 import sys
+import types
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,11 +30,11 @@ from pathlib import Path
 import pytest
 
 import ace_plug
+from integrations import cli
 from integrations.cli import COMMANDS
 from integrations.common.config import build_parser
 
 ROOT = Path(__file__).resolve().parent.parent
-pytestmark = pytest.mark.slow
 
 #: Console command -> (module, config class) whose every flag its ``--help`` must name.
 AGENT_CONFIGS = {
@@ -128,6 +130,24 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Installed:
     return Installed(wheel, venv, Path(purelib), outside, env)
 
 
+def test_commands_return_an_exit_status(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The installer's script does ``sys.exit(command())``: an agent's summary dict must become
+    0 (``sys.exit(dict)`` prints it and exits 1), the study's int status must pass through."""
+    # every command has its function, named after it, and its module exists (not imported here)
+    for command, (module, _) in cli.COMMANDS.items():
+        assert callable(getattr(cli, command.removeprefix("ace-").replace("-", "_"))), command
+        assert importlib.util.find_spec(module) is not None, module
+    seen: list[list[str]] = []
+    results = iter([{"step": 200, "out": "run"}, 1, None, 0])
+    fake = types.ModuleType("fake_agent")
+    fake.main = lambda argv: (seen.append(argv), next(results))[1]  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "fake_agent", fake)
+    monkeypatch.setitem(COMMANDS, "ace-td3", ("fake_agent", "main"))
+    assert [cli.td3(["--seed", "3"]) for _ in range(4)] == [0, 1, 0, 0]
+    assert seen == [["--seed", "3"]] * 4
+
+
+@pytest.mark.slow
 def test_wheel_holds_the_packages_and_nothing_else(installed: Installed) -> None:
     names = set(zipfile.ZipFile(installed.wheel).namelist())
     sources = {p.relative_to(ROOT).as_posix() for pkg in ("ace_plug", "integrations") for p in (ROOT / pkg).rglob("*")
@@ -142,6 +162,7 @@ def test_wheel_holds_the_packages_and_nothing_else(installed: Installed) -> None
         assert f"{command} = integrations.cli:" in text
 
 
+@pytest.mark.slow
 def test_installed_commands(installed: Installed) -> None:
     # the tiny training run and `python -m integrations.sac_ace --help` run beside the probe
     run = subprocess.Popen([str(installed.bin("ace-sac")), *TINY_RUN], cwd=installed.outside, env=installed.env,
