@@ -59,7 +59,7 @@ from integrations.common.config import Presets, apply_preset, flag
 from integrations.common.envs import success_from_info
 from integrations.common.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.precision import PRECISIONS
-from integrations.common.runlog import RunLogger
+from integrations.common.runlog import WANDB_MODES, RunLogger, wandb_options
 
 __all__ = [
     "RunConfig", "OnlineConfig", "CommonConfig", "OffPolicyAgent", "evaluate", "run_off_policy", "seed_everything",
@@ -77,6 +77,7 @@ RESUME_MAY_DIFFER: frozenset[str] = frozenset({
     "total_steps", "resume", "resume_override", "progress", "device", "threads", "eval_every", "checkpoint_every",
     "causal_sync",  # when background fits land, not what is fitted
     "log_every", "out", "eval_episodes",
+    "wandb", "wandb_project", "wandb_mode",  # an extra log sink (integrations.common.runlog.WandbSink)
 })
 
 #: The signals a running loop turns into "checkpoint at the end of this step, then stop".
@@ -137,6 +138,13 @@ class RunConfig(Presets):
                "such as directlingam, whose background fits land at machine-dependent steps)",
     )
     resume_override: bool = flag(False, "with --resume: accept settings that differ from the checkpoint's (listed in a warning)")
+    wandb: bool = flag(False, "also log the CSV's scalars to Weights & Biases (pip install 'ace-plug[wandb]'); "
+                              "--resume continues the same W&B run")
+    wandb_project: str = flag("", "W&B project (empty: a study's root folder name, else ace-plug)")
+    wandb_mode: str = flag(
+        "auto", "W&B mode: online, offline, disabled, or auto (WANDB_MODE if set, else online when an API key is "
+                "configured, else offline: upload later with wandb sync)", choices=WANDB_MODES,
+    )
 
     def __post_init__(self) -> None:
         """Fill in the preset's values (``config.apply_preset``), then range-check every
@@ -498,7 +506,7 @@ class TrainingRun:
             self.step, self.episode = int(state["step"]), int(state["episode"])
             self.last_eval = dict(state.get("last_eval", {}))
             resumed = True
-        self.logger = RunLogger(self.out, resume_step=self.step if resumed else None)
+        self.logger = RunLogger(self.out, resume_step=self.step if resumed else None, wandb=wandb_options(cfg))
         (self.out / "config.json").write_text(_to_json(cfg))
         self.saved_at = -1
         self.low, self.high = self.env.action_space.low, self.env.action_space.high

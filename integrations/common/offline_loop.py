@@ -49,7 +49,7 @@ from integrations.common.loop import (
     set_threads,
 )
 from integrations.common.plots import plot_causal_weights, plot_learning_curve
-from integrations.common.runlog import RunLogger
+from integrations.common.runlog import RunLogger, wandb_options
 
 __all__ = ["OfflineAgent", "run_offline"]
 
@@ -124,7 +124,7 @@ def run_offline(
         load_into("RNG state", set_rng_state, state["rng"], ckpt_path)
         step, last_eval = int(state["step"]), dict(state.get("last_eval", {}))
         resumed = True
-    logger = RunLogger(out, resume_step=step if resumed else None)
+    logger = RunLogger(out, resume_step=step if resumed else None, wandb=wandb_options(cfg))
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
 
     saved_at = -1
