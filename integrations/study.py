@@ -83,7 +83,7 @@ from integrations.common.report import env_slug  # one folder naming for runs an
 __all__ = [
     "AgentSpec", "AGENT_SCRIPTS", "agent_table", "Run", "Study", "EnvSettings", "env_slug", "plan_runs",
     "check_passthrough", "run_agent", "run_local", "run_ray", "run_search", "parse_space", "load_spec",
-    "parse_args", "main", "DONE", "OWNED_FLAGS", "StudyError",
+    "parse_args", "main", "DONE", "OWNED_FLAGS", "StudyError", "DriverStop", "NOT_STARTED",
 ]
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -414,6 +414,9 @@ def run_agent(cmd: Sequence[str], out: Path, threads: int = 1, on_eval: Callable
                                 preexec_fn=_die_with_parent)
         if pid_file:
             (out / "study_agent.pid").write_text(f"{proc.pid}\n")
+        stopper = _driver_stop  # the local driver's, to forward a SIGTERM to this agent
+        if stopper is not None:
+            stopper.add(proc)
         try:
             while True:
                 try:
@@ -433,6 +436,8 @@ def run_agent(cmd: Sequence[str], out: Path, threads: int = 1, on_eval: Callable
                 except subprocess.TimeoutExpired:
                     proc.kill()
                     proc.wait()
+            if stopper is not None:
+                stopper.discard(proc)
             if pid_file:
                 (out / "study_agent.pid").unlink(missing_ok=True)
     return rc
@@ -443,7 +448,10 @@ def _write_marker(run: Run, seconds: float) -> None:
 
 
 def execute(run: Run, threads: int, verbose: bool = True) -> tuple[Run, int, float]:
-    """Run one training process (resuming from its checkpoint if any); returns its exit code."""
+    """Run one training process (resuming from its checkpoint if any); returns its exit code
+    (:data:`NOT_STARTED` when the study is stopping, see :class:`DriverStop`)."""
+    if _driver_stop is not None and _driver_stop.signum is not None:
+        return run, NOT_STARTED, 0.0
     t0 = time.perf_counter()
     rc = run_agent(run.command(), run.watch, threads, (lambda row: print(format_eval(run.name, row), flush=True))
                    if verbose else None)
@@ -456,21 +464,140 @@ def execute(run: Run, threads: int, verbose: bool = True) -> tuple[Run, int, flo
 # ----------------------------------------------------------------------------- local backend
 
 
-def run_local(runs: Sequence[Run], jobs: int, threads: int, verbose: bool = True) -> list[Run]:
-    """Run the unfinished runs as local processes, ``jobs`` at a time; returns the failed ones."""
+#: :func:`execute`'s exit code for a run it did not start because the study is stopping.
+NOT_STARTED = -1000
+
+#: The local driver's :class:`DriverStop` while :func:`run_local` runs (None otherwise):
+#: :func:`run_agent` registers its agent process with it.
+_driver_stop: DriverStop | None = None
+
+
+class DriverStop:
+    """The local study driver's SIGTERM / SIGINT / SIGHUP: its agents checkpoint before it exits.
+
+    Without it a signal ends the driver at once and ``PR_SET_PDEATHSIG`` (:func:`_die_with_parent`)
+    SIGKILLs its agents, which lose the steps since their last periodic checkpoint. With it
+    (installed by :func:`run_local` in the main thread), the first signal forwards SIGTERM to
+    every running agent, which finishes its step, writes a checkpoint at that step and exits
+    (see :mod:`integrations.common.loop`); no further run starts; after ``grace_s`` seconds
+    (or at a second signal) agents still running are SIGKILLed. :func:`run_local` then exits
+    with ``128 + signum`` (143 for SIGTERM, 130 for SIGINT). PDEATHSIG stays the fallback for a
+    driver killed outright (SIGKILL). Rerunning the same command resumes every run.
+    """
+
+    def __init__(self, grace_s: float = 60.0) -> None:
+        if not grace_s > 0:
+            raise ValueError(f"grace_s must be > 0 seconds, got {grace_s}")
+        self.grace_s = grace_s
+        self.signum: int | None = None
+        self._procs: set[subprocess.Popen] = set()
+        self._lock = threading.Lock()
+        self._previous: dict[int, Any] = {}
+        self._timer: threading.Timer | None = None
+
+    def add(self, proc: subprocess.Popen) -> None:
+        """Track a running agent; one started after the signal is told to stop at once."""
+        with self._lock:
+            self._procs.add(proc)
+            stopping = self.signum is not None
+        if stopping:
+            _signal_proc(proc, signal.SIGTERM)
+
+    def discard(self, proc: subprocess.Popen) -> None:
+        with self._lock:
+            self._procs.discard(proc)
+
+    def install(self) -> None:
+        """Handle SIGTERM, SIGINT and SIGHUP (main thread only; ignored signals stay ignored)."""
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for name in ("SIGTERM", "SIGINT", "SIGHUP"):
+            sig = getattr(signal, name, None)
+            if sig is None or signal.getsignal(sig) == signal.SIG_IGN:
+                continue
+            self._previous[sig] = signal.signal(sig, self._handle)
+
+    def restore(self) -> None:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous if previous is not None else signal.SIG_DFL)
+        self._previous.clear()
+        if self._timer is not None:
+            self._timer.cancel()
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is not None:  # a second signal: stop now
+            self.kill_all()
+            return
+        self.signum = signum
+        with self._lock:
+            procs = list(self._procs)
+        os.write(2, (f"\n{signal.Signals(signum).name}: asking {len(procs)} running agents to checkpoint and stop "
+                     f"(SIGKILL after {self.grace_s:.0f} s or at a second signal); no new run starts\n").encode())
+        for proc in procs:
+            _signal_proc(proc, signal.SIGTERM)
+        self._timer = threading.Timer(self.grace_s, self.kill_all)
+        self._timer.daemon = True
+        self._timer.start()
+
+    def kill_all(self) -> None:
+        """SIGKILL the agents still running (they resume from their last checkpoint)."""
+        with self._lock:
+            procs = list(self._procs)
+        for proc in procs:
+            _signal_proc(proc, signal.SIGKILL)
+
+    def exit(self) -> None:
+        """After the runs ended: leave as the signal says (nothing when none came)."""
+        if self.signum is None:
+            return
+        name = signal.Signals(self.signum).name
+        print(f"{name}: study stopped; the runs that were running checkpointed (see their study_stdout.log); "
+              "run the same command again to resume", file=sys.stderr, flush=True)
+        raise SystemExit(128 + self.signum)
+
+
+def _signal_proc(proc: subprocess.Popen, sig: int) -> None:
+    if proc.poll() is None:
+        try:
+            proc.send_signal(sig)
+        except (ProcessLookupError, OSError):  # it exited meanwhile
+            pass
+
+
+def run_local(runs: Sequence[Run], jobs: int, threads: int, verbose: bool = True, grace_s: float = 60.0) -> list[Run]:
+    """Run the unfinished runs as local processes, ``jobs`` at a time; returns the failed ones.
+
+    A SIGTERM / SIGINT / SIGHUP of the driver makes the running agents checkpoint first
+    (:class:`DriverStop`, waiting at most ``grace_s`` seconds), then ends the driver with
+    ``128 + signum``.
+    """
+    global _driver_stop
     todo = [r for r in runs if not r.finished()]
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run, {jobs} at a time", flush=True)
     failed: list[Run] = []
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = [pool.submit(execute, r, threads, verbose) for r in todo]
-        for done, fut in enumerate(as_completed(futures), 1):
-            run, rc, seconds = fut.result()
-            status = "ok" if rc == 0 else f"FAILED (exit {rc}, see {run.watch / 'study_stdout.log'})"
-            print(f"[{done}/{len(todo)}] {run.name}: {status} in {seconds / 60:.1f} min "
-                  f"(study {(time.perf_counter() - t0) / 60:.1f} min)", flush=True)
-            if rc != 0:
-                failed.append(run)
+    stopper = DriverStop(grace_s)
+    _driver_stop = stopper
+    stopper.install()
+    try:
+        with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+            futures = [pool.submit(execute, r, threads, verbose) for r in todo]
+            for done, fut in enumerate(as_completed(futures), 1):
+                run, rc, seconds = fut.result()
+                if rc == NOT_STARTED:
+                    continue
+                if stopper.signum is not None and rc != 0:
+                    status = f"stopped (exit {rc}); resumes from its checkpoint when the study runs again"
+                else:
+                    status = "ok" if rc == 0 else f"FAILED (exit {rc}, see {run.watch / 'study_stdout.log'})"
+                print(f"[{done}/{len(todo)}] {run.name}: {status} in {seconds / 60:.1f} min "
+                      f"(study {(time.perf_counter() - t0) / 60:.1f} min)", flush=True)
+                if rc != 0:
+                    failed.append(run)
+    finally:
+        stopper.restore()
+        _driver_stop = None
+    stopper.exit()
     return failed
 
 

@@ -318,3 +318,62 @@ def test_sync_dir_through_a_pyarrow_uri(tmp_path):
     S.sync_dir(f"{base}/Pendulum-v1/sac/seed_0", str(back), upload=False, fs=fs, skip=("checkpoint.pt", "tb"))
     assert sorted(p.name for p in back.rglob("*") if p.is_file()) == ["eval.csv", S.DONE]
     assert (back / "eval.csv").read_text() == (run / "eval.csv").read_text()
+
+
+# ----------------------------------------------------------------------------- stopping the driver
+
+
+def _train_rows(path: Path) -> list[dict[str, float]]:
+    from integrations.common.runlog import read_csv
+
+    return read_csv(path)
+
+
+@pytest.mark.slow
+def test_sigterm_to_the_local_driver_checkpoints_its_agents_and_the_rerun_resumes(tmp_path):
+    """SIGTERM to the study driver: its agent checkpoints at the step it is at (no periodic
+    checkpoint is due: --checkpoint-every is past the end), the driver exits 143, and the
+    same command again resumes the run from that checkpoint rather than starting over."""
+    import subprocess
+
+    from integrations.common.checkpoint import load_checkpoint
+
+    flags = [f for f in TINY]
+    flags[flags.index("--checkpoint-every") + 1] = "100000"
+    cmd = [sys.executable, "-m", "integrations.study", "--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0",
+           "--total-steps", "300", "--eval-every", "100", "--out", str(tmp_path), "--jobs", "1",
+           "--log-every", "50", *flags]
+    run_dir = tmp_path / "Pendulum-v1" / "sac" / "seed_0"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    driver = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 180
+        while not _train_rows(run_dir / "train.csv"):  # the agent's loop is running (updates from step 100)
+            assert driver.poll() is None and time.monotonic() < deadline, "the agent did not start training"
+            time.sleep(0.2)
+        seen = int(_train_rows(run_dir / "train.csv")[-1]["step"])
+        driver.send_signal(signal.SIGTERM)
+        out, _ = driver.communicate(timeout=90)
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+            driver.wait()
+    assert driver.returncode == 143, out
+    assert "SIGTERM: asking 1 running agents to checkpoint and stop" in out and "run the same command again" in out
+    step = int(load_checkpoint(run_dir / "checkpoint.pt", require=("step",))["step"])
+    assert seen <= step < 300
+    log = (run_dir / "study_stdout.log").read_text()
+    assert f"SIGTERM: stopped after a checkpoint at step {step} " in log
+    assert not (run_dir / S.DONE).exists()
+    before = _train_rows(run_dir / "train.csv")
+    assert before and before[-1]["step"] <= step
+
+    rerun = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+    assert rerun.returncode == 0, rerun.stdout + rerun.stderr
+    after = _train_rows(run_dir / "train.csv")
+    # resumed: the rows up to the checkpoint are the first attempt's, steps_per_second included
+    # (a fresh start would have rewritten them with its own timings), and the run went on to the end
+    assert after[:len(before)] == before and after[-1]["step"] == 300
+    assert int(load_checkpoint(run_dir / "checkpoint.pt", require=("step",))["step"]) == 300
+    assert (run_dir / S.DONE).exists() and log.count("\n$ ") == 1
+    assert (run_dir / "study_stdout.log").read_text().count("\n$ ") == 2
