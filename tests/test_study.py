@@ -377,3 +377,41 @@ def test_sigterm_to_the_local_driver_checkpoints_its_agents_and_the_rerun_resume
     assert int(load_checkpoint(run_dir / "checkpoint.pt", require=("step",))["step"]) == 300
     assert (run_dir / S.DONE).exists() and log.count("\n$ ") == 1
     assert (run_dir / "study_stdout.log").read_text().count("\n$ ") == 2
+
+
+def test_driver_stop_kills_an_agent_that_ignores_sigterm_after_the_grace_time(tmp_path):
+    import subprocess
+
+    stopper = S.DriverStop(grace_s=0.5)
+    stubborn = subprocess.Popen([sys.executable, "-c", "import signal, sys, time; signal.signal(signal.SIGTERM, "
+                                 "signal.SIG_IGN); print('ready', flush=True); time.sleep(60)"], stdout=subprocess.PIPE)
+    polite = subprocess.Popen([sys.executable, "-c", "import time; print('ready', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE)
+    procs = [stubborn, polite]
+    try:
+        for proc in (stubborn, polite):
+            assert proc.stdout.readline() == b"ready\n"
+            stopper.add(proc)
+        t0 = time.monotonic()
+        stopper._handle(signal.SIGTERM, None)  # what the installed handler does on SIGTERM
+        assert polite.wait(timeout=10) == -signal.SIGTERM  # forwarded at once
+        assert stubborn.wait(timeout=10) == -signal.SIGKILL and time.monotonic() - t0 >= 0.45  # killed at 0.5 s
+        late = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+        procs.append(late)
+        stopper.add(late)  # an agent started after the signal is told to stop at once
+        assert late.wait(timeout=10) == -signal.SIGTERM
+        run = S.plan_runs(_study(tmp_path, envs=["Pendulum-v1"], seeds=[0]))[0]
+        S._driver_stop = stopper
+        assert S.execute(run, 1, verbose=False) == (run, S.NOT_STARTED, 0.0)  # no run starts any more
+    finally:
+        S._driver_stop = None
+        stopper.restore()
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    with pytest.raises(SystemExit) as exc:
+        stopper.exit()
+    assert exc.value.code == 143
+    with pytest.raises(ValueError, match="grace_s must be > 0 seconds, got 0"):
+        S.DriverStop(grace_s=0)
