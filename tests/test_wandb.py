@@ -224,6 +224,23 @@ def test_values_init_failure_log_failure_and_exit_code(tmp_path: Path, monkeypat
     assert calls[0]["id"] == "fake01" and [s for s, _ in run.logged] == [20] and run.finished == [0]
     assert [r["step"] for r in read_csv(tmp_path / "a" / "train.csv")] == [10, 15, 19, 20]
 
+    # killed at step 30 after a checkpoint at 20 (no finish), resumed offline (no starting_step):
+    # the file's last step sent keeps 25 and 30 from being sent twice
+    run = _FakeRun()
+    _fake_wandb(monkeypatch, run, calls)
+    log = RunLogger(tmp_path / "k", tensorboard=False, wandb=opts)
+    for step in (10, 20, 30):
+        log.log("train", step, {"loss": float(step)})
+    assert json.loads((tmp_path / "k" / WANDB_ID_FILE).read_text())["last_step"] == 30
+    run = _FakeRun()
+    _fake_wandb(monkeypatch, run, calls)
+    log = RunLogger(tmp_path / "k", resume_step=20, tensorboard=False, wandb=opts)
+    for step in (25, 30, 35):
+        log.log("train", step, {"loss": float(step)})
+    log.close()
+    assert [s for s, _ in run.logged] == [35]
+    assert [r["step"] for r in read_csv(tmp_path / "k" / "train.csv")] == [10, 20, 25, 30, 35]
+
     # init fails: a warning, the CSV goes on
     _fake_wandb(monkeypatch, None, calls)
     log = RunLogger(tmp_path / "b", tensorboard=False, wandb=opts)

@@ -244,9 +244,11 @@ class WandbSink:
     The run lives under ``<out>/wandb``; its id is kept in ``<out>/wandb_run.json``
     (:data:`WANDB_ID_FILE`), and when resuming (``resume_step`` given) the same run is
     continued (``wandb.init(id=..., resume="allow")``); steps at or below the last one the
-    W&B run already holds (logged after the checkpoint, before a kill) are not sent again:
-    W&B steps must increase. In offline mode the resumed part is another ``offline-run-*``
-    folder with the same id; ``wandb sync`` appends it to the run.
+    W&B run already holds (logged after the checkpoint, before a kill: the file keeps the
+    last step sent, an online run also says its ``starting_step``) are not sent again, since
+    W&B steps must increase: those steps keep the values of the first attempt there, while
+    the CSV has the resumed run's. In offline mode the resumed part is another
+    ``offline-run-*`` folder with the same id; ``wandb sync`` appends it to the run.
 
     Several sinks can be open in one process (a population's members): each is its own run
     (``reinit="create_new"``).
@@ -272,25 +274,35 @@ class WandbSink:
         if info:
             print(info.replace("<run dir>", str(self.out)), file=sys.stderr)
         project, group, name = wandb_names(self.out)
-        id_file = self.out / WANDB_ID_FILE
-        run_id = None
-        if resume_step is not None and id_file.is_file():
+        self.id_file = self.out / WANDB_ID_FILE
+        saved_id, sent = None, -1  # the W&B run to continue, the last step sent to it
+        if resume_step is not None and self.id_file.is_file():
             try:
-                run_id = str(json.loads(id_file.read_text())["id"])
-            except (OSError, ValueError, KeyError, TypeError):
-                run_id = None
+                saved = json.loads(self.id_file.read_text())
+                saved_id, sent = str(saved["id"]), int(saved.get("last_step", -1))
+            except (OSError, ValueError, KeyError, TypeError, AttributeError):
+                saved_id, sent = None, -1
         try:
             self.run = wandb.init(
                 project=options.project or project, group=group, name=name, dir=str(self.out), mode=mode,
-                config=dict(options.config or {}), id=run_id, resume="allow",
+                config=dict(options.config or {}), id=saved_id, resume="allow",
                 reinit="create_new", settings=wandb.Settings(console="off"),
             )
         except Exception as exc:  # noqa: BLE001 - W&B (network, auth, service) must never stop training
             self._warn(f"wandb.init failed ({type(exc).__name__}: {exc})")
             return
-        id_file.write_text(json.dumps({"id": self.run.id, "project": self.run.project}))
+        self.last_step = -1
         if resume_step is not None:
-            self.min_step = max(resume_step, int(getattr(self.run, "starting_step", 0) or 0) - 1)
+            # the W&B run may hold steps past the checkpoint (logged before a kill): the last one
+            # sent (this file; also the offline case) or the server's (``starting_step``, online)
+            server = int(getattr(self.run, "starting_step", 0) or 0) - 1
+            self.min_step = max(resume_step, sent, server)
+            self.last_step = self.min_step
+        self._save(self.last_step)
+
+    def _save(self, last_step: int) -> None:
+        """Write :data:`WANDB_ID_FILE`: the run's id, project and the last step sent."""
+        self.id_file.write_text(json.dumps({"id": self.run.id, "project": self.run.project, "last_step": last_step}))
 
     def _warn(self, what: str) -> None:
         print(f"WARNING wandb: {what}; W&B logging is off for {self.out}, CSV and TensorBoard logs go on",
@@ -303,6 +315,9 @@ class WandbSink:
         values = {f"{stream}/{k}": v for k, v in row.items() if k != "step" and math.isfinite(v)}
         try:
             self.run.log(values, step=step)
+            if step > self.last_step:  # a few writes per log interval: episodes, train, eval rows
+                self.last_step = step
+                self._save(step)
         except Exception as exc:  # noqa: BLE001 - see __init__
             self._warn(f"run.log failed at step {step} ({type(exc).__name__}: {exc})")
             self.finish(1)
