@@ -291,3 +291,25 @@ def test_names_options_and_resume_with_other_wandb_flags() -> None:
     saved = dataclasses.asdict(SACConfig(seed=4))
     saved = {k: v for k, v in saved.items() if not k.startswith("wandb")}  # a checkpoint from before the flags
     assert resume_config_differences(saved, cfg) == {}
+
+
+def test_cql_logs_the_same_scalars(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The offline loop (CQL) sends its CSV rows too, and finishes the run."""
+    from integrations.cql_ace import CQLConfig, train
+    from integrations.make_dataset import MakeDatasetConfig, make_dataset
+
+    data = tmp_path / "data.npz"
+    make_dataset(MakeDatasetConfig(env="Pendulum-v1", kind="random", steps=200, seed=1, minari_id="none",
+                                   d4rl_path=str(data), ref_min=-1500.0, ref_max=-150.0, progress=False))
+    run, calls = _FakeRun(), []
+    _fake_wandb(monkeypatch, run, calls)
+    cfg = CQLConfig(env=str(data), algo="cql", total_steps=20, hidden=8, layers=2, batch_size=8, eval_every=20,
+                    eval_episodes=1, checkpoint_every=20, log_every=10, out=str(tmp_path / "run"), progress=False,
+                    device="cpu", wandb=True, wandb_mode="offline")
+    train(cfg)
+    sent: dict[int, dict[str, float]] = {}
+    for step, values in run.logged:
+        sent.setdefault(step, {}).update(values)
+    assert sent == csv_scalars(tmp_path / "run") and set(sent) == {10, 20}
+    assert "eval/normalized_score" in sent[20] and run.finished == [0]
+    assert calls[0]["config"]["algo"] == "cql" and calls[0]["name"] == "run" and calls[0]["project"] == "ace-plug"
