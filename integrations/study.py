@@ -9,6 +9,12 @@ started again continues from each run's last checkpoint (``--checkpoint-every`` 
 a kill can lose). Runs are ordered seed-major, so the algorithms of one (env, seed) run
 close together in time.
 
+Stopping a local study (``kill``, a scheduler's SIGTERM, Ctrl-C, SIGHUP): the driver forwards
+SIGTERM to its running agents, which checkpoint at the step they are at and exit; no other
+run starts; agents still running after 60 s (or at a second signal) are killed; the driver
+exits with ``128 + signum`` (:class:`DriverStop`). A driver killed outright (SIGKILL) takes
+its agents with it (``PR_SET_PDEATHSIG``), which then resume from their periodic checkpoints.
+
 Backends (``--backend``):
 
 * ``local`` (default, nothing to install): ``--jobs`` processes at a time, each with
