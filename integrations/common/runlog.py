@@ -19,7 +19,7 @@ import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 __all__ = ["RunLogger", "read_csv", "WandbOptions", "WandbSink", "WANDB_MODES", "WANDB_ID_FILE",
            "resolve_wandb_mode", "wandb_names", "wandb_options"]
@@ -284,7 +284,8 @@ class WandbSink:
                 saved_id, sent = None, -1
         try:
             self.run = wandb.init(
-                project=options.project or project, group=group, name=name, dir=str(self.out), mode=mode,
+                project=options.project or project, group=group, name=name, dir=str(self.out),
+                mode=cast(Any, mode),  # WANDB_MODE may name wandb's other values (dryrun, run)
                 config=dict(options.config or {}), id=saved_id, resume="allow",
                 reinit="create_new", settings=wandb.Settings(console="off"),
             )
