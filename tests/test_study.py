@@ -318,3 +318,100 @@ def test_sync_dir_through_a_pyarrow_uri(tmp_path):
     S.sync_dir(f"{base}/Pendulum-v1/sac/seed_0", str(back), upload=False, fs=fs, skip=("checkpoint.pt", "tb"))
     assert sorted(p.name for p in back.rglob("*") if p.is_file()) == ["eval.csv", S.DONE]
     assert (back / "eval.csv").read_text() == (run / "eval.csv").read_text()
+
+
+# ----------------------------------------------------------------------------- stopping the driver
+
+
+def _train_rows(path: Path) -> list[dict[str, float]]:
+    from integrations.common.runlog import read_csv
+
+    return read_csv(path)
+
+
+@pytest.mark.slow
+def test_sigterm_to_the_local_driver_checkpoints_its_agents_and_the_rerun_resumes(tmp_path):
+    """SIGTERM to the study driver: its agent checkpoints at the step it is at (no periodic
+    checkpoint is due: --checkpoint-every is past the end), the driver exits 143, and the
+    same command again resumes the run from that checkpoint rather than starting over."""
+    import subprocess
+
+    from integrations.common.checkpoint import load_checkpoint
+
+    flags = [f for f in TINY]
+    flags[flags.index("--checkpoint-every") + 1] = "100000"
+    cmd = [sys.executable, "-m", "integrations.study", "--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0",
+           "--total-steps", "300", "--eval-every", "100", "--out", str(tmp_path), "--jobs", "1",
+           "--log-every", "50", *flags]
+    run_dir = tmp_path / "Pendulum-v1" / "sac" / "seed_0"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    driver = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 180
+        while not _train_rows(run_dir / "train.csv"):  # the agent's loop is running (updates from step 100)
+            assert driver.poll() is None and time.monotonic() < deadline, "the agent did not start training"
+            time.sleep(0.2)
+        seen = int(_train_rows(run_dir / "train.csv")[-1]["step"])
+        driver.send_signal(signal.SIGTERM)
+        out, _ = driver.communicate(timeout=90)
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+            driver.wait()
+    assert driver.returncode == 143, out
+    assert "SIGTERM: asking 1 running agents to checkpoint and stop" in out and "run the same command again" in out
+    step = int(load_checkpoint(run_dir / "checkpoint.pt", require=("step",))["step"])
+    assert seen <= step < 300
+    log = (run_dir / "study_stdout.log").read_text()
+    assert f"SIGTERM: stopped after a checkpoint at step {step} " in log
+    assert not (run_dir / S.DONE).exists()
+    before = _train_rows(run_dir / "train.csv")
+    assert before and before[-1]["step"] <= step
+
+    rerun = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+    assert rerun.returncode == 0, rerun.stdout + rerun.stderr
+    after = _train_rows(run_dir / "train.csv")
+    # resumed: the rows up to the checkpoint are the first attempt's, steps_per_second included
+    # (a fresh start would have rewritten them with its own timings), and the run went on to the end
+    assert after[:len(before)] == before and after[-1]["step"] == 300
+    assert int(load_checkpoint(run_dir / "checkpoint.pt", require=("step",))["step"]) == 300
+    assert (run_dir / S.DONE).exists() and log.count("\n$ ") == 1
+    assert (run_dir / "study_stdout.log").read_text().count("\n$ ") == 2
+
+
+def test_driver_stop_kills_an_agent_that_ignores_sigterm_after_the_grace_time(tmp_path):
+    import subprocess
+
+    stopper = S.DriverStop(grace_s=0.5)
+    stubborn = subprocess.Popen([sys.executable, "-c", "import signal, sys, time; signal.signal(signal.SIGTERM, "
+                                 "signal.SIG_IGN); print('ready', flush=True); time.sleep(60)"], stdout=subprocess.PIPE)
+    polite = subprocess.Popen([sys.executable, "-c", "import time; print('ready', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE)
+    procs = [stubborn, polite]
+    try:
+        for proc in (stubborn, polite):
+            assert proc.stdout.readline() == b"ready\n"
+            stopper.add(proc)
+        t0 = time.monotonic()
+        stopper._handle(signal.SIGTERM, None)  # what the installed handler does on SIGTERM
+        assert polite.wait(timeout=10) == -signal.SIGTERM  # forwarded at once
+        assert stubborn.wait(timeout=10) == -signal.SIGKILL and time.monotonic() - t0 >= 0.45  # killed at 0.5 s
+        late = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+        procs.append(late)
+        stopper.add(late)  # an agent started after the signal is told to stop at once
+        assert late.wait(timeout=10) == -signal.SIGTERM
+        run = S.plan_runs(_study(tmp_path, envs=["Pendulum-v1"], seeds=[0]))[0]
+        S._driver_stop = stopper
+        assert S.execute(run, 1, verbose=False) == (run, S.NOT_STARTED, 0.0)  # no run starts any more
+    finally:
+        S._driver_stop = None
+        stopper.restore()
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    with pytest.raises(SystemExit) as exc:
+        stopper.exit()
+    assert exc.value.code == 143
+    with pytest.raises(ValueError, match="grace_s must be > 0 seconds, got 0"):
+        S.DriverStop(grace_s=0)
