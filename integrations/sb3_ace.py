@@ -41,8 +41,10 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from stable_baselines3 import SAC
+from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.buffers import ReplayBuffer as SB3ReplayBuffer
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs
@@ -51,7 +53,7 @@ from stable_baselines3.sac.policies import Actor, CnnPolicy, MultiInputPolicy, S
 if __package__ in (None, ""):  # run as a script: make `ace_plug` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ace_plug import ACE, CausalWeights, DormancyGuidedReset, causal_log_prob
+from ace_plug import ACE, CausalWeights, DormancyGuidedReset, causal_log_prob, causal_noise_std
 from ace_plug.causal.estimators import ESTIMATORS
 from ace_plug.dormancy import ResetEvent, ResetGroup, orthogonal_init
 
@@ -62,11 +64,20 @@ __all__ = [
     "ACECnnPolicy",
     "ACEMultiInputPolicy",
     "ACESAC",
+    "ACETQC",
+    "ACECrossQ",
+    "ACETD3",
+    "ACEDDPG",
+    "ACEActorMixin",
+    "ACEOffPolicyMixin",
+    "CausalActionNoise",
+    "ace",
+    "ace_actor_class",
     "PAPER_KWARGS",
     "SB3_PRESETS",
 ]
 
-SelfACESAC = TypeVar("SelfACESAC", bound="ACESAC")
+SelfACE = TypeVar("SelfACE", bound="ACEOffPolicyMixin")
 
 #: SB3 settings closer to the paper's hyperparameter table (Appendix D): hidden 512,
 #: batch 512; 5,000 random steps is the ACE release's default config (its training script
@@ -107,32 +118,25 @@ SB3_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
-class ACEActor(Actor):
-    """SB3's SAC actor whose ``action_log_prob`` is the causality-weighted log-prob (Eq. 2).
+class ACEActorMixin:
+    """Makes a squashed-Gaussian SB3 actor (SAC's, TQC's, CrossQ's ``Actor``) return the
+    causality-weighted log-prob (Eq. 2) from ``action_log_prob``; mix in before the actor.
 
-    Same layers, same initialisation order and same sampling as
-    :class:`stable_baselines3.sac.policies.Actor`; it adds a float32 buffer
-    ``causal_weights`` of shape ``(dim A,)`` (all ones at creation, saved with the
-    policy) and a switch ``causal`` (False: SB3's summed log-prob, bit for bit). With gSDE
-    (``use_sde=True``) ``causal`` is False and cannot be switched on: gSDE's
-    state-dependent noise has no per-dimension squashed-Gaussian log-probs to weight.
-
-    Example:
-        >>> import torch, gymnasium as gym
-        >>> from integrations.sb3_ace import ACESAC
-        >>> model = ACESAC("MlpPolicy", "Pendulum-v1", policy_kwargs={"net_arch": [8]}, seed=0)
-        >>> model.actor.causal_weights
-        tensor([1.])
-        >>> action, logp = model.actor.action_log_prob(torch.zeros(5, 3))
-        >>> action.shape, logp.shape
-        (torch.Size([5, 1]), torch.Size([5]))
+    It needs what those three actors share: ``get_action_dist_params``, ``action_dist`` (a
+    ``SquashedDiagGaussianDistribution`` unless gSDE), ``use_sde`` and ``action_space``.
+    CrossQ's batch renormalisation layers sit inside ``get_action_dist_params`` and are
+    used as CrossQ's ``train()`` sets them (it toggles their mode around each call).
     """
 
     causal_weights: th.Tensor
+    use_sde: bool
+    action_space: Any
+    action_dist: Any
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.register_buffer("causal_weights", th.ones(int(np.prod(self.action_space.shape)), dtype=th.float32))
+        self.register_buffer(  # type: ignore[attr-defined]
+            "causal_weights", th.ones(int(np.prod(self.action_space.shape)), dtype=th.float32))
         self._causal = not self.use_sde
 
     @property
@@ -165,7 +169,7 @@ class ACEActor(Actor):
         """
         if self.use_sde:
             raise ValueError("per_dim_log_prob needs the squashed diagonal Gaussian; gSDE (use_sde=True) has none")
-        mean_actions, log_std, kwargs = self.get_action_dist_params(obs)
+        mean_actions, log_std, kwargs = self.get_action_dist_params(obs)  # type: ignore[attr-defined]
         dist = self.action_dist
         actions = dist.actions_from_params(mean_actions, log_std, **kwargs)  # sets dist.gaussian_actions
         gaussian = dist.distribution.log_prob(dist.gaussian_actions)
@@ -173,21 +177,51 @@ class ACEActor(Actor):
         return actions, gaussian - squash
 
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
-        """``(actions, sum_i w_i log pi(a_i|s))``; SB3's own sum when ``causal`` is off."""
+        """``(actions, sum_i w_i log pi(a_i|s))``; the actor's own sum when ``causal`` is off."""
         if not self.causal:
-            return super().action_log_prob(obs)
+            return super().action_log_prob(obs)  # type: ignore[misc]
         actions, per_dim = self.per_dim_log_prob(obs)
         return actions, causal_log_prob(per_dim, self.causal_weights)  # ACE: the causality-aware log-prob (Eq. 2)
 
 
+class ACEActor(ACEActorMixin, Actor):
+    """SB3's SAC actor whose ``action_log_prob`` is the causality-weighted log-prob (Eq. 2).
+
+    Same layers, same initialisation order and same sampling as
+    :class:`stable_baselines3.sac.policies.Actor`; it adds a float32 buffer
+    ``causal_weights`` of shape ``(dim A,)`` (all ones at creation, saved with the
+    policy) and a switch ``causal`` (False: SB3's summed log-prob, bit for bit). With gSDE
+    (``use_sde=True``) ``causal`` is False and cannot be switched on: gSDE's
+    state-dependent noise has no per-dimension squashed-Gaussian log-probs to weight.
+
+    Example:
+        >>> import torch, gymnasium as gym
+        >>> from integrations.sb3_ace import ACESAC
+        >>> model = ACESAC("MlpPolicy", "Pendulum-v1", policy_kwargs={"net_arch": [8]}, seed=0)
+        >>> model.actor.causal_weights
+        tensor([1.])
+        >>> action, logp = model.actor.action_log_prob(torch.zeros(5, 3))
+        >>> action.shape, logp.shape
+        (torch.Size([5, 1]), torch.Size([5]))
+    """
+
+
 class ACEPolicyMixin:
-    """Makes a ``SACPolicy`` subclass build an :class:`ACEActor` (mix in before it)."""
+    """Makes a SAC/TQC/CrossQ policy class build its actor as ``ace_actor_class`` (mix in before it).
+
+    ``ace_actor_class`` is :class:`ACEActor` (SAC's actor); :func:`ace` sets the ACE twin
+    of TQC's and CrossQ's actors on their policies.
+    """
 
     actor_kwargs: dict[str, Any]
+    ace_actor_class: ClassVar[type] = None  # type: ignore[assignment]  # set below / by ace()
 
-    def make_actor(self, features_extractor: Any = None) -> ACEActor:
+    def make_actor(self, features_extractor: Any = None) -> ACEActorMixin:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)  # type: ignore[attr-defined]
-        return ACEActor(**actor_kwargs).to(self.device)  # type: ignore[attr-defined]
+        return self.ace_actor_class(**actor_kwargs).to(self.device)  # type: ignore[attr-defined]
+
+
+ACEPolicyMixin.ace_actor_class = ACEActor
 
 
 class ACEMlpPolicy(ACEPolicyMixin, SACPolicy):
@@ -217,10 +251,153 @@ def _flat_obs(obs: np.ndarray | Mapping[str, np.ndarray], n: int) -> np.ndarray:
     return np.asarray(obs, dtype=np.float64).reshape(n, -1)
 
 
-class ACESAC(SAC):
-    """ACE (Ji et al., ICML 2024, Algorithm 1) on stable-baselines3's SAC.
+class CausalActionNoise(NormalActionNoise):
+    """Gaussian action noise whose per-dimension std follows the causal weights (ACE, Appendix
+    "ACE for visual RL"; the TD3 / DDPG counterpart of the causality-aware entropy, Eq. 2).
 
-    Takes every argument of :class:`stable_baselines3.SAC` with SB3's defaults, plus the
+    A draw is ``N(mean, std)`` with ``std = causal_noise_std(sigma, w)`` for a scalar
+    ``sigma`` and ``std = sigma * causal_noise_std(1, w)`` for a per-dimension ``sigma``: the
+    mean std is kept, dimensions with a larger causal weight explore more. With ``w = 1``
+    (before the first fit) a draw is SB3's :class:`~stable_baselines3.common.noise.NormalActionNoise`,
+    bit for bit (same ``np.random.normal`` call on the same arrays).
+
+    Args:
+        mean: the noise mean, shape ``(dim A,)`` (SB3's ``mean``).
+        sigma: the base std: a float or an array of shape ``(dim A,)`` (SB3's ``sigma``).
+        weights: where the weights come from: None (all 1), an array ``(dim A,)``, or any
+            object with a ``.weights`` attribute read at every draw: a
+            :class:`ace_plug.CausalWeights`, an :class:`ace_plug.ACE` (``ACETD3`` and
+            :class:`ACECallback` attach their ``ace`` object).
+        dtype: dtype of the draws.
+        min_std, max_std, preserve_mean: as in :func:`ace_plug.causal_noise_std` (for a
+            per-dimension ``sigma`` the bounds are in units of ``sigma``).
+
+    Pickling (SB3's ``save``) and ``copy.deepcopy`` (SB3's ``VectorizedActionNoise``): a
+    pickle keeps the last weights read and drops the source (the model re-attaches its
+    ``ace`` on load); a deep copy shares the source.
+
+    Example:
+        >>> import numpy as np
+        >>> noise = CausalActionNoise(np.zeros(3), 0.3, weights=np.array([2.0, 0.5, 0.5]))
+        >>> np.round(noise.std(), 3).tolist()
+        [0.6, 0.15, 0.15]
+    """
+
+    def __init__(
+        self,
+        mean: np.ndarray,
+        sigma: float | np.ndarray,
+        weights: Any = None,
+        *,
+        dtype: Any = np.float32,
+        min_std: float = 0.0,
+        max_std: float = math.inf,
+        preserve_mean: bool = True,
+    ) -> None:
+        super().__init__(mean, sigma, dtype=dtype)  # type: ignore[arg-type]
+        self.options = {"min_std": float(min_std), "max_std": float(max_std), "preserve_mean": bool(preserve_mean)}
+        self.source: Any = weights if hasattr(weights, "weights") else None
+        dim = int(np.size(mean))
+        self._weights = (np.ones(dim, dtype=np.float64) if weights is None or self.source is not None
+                         else np.asarray(weights, dtype=np.float64).reshape(-1))
+        if self._weights.shape != (dim,):
+            raise ValueError(f"weights must have shape ({dim},) like mean, got {self._weights.shape}")
+        self._std_for: np.ndarray | None = None
+        self._std: np.ndarray | None = None
+
+    def current_weights(self) -> np.ndarray:
+        """The causal weights of the next draw (float64, ``(dim A,)``)."""
+        if self.source is not None:
+            w = self.source.weights
+            w = w.detach().cpu().numpy() if isinstance(w, th.Tensor) else np.asarray(w)
+            self._weights = np.asarray(w, dtype=np.float64).reshape(-1)
+        return self._weights
+
+    def std(self) -> np.ndarray:
+        """The per-dimension std of the next draw (recomputed only when the weights change)."""
+        w = self.current_weights()
+        if self._std is None or self._std_for is None or not np.array_equal(w, self._std_for):
+            sigma = np.asarray(self._sigma, dtype=np.float64)
+            if sigma.ndim == 0:
+                self._std = causal_noise_std(float(sigma), w, **self.options)
+            else:
+                self._std = sigma * causal_noise_std(1.0, w, **self.options)
+            self._std_for = w.copy()
+        return self._std
+
+    def __call__(self) -> np.ndarray:
+        return np.random.normal(self._mu, self.std()).astype(self._dtype)
+
+    def sample(self, n: int) -> np.ndarray:
+        """``n`` draws at once, shape ``(n, dim A)``, from NumPy's global RNG like ``__call__``
+        (the first row is what ``__call__`` would have drawn)."""
+        return np.random.normal(self._mu, self.std(), size=(int(n), *np.shape(self._mu))).astype(self._dtype)
+
+    def __repr__(self) -> str:
+        return f"CausalActionNoise(mu={self._mu}, sigma={self._sigma}, weights={self.current_weights()})"
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        if state.get("source") is not None:
+            state["_weights"] = self.current_weights().copy()
+        state["source"] = None  # the tracker may own a worker process; the model re-attaches its ACE
+        return state
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> CausalActionNoise:
+        new = object.__new__(type(self))
+        new.__dict__.update({k: v if k == "source" else copy.deepcopy(v, memo) for k, v in self.__dict__.items()})
+        return new
+
+
+def _as_causal_noise(noise: Any, action_space: Any) -> CausalActionNoise:
+    """The model's exploration noise as a :class:`CausalActionNoise` (TD3 / DDPG with ``causal=True``).
+
+    None gets ``sigma = 0.1`` (the TD3 paper's exploration std, Fujimoto et al. 2018; SB3's
+    TD3 has no noise by default); a ``NormalActionNoise`` keeps its mean and sigma.
+    """
+    if isinstance(noise, CausalActionNoise):
+        return noise
+    dim = int(np.prod(action_space.shape))
+    if noise is None:
+        return CausalActionNoise(np.zeros(dim), 0.1 * np.ones(dim))
+    if isinstance(noise, NormalActionNoise):
+        return CausalActionNoise(noise._mu, noise._sigma, dtype=noise._dtype)
+    raise TypeError(
+        f"causal=True scales the exploration noise by the causal weights: pass action_noise=None, a "
+        f"NormalActionNoise or a CausalActionNoise, got {type(noise).__name__} (or use causal=False)"
+    )
+
+
+def _attach_noise(noise: Any, source: Any) -> None:
+    """Make a :class:`CausalActionNoise` (or each of a ``VectorizedActionNoise``'s) read ``source.weights``."""
+    for n in getattr(noise, "noises", [noise]):
+        if isinstance(n, CausalActionNoise) and source is not None:
+            n.source = source
+
+
+def _drop_sampled_tensors(actor: Any) -> None:
+    """Forget the tensors of the last sample that SB3's squashed Gaussian keeps
+    (``distribution``, ``gaussian_actions``): after a log-prob with gradients (CrossQ's actor
+    update comes last in its ``train()``) they are non-leaf, and the soft reset's fresh copy
+    (``copy.deepcopy``) of the actor would refuse them. Every sample sets them again."""
+    dist = getattr(actor, "action_dist", None)
+    if dist is not None and hasattr(dist, "gaussian_actions"):
+        dist.distribution = None
+        dist.gaussian_actions = None
+
+
+def _targets(model: Any, name: str) -> list[th.nn.Module]:
+    """``[model.<name>]`` when the algorithm has that target network (CrossQ has no critic target)."""
+    target = getattr(model, name, None)
+    return [target] if isinstance(target, th.nn.Module) else []
+
+
+class ACEOffPolicyMixin:
+    """ACE (Ji et al., ICML 2024, Algorithm 1) on an SB3 off-policy algorithm: SAC, TQC,
+    CrossQ (squashed Gaussian: the causal log-prob of Eq. 2) or TD3, DDPG (deterministic:
+    :class:`CausalActionNoise`). Mix in before the algorithm, or use :func:`ace`.
+
+    Takes every argument of the algorithm (e.g. :class:`stable_baselines3.SAC`) with SB3's defaults, plus the
     ACE options below (names and defaults as in ``integrations/sac_ace.py``; the paper's
     table where it has one). See the module docstring for where ACE plugs in.
 
@@ -280,16 +457,27 @@ class ACESAC(SAC):
         (100, [1.0])
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {  # type: ignore[misc]
-        "MlpPolicy": ACEMlpPolicy,
-        "CnnPolicy": ACECnnPolicy,
-        "MultiInputPolicy": ACEMultiInputPolicy,
-    }
-    actor: ACEActor
+    #: True: the actor is an :class:`ACEActorMixin` (Eq. 2); False: ACE reaches the actor
+    #: through the exploration noise (:class:`CausalActionNoise`). Set by :func:`ace`.
+    _ace_entropy: ClassVar[bool] = True
+    #: SB3 policy class -> its ACE twin, for loading plain SB3 checkpoints. Set by :func:`ace`.
+    _ace_policy_for: ClassVar[dict[type, type]] = {}
+    actor: Any
+    action_noise: Any
+    policy: Any
+    policy_class: Any
+    action_space: Any
+    seed: Any
+    verbose: int
+    num_timesteps: int
+    _vec_normalize_env: Any
+    _last_obs: Any
+    _last_original_obs: Any
+    logger: Any
 
     def __init__(
         self,
-        policy: str | type[SACPolicy],
+        policy: str | type[BasePolicy],
         env: GymEnv | str,
         *args: Any,
         causal: bool = True,
@@ -319,7 +507,7 @@ class ACESAC(SAC):
         ace_options = {k: SB3_PRESETS[preset]["ace"][k] if v is None else v for k, v in given.items()}
         sb3_values = {k: v for k, v in SB3_PRESETS[preset]["sb3"].items() if k not in kwargs}
         if sb3_values and args:
-            raise ValueError(f"ACESAC(preset={preset!r}) sets SB3's {sorted(sb3_values)}: pass SB3's settings as "
+            raise ValueError(f"{type(self).__name__}(preset={preset!r}) sets SB3's {sorted(sb3_values)}: pass SB3's settings as "
                              "keywords, not positionally")
         kwargs.update(copy.deepcopy(sb3_values))
         if ace_options["reset_init"] not in ("default", "orthogonal"):
@@ -329,7 +517,7 @@ class ACESAC(SAC):
         self.preset = preset
         if kwargs.get("use_sde", False) and (causal or reset):
             raise ValueError(
-                f"ACESAC supports use_sde=True only with causal=False, reset=False (got causal={causal}, "
+                f"{type(self).__name__} supports use_sde=True only with causal=False, reset=False (got causal={causal}, "
                 f"reset={reset}): ACE weights the per-dimension log-probabilities of the squashed diagonal "
                 "Gaussian, which gSDE does not have, and the soft reset cannot copy gSDE's actor (it holds "
                 "the sampled noise matrix, a non-leaf tensor)"
@@ -356,29 +544,36 @@ class ACESAC(SAC):
         self._ace_hook: Any = None
         # SB3's load() builds the model with _init_setup_model=False, then _setup_model()
         self._ace_loading = not kwargs.get("_init_setup_model", True)
-        super().__init__(policy, env, *args, **kwargs)
+        super().__init__(policy, env, *args, **kwargs)  # type: ignore[call-arg]
 
     # -- model construction -------------------------------------------------------
     def _setup_model(self) -> None:
         loading = bool(self.__dict__.pop("_ace_loading", False))
         saved = self.__dict__.pop("_ace_saved_state", None)  # set by load(): see save()
-        plain = _ACE_POLICY_FOR.get(self.policy_class) if loading else None  # type: ignore[call-overload]
-        if plain is not None:  # a plain SB3 SAC checkpoint: same networks, built as ACE's policy
+        plain = self._ace_policy_for.get(self.policy_class) if loading else None  # type: ignore[call-overload]
+        if plain is not None:  # a plain SB3 checkpoint: same networks, built as ACE's policy
             self.policy_class = plain
-        super()._setup_model()
-        if not isinstance(self.actor, ACEActor):
-            raise TypeError(
-                f"{type(self.policy).__name__} builds a {type(self.actor).__name__}; ACESAC needs an ACEActor: "
-                "use 'MlpPolicy'/'CnnPolicy'/'MultiInputPolicy' or mix ACEPolicyMixin into your policy class"
-            )
-        self.actor.causal = self.causal
-        action_dim = int(np.prod(self.action_space.shape))  # type: ignore[union-attr]
-        # ACE: the soft reset of actor, critic and critic target guided by the actor's gradient dormancy.
+        if loading and not self._ace_entropy and isinstance(self.action_noise, CausalActionNoise):
+            self.action_noise.source = None  # re-attached to the new ACE object below
+        super()._setup_model()  # type: ignore[misc]
+        if not self._ace_entropy and self.causal:  # ACE: exploration noise scaled by the causal weights
+            self.action_noise = _as_causal_noise(self.action_noise, self.action_space)
+        if self._ace_entropy:
+            if not isinstance(self.actor, ACEActorMixin):
+                raise TypeError(
+                    f"{type(self.policy).__name__} builds a {type(self.actor).__name__}; {type(self).__name__} "
+                    "needs an ACEActor: use 'MlpPolicy'/'CnnPolicy'/'MultiInputPolicy' or mix ACEPolicyMixin "
+                    "into your policy class"
+                )
+            self.actor.causal = self.causal
+        action_dim = int(np.prod(self.action_space.shape))
+        # ACE: the soft reset of actor (and its target: TD3, DDPG), critic and critic target (none in CrossQ)
+        # guided by the actor's gradient dormancy.
         reset: DormancyGuidedReset | bool = False
         if self.reset:
             reset = DormancyGuidedReset(
-                self.actor, self.actor.optimizer,
-                others=[ResetGroup(self.critic, self.critic.optimizer, [self.critic_target])],
+                self.actor, self.actor.optimizer, policy_targets=_targets(self, "actor_target"),
+                others=[ResetGroup(self.critic, self.critic.optimizer, _targets(self, "critic_target"))],
                 interval=self.reset_interval, start=self.reset_start, tau=self.dormancy_tau, eta_max=self.eta_max,
                 eta_min=self.eta_min, measure_every=self.dormancy_log_every or None, generator=self.seed,
                 strict=self.dormancy_strict, init_fn=orthogonal_init if self.reset_init == "orthogonal" else None,
@@ -393,12 +588,13 @@ class ACESAC(SAC):
             tau=self.dormancy_tau, measure_every=self.dormancy_log_every or None, generator=self.seed,
         )
         self._ace_hook = self.actor.optimizer.register_step_post_hook(self._after_actor_step)
+        _attach_noise(self.action_noise, self.ace)
         if saved is not None:
             self._load_ace_state(saved)
         elif loading:
             first = max(1, -(-self.reset_start // self.reset_interval)) * self.reset_interval
             warnings.warn(
-                "ACESAC.load: the checkpoint has no ACE state (a plain SB3 SAC checkpoint?); its networks, "
+                f"{type(self).__name__}.load: the checkpoint has no ACE state (a plain SB3 checkpoint?); its networks, "
                 "optimisers and temperature are loaded and ACE starts fresh: causal weights all 1 with an "
                 f"empty D_c, reset schedule at update 0 (first reset at update "
                 f"{first if self.reset else 'never'})",
@@ -449,8 +645,10 @@ class ACESAC(SAC):
     def _apply_causal_weights(self) -> None:
         """Copy the ACE object's causal weights into the actor's ``causal_weights`` and log them."""
         if self.ace is None:
-            raise RuntimeError("ACESAC has no ACE object yet (the model is not set up)")
-        self.actor.causal_weights.copy_(self.ace.weights)
+            raise RuntimeError(f"{type(self).__name__} has no ACE object yet (the model is not set up)")
+        if self._ace_entropy:
+            self.actor.causal_weights.copy_(self.ace.weights)
+        # (TD3/DDPG: the CausalActionNoise reads ace.weights at every draw)
         for i, wi in enumerate(self.ace.weights.tolist()):
             self.logger.record(f"ace/causal_weight_{i}", wi)
         if self.verbose >= 1:
@@ -461,6 +659,8 @@ class ACESAC(SAC):
     def _after_actor_step(self, optimizer: th.optim.Optimizer, args: Any, kwargs: Any) -> None:
         if self.ace is None:
             return
+        if self.ace.ace_reset is not None:
+            _drop_sampled_tensors(self.actor)
         event = self.ace.after_actor_backward()  # ACE: the actor's gradient dormancy; a soft reset when due (Eq. 4)
         if event is not None:
             self._record_dormancy(event)
@@ -486,16 +686,17 @@ class ACESAC(SAC):
         super().dump_logs()
 
     def learn(
-        self: SelfACESAC,
+        self: SelfACE,
         total_timesteps: int,
         callback: MaybeCallback = None,
         log_interval: int = 4,
-        tb_log_name: str = "ACESAC",
+        tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
-    ) -> SelfACESAC:
-        """SB3's ``SAC.learn`` (TensorBoard runs are named ``ACESAC_<n>`` by default)."""
-        return super().learn(
+    ) -> SelfACE:
+        """The algorithm's ``learn`` (TensorBoard runs are named after the class, e.g. ``ACESAC_<n>``)."""
+        tb_log_name = tb_log_name or type(self).__name__
+        return super().learn(  # type: ignore[misc]
             total_timesteps=total_timesteps, callback=callback, log_interval=log_interval,
             tb_log_name=tb_log_name, reset_num_timesteps=reset_num_timesteps, progress_bar=progress_bar,
         )
@@ -520,7 +721,7 @@ class ACESAC(SAC):
             _, params, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
         policy_state = params.get("policy")
         key = "actor.causal_weights"
-        if isinstance(policy_state, Mapping) and key not in policy_state and isinstance(self.actor, ACEActor):
+        if isinstance(policy_state, Mapping) and key not in policy_state and isinstance(self.actor, ACEActorMixin):
             policy_state = dict(policy_state)
             policy_state[key] = self.actor.causal_weights.detach().clone()
             params["policy"] = policy_state
@@ -542,7 +743,7 @@ class ACESAC(SAC):
                 self.ace.ace_reset.load_state_dict(state["reset"])
             self.ace.updates = int(state.get("updates", 0))
             self.ace.dormancy = float(state.get("last_dormancy", math.nan))
-        if self.ace.causal_tracker is not None:
+        if self.ace.causal_tracker is not None and self._ace_entropy:
             self.actor.causal_weights.copy_(self.ace.weights)
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
@@ -561,3 +762,129 @@ class ACESAC(SAC):
         """Stop the causal tracker's background worker, if any (safe to call twice)."""
         if self.ace is not None:
             self.ace.close()
+
+
+class ACESAC(ACEOffPolicyMixin, SAC):
+    """ACE (Ji et al., ICML 2024, Algorithm 1) on stable-baselines3's SAC: ``ace(SAC)``.
+
+    Every :class:`stable_baselines3.SAC` argument and every ACE option of
+    :class:`ACEOffPolicyMixin` (see there).
+
+    Example (a second on 2 CPU cores):
+        >>> from integrations.sb3_ace import ACESAC
+        >>> model = ACESAC("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=16,
+        ...                policy_kwargs={"net_arch": [16]}, causal_sample_size=64, causal_interval=64, seed=0)
+        >>> model = model.learn(100)
+        >>> model.ace.causal_tracker.steps, model.actor.causal_weights.tolist()  # 1 action dim: w = 1
+        (100, [1.0])
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {  # type: ignore[misc]
+        "MlpPolicy": ACEMlpPolicy,
+        "CnnPolicy": ACECnnPolicy,
+        "MultiInputPolicy": ACEMultiInputPolicy,
+    }
+    _ace_policy_for: ClassVar[dict[type, type]] = _ACE_POLICY_FOR
+    actor: ACEActor
+
+
+#: ``algorithm -> its ACE class``, filled by :func:`ace` (and ``ACESAC``, written out above).
+_ACE_CLASSES: dict[type, type] = {SAC: ACESAC}
+#: ``actor class -> its ACE twin``, filled by :func:`ace_actor_class`.
+_ACE_ACTORS: dict[type, type] = {Actor: ACEActor}
+
+
+def _publish(cls: type) -> type:
+    """Make a generated class importable as ``integrations.sb3_ace.<name>`` (SB3's cloudpickle
+    ``save`` then stores it by reference, and ``load`` finds it)."""
+    cls.__module__ = __name__
+    cls.__qualname__ = cls.__name__
+    globals()[cls.__name__] = cls
+    return cls
+
+
+def ace_actor_class(actor_class: type, name: str | None = None) -> type:
+    """The ACE twin of a squashed-Gaussian SB3 actor class: ``(ACEActorMixin, actor_class)``.
+
+    Args:
+        actor_class: e.g. ``sb3_contrib.tqc.policies.Actor`` (cached: one twin per class).
+        name: the twin's class name (default ``"ACE" + actor_class.__name__``).
+    """
+    if actor_class not in _ACE_ACTORS:
+        if not hasattr(actor_class, "get_action_dist_params"):
+            raise TypeError(f"{actor_class.__name__} has no get_action_dist_params: not a squashed-Gaussian actor")
+        doc = (f"``{actor_class.__module__}.{actor_class.__name__}`` whose ``action_log_prob`` is the "
+               "causality-weighted log-prob (Eq. 2); see :class:`ACEActorMixin`.")
+        _ACE_ACTORS[actor_class] = _publish(type(name or f"ACE{actor_class.__name__}",
+                                                (ACEActorMixin, actor_class), {"__doc__": doc}))
+    return _ACE_ACTORS[actor_class]
+
+
+def ace(algorithm: type[OffPolicyAlgorithm], actor_class: type | None = None) -> type:
+    """The ACE class of an SB3 off-policy algorithm: ``ace(TQC)`` is :class:`ACETQC`.
+
+    One mechanism for every algorithm: the class is ``(ACEOffPolicyMixin, algorithm)``; the
+    algorithm's ``train()`` is SB3's, untouched. What ACE changes depends on the actor:
+
+    * a squashed-Gaussian actor (one with ``action_log_prob``: SAC, TQC, CrossQ): its
+      policies (``MlpPolicy``, ``CnnPolicy``, ``MultiInputPolicy``) build the
+      :func:`ace_actor_class` twin, whose ``action_log_prob`` is ``sum_i w_i log pi(a_i|s)``
+      (Eq. 2); every place ``train()`` uses it (actor loss, soft target, temperature loss)
+      gets the causal entropy;
+    * a deterministic actor (TD3, DDPG): SB3's policies are kept and the exploration noise
+      becomes a :class:`CausalActionNoise` (with ``causal=True``).
+
+    Both get D_c fed from every collected transition, the dormancy-guided soft reset of
+    actor (and ``actor_target``), critic and ``critic_target`` (those the algorithm has),
+    ``ace/*`` logs and the ACE state in ``save`` / ``load`` (SB3's cloudpickle: load only
+    files you trust). A class made for an algorithm outside this module must be made again
+    (same call) before ``load`` in a new process.
+
+    Args:
+        algorithm: an :class:`~stable_baselines3.common.off_policy_algorithm.OffPolicyAlgorithm`
+            subclass with a ``Box`` action space (cached: one ACE class per algorithm).
+        actor_class: the actor class its policies build (default: the ``Actor`` of the
+            module that defines its ``MlpPolicy``, as in SB3 and sb3-contrib).
+
+    Example:
+        >>> from sb3_contrib import TQC
+        >>> ace(TQC) is ACETQC, ACETQC.policy_aliases["MlpPolicy"].__name__
+        (True, 'ACETQCMlpPolicy')
+    """
+    if algorithm in _ACE_CLASSES:
+        return _ACE_CLASSES[algorithm]
+    if not (isinstance(algorithm, type) and issubclass(algorithm, OffPolicyAlgorithm)):
+        raise TypeError(f"ace() takes an SB3 off-policy algorithm class, got {algorithm!r}")
+    aliases = dict(getattr(algorithm, "policy_aliases", {}))
+    if actor_class is None and "MlpPolicy" in aliases:
+        actor_class = getattr(sys.modules[aliases["MlpPolicy"].__module__], "Actor", None)
+    entropy = actor_class is not None and callable(getattr(actor_class, "action_log_prob", None))
+    name = f"ACE{algorithm.__name__}"
+    namespace: dict[str, Any] = {
+        "_ace_entropy": entropy,
+        "__doc__": f"ACE (Ji et al., ICML 2024) on ``{algorithm.__module__}.{algorithm.__name__}``, made by "
+                   f":func:`ace`: its arguments plus the ACE options of :class:`ACEOffPolicyMixin`.",
+    }
+    if entropy:
+        twin = ace_actor_class(actor_class, f"{name}Actor")  # type: ignore[arg-type]
+        policies: dict[str, type] = {}
+        for alias, policy in aliases.items():
+            policies[alias] = _publish(type(f"{name}{alias}", (ACEPolicyMixin, policy), {
+                "ace_actor_class": twin,
+                "__doc__": f"``{policy.__name__}`` of {algorithm.__name__} with the actor :class:`{twin.__name__}`.",
+            }))
+        namespace["policy_aliases"] = policies
+        namespace["_ace_policy_for"] = {aliases[a]: policies[a] for a in aliases}
+    _ACE_CLASSES[algorithm] = _publish(type(name, (ACEOffPolicyMixin, algorithm), namespace))
+    return _ACE_CLASSES[algorithm]
+
+
+ACETD3 = ace(TD3)
+ACEDDPG = ace(DDPG)
+try:  # sb3-contrib is optional (the `contrib` extra)
+    from sb3_contrib import TQC, CrossQ
+
+    ACETQC = ace(TQC)
+    ACECrossQ = ace(CrossQ)
+except ImportError:  # pragma: no cover
+    pass

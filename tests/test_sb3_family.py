@@ -1,0 +1,256 @@
+"""ACE on the rest of the SB3 family (integrations/sb3_ace.py): TQC and CrossQ through
+``ace()`` (equivalence with ACE off, the weighted actor loss by hand, the soft reset),
+TD3 / DDPG with ``CausalActionNoise`` (its std over a large sample, the reset, save/load),
+and ``ACECallback`` on plain SB3 algorithms (D_c equals the replay rows, the reset)."""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from sb3_contrib import TQC, CrossQ
+from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.noise import NormalActionNoise
+
+from ace_plug import causal_noise_std
+from ace_plug.dormancy import fresh_init
+from ace_plug.synthetic import SyntheticCausalEnv
+from integrations.sb3_ace import (
+    ACEDDPG,
+    ACESAC,
+    ACETD3,
+    ACETQC,
+    ACEActorMixin,
+    ACECrossQ,
+    CausalActionNoise,
+    ace,
+)
+
+TQC_KW: dict[str, Any] = dict(learning_starts=50, batch_size=32, device="cpu",
+                              policy_kwargs={"net_arch": [32, 32], "n_quantiles": 5})
+CROSSQ_KW: dict[str, Any] = dict(learning_starts=50, batch_size=32, device="cpu",
+                                 policy_kwargs={"net_arch": {"pi": [32, 32], "qf": [32, 32]}})
+TD3_KW: dict[str, Any] = dict(learning_starts=50, batch_size=32, device="cpu", policy_kwargs={"net_arch": [32, 32]})
+FAMILY = [(TQC, ACETQC, TQC_KW), (CrossQ, ACECrossQ, CROSSQ_KW)]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def synthetic(episode_length: int = 30) -> SyntheticCausalEnv:
+    return SyntheticCausalEnv(state_dim=4, action_dim=3, episode_length=episode_length)
+
+
+def params(model: Any) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in model.policy.parameters()]
+
+
+# -- (1) one mechanism: ace(TQC), ace(CrossQ) ---------------------------------------------
+def test_ace_factory_is_cached_and_builds_ace_actors() -> None:
+    assert ace(TQC) is ACETQC and ace(CrossQ) is ACECrossQ and ace(SAC) is ACESAC and ace(TD3) is ACETD3
+    assert issubclass(ACETQC, TQC) and issubclass(ACECrossQ, CrossQ) and issubclass(ACEDDPG, DDPG)
+    for cls, kw in ((ACETQC, TQC_KW), (ACECrossQ, CROSSQ_KW)):
+        model = cls("MlpPolicy", synthetic(), seed=0, **kw)
+        assert isinstance(model.actor, ACEActorMixin) and model.actor.causal_weights.tolist() == [1.0] * 3
+    with pytest.raises(TypeError, match="off-policy"):
+        ace(int)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("base", "wrapped", "kw"), FAMILY, ids=["TQC", "CrossQ"])
+def test_plugins_off_is_the_algorithm_bit_for_bit(base: type, wrapped: type, kw: dict[str, Any]) -> None:
+    ref = base("MlpPolicy", synthetic(), seed=3, **kw).learn(150)
+    got = wrapped("MlpPolicy", synthetic(), seed=3, causal=False, reset=False, **kw).learn(150)
+    assert ref._n_updates == got._n_updates == 100
+    assert got.causal_tracker is None and got.ace_reset is None
+    for a, b in zip(params(ref), params(got), strict=True):
+        assert torch.equal(a, b)
+    assert torch.equal(ref.log_ent_coef, got.log_ent_coef)
+
+
+def _hand_actor_loss(model: Any, w: torch.Tensor, np_seed: int, torch_seed: int, batch: int) -> tuple:
+    """What train() computes for its actor loss, with Eq. 2 written out: the sampled action
+    ``a = tanh(mu + sigma * eps)`` and ``sum_i w_i log pi(a_i|s)`` from the actor's (mu, log sigma).
+
+    Returns the pieces that need the critic after its update: (obs, a_pi, logp_w, alpha).
+    """
+    actor = copy.deepcopy(model.actor)
+    np.random.seed(np_seed)
+    data = model.replay_buffer.sample(batch)
+    torch.manual_seed(torch_seed)
+    crossq = isinstance(model, CrossQ)
+    first, second = torch.empty(batch, 3).normal_(), torch.empty(batch, 3).normal_()
+    eps = second if crossq else first  # CrossQ samples the next actions first, TQC the policy's
+    if crossq:
+        actor.set_bn_training_mode(True)  # CrossQ's actor loss: batch statistics of the batch
+    with torch.no_grad():
+        mu, log_std, _ = actor.get_action_dist_params(data.observations)
+        a = torch.tanh(mu + log_std.exp() * eps)
+        per_dim = -0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi) - torch.log(1 - a**2 + 1e-6)
+        logp = (per_dim * w).sum(1, keepdim=True)
+    return data.observations, a, logp, model.log_ent_coef.detach().exp()
+
+
+@pytest.mark.parametrize(("base", "wrapped", "kw"), FAMILY, ids=["TQC", "CrossQ"])
+def test_actor_loss_is_the_weighted_log_prob_by_hand(base: type, wrapped: type, kw: dict[str, Any],
+                                                     tmp_path: Path) -> None:
+    kw = dict(kw, learning_starts=10_000)  # only collect: the networks stay at their init
+    if base is CrossQ:
+        kw["policy_delay"] = 1
+    model = wrapped("MlpPolicy", synthetic(), seed=1, reset=False, **kw).learn(120)
+    w = torch.tensor([2.0, 0.7, 0.3])
+    model.actor.causal_weights.copy_(w)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    obs, a_pi, logp, alpha = _hand_actor_loss(model, w, 11, 12, 64)
+    _, _, logp_1, _ = _hand_actor_loss(model, torch.ones(3), 11, 12, 64)
+    np.random.seed(11)
+    torch.manual_seed(12)
+    model.train(gradient_steps=1, batch_size=64)
+    got = model.logger.name_to_value["train/actor_loss"]
+    with torch.no_grad():  # the critic after its update, as in train()
+        if base is TQC:
+            q = model.critic(obs, a_pi).mean(dim=2).mean(dim=1, keepdim=True)
+        else:
+            model.critic.set_bn_training_mode(False)
+            q = torch.cat(model.critic(obs, a_pi), dim=1).min(dim=1, keepdim=True).values
+    assert got == pytest.approx((alpha * logp - q).mean().item(), rel=1e-5, abs=1e-6)
+    assert abs(got - (alpha * logp_1 - q).mean().item()) > 1e-3  # the weights matter
+
+
+@pytest.mark.parametrize(("base", "wrapped", "kw"), FAMILY, ids=["TQC", "CrossQ"])
+def test_soft_reset_on_schedule_blends_toward_fresh_init(base: type, wrapped: type, kw: dict[str, Any]) -> None:
+    """Reset at the 20th actor update (the last one): nets are (1 - eta) * old + eta * phi (Eq. 4).
+
+    CrossQ updates the actor every ``policy_delay`` = 3 critic updates and has no critic target."""
+    steps = 50 + (20 * 3 if base is CrossQ else 20)
+    kw = dict(kw, seed=2)
+    ref = wrapped("MlpPolicy", synthetic(), causal=False, reset=False, **kw).learn(steps)
+    model = wrapped("MlpPolicy", synthetic(), causal=False, reset_interval=20, reset_start=20,
+                    dormancy_tau=0.3, eta_min=0.1, **kw).learn(steps)
+    (event,) = model.ace_reset.history
+    assert event.update == 20 and model.ace.updates == 20 and event.reset
+    # CrossQ's last sample had gradients: forget it, as the reset does, so that ref.actor deep-copies
+    ref.actor.action_dist.distribution = ref.actor.action_dist.gaussian_actions = None
+    g = torch.Generator().manual_seed(2)
+    phi_actor, phi_critic = fresh_init(ref.actor, generator=g), fresh_init(ref.critic, generator=g)
+    eta = event.eta
+    for new, old, phi in ((model.actor, ref.actor, phi_actor), (model.critic, ref.critic, phi_critic)):
+        for p, q, f in zip(new.parameters(), old.parameters(), phi.parameters(), strict=True):
+            torch.testing.assert_close(p, (1 - eta) * q + eta * f)
+    if base is TQC:  # the target moved toward the critic's phi, then TQC's Polyak step
+        tau = model.tau
+        for pt, qt, qc, f, pc in zip(model.critic_target.parameters(), ref.critic_target.parameters(),
+                                     ref.critic.parameters(), phi_critic.parameters(), model.critic.parameters(),
+                                     strict=True):
+            before = (qt - tau * qc) / (1 - tau)
+            torch.testing.assert_close(pt, (1 - tau) * ((1 - eta) * before + eta * f) + tau * pc,
+                                       rtol=1e-4, atol=1e-5)
+    else:
+        assert not hasattr(model, "critic_target")
+    assert len(model.actor.optimizer.state) == 0 and len(model.critic.optimizer.state) == 0
+
+
+# -- (2) TD3 / DDPG: CausalActionNoise and the reset ----------------------------------------
+@pytest.mark.parametrize("sigma", [0.2, np.array([0.1, 0.2, 0.4])], ids=["scalar", "per-dim"])
+def test_causal_noise_has_mean_0_and_the_weights_rule_std(sigma: Any) -> None:
+    from ace_plug import ACE
+
+    w = np.array([2.0, 0.7, 0.3])
+    source = ACE(3, reset=False)  # any object with .weights: here the ACE object, as ACETD3 attaches
+    source.set_weights(w)
+    noise = CausalActionNoise(np.zeros(3), sigma, weights=source)
+    np.random.seed(0)
+    one = noise()
+    np.random.seed(0)
+    draws = noise.sample(200_000)
+    assert np.array_equal(draws[0], one)
+    # std_i = sigma * w_i / mean(w) (causal_noise_std; mean(w) = 1 here, as ACE's weights)
+    expected = causal_noise_std(sigma, w) if np.ndim(sigma) == 0 else sigma * causal_noise_std(1.0, w)
+    np.testing.assert_allclose(expected, np.asarray(sigma) * w, rtol=1e-12)
+    n = len(draws)
+    assert np.all(np.abs(draws.mean(0)) < 5 * expected / math.sqrt(n))  # 5 standard errors
+    assert np.all(np.abs(draws.std(0) - expected) < 5 * expected / math.sqrt(2 * n))
+    source.set_weights(np.ones(3))  # read at every draw: unit weights give sigma everywhere
+    np.testing.assert_allclose(noise.std(), np.broadcast_to(sigma, (3,)))
+
+
+def test_causal_noise_with_unit_weights_is_normal_action_noise_bit_for_bit() -> None:
+    mean, sigma = np.array([0.1, -0.2, 0.0]), np.array([0.3, 0.2, 0.1])
+    ref, got = NormalActionNoise(mean, sigma), CausalActionNoise(mean, sigma)
+    np.random.seed(4)
+    a = np.stack([ref() for _ in range(50)])
+    np.random.seed(4)
+    b = np.stack([got() for _ in range(50)])
+    assert np.array_equal(a, b) and b.dtype == np.float32
+    with pytest.raises(ValueError, match=r"shape \(3,\)"):
+        CausalActionNoise(mean, sigma, weights=np.ones(2))
+
+
+@pytest.mark.parametrize(("base", "wrapped"), [(TD3, ACETD3), (DDPG, ACEDDPG)], ids=["TD3", "DDPG"])
+def test_td3_ddpg_plugins_off_is_sb3_bit_for_bit(base: type, wrapped: type) -> None:
+    noise = NormalActionNoise(np.zeros(3), 0.1 * np.ones(3))
+    ref = base("MlpPolicy", synthetic(), seed=3, action_noise=copy.deepcopy(noise), **TD3_KW).learn(110)
+    got = wrapped("MlpPolicy", synthetic(), seed=3, action_noise=copy.deepcopy(noise), causal=False, reset=False,
+                  **TD3_KW).learn(110)
+    assert type(got.action_noise) is NormalActionNoise
+    for a, b in zip(params(ref), params(got), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_td3_reset_blends_actor_critic_and_both_targets() -> None:
+    """TD3 updates the actor every 2nd update: the 10th actor update (update 20, the last) resets
+    actor, critic and, toward the same fresh networks, their targets; then TD3's Polyak step."""
+    kw = dict(TD3_KW, seed=2)
+    ref = ACETD3("MlpPolicy", synthetic(), causal=False, reset=False, **kw).learn(70)
+    model = ACETD3("MlpPolicy", synthetic(), causal=False, reset_interval=10, reset_start=10,
+                   dormancy_tau=0.3, eta_min=0.1, **kw).learn(70)
+    (event,) = model.ace_reset.history
+    assert model._n_updates == 20 and event.update == 10 and event.reset
+    g = torch.Generator().manual_seed(2)
+    phis = [fresh_init(ref.actor, generator=g), fresh_init(ref.critic, generator=g)]
+    eta, tau = event.eta, model.tau
+    for name, phi in zip(("actor", "critic"), phis, strict=True):
+        new, old = getattr(model, name), getattr(ref, name)
+        for p, q, f in zip(new.parameters(), old.parameters(), phi.parameters(), strict=True):
+            torch.testing.assert_close(p, (1 - eta) * q + eta * f)
+        for pt, qt, qc, f, pc in zip(getattr(model, f"{name}_target").parameters(),
+                                     getattr(ref, f"{name}_target").parameters(), old.parameters(),
+                                     phi.parameters(), new.parameters(), strict=True):
+            before = (qt - tau * qc) / (1 - tau)
+            torch.testing.assert_close(pt, (1 - tau) * ((1 - eta) * before + eta * f) + tau * pc,
+                                       rtol=1e-4, atol=1e-5)
+
+
+def test_td3_with_causal_noise_trains_and_save_load_keeps_the_ace_state(tmp_path: Path) -> None:
+    model = ACETD3("MlpPolicy", synthetic(), seed=0, causal_sample_size=100, causal_interval=100,
+                   reset_interval=30, reset_start=30, **TD3_KW)
+    assert isinstance(model.action_noise, CausalActionNoise) and model.action_noise.source is model.ace
+    model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+    model.learn(210)
+    w = model.ace.weights.clone()
+    assert len(model.causal_tracker.history) == 2 and not torch.equal(w, torch.ones(3))
+    assert model.ace.updates == 80 and len(model.ace_reset.history) == 2  # actor updates 30, 60
+    np.testing.assert_allclose(model.action_noise.std(), 0.1 * w.numpy(), rtol=1e-6)
+    assert model.logger.name_to_value["ace/resets"] == 2
+    model.save(tmp_path / "td3")
+    loaded = ACETD3.load(tmp_path / "td3", env=synthetic())
+    assert torch.equal(loaded.ace.weights, w) and loaded.ace.updates == 80
+    assert loaded.action_noise.source is loaded.ace  # re-attached: reads the loaded weights
+    np.testing.assert_allclose(loaded.action_noise.std(), model.action_noise.std())
+    for a, b in zip(model.causal_tracker.buffer(), loaded.causal_tracker.buffer(), strict=True):
+        assert np.array_equal(a, b)
+    assert [e.update for e in loaded.ace_reset.history] == [30, 60]
+    for a, b in zip(params(model), params(loaded), strict=True):
+        assert torch.equal(a, b)
+    loaded.learn(20, reset_num_timesteps=False)  # goes on training
+    assert loaded.ace.updates == 90
