@@ -42,7 +42,9 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.buffers import ReplayBuffer as SB3ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
@@ -71,6 +73,7 @@ __all__ = [
     "ACEActorMixin",
     "ACEOffPolicyMixin",
     "CausalActionNoise",
+    "ACECallback",
     "ace",
     "ace_actor_class",
     "PAPER_KWARGS",
@@ -386,6 +389,88 @@ def _drop_sampled_tensors(actor: Any) -> None:
         dist.gaussian_actions = None
 
 
+def _record_event(logger: Any, event: ResetEvent, ace_obj: ACE | None, verbose: int = 0) -> None:
+    """``ace/dormancy`` of a measured update; ``ace/reset_eta``, ``ace/reset_dormancy`` and
+    ``ace/resets`` of a reset, in SB3's logger."""
+    logger.record("ace/dormancy", event.dormancy)
+    if event.reset:
+        logger.record("ace/reset_eta", event.eta)
+        logger.record("ace/reset_dormancy", event.dormancy)
+        resets = ace_obj.ace_reset if ace_obj is not None else None
+        logger.record("ace/resets", len(resets.history) if resets is not None else 0)
+        if verbose >= 1:
+            print(f"ACE: soft reset at update {event.update}, dormancy {event.dormancy:.3f}, eta {event.eta:.3f}")
+
+
+def _record_progress(logger: Any, ace_obj: ACE) -> None:
+    """:meth:`ace_plug.ACE.progress` under ``ace/*`` (``ace/causal_weight_<i>`` for the weights)."""
+    for key, value in ace_obj.progress().items():
+        if key == "weights":
+            for i, wi in enumerate(np.asarray(value).ravel().tolist()):
+                logger.record(f"ace/causal_weight_{i}", wi)
+        elif math.isfinite(value):  # reset_eta is nan before the first reset
+            logger.record(f"ace/{key}", value)
+
+
+def _store_ace_options(owner: Any, ace_options: Mapping[str, Any], *, causal: bool, reset: bool,
+                       causal_sample_size: int, causal_interval: int, causal_temperature: float,
+                       causal_options: Mapping[str, Any] | None, dormancy_log_every: int) -> None:
+    """Check the ACE options and set them as attributes of ``owner`` (a model or :class:`ACECallback`)."""
+    if ace_options["reset_init"] not in ("default", "orthogonal"):
+        raise ValueError(f"reset_init must be 'default' or 'orthogonal', got {ace_options['reset_init']!r}")
+    if ace_options["target_reset"] not in ("shared", "own"):
+        raise ValueError(f"target_reset must be 'shared' or 'own', got {ace_options['target_reset']!r}")
+    if dormancy_log_every < 0:
+        raise ValueError(f"dormancy_log_every must be >= 0, got {dormancy_log_every}")
+    owner.causal = bool(causal)
+    owner.reset = bool(reset)
+    owner.causal_method = str(ace_options["causal_method"])
+    owner.causal_sample_size = int(causal_sample_size)
+    owner.causal_interval = int(causal_interval)
+    owner.causal_temperature = float(causal_temperature)
+    owner.causal_options = dict(causal_options or {})
+    owner.reset_interval = int(ace_options["reset_interval"])
+    owner.reset_start = int(ace_options["reset_start"])
+    owner.dormancy_tau = float(ace_options["dormancy_tau"])
+    owner.dormancy_strict = bool(ace_options["dormancy_strict"])
+    owner.eta_max = float(ace_options["eta_max"])
+    owner.eta_min = float(ace_options["eta_min"])
+    owner.reset_init = str(ace_options["reset_init"])
+    owner.target_reset = str(ace_options["target_reset"])
+    owner.dormancy_log_every = int(dormancy_log_every)
+
+
+def _build_ace(opts: Any, model: Any, seed: int | None) -> ACE:
+    """The :class:`ace_plug.ACE` object of ``model``'s networks with the options stored on ``opts``.
+
+    The soft reset takes the actor (and ``actor_target``: TD3, DDPG), the critic and
+    ``critic_target`` (none in CrossQ), guided by the actor's gradient dormancy (Eq. 4).
+    """
+    actor, critic = getattr(model, "actor", None), getattr(model, "critic", None)
+    if not isinstance(actor, th.nn.Module) or not isinstance(critic, th.nn.Module):
+        raise TypeError(f"ACE needs an actor-critic with .actor and .critic networks; {type(model).__name__} "
+                        "has none (ACE is for continuous actions: SAC, TD3, DDPG, TQC, CrossQ)")
+    action_dim = int(np.prod(model.action_space.shape))
+    reset: DormancyGuidedReset | bool = False
+    if opts.reset:  # ACE: the soft reset of actor, critic and their targets
+        reset = DormancyGuidedReset(
+            actor, actor.optimizer, policy_targets=_targets(model, "actor_target"),
+            others=[ResetGroup(critic, critic.optimizer, _targets(model, "critic_target"))],
+            interval=opts.reset_interval, start=opts.reset_start, tau=opts.dormancy_tau, eta_max=opts.eta_max,
+            eta_min=opts.eta_min, measure_every=opts.dormancy_log_every or None, generator=seed,
+            strict=opts.dormancy_strict, init_fn=orthogonal_init if opts.reset_init == "orthogonal" else None,
+            target_init=opts.target_reset,
+        )
+    # ACE: D_c and the causal weights (all 1 until the first fit).
+    return ACE(
+        action_dim, actor, actor.optimizer,
+        causal=opts.causal, reset=reset, causal_method=opts.causal_method,
+        causal_sample_size=opts.causal_sample_size, causal_interval=opts.causal_interval,
+        causal_temperature=opts.causal_temperature, causal_options=opts.causal_options,
+        tau=opts.dormancy_tau, measure_every=opts.dormancy_log_every or None, generator=seed,
+    )
+
+
 def _targets(model: Any, name: str) -> list[th.nn.Module]:
     """``[model.<name>]`` when the algorithm has that target network (CrossQ has no critic target)."""
     target = getattr(model, name, None)
@@ -510,10 +595,6 @@ class ACEOffPolicyMixin:
             raise ValueError(f"{type(self).__name__}(preset={preset!r}) sets SB3's {sorted(sb3_values)}: pass SB3's settings as "
                              "keywords, not positionally")
         kwargs.update(copy.deepcopy(sb3_values))
-        if ace_options["reset_init"] not in ("default", "orthogonal"):
-            raise ValueError(f"reset_init must be 'default' or 'orthogonal', got {ace_options['reset_init']!r}")
-        if ace_options["target_reset"] not in ("shared", "own"):
-            raise ValueError(f"target_reset must be 'shared' or 'own', got {ace_options['target_reset']!r}")
         self.preset = preset
         if kwargs.get("use_sde", False) and (causal or reset):
             raise ValueError(
@@ -522,24 +603,9 @@ class ACEOffPolicyMixin:
                 "Gaussian, which gSDE does not have, and the soft reset cannot copy gSDE's actor (it holds "
                 "the sampled noise matrix, a non-leaf tensor)"
             )
-        if dormancy_log_every < 0:
-            raise ValueError(f"dormancy_log_every must be >= 0, got {dormancy_log_every}")
-        self.causal = bool(causal)
-        self.reset = bool(reset)
-        self.causal_method = str(ace_options["causal_method"])
-        self.causal_sample_size = int(causal_sample_size)
-        self.causal_interval = int(causal_interval)
-        self.causal_temperature = float(causal_temperature)
-        self.causal_options = dict(causal_options or {})
-        self.reset_interval = int(ace_options["reset_interval"])
-        self.reset_start = int(ace_options["reset_start"])
-        self.dormancy_tau = float(ace_options["dormancy_tau"])
-        self.dormancy_strict = bool(ace_options["dormancy_strict"])
-        self.eta_max = float(ace_options["eta_max"])
-        self.eta_min = float(ace_options["eta_min"])
-        self.reset_init = str(ace_options["reset_init"])
-        self.target_reset = str(ace_options["target_reset"])
-        self.dormancy_log_every = int(dormancy_log_every)
+        _store_ace_options(self, ace_options, causal=causal, reset=reset, causal_sample_size=causal_sample_size,
+                           causal_interval=causal_interval, causal_temperature=causal_temperature,
+                           causal_options=causal_options, dormancy_log_every=dormancy_log_every)
         self.ace: ACE | None = None  # built by _setup_model, on the policy's networks
         self._ace_hook: Any = None
         # SB3's load() builds the model with _init_setup_model=False, then _setup_model()
@@ -566,27 +632,7 @@ class ACEOffPolicyMixin:
                     "into your policy class"
                 )
             self.actor.causal = self.causal
-        action_dim = int(np.prod(self.action_space.shape))
-        # ACE: the soft reset of actor (and its target: TD3, DDPG), critic and critic target (none in CrossQ)
-        # guided by the actor's gradient dormancy.
-        reset: DormancyGuidedReset | bool = False
-        if self.reset:
-            reset = DormancyGuidedReset(
-                self.actor, self.actor.optimizer, policy_targets=_targets(self, "actor_target"),
-                others=[ResetGroup(self.critic, self.critic.optimizer, _targets(self, "critic_target"))],
-                interval=self.reset_interval, start=self.reset_start, tau=self.dormancy_tau, eta_max=self.eta_max,
-                eta_min=self.eta_min, measure_every=self.dormancy_log_every or None, generator=self.seed,
-                strict=self.dormancy_strict, init_fn=orthogonal_init if self.reset_init == "orthogonal" else None,
-                target_init=self.target_reset,
-            )
-        # ACE: D_c and the causal weights (all 1 until the first fit).
-        self.ace = ACE(
-            action_dim, self.actor, self.actor.optimizer,
-            causal=self.causal, reset=reset, causal_method=self.causal_method,
-            causal_sample_size=self.causal_sample_size, causal_interval=self.causal_interval,
-            causal_temperature=self.causal_temperature, causal_options=self.causal_options,
-            tau=self.dormancy_tau, measure_every=self.dormancy_log_every or None, generator=self.seed,
-        )
+        self.ace = _build_ace(self, self, self.seed)
         self._ace_hook = self.actor.optimizer.register_step_post_hook(self._after_actor_step)
         _attach_noise(self.action_noise, self.ace)
         if saved is not None:
@@ -666,24 +712,13 @@ class ACEOffPolicyMixin:
             self._record_dormancy(event)
 
     def _record_dormancy(self, event: ResetEvent) -> None:
-        self.logger.record("ace/dormancy", event.dormancy)
-        if event.reset:
-            self.logger.record("ace/reset_eta", event.eta)
-            self.logger.record("ace/reset_dormancy", event.dormancy)
-            self.logger.record("ace/resets", len(self.ace_reset.history) if self.ace_reset else 0)
-            if self.verbose >= 1:
-                print(f"ACE: soft reset at update {event.update}, dormancy {event.dormancy:.3f}, eta {event.eta:.3f}")
+        _record_event(self.logger, event, self.ace, self.verbose)
 
     def dump_logs(self) -> None:
         """SB3's logs plus the ACE object's progress: causal weights, fit counts, dormancy, resets."""
         if self.ace is not None:
-            for key, value in self.ace.progress().items():
-                if key == "weights":
-                    for i, wi in enumerate(np.asarray(value).ravel().tolist()):
-                        self.logger.record(f"ace/causal_weight_{i}", wi)
-                elif math.isfinite(value):  # reset_eta is nan before the first reset
-                    self.logger.record(f"ace/{key}", value)
-        super().dump_logs()
+            _record_progress(self.logger, self.ace)
+        super().dump_logs()  # type: ignore[misc]
 
     def learn(
         self: SelfACE,
@@ -888,3 +923,174 @@ try:  # sb3-contrib is optional (the `contrib` extra)
     ACECrossQ = ace(CrossQ)
 except ImportError:  # pragma: no cover
     pass
+
+
+class ACECallback(BaseCallback):
+    """ACE's D_c, causal refits and dormancy-guided soft reset for ANY SB3 off-policy
+    algorithm (SAC, TD3, DDPG, TQC, CrossQ, ...), without subclassing it::
+
+        model = TD3("MlpPolicy", env, action_noise=CausalActionNoise(np.zeros(dim), 0.1))
+        model.learn(100_000, callback=ACECallback(reset_interval=20_000, reset_start=20_000))
+
+    What it does (``# ACE:`` marks each):
+
+    * D_c: SB3's ``collect_rollouts`` calls ``callback.on_step()`` right after ``env.step``
+      and before ``_store_transition``, and ``on_rollout_end()`` after the last one; both
+      read the replay rows written since the previous call (``n_envs`` rows per buffer
+      position, wrap-around of the ring buffer, ``optimize_memory_usage``: ``observations[p]``
+      is still ``s_p``), so D_c holds exactly the replay buffer's ``(s_t, a_t, r_t)``, with
+      actions mapped back to the env's box (``policy.unscale_action``) and, under
+      ``VecNormalize``, the raw observations and rewards SB3 stores. Rows already in the
+      buffer when the callback starts are not read.
+    * refits every ``causal_interval`` transitions; the weights go to a
+      :class:`CausalActionNoise` of the model (attached at training start) and to an
+      :class:`ACEActorMixin` actor if the model has one.
+    * a step post-hook on ``model.actor.optimizer`` (installed in ``_on_training_start``,
+      removed at the end): the actor's gradient dormancy right after its backward and step,
+      and the soft reset of actor (+ ``actor_target``), critic and ``critic_target`` when due.
+    * ``ace/*`` logs in the model's logger (as :class:`ACEOffPolicyMixin`).
+
+    What it cannot change: the algorithm's losses. The causality-aware entropy (Eq. 2) needs
+    the actor's per-dimension log-prob inside ``train()``, so on a plain SB3 SAC/TQC/CrossQ
+    the callback alone gives the weights, their logs and the resets, not the weighted
+    entropy: use :func:`ace` (``ACESAC``, ``ACETQC``, ``ACECrossQ``) for that. On TD3/DDPG,
+    the callback plus a :class:`CausalActionNoise` is the whole of ACE. Its state is not in
+    the model's ``save``: keep :meth:`state_dict` yourself (``torch.save``), or use the
+    :func:`ace` classes, whose ``save`` / ``load`` carry it.
+
+    Args:
+        causal, reset, preset, causal_method, causal_sample_size, causal_interval,
+            causal_temperature, causal_options, reset_interval, reset_start, dormancy_tau,
+            dormancy_strict, eta_max, eta_min, reset_init, target_reset, dormancy_log_every:
+            as in :class:`ACEOffPolicyMixin` (the ``"ace"`` part of :data:`SB3_PRESETS`).
+        seed: seed of the fresh initialisations (default: the model's ``seed``).
+        verbose: SB3's callback verbosity.
+
+    Attributes:
+        ace: the :class:`ace_plug.ACE` object, built on the model's networks at the first
+            ``learn`` (None before).
+    """
+
+    def __init__(
+        self,
+        causal: bool = True,
+        reset: bool = True,
+        *,
+        preset: str = "paper",
+        causal_method: str | None = None,
+        causal_sample_size: int = 10_000,
+        causal_interval: int = 10_000,
+        causal_temperature: float = 1.0,
+        causal_options: Mapping[str, Any] | None = None,
+        reset_interval: int | None = None,
+        reset_start: int | None = None,
+        dormancy_tau: float | None = None,
+        dormancy_strict: bool | None = None,
+        eta_max: float | None = None,
+        eta_min: float | None = None,
+        reset_init: str | None = None,
+        target_reset: str | None = None,
+        dormancy_log_every: int = 1_000,
+        seed: int | None = None,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        if preset not in SB3_PRESETS:
+            raise ValueError(f"unknown preset {preset!r}; choose one of {tuple(SB3_PRESETS)}")
+        given = dict(causal_method=causal_method, reset_interval=reset_interval, reset_start=reset_start,
+                     dormancy_tau=dormancy_tau, dormancy_strict=dormancy_strict, eta_max=eta_max, eta_min=eta_min,
+                     reset_init=reset_init, target_reset=target_reset)
+        ace_options = {k: SB3_PRESETS[preset]["ace"][k] if v is None else v for k, v in given.items()}
+        _store_ace_options(self, ace_options, causal=causal, reset=reset, causal_sample_size=causal_sample_size,
+                           causal_interval=causal_interval, causal_temperature=causal_temperature,
+                           causal_options=causal_options, dormancy_log_every=dormancy_log_every)
+        self.seed = seed
+        self.ace: ACE | None = None
+        self._ace_model: Any = None
+        self._hook: Any = None
+        self._pos = 0
+
+    # -- set-up -------------------------------------------------------------------------
+    def _init_callback(self) -> None:
+        if self.ace is not None and self._ace_model is self.model:
+            return  # a later learn() of the same model: keep D_c and the schedule
+        if self.ace is not None:
+            self.ace.close()
+        seed = self.seed if self.seed is not None else getattr(self.model, "seed", None)
+        self.ace = _build_ace(self, self.model, seed)
+        self._ace_model = self.model
+        self._pos = int(self.model.replay_buffer.pos)  # type: ignore[attr-defined]
+
+    def _on_training_start(self) -> None:
+        if self._hook is not None:
+            self._hook.remove()
+        self._hook = self.model.actor.optimizer.register_step_post_hook(self._after_actor_step)  # type: ignore[attr-defined]
+        _attach_noise(getattr(self.model, "action_noise", None), self.ace)
+        self._pos = int(self.model.replay_buffer.pos)  # type: ignore[attr-defined]
+
+    def _on_training_end(self) -> None:
+        self._feed()
+        if self._hook is not None:
+            self._hook.remove()
+            self._hook = None
+
+    # -- D_c from the replay rows ---------------------------------------------------------
+    def _on_step(self) -> bool:
+        self._feed()
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self._feed()
+        if self.ace is not None:
+            _record_progress(self.logger, self.ace)
+
+    def _feed(self) -> None:
+        """Add the replay rows written since the last call to D_c; apply new weights."""
+        if self.ace is None or self.ace.causal_tracker is None:
+            return
+        buffer = self.model.replay_buffer  # type: ignore[attr-defined]
+        size, pos = int(buffer.buffer_size), int(buffer.pos)
+        count = (pos - self._pos) % size  # one position per env.step between two calls, so < size
+        if count == 0:
+            return
+        idx = (self._pos + np.arange(count)) % size
+        self._pos = pos
+        n = count * int(buffer.n_envs)
+        if isinstance(buffer, DictReplayBuffer):
+            obs = _flat_obs({k: v[idx] for k, v in buffer.observations.items()}, n)
+        else:
+            obs = _flat_obs(buffer.observations[idx], n)
+        actions = self.model.policy.unscale_action(buffer.actions[idx].reshape(n, -1))  # type: ignore[attr-defined]
+        # ACE: D_c gets the replay rows; a refit every causal_interval transitions
+        if self.ace.observe(obs, np.asarray(actions, dtype=np.float64), buffer.rewards[idx].reshape(n)):
+            actor = self.model.actor  # type: ignore[attr-defined]
+            if isinstance(actor, ACEActorMixin):
+                actor.causal_weights.copy_(self.ace.weights)
+            for i, wi in enumerate(self.ace.weights.tolist()):
+                self.logger.record(f"ace/causal_weight_{i}", wi)
+
+    # -- right after the actor's backward and step --------------------------------------------
+    def _after_actor_step(self, optimizer: th.optim.Optimizer, args: Any, kwargs: Any) -> None:
+        if self.ace is None:
+            return
+        if self.ace.ace_reset is not None:
+            _drop_sampled_tensors(self.model.actor)  # type: ignore[attr-defined]
+        event = self.ace.after_actor_backward()  # ACE: gradient dormancy; a soft reset when due (Eq. 4)
+        if event is not None:
+            _record_event(self.logger, event, self.ace, self.verbose)
+
+    # -- state ------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """The ACE object's state (D_c, weights, schedule); empty before the first ``learn``."""
+        return self.ace.state_dict() if self.ace is not None else {}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict` (call after the first ``learn`` set the callback up)."""
+        if self.ace is None:
+            raise RuntimeError("ACECallback.load_state_dict: the ACE object is built at the first learn()")
+        self.ace.load_state_dict(state)
+
+    def close(self) -> None:
+        """Stop the causal tracker's background worker, if any."""
+        if self.ace is not None:
+            self.ace.close()

@@ -15,6 +15,7 @@ import pytest
 import torch
 from sb3_contrib import TQC, CrossQ
 from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.noise import NormalActionNoise
 
@@ -27,6 +28,7 @@ from integrations.sb3_ace import (
     ACETD3,
     ACETQC,
     ACEActorMixin,
+    ACECallback,
     ACECrossQ,
     CausalActionNoise,
     ace,
@@ -207,18 +209,12 @@ def test_td3_ddpg_plugins_off_is_sb3_bit_for_bit(base: type, wrapped: type) -> N
         assert torch.equal(a, b)
 
 
-def test_td3_reset_blends_actor_critic_and_both_targets() -> None:
-    """TD3 updates the actor every 2nd update: the 10th actor update (update 20, the last) resets
-    actor, critic and, toward the same fresh networks, their targets; then TD3's Polyak step."""
-    kw = dict(TD3_KW, seed=2)
-    ref = ACETD3("MlpPolicy", synthetic(), causal=False, reset=False, **kw).learn(70)
-    model = ACETD3("MlpPolicy", synthetic(), causal=False, reset_interval=10, reset_start=10,
-                   dormancy_tau=0.3, eta_min=0.1, **kw).learn(70)
-    (event,) = model.ace_reset.history
-    assert model._n_updates == 20 and event.update == 10 and event.reset
-    g = torch.Generator().manual_seed(2)
+def _assert_blended(model: Any, ref: Any, eta: float, seed: int) -> None:
+    """Actor, critic: (1 - eta) * old + eta * phi (Eq. 4), phi drawn by the schedule's seed (the
+    actor's, then the critic's); their targets blended toward the same phi, then TD3's Polyak step."""
+    g = torch.Generator().manual_seed(seed)
     phis = [fresh_init(ref.actor, generator=g), fresh_init(ref.critic, generator=g)]
-    eta, tau = event.eta, model.tau
+    tau = model.tau
     for name, phi in zip(("actor", "critic"), phis, strict=True):
         new, old = getattr(model, name), getattr(ref, name)
         for p, q, f in zip(new.parameters(), old.parameters(), phi.parameters(), strict=True):
@@ -229,6 +225,18 @@ def test_td3_reset_blends_actor_critic_and_both_targets() -> None:
             before = (qt - tau * qc) / (1 - tau)
             torch.testing.assert_close(pt, (1 - tau) * ((1 - eta) * before + eta * f) + tau * pc,
                                        rtol=1e-4, atol=1e-5)
+    assert len(model.actor.optimizer.state) == 0 and len(model.critic.optimizer.state) == 0
+
+
+def test_td3_reset_blends_actor_critic_and_both_targets() -> None:
+    """TD3 updates the actor every 2nd update: the 10th actor update (update 20, the last) resets."""
+    kw = dict(TD3_KW, seed=2)
+    ref = ACETD3("MlpPolicy", synthetic(), causal=False, reset=False, **kw).learn(70)
+    model = ACETD3("MlpPolicy", synthetic(), causal=False, reset_interval=10, reset_start=10,
+                   dormancy_tau=0.3, eta_min=0.1, **kw).learn(70)
+    (event,) = model.ace_reset.history
+    assert model._n_updates == 20 and event.update == 10 and event.reset
+    _assert_blended(model, ref, event.eta, 2)
 
 
 def test_td3_with_causal_noise_trains_and_save_load_keeps_the_ace_state(tmp_path: Path) -> None:
@@ -254,3 +262,65 @@ def test_td3_with_causal_noise_trains_and_save_load_keeps_the_ace_state(tmp_path
         assert torch.equal(a, b)
     loaded.learn(20, reset_num_timesteps=False)  # goes on training
     assert loaded.ace.updates == 90
+
+
+# -- (3) ACECallback on plain SB3 algorithms --------------------------------------------------
+def _replay_rows(model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The replay buffer's (s_t, a_t in the env's box, r_t), oldest first."""
+    buf = model.replay_buffer
+    idx = (buf.pos + np.arange(buf.buffer_size)) % buf.buffer_size if buf.full else np.arange(buf.pos)
+    n = len(idx) * buf.n_envs
+    obs = buf.observations[idx].reshape(n, -1).astype(np.float64)
+    actions = model.policy.unscale_action(buf.actions[idx].reshape(n, -1)).astype(np.float64)
+    return obs, actions, buf.rewards[idx].reshape(n).astype(np.float64)
+
+
+@pytest.mark.parametrize(("algo", "n_envs", "extra"), [
+    (TD3, 1, {}), (TD3, 2, {}), (TD3, 1, {"optimize_memory_usage": True,
+                                          "replay_buffer_kwargs": {"handle_timeout_termination": False}}),
+    (TD3, 1, {"buffer_size": 50}), (TQC, 2, {}),
+], ids=["TD3", "TD3-2envs", "TD3-optimize-memory", "TD3-wrap-around", "TQC-2envs"])
+def test_callback_d_c_equals_the_replay_rows(algo: type, n_envs: int, extra: dict[str, Any]) -> None:
+    """Episodes of 30 steps: auto-resets inside the run; D_c must be the replay rows, and the
+    same rows as the subclass (ACETD3 / ACETQC, fed from _store_transition) gets on the same run."""
+    kw = dict(TQC_KW if algo is TQC else TD3_KW, learning_starts=10_000, **extra)  # collect only: same runs
+    env = make_vec_env(synthetic, n_envs=n_envs, seed=5)
+    noise = {} if algo is TQC else {"action_noise": NormalActionNoise(np.zeros(3), 0.1 * np.ones(3))}
+    model = algo("MlpPolicy", env, seed=5, **noise, **kw)
+    callback = ACECallback(reset=False, causal_sample_size=1_000, causal_interval=1_000)
+    model.learn(80 * n_envs, callback=callback)
+    d_c = callback.ace.causal_tracker.buffer()
+    assert len(d_c[0]) == 80 * n_envs
+    rows = _replay_rows(model)  # the last buffer_size * n_envs rows once the ring buffer wrapped
+    assert model.replay_buffer.full == ("buffer_size" in extra)
+    for a, b in zip(d_c, rows, strict=True):
+        assert np.array_equal(a[len(a) - len(b):], b)
+    twin = ace(algo)("MlpPolicy", make_vec_env(synthetic, n_envs=n_envs, seed=5), seed=5, reset=False,
+                     causal_sample_size=1_000, causal_interval=1_000, **kw).learn(80 * n_envs)
+    for a, b in zip(d_c, twin.causal_tracker.buffer(), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)  # the replay buffer keeps float32
+
+
+def test_callback_reset_on_schedule_blends_exactly_and_logs(tmp_path: Path) -> None:
+    kw = dict(TD3_KW, seed=2)
+    ref = TD3("MlpPolicy", synthetic(), **kw).learn(70)
+    model = TD3("MlpPolicy", synthetic(), **kw)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    callback = ACECallback(causal=False, reset_interval=10, reset_start=10, dormancy_tau=0.3, eta_min=0.1)
+    model.learn(70, callback=callback)
+    (event,) = callback.ace.ace_reset.history
+    assert model._n_updates == 20 and event.update == 10 and event.reset
+    _assert_blended(model, ref, event.eta, 2)  # the callback's seed: the model's
+    assert model.logger.name_to_value["ace/resets"] == 1
+    assert model.logger.name_to_value["ace/reset_eta"] == pytest.approx(event.eta)
+
+
+def test_callback_weights_reach_a_causal_noise(tmp_path: Path) -> None:
+    noise = CausalActionNoise(np.zeros(3), 0.1)
+    model = TD3("MlpPolicy", synthetic(), action_noise=noise, **TD3_KW)
+    callback = ACECallback(reset=False, causal_sample_size=100, causal_interval=100)
+    model.learn(120, callback=callback)
+    w = callback.ace.weights
+    assert len(callback.ace.causal_tracker.history) == 1 and not torch.equal(w, torch.ones(3))
+    assert model.action_noise.source is callback.ace
+    np.testing.assert_allclose(model.action_noise.std(), 0.1 * w.numpy(), rtol=1e-6)
