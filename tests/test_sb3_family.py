@@ -162,6 +162,37 @@ def test_soft_reset_on_schedule_blends_toward_fresh_init(base: type, wrapped: ty
     assert len(model.actor.optimizer.state) == 0 and len(model.critic.optimizer.state) == 0
 
 
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("base", "wrapped", "kw"), FAMILY, ids=["TQC", "CrossQ"])
+def test_save_load_keeps_the_ace_state_and_plain_checkpoints_load(base: type, wrapped: type, kw: dict[str, Any],
+                                                                 tmp_path: Path) -> None:
+    env = make_vec_env(synthetic, n_envs=2, seed=0)
+    model = wrapped("MlpPolicy", env, seed=0, causal_sample_size=100, causal_interval=100,
+                    reset_interval=20, reset_start=20, **kw)
+    model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+    model.learn(220)  # 2 envs: 110 steps, 60 updates
+    w = model.actor.causal_weights.clone()
+    assert len(model.causal_tracker.history) == 2 and not torch.equal(w, torch.ones(3))
+    assert torch.equal(w, model.ace.weights) and len(model.ace_reset.history) >= 1
+    assert model.logger.name_to_value["ace/causal_weight_0"] == pytest.approx(w[0].item())
+    model.save(tmp_path / "m")
+    loaded = wrapped.load(tmp_path / "m", env=make_vec_env(synthetic, n_envs=2, seed=0))
+    assert torch.equal(loaded.actor.causal_weights, w) and torch.equal(loaded.ace.weights, w)
+    assert loaded.ace.updates == model.ace.updates
+    assert [e.update for e in loaded.ace_reset.history] == [e.update for e in model.ace_reset.history]
+    for a, b in zip(model.causal_tracker.buffer(), loaded.causal_tracker.buffer(), strict=True):
+        assert np.array_equal(a, b)
+    for a, b in zip(params(model), params(loaded), strict=True):
+        assert torch.equal(a, b)
+    plain = base("MlpPolicy", synthetic(), seed=0, **kw)
+    plain.save(tmp_path / "plain")
+    with pytest.warns(UserWarning, match="no ACE state"):
+        fresh = wrapped.load(tmp_path / "plain", env=synthetic())
+    assert isinstance(fresh.actor, ACEActorMixin) and fresh.actor.causal_weights.tolist() == [1.0] * 3
+    for a, b in zip(params(plain), [p for n, p in fresh.policy.named_parameters()], strict=True):
+        assert torch.equal(a, b)
+
 # -- (2) TD3 / DDPG: CausalActionNoise and the reset ----------------------------------------
 @pytest.mark.parametrize("sigma", [0.2, np.array([0.1, 0.2, 0.4])], ids=["scalar", "per-dim"])
 def test_causal_noise_has_mean_0_and_the_weights_rule_std(sigma: Any) -> None:
