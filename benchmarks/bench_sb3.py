@@ -23,6 +23,19 @@ Usage::
     python benchmarks/bench_sb3.py --rounds 3 --window 500 --steps 3000 --seeds 0   # a quick look
 
 Writes ``benchmarks/results/sb3.md`` and ``sb3.json``.
+
+3. **The SB3 family** (``--family``, issue 15): env steps per second of every wrapped
+   algorithm against the unwrapped one, side by side in one process, interleaved windows
+   (A B A B ...), small networks: ``ACESAC`` / SAC, ``ACETQC`` / TQC, ``ACECrossQ`` /
+   CrossQ, ``ACETD3`` / TD3 and ``ACEDDPG`` / DDPG (both with Gaussian noise of std 0.1:
+   ``CausalActionNoise`` against SB3's ``NormalActionNoise``), and TD3 + ``ACECallback`` /
+   TD3. Two rows per pair: ``no refit`` (causal interval 10^9: the refit cost is excluded;
+   D_c is still fed and one soft reset falls in every window) and ``refit`` (one causal
+   refit on a D_c of ``--family-sample`` transitions and one soft reset in every window).
+   Writes ``benchmarks/results/sb3_family.md`` and ``sb3_family.json`` (``sb3.md`` keeps
+   the SAC measurements above)::
+
+       python benchmarks/bench_sb3.py --family --env Pendulum-v1 --rounds 3 --window 200
 """
 
 from __future__ import annotations
@@ -45,12 +58,14 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from stable_baselines3 import SAC  # noqa: E402
+from sb3_contrib import TQC, CrossQ  # noqa: E402
+from stable_baselines3 import DDPG, SAC, TD3  # noqa: E402
 from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
 from stable_baselines3.common.monitor import Monitor  # noqa: E402
+from stable_baselines3.common.noise import NormalActionNoise  # noqa: E402
 
 from integrations.common.envs import make_env  # noqa: E402
-from integrations.sb3_ace import ACESAC  # noqa: E402
+from integrations.sb3_ace import ACESAC, ACECallback, CausalActionNoise, ace  # noqa: E402
 
 ENV = "HalfCheetah-v5"
 RESULTS = ROOT / "benchmarks" / "results"
@@ -177,6 +192,89 @@ def write(results: dict[str, Any]) -> str:
     return text
 
 
+def _family_pair(algo: type, env_id: str, net: list[int], batch: int, refit: bool, window: int,
+                 sample: int, callback: bool) -> tuple[Any, Any, ACECallback | None]:
+    """(unwrapped, wrapped, callback or None) with the same SB3 settings and seed."""
+    dim = int(np.prod(make_env(env_id, 0).action_space.shape))
+    arch: Any = {"pi": net, "qf": net} if algo is CrossQ else net
+    kw: dict[str, Any] = dict(learning_starts=100, batch_size=batch, policy_kwargs={"net_arch": arch}, seed=0,
+                              device="cpu")
+    ace_kw: dict[str, Any] = dict(causal_sample_size=sample, causal_interval=window if refit else 10**9,
+                                  causal_options={"warmup": min(window, sample), "background": False},
+                                  reset_interval=window, reset_start=window)
+    noisy = algo in (TD3, DDPG)
+    base_noise = {"action_noise": NormalActionNoise(np.zeros(dim), 0.1 * np.ones(dim))} if noisy else {}
+    base = algo("MlpPolicy", make_env(env_id, 0), **base_noise, **kw)
+    if callback:
+        return base, algo("MlpPolicy", make_env(env_id, 0), **base_noise, **kw), ACECallback(**ace_kw)
+    ace_noise = {"action_noise": CausalActionNoise(np.zeros(dim), 0.1)} if noisy else {}
+    return base, ace(algo)("MlpPolicy", make_env(env_id, 0), **ace_noise, **ace_kw, **kw), None
+
+
+def family_throughput(env_id: str, rounds: int, window: int, warmup: int, net: list[int], batch: int,
+                      sample: int) -> dict[str, Any]:
+    """Interleaved windows (unwrapped, wrapped, unwrapped, ...) of every family pair."""
+    rows: list[dict[str, Any]] = []
+    pairs = [(SAC, False), (TQC, False), (CrossQ, False), (TD3, False), (DDPG, False), (TD3, True)]
+    for algo, use_callback in pairs:
+        for refit in (False, True):
+            base, wrapped, cb = _family_pair(algo, env_id, net, batch, refit, window, sample, use_callback)
+            name = f"{algo.__name__} + ACECallback" if use_callback else f"ACE{algo.__name__}"
+            for model, c in ((base, None), (wrapped, cb)):
+                model.learn(warmup, callback=c)  # random steps and a little training, not timed
+            sps: dict[str, list[float]] = {"base": [], "ace": []}
+            for _ in range(rounds):
+                for key, model, c in (("base", base, None), ("ace", wrapped, cb)):
+                    start = time.perf_counter()
+                    model.learn(window, callback=c, reset_num_timesteps=False)
+                    sps[key].append(window / (time.perf_counter() - start))
+            ace_obj = cb.ace if cb is not None else wrapped.ace
+            ratios = [a / b for a, b in zip(sps["ace"], sps["base"], strict=True)]
+            rows.append({
+                "wrapped": name, "unwrapped": algo.__name__, "refit": refit, "steps_per_s": sps,
+                "median_base": statistics.median(sps["base"]), "median_ace": statistics.median(sps["ace"]),
+                "ratio_per_round": ratios, "median_ratio": statistics.median(ratios),
+                "causal_fits": len(ace_obj.causal_tracker.history), "resets": len(ace_obj.ace_reset.history),
+            })
+            print(f"  {name:22s} refit={refit!s:5s} {rows[-1]['median_base']:7.1f} vs {rows[-1]['median_ace']:7.1f}"
+                  f" steps/s, ratio {rows[-1]['median_ratio']:.3f}", flush=True)
+            for model in (base, wrapped):
+                model.env.close()
+            ace_obj.close()
+    return {"env": env_id, "rounds": rounds, "window_steps": window, "warmup_steps": warmup, "net_arch": net,
+            "batch_size": batch, "causal_sample_size": sample, "rows": rows}
+
+
+def write_family(results: dict[str, Any]) -> str:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "sb3_family.json").write_text(json.dumps(results, indent=2, default=float))
+    fam = results["family"]
+    lines = [
+        "# ACE on the stable-baselines3 family: env steps per second (benchmarks/bench_sb3.py --family)", "",
+        f"Machine: {results['machine']}; torch threads {results['threads']}; load average at start "
+        f"{results['load_average']}, at the end {results['load_average_end']}. Command: `{results['command']}`.", "",
+        f"{fam['env']}, networks {fam['net_arch']}, batch {fam['batch_size']}, one update per step; "
+        f"{fam['rounds']} interleaved windows of {fam['window_steps']} steps per model (unwrapped, wrapped, "
+        f"unwrapped, ...) after {fam['warmup_steps']} untimed steps. Every wrapped window holds one soft reset; "
+        f"`refit` rows also one causal refit (reward-row, D_c of up to {fam['causal_sample_size']}), `no refit` "
+        "rows exclude the refit cost (causal interval 10^9; D_c is still fed). TD3/DDPG: Gaussian noise 0.1, "
+        "`CausalActionNoise` in the wrapped one. Ratio: median of the per-round ratios wrapped / unwrapped.", "",
+        "| wrapped | unwrapped | refit | unwrapped steps/s | wrapped steps/s | ratio | slowdown | fits | resets |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in fam["rows"]:
+        lines.append(
+            f"| {r['wrapped']} | {r['unwrapped']} | {'refit' if r['refit'] else 'no refit'} | {r['median_base']:.1f} | "
+            f"{r['median_ace']:.1f} | {r['median_ratio']:.3f} | {(1 - r['median_ratio']) * 100:+.1f}% | "
+            f"{r['causal_fits']} | {r['resets']} |"
+        )
+    lines += ["", "Target: wrapped no more than 5% slower. A loaded machine makes single windows noisy "
+              "(per-round ratios in sb3_family.json); rerun on a quiet machine for the figure to cite.", ""]
+    text = "\n".join(lines)
+    (RESULTS / "sb3_family.md").write_text(text)
+    return text
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rounds", type=int, default=6, help="interleaved throughput windows per model")
@@ -189,6 +287,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--batch", type=int, default=128, help="batch size for the returns runs")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--skip", choices=["throughput", "returns"], default=None)
+    p.add_argument("--family", action="store_true", help="only the SB3-family throughput table (sb3_family.md)")
+    p.add_argument("--env", default="Pendulum-v1", help="--family: environment")
+    p.add_argument("--family-net", type=int, nargs="+", default=[64, 64], help="--family: hidden sizes")
+    p.add_argument("--family-batch", type=int, default=64, help="--family: batch size")
+    p.add_argument("--family-sample", type=int, default=1_000, help="--family: N_c of the refit rows")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     results: dict[str, Any] = {
@@ -198,6 +301,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "torch": torch.__version__,
     }
     start = time.perf_counter()
+    if args.family:
+        results["family"] = family_throughput(args.env, args.rounds, args.window, args.warmup, args.family_net,
+                                              args.family_batch, args.family_sample)
+        results["wall_seconds"] = time.perf_counter() - start
+        results["load_average_end"] = [round(x, 1) for x in os.getloadavg()]
+        print(write_family(results))
+        return results
     if args.skip != "throughput":
         print("throughput ...", flush=True)
         results["throughput"] = throughput(args.rounds, args.window, args.warmup)

@@ -1,4 +1,6 @@
-"""ACE for stable-baselines3: ``ACESAC``, a drop-in subclass of ``stable_baselines3.SAC``.
+"""ACE for stable-baselines3 and sb3-contrib: ``ACESAC``, ``ACETQC``, ``ACECrossQ``,
+``ACETD3``, ``ACEDDPG`` (drop-in subclasses, one mechanism: :func:`ace`) and
+:class:`ACECallback` (any SB3 off-policy algorithm, unchanged).
 
 Change one import and keep SB3's vector envs, callbacks (``EvalCallback``, checkpoints),
 loggers (stdout, CSV, TensorBoard) and ``save`` / ``load``::
@@ -7,26 +9,34 @@ loggers (stdout, CSV, TensorBoard) and ``save`` / ``load``::
     model = ACESAC("MlpPolicy", "HalfCheetah-v5", verbose=1)
     model.learn(1_000_000)
 
-What ACE adds is one :class:`ace_plug.ACE` object, ``model.ace``; SB3's ``SAC.train()`` is
-not copied or changed. Search for ``# ACE:`` to find the call sites:
+    from sb3_contrib import TQC
+    from integrations.sb3_ace import ace
+    model = ace(TQC)("MlpPolicy", "HalfCheetah-v5")  # ace(TQC) is ACETQC
+
+What ACE adds is one :class:`ace_plug.ACE` object, ``model.ace``; the algorithms'
+``train()`` is not copied or changed. Search for ``# ACE:`` to find the call sites:
 
 1. ``_store_transition``: every collected transition ``(s_t, a_t, r_t)`` of every env
    feeds D_c (``ace.observe``); new causal weights are copied into the actor.
-2. :class:`ACEActor`: ``action_log_prob`` returns ``sum_i w_i log pi(a_i|s)`` (Eq. 2);
-   SB3's ``train()`` uses it in the actor loss, the soft target and the temperature loss.
+2. squashed-Gaussian actors (SAC, TQC, CrossQ): :class:`ACEActorMixin` (``ACEActor`` for
+   SAC): ``action_log_prob`` returns ``sum_i w_i log pi(a_i|s)`` (Eq. 2); the algorithm's
+   ``train()`` uses it in the actor loss, the soft target and the temperature loss.
+   Deterministic actors (TD3, DDPG): :class:`CausalActionNoise`, the exploration std of
+   each action dimension scaled by its weight (:func:`ace_plug.causal_noise_std`).
 3. a step post-hook on the actor's optimiser, right after the actor's backward pass and
-   step: ``ace.after_actor_backward()`` measures the actor's gradient dormancy and soft
-   resets actor, critic and critic target when due (Eq. 4).
+   step (every actor update, also with TD3's and CrossQ's policy delay):
+   ``ace.after_actor_backward()`` measures the actor's gradient dormancy and soft resets
+   actor (and TD3's actor target), critic and critic target (CrossQ has none) when due (Eq. 4).
 
 ``ACESAC(..., preset="authors")`` takes the ACE authors' settings where SB3 can express them
 (:data:`SB3_PRESETS`); ACE options and SB3 keywords given explicitly win.
 
 ``causal`` and ``reset`` switch the two plug-ins (``ACESAC(causal=False, reset=False)`` is
 SB3's SAC, parameter for parameter, also with ``use_sde=True``, which the plug-ins do not
-support). Logs: ``ace/causal_weight_i``, ``ace/dormancy``, ``ace/reset_eta``, ... .
-``ACESAC.load`` also takes a plain SB3 ``SAC`` checkpoint (the ACE state starts fresh,
-with a warning). Loading is SB3's cloudpickle ``load``, which can run code: load only
-checkpoints you trust.
+support; likewise for TQC, CrossQ, TD3 and DDPG). Logs: ``ace/causal_weight_i``,
+``ace/dormancy``, ``ace/reset_eta``, ... . ``load`` also takes a plain SB3 checkpoint of
+the algorithm (the ACE state starts fresh, with a warning). Loading is SB3's cloudpickle
+``load``, which can run code: load only checkpoints you trust.
 """
 
 from __future__ import annotations
