@@ -255,10 +255,13 @@ def write_family(results: dict[str, Any]) -> str:
         f"{results['load_average']}, at the end {results['load_average_end']}. Command: `{results['command']}`.", "",
         f"{fam['env']}, networks {fam['net_arch']}, batch {fam['batch_size']}, one update per step; "
         f"{fam['rounds']} interleaved windows of {fam['window_steps']} steps per model (unwrapped, wrapped, "
-        f"unwrapped, ...) after {fam['warmup_steps']} untimed steps. Every wrapped window holds one soft reset; "
-        f"`refit` rows also one causal refit (reward-row, D_c of up to {fam['causal_sample_size']}), `no refit` "
-        "rows exclude the refit cost (causal interval 10^9; D_c is still fed). TD3/DDPG: Gaussian noise 0.1, "
-        "`CausalActionNoise` in the wrapped one. Ratio: median of the per-round ratios wrapped / unwrapped.", "",
+        f"unwrapped, ...) after {fam['warmup_steps']} untimed steps. The soft reset is due every "
+        f"{fam['window_steps']} actor updates (one per window for SAC, TQC, DDPG; TD3 and CrossQ update the "
+        "actor every 2nd and 3rd step, so fewer: see the resets column). `refit` rows also refit the causal "
+        f"weights once per window (reward-row, D_c of up to {fam['causal_sample_size']}); `no refit` rows "
+        "exclude the refit cost (causal interval 10^9; D_c is still fed; their one fit is the first, in the "
+        "untimed warm-up). TD3/DDPG: Gaussian noise 0.1, `CausalActionNoise` in the wrapped one. Ratio: "
+        "median of the per-round ratios wrapped / unwrapped (above 1: the wrapped one was faster).", "",
         "| wrapped | unwrapped | refit | unwrapped steps/s | wrapped steps/s | ratio | slowdown | fits | resets |",
         "|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]
@@ -268,8 +271,9 @@ def write_family(results: dict[str, Any]) -> str:
             f"{r['median_ace']:.1f} | {r['median_ratio']:.3f} | {(1 - r['median_ratio']) * 100:+.1f}% | "
             f"{r['causal_fits']} | {r['resets']} |"
         )
-    lines += ["", "Target: wrapped no more than 5% slower. A loaded machine makes single windows noisy "
-              "(per-round ratios in sb3_family.json); rerun on a quiet machine for the figure to cite.", ""]
+    lines += ["", "Target: wrapped no more than 5% slower. On a loaded machine single windows are noisy (per-round "
+              "ratios in sb3_family.json; a ratio far from 1 either way is the load changing, not ACE): rerun on "
+              "a quiet machine for a figure to cite.", ""]
     text = "\n".join(lines)
     (RESULTS / "sb3_family.md").write_text(text)
     return text

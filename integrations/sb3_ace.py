@@ -315,6 +315,7 @@ class CausalActionNoise(NormalActionNoise):
                          else np.asarray(weights, dtype=np.float64).reshape(-1))
         if self._weights.shape != (dim,):
             raise ValueError(f"weights must have shape ({dim},) like mean, got {self._weights.shape}")
+        self._source_weights: Any = None  # the source's last weights object (ACE swaps it at a refit)
         self._std_for: np.ndarray | None = None
         self._std: np.ndarray | None = None
 
@@ -322,20 +323,24 @@ class CausalActionNoise(NormalActionNoise):
         """The causal weights of the next draw (float64, ``(dim A,)``)."""
         if self.source is not None:
             w = self.source.weights
-            w = w.detach().cpu().numpy() if isinstance(w, th.Tensor) else np.asarray(w)
-            self._weights = np.asarray(w, dtype=np.float64).reshape(-1)
+            if w is not self._source_weights:  # ACE.weights is one tensor until the next fit: convert once
+                self._source_weights = w
+                w = w.detach().cpu().numpy() if isinstance(w, th.Tensor) else np.asarray(w)
+                self._weights = np.asarray(w, dtype=np.float64).reshape(-1)
         return self._weights
 
     def std(self) -> np.ndarray:
         """The per-dimension std of the next draw (recomputed only when the weights change)."""
         w = self.current_weights()
+        if self._std is not None and w is self._std_for:
+            return self._std
         if self._std is None or self._std_for is None or not np.array_equal(w, self._std_for):
             sigma = np.asarray(self._sigma, dtype=np.float64)
             if sigma.ndim == 0:
                 self._std = causal_noise_std(float(sigma), w, **self.options)
             else:
                 self._std = sigma * causal_noise_std(1.0, w, **self.options)
-            self._std_for = w.copy()
+        self._std_for = w
         return self._std
 
     def __call__(self) -> np.ndarray:
@@ -353,7 +358,7 @@ class CausalActionNoise(NormalActionNoise):
         state = self.__dict__.copy()
         if state.get("source") is not None:
             state["_weights"] = self.current_weights().copy()
-        state["source"] = None  # the tracker may own a worker process; the model re-attaches its ACE
+        state["source"] = state["_source_weights"] = None  # a tracker may own a worker; the model re-attaches
         return state
 
     def __deepcopy__(self, memo: dict[int, Any]) -> CausalActionNoise:
