@@ -282,8 +282,10 @@ class CausalActionNoise(NormalActionNoise):
             :class:`ace_plug.CausalWeights`, an :class:`ace_plug.ACE` (``ACETD3`` and
             :class:`ACECallback` attach their ``ace`` object).
         dtype: dtype of the draws.
-        min_std, max_std, preserve_mean: as in :func:`ace_plug.causal_noise_std` (for a
-            per-dimension ``sigma`` the bounds are in units of ``sigma``).
+        min_std: as in :func:`ace_plug.causal_noise_std` (for a per-dimension ``sigma``
+            the bounds are in units of ``sigma``).
+        max_std: as in :func:`ace_plug.causal_noise_std`, in the same units.
+        preserve_mean: as in :func:`ace_plug.causal_noise_std`.
 
     Pickling (SB3's ``save``) and ``copy.deepcopy`` (SB3's ``VectorizedActionNoise``): a
     pickle keeps the last weights read and drops the source (the model re-attaches its
@@ -974,11 +976,13 @@ class ACECallback(BaseCallback):
     the model's ``save``: keep :meth:`state_dict` yourself (``torch.save``), or use the
     :func:`ace` classes, whose ``save`` / ``load`` carry it.
 
+    The ACE options (``causal``, ``reset``, ``preset``, ``causal_method``,
+    ``causal_sample_size``, ``causal_interval``, ``causal_temperature``, ``causal_options``,
+    ``reset_interval``, ``reset_start``, ``dormancy_tau``, ``dormancy_strict``, ``eta_max``,
+    ``eta_min``, ``reset_init``, ``target_reset``, ``dormancy_log_every``) are those of
+    :class:`ACEOffPolicyMixin` (the ``"ace"`` part of :data:`SB3_PRESETS`).
+
     Args:
-        causal, reset, preset, causal_method, causal_sample_size, causal_interval,
-            causal_temperature, causal_options, reset_interval, reset_start, dormancy_tau,
-            dormancy_strict, eta_max, eta_min, reset_init, target_reset, dormancy_log_every:
-            as in :class:`ACEOffPolicyMixin` (the ``"ace"`` part of :data:`SB3_PRESETS`).
         seed: seed of the fresh initialisations (default: the model's ``seed``).
         verbose: SB3's callback verbosity.
 
