@@ -42,12 +42,7 @@ TD3_KW: dict[str, Any] = dict(learning_starts=50, batch_size=32, device="cpu", p
 FAMILY = [(TQC, ACETQC, TQC_KW), (CrossQ, ACECrossQ, CROSSQ_KW)]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def synthetic(episode_length: int = 30) -> SyntheticCausalEnv:
