@@ -46,6 +46,7 @@ import math
 import sys
 import warnings
 from collections.abc import Mapping
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -88,6 +89,7 @@ __all__ = [
     "ace_actor_class",
     "PAPER_KWARGS",
     "SB3_PRESETS",
+    "SB3ACEOptions",
 ]
 
 SelfACE = TypeVar("SelfACE", bound="ACEOffPolicyMixin")
@@ -429,32 +431,107 @@ def _record_progress(logger: Any, ace_obj: ACE) -> None:
             logger.record(f"ace/{key}", value)
 
 
-def _store_ace_options(owner: Any, ace_options: Mapping[str, Any], *, causal: bool, reset: bool,
-                       causal_sample_size: int, causal_interval: int, causal_temperature: float,
-                       causal_options: Mapping[str, Any] | None, dormancy_log_every: int) -> None:
-    """Check the ACE options and set them as attributes of ``owner`` (a model or :class:`ACECallback`)."""
-    if ace_options["reset_init"] not in ("default", "orthogonal"):
-        raise ValueError(f"reset_init must be 'default' or 'orthogonal', got {ace_options['reset_init']!r}")
-    if ace_options["target_reset"] not in ("shared", "own"):
-        raise ValueError(f"target_reset must be 'shared' or 'own', got {ace_options['target_reset']!r}")
-    if dormancy_log_every < 0:
-        raise ValueError(f"dormancy_log_every must be >= 0, got {dormancy_log_every}")
-    owner.causal = bool(causal)
-    owner.reset = bool(reset)
-    owner.causal_method = str(ace_options["causal_method"])
-    owner.causal_sample_size = int(causal_sample_size)
-    owner.causal_interval = int(causal_interval)
-    owner.causal_temperature = float(causal_temperature)
-    owner.causal_options = dict(causal_options or {})
-    owner.reset_interval = int(ace_options["reset_interval"])
-    owner.reset_start = int(ace_options["reset_start"])
-    owner.dormancy_tau = float(ace_options["dormancy_tau"])
-    owner.dormancy_strict = bool(ace_options["dormancy_strict"])
-    owner.eta_max = float(ace_options["eta_max"])
-    owner.eta_min = float(ace_options["eta_min"])
-    owner.reset_init = str(ace_options["reset_init"])
-    owner.target_reset = str(ace_options["target_reset"])
-    owner.dormancy_log_every = int(dormancy_log_every)
+@dataclass(frozen=True)
+class SB3ACEOptions:
+    """The ACE options of :class:`ACEOffPolicyMixin` (``ACESAC``, ``ACETD3``, ...) and of
+    :class:`ACECallback`, in one place (names and defaults as in ``integrations/sac_ace.py``;
+    the paper's table where it has one). Pass them as keywords to either class, or build one
+    object and pass it as ``ace_options=`` to share it between a model and a callback.
+
+    Every option that defaults to None takes the value of ``preset`` (:data:`SB3_PRESETS`);
+    an option given explicitly wins. The resolved values are the attributes.
+
+    Args:
+        causal: causality-aware entropy on (Eq. 2; TD3/DDPG: the causal exploration noise).
+            Off: the actor's log-prob (noise) is SB3's.
+        reset: dormancy-guided soft reset of actor, critic and their targets on (Eq. 4).
+        preset: ``"paper"`` (default) or ``"authors"``: the values of :data:`SB3_PRESETS`.
+        causal_method: estimator of ``B_{a->r|s}`` (``"reward-row"``, ``"directlingam"``,
+            ``"dagma"``, ...; see :class:`ace_plug.CausalWeights`).
+        causal_sample_size: N_c, transitions in D_c (paper: 10,000).
+        causal_interval: I, collected transitions (all envs) between refits (paper: 10,000).
+        causal_temperature: softmax temperature of the weights.
+        causal_options: further :class:`ace_plug.CausalWeights` keywords (``warmup``,
+            ``magnitude``, ``standardize``, ``background``, ``method_options``, ...).
+        reset_interval: gradient updates between soft resets (paper: 200,000; authors' code: 100,000).
+        reset_start: no reset before this many updates (authors' code: 5,000).
+        dormancy_tau: gradient dormancy threshold tau (paper: 0.025; authors' code: 0.05).
+        dormancy_strict: dormant when the gradient ratio is ``< tau`` (authors' code) instead of ``<= tau``.
+        eta_max: upper clip of the reset factor eta (paper: 0.8).
+        eta_min: lower clip of the reset factor eta (paper: 0; the authors' code floors it at 0.1).
+        reset_init: fresh networks of a reset by PyTorch's init (``"default"``) or orthogonal
+            (``"orthogonal"``, gain 1, zero biases: the authors' code).
+        target_reset: the critic target moves toward the critic's fresh network (``"shared"``)
+            or toward its own (``"own"``, the authors' code).
+        dormancy_log_every: measure and log the actor's gradient dormancy every this many
+            updates (0: only at resets).
+
+    Raises:
+        ValueError: an unknown preset or ``reset_init`` / ``target_reset`` value, or a
+            negative ``dormancy_log_every``.
+
+    Example:
+        >>> opts = SB3ACEOptions(preset="authors", reset_interval=50_000)
+        >>> opts.reset_interval, opts.dormancy_tau, opts.eta_min  # given, then the preset's
+        (50000, 0.05, 0.1)
+        >>> SB3ACEOptions(reset_init="xavier")
+        Traceback (most recent call last):
+        ...
+        ValueError: reset_init must be 'default' or 'orthogonal', got 'xavier'
+    """
+
+    causal: bool = True
+    reset: bool = True
+    preset: str = "paper"
+    causal_method: str | None = None
+    causal_sample_size: int = 10_000
+    causal_interval: int = 10_000
+    causal_temperature: float = 1.0
+    causal_options: Mapping[str, Any] | None = None
+    reset_interval: int | None = None
+    reset_start: int | None = None
+    dormancy_tau: float | None = None
+    dormancy_strict: bool | None = None
+    eta_max: float | None = None
+    eta_min: float | None = None
+    reset_init: str | None = None
+    target_reset: str | None = None
+    dormancy_log_every: int = 1_000
+
+    def __post_init__(self) -> None:
+        if self.preset not in SB3_PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}; choose one of {tuple(SB3_PRESETS)}")
+        for key, value in SB3_PRESETS[self.preset]["ace"].items():
+            if getattr(self, key) is None:
+                object.__setattr__(self, key, value)
+        if self.reset_init not in ("default", "orthogonal"):
+            raise ValueError(f"reset_init must be 'default' or 'orthogonal', got {self.reset_init!r}")
+        if self.target_reset not in ("shared", "own"):
+            raise ValueError(f"target_reset must be 'shared' or 'own', got {self.target_reset!r}")
+        if self.dormancy_log_every < 0:
+            raise ValueError(f"dormancy_log_every must be >= 0, got {self.dormancy_log_every}")
+        object.__setattr__(self, "causal_options", dict(self.causal_options or {}))
+
+    @classmethod
+    def take(cls, options: SB3ACEOptions | None, kwargs: dict[str, Any], owner: str) -> SB3ACEOptions:
+        """The options of ``owner``: ``options`` or the ACE keywords popped from ``kwargs``, not both."""
+        given = {f.name: kwargs.pop(f.name) for f in fields(cls) if f.name in kwargs}
+        if options is None:
+            return cls(**given)
+        if not isinstance(options, cls):
+            raise TypeError(f"{owner}: ace_options must be an SB3ACEOptions, got {type(options).__name__}")
+        if given:
+            raise TypeError(f"{owner}: pass the ACE options either as ace_options= or as keywords, not both "
+                            f"(got ace_options and {sorted(given)})")
+        return options
+
+
+def _store_ace_options(owner: Any, options: SB3ACEOptions) -> None:
+    """Set the resolved ACE options as plain attributes of ``owner`` (a model or :class:`ACECallback`):
+    scalars SB3's ``save`` writes as JSON, read back by ``load``."""
+    for f in fields(options):
+        value = getattr(options, f.name)
+        setattr(owner, f.name, dict(value) if isinstance(value, Mapping) else value)
 
 
 def _build_ace(opts: Any, model: Any, seed: int | None) -> ACE:
@@ -499,43 +576,23 @@ class ACEOffPolicyMixin:
     CrossQ (squashed Gaussian: the causal log-prob of Eq. 2) or TD3, DDPG (deterministic:
     :class:`CausalActionNoise`). Mix in before the algorithm, or use :func:`ace`.
 
-    Takes every argument of the algorithm (e.g. :class:`stable_baselines3.SAC`) with SB3's defaults, plus the
-    ACE options below (names and defaults as in ``integrations/sac_ace.py``; the paper's
-    table where it has one). See the module docstring for where ACE plugs in.
+    Takes every argument of the algorithm (e.g. :class:`stable_baselines3.SAC`) with SB3's
+    defaults, plus the ACE options of :class:`SB3ACEOptions` as keywords (or one
+    ``ace_options`` object). See the module docstring for where ACE plugs in.
 
     Args:
         policy: ``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"`` (mapped to the ACE
             policies) or a policy class that builds an :class:`ACEActor`.
         env: the environment (a Gymnasium id, env or SB3 ``VecEnv``) with a ``Box`` action space.
-        causal: causality-aware entropy on (Eq. 2). Off: the actor's log-prob is SB3's.
-        reset: dormancy-guided soft reset of actor, critic and critic target on (Eq. 4).
-        preset: ``"paper"`` (default) or ``"authors"``: the values of :data:`SB3_PRESETS` for
-            every ACE option left at None and every SB3 keyword not given (with
-            ``"authors"``, pass SB3's settings as keywords, not positionally).
-        causal_method: estimator of ``B_{a->r|s}`` (``"reward-row"``, ``"directlingam"``,
-            ``"dagma"``, ...; see :class:`ace_plug.CausalWeights`).
-        causal_sample_size: N_c, transitions in D_c (paper: 10,000).
-        causal_interval: I, collected transitions (all envs) between refits (paper: 10,000).
-        causal_temperature: softmax temperature of the weights.
-        causal_options: further :class:`ace_plug.CausalWeights` keywords (``warmup``,
-            ``magnitude``, ``standardize``, ``background``, ``method_options``, ...).
-        reset_interval: gradient updates between soft resets (paper: 200,000; authors' code: 100,000).
-        reset_start: no reset before this many updates (authors' code: 5,000).
-        dormancy_tau: gradient dormancy threshold tau (paper: 0.025; authors' code: 0.05).
-        dormancy_strict: dormant when the gradient ratio is ``< tau`` (authors' code) instead of ``<= tau``.
-        eta_max: upper clip of the reset factor eta (paper: 0.8).
-        eta_min: lower clip of the reset factor eta (paper: 0; the authors' code floors it at 0.1).
-        reset_init: fresh networks of a reset by PyTorch's init (``"default"``) or orthogonal
-            (``"orthogonal"``, gain 1, zero biases: the authors' code).
-        target_reset: the critic target moves toward the critic's fresh network (``"shared"``)
-            or toward its own (``"own"``, the authors' code). Every ACE option above that
-            defaults to None takes the preset's value.
-        dormancy_log_every: measure and log the actor's gradient dormancy every this many
-            updates (0: only at resets).
         *args: every other :class:`stable_baselines3.SAC` argument, in SB3's order.
-        **kwargs: SB3's keyword arguments. ``use_sde=True`` needs ``causal=False, reset=False`` (gSDE has its own
-            distribution, without per-dimension log-probs to weight, and an actor that the
-            soft reset cannot copy); otherwise it raises ``ValueError``.
+        ace_options: the ACE options as one :class:`SB3ACEOptions` (or give them as keywords,
+            not both). Its ``preset`` also sets every SB3 keyword of :data:`SB3_PRESETS` not given
+            (with ``preset="authors"``, pass SB3's settings as keywords, not positionally).
+        **kwargs: the ACE options of :class:`SB3ACEOptions` (``causal``, ``reset``, ``preset``,
+            ``causal_interval``, ``reset_interval``, ...) and SB3's keyword arguments.
+            ``use_sde=True`` needs ``causal=False, reset=False`` (gSDE has its own distribution,
+            without per-dimension log-probs to weight, and an actor that the soft reset cannot
+            copy); otherwise it raises ``ValueError``.
             ``ACESAC(..., causal=False, reset=False, use_sde=True)`` is SB3's SAC with gSDE,
             parameter for parameter.
 
@@ -583,47 +640,23 @@ class ACEOffPolicyMixin:
         policy: str | type[BasePolicy],
         env: GymEnv | str,
         *args: Any,
-        causal: bool = True,
-        reset: bool = True,
-        preset: str = "paper",
-        causal_method: str | None = None,
-        causal_sample_size: int = 10_000,
-        causal_interval: int = 10_000,
-        causal_temperature: float = 1.0,
-        causal_options: Mapping[str, Any] | None = None,
-        reset_interval: int | None = None,
-        reset_start: int | None = None,
-        dormancy_tau: float | None = None,
-        dormancy_strict: bool | None = None,
-        eta_max: float | None = None,
-        eta_min: float | None = None,
-        reset_init: str | None = None,
-        target_reset: str | None = None,
-        dormancy_log_every: int = 1_000,
+        ace_options: SB3ACEOptions | None = None,
         **kwargs: Any,
     ) -> None:
-        if preset not in SB3_PRESETS:
-            raise ValueError(f"unknown preset {preset!r}; choose one of {tuple(SB3_PRESETS)}")
-        given = dict(causal_method=causal_method, reset_interval=reset_interval, reset_start=reset_start,
-                     dormancy_tau=dormancy_tau, dormancy_strict=dormancy_strict, eta_max=eta_max, eta_min=eta_min,
-                     reset_init=reset_init, target_reset=target_reset)
-        ace_options = {k: SB3_PRESETS[preset]["ace"][k] if v is None else v for k, v in given.items()}
-        sb3_values = {k: v for k, v in SB3_PRESETS[preset]["sb3"].items() if k not in kwargs}
+        opts = SB3ACEOptions.take(ace_options, kwargs, type(self).__name__)
+        sb3_values = {k: v for k, v in SB3_PRESETS[opts.preset]["sb3"].items() if k not in kwargs}
         if sb3_values and args:
-            raise ValueError(f"{type(self).__name__}(preset={preset!r}) sets SB3's {sorted(sb3_values)}: pass SB3's settings as "
-                             "keywords, not positionally")
+            raise ValueError(f"{type(self).__name__}(preset={opts.preset!r}) sets SB3's {sorted(sb3_values)}: pass SB3's "
+                             "settings as keywords, not positionally")
         kwargs.update(copy.deepcopy(sb3_values))
-        self.preset = preset
-        if kwargs.get("use_sde", False) and (causal or reset):
+        if kwargs.get("use_sde", False) and (opts.causal or opts.reset):
             raise ValueError(
-                f"{type(self).__name__} supports use_sde=True only with causal=False, reset=False (got causal={causal}, "
-                f"reset={reset}): ACE weights the per-dimension log-probabilities of the squashed diagonal "
+                f"{type(self).__name__} supports use_sde=True only with causal=False, reset=False (got causal={opts.causal}, "
+                f"reset={opts.reset}): ACE weights the per-dimension log-probabilities of the squashed diagonal "
                 "Gaussian, which gSDE does not have, and the soft reset cannot copy gSDE's actor (it holds "
                 "the sampled noise matrix, a non-leaf tensor)"
             )
-        _store_ace_options(self, ace_options, causal=causal, reset=reset, causal_sample_size=causal_sample_size,
-                           causal_interval=causal_interval, causal_temperature=causal_temperature,
-                           causal_options=causal_options, dormancy_log_every=dormancy_log_every)
+        _store_ace_options(self, opts)
         self.ace: ACE | None = None  # built by _setup_model, on the policy's networks
         self._ace_hook: Any = None
         # SB3's load() builds the model with _init_setup_model=False, then _setup_model()
@@ -976,15 +1009,15 @@ class ACECallback(BaseCallback):
     the model's ``save``: keep :meth:`state_dict` yourself (``torch.save``), or use the
     :func:`ace` classes, whose ``save`` / ``load`` carry it.
 
-    The ACE options (``causal``, ``reset``, ``preset``, ``causal_method``,
-    ``causal_sample_size``, ``causal_interval``, ``causal_temperature``, ``causal_options``,
-    ``reset_interval``, ``reset_start``, ``dormancy_tau``, ``dormancy_strict``, ``eta_max``,
-    ``eta_min``, ``reset_init``, ``target_reset``, ``dormancy_log_every``) are those of
-    :class:`ACEOffPolicyMixin` (the ``"ace"`` part of :data:`SB3_PRESETS`).
+    The ACE options are those of :class:`ACEOffPolicyMixin`: the fields of
+    :class:`SB3ACEOptions`, as keywords or one ``ace_options`` object.
 
     Args:
+        ace_options: the ACE options as one :class:`SB3ACEOptions` (or as keywords, not both).
         seed: seed of the fresh initialisations (default: the model's ``seed``).
         verbose: SB3's callback verbosity.
+        **kwargs: the fields of :class:`SB3ACEOptions` (``causal``, ``reset``, ``preset``,
+            ``causal_interval``, ``reset_interval``, ...); any other keyword raises ``TypeError``.
 
     Attributes:
         ace: the :class:`ace_plug.ACE` object, built on the model's networks at the first
@@ -993,37 +1026,18 @@ class ACECallback(BaseCallback):
 
     def __init__(
         self,
-        causal: bool = True,
-        reset: bool = True,
+        ace_options: SB3ACEOptions | None = None,
         *,
-        preset: str = "paper",
-        causal_method: str | None = None,
-        causal_sample_size: int = 10_000,
-        causal_interval: int = 10_000,
-        causal_temperature: float = 1.0,
-        causal_options: Mapping[str, Any] | None = None,
-        reset_interval: int | None = None,
-        reset_start: int | None = None,
-        dormancy_tau: float | None = None,
-        dormancy_strict: bool | None = None,
-        eta_max: float | None = None,
-        eta_min: float | None = None,
-        reset_init: str | None = None,
-        target_reset: str | None = None,
-        dormancy_log_every: int = 1_000,
         seed: int | None = None,
         verbose: int = 0,
+        **kwargs: Any,
     ) -> None:
         super().__init__(verbose)
-        if preset not in SB3_PRESETS:
-            raise ValueError(f"unknown preset {preset!r}; choose one of {tuple(SB3_PRESETS)}")
-        given = dict(causal_method=causal_method, reset_interval=reset_interval, reset_start=reset_start,
-                     dormancy_tau=dormancy_tau, dormancy_strict=dormancy_strict, eta_max=eta_max, eta_min=eta_min,
-                     reset_init=reset_init, target_reset=target_reset)
-        ace_options = {k: SB3_PRESETS[preset]["ace"][k] if v is None else v for k, v in given.items()}
-        _store_ace_options(self, ace_options, causal=causal, reset=reset, causal_sample_size=causal_sample_size,
-                           causal_interval=causal_interval, causal_temperature=causal_temperature,
-                           causal_options=causal_options, dormancy_log_every=dormancy_log_every)
+        opts = SB3ACEOptions.take(ace_options, kwargs, type(self).__name__)
+        if kwargs:
+            raise TypeError(f"ACECallback got unknown keyword arguments {sorted(kwargs)}; the ACE options are "
+                            f"{[f.name for f in fields(SB3ACEOptions)]}")
+        _store_ace_options(self, opts)
         self.seed = seed
         self.ace: ACE | None = None
         self._ace_model: Any = None

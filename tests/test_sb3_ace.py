@@ -17,27 +17,14 @@ from stable_baselines3.common.logger import configure
 
 from ace_plug import causal_log_prob, gradient_dormancy
 from ace_plug.dormancy import fresh_init
-from ace_plug.synthetic import SyntheticCausalEnv
 from integrations.sb3_ace import ACESAC, ACEActor
+from tests.sb3_helpers import params, synthetic
 
 TINY = dict(learning_starts=50, batch_size=32, policy_kwargs={"net_arch": [32, 32]}, device="cpu")
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny networks: one thread is faster and keeps the runs deterministic on a shared machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
-
-def synthetic(episode_length: int = 30) -> SyntheticCausalEnv:
-    return SyntheticCausalEnv(state_dim=4, action_dim=3, episode_length=episode_length)
-
-
-def params(model: SAC) -> list[torch.Tensor]:
-    return [p.detach().clone() for p in model.policy.parameters()]
 
 
 # -- (1) equivalence with SB3's SAC ----------------------------------------------------

@@ -6,6 +6,7 @@ and ``ACECallback`` on plain SB3 algorithms (D_c equals the replay rows, the res
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,6 @@ from stable_baselines3.common.noise import NormalActionNoise
 
 from ace_plug import causal_noise_std
 from ace_plug.dormancy import fresh_init
-from ace_plug.synthetic import SyntheticCausalEnv
 from integrations.sb3_ace import (
     ACEDDPG,
     ACESAC,
@@ -31,8 +31,10 @@ from integrations.sb3_ace import (
     ACECallback,
     ACECrossQ,
     CausalActionNoise,
+    SB3ACEOptions,
     ace,
 )
+from tests.sb3_helpers import params, synthetic
 
 TQC_KW: dict[str, Any] = dict(learning_starts=50, batch_size=32, device="cpu",
                               policy_kwargs={"net_arch": [32, 32], "n_quantiles": 5})
@@ -44,13 +46,6 @@ FAMILY = [(TQC, ACETQC, TQC_KW), (CrossQ, ACECrossQ, CROSSQ_KW)]
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
-
-def synthetic(episode_length: int = 30) -> SyntheticCausalEnv:
-    return SyntheticCausalEnv(state_dim=4, action_dim=3, episode_length=episode_length)
-
-
-def params(model: Any) -> list[torch.Tensor]:
-    return [p.detach().clone() for p in model.policy.parameters()]
 
 
 # -- (1) one mechanism: ace(TQC), ace(CrossQ) ---------------------------------------------
@@ -350,3 +345,30 @@ def test_callback_weights_reach_a_causal_noise(tmp_path: Path) -> None:
     assert len(callback.ace.causal_tracker.history) == 1 and not torch.equal(w, torch.ones(3))
     assert model.action_noise.source is callback.ace
     np.testing.assert_allclose(model.action_noise.std(), 0.1 * w.numpy(), rtol=1e-6)
+
+
+def test_one_options_object_feeds_models_and_callbacks() -> None:
+    """SB3ACEOptions is the one list of ACE options: keywords or ``ace_options=`` give the same
+    model and callback settings; a preset fills what is not given; mistakes raise TypeError."""
+    opts = SB3ACEOptions(preset="authors", reset_interval=40, causal_interval=64)
+    by_keywords = ACETD3("MlpPolicy", synthetic(), preset="authors", reset_interval=40, causal_interval=64, **TD3_KW)
+    by_object = ACETD3("MlpPolicy", synthetic(), ace_options=opts, **TD3_KW)
+    callback = ACECallback(opts)
+    names = [f.name for f in dataclasses.fields(SB3ACEOptions)]
+    assert len(names) == 17
+    for name in names:
+        assert getattr(by_keywords, name) == getattr(by_object, name) == getattr(callback, name) == getattr(opts, name)
+    assert (opts.reset_interval, opts.causal_interval) == (40, 64)  # given
+    assert (opts.dormancy_tau, opts.eta_min, opts.reset_init) == (0.05, 0.1, "orthogonal")  # the preset's
+    assert by_object.ace.ace_reset.interval == 40 and by_object.ace.causal_tracker.interval == 64
+    assert by_keywords.batch_size == by_object.batch_size == TD3_KW["batch_size"]  # given wins over the preset
+    with pytest.raises(TypeError, match="causal_intervall"):
+        ACECallback(causal_intervall=5)
+    with pytest.raises(TypeError, match="not both"):
+        ACECallback(opts, reset=False)
+    with pytest.raises(TypeError, match="not both"):
+        ACETD3("MlpPolicy", synthetic(), ace_options=opts, causal=False, **TD3_KW)
+    with pytest.raises(TypeError, match="SB3ACEOptions"):
+        ACECallback({"reset": False})  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="unknown preset"):
+        ACECallback(preset="paper2")
