@@ -25,9 +25,11 @@ here returns an exit status instead. A module is imported only when its command 
 from __future__ import annotations
 
 import importlib
+import sys
 from collections.abc import Sequence
+from pathlib import Path
 
-__all__ = ["COMMANDS", "bac", "cql", "drm", "make_dataset", "plot", "redq", "report", "sac", "study", "td3"]
+__all__ = ["COMMANDS", "prog", "bac", "cql", "drm", "make_dataset", "plot", "redq", "report", "sac", "study", "td3"]
 
 #: Console command -> (module, its entry function).
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -42,6 +44,17 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "ace-report": ("integrations.common.report", "_main"),
     "ace-plot": ("integrations.common.plots", "main"),
 }
+
+
+def prog(module_form: str) -> str:
+    """The program name of a parser's usage line: the console command when one runs
+    (``ace-study``), else ``module_form`` (``python -m integrations.study``).
+
+    >>> prog("python -m integrations.study") in ("python -m integrations.study", Path(sys.argv[0]).name)
+    True
+    """
+    name = Path(sys.argv[0]).name
+    return name if name in COMMANDS else module_form
 
 
 def _run(command: str, argv: Sequence[str] | None) -> int:

@@ -84,6 +84,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from integrations.cli import prog
 from integrations.common.report import env_slug  # one folder naming for runs and their report
 
 __all__ = [
@@ -972,7 +973,7 @@ def load_spec(path: Path) -> tuple[dict[str, Any], dict[str, EnvSettings]]:
 
 def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, list[str]]:
     """The study's options and the agent flags it passes through."""
-    p = argparse.ArgumentParser(prog="python -m integrations.study", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog=prog("python -m integrations.study"), description=__doc__.split("\n\n")[0],
                                 epilog="Unknown options are passed to every run (see the agents' --help).")
     p.add_argument("--spec", type=Path, default=None, help="study spec (TOML); command-line options override it")
     p.add_argument("--algos", nargs="+", default=None, help=f"--algo values of the agents (default {SPEC_KEYS['algos']})")
@@ -1033,7 +1034,8 @@ def build_study(args: argparse.Namespace, passthrough: Sequence[str]) -> Study:
     for key in ("algos", "envs", "seeds", "total_steps", "eval_every"):
         if getattr(args, key) is not None:
             merged[key] = getattr(args, key)
-    root = Path(args.storage) if args.storage and not is_uri(args.storage) else args.out
+    # absolute: Ray workers and the agents start in the package's folder, not the caller's
+    root = (Path(args.storage) if args.storage and not is_uri(args.storage) else args.out).absolute()
     return Study(algos=list(merged["algos"]), envs=list(merged["envs"]), seeds=[int(s) for s in merged["seeds"]],
                  total_steps=int(merged["total_steps"]), eval_every=int(merged["eval_every"]), root=root,
                  flags=[*merged["flags"], *passthrough], env_settings=env_settings,

@@ -188,9 +188,8 @@ def test_installed_commands(installed: Installed) -> None:
         assert installed.bin(command).is_file(), command
     for command, (code, text) in found["help"].items():
         assert code == 0, f"{command} --help: exit {code!r}"
-        assert text.startswith("usage: "), f"{command} --help: {text[:200]!r}"
+        assert text.startswith(f"usage: {command} "), f"{command} --help: {text[:200]!r}"  # the command run
         if command in AGENT_CONFIGS:
-            assert text.startswith(f"usage: {command} [-h]")  # argparse names the command run
             module, config = AGENT_CONFIGS[command]
             cls = getattr(__import__(module, fromlist=[config]), config)
             flags = {s for a in build_parser(cls)._actions for s in a.option_strings}
@@ -199,11 +198,13 @@ def test_installed_commands(installed: Installed) -> None:
         missing = sorted(f for f in flags if not re.search(rf"(?<![\w-]){re.escape(f)}(?![\w-])", text))
         assert not missing, f"{command} --help does not name {missing}"
 
-    # the study, installed, writes under the caller's runs/study (never site-packages)
+    # the study, installed, writes under the caller's runs/study (never site-packages), as an
+    # absolute path: the agents (and Ray's workers) start in the package's folder
     code, text = found["study_dry_run"]
     assert code == 0
     assert "-m integrations.sac_ace --env Pendulum-v1 --algo sac --seed 0" in text
-    assert "--out runs/study/" in text and str(installed.site_packages) not in text
+    assert f"--out {installed.outside.resolve() / 'runs' / 'study'}/" in text
+    assert str(installed.site_packages) not in text
 
     out, _ = module_help.communicate(timeout=300)
     assert module_help.returncode == 0, out[-2000:]

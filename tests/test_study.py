@@ -162,6 +162,19 @@ def test_paper_spec_plans_the_grid():
     S.check_passthrough(runs[0].argv[runs[0].argv.index("--no-progress") + 1:], data["algos"])
 
 
+def test_a_relative_out_becomes_absolute_for_the_agents(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Agents (and Ray workers) start in the package's folder, not the caller's: a relative
+    ``--out`` must name the caller's folder in every run's command line."""
+    monkeypatch.chdir(tmp_path)
+    args, rest = S.parse_args(["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "--out", "runs/x",
+                               "--dry-run"])
+    study = S.build_study(args, rest)
+    assert study.root == tmp_path / "runs" / "x"
+    (run,) = S.plan_runs(study)
+    out = Path(run.argv[run.argv.index("--out") + 1])
+    assert out.is_absolute() and out.is_relative_to(tmp_path / "runs" / "x")
+
+
 # ----------------------------------------------------------------------------- real runs (slow)
 
 

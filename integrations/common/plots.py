@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from integrations.cli import prog
 from integrations.common.runlog import read_csv
 
 if TYPE_CHECKING:
@@ -354,7 +355,7 @@ def plot_run(run_dir: PathLike, out_dir: PathLike | None = None, title: str | No
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Path]:
     """``python -m integrations.common.plot_run RUN_DIR [--out DIR] [--title TITLE]``."""
-    parser = argparse.ArgumentParser(prog="python -m integrations.common.plot_run",
+    parser = argparse.ArgumentParser(prog=prog("python -m integrations.common.plot_run"),
                                      description="Redraw a run directory's learning curve, causal weights and dormancy.")
     parser.add_argument("run_dir", help="a run directory (eval.csv, episodes.csv, train.csv)")
     parser.add_argument("--out", default=None, help="where to write the PNGs (default: the run directory)")

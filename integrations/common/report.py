@@ -1081,7 +1081,9 @@ def _main(argv: Sequence[str] | None = None) -> int:
     """``python -m integrations.common.report OUT [--results DIR] [--ref ...] [--compare ...]``."""
     import argparse
 
-    p = argparse.ArgumentParser(description="Rebuild a study report from its run folders.")
+    from integrations.cli import prog
+
+    p = argparse.ArgumentParser(prog=prog("python -m integrations.common.report"), description="Rebuild a study report from its run folders.")
     p.add_argument("out", type=Path)
     p.add_argument("--results", type=Path, default=None)
     p.add_argument("--name", default="study")
