@@ -12,8 +12,10 @@ close together in time.
 Stopping a local study (``kill``, a scheduler's SIGTERM, Ctrl-C, SIGHUP): the driver forwards
 SIGTERM to its running agents, which checkpoint at the step they are at and exit; no other
 run starts; agents still running after 60 s (or at a second signal) are killed; the driver
-exits with ``128 + signum`` (:class:`DriverStop`). A driver killed outright (SIGKILL) takes
-its agents with it (``PR_SET_PDEATHSIG``), which then resume from their periodic checkpoints.
+exits with ``128 + signum`` (:class:`DriverStop`). On Ray the driver cancels its tasks instead,
+and each task SIGTERMs its agent the same way (:func:`run_ray`). A driver killed outright
+(SIGKILL) takes its agents with it (``PR_SET_PDEATHSIG``), which then resume from their
+periodic checkpoints.
 
 Backends (``--backend``):
 
@@ -494,13 +496,16 @@ class DriverStop:
     (or at a second signal) agents still running are SIGKILLed. :func:`run_local` then exits
     with ``128 + signum`` (143 for SIGTERM, 130 for SIGINT). PDEATHSIG stays the fallback for a
     driver killed outright (SIGKILL). Rerunning the same command resumes every run.
+    ``forward=False`` (:func:`run_ray`) only records the signals: Ray stops the tasks.
     """
 
-    def __init__(self, grace_s: float = 60.0) -> None:
+    def __init__(self, grace_s: float = 60.0, *, forward: bool = True) -> None:
         if not grace_s > 0:
             raise ValueError(f"grace_s must be > 0 seconds, got {grace_s}")
         self.grace_s = grace_s
+        self.forward = forward  # False: only record the signals (run_ray stops its tasks itself)
         self.signum: int | None = None
+        self.signals = 0
         self._procs: set[subprocess.Popen] = set()
         self._lock = threading.Lock()
         self._previous: dict[int, Any] = {}
@@ -536,6 +541,10 @@ class DriverStop:
             self._timer.cancel()
 
     def _handle(self, signum: int, frame: Any) -> None:
+        self.signals += 1
+        if not self.forward:
+            self.signum = signum if self.signum is None else self.signum
+            return
         if self.signum is not None:  # a second signal: stop now
             self.kill_all()
             return
@@ -716,6 +725,11 @@ def ray_execute(run: Run, threads: int, storage: str | None = None) -> dict[str,
     try:
         rc = run_agent(local_run.command(), scratch, threads,
                        lambda row: print(format_eval(run.name, row), flush=True), cwd=here)
+    except BaseException:  # cancelled (the study is stopping): keep the checkpoint the agent just wrote
+        stop.set()
+        thread.join()
+        sync_dir(str(scratch), remote, upload=True, fs=fs)
+        raise
     finally:
         stop.set()
         thread.join()
@@ -751,11 +765,18 @@ def init_ray(address: str | None, num_cpus: float | None) -> tuple[Any, bool]:
 
 
 def run_ray(runs: Sequence[Run], *, threads: int = 1, cpus_per_run: float = 1.0, gpus_per_run: float = 0.0,
-            max_retries: int = 2, storage: str | None = None) -> list[Run]:
+            max_retries: int = 2, storage: str | None = None, grace_s: float = 60.0) -> list[Run]:
     """Run the unfinished runs as Ray tasks (Ray must be initialised); returns the failed ones.
 
     A task that fails (agent exit non-zero) or whose worker or node dies is retried up to
     ``max_retries`` times, resuming from the run's checkpoint.
+
+    A SIGTERM / SIGINT / SIGHUP of the driver (main thread) cancels every task
+    (``ray.cancel``, not forced: a ``KeyboardInterrupt`` in the task, whose :func:`run_agent`
+    then SIGTERMs its agent, which checkpoints at the step it is at); tasks not started yet
+    never start. After ``grace_s`` seconds (or at a second signal) the tasks still running are cancelled by force
+    (their agents resume from the last periodic checkpoint). Then the driver exits with
+    ``128 + signum``, as :func:`run_local` does.
     """
     import ray
 
@@ -772,24 +793,45 @@ def run_ray(runs: Sequence[Run], *, threads: int = 1, cpus_per_run: float = 1.0,
     failed: list[Run] = []
     t0 = time.perf_counter()
     done_count = 0
-    while pending:
-        ready, _ = ray.wait(list(pending), num_returns=1, timeout=5.0)
-        for ref in ready:
-            run = pending.pop(ref)
-            done_count += 1
-            try:
-                info = ray.get(ref)
-                status = f"ok in {info['seconds'] / 60:.1f} min"
-            except Exception as exc:  # noqa: BLE001 - a failed run is reported, the study goes on
-                status = f"FAILED after {max_retries} retries ({type(exc).__name__}: {str(exc).splitlines()[-1][:300]})"
-                failed.append(run)
-            print(f"[{done_count}/{len(todo)}] {run.name}: {status} (study {(time.perf_counter() - t0) / 60:.1f} min)",
-                  flush=True)
+    stopper = DriverStop(grace_s, forward=False)  # records the signals; the tasks are stopped through Ray
+    stopper.install()
+    force_at: float | None = None
+    try:
+        while pending:
+            if stopper.signum is not None and force_at is None:  # checkpoint, then stop
+                print(f"{signal.Signals(stopper.signum).name}: cancelling {len(pending)} Ray tasks (their agents "
+                      f"checkpoint and stop; forced after {grace_s:.0f} s)", file=sys.stderr, flush=True)
+                for ref in pending:
+                    ray.cancel(ref, force=False)
+                force_at = time.monotonic() + grace_s
+            elif force_at is not None and (time.monotonic() > force_at or stopper.signals > 1) and force_at < math.inf:
+                for ref in pending:
+                    ray.cancel(ref, force=True)
+                force_at = math.inf
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0 if force_at is not None else 5.0)
+            for ref in ready:
+                run = pending.pop(ref)
+                done_count += 1
+                try:
+                    info = ray.get(ref)
+                    status = f"ok in {info['seconds'] / 60:.1f} min"
+                except Exception as exc:  # noqa: BLE001 - a failed run is reported, the study goes on
+                    if stopper.signum is not None:
+                        status = "stopped; resumes from its checkpoint when the study runs again"
+                    else:
+                        status = (f"FAILED after {max_retries} retries ({type(exc).__name__}: "
+                                  f"{str(exc).splitlines()[-1][:300]})")
+                    failed.append(run)
+                print(f"[{done_count}/{len(todo)}] {run.name}: {status} (study {(time.perf_counter() - t0) / 60:.1f} min)",
+                      flush=True)
+    finally:
+        stopper.restore()
     if uri is not None:
         fs, base = _fs(uri)
         for run in runs:  # the logs for the report; the checkpoints stay in the storage
             sync_dir(f"{base.rstrip('/')}/{run.rel}", str(run.out), upload=False, fs=fs,
                      skip=("checkpoint.pt", "tb"))
+    stopper.exit()
     return failed
 
 

@@ -32,3 +32,12 @@ def _no_final_plots(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPa
     from integrations.common import loop
 
     monkeypatch.setattr(loop, "_final_plots", lambda agent, out, env_name: {})
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    """One embedded Ray per test module (starting it costs seconds): tests/test_study*.py."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()

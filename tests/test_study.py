@@ -189,15 +189,6 @@ def _numbers(path: Path) -> list[dict[str, float]]:
     return [{k: (v if v == v else "nan") for k, v in row.items()} for row in read_csv(path)]
 
 
-@pytest.fixture(scope="module")
-def ray_session():
-    """One embedded Ray for the module (starting it costs seconds)."""
-    ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield ray
-    ray.shutdown()
-
-
 @pytest.mark.slow
 def test_spec_smoke_run_on_the_local_backend(tmp_path):
     """The paper's spec with tiny steps and two envs overridden: its --preset authors and the
