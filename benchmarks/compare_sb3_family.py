@@ -57,7 +57,24 @@ def run_one(algo: str, wrapped: bool, seed: int, args: argparse.Namespace, runs:
     return {"algo": algo, "wrapped": wrapped, "seed": seed, **json.loads(result.read_text())}
 
 
-def main() -> None:
+def paired_interval(a: list[float], b: list[float]) -> str:
+    """``mean [lo, hi]`` of ``a - b`` per seed: the 95% Student-t interval (n - 1 degrees of freedom).
+
+    >>> paired_interval([1.0, 2.0, 3.0], [0.0, 0.0, 0.0])
+    '2.0 [-0.5, 4.5]'
+    >>> paired_interval([1.0], [0.0])  # one seed: no interval
+    '1.0 [n/a]'
+    """
+    from scipy import stats
+
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if len(d) < 2:
+        return f"{d.mean():.1f} [n/a]"
+    half = float(stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d)))
+    return f"{d.mean():.1f} [{d.mean() - half:.1f}, {d.mean() + half:.1f}]"
+
+
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="HalfCheetah-v5")
     p.add_argument("--steps", type=int, default=5_000)
@@ -66,7 +83,7 @@ def main() -> None:
     p.add_argument("--algos", nargs="+", default=ALGOS, choices=ALGOS)
     p.add_argument("--runs", default=str(ROOT / "benchmarks" / "_runs" / "sb3_family"))
     p.add_argument("--results", default=str(ROOT / "benchmarks" / "results" / "sb3_family_halfcheetah.md"))
-    args = p.parse_args()
+    args = p.parse_args(argv)
     runs = Path(args.runs)
     runs.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
@@ -83,17 +100,22 @@ def main() -> None:
         f"resets every {2 * max(args.steps // 5, 200):,} actor updates (scaled to the run). Load average at the "
         f"start {[round(x, 2) for x in load0]}, at the end {[round(x, 2) for x in os.getloadavg()]}; "
         f"{(time.time() - t0) / 60:.1f} min wall for the runs not already finished.", "",
-        "| algorithm | unwrapped: return per seed | mean | wrapped | wrapped: return per seed | mean |",
-        "|---|---|---:|---|---|---:|",
+        "| algorithm | unwrapped: return per seed | mean | wrapped | wrapped: return per seed | mean "
+        "| wrapped - unwrapped, mean [95% t-interval] | seeds wrapped better |",
+        "|---|---|---:|---|---|---:|---:|---:|",
     ]
     for a in args.algos:
-        plain = [r["return"] for r in rows if r["algo"] == a and not r["wrapped"]]
-        wrapped = [r["return"] for r in rows if r["algo"] == a and r["wrapped"]]
+        by_seed = {(r["seed"], r["wrapped"]): r["return"] for r in rows if r["algo"] == a}
+        plain = [by_seed[s, False] for s in args.seeds]
+        wrapped = [by_seed[s, True] for s in args.seeds]
         fmt = ", ".join
         lines.append(f"| {a} | {fmt(f'{x:.1f}' for x in plain)} | {np.mean(plain):.1f} | {WRAPPED[a]} | "
-                     f"{fmt(f'{x:.1f}' for x in wrapped)} | {np.mean(wrapped):.1f} |")
-    lines += ["", f"{len(args.seeds)} seeds per arm at {args.steps:,} steps: far too few for a difference to be "
-              "meaningful; the table checks that every wrapped algorithm trains as its backbone does at this budget."]
+                     f"{fmt(f'{x:.1f}' for x in wrapped)} | {np.mean(wrapped):.1f} | "
+                     f"{paired_interval(wrapped, plain)} | {sum(w > u for w, u in zip(wrapped, plain, strict=True))} of "
+                     f"{len(args.seeds)} |")
+    lines += ["", f"{len(args.seeds)} seeds per arm at {args.steps:,} steps; the interval is Student's t over the "
+              "per-seed paired differences (same seed, same environment seeds). At this budget the table checks that "
+              "every wrapped algorithm trains as its backbone does; it is not a test of the paper's gains."]
     Path(args.results).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

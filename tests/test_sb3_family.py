@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -372,3 +373,29 @@ def test_one_options_object_feeds_models_and_callbacks() -> None:
         ACECallback({"reset": False})  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="unknown preset"):
         ACECallback(preset="paper2")
+
+
+def test_compare_table_pairs_seeds_and_its_interval_is_scipys(tmp_path: Path) -> None:
+    """benchmarks/compare_sb3_family.py: finished runs are read back, not rerun, and the
+    paired interval equals scipy's one-sample t interval of the per-seed differences."""
+    import importlib.util
+
+    from scipy import stats
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "compare_sb3_family.py"
+    spec = importlib.util.spec_from_file_location("compare_sb3_family", path)
+    compare = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(compare)
+    plain, wrapped = [-300.0, -250.0, -410.0], [-60.0, -300.0, -100.0]
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for seed, (u, w) in enumerate(zip(plain, wrapped, strict=True)):
+        (runs / f"td3_s{seed}.json").write_text(json.dumps({"return": u, "seconds": 1.0}))
+        (runs / f"ace-td3_s{seed}.json").write_text(json.dumps({"return": w, "seconds": 1.0}))
+    out = tmp_path / "table.md"
+    compare.main(["--algos", "td3", "--seeds", "0", "1", "2", "--runs", str(runs), "--results", str(out)])
+    d = np.subtract(wrapped, plain)
+    lo, hi = stats.ttest_1samp(d, 0.0).confidence_interval(0.95)
+    row = next(line for line in out.read_text().splitlines() if line.startswith("| td3 |"))
+    assert row == (f"| td3 | -300.0, -250.0, -410.0 | {np.mean(plain):.1f} | ACETD3 | -60.0, -300.0, -100.0 | "
+                   f"{np.mean(wrapped):.1f} | {d.mean():.1f} [{lo:.1f}, {hi:.1f}] | 2 of 3 |")
