@@ -419,3 +419,32 @@ def test_report_errors(tmp_path: Path) -> None:
     _write_run(out, "HalfCheetah-v5", "ace", 0, [10], [1.0])
     with pytest.raises(ValueError, match="no runs of algorithm 'sac'"):
         rp.write_report(out, tmp_path / "res", compare=[("ace", "sac")], plots=False)
+
+
+def test_sparse_episode_counts_by_hand(tmp_path):
+    """benchmarks/sparse_episode_counts.py: successes, length-1 successes (the reset's), fit
+    outcomes and the largest weight deviation, counted by hand on two seeds."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "sparse_episode_counts.py"
+    spec = importlib.util.spec_from_file_location("sparse_episode_counts", path)
+    counts = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(counts)
+    episodes = {0: "1,1.0,1.0,1.0\n51,0.0,50.0,0.0\n", 1: "50,0.0,50.0,0.0\n80,1.0,30.0,1.0\n81,1.0,1.0,1.0\n"}
+    for arm in ("td3", "ace-td3"):
+        for seed, rows in episodes.items():
+            run = tmp_path / "task" / arm / f"seed_{seed}"
+            run.mkdir(parents=True)
+            (run / "episodes.csv").write_text("step,return,length,success\n" + rows)
+            w = "0.99" if (arm, seed) == ("ace-td3", 1) else "1.0"
+            (run / "train.csv").write_text("step,causal_weight_0,causal/uniform_fits,causal/skipped_fits\n"
+                                           f"40,1.0,0.0,1.0\n90,{w},{seed}.0,1.0\n")
+    c = counts.arm_counts(tmp_path / "task" / "ace-td3")
+    assert {k: c[k] for k in ("seeds", "episodes", "successes", "length_1_successes")} == {
+        "seeds": 2, "episodes": 5, "successes": 3, "length_1_successes": 2}
+    assert (c["uniform_fits"], c["skipped_fits"]) == (1.0, 2.0)
+    assert c["max_w_dev"] == pytest.approx(0.01)
+    assert counts.identical_seeds(tmp_path / "task" / "td3", tmp_path / "task" / "ace-td3") == (2, 2)
+    text = counts.main([str(tmp_path), "--same", "td3:ace-td3"])
+    assert "| task | ace-td3 | 2 | 5 | 3 | 2 | 1 | 1 | 2 | 0.0100 |" in text
+    assert "`td3` and `ace-td3` episode logs identical in 2 of 2 seeds" in text
