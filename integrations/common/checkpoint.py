@@ -85,7 +85,7 @@ def set_rng_state(state: dict[str, Any]) -> None:
 
 
 # ------------------------------------------------------------------------- encoding
-def _encode_array(arr: np.ndarray, where: str, kind: str) -> dict[str, Any]:
+def _encode_array(arr: np.ndarray[Any, Any], where: str, kind: str) -> dict[str, Any]:
     if arr.dtype.kind not in _ARRAY_KINDS or arr.dtype.fields is not None:
         raise TypeError(
             f"checkpoint entry {where} is a numpy array of dtype {arr.dtype}: only numeric, bool and "

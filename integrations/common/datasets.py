@@ -145,13 +145,13 @@ def d4rl_reference_scores(name: str) -> tuple[float, float] | None:
     return None
 
 
-def _check_finite(name: str, value: np.ndarray) -> None:
+def _check_finite(name: str, value: np.ndarray[Any, Any]) -> None:
     if value.dtype.kind == "f" and not np.isfinite(value).all():
         bad = np.argwhere(~np.isfinite(value.reshape(len(value), -1)))[0]
         raise DatasetError(f"{name} has NaN or inf entries (first at row {int(bad[0])}): clean the dataset first")
 
 
-def _check_flags(name: str, key: str, value: np.ndarray) -> None:
+def _check_flags(name: str, key: str, value: np.ndarray[Any, Any]) -> None:
     """``terminals`` / ``timeouts``: bool, or numbers that are exactly 0 or 1."""
     if value.dtype.kind == "b":
         return
@@ -221,20 +221,20 @@ class OfflineDataset:
         array([50.])
     """
 
-    observations: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    next_observations: np.ndarray
-    terminals: np.ndarray
-    timeouts: np.ndarray
+    observations: np.ndarray[Any, Any]
+    actions: np.ndarray[Any, Any]
+    rewards: np.ndarray[Any, Any]
+    next_observations: np.ndarray[Any, Any]
+    terminals: np.ndarray[Any, Any]
+    timeouts: np.ndarray[Any, Any]
     name: str = ""
     source: str = "d4rl"
     env_id: str | None = None
     env_spec: Any = field(default=None, repr=False)
     ref_min_score: float | None = None  # validated in __post_init__: finite, ref_max_score > ref_min_score
     ref_max_score: float | None = None
-    action_low: np.ndarray | None = None
-    action_high: np.ndarray | None = None
+    action_low: np.ndarray[Any, Any] | None = None
+    action_high: np.ndarray[Any, Any] | None = None
     flatten_observations: bool = False
 
     def __post_init__(self) -> None:
@@ -293,7 +293,7 @@ class OfflineDataset:
         return int(self.actions.shape[1])
 
     # -- episodes and scores --------------------------------------------------------
-    def episode_ends(self) -> np.ndarray:
+    def episode_ends(self) -> np.ndarray[Any, Any]:
         """Indices of the last transition of each episode (terminal, timeout or end of data)."""
         ends = np.flatnonzero((self.terminals > 0) | (self.timeouts > 0))
         if len(ends) == 0 or ends[-1] != len(self) - 1:
@@ -307,18 +307,18 @@ class OfflineDataset:
             yield slice(start, int(end) + 1)
             start = int(end) + 1
 
-    def episode_returns(self) -> np.ndarray:
+    def episode_returns(self) -> np.ndarray[Any, Any]:
         """Undiscounted return of each episode of the data (float64)."""
         return np.array([self.rewards[s].sum(dtype=np.float64) for s in self.iter_episodes()])
 
-    def normalized_score(self, returns: Any) -> np.ndarray:
+    def normalized_score(self, returns: Any) -> np.ndarray[Any, Any]:
         """``100 * (R - ref_min) / (ref_max - ref_min)``; ``nan`` without reference returns."""
         r = np.asarray(returns, dtype=np.float64)
         if self.ref_min_score is None or self.ref_max_score is None:
             return np.full_like(r, np.nan)
         return 100.0 * (r - self.ref_min_score) / (self.ref_max_score - self.ref_min_score)
 
-    def state_stats(self, eps: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    def state_stats(self, eps: float = 1e-3) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
         """Per-dimension ``(mean, std + eps)`` of the observations (CORL's normalisation)."""
         return self.observations.mean(0), self.observations.std(0) + eps
 
@@ -412,7 +412,7 @@ def _minari() -> Any:
     return minari
 
 
-def _flat_obs(obs: Any, space: gym.Space) -> np.ndarray:
+def _flat_obs(obs: Any, space: gym.Space) -> np.ndarray[Any, Any]:
     if isinstance(space, gym.spaces.Dict):
         return np.concatenate([_flat_obs(obs[k], s) for k, s in space.spaces.items()], axis=1)
     if isinstance(space, gym.spaces.Box):
@@ -469,7 +469,7 @@ def load_minari(dataset_id: str) -> OfflineDataset:
     obs_space, act_space = ds.observation_space, ds.action_space
     if not isinstance(act_space, gym.spaces.Box):
         raise DatasetError(f"Minari dataset {dataset_id!r} has {act_space} actions: CQL here needs a Box")
-    cols: dict[str, list[np.ndarray]] = {k: [] for k in D4RL_KEYS}
+    cols: dict[str, list[np.ndarray[Any, Any]]] = {k: [] for k in D4RL_KEYS}
     for ep in ds.iterate_episodes():
         o = _flat_obs(ep.observations, obs_space)
         t = len(ep.rewards)
@@ -557,7 +557,7 @@ def save_minari(
 
 
 # ------------------------------------------------------------------------------------ D4RL
-def _read_arrays(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+def _read_arrays(path: Path) -> tuple[dict[str, np.ndarray[Any, Any]], dict[str, Any]]:
     suffix = path.suffix.lower()
     if suffix in (".hdf5", ".h5"):
         import h5py

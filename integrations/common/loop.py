@@ -182,9 +182,9 @@ CommonConfig = OnlineConfig
 class OffPolicyAgent(Protocol):
     """What :func:`run_off_policy` needs from an agent."""
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray: ...
+    def act(self, obs: np.ndarray[Any, Any], deterministic: bool = False) -> np.ndarray[Any, Any]: ...
 
-    def observe(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
+    def observe(self, obs: np.ndarray[Any, Any], action: np.ndarray[Any, Any], reward: float, next_obs: np.ndarray[Any, Any],
                 terminated: bool, truncated: bool, info: dict[str, Any]) -> None: ...
 
     def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
@@ -530,10 +530,10 @@ class TrainingRun:
         if self.on_checkpoint is not None:
             self.on_checkpoint(state)
 
-    def random_action(self) -> np.ndarray:
+    def random_action(self) -> np.ndarray[Any, Any]:
         return self.action_rng.uniform(self.low, self.high).astype(np.float32)
 
-    def env_step(self, action: np.ndarray, step: int) -> None:
+    def env_step(self, action: np.ndarray[Any, Any], step: int) -> None:
         """Step the environment, store the transition, feed the agent's ``observe``."""
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         if not np.isfinite(reward):
@@ -626,7 +626,7 @@ class _Loggers:
 def train_runs(
     runs: list[TrainingRun],
     cfg: OnlineConfig,
-    act: Callable[[list[np.ndarray]], list[np.ndarray]],
+    act: Callable[[list[np.ndarray[Any, Any]]], list[np.ndarray[Any, Any]]],
     update: Callable[[], list[dict[str, Any]]],
     on_checkpoint: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:

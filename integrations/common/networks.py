@@ -19,6 +19,7 @@ import contextlib
 import inspect
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -231,8 +232,8 @@ class SquashedGaussianActor(nn.Module):
         self,
         obs_dim: int,
         action_dim: int,
-        action_low: np.ndarray | float = -1.0,
-        action_high: np.ndarray | float = 1.0,
+        action_low: np.ndarray[Any, Any] | float = -1.0,
+        action_high: np.ndarray[Any, Any] | float = 1.0,
         hidden: Sequence[int] = (512, 512),
         activation: str | Sequence[str] = "relu",
         log_std_min: float = -5.0,

@@ -60,10 +60,10 @@ class NStepReplayBuffer(ReplayBuffer):
             raise ValueError("NStepReplayBuffer takes one transition at a time, in time order")
         super().add(obs, action, reward, next_obs, terminated, truncated)
 
-    def _sample_rows(self, batch_size: int) -> np.ndarray:
+    def _sample_rows(self, batch_size: int) -> np.ndarray[Any, Any]:
         return self.rng.integers(0, self.size, size=batch_size)
 
-    def _obs_tensor(self, rows: np.ndarray, field: str, device: torch.device | str) -> torch.Tensor:
+    def _obs_tensor(self, rows: np.ndarray[Any, Any], field: str, device: torch.device | str) -> torch.Tensor:
         return torch.as_tensor(getattr(self, field)[rows], device=device)
 
     def sample_nstep(self, batch_size: int, n: int = 3, gamma: float = 0.99,
@@ -152,16 +152,16 @@ class FrameStackReplayBuffer(NStepReplayBuffer):
             raise ValueError(f"frame_capacity must be >= capacity + stack = {capacity + stack}")
         self.frames = np.zeros((self.frame_capacity, *self.frame_shape), dtype=np.uint8)
         self.frames_stored = 0  # frames ever written (the next frame's index)
-        self._open: np.ndarray | None = None  # frame indices of the current episode's last obs
+        self._open: np.ndarray[Any, Any] | None = None  # frame indices of the current episode's last obs
 
-    def _check(self, x: Any, what: str) -> np.ndarray:
+    def _check(self, x: Any, what: str) -> np.ndarray[Any, Any]:
         x = np.asarray(x)
         c, h, w = self.frame_shape
         if x.shape != (self.stack * c, h, w):
             raise ValueError(f"{what} has shape {x.shape}, expected {(self.stack * c, h, w)} (stack x C, H, W)")
         return x.reshape(self.stack, c, h, w)
 
-    def _write(self, frame: np.ndarray) -> int:
+    def _write(self, frame: np.ndarray[Any, Any]) -> int:
         idx = self.frames_stored
         self.frames[idx % self.frame_capacity] = frame
         self.frames_stored += 1
@@ -178,7 +178,7 @@ class FrameStackReplayBuffer(NStepReplayBuffer):
         super().add(obs_ids, action, reward, next_ids, terminated, truncated)
         self._open = None if (terminated or truncated) else next_ids
 
-    def _sample_rows(self, batch_size: int) -> np.ndarray:
+    def _sample_rows(self, batch_size: int) -> np.ndarray[Any, Any]:
         oldest_frame = self.frames_stored - self.frame_capacity
         rows = super()._sample_rows(batch_size)
         for _ in range(100):
@@ -188,7 +188,7 @@ class FrameStackReplayBuffer(NStepReplayBuffer):
             rows[bad] = super()._sample_rows(int(bad.sum()))
         raise RuntimeError("frame ring too small for these episodes: raise frame_capacity")
 
-    def _obs_tensor(self, rows: np.ndarray, field: str, device: torch.device | str) -> torch.Tensor:
+    def _obs_tensor(self, rows: np.ndarray[Any, Any], field: str, device: torch.device | str) -> torch.Tensor:
         ids = getattr(self, field)[rows] % self.frame_capacity  # (B, stack)
         frames = self.frames[ids]  # (B, stack, C, H, W)
         b, _, c, h, w = frames.shape

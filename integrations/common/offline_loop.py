@@ -57,7 +57,7 @@ __all__ = ["OfflineAgent", "run_offline"]
 class OfflineAgent(Protocol):
     """What :func:`run_offline` needs from an agent."""
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray: ...
+    def act(self, obs: np.ndarray[Any, Any], deterministic: bool = False) -> np.ndarray[Any, Any]: ...
 
     def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
         """One gradient step; metrics as floats or 0-dim tensors (read at log time)."""

@@ -89,7 +89,7 @@ class PixelObservation(gym.ObservationWrapper):
         self.height, self.width, self.camera_id = int(height), int(width), int(camera_id)
         self.observation_space = spaces.Box(0, 255, (3, self.height, self.width), np.uint8)
 
-    def observation(self, observation: Any) -> np.ndarray:
+    def observation(self, observation: Any) -> np.ndarray[Any, Any]:
         frame = self._physics.render(height=self.height, width=self.width, camera_id=self.camera_id)
         return np.ascontiguousarray(frame.transpose(2, 0, 1))
 
@@ -115,7 +115,7 @@ class FlattenFrameStack(gym.ObservationWrapper):
         s, c, h, w = space.shape
         self.observation_space = spaces.Box(0, 255, (s * c, h, w), space.dtype)
 
-    def observation(self, observation: Any) -> np.ndarray:
+    def observation(self, observation: Any) -> np.ndarray[Any, Any]:
         obs = np.asarray(observation)
         return obs.reshape(-1, *obs.shape[2:])
 

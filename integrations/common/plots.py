@@ -70,7 +70,7 @@ def _rows(source: PathLike | Rows | None) -> list[Mapping[str, float]]:
     return list(source)
 
 
-def _column(rows: Rows, key: str) -> np.ndarray:
+def _column(rows: Rows, key: str) -> np.ndarray[Any, Any]:
     return np.array([float(r.get(key, math.nan)) for r in rows], dtype=float)
 
 
@@ -88,7 +88,7 @@ def _save(fig: Figure, path: PathLike) -> Path:
     return path
 
 
-def smooth(values: Sequence[float] | np.ndarray, window: int) -> np.ndarray:
+def smooth(values: Sequence[float] | np.ndarray[Any, Any], window: int) -> np.ndarray[Any, Any]:
     """Trailing moving average: ``out[i]`` is the mean of ``values[max(0, i-window+1) : i+1]``
     (the first points average what there is, so the line starts at the first episode).
 

@@ -534,7 +534,7 @@ class Population:
             opt: getattr(self.fused, opt) for opt in {**networks, **scalars}.values() if opt is not None}
 
     @torch.no_grad()
-    def act(self, observations: Sequence[np.ndarray]) -> list[np.ndarray]:
+    def act(self, observations: Sequence[np.ndarray[Any, Any]]) -> list[np.ndarray[Any, Any]]:
         """Every member's stochastic action for its observation, one batched forward pass;
         member ``k``'s noise from its own generator (as a ``P = 1`` run's ``act``)."""
         obs = torch.as_tensor(np.stack([np.asarray(o, dtype=np.float32) for o in observations]), device=self.device)
@@ -574,7 +574,7 @@ class MemberAgent:
     def __getattr__(self, name: str) -> Any:
         return getattr(self.agent, name)
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+    def act(self, obs: np.ndarray[Any, Any], deterministic: bool = False) -> np.ndarray[Any, Any]:
         return self.agent.act(obs, deterministic=deterministic)
 
     def observe(self, *args: Any) -> None:

@@ -66,7 +66,7 @@ UNIFORM_TOL = 1e-6
 # ----------------------------------------------------------------------------- statistics
 
 
-def _trimmed_mean_last(x: np.ndarray, proportion: float = 0.25) -> np.ndarray:
+def _trimmed_mean_last(x: np.ndarray[Any, Any], proportion: float = 0.25) -> np.ndarray[Any, Any]:
     """scipy.stats.trim_mean over the last axis: ``int(proportion * n)`` values cut at each end."""
     n = x.shape[-1]
     k = int(proportion * n)
@@ -75,7 +75,7 @@ def _trimmed_mean_last(x: np.ndarray, proportion: float = 0.25) -> np.ndarray:
     return np.sort(x, axis=-1)[..., k : n - k].mean(axis=-1)
 
 
-def _as_matrix(scores: Any, name: str = "scores") -> np.ndarray:
+def _as_matrix(scores: Any, name: str = "scores") -> np.ndarray[Any, Any]:
     """A (runs, tasks) float matrix (a 1-D array is one task); finite values only."""
     a = np.asarray(scores, dtype=float)
     if a.ndim == 1:
@@ -117,7 +117,7 @@ def optimality_gap(scores: Any, gamma: float = 1.0) -> float:
     return float(gamma - np.minimum(_as_matrix(scores), gamma).mean())
 
 
-def _batched_metrics(samples: np.ndarray, metrics: Sequence[str]) -> np.ndarray:
+def _batched_metrics(samples: np.ndarray[Any, Any], metrics: Sequence[str]) -> np.ndarray[Any, Any]:
     """Metrics of a batch of (runs, tasks) matrices ``samples[..., runs, tasks]`` -> ``(..., k)``."""
     out = []
     for name in metrics:
@@ -134,7 +134,7 @@ def _batched_metrics(samples: np.ndarray, metrics: Sequence[str]) -> np.ndarray:
     return np.stack(out, axis=-1)
 
 
-def stratified_bootstrap(scores: Any, reps: int = 2000, seed: int = 0) -> np.ndarray:
+def stratified_bootstrap(scores: Any, reps: int = 2000, seed: int = 0) -> np.ndarray[Any, Any]:
     """Stratified bootstrap resamples of a (runs, tasks, ...) array: ``(reps, runs, tasks, ...)``.
 
     Within each task the runs are drawn with replacement (``rliable.library.StratifiedBootstrap``
@@ -177,7 +177,7 @@ class Interval:
 _NAN = Interval(math.nan, math.nan, math.nan)
 
 
-def _percentile_ci(samples: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
+def _percentile_ci(samples: np.ndarray[Any, Any], size: float) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
     """The percentile interval of bootstrap samples (axis 0), as arch's ``method="percentile"``."""
     if not 0.0 < size < 1.0:
         raise ValueError(f"confidence interval size must be in (0, 1), got {size}")
@@ -213,7 +213,7 @@ def aggregate(score_dict: Mapping[str, Any], reps: int = 2000, seed: int = 0, me
     return {algo: interval_estimates(s, metrics, reps, seed, size) for algo, s in score_dict.items()}
 
 
-def _poi_batched(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+def _poi_batched(x: np.ndarray[Any, Any], y: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
     """P(X > Y) of batches ``x[..., nx, tasks]``, ``y[..., ny, tasks]`` -> ``(...,)``."""
     diff = x[..., :, None, :] - y[..., None, :, :]  # (..., nx, ny, tasks)
     per_task = ((diff > 0).astype(float) + 0.5 * (diff == 0)).mean(axis=(-3, -2))
@@ -270,7 +270,7 @@ def probability_of_improvement_tasks(xs: Sequence[Any], ys: Sequence[Any], reps:
 
 
 def iqm_curve(scores: Any, reps: int = 2000, seed: int = 0, size: float = 0.95
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              ) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any], np.ndarray[Any, Any]]:
     """IQM at every evaluation step with pointwise CIs, from a (runs, tasks, steps) array.
 
     Returns ``(point, low, high)``, each of length ``steps`` (rliable's sample-efficiency
@@ -292,7 +292,7 @@ def iqm_curve(scores: Any, reps: int = 2000, seed: int = 0, size: float = 0.95
     return point, low, high
 
 
-def score_distribution(scores: Any, taus: Any) -> np.ndarray:
+def score_distribution(scores: Any, taus: Any) -> np.ndarray[Any, Any]:
     """Performance profile: the fraction of all runs x tasks with score > tau, per tau
     (``rliable.library.create_performance_profile`` with ``use_score_distribution=True``)."""
     a = _as_matrix(scores)
@@ -301,7 +301,7 @@ def score_distribution(scores: Any, taus: Any) -> np.ndarray:
 
 
 def performance_profile(scores: Any, taus: Any, reps: int = 2000, seed: int = 0, size: float = 0.95
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                        ) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any], np.ndarray[Any, Any]]:
     """The score distribution at ``taus`` with its stratified bootstrap CI: ``(point, low, high)``."""
     a = _as_matrix(scores)
     t = np.asarray(taus, dtype=float)
@@ -397,9 +397,9 @@ class RunLog:
     algo: str
     seed: int
     path: Path
-    steps: np.ndarray
-    returns: np.ndarray
-    success: np.ndarray
+    steps: np.ndarray[Any, Any]
+    returns: np.ndarray[Any, Any]
+    success: np.ndarray[Any, Any]
     train: list[dict[str, str]] = field(default_factory=list)
 
 
@@ -526,7 +526,7 @@ def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
         # the logged weights; a uniform fit after a uniform one (or before any change) is
         # invisible, so this counts the changes seen
         changes = n_uniform = 0
-        prev: np.ndarray | None = None
+        prev: np.ndarray[Any, Any] | None = None
         for row in train:
             w = np.array([_num(row.get(c)) for c in wcols])
             if not np.isfinite(w).all():
@@ -558,7 +558,7 @@ def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- the study's scores
 
 
-def time_average(steps: np.ndarray, values: np.ndarray) -> float:
+def time_average(steps: np.ndarray[Any, Any], values: np.ndarray[Any, Any]) -> float:
     """Area under the curve divided by its step span (the value itself for one point)."""
     if len(steps) == 0:
         return math.nan
@@ -573,15 +573,15 @@ class TaskScores:
 
     env: str
     kind: str  # "success", "normalised" or "return"
-    steps: np.ndarray
+    steps: np.ndarray[Any, Any]
     #: algo -> (seeds, curves (runs, steps) of the score, raw returns (runs, steps), success (runs, steps))
-    algos: dict[str, tuple[list[int], np.ndarray, np.ndarray, np.ndarray]]
+    algos: dict[str, tuple[list[int], np.ndarray[Any, Any], np.ndarray[Any, Any], np.ndarray[Any, Any]]]
     runs: dict[str, list[RunLog]]
 
-    def final(self, algo: str) -> np.ndarray:
+    def final(self, algo: str) -> np.ndarray[Any, Any]:
         return self.algos[algo][1][:, -1]
 
-    def auc(self, algo: str) -> np.ndarray:
+    def auc(self, algo: str) -> np.ndarray[Any, Any]:
         return np.array([time_average(self.steps, c) for c in self.algos[algo][1]])
 
 
@@ -624,7 +624,7 @@ def build_tasks(runs: Sequence[RunLog], refs: Mapping[str, tuple[float, float]],
                          + (f"set by {', '.join(names)}." if names else "as their evaluation grids differ."))
         steps = np.asarray(common, dtype=np.int64)
 
-        def on_common(r: RunLog, values: np.ndarray, steps: np.ndarray = steps) -> np.ndarray:
+        def on_common(r: RunLog, values: np.ndarray[Any, Any], steps: np.ndarray[Any, Any] = steps) -> np.ndarray[Any, Any]:
             index = {int(s): i for i, s in enumerate(r.steps.tolist())}
             return np.array([values[index[int(s)]] for s in steps])
 
@@ -647,7 +647,7 @@ def build_tasks(runs: Sequence[RunLog], refs: Mapping[str, tuple[float, float]],
         bad = [f"{r.algo} seed {r.seed}" for r in env_runs if not np.isfinite(returns[id(r)]).all()]
         if bad and kind != "success":
             notes.append(f"{env}: non-finite evaluation return in {', '.join(bad)}; those runs are left out.")
-        algos: dict[str, tuple[list[int], np.ndarray, np.ndarray, np.ndarray]] = {}
+        algos: dict[str, tuple[list[int], np.ndarray[Any, Any], np.ndarray[Any, Any], np.ndarray[Any, Any]]] = {}
         kept: dict[str, list[RunLog]] = {}
         for r in sorted(env_runs, key=lambda r: (r.algo, r.seed)):
             if kind != "success" and not np.isfinite(returns[id(r)]).all():
@@ -678,7 +678,7 @@ def build_tasks(runs: Sequence[RunLog], refs: Mapping[str, tuple[float, float]],
 # ----------------------------------------------------------------------------- the report
 
 
-def _mean_std(values: np.ndarray) -> tuple[float, float]:
+def _mean_std(values: np.ndarray[Any, Any]) -> tuple[float, float]:
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     if v.size == 0:
@@ -690,14 +690,14 @@ def _digits(kind: str) -> int:
     return 1 if kind == "return" else 2
 
 
-def _cell_stats(scores: np.ndarray, kind: str, reps: int, seed: int) -> dict[str, Interval]:
+def _cell_stats(scores: np.ndarray[Any, Any], kind: str, reps: int, seed: int) -> dict[str, Interval]:
     metrics = METRICS if kind in COMPARABLE else ("iqm", "mean", "median")
     stats = interval_estimates(scores[:, None], metrics, reps, seed)
     return {m: stats.get(m, _NAN) for m in METRICS}
 
 
 def _aggregate_matrix(tasks: Sequence[TaskScores], algo: str, which: str, notes: list[str] | None
-                      ) -> tuple[np.ndarray, list[list[int]]] | None:
+                      ) -> tuple[np.ndarray[Any, Any], list[list[int]]] | None:
     """(runs, tasks) matrix of ``algo`` over ``tasks``; tasks must share the number of runs,
     so each task keeps its first ``min`` seeds (noted)."""
     if not all(algo in t.algos for t in tasks):
@@ -769,7 +769,7 @@ def _plot(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores], algos: 
         return []
     colors = {a: f"C{i}" for i, a in enumerate(algos)}
     panels: list[tuple[str, str, list[TaskScores]]] = [(t.env, KINDS[t.kind], [t]) for t in tasks]
-    agg_steps: np.ndarray | None = None
+    agg_steps: np.ndarray[Any, Any] | None = None
     if len(comparable) >= 2:
         shared = sorted(set.intersection(*(set(t.steps.tolist()) for t in comparable)))
         if len(shared) >= 2:

@@ -93,7 +93,7 @@ class RunningMeanStd:
         """``sqrt(var)``."""
         return self.var.sqrt()
 
-    def update(self, x: torch.Tensor | np.ndarray) -> None:
+    def update(self, x: torch.Tensor | np.ndarray[Any, Any]) -> None:
         """Fold a batch ``x`` of shape ``(n, *shape)`` (or one value of shape ``shape``) in."""
         x = torch.as_tensor(x, device=self.device).to(self.dtype)
         if x.shape == self.shape:
@@ -183,7 +183,7 @@ class RND:
         self._last: dict[str, torch.Tensor] = {}
 
     # -- normalisation -----------------------------------------------------------------
-    def observe(self, obs: torch.Tensor | np.ndarray) -> None:
+    def observe(self, obs: torch.Tensor | np.ndarray[Any, Any]) -> None:
         """Fold observations (one ``(obs_dim,)`` or a batch ``(n, obs_dim)``) into the
         running observation statistics (the paper: every observation the agent sees)."""
         x = obs if isinstance(obs, torch.Tensor) else torch.as_tensor(np.asarray(obs, dtype=np.float32))

@@ -37,7 +37,7 @@ def _positive_int(value: Any, what: str) -> int:
     return int(value)
 
 
-class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
+class DMCEnv(gym.Env[np.ndarray[Any, Any], np.ndarray[Any, Any]]):
     """A DeepMind Control suite task as a gymnasium environment.
 
     * observation: the dm_control observation dict flattened (each entry raveled,
@@ -103,12 +103,12 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         """The wrapped ``dm_control.rl.control.Environment``."""
         return self._env
 
-    def _flatten(self, observation: Mapping[str, Any]) -> np.ndarray:
+    def _flatten(self, observation: Mapping[str, Any]) -> np.ndarray[Any, Any]:
         return np.concatenate(
             [np.asarray(observation[k], dtype=np.float32).reshape(-1) for k in self._obs_keys]
         )
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray[Any, Any], dict[str, Any]]:
         super().reset(seed=seed)
         if seed is not None:
             self._env.task.random.seed(seed)
@@ -117,7 +117,7 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         self._needs_reset = False
         return self._flatten(time_step.observation), {}
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: np.ndarray[Any, Any]) -> tuple[np.ndarray[Any, Any], float, bool, bool, dict[str, Any]]:
         if self._needs_reset:
             raise RuntimeError("DMCEnv.step called before reset() or after the episode ended")
         action = np.asarray(action, dtype=np.float64)

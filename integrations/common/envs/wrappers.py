@@ -74,7 +74,7 @@ class Float32Observation(gym.ObservationWrapper):
             high = space.high.astype(np.float32).reshape(-1)
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
 
-    def observation(self, observation: Any) -> np.ndarray:
+    def observation(self, observation: Any) -> np.ndarray[Any, Any]:
         return np.asarray(observation, dtype=np.float32).reshape(-1)
 
 
@@ -116,7 +116,7 @@ class DictObservationPart(gym.ObservationWrapper):
             dtype=np.float64,
         )
 
-    def observation(self, observation: Any) -> np.ndarray:
+    def observation(self, observation: Any) -> np.ndarray[Any, Any]:
         return np.concatenate([np.asarray(observation[k], dtype=np.float64).reshape(-1) for k in self.keys])
 
 
