@@ -116,7 +116,7 @@ def _encode(obj: Any, where: str) -> Any:
             return obj
         out = type(obj)(items)
         if type(obj) is OrderedDict and hasattr(obj, "_metadata"):  # nn.Module.state_dict()
-            out._metadata = obj._metadata  # type: ignore[attr-defined]
+            out._metadata = obj._metadata
         return out
     if type(obj) in (list, tuple, set, frozenset):
         items = [_encode(v, f"{where}[{i}]") for i, v in enumerate(obj)]
@@ -154,7 +154,7 @@ def _decode(obj: Any, path: Path) -> Any:
             return obj
         out = type(obj)(items)
         if hasattr(obj, "_metadata"):
-            out._metadata = obj._metadata  # type: ignore[attr-defined]
+            out._metadata = obj._metadata
         return out
     if type(obj) in (list, tuple, set, frozenset):
         items = [_decode(v, path) for v in obj]

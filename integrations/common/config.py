@@ -214,7 +214,7 @@ def _base_type(tp: Any) -> tuple[Any, bool]:
 
 
 @functools.cache
-def _fields(cls: type) -> tuple[tuple[dataclasses.Field, Any, bool], ...]:
+def _fields(cls: type) -> tuple[tuple[dataclasses.Field[Any], Any, bool], ...]:
     """``(field, scalar type, optional)`` of every field of the dataclass ``cls`` (cached:
     :func:`validate` runs at every construction)."""
     hints = typing.get_type_hints(cls)
@@ -263,7 +263,7 @@ def _problems(cls: type, values: Mapping[str, Any], name: Callable[[str], str]) 
             typed_ok[f.name] = False
             continue
         bounds: Bounds | None = f.metadata.get("bounds")
-        if bounds is not None and not bounds.contains(value):
+        if bounds is not None and not bounds.contains(typing.cast(float, value)):  # a Real, by the check above
             why = f" ({bounds.reason})" if bounds.reason else ""
             out.append((ValueError, f"{name(f.name)} must be {bounds.describe()}{why}, got {value}"))
     for f, _, _ in specs:
@@ -334,7 +334,7 @@ class Presets:
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Any:
         self = super().__new__(cls)
-        names = [f.name for f in dataclasses.fields(cls) if f.init] if dataclasses.is_dataclass(cls) else []
+        names: list[str] = [f.name for f in dataclasses.fields(cls) if f.init] if dataclasses.is_dataclass(cls) else []
         object.__setattr__(self, "_explicit_fields", frozenset(names[: len(args)]) | frozenset(kwargs))
         return self
 
@@ -410,7 +410,8 @@ def build_parser(cls: type, description: str | None = None) -> argparse.Argument
     table: Mapping[str, Mapping[str, Any]] = getattr(cls, "PRESETS", {})
     for f, tp, optional in _fields(cls):
         name = _cli_name(f.name)
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        # mypy does not narrow default_factory from the default's test (a field has one or the other)
+        default = f.default if f.default is not dataclasses.MISSING else typing.cast(Callable[[], Any], f.default_factory)()
         help_text = f.metadata.get("help", "")
         bounds: Bounds | None = f.metadata.get("bounds")
         if bounds is not None and bounds.bounded:
@@ -451,7 +452,7 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: s
     parser = build_parser(cls, description)
     args = parser.parse_args(argv)
     detector = build_parser(cls, description)  # the same flags, with no defaults: what was given
-    detector.set_defaults(**{f.name: _UNSET for f in dataclasses.fields(cls)})
+    detector.set_defaults(**{f.name: _UNSET for f in dataclasses.fields(typing.cast(type, cls))})
     given = {k for k, v in vars(detector.parse_args(argv)).items() if v is not _UNSET}
     try:
         return cls(**{k: v for k, v in vars(args).items() if k in given})

@@ -159,7 +159,8 @@ class FrameStackReplayBuffer(NStepReplayBuffer):
         c, h, w = self.frame_shape
         if x.shape != (self.stack * c, h, w):
             raise ValueError(f"{what} has shape {x.shape}, expected {(self.stack * c, h, w)} (stack x C, H, W)")
-        return x.reshape(self.stack, c, h, w)
+        frames: np.ndarray[Any, Any] = x.reshape(self.stack, c, h, w)
+        return frames
 
     def _write(self, frame: np.ndarray[Any, Any]) -> int:
         idx = self.frames_stored

@@ -104,7 +104,8 @@ def smooth(values: Sequence[float] | np.ndarray[Any, Any], window: int) -> np.nd
     c = np.cumsum(np.insert(v, 0, 0.0))
     idx = np.arange(1, v.size + 1)
     lo = np.maximum(0, idx - window)
-    return (c[idx] - c[lo]) / (idx - lo)
+    out: np.ndarray[Any, Any] = (c[idx] - c[lo]) / (idx - lo)
+    return out
 
 
 def count_increases(rows: Rows, key: str) -> list[float]:
@@ -187,6 +188,7 @@ def learning_curve_figure(
     if not evals and not episodes:
         return None
     plt = _pyplot()
+    fig: Figure
     fig, ax = plt.subplots(figsize=(7, 4))
     if episodes:
         steps, ret = _column(episodes, "step"), _column(episodes, "return")
@@ -239,6 +241,7 @@ def causal_weights_figure(
     train = _rows(train_csv)
     plt = _pyplot()
     dim = w.shape[1]
+    fig: Figure
     fig, ax = plt.subplots(figsize=(7, 4))
     if dim > HEATMAP_ABOVE:
         # cell edges halfway between the fits (the first and last as wide as their neighbours)
@@ -279,6 +282,7 @@ def dormancy_figure(
         return None
     rows_k = [r for r in rows if math.isfinite(float(r.get(key, math.nan)))]
     plt = _pyplot()
+    fig: Figure
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.plot(_column(rows_k, "step"), _column(rows_k, key), color="tab:purple", marker=".", label="gradient dormancy",
             gid="dormancy")

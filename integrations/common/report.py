@@ -72,7 +72,8 @@ def _trimmed_mean_last(x: np.ndarray[Any, Any], proportion: float = 0.25) -> np.
     k = int(proportion * n)
     if n - 2 * k <= 0:
         raise ValueError(f"cannot trim {k} values from each end of {n}")
-    return np.sort(x, axis=-1)[..., k : n - k].mean(axis=-1)
+    out: np.ndarray[Any, Any] = np.sort(x, axis=-1)[..., k : n - k].mean(axis=-1)
+    return out
 
 
 def _as_matrix(scores: Any, name: str = "scores") -> np.ndarray[Any, Any]:
@@ -149,7 +150,8 @@ def stratified_bootstrap(scores: Any, reps: int = 2000, seed: int = 0) -> np.nda
     rng = np.random.default_rng(seed)
     runs, tasks = a.shape[:2]
     idx = rng.integers(0, runs, size=(reps, runs, tasks))
-    return a[idx, np.arange(tasks)[None, None, :]]
+    out: np.ndarray[Any, Any] = a[idx, np.arange(tasks)[None, None, :]]
+    return out
 
 
 @dataclass(frozen=True)
@@ -217,7 +219,8 @@ def _poi_batched(x: np.ndarray[Any, Any], y: np.ndarray[Any, Any]) -> np.ndarray
     """P(X > Y) of batches ``x[..., nx, tasks]``, ``y[..., ny, tasks]`` -> ``(...,)``."""
     diff = x[..., :, None, :] - y[..., None, :, :]  # (..., nx, ny, tasks)
     per_task = ((diff > 0).astype(float) + 0.5 * (diff == 0)).mean(axis=(-3, -2))
-    return per_task.mean(axis=-1)
+    out: np.ndarray[Any, Any] = per_task.mean(axis=-1)
+    return out
 
 
 def probability_of_improvement(x: Any, y: Any) -> float:
@@ -297,7 +300,8 @@ def score_distribution(scores: Any, taus: Any) -> np.ndarray[Any, Any]:
     (``rliable.library.create_performance_profile`` with ``use_score_distribution=True``)."""
     a = _as_matrix(scores)
     t = np.asarray(taus, dtype=float)
-    return (a.ravel()[None, :] > t[:, None]).mean(axis=1)
+    out: np.ndarray[Any, Any] = (a.ravel()[None, :] > t[:, None]).mean(axis=1)
+    return out
 
 
 def performance_profile(scores: Any, taus: Any, reps: int = 2000, seed: int = 0, size: float = 0.95
@@ -811,7 +815,7 @@ def _plot(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores], algos: 
     # performance profiles of the final scores
     fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.6), squeeze=False)
     for ax, (title, kind, group) in zip(axes[0], panels, strict=True):
-        mats = {a: m[0] for a in algos if (m := _aggregate_matrix(group, a, "final", None)) is not None}
+        mats = {a: mat[0] for a in algos if (mat := _aggregate_matrix(group, a, "final", None)) is not None}
         if not mats:
             continue
         values = np.concatenate([m.ravel() for m in mats.values()])
