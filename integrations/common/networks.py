@@ -128,11 +128,14 @@ class EnsembleLinear(nn.Module):
         :func:`ace_plug.gradient_dormancy` (each member is one layer of Definition 3.1)."""
         if self.weight.grad is None:
             return None
-        return torch.linalg.vector_norm(self.weight.grad, dim=1)
+        norms: torch.Tensor = torch.linalg.vector_norm(self.weight.grad, dim=1)
+        return norms
 
     def forward(self, x: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
         """``(B, in)`` (shared input) or ``(E', B, in)`` -> ``(E', B, out)``; ``members``: indices
         of the members to evaluate (``E' = len(members)``), all ``E`` when None."""
+        weight: torch.Tensor
+        bias: torch.Tensor
         weight, bias = self.weight, self.bias
         if members is not None:
             weight, bias = weight.index_select(0, members), bias.index_select(0, members)
@@ -195,10 +198,12 @@ class EnsembleCritic(nn.Module):
             if p != self.population:
                 raise ValueError(f"a population critic of {self.population} agents got inputs of {p}")
             x = x.unsqueeze(1).expand(p, self.ensemble_size, b, x.shape[-1]).reshape(p * self.ensemble_size, b, -1)
-            return self.net(x).view(p, self.ensemble_size, b).float()
+            q: torch.Tensor = self.net(x)
+            return q.view(p, self.ensemble_size, b).float()
         # .float(): float32 out of a bf16 autocast region (--precision bf16); a no-op on float32
         if members is None:
-            return self.net(torch.cat([obs, action], dim=-1)).squeeze(-1).float()
+            q_all: torch.Tensor = self.net(torch.cat([obs, action], dim=-1))
+            return q_all.squeeze(-1).float()
         x = torch.cat([obs, action], dim=-1)
         for layer in self.net:
             x = layer(x, members) if isinstance(layer, EnsembleLinear) else layer(x)
@@ -227,6 +232,9 @@ class SquashedGaussianActor(nn.Module):
         >>> [type(m).__name__ for m in actor.trunk], actor.mean_head.out_features
         (['Linear', 'ELU', 'Linear', 'ReLU', 'Linear', 'ReLU'], 2)
     """
+
+    action_scale: torch.Tensor  # buffers (register_buffer in __init__)
+    action_bias: torch.Tensor
 
     def __init__(
         self,
@@ -378,8 +386,8 @@ def init_weights_(module: nn.Module, scheme: str = "default") -> nn.Module:
 @torch.no_grad()
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """Polyak averaging ``target <- (1 - tau) target + tau source`` (in place)."""
-    tgt = list(target.parameters())
-    src = list(source.parameters())
+    tgt: list[torch.Tensor] = list(target.parameters())
+    src: list[torch.Tensor] = list(source.parameters())
     torch._foreach_lerp_(tgt, src, tau)
 
 

@@ -198,7 +198,8 @@ class RND:
     # -- the bonus ---------------------------------------------------------------------
     def _error(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.normalize_obs(obs)
-        return (self.predictor(x) - self.target(x)).square().mean(dim=-1)
+        err: torch.Tensor = (self.predictor(x) - self.target(x)).square().mean(dim=-1)
+        return err
 
     @torch.no_grad()
     def prediction_error(self, obs: torch.Tensor) -> torch.Tensor:
@@ -225,7 +226,7 @@ class RND:
         """One Adam step of the predictor on ``mean_B prediction_error(obs)``; returns the loss (detached)."""
         loss = self._error(obs).mean()
         self.opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.backward()  # type: ignore[no-untyped-call]  # torch 2.13's Tensor.backward has no annotations
         self.opt.step()
         self.train_steps += 1
         self._last["loss"] = loss.detach()

@@ -14,7 +14,7 @@ from __future__ import annotations
 import difflib
 import warnings
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -64,7 +64,7 @@ class DMCEnv(gym.Env[np.ndarray[Any, Any], np.ndarray[Any, Any]]):
         SuiteUnavailableError: dm_control is not installed.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": []}  # gym.Env declares it an instance variable
 
     def __init__(
         self,
