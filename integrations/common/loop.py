@@ -43,6 +43,7 @@ import signal
 import sys
 import threading
 import time
+import typing
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -179,6 +180,12 @@ class OnlineConfig(RunConfig):
 CommonConfig = OnlineConfig
 
 
+class _Acts(Protocol):
+    """What :func:`evaluate` needs from an agent (an :class:`OffPolicyAgent`, an offline agent)."""
+
+    def act(self, obs: np.ndarray[Any, Any], deterministic: bool = False) -> np.ndarray[Any, Any]: ...
+
+
 class OffPolicyAgent(Protocol):
     """What :func:`run_off_policy` needs from an agent."""
 
@@ -246,7 +253,7 @@ def _success(info: dict[str, Any]) -> bool | None:
     return None
 
 
-def evaluate(agent: OffPolicyAgent, env: gym.Env, episodes: int, seed: int) -> dict[str, float]:
+def evaluate(agent: _Acts, env: gym.Env, episodes: int, seed: int) -> dict[str, float]:
     """Deterministic-policy episodes: mean/std return, mean length, success rate (nan if
     the environment reports no success)."""
     returns, lengths, successes = [], [], []
@@ -509,8 +516,12 @@ class TrainingRun:
         self.logger = RunLogger(self.out, resume_step=self.step if resumed else None, wandb=wandb_options(cfg))
         (self.out / "config.json").write_text(_to_json(cfg))
         self.saved_at = -1
-        self.low, self.high = self.env.action_space.low, self.env.action_space.high
+        box = typing.cast(gym.spaces.Box, self.env.action_space)  # the loops act in continuous (Box) spaces
+        self.low: np.ndarray[Any, Any]
+        self.high: np.ndarray[Any, Any]
+        self.low, self.high = box.low, box.high
         self.obs, _ = self.env.reset(seed=_episode_seed(cfg.seed, self.episode))
+        self.ep_success: bool | None
         self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
         self.last_return = math.nan
         self.metrics: dict[str, Any] = {}
@@ -531,12 +542,13 @@ class TrainingRun:
             self.on_checkpoint(state)
 
     def random_action(self) -> np.ndarray[Any, Any]:
-        return self.action_rng.uniform(self.low, self.high).astype(np.float32)
+        action: np.ndarray[Any, Any] = self.action_rng.uniform(self.low, self.high).astype(np.float32)
+        return action
 
     def env_step(self, action: np.ndarray[Any, Any], step: int) -> None:
         """Step the environment, store the transition, feed the agent's ``observe``."""
         next_obs, reward, terminated, truncated, info = self.env.step(action)
-        if not np.isfinite(reward):
+        if not np.isfinite(typing.cast(float, reward)):  # gym's SupportsFloat: a Python or numpy number
             raise ValueError(
                 f"{self.cfg.env} returned a non-finite reward {reward!r} at step {step}: refusing to "
                 "store it (it would turn every value estimate into NaN)"
@@ -610,6 +622,12 @@ def recover_checkpoints(paths: list[Path]) -> None:
                 n.unlink()
     print(("finished" if complete else "undid") + f" an interrupted checkpoint commit of {len(paths)} members",
           file=sys.stderr)
+
+
+class _Closable(Protocol):
+    """What :func:`interruptible` closes at the end: a :class:`RunLogger` or :class:`_Loggers`."""
+
+    def close(self) -> None: ...
 
 
 class _Loggers:
@@ -695,7 +713,7 @@ def train_runs(
 
 
 @contextmanager
-def interruptible(checkpoint: Callable[[], None], bar: Any, logger: RunLogger, path: Path | None = None,
+def interruptible(checkpoint: Callable[[], None], bar: Any, logger: _Closable, path: Path | None = None,
                    unit: str = "step") -> Iterator[_StopSignals]:
     """The body of a training loop (shared by the online and offline loops): SIGINT,
     SIGTERM and SIGHUP handled as the module docstring says (the loop calls
@@ -713,7 +731,7 @@ def interruptible(checkpoint: Callable[[], None], bar: Any, logger: RunLogger, p
     stop.redeliver()
 
 
-def progress_bar(cfg: RunConfig, step: int, unit: str = "step", label: str | None = None):
+def progress_bar(cfg: RunConfig, step: int, unit: str = "step", label: str | None = None) -> Any:
     """The live tqdm bar of a loop (None with ``--no-progress``), ``"<algo> <label or env>"``."""
     if not cfg.progress:
         return None

@@ -140,6 +140,7 @@ def run_offline(
         saved_at = step
 
     def run_eval() -> dict[str, float]:
+        assert eval_env is not None  # called only when there is one
         ev = evaluate(agent, eval_env, cfg.eval_episodes, cfg.seed + 10_000)
         score = float(normalized_score(ev["return_mean"]))
         ev["normalized_score"] = score
