@@ -66,7 +66,7 @@ import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -169,7 +169,7 @@ def _check_flags(name: str, key: str, value: np.ndarray[Any, Any]) -> None:
 
 def _check_references(name: str, ref_min: Any, ref_max: Any) -> tuple[float | None, float | None]:
     """Reference returns as floats: each finite when given, ``ref_max > ref_min`` when both are."""
-    out = []
+    out: list[float | None] = []
     for key, v in (("ref_min_score", ref_min), ("ref_max_score", ref_max)):
         if v is None:
             out.append(None)
@@ -347,10 +347,11 @@ class OfflineDataset:
             raise DatasetError(
                 f"dataset {self.name!r} names no environment to evaluate in: pass one (--eval-env)"
             )
-        if int(np.prod(env.observation_space.shape)) != self.obs_dim:
+        # cast: gym types Space.shape Optional; the Box / Dict spaces of a dataset have one
+        if int(np.prod(cast(tuple[int, ...], env.observation_space.shape))) != self.obs_dim:
             raise DatasetError(
                 f"environment {env.spec.id if env.spec else env} has observations of size "
-                f"{int(np.prod(env.observation_space.shape))}, the dataset {self.obs_dim}"
+                f"{int(np.prod(cast(tuple[int, ...], env.observation_space.shape)))}, the dataset {self.obs_dim}"
             )
         return env
 
@@ -412,7 +413,7 @@ def _minari() -> Any:
     return minari
 
 
-def _flat_obs(obs: Any, space: gym.Space) -> np.ndarray[Any, Any]:
+def _flat_obs(obs: Any, space: gym.Space[Any]) -> np.ndarray[Any, Any]:
     if isinstance(space, gym.spaces.Dict):
         return np.concatenate([_flat_obs(obs[k], s) for k, s in space.spaces.items()], axis=1)
     if isinstance(space, gym.spaces.Box):
@@ -620,7 +621,7 @@ def load_d4rl(path: str | os.PathLike[str], env_id: str | None = None) -> Offlin
         ref_min, ref_max = found if found is not None else (None, None)
     low, high = attrs.get("action_low"), attrs.get("action_high")
     return OfflineDataset(
-        **{k: arrays[k] for k in D4RL_KEYS}, name=str(attrs.get("name") or path), source="d4rl", env_id=env_id,
+        **cast(dict[str, Any], {k: arrays[k] for k in D4RL_KEYS}), name=str(attrs.get("name") or path), source="d4rl", env_id=env_id,
         ref_min_score=ref_min, ref_max_score=ref_max,  # checked (finite, max > min) by OfflineDataset
         action_low=None if low is None else np.asarray(low), action_high=None if high is None else np.asarray(high),
     )
