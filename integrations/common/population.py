@@ -43,7 +43,7 @@ import random
 from collections.abc import Callable, Iterator, MutableMapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -116,7 +116,8 @@ def stack_modules(members: Sequence[nn.Module]) -> nn.Module:
     fused = copy.deepcopy(first)
     with torch.no_grad(), torch.random.fork_rng(devices=[]):  # building layers must not draw from the global RNG
         for name in names:
-            layers = [m.get_submodule(name) for m in members]
+            # _batched_layers names the nn.Linear and EnsembleLinear layers
+            layers = [cast("nn.Linear | EnsembleLinear", m.get_submodule(name)) for m in members]
             ref = layers[0]
             if getattr(ref, "bias", None) is None:
                 raise ValueError(f"linear layer {name!r} has no bias: cannot batch it")
@@ -140,7 +141,7 @@ def stack_modules(members: Sequence[nn.Module]) -> nn.Module:
             else:
                 setattr(parent, child, new)
     if hasattr(fused, "population"):
-        fused.population = p
+        cast(Any, fused).population = p  # an EnsembleCritic's int (Module.__setattr__ is typed for tensors, modules)
     return fused
 
 
@@ -156,9 +157,11 @@ def bind_members(fused: nn.Module, members: Sequence[nn.Module]) -> list[MemberL
     links: list[MemberLink] = []
     single = isinstance(fused, EnsembleLinear) and not isinstance(members[0], EnsembleLinear)
     for name in _batched_layers(members[0]):
-        fused_layer = fused if single else fused.get_submodule(name)
+        # stack_modules made every layer _batched_layers names an EnsembleLinear
+        fused_layer = cast(EnsembleLinear, fused if single else fused.get_submodule(name))
         for k, m in enumerate(members):
-            layer = m.get_submodule(name)
+            layer = cast("nn.Linear | EnsembleLinear", m.get_submodule(name))
+            pairs: list[tuple[torch.Tensor, torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]]
             if isinstance(layer, EnsembleLinear):
                 e = layer.ensemble_size
 
@@ -167,8 +170,14 @@ def bind_members(fused: nn.Module, members: Sequence[nn.Module]) -> list[MemberL
 
                 pairs = [(layer.weight, fused_layer.weight, view), (layer.bias, fused_layer.bias, view)]
             else:
-                pairs = [(layer.weight, fused_layer.weight, lambda t, k=k: t[k].t()),
-                         (layer.bias, fused_layer.bias, lambda t, k=k: t[k, 0])]
+
+                def weight_view(t: torch.Tensor, k: int = k) -> torch.Tensor:
+                    return t[k].t()
+
+                def bias_view(t: torch.Tensor, k: int = k) -> torch.Tensor:
+                    return t[k, 0]
+
+                pairs = [(layer.weight, fused_layer.weight, weight_view), (layer.bias, fused_layer.bias, bias_view)]
             for member_p, fused_p, v in pairs:
                 member_p.data = v(fused_p.data)
                 links.append(MemberLink(member_p, fused_p, v, k))
@@ -210,7 +219,7 @@ class PopulationAdam(torch.optim.Optimizer):
                                      f"{self.population} members")
 
     def _state(self, p: torch.Tensor) -> dict[str, Any]:
-        state = self.state[p]
+        state: dict[str, Any] = self.state[p]
         if not state:
             n = self.population
             state["step"] = np.zeros(n)  # one step count per member (float64, as torch's Python-side count)
@@ -276,7 +285,7 @@ class PopulationAdam(torch.optim.Optimizer):
         state["step"][member] = 0.0
 
 
-class FusedOptimizerState(MutableMapping):
+class FusedOptimizerState(MutableMapping[torch.Tensor, dict[str, torch.Tensor]]):
     """A member optimiser's ``state``, read from and written to a :class:`PopulationAdam`.
 
     Installed as ``member_optimizer.state`` (a ``torch.optim.Adam`` built by the member and
@@ -298,7 +307,7 @@ class FusedOptimizerState(MutableMapping):
         if link is None:
             return False
         state = self.fused.state.get(link.fused)
-        return bool(state) and float(state["step"][link.index]) > 0
+        return state is not None and bool(state) and float(state["step"][link.index]) > 0
 
     def __getitem__(self, p: Any) -> dict[str, torch.Tensor]:
         if p not in self:
@@ -465,7 +474,11 @@ def fuse_agents(members: Sequence[Any], networks: dict[str, str | None], scalars
         links = []
         for k, v in enumerate(values):
             v.data = stacked.data[k, 0]
-            links.append(MemberLink(v, stacked, lambda t, k=k: t[k, 0], k))
+
+            def scalar_view(t: torch.Tensor, k: int = k) -> torch.Tensor:
+                return t[k, 0]
+
+            links.append(MemberLink(v, stacked, scalar_view, k))
         setattr(fused, attr, stacked)
         parts.links[attr] = links
         if opt_attr is not None:
@@ -575,20 +588,24 @@ class MemberAgent:
         return getattr(self.agent, name)
 
     def act(self, obs: np.ndarray[Any, Any], deterministic: bool = False) -> np.ndarray[Any, Any]:
-        return self.agent.act(obs, deterministic=deterministic)
+        action: np.ndarray[Any, Any] = self.agent.act(obs, deterministic=deterministic)
+        return action
 
     def observe(self, *args: Any) -> None:
         self.agent.observe(*args)
 
     def progress(self) -> dict[str, Any]:
-        return self.agent.progress()
+        progress: dict[str, Any] = self.agent.progress()
+        return progress
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:
-        return self.agent.causal_history()
+        history: tuple[list[int], list[list[float]]] = self.agent.causal_history()
+        return history
 
     def state_dict(self) -> dict[str, Any]:
         self.population.sync_counters()
-        return _cloned(self.agent.state_dict())
+        state: dict[str, Any] = _cloned(self.agent.state_dict())
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         pop = self.population
@@ -642,8 +659,11 @@ def train_population(cfg: Any, build: Callable[[Any], tuple[Any, Any, Any, Repla
         def rng_set(state: dict[str, Any], gen: torch.Generator = gen) -> None:
             gen.set_state(state["torch"])
 
+        def seed_streams(s: int, gen: torch.Generator = gen) -> None:
+            gen.manual_seed(s)
+
         runs.append(TrainingRun(pop.member_agent(k), env, eval_env, buffer, mc,
-                                seed_streams=lambda s, gen=gen: gen.manual_seed(s), rng_get=rng_get, rng_set=rng_set))
+                                seed_streams=seed_streams, rng_get=rng_get, rng_set=rng_set))
     seed_everything(cfg.seed)
     try:
         summaries = train_runs(runs, cfg, act=pop.act, update=pop.update)
