@@ -57,7 +57,7 @@ __all__ = ["OfflineAgent", "run_offline"]
 class OfflineAgent(Protocol):
     """What :func:`run_offline` needs from an agent."""
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray: ...
+    def act(self, obs: np.ndarray[Any, Any], deterministic: bool = False) -> np.ndarray[Any, Any]: ...
 
     def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
         """One gradient step; metrics as floats or 0-dim tensors (read at log time)."""
@@ -140,6 +140,7 @@ def run_offline(
         saved_at = step
 
     def run_eval() -> dict[str, float]:
+        assert eval_env is not None  # called only when there is one
         ev = evaluate(agent, eval_env, cfg.eval_episodes, cfg.seed + 10_000)
         score = float(normalized_score(ev["return_mean"]))
         ev["normalized_score"] = score

@@ -70,7 +70,7 @@ def _rows(source: PathLike | Rows | None) -> list[Mapping[str, float]]:
     return list(source)
 
 
-def _column(rows: Rows, key: str) -> np.ndarray:
+def _column(rows: Rows, key: str) -> np.ndarray[Any, Any]:
     return np.array([float(r.get(key, math.nan)) for r in rows], dtype=float)
 
 
@@ -88,7 +88,7 @@ def _save(fig: Figure, path: PathLike) -> Path:
     return path
 
 
-def smooth(values: Sequence[float] | np.ndarray, window: int) -> np.ndarray:
+def smooth(values: Sequence[float] | np.ndarray[Any, Any], window: int) -> np.ndarray[Any, Any]:
     """Trailing moving average: ``out[i]`` is the mean of ``values[max(0, i-window+1) : i+1]``
     (the first points average what there is, so the line starts at the first episode).
 
@@ -104,7 +104,8 @@ def smooth(values: Sequence[float] | np.ndarray, window: int) -> np.ndarray:
     c = np.cumsum(np.insert(v, 0, 0.0))
     idx = np.arange(1, v.size + 1)
     lo = np.maximum(0, idx - window)
-    return (c[idx] - c[lo]) / (idx - lo)
+    out: np.ndarray[Any, Any] = (c[idx] - c[lo]) / (idx - lo)
+    return out
 
 
 def count_increases(rows: Rows, key: str) -> list[float]:
@@ -187,6 +188,7 @@ def learning_curve_figure(
     if not evals and not episodes:
         return None
     plt = _pyplot()
+    fig: Figure
     fig, ax = plt.subplots(figsize=(7, 4))
     if episodes:
         steps, ret = _column(episodes, "step"), _column(episodes, "return")
@@ -239,6 +241,7 @@ def causal_weights_figure(
     train = _rows(train_csv)
     plt = _pyplot()
     dim = w.shape[1]
+    fig: Figure
     fig, ax = plt.subplots(figsize=(7, 4))
     if dim > HEATMAP_ABOVE:
         # cell edges halfway between the fits (the first and last as wide as their neighbours)
@@ -279,6 +282,7 @@ def dormancy_figure(
         return None
     rows_k = [r for r in rows if math.isfinite(float(r.get(key, math.nan)))]
     plt = _pyplot()
+    fig: Figure
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.plot(_column(rows_k, "step"), _column(rows_k, key), color="tab:purple", marker=".", label="gradient dormancy",
             gid="dormancy")

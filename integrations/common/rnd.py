@@ -93,7 +93,7 @@ class RunningMeanStd:
         """``sqrt(var)``."""
         return self.var.sqrt()
 
-    def update(self, x: torch.Tensor | np.ndarray) -> None:
+    def update(self, x: torch.Tensor | np.ndarray[Any, Any]) -> None:
         """Fold a batch ``x`` of shape ``(n, *shape)`` (or one value of shape ``shape``) in."""
         x = torch.as_tensor(x, device=self.device).to(self.dtype)
         if x.shape == self.shape:
@@ -183,7 +183,7 @@ class RND:
         self._last: dict[str, torch.Tensor] = {}
 
     # -- normalisation -----------------------------------------------------------------
-    def observe(self, obs: torch.Tensor | np.ndarray) -> None:
+    def observe(self, obs: torch.Tensor | np.ndarray[Any, Any]) -> None:
         """Fold observations (one ``(obs_dim,)`` or a batch ``(n, obs_dim)``) into the
         running observation statistics (the paper: every observation the agent sees)."""
         x = obs if isinstance(obs, torch.Tensor) else torch.as_tensor(np.asarray(obs, dtype=np.float32))
@@ -198,7 +198,8 @@ class RND:
     # -- the bonus ---------------------------------------------------------------------
     def _error(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.normalize_obs(obs)
-        return (self.predictor(x) - self.target(x)).square().mean(dim=-1)
+        err: torch.Tensor = (self.predictor(x) - self.target(x)).square().mean(dim=-1)
+        return err
 
     @torch.no_grad()
     def prediction_error(self, obs: torch.Tensor) -> torch.Tensor:
@@ -225,7 +226,7 @@ class RND:
         """One Adam step of the predictor on ``mean_B prediction_error(obs)``; returns the loss (detached)."""
         loss = self._error(obs).mean()
         self.opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.backward()  # type: ignore[no-untyped-call]  # torch 2.13's Tensor.backward has no annotations
         self.opt.step()
         self.train_steps += 1
         self._last["loss"] = loss.detach()
