@@ -320,3 +320,35 @@ def test_run_logger_resume_drops_a_torn_last_row(tmp_path):
     RunLogger(tmp_path, resume_step=100, tensorboard=False).close()
     assert [r["step"] for r in read_csv(tmp_path / "train.csv")] == [10, 20]
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_the_loop_refuses_a_discrete_action_space_before_writing_anything(tmp_path):
+    """An env that did not come through make_env (which refuses it too) gets a clear error
+    from the loop, not an AttributeError on ``.low`` after the logs were opened."""
+    from types import SimpleNamespace
+
+    import gymnasium as gym
+
+    from integrations.common.loop import TrainingRun
+
+    run = TrainingRun(None, gym.make("CartPole-v1"), gym.make("CartPole-v1"), None,
+                      SimpleNamespace(out=tmp_path / "run", seed=0))
+    with pytest.raises(ValueError, match=r"non-Box action space Discrete\(2\)"):
+        run.open(None)
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_eval_env_without_an_observation_shape_is_a_dataset_error(monkeypatch):
+    import gymnasium as gym
+
+    from integrations.common.datasets import DatasetError, OfflineDataset
+
+    n = 4
+    data = OfflineDataset(observations=np.zeros((n, 3), np.float32), actions=np.zeros((n, 1), np.float32),
+                          rewards=np.zeros(n, np.float32), next_observations=np.zeros((n, 3), np.float32),
+                          terminals=np.zeros(n, bool), timeouts=np.zeros(n, bool), env_id="Pendulum-v1")
+    env = gym.make("Pendulum-v1")
+    env.observation_space = gym.spaces.Text(5)
+    monkeypatch.setattr("integrations.common.envs.make_env", lambda env_id, seed: env)
+    with pytest.raises(DatasetError, match="Text observation space without a shape"):
+        data.make_env(0)

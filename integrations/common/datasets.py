@@ -347,11 +347,14 @@ class OfflineDataset:
             raise DatasetError(
                 f"dataset {self.name!r} names no environment to evaluate in: pass one (--eval-env)"
             )
-        # cast: gym types Space.shape Optional; the Box / Dict spaces of a dataset have one
-        if int(np.prod(cast(tuple[int, ...], env.observation_space.shape))) != self.obs_dim:
+        name = env.spec.id if env.spec else env
+        shape = env.observation_space.shape  # None for spaces without one (Text, Graph, ...)
+        if shape is None:
+            raise DatasetError(f"environment {name} has a {type(env.observation_space).__name__} observation space "
+                               "without a shape; the offline agents need vector (Box) observations")
+        if int(np.prod(shape)) != self.obs_dim:
             raise DatasetError(
-                f"environment {env.spec.id if env.spec else env} has observations of size "
-                f"{int(np.prod(cast(tuple[int, ...], env.observation_space.shape)))}, the dataset {self.obs_dim}"
+                f"environment {name} has observations of size {int(np.prod(shape))}, the dataset {self.obs_dim}"
             )
         return env
 

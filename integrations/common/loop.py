@@ -491,7 +491,14 @@ class TrainingRun:
     rng_set: Callable[[dict[str, Any]], None] = set_rng_state
 
     def open(self, on_checkpoint: Callable[[dict[str, Any]], None] | None) -> None:
-        """Seed, resume from the run's checkpoint when asked, open the logs, first reset."""
+        """Seed, resume from the run's checkpoint when asked, open the logs, first reset.
+
+        Raises:
+            ValueError: the training environment's action space is not a ``gymnasium.spaces.Box``.
+        """
+        if not isinstance(self.env.action_space, gym.spaces.Box):
+            raise ValueError(f"the training environment has a non-Box action space {self.env.action_space}; "
+                             "the loops act in continuous (Box) action spaces")
         cfg = self.cfg
         self.out = Path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
@@ -516,7 +523,7 @@ class TrainingRun:
         self.logger = RunLogger(self.out, resume_step=self.step if resumed else None, wandb=wandb_options(cfg))
         (self.out / "config.json").write_text(_to_json(cfg))
         self.saved_at = -1
-        box = typing.cast(gym.spaces.Box, self.env.action_space)  # the loops act in continuous (Box) spaces
+        box = typing.cast(gym.spaces.Box, self.env.action_space)  # checked above
         self.low: np.ndarray[Any, Any]
         self.high: np.ndarray[Any, Any]
         self.low, self.high = box.low, box.high
