@@ -1,9 +1,9 @@
 """A short HalfCheetah-v5 comparison of every wrapped SB3 algorithm against the unwrapped one.
 
-    python benchmarks/compare_sb3_family.py --steps 5000 --seeds 0 1 --jobs 2
+    python benchmarks/compare_sb3_family.py --steps 5000 --seeds 0 1 2 --jobs 2
 
 Each (algorithm, wrapped or not, seed) is one process running ``examples/sb3_family.py``'s
-``train`` (SB3 defaults: 256x2 networks, batch 256; 1,000 random steps; TD3/DDPG Gaussian
+``train`` (SB3 defaults: 256x2 networks, batch 256, CrossQ its own 1,024-wide critics; 1,000 random steps; TD3/DDPG Gaussian
 noise 0.1, causal in the wrapped one; ACE's refits and resets scaled to the run so that both
 happen). Each run's result is written as it finishes (``benchmarks/_runs/sb3_family/*.json``)
 and a rerun skips finished runs; the table goes to
@@ -95,7 +95,8 @@ def main(argv: list[str] | None = None) -> None:
         f"# stable-baselines3 family with and without ACE on {args.env} (benchmarks/compare_sb3_family.py)", "",
         f"Command: `python benchmarks/compare_sb3_family.py --env {args.env} --steps {args.steps} --seeds "
         f"{' '.join(map(str, args.seeds))} --jobs {args.jobs}`. {args.steps:,} environment steps per run (1,000 "
-        f"random), SB3's defaults otherwise (256x2, batch 256), one torch thread per run; mean return of 5 "
+        f"random), SB3's and sb3-contrib's defaults otherwise (256x2 networks, batch 256; CrossQ: its own defaults, a 256x2 "
+        f"actor, 1,024x2 batch-renormalised critics, learning rate 1e-3, policy delay 3), one torch thread per run; mean return of 5 "
         f"deterministic evaluation episodes at the end. ACE refits every {max(args.steps // 5, 200):,} steps and "
         f"resets every {2 * max(args.steps // 5, 200):,} actor updates (scaled to the run). Load average at the "
         f"start {[round(x, 2) for x in load0]}, at the end {[round(x, 2) for x in os.getloadavg()]}; "
