@@ -26,9 +26,16 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-ALGOS = ["sac", "tqc", "crossq", "td3", "ddpg", "td3-callback"]
+#: Ablations of a wrapped algorithm: name -> (the algorithm, ACE options over the defaults).
+#: Their unwrapped arm is the algorithm's own run (the same files, not rerun).
+ABLATIONS: dict[str, tuple[str, dict[str, bool]]] = {
+    "td3-noreset": ("td3", {"reset": False}),  # the causal noise alone
+    "td3-nocausal": ("td3", {"causal": False}),  # the soft reset alone (SB3's isotropic noise)
+}
+ALGOS = ["sac", "tqc", "crossq", "td3", "ddpg", "td3-callback", *ABLATIONS]
 WRAPPED = {"sac": "ACESAC", "tqc": "ACETQC", "crossq": "ACECrossQ", "td3": "ACETD3", "ddpg": "ACEDDPG",
-           "td3-callback": "TD3 + ACECallback"}
+           "td3-callback": "TD3 + ACECallback", "td3-noreset": "ACETD3(reset=False)",
+           "td3-nocausal": "ACETD3(causal=False)"}
 ONE_RUN = """
 import importlib.util, json, sys, time
 from pathlib import Path
@@ -37,17 +44,19 @@ torch.set_num_threads(1)
 spec = importlib.util.spec_from_file_location("sb3_family", {example!r})
 mod = importlib.util.module_from_spec(spec); sys.modules["sb3_family"] = mod; spec.loader.exec_module(mod)
 t = time.time()
-ret = mod.train({algo!r}, {wrapped!r}, {env!r}, {steps!r}, {seed!r}, Path({out!r}))
+ret = mod.train({algo!r}, {wrapped!r}, {env!r}, {steps!r}, {seed!r}, Path({out!r}), {options!r})
 Path({result!r}).write_text(json.dumps({{"return": ret, "seconds": time.time() - t}}))
 """
 
 
 def run_one(algo: str, wrapped: bool, seed: int, args: argparse.Namespace, runs: Path) -> dict:
-    name = f"{'ace-' if wrapped else ''}{algo}_s{seed}"
+    base, options = ABLATIONS.get(algo, (algo, {}))
+    name = f"ace-{algo}_s{seed}" if wrapped else f"{base}_s{seed}"  # an ablation's unwrapped arm is its base's
     result = runs / f"{name}.json"
     if not result.is_file():
-        code = ONE_RUN.format(example=str(ROOT / "examples" / "sb3_family.py"), algo=algo, wrapped=wrapped,
-                              env=args.env, steps=args.steps, seed=seed, out=str(runs / name), result=str(result))
+        code = ONE_RUN.format(example=str(ROOT / "examples" / "sb3_family.py"), algo=base, wrapped=wrapped,
+                              env=args.env, steps=args.steps, seed=seed, out=str(runs / name), result=str(result),
+                              options=options if wrapped else None)
         log = runs / f"{name}.log"
         with open(log, "w") as fh:
             proc = subprocess.run([sys.executable, "-c", code], stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT,

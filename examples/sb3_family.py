@@ -41,8 +41,10 @@ from integrations.sb3_ace import ACECallback, ace
 ALGOS: dict[str, type] = {"sac": SAC, "tqc": TQC, "crossq": CrossQ, "td3": TD3, "ddpg": DDPG, "td3-callback": TD3}
 
 
-def train(algo: str, wrapped: bool, env_id: str, steps: int, seed: int, out: Path) -> float:
-    """Train one model (``wrapped``: with ACE) and return its mean deterministic evaluation return."""
+def train(algo: str, wrapped: bool, env_id: str, steps: int, seed: int, out: Path,
+          ace_options: dict[str, Any] | None = None) -> float:
+    """Train one model (``wrapped``: with ACE, ``ace_options`` over the defaults below, e.g.
+    ``{"reset": False}``) and return its mean deterministic evaluation return."""
     cls = ALGOS[algo]
     env = make_env(env_id, seed)
     dim = int(np.prod(env.action_space.shape))
@@ -52,6 +54,7 @@ def train(algo: str, wrapped: bool, env_id: str, steps: int, seed: int, out: Pat
     scale = max(steps // 5, 200)  # ACE schedules scaled to the run: refits and resets do happen
     ace_kw: dict[str, Any] = dict(causal_sample_size=scale, causal_interval=scale, reset_interval=2 * scale,
                                   reset_start=2 * scale)
+    ace_kw.update(ace_options or {})
     callback = None
     if not wrapped:
         model = cls("MlpPolicy", env, **kw)
