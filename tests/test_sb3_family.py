@@ -392,8 +392,13 @@ def test_compare_table_pairs_seeds_and_its_interval_is_scipys(tmp_path: Path) ->
     for seed, (u, w) in enumerate(zip(plain, wrapped, strict=True)):
         (runs / f"td3_s{seed}.json").write_text(json.dumps({"return": u, "seconds": 1.0}))
         (runs / f"ace-td3_s{seed}.json").write_text(json.dumps({"return": w, "seconds": 1.0}))
+        (runs / f"ace-td3-noreset_s{seed}.json").write_text(json.dumps({"return": u + 1.0, "seconds": 1.0}))
     out = tmp_path / "table.md"
-    compare.main(["--algos", "td3", "--seeds", "0", "1", "2", "--runs", str(runs), "--results", str(out)])
+    compare.main(["--algos", "td3", "td3-noreset", "--seeds", "0", "1", "2", "--runs", str(runs), "--results",
+                  str(out)])
+    ablation = next(line for line in out.read_text().splitlines() if line.startswith("| td3-noreset |"))
+    assert ablation.startswith("| td3-noreset | -300.0, -250.0, -410.0 |")  # TD3's own runs, not rerun
+    assert "| ACETD3(reset=False) | -299.0, -249.0, -409.0 |" in ablation and "| 1.0 [1.0, 1.0] | 3 of 3 |" in ablation
     d = np.subtract(wrapped, plain)
     lo, hi = stats.ttest_1samp(d, 0.0).confidence_interval(0.95)
     row = next(line for line in out.read_text().splitlines() if line.startswith("| td3 |"))
