@@ -995,7 +995,9 @@ class ACECallback(BaseCallback):
       buffer when the callback starts are not read.
     * refits every ``causal_interval`` transitions; the weights go to a
       :class:`CausalActionNoise` of the model (attached at training start) and to an
-      :class:`ACEActorMixin` actor if the model has one.
+      :class:`ACEActorMixin` actor if the model has one; with ``causal=True`` and an
+      action noise of another kind (SB3's ``NormalActionNoise``), a ``UserWarning`` says
+      that the weights reach nothing.
     * a step post-hook on ``model.actor.optimizer`` (installed in ``_on_training_start``,
       removed at the end): the actor's gradient dormancy right after its backward and step,
       and the soft reset of actor (+ ``actor_target``), critic and ``critic_target`` when due.
@@ -1059,7 +1061,16 @@ class ACECallback(BaseCallback):
         if self._hook is not None:
             self._hook.remove()
         self._hook = self.model.actor.optimizer.register_step_post_hook(self._after_actor_step)  # type: ignore[attr-defined]
-        _attach_noise(getattr(self.model, "action_noise", None), self.ace)
+        noise = getattr(self.model, "action_noise", None)
+        _attach_noise(noise, self.ace)
+        if self.causal and noise is not None and not any(
+                isinstance(n, CausalActionNoise) for n in getattr(noise, "noises", [noise])):
+            warnings.warn(
+                f"ACECallback: the model's action noise is a {type(noise).__name__}, which the causal weights do not "
+                "reach; pass a CausalActionNoise (integrations.sb3_ace) for ACE's exploration, or causal=False "
+                "if you want only the soft reset",
+                UserWarning, stacklevel=2,
+            )
         self._pos = int(self.model.replay_buffer.pos)  # type: ignore[attr-defined]
 
     def _on_training_end(self) -> None:

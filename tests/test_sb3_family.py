@@ -404,3 +404,21 @@ def test_compare_table_pairs_seeds_and_its_interval_is_scipys(tmp_path: Path) ->
     row = next(line for line in out.read_text().splitlines() if line.startswith("| td3 |"))
     assert row == (f"| td3 | -300.0, -250.0, -410.0 | {np.mean(plain):.1f} | ACETD3 | -60.0, -300.0, -100.0 | "
                    f"{np.mean(wrapped):.1f} | {d.mean():.1f} [{lo:.1f}, {hi:.1f}] | 2 of 3 |")
+
+
+def test_callback_warns_when_its_weights_reach_no_noise() -> None:
+    """TD3 with SB3's NormalActionNoise: the callback's causal weights have nowhere to go."""
+    import warnings
+
+    def learn(noise: Any, **options: Any) -> list[str]:
+        model = TD3("MlpPolicy", synthetic(), action_noise=noise, **dict(TD3_KW, learning_starts=10))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            model.learn(20, callback=ACECallback(reset=False, causal_sample_size=100, causal_interval=100, **options))
+        return [str(w.message) for w in caught if issubclass(w.category, UserWarning)]
+
+    plain = NormalActionNoise(np.zeros(3), 0.1 * np.ones(3))
+    (message,) = [m for m in learn(plain) if m.startswith("ACECallback")]
+    assert "NormalActionNoise, which the causal weights do not reach" in message
+    assert not [m for m in learn(CausalActionNoise(np.zeros(3), 0.1)) if m.startswith("ACECallback")]
+    assert not [m for m in learn(plain, causal=False) if m.startswith("ACECallback")]
