@@ -32,7 +32,8 @@ def test_sigterm_to_the_ray_driver_checkpoints_its_agents_and_the_rerun_resumes(
                                                                                  ray_session: object) -> None:
     flags = list(TINY)
     flags[flags.index("--checkpoint-every") + 1] = "100000"  # no periodic checkpoint: only the SIGTERM's
-    argv = ["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "--total-steps", "400", "--eval-every", "100",
+    # 3,000 steps: long enough that the signal lands mid-run on a fast machine (400 did not)
+    argv = ["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "--total-steps", "3000", "--eval-every", "100",
             "--log-every", "50", "--out", str(tmp_path), "--backend", "ray", *flags]
     run_dir = tmp_path / "Pendulum-v1" / "sac" / "seed_0"
     seen: list[int] = []
@@ -60,7 +61,7 @@ def test_sigterm_to_the_ray_driver_checkpoints_its_agents_and_the_rerun_resumes(
     assert stopped.value.code == 143
     assert _installed_stopper() is None  # the driver's handlers are restored
     step = int(load_checkpoint(run_dir / "checkpoint.pt", require=("step",))["step"])
-    assert seen and seen[0] <= step < 400  # checkpointed where it was, not at a periodic step
+    assert seen and seen[0] <= step < 3000  # checkpointed where it was, not at a periodic step or the end
     log = (run_dir / "study_stdout.log").read_text()
     assert f"SIGTERM: stopped after a checkpoint at step {step} " in log
     assert not (run_dir / S.DONE).exists() and not (run_dir / "study_agent.pid").exists()
@@ -68,6 +69,6 @@ def test_sigterm_to_the_ray_driver_checkpoints_its_agents_and_the_rerun_resumes(
 
     assert S.main(argv) == 0  # the same command: the run resumes from that checkpoint and finishes
     after = read_csv(run_dir / "train.csv")
-    assert after[:len(before)] == before and after[-1]["step"] == 400
+    assert after[:len(before)] == before and after[-1]["step"] == 3000
     assert (run_dir / S.DONE).exists()
     assert (run_dir / "study_stdout.log").read_text().count("\n$ ") == 2
