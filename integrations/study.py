@@ -808,7 +808,7 @@ def run_ray(runs: Sequence[Run], *, threads: int = 1, cpus_per_run: float = 1.0,
                 for ref in pending:
                     ray.cancel(ref, force=True)
                 force_at = math.inf
-            ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0 if force_at is not None else 5.0)
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)  # 1 s: a signal is acted on promptly
             for ref in ready:
                 run = pending.pop(ref)
                 done_count += 1
