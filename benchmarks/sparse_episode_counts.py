@@ -53,6 +53,7 @@ def arm_counts(arm: Path) -> dict[str, float]:
     """
     out = {"seeds": 0, "episodes": 0, "successes": 0, "length_1_successes": 0, "uniform_fits": 0.0,
            "skipped_fits": 0.0}
+    deviations: list[float] = []  # |w_i - 1| of every logged weight of every seed
     for run in sorted(arm.glob("seed_*")):
         episodes = _rows(run / "episodes.csv")
         out["seeds"] += 1
@@ -61,12 +62,12 @@ def arm_counts(arm: Path) -> dict[str, float]:
         out["successes"] += len(wins)
         out["length_1_successes"] += sum(float(e["length"]) == 1 for e in wins)
         train = _rows(run / "train.csv") if (run / "train.csv").is_file() else []
-        weights = [abs(float(v) - 1.0) for row in train for k, v in row.items()
-                   if k.startswith("causal_weight_") and v not in ("", None)]
-        out["max_w_dev"] = max([out.get("max_w_dev", 0.0), *weights]) if weights else out.get("max_w_dev", math.nan)
+        deviations += [abs(float(v) - 1.0) for row in train for k, v in row.items()
+                       if k.startswith("causal_weight_") and v not in ("", None)]
         for key in ("uniform_fits", "skipped_fits"):
             value = _last_float(train, f"causal/{key}")
             out[key] = out[key] + value if math.isfinite(value) else math.nan
+    out["max_w_dev"] = max(deviations) if deviations else math.nan
     return out
 
 
