@@ -243,11 +243,14 @@ def perturb_factor(
     if not 0.0 <= min_factor <= max_factor <= 1.0:
         raise ValueError(f"need 0 <= min_factor <= max_factor <= 1, got {min_factor}, {max_factor}")
     x = 1.0 - rate * beta
+    out: Any  # one cast at the end: each branch's type is one of ArrayLike's constraints
     if isinstance(x, torch.Tensor):
-        return torch.clamp(x, min_factor, max_factor)
-    if isinstance(x, np.ndarray):
-        return np.clip(x, min_factor, max_factor)
-    return min(max(float(x), min_factor), max_factor)
+        out = torch.clamp(x, min_factor, max_factor)
+    elif isinstance(x, np.ndarray):
+        out = np.clip(x, min_factor, max_factor)
+    else:
+        out = min(max(float(x), min_factor), max_factor)
+    return cast(ArrayLike, out)
 
 
 class AwakenSchedule:

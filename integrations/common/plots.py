@@ -27,7 +27,7 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -220,7 +220,7 @@ def learning_curve_figure(
         handles.append(line)
         labels.append(str(line.get_label()))
     ax.legend(handles, labels, fontsize=7, loc="best")
-    return fig
+    return cast("Figure", fig)  # fig is Any after the assignment (mypy 2.5)
 
 
 def causal_weights_figure(
@@ -267,7 +267,7 @@ def causal_weights_figure(
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7, ncol=max(1, dim // 4) if dim <= HEATMAP_ABOVE else 1, loc="best")
     ax.grid(alpha=0.3)
-    return fig
+    return cast("Figure", fig)  # fig is Any after the assignment (mypy 2.5)
 
 
 def dormancy_figure(
@@ -291,7 +291,7 @@ def dormancy_figure(
     ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
-    return fig
+    return cast("Figure", fig)  # fig is Any after the assignment (mypy 2.5)
 
 
 def plot_learning_curve(
