@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "SYNTHETIC_ENV_ID",
     "SyntheticCausalEnv",
     "SyntheticTransitions",
     "default_action_effects",
@@ -198,3 +199,13 @@ def synthetic_transitions(
         if terminated or truncated:
             obs, _ = env.reset()
     return SyntheticTransitions(states, actions, rewards, env.action_effects.copy())
+
+
+#: The gymnasium id of :class:`SyntheticCausalEnv` with its defaults (6 states, 4 actions,
+#: 200-step episodes), registered when this module is imported: ``gym.make(SYNTHETIC_ENV_ID)``
+#: or, with nothing imported yet, ``gym.make("ace_plug.synthetic:SyntheticCausal-v0")``.
+#: A run on it is cheap and its linear dynamics do not amplify rounding (the numeric
+#: fingerprints of the reference agents use it).
+SYNTHETIC_ENV_ID = "SyntheticCausal-v0"
+if SYNTHETIC_ENV_ID not in gym.registry:
+    gym.register(SYNTHETIC_ENV_ID, entry_point="ace_plug.synthetic:SyntheticCausalEnv")

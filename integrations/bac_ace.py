@@ -52,6 +52,7 @@ from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.losses import expectile_loss
 from integrations.common.networks import adam, init_weights_, mlp
+from integrations.common.precision import full_precision
 from integrations.sac_ace import SACAgent, SACConfig, Variant, report, total, train_agent, variants_help
 
 __all__ = ["BACConfig", "BACAgent", "expectile_loss", "train", "main", "VARIANTS", "ALGOS"]
@@ -119,7 +120,7 @@ class BACAgent(SACAgent):
 
     def v(self, obs: torch.Tensor) -> torch.Tensor:
         """``V(s)``, shape ``(B,)``, float32 (also under ``--precision bf16``'s autocast)."""
-        return self.value(obs).squeeze(-1).float()
+        return full_precision(self.value(obs).squeeze(-1))
 
     # -- the BEE operator -----------------------------------------------------------------
     @torch.no_grad()

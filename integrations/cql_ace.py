@@ -59,6 +59,7 @@ from integrations.common.datasets import OfflineDataset, load_dataset
 from integrations.common.loop import print_summary, resolve_device, seed_everything
 from integrations.common.networks import adam, soft_update
 from integrations.common.offline_loop import run_offline
+from integrations.common.precision import default_dtype
 from integrations.sac_ace import SACBase, SACBaseConfig, Variant, reset_metrics, variants_help
 
 __all__ = [
@@ -218,7 +219,7 @@ class CQLAgent(SACBase):
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         """Action for a raw environment observation (normalised here as in training)."""
-        o = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).reshape(1, -1)
+        o = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).to(torch.get_default_dtype()).reshape(1, -1)
         o = (o - self.obs_mean) / self.obs_std
         return self.actor.sample(o, deterministic=deterministic).action[0].cpu().numpy()
 
@@ -427,20 +428,21 @@ def train(cfg: CQLConfig, dataset: OfflineDataset | None = None) -> dict[str, An
         train(CQLConfig(env="datasets/pendulum-random.hdf5", algo="cql-ace", total_steps=500,
                         eval_every=250, hidden=64, batch_size=64, out="runs/cql_demo"))
     """
-    seed_everything(cfg.seed)
-    device = resolve_device(cfg.device)
-    if dataset is None:
-        dataset = load_dataset(cfg.env)
-    if cfg.eval_env:
-        dataset = replace(dataset, env_id=cfg.eval_env)
-    eval_env = dataset.make_env(cfg.seed + 10_000)
-    agent = CQLAgent(dataset, _action_space(dataset, eval_env), cfg, device)
-    buffer = dataset_buffer(dataset, agent.obs_mean.cpu().numpy(), agent.obs_std.cpu().numpy(), cfg.seed)
-    fingerprint = f"{dataset.name}:{len(dataset)}:{float(dataset.rewards.sum(dtype=np.float64)):.6f}"
-    with closing(agent), closing(eval_env):
-        summary = run_offline(agent, buffer, eval_env, cfg, normalized_score=lambda r: float(dataset.normalized_score(r)),
-                              dataset_fingerprint=fingerprint)
-        return summary | {"agent": agent, "dataset": dataset}
+    with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
+        seed_everything(cfg.seed)
+        device = resolve_device(cfg.device)
+        if dataset is None:
+            dataset = load_dataset(cfg.env)
+        if cfg.eval_env:
+            dataset = replace(dataset, env_id=cfg.eval_env)
+        eval_env = dataset.make_env(cfg.seed + 10_000)
+        agent = CQLAgent(dataset, _action_space(dataset, eval_env), cfg, device)
+        buffer = dataset_buffer(dataset, agent.obs_mean.cpu().numpy(), agent.obs_std.cpu().numpy(), cfg.seed)
+        fingerprint = f"{dataset.name}:{len(dataset)}:{float(dataset.rewards.sum(dtype=np.float64)):.6f}"
+        with closing(agent), closing(eval_env):
+            summary = run_offline(agent, buffer, eval_env, cfg, normalized_score=lambda r: float(dataset.normalized_score(r)),
+                                  dataset_fingerprint=fingerprint)
+            return summary | {"agent": agent, "dataset": dataset}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

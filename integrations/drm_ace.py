@@ -75,7 +75,7 @@ from integrations.common.nstep import (
     NStepReplayBuffer,
 )
 from integrations.common.pixels import RandomShift, make_pixel_env
-from integrations.common.precision import autocast_for, check_precision
+from integrations.common.precision import autocast_for, check_precision, default_dtype, full_precision
 
 __all__ = [
     "DrMConfig", "DrMAgent", "Encoder", "activation_dormant_ratio", "clipped_noise_action", "train", "main", "ALGOS",
@@ -175,8 +175,8 @@ class Encoder(nn.Module):
         _drq_init(self)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        h = self.convnet(obs.float() / 255.0 - 0.5)
-        return h.flatten(1).float()  # float32 out of a bf16 autocast (--precision bf16); a no-op on float32
+        h = self.convnet(obs.to(torch.get_default_dtype()) / 255.0 - 0.5)
+        return full_precision(h.flatten(1))  # float32 out of a bf16 autocast (--precision bf16); a no-op otherwise
 
 
 def _trunk(in_dim: int, feature_dim: int) -> nn.Sequential:
@@ -193,7 +193,7 @@ class Actor(nn.Module):
         _drq_init(self)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.policy(self.trunk(h)).float())  # .float(): see Encoder.forward
+        return torch.tanh(full_precision(self.policy(self.trunk(h))))  # full_precision: see Encoder.forward
 
 
 class Critic(nn.Module):
@@ -219,7 +219,7 @@ class ValueNet(nn.Module):
         _drq_init(self)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        return self.v(self.trunk(h)).squeeze(-1).float()  # .float(): see Encoder.forward
+        return full_precision(self.v(self.trunk(h)).squeeze(-1))  # full_precision: see Encoder.forward
 
 
 def clipped_noise_action(mu: torch.Tensor, std: torch.Tensor | float, clip: float | None = None,
@@ -321,7 +321,7 @@ class DrMAgent:
     def _features(self, obs: np.ndarray) -> torch.Tensor:
         o = torch.as_tensor(np.asarray(obs), device=self.device).unsqueeze(0)
         if not self.pixels:
-            o = o.float()
+            o = o.to(torch.get_default_dtype())
         return self.encoder(o)
 
     @torch.no_grad()
@@ -520,19 +520,20 @@ def train(cfg: DrMConfig) -> dict[str, Any]:
         train(DrMConfig(env="dmc/cartpole-swingup", obs="state", total_steps=5_000, learning_starts=1_000,
                         hidden=256, causal_sample_size=2_000, causal_interval=2_000, out="runs/drm_demo"))
     """
-    seed_everything(cfg.seed)
-    device = resolve_device(cfg.device)
-    env, eval_env = make_envs(cfg)
-    obs_shape = tuple(env.observation_space.shape)
-    agent = DrMAgent(obs_shape, env.action_space, cfg, device)
-    if cfg.obs == "pixels":
-        frame = (obs_shape[0] // cfg.frame_stack, *obs_shape[1:])
-        buffer: NStepReplayBuffer = FrameStackReplayBuffer(frame, cfg.frame_stack, agent.action_dim, cfg.buffer_size,
-                                                           seed=cfg.seed)
-    else:
-        buffer = NStepReplayBuffer(int(np.prod(obs_shape)), agent.action_dim, cfg.buffer_size, seed=cfg.seed)
-    with closing(agent), closing(env), closing(eval_env):
-        return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent}
+    with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
+        seed_everything(cfg.seed)
+        device = resolve_device(cfg.device)
+        env, eval_env = make_envs(cfg)
+        obs_shape = tuple(env.observation_space.shape)
+        agent = DrMAgent(obs_shape, env.action_space, cfg, device)
+        if cfg.obs == "pixels":
+            frame = (obs_shape[0] // cfg.frame_stack, *obs_shape[1:])
+            buffer: NStepReplayBuffer = FrameStackReplayBuffer(frame, cfg.frame_stack, agent.action_dim, cfg.buffer_size,
+                                                               seed=cfg.seed)
+        else:
+            buffer = NStepReplayBuffer(int(np.prod(obs_shape)), agent.action_dim, cfg.buffer_size, seed=cfg.seed)
+        with closing(agent), closing(env), closing(eval_env):
+            return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

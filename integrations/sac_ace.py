@@ -71,7 +71,7 @@ from integrations.common.networks import (
     init_weights_,
     soft_update,
 )
-from integrations.common.precision import autocast_for, check_precision
+from integrations.common.precision import autocast_for, check_precision, default_dtype
 from integrations.common.rnd import RND, IntrinsicRewardBuffer
 
 __all__ = [
@@ -351,7 +351,7 @@ class SACBase(abc.ABC):
     # -- acting -----------------------------------------------------------------------
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        o = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).unsqueeze(0)
+        o = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).to(torch.get_default_dtype()).unsqueeze(0)
         return self.actor.sample(o, deterministic=deterministic).action[0].cpu().numpy()
 
     # -- value hooks -------------------------------------------------------------------
@@ -596,17 +596,18 @@ def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str,
     one process, their networks batched (:func:`integrations.common.population.train_population`);
     the summary is member 0's with ``members`` (every member's).
     """
-    if cfg.population > 1:
-        reason = getattr(agent_cls, "POPULATION_UNSUPPORTED", None)
-        if reason:
-            raise ValueError(f"--population {cfg.population}: {agent_cls.__name__} cannot be batched: {reason}")
-        from integrations.common.population import train_population
+    with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
+        if cfg.population > 1:
+            reason = getattr(agent_cls, "POPULATION_UNSUPPORTED", None)
+            if reason:
+                raise ValueError(f"--population {cfg.population}: {agent_cls.__name__} cannot be batched: {reason}")
+            from integrations.common.population import train_population
 
-        return train_population(cfg, lambda mc: build_run(agent_cls, mc), networks=agent_cls.POPULATION_NETWORKS,
-                                scalars=agent_cls.POPULATION_SCALARS, counters=agent_cls.POPULATION_COUNTERS)
-    agent, env, eval_env, buffer = build_run(agent_cls, cfg)
-    with closing(agent), closing(env), closing(eval_env):
-        return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent, "buffer": buffer}
+            return train_population(cfg, lambda mc: build_run(agent_cls, mc), networks=agent_cls.POPULATION_NETWORKS,
+                                    scalars=agent_cls.POPULATION_SCALARS, counters=agent_cls.POPULATION_COUNTERS)
+        agent, env, eval_env, buffer = build_run(agent_cls, cfg)
+        with closing(agent), closing(env), closing(eval_env):
+            return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent, "buffer": buffer}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

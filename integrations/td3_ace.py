@@ -79,7 +79,7 @@ from integrations.common.config import flag, parse_config
 from integrations.common.envs import make_env
 from integrations.common.loop import OnlineConfig, print_summary, resolve_device, run_off_policy, seed_everything
 from integrations.common.networks import INITS, EnsembleCritic, adam, frozen, init_weights_, mlp, soft_update
-from integrations.common.precision import autocast_for, check_precision
+from integrations.common.precision import autocast_for, check_precision, default_dtype, full_precision
 from integrations.sac_ace import AUTHORS_PRESET, RESET_INITS, Variant, reset_metrics, variants_help
 
 __all__ = [
@@ -174,8 +174,8 @@ class DeterministicActor(nn.Module):
                  action_high: np.ndarray | float = 1.0, hidden: Sequence[int] = (256, 256),
                  activation: str | Sequence[str] = "relu") -> None:
         super().__init__()
-        low = torch.tensor(np.broadcast_to(action_low, (action_dim,)), dtype=torch.float32)
-        high = torch.tensor(np.broadcast_to(action_high, (action_dim,)), dtype=torch.float32)
+        low = torch.tensor(np.broadcast_to(action_low, (action_dim,)), dtype=torch.get_default_dtype())
+        high = torch.tensor(np.broadcast_to(action_high, (action_dim,)), dtype=torch.get_default_dtype())
         if not (torch.isfinite(low).all() and torch.isfinite(high).all() and (low < high).all()):
             raise ValueError(f"a tanh-bounded actor needs a finite action box with low < high, got {low} .. {high}")
         self.trunk = mlp(obs_dim, action_dim, hidden, activation)
@@ -187,7 +187,7 @@ class DeterministicActor(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         # .float(): float32 out of a bf16 autocast region (--precision bf16); a no-op on float32
-        return torch.tanh(self.trunk(obs).float()) * self.action_scale + self.action_bias
+        return torch.tanh(full_precision(self.trunk(obs))) * self.action_scale + self.action_bias
 
 
 class TD3Agent:
@@ -283,7 +283,7 @@ class TD3Agent:
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         """``mu(s)``, or ``clip(mu(s) + N(0, diag(exploration_std()^2)), low, high)`` when
         exploring; ``obs`` one observation or a batch ``(n, obs_dim)``."""
-        o = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+        o = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).to(torch.get_default_dtype())
         single = o.dim() == 1
         action = self.actor(o.unsqueeze(0) if single else o).cpu().numpy()
         if not deterministic:
@@ -408,17 +408,18 @@ def train(cfg: TD3Config) -> dict[str, Any]:
         train(TD3Config(env="Pendulum-v1", algo="ace-td3", total_steps=2_000, learning_starts=500, hidden=64,
                         batch_size=64, causal_sample_size=500, causal_interval=500, out="runs/demo"))
     """
-    seed_everything(cfg.seed)
-    device = resolve_device(cfg.device)
-    kw = dict(sparse=cfg.sparse, max_episode_steps=cfg.max_episode_steps or None)
-    env = make_env(cfg.env, cfg.seed, **kw)
-    # the evaluation env has its own seed but the training env's task (Meta-World's fixed goal)
-    eval_env = make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, **kw)
-    obs_dim = int(np.prod(env.observation_space.shape))
-    agent = TD3Agent(obs_dim, env.action_space, cfg, device)
-    buffer = ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)
-    with closing(agent), closing(env), closing(eval_env):
-        return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent}
+    with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
+        seed_everything(cfg.seed)
+        device = resolve_device(cfg.device)
+        kw = dict(sparse=cfg.sparse, max_episode_steps=cfg.max_episode_steps or None)
+        env = make_env(cfg.env, cfg.seed, **kw)
+        # the evaluation env has its own seed but the training env's task (Meta-World's fixed goal)
+        eval_env = make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, **kw)
+        obs_dim = int(np.prod(env.observation_space.shape))
+        agent = TD3Agent(obs_dim, env.action_space, cfg, device)
+        buffer = ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)
+        with closing(agent), closing(env), closing(eval_env):
+            return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

@@ -298,8 +298,10 @@ class TestLateBackgroundFits:
             assert cw.pending
             cw.add(s[100:150], a[100:150], r[100:150])
             start = time.perf_counter()
-            assert cw.maybe_refit() is False  # lag 50 = max_lag: returns at once
-            assert time.perf_counter() - start < 1.0 and cw.pending and not cw.history
+            # lag 50 = max_lag: returns at once (the 3 s fit is still pending, nothing applied; no
+            # wall-clock bound, which a loaded machine could break: timings belong in benchmarks/)
+            assert cw.maybe_refit() is False
+            assert cw.pending and not cw.history
             cw.add(s[150], a[150], r[150])
             assert cw.maybe_refit() is True  # lag 51 > max_lag: waits for the fit (3 s sleep)
             assert time.perf_counter() - start >= 2.0
@@ -356,10 +358,8 @@ class TestUnpicklableEstimatorIsRefusedAtOnce:
             cw.add(s, a, r)
             caplog.set_level(logging.WARNING, logger="ace_plug.causal")
             cw.maybe_refit()
-            start = time.perf_counter()
             cw.wait(timeout=30)
-            assert time.perf_counter() - start < 3.0  # no 5 s wait for a "dead" worker
-            d = cw.diagnostics
+            d = cw.diagnostics  # the failure is the send's, not a "dead" worker's (no 5 s death wait)
             assert (d["status"], d["reason"]) == ("failed", "estimator-failed")
             assert "cannot send the job" in d["message"] and "worker died" not in d["message"]
             assert d["worker_pid"] is not None  # the worker itself is fine

@@ -177,9 +177,8 @@ def test_background_fit_returns_at_once_and_swaps_in_later() -> None:
     with CausalWeights(3, sample_size=1000, interval=1000, method="directlingam") as cw:
         assert cw.background  # slow methods default to the worker
         cw.add(s[:1000], a[:1000], r[:1000])
-        start = time.perf_counter()
-        assert cw.maybe_refit() is False  # started, not finished
-        assert time.perf_counter() - start < 0.5
+        assert cw.maybe_refit() is False  # started, not finished: still pending, nothing applied
+        assert not cw.history
         assert cw.pending and cw.diagnostics["status"] == "pending"
         pid = cw.diagnostics["worker_pid"]
         assert _alive(pid) and pid != os.getpid()

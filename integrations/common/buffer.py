@@ -16,6 +16,19 @@ import torch
 __all__ = ["Batch", "ReplayBuffer"]
 
 
+def as_batch_tensor(array: npt.ArrayLike, device: torch.device | str = "cpu") -> torch.Tensor:
+    """A sampled field as a tensor on ``device``: floating data in torch's default dtype
+    (float32, a no-op on the float32 storage; float64 under ``--precision fp64``), other data
+    (uint8 pixels, integer counts) as stored.
+
+    Example:
+        >>> as_batch_tensor(np.ones(2, np.float32)).dtype, as_batch_tensor(np.ones(2, np.uint8)).dtype
+        (torch.float32, torch.uint8)
+    """
+    t = torch.as_tensor(array, device=device)
+    return t.to(torch.get_default_dtype()) if t.is_floating_point() else t
+
+
 class Batch(NamedTuple):
     """A minibatch of transitions as tensors on one device (rewards etc. shaped ``(B,)``)."""
 
@@ -106,7 +119,7 @@ class ReplayBuffer:
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         idx = self.rng.integers(0, self.size, size=batch_size)
-        return Batch(*(torch.as_tensor(getattr(self, f)[idx], device=device) for f in _FIELDS))
+        return Batch(*(as_batch_tensor(getattr(self, f)[idx], device) for f in _FIELDS))
 
     def state_dict(self) -> dict[str, Any]:
         """The stored transitions (filled part only), position and RNG state."""

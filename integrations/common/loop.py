@@ -130,9 +130,11 @@ class RunConfig(Presets):
     progress: bool = flag(True, "show a live progress bar")
     threads: int = flag(0, "torch CPU threads (0: torch's default); 1 is often fastest for small networks on a busy CPU", low=0)
     precision: str = flag(
-        "fp32", "update precision: fp32, or bf16 (bfloat16 autocast in the update's forward passes; weights, Adam "
+        "fp32", "update precision: fp32; bf16 (bfloat16 autocast in the update's forward passes; weights, Adam "
                 "state, targets, losses, log-probs and temperature stay float32; fast with AMX CPUs and GPUs, slower "
-                "on CPUs without AMX / AVX512-BF16: see integrations.common.precision)", choices=PRECISIONS,
+                "on CPUs without AMX / AVX512-BF16); or fp64 (every network, optimiser state and loss in float64: "
+                "numerical reference runs whose numbers hardly depend on the CPU's kernels; ~2x slower, not on MPS). "
+                "See integrations.common.precision", choices=PRECISIONS,
     )
     causal_sync: bool = flag(
         False, "fit the causal model in the foreground (blocks at every refit; reproducible with slow estimators "

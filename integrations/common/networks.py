@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from ace_plug import SquashedGaussianSample, squashed_gaussian
+from integrations.common.precision import full_precision
 
 __all__ = [
     "mlp", "EnsembleLinear", "EnsembleCritic", "SquashedGaussianActor", "soft_update", "adam", "frozen",
@@ -199,15 +200,15 @@ class EnsembleCritic(nn.Module):
                 raise ValueError(f"a population critic of {self.population} agents got inputs of {p}")
             x = x.unsqueeze(1).expand(p, self.ensemble_size, b, x.shape[-1]).reshape(p * self.ensemble_size, b, -1)
             q: torch.Tensor = self.net(x)
-            return q.view(p, self.ensemble_size, b).float()
-        # .float(): float32 out of a bf16 autocast region (--precision bf16); a no-op on float32
+            return full_precision(q.view(p, self.ensemble_size, b))
+        # full_precision: float32 out of a bf16 autocast region (--precision bf16); a no-op otherwise
         if members is None:
             q_all: torch.Tensor = self.net(torch.cat([obs, action], dim=-1))
-            return q_all.squeeze(-1).float()
+            return full_precision(q_all.squeeze(-1))
         x = torch.cat([obs, action], dim=-1)
         for layer in self.net:
             x = layer(x, members) if isinstance(layer, EnsembleLinear) else layer(x)
-        return x.squeeze(-1).float()
+        return full_precision(x.squeeze(-1))
 
 
 class SquashedGaussianActor(nn.Module):
@@ -259,8 +260,8 @@ class SquashedGaussianActor(nn.Module):
             self.log_std_head = nn.Linear(last, action_dim)
         else:
             self.trunk = mlp(obs_dim, 2 * action_dim, hidden, activation)
-        low = torch.tensor(np.broadcast_to(action_low, (action_dim,)), dtype=torch.float32)
-        high = torch.tensor(np.broadcast_to(action_high, (action_dim,)), dtype=torch.float32)
+        low = torch.tensor(np.broadcast_to(action_low, (action_dim,)), dtype=torch.get_default_dtype())
+        high = torch.tensor(np.broadcast_to(action_high, (action_dim,)), dtype=torch.get_default_dtype())
         if not torch.isfinite(low).all() or not torch.isfinite(high).all():
             raise ValueError("the action space must be bounded for a tanh-squashed policy")
         self.register_buffer("action_scale", (high - low) / 2)
@@ -277,9 +278,9 @@ class SquashedGaussianActor(nn.Module):
             mean, log_std = self.mean_head(h), self.log_std_head(h)
         else:
             mean, log_std = self.trunk(obs).chunk(2, dim=-1)
-        # .float(): the Gaussian, its sample and log-probs in float32 under a bf16 autocast
-        # (--precision bf16); a no-op on float32
-        return mean.float(), log_std.float().clamp(self.log_std_min, self.log_std_max)
+        # full_precision: the Gaussian, its sample and log-probs in float32 under a bf16 autocast
+        # (--precision bf16); a no-op otherwise
+        return full_precision(mean), full_precision(log_std).clamp(self.log_std_min, self.log_std_max)
 
     def sample(self, obs: torch.Tensor, deterministic: bool = False) -> SquashedGaussianSample:
         mean, log_std = self(obs)

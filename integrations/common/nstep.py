@@ -22,7 +22,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from integrations.common.buffer import ReplayBuffer
+from integrations.common.buffer import ReplayBuffer, as_batch_tensor
 
 __all__ = ["NStepBatch", "NStepReplayBuffer", "FrameStackReplayBuffer"]
 
@@ -64,7 +64,7 @@ class NStepReplayBuffer(ReplayBuffer):
         return self.rng.integers(0, self.size, size=batch_size)
 
     def _obs_tensor(self, rows: np.ndarray[Any, Any], field: str, device: torch.device | str) -> torch.Tensor:
-        return torch.as_tensor(getattr(self, field)[rows], device=device)
+        return as_batch_tensor(getattr(self, field)[rows], device)
 
     def sample_nstep(self, batch_size: int, n: int = 3, gamma: float = 0.99,
                      device: torch.device | str = "cpu") -> NStepBatch:
@@ -91,10 +91,10 @@ class NStepReplayBuffer(ReplayBuffer):
         discounts = gamma**steps * (1.0 - self.terminated[last])
         return NStepBatch(
             obs=self._obs_tensor(start, "obs", device),
-            actions=torch.as_tensor(self.actions[start], device=device),
-            rewards=torch.as_tensor(rewards, dtype=torch.float32, device=device),
+            actions=as_batch_tensor(self.actions[start], device),
+            rewards=as_batch_tensor(rewards.astype(np.float32, copy=False), device),
             next_obs=self._obs_tensor(last, "next_obs", device),
-            discounts=torch.as_tensor(discounts, dtype=torch.float32, device=device),
+            discounts=as_batch_tensor(np.asarray(discounts, dtype=np.float32), device),
             steps=torch.as_tensor(steps, device=device),
         )
 

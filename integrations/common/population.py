@@ -550,7 +550,8 @@ class Population:
     def act(self, observations: Sequence[np.ndarray[Any, Any]]) -> list[np.ndarray[Any, Any]]:
         """Every member's stochastic action for its observation, one batched forward pass;
         member ``k``'s noise from its own generator (as a ``P = 1`` run's ``act``)."""
-        obs = torch.as_tensor(np.stack([np.asarray(o, dtype=np.float32) for o in observations]), device=self.device)
+        obs = torch.as_tensor(np.stack([np.asarray(o, dtype=np.float32) for o in observations]),
+                              device=self.device).to(torch.get_default_dtype())
         actions = self.fused.actor.sample(obs.unsqueeze(1)).action[:, 0].cpu().numpy()
         return list(actions)
 

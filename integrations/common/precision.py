@@ -1,4 +1,5 @@
-"""``--precision {fp32,bf16}``: bfloat16 forward passes in the agents' updates (issue 19).
+"""``--precision {fp32,bf16,fp64}``: bfloat16 forward passes in the agents' updates (issue 19),
+or every tensor of a run in float64 (issue 27).
 
 With ``bf16`` the forward passes of actor, critics and targets in an agent's update run
 under ``torch.autocast(device_type, dtype=torch.bfloat16)`` (the matmuls, ``baddbmm`` and
@@ -12,6 +13,15 @@ gradients. Acting (``agent.act``) and the causal fit (numpy, float64) are untouc
 
 With ``fp32`` (the default) :func:`autocast_for` is a ``contextlib.nullcontext``: the float32
 code path is the one before this module existed, bit for bit.
+
+With ``fp64`` the run builds and trains every network, target, optimiser state, temperature
+and loss in float64 (:func:`default_dtype` makes float64 torch's default dtype for the run,
+and the agents cast inputs to it). The replay buffer and the environment interface keep
+their float32 storage (an exact, CPU-independent rounding). Use it for numerical reference
+runs: float32 kernels of different CPU families (AVX2, AVX-512, AMX) round differently,
+and a few hundred updates amplify that to differences of several percent, while in float64
+the same differences stay near 1e-12 (``tests/test_numbers_unchanged.py`` relies on it).
+About 2x slower than fp32 on a CPU; MPS has no float64.
 
 Hardware. bfloat16 matmuls are fast on CPUs with AMX (Intel Sapphire Rapids and later:
 ``amx_bf16``) and on current GPUs. On a CPU with AVX512-BF16 but no AMX they are about as
@@ -27,7 +37,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -35,13 +45,15 @@ import torch
 
 __all__ = [
     "PRECISIONS", "autocast_dtype", "autocast_for", "check_precision", "cpu_bf16_support", "cpu_model",
-    "bf16_is_fast",
+    "bf16_is_fast", "default_dtype", "full_precision", "master_dtype",
 ]
 
-#: ``--precision`` choices: float32 everywhere, or bfloat16 autocast in the update's forward passes.
-PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
+#: ``--precision`` choices: float32 everywhere, bfloat16 autocast in the update's forward passes,
+#: or float64 everywhere (numerical reference runs).
+PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "fp64")
 
-_DTYPES: dict[str, torch.dtype | None] = {"fp32": None, "bf16": torch.bfloat16}
+_DTYPES: dict[str, torch.dtype | None] = {"fp32": None, "bf16": torch.bfloat16, "fp64": None}
+_MASTER: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.float32, "fp64": torch.float64}
 _WARNED: set[str] = set()
 
 
@@ -59,6 +71,57 @@ def autocast_dtype(precision: str) -> torch.dtype | None:
         return _DTYPES[precision]
     except (KeyError, TypeError):
         raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}") from None
+
+
+def master_dtype(precision: str) -> torch.dtype:
+    """The dtype of the weights, optimiser state, targets and losses under ``precision``:
+    float64 for ``fp64``, float32 otherwise (``bf16`` autocasts only the forward passes).
+
+    Example:
+        >>> master_dtype("fp32"), master_dtype("bf16"), master_dtype("fp64")
+        (torch.float32, torch.float32, torch.float64)
+
+    Raises:
+        ValueError: ``precision`` is not one of :data:`PRECISIONS`.
+    """
+    autocast_dtype(precision)  # validates
+    return _MASTER[precision]
+
+
+@contextlib.contextmanager
+def default_dtype(precision: str) -> Iterator[torch.dtype]:
+    """Make :func:`master_dtype` torch's default dtype inside the block (a whole run), and
+    restore the previous default after it, also on an error.
+
+    Networks built inside the block (``nn.Linear``, ``torch.tensor(1.5)``) get that dtype;
+    the agents cast observations and sampled batches to ``torch.get_default_dtype()``.
+
+    Example:
+        >>> with default_dtype("fp64"):
+        ...     torch.nn.Linear(2, 1).weight.dtype
+        torch.float64
+        >>> torch.get_default_dtype()
+        torch.float32
+    """
+    dtype = master_dtype(precision)
+    previous = torch.get_default_dtype()
+    torch.set_default_dtype(dtype)
+    try:
+        yield dtype
+    finally:
+        torch.set_default_dtype(previous)
+
+
+def full_precision(x: torch.Tensor) -> torch.Tensor:
+    """``x`` in float32 when it is a reduced-precision autocast output (bfloat16/float16),
+    else ``x`` itself: what a network returns under ``--precision bf16`` becomes float32,
+    while float32 (a no-op, the same tensor) and float64 (``fp64``) outputs pass unchanged.
+
+    Example:
+        >>> full_precision(torch.ones(2, dtype=torch.bfloat16)).dtype, full_precision(torch.ones(2, dtype=torch.float64)).dtype
+        (torch.float32, torch.float64)
+    """
+    return x.float() if x.dtype in (torch.bfloat16, torch.float16) else x
 
 
 def _cpu_flags() -> set[str]:
@@ -131,8 +194,11 @@ def check_precision(precision: str, device: torch.device | str) -> None:
     asked for where it is slower than float32 (see the module docstring).
 
     Raises:
-        ValueError: ``precision`` is not one of :data:`PRECISIONS`.
+        ValueError: ``precision`` is not one of :data:`PRECISIONS`, or ``fp64`` on an MPS
+            device (which has no float64).
     """
+    if master_dtype(precision) == torch.float64 and torch.device(device).type == "mps":
+        raise ValueError("--precision fp64: MPS devices have no float64; use --device cpu or --precision fp32")
     if autocast_dtype(precision) is None:
         return
     device = torch.device(device)
