@@ -74,9 +74,10 @@ def _float_tensors(tree: Any, prefix: str = "") -> list[tuple[str, torch.Tensor]
 
 # ---------------------------------------------------------------------------- the helper
 def test_autocast_for_fp32_is_a_no_op_and_bf16_autocasts_matmuls():
-    assert PRECISIONS == ("fp32", "bf16")
+    assert PRECISIONS == ("fp32", "bf16", "fp64")
     assert isinstance(autocast_for("fp32", CPU), contextlib.nullcontext)
-    assert autocast_dtype("fp32") is None and autocast_dtype("bf16") is torch.bfloat16
+    assert isinstance(autocast_for("fp64", CPU), contextlib.nullcontext)
+    assert autocast_dtype("fp32") is None and autocast_dtype("bf16") is torch.bfloat16 and autocast_dtype("fp64") is None
     lin = nn.Linear(4, 3)
     x = torch.randn(5, 4)
     with autocast_for("bf16", "cpu"):
@@ -85,7 +86,7 @@ def test_autocast_for_fp32_is_a_no_op_and_bf16_autocasts_matmuls():
     assert y.dtype == torch.bfloat16 and z.dtype == torch.float32
     # the bf16 product is the float32 one rounded: close, but not equal
     torch.testing.assert_close(y.float(), lin(x), rtol=2e-2, atol=2e-2)
-    with pytest.raises(ValueError, match="precision must be one of fp32, bf16, got 'fp16'"):
+    with pytest.raises(ValueError, match="precision must be one of fp32, bf16, fp64, got 'fp16'"):
         autocast_for("fp16", CPU)
 
 
@@ -94,7 +95,7 @@ def test_precision_is_a_config_flag_with_choices():
     assert parse_config(SACConfig, ["--precision", "bf16"]).precision == "bf16"
     for cls in (SACConfig, REDQConfig, BACConfig, CQLConfig, DrMConfig):
         assert cls().precision == "fp32", cls
-    with pytest.raises(ValueError, match="precision must be one of 'fp32', 'bf16', got 'fp16'"):
+    with pytest.raises(ValueError, match="precision must be one of 'fp32', 'bf16', 'fp64', got 'fp16'"):
         SACConfig(precision="fp16")
     with pytest.raises(SystemExit):
         parse_config(SACConfig, ["--precision", "fp16"])
@@ -359,3 +360,62 @@ def test_bench_precision_quick_writes_consistent_records(tmp_path, monkeypatch):
     assert row["fp32"] == pytest.approx(np.median(row["rounds"]["fp32"]))
     assert saved["machine"]["amx_bf16"] == cpu_bf16_support()["amx_bf16"] and len(saved["load_before"]) == 3
     assert "| sac | 32x2/32 | 1 |" in (tmp_path / "p.md").read_text()
+
+
+# -- --precision fp64 (issue 27: numbers that hardly depend on the CPU's kernels) ---------------
+
+def test_default_dtype_is_set_for_the_block_and_restored_also_on_an_error():
+    assert prec.master_dtype("fp32") is torch.float32 and prec.master_dtype("bf16") is torch.float32
+    with prec.default_dtype("fp64") as dtype:
+        assert dtype is torch.float64 and torch.get_default_dtype() is torch.float64
+        assert nn.Linear(2, 1).weight.dtype is torch.float64 and torch.tensor(1.5).dtype is torch.float64
+    assert torch.get_default_dtype() is torch.float32
+    with pytest.raises(RuntimeError, match="boom"), prec.default_dtype("fp64"):
+        raise RuntimeError("boom")
+    assert torch.get_default_dtype() is torch.float32
+    with pytest.raises(ValueError, match="precision must be one of"):
+        prec.master_dtype("fp16")
+
+
+def test_full_precision_upcasts_only_reduced_dtypes():
+    x32, x64 = torch.ones(3), torch.ones(3, dtype=torch.float64)
+    assert prec.full_precision(x32) is x32 and prec.full_precision(x64) is x64  # the same tensors: no copy
+    assert prec.full_precision(torch.ones(3, dtype=torch.bfloat16)).dtype is torch.float32
+    assert prec.full_precision(torch.ones(3, dtype=torch.float16)).dtype is torch.float32
+
+
+def test_fp64_is_refused_on_mps():
+    with pytest.raises(ValueError, match="MPS devices have no float64"):
+        check_precision("fp64", "mps")
+
+
+@pytest.mark.parametrize("module", ["sac", "td3"])
+def test_an_fp64_run_trains_and_saves_every_tensor_in_float64(tmp_path: Path, module: str) -> None:
+    """Networks, targets, optimiser state and temperature of a whole run are float64, the
+    run's numbers are finite, and torch's default dtype is float32 again afterwards."""
+    if module == "sac":
+        cfg_cls, run = SACConfig, train
+        extra: dict[str, Any] = dict(algo="ace", causal_sample_size=120, causal_interval=120, reset_interval=40,
+                                     reset_start=20, causal_method="reward-ols")
+    else:
+        from integrations.td3_ace import train as run
+        cfg_cls, extra = TD3Config, dict(algo="ace-td3", causal_sample_size=120, causal_interval=120,
+                                          causal_method="reward-ols")
+    cfg = cfg_cls(env="SyntheticCausal-v0", total_steps=300, learning_starts=100, hidden=16, batch_size=16,
+                  eval_every=300, eval_episodes=1, log_every=100, progress=False, device="cpu", threads=1,
+                  precision="fp64", out=str(tmp_path / "run"), **extra)
+    import ace_plug.synthetic  # noqa: F401 - registers SyntheticCausal-v0
+
+    summary = run(cfg)
+    assert torch.get_default_dtype() is torch.float32
+    agent = summary["agent"]
+    floats = [t for t in agent.actor.state_dict().values() if t.is_floating_point()]
+    floats += [t for t in agent.critic.state_dict().values() if t.is_floating_point()]
+    assert floats and all(t.dtype is torch.float64 for t in floats)
+    state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")["agent"]
+    adam_moments = [v for key, opt in state.items() if key.endswith("_opt") for s in opt["state"].values()
+                    for k, v in s.items() if k in ("exp_avg", "exp_avg_sq")]
+    assert adam_moments and all(m.dtype is torch.float64 for m in adam_moments)
+    assert math.isfinite(summary["last_eval"]["return_mean"])
+    if module == "sac":
+        assert agent.log_alpha.dtype is torch.float64 and agent.ace.causal_tracker.history  # a fit happened
