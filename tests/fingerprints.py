@@ -7,11 +7,11 @@ sum of absolute values in float64, and the last logged training metrics. The rec
 fingerprints live in ``tests/data/agent_fingerprints.json``; ``tests/test_numbers_unchanged.py``
 recomputes them and compares.
 
-Our agents run them with ``--precision fp64`` on ``SyntheticCausal-v0`` (DrM on DMC's
-walker states, CQL on a small random HalfCheetah dataset), so that the numbers do not
-depend on the CPU's float kernels (issue 27): a float32 run, or one on a chaotic task such
-as HalfCheetah, amplifies the kernels' last-bit differences to percent-level ones within a
-few hundred steps. The stable-baselines3 variant (``acesac``) stays float32 (SB3 casts
+Our agents run them with ``--precision fp64`` on ``SyntheticCausal-v0`` (DrM on its states,
+CQL on a small random dataset of it), so that the numbers depend neither on the CPU's float
+kernels (issue 27) nor on MuJoCo's release: a float32 run, or one on a chaotic task such as
+HalfCheetah, amplifies the kernels' last-bit differences to percent-level ones within a few
+hundred steps. The stable-baselines3 variant (``acesac``) stays float32 (SB3 casts
 observations to float32), with its own tolerance (:data:`REL_TOL`).
 
 Regenerate (only when a change of the numbers is intended, and say why in the commit):
@@ -210,7 +210,7 @@ def _drm(algo: str) -> Callable[[Path], dict[str, Any]]:
         from integrations.drm_ace import DrMConfig, train
 
         kw = dict(
-            env="dmc/walker-walk", obs="state", total_steps=150, learning_starts=24, hidden=32, feature_dim=8,
+            env=SYNTHETIC_ENV_ID, obs="state", total_steps=150, learning_starts=24, hidden=32, feature_dim=8,
             batch_size=16, buffer_size=1_000, causal_sample_size=72, causal_interval=72, eval_every=150,
             eval_episodes=1, checkpoint_every=150, log_every=16, max_episode_steps=20, perturb_interval=40,
             std_duration=100, progress=False, device="cpu", threads=1, precision="fp64",
@@ -226,8 +226,8 @@ def _cql(algo: str) -> Callable[[Path], dict[str, Any]]:
         from integrations.make_dataset import MakeDatasetConfig, make_dataset
 
         data = tmp / "data.npz"
-        make_dataset(MakeDatasetConfig(env="HalfCheetah-v5", kind="random", steps=400, seed=1, minari_id="none",
-                                       d4rl_path=str(data), ref_min=-300.0, ref_max=3000.0, progress=False))
+        make_dataset(MakeDatasetConfig(env=SYNTHETIC_ENV_ID, kind="random", steps=400, seed=1, minari_id="none",
+                                       d4rl_path=str(data), ref_min=-100.0, ref_max=100.0, progress=False))
         kw = dict(env=str(data), total_steps=40, hidden=16, layers=2, batch_size=16, eval_every=40,
                   eval_episodes=1, checkpoint_every=40, log_every=10, progress=False, device="cpu", threads=1,
                   causal_sample_size=300, reset_interval=15, reset_start=10, precision="fp64")

@@ -7,8 +7,9 @@ run, and its last logged training metrics (see ``tests/fingerprints.py``). A cha
 the order of operations must reproduce them.
 
 Why the verdict does not depend on the CPU (issue 27): our agents run these fingerprints
-with ``--precision fp64`` on ``SyntheticCausal-v0``, whose linear dynamics do not amplify
-rounding. Float kernels of different CPU families (AVX2, AVX-512, AMX; Intel's and AMD's)
+with ``--precision fp64`` on ``SyntheticCausal-v0`` (no MuJoCo, whose releases may change its
+numerics), whose linear dynamics do not amplify rounding; numpy and stable-baselines3, whose
+releases may change the recorded streams, are pinned in the ``test`` extra. Float kernels of different CPU families (AVX2, AVX-512, AMX; Intel's and AMD's)
 sum in different orders; the old float32 record on HalfCheetah failed 8 variants on an AMD
 AVX2 machine, and even in float64 HalfCheetah's contact dynamics grew last-bit differences
 to O(1) within 300 policy steps (measured while making this change). On the synthetic task
