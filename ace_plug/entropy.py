@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 __all__ = [
+    "TANH_CORRECTIONS",
     "SquashedGaussianSample",
     "squashed_gaussian",
     "squashed_gaussian_log_prob",
@@ -55,14 +56,24 @@ def _tanh_log_det(u: torch.Tensor) -> torch.Tensor:
     return 2.0 * (math.log(2.0) - u - torch.nn.functional.softplus(-2.0 * u))
 
 
-_TANH_CORRECTIONS = ("exact", "epsilon")
+#: The forms of the tanh correction of :func:`squashed_gaussian_log_prob`: ``"exact"``
+#: (the default), ``"epsilon"`` (``log(scale (1 - tanh(u)^2) + epsilon)``) and
+#: ``"authors"``, the ``"epsilon"`` form with the released ACE code's ``epsilon = 1e-6``
+#: (``model/model.py`` line 11, used at line 117).
+TANH_CORRECTIONS: tuple[str, ...] = ("exact", "epsilon", "authors")
+
+#: The released ACE code's constant of its tanh correction (``model/model.py`` line 11).
+_AUTHORS_EPSILON = 1e-6
 
 
 def _check_correction(tanh_correction: str, epsilon: float) -> None:
-    if tanh_correction not in _TANH_CORRECTIONS:
-        raise ValueError(f"tanh_correction must be one of {_TANH_CORRECTIONS}, got {tanh_correction!r}")
+    if tanh_correction not in TANH_CORRECTIONS:
+        raise ValueError(f"tanh_correction must be one of {TANH_CORRECTIONS}, got {tanh_correction!r}")
     if tanh_correction == "epsilon" and not (math.isfinite(epsilon) and epsilon > 0.0):
         raise ValueError(f"epsilon must be a finite number > 0 for tanh_correction='epsilon', got {epsilon!r}")
+    if tanh_correction == "authors" and epsilon != _AUTHORS_EPSILON:
+        raise ValueError(f"tanh_correction='authors' fixes epsilon at the authors' {_AUTHORS_EPSILON:g}, got "
+                         f"{epsilon!r}: use tanh_correction='epsilon' for another constant")
 
 
 def _as_scale(value: float | torch.Tensor | np.ndarray[Any, Any], like: torch.Tensor) -> torch.Tensor:
@@ -90,7 +101,10 @@ def squashed_gaussian_log_prob(
       finite for any ``u``;
     * ``"epsilon"``: ``log(|scale| (1 - tanh(u)^2) + epsilon)``, the form of CleanRL
       (``log(action_scale * (1 - y^2) + 1e-6)``) and, with ``action_scale=1``, of
-      stable-baselines3 and most SAC code.
+      stable-baselines3 and most SAC code;
+    * ``"authors"``: the ``"epsilon"`` form with ``epsilon = 1e-6``, the released ACE
+      code's (``model/model.py`` lines 115-124: ``log(action_scale * (1 - y_t^2) + 1e-6)``
+      per dimension, then weighted by the causal weights and summed).
 
     They agree where ``tanh`` is not saturated, but on saturated samples
     (``|u|`` beyond about 7) the epsilon form stops at ``log(epsilon)`` (-13.8 nats for
@@ -105,20 +119,30 @@ def squashed_gaussian_log_prob(
         mean: Gaussian mean, broadcastable to ``pre_tanh``.
         log_std: Gaussian log standard deviation, broadcastable to ``pre_tanh``.
         action_scale: half the width of the action box per dimension.
-        tanh_correction: ``"exact"`` or ``"epsilon"`` (see above).
-        epsilon: the constant of the ``"epsilon"`` form (> 0; ignored by ``"exact"``).
+        tanh_correction: ``"exact"``, ``"epsilon"`` or ``"authors"`` (see above).
+        epsilon: the constant of the ``"epsilon"`` form (> 0; ignored by ``"exact"``;
+            ``"authors"`` takes only its default 1e-6).
 
     Returns:
         Tensor of shape ``(..., A)``; summing over the last axis gives SAC's usual log-prob.
 
     Raises:
-        ValueError: for an unknown ``tanh_correction`` or a non-positive ``epsilon``.
+        ValueError: for an unknown ``tanh_correction``, a non-positive ``epsilon``, or
+            ``tanh_correction="authors"`` with an ``epsilon`` other than 1e-6.
+
+    Example:
+        >>> u = torch.tensor([[0.0, 20.0]])  # tanh(20) is 1 in float32: saturated
+        >>> zeros = torch.zeros(1, 2)
+        >>> exact = squashed_gaussian_log_prob(u, zeros, zeros)
+        >>> authors = squashed_gaussian_log_prob(u, zeros, zeros, tanh_correction="authors")
+        >>> [round(float(x), 2) for x in (exact - authors)[0]]  # equal unsaturated; 38.6 - 13.8 nats apart at u = 20
+        [0.0, 24.8]
     """
     _check_correction(tanh_correction, epsilon)
     std = log_std.exp()
     gaussian = -0.5 * ((pre_tanh - mean) / std) ** 2 - log_std - _LOG_SQRT_2PI
     scale = _as_scale(action_scale, pre_tanh)
-    if tanh_correction == "epsilon":
+    if tanh_correction in ("epsilon", "authors"):
         return gaussian - torch.log(scale.abs() * (1.0 - torch.tanh(pre_tanh) ** 2) + epsilon)
     return gaussian - _tanh_log_det(pre_tanh) - torch.log(scale.abs())
 
@@ -150,8 +174,9 @@ def squashed_gaussian(
         deterministic: return the mean action as ``action`` (log-probs are then those of
             the mean, useful only for diagnostics).
         generator: optional ``torch.Generator`` for reproducible noise.
-        tanh_correction: ``"exact"`` (default, stable) or ``"epsilon"``
-            (``log(scale (1 - tanh(u)^2) + epsilon)``, CleanRL's and SB3's form): see
+        tanh_correction: ``"exact"`` (default, stable), ``"epsilon"``
+            (``log(scale (1 - tanh(u)^2) + epsilon)``, CleanRL's and SB3's form) or
+            ``"authors"`` (that form with 1e-6, the released ACE code's): see
             :func:`squashed_gaussian_log_prob`. On saturated samples they differ by up to
             tens of nats, so keep ``"epsilon"`` when dropping this into code that used it.
         epsilon: the constant of the ``"epsilon"`` form (CleanRL and SB3: 1e-6).

@@ -228,3 +228,54 @@ def test_bad_tanh_correction_is_refused(kw):
         squashed_gaussian(torch.zeros(2, 2), torch.zeros(2, 2), **kw)
     with pytest.raises(ValueError, match="tanh_correction|epsilon"):
         squashed_gaussian_log_prob(torch.zeros(2, 2), torch.zeros(2, 2), torch.zeros(2, 2), **kw)
+
+
+# ---------------------------------------------------------------- the authors' tanh correction (issue 30)
+def test_authors_correction_is_their_formula_on_saturated_and_unsaturated_samples():
+    """``model/model.py`` lines 115-124 of the release: ``log N(u) - log(scale (1 - tanh(u)^2) + 1e-6)``."""
+    u = torch.tensor([[0.0, 0.5, -1.5], [12.0, -20.0, 30.0]])  # row 1: tanh(u) == +-1.0 in float32 (saturated)
+    mean, log_std = torch.tensor([[0.1, 0.4, -1.0], [0.0, 0.0, 0.0]]), torch.full((2, 3), 2.0)
+    scale = torch.tensor([1.0, 2.0, 0.5])
+    got = squashed_gaussian_log_prob(u, mean, log_std, scale, tanh_correction="authors")
+    # by hand, in float64: the Gaussian log-density minus log(scale (1 - tanh(u)^2) + 1e-6)
+    u64, m64, s64 = u.double(), mean.double(), log_std.double().exp()
+    gauss = -0.5 * ((u64 - m64) / s64) ** 2 - torch.log(s64) - 0.5 * math.log(2 * math.pi)
+    squash = 1.0 - torch.tanh(u).double() ** 2  # float32's tanh, as their code has it: exactly 0 once saturated
+    hand = gauss - torch.log(scale.double() * squash + 1e-6)
+    torch.testing.assert_close(got.double(), hand, rtol=0, atol=1e-5)
+    # saturated: the correction is log(1e-6) = -13.8 nats exactly, whatever u and scale
+    assert bool((squash[1] == 0).all())
+    torch.testing.assert_close((gauss[1] - got[1].double()), torch.full((3,), math.log(1e-6), dtype=torch.float64),
+                               rtol=0, atol=1e-5)
+    # and flat: no gradient through the correction (only the Gaussian's term moves with u)
+    v = u[1:].clone().requires_grad_(True)
+    squashed_gaussian_log_prob(v, mean[1:], log_std[1:], scale, tanh_correction="authors").sum().backward()
+    torch.testing.assert_close(v.grad, -(v.detach() - mean[1:]) / log_std[1:].exp() ** 2, rtol=1e-5, atol=1e-6)
+    # the exact form keeps growing ~2|u| there: 2 |u| - 2 log 2 - log(scale) - 13.8 nats apart
+    exact = squashed_gaussian_log_prob(u, mean, log_std, scale)
+    gap = (exact - got)[1].double()
+    want = 2 * u[1].abs().double() - 2 * math.log(2) - torch.log(scale.double()) + math.log(1e-6)
+    torch.testing.assert_close(gap, want, rtol=0, atol=1e-3)
+
+
+def test_authors_correction_is_the_epsilon_form_at_1e6_and_keeps_epsilon_fixed():
+    u, mean, log_std = torch.randn(6, 2) * 4, torch.randn(6, 2), torch.randn(6, 2)
+    a = squashed_gaussian_log_prob(u, mean, log_std, 2.0, tanh_correction="authors")
+    b = squashed_gaussian_log_prob(u, mean, log_std, 2.0, tanh_correction="epsilon", epsilon=1e-6)
+    assert torch.equal(a, b)
+    s1 = squashed_gaussian(mean, log_std, 2.0, 0.5, generator=torch.Generator().manual_seed(3), tanh_correction="authors")
+    s2 = squashed_gaussian(mean, log_std, 2.0, 0.5, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(s1.action, s2.action) and not torch.equal(s1.log_prob, s2.log_prob)
+    with pytest.raises(ValueError, match="fixes epsilon"):
+        squashed_gaussian_log_prob(u, mean, log_std, tanh_correction="authors", epsilon=1e-3)
+
+
+def test_authors_correction_at_log_std_2_differs_by_about_2_4_nats_per_dimension():
+    """The issue's figure: mean 0, log-std 2 (std e^2): the two forms differ on average by ~2.4 nats."""
+    g = torch.Generator().manual_seed(0)
+    mean, log_std = torch.zeros(200_000, 1), torch.full((200_000, 1), 2.0)
+    u = mean + log_std.exp() * torch.randn(mean.shape, generator=g)
+    gap = squashed_gaussian_log_prob(u, mean, log_std) - squashed_gaussian_log_prob(u, mean, log_std,
+                                                                                    tanh_correction="authors")
+    # E|u| = e^2 sqrt(2/pi) = 5.90; saturated draws (|u| > ~9) give 2|u| - 1.39 - 13.8, others about 0
+    assert 2.2 < float(gap.mean()) < 2.6
