@@ -23,7 +23,11 @@ is the authors' released code (:data:`AUTHORS_PRESET`: 3 x 1024 networks with EL
 ReLU, separate mean and log-std heads, xavier init, log-std in [-20, 2], a policy delay of
 2, 10,000 random steps with updates already running on them, the reset's strict threshold
 0.05, eta in [0.1, 0.8], orthogonal fresh init and the target's own, 200-step Meta-World
-episodes). Flags given explicitly win over either; ``config.json`` records what ran.
+episodes, the tanh correction ``log(scale (1 - tanh(u)^2) + 1e-6)``, blocking causal fits,
+every gymnasium episode reset with the run's seed, and 10 evaluation episodes on the training
+env after every 10 training episodes). Flags given explicitly win over either;
+``config.json`` records what ran. ``docs/paper-vs-code.md`` lists each value with the
+authors' file and line.
 
 Run ``python integrations/sac_ace.py --help`` for every flag.
 """
@@ -53,7 +57,7 @@ from ace_plug.causal.estimators import ESTIMATORS
 from ace_plug.dormancy import TARGET_INITS, DormancyGuidedReset, GroupLike, ResetEvent, ResetGroup, orthogonal_init
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import Derived, flag, parse_config
-from integrations.common.envs import make_env
+from integrations.common.envs import env_suite, make_env
 from integrations.common.loop import (
     OnlineConfig,
     RunConfig,
@@ -141,6 +145,10 @@ class SACBaseConfig(RunConfig):
                                 "zero biases: the authors' code) or orthogonal (gain 1, zero biases)", choices=INITS)
     log_std_min: float = flag(-5.0, "lower clamp of the actor's log-std (the authors' code: -20)", at_most="log_std_max")
     log_std_max: float = flag(2.0, "upper clamp of the actor's log-std", unbounded="a log-std bound is any real number")
+    tanh_correction: str = flag("exact", "tanh correction of the policy's per-dimension log-probs: exact "
+                                         "(2 (log 2 - u - softplus(-2u)), finite for any u) or authors "
+                                         "(log(scale (1 - tanh(u)^2) + 1e-6), the authors' code: saturates at "
+                                         "-13.8 nats)", choices=("exact", "authors"))
     critics: int = flag(2, "Q-networks in the critic ensemble (SAC: 2, clipped double Q)", low=1)
     batch_size: int = flag(512, "minibatch size (sampled with replacement: may exceed the buffer's fill)", low=1)
     gamma: float = flag(0.99, "discount factor", low=0.0, high=1.0)
@@ -200,6 +208,17 @@ def _authors_episode_limit(cfg: Any) -> int:
     return 200 if str(cfg.env).lower().startswith("metaworld/") else 0
 
 
+#: Suites the authors' code builds without its gymnasium wrapper (``envs/make_env.py``):
+#: their episodes reset unseeded, so each starts from a new draw.
+_AUTHORS_UNSEEDED_SUITES: tuple[str, ...] = ("metaworld", "dmc", "panda")
+
+
+def _authors_episode_seeding(cfg: Any) -> str:
+    """``"fixed"`` for gymnasium ids (the authors' ``gymnasium2gymEnv`` resets every episode
+    with the run's seed, ``envs/gymnasium_env.py`` lines 12-14), else ``"per-episode"``."""
+    return "per-episode" if env_suite(str(cfg.env)) in _AUTHORS_UNSEEDED_SUITES else "fixed"
+
+
 #: ``--preset authors``: the authors' released code as read (``model/model.py``,
 #: ``model/algorithm.py``, ``model/dormant_utils.py``, ``main_causal.py``; see
 #: ``docs/paper-vs-code.md``). Every other field keeps the paper's value (batch 512, lr
@@ -229,6 +248,13 @@ AUTHORS_PRESET: dict[str, Any] = {
     "target_reset": "own",
     "max_episode_steps": Derived(_authors_episode_limit, "200 on metaworld/*, else 0 (the suite's limit)"),
     "causal_method": AUTHORS_CAUSAL_METHOD,
+    "causal_sync": True,
+    "tanh_correction": "authors",
+    "episode_seeding": Derived(_authors_episode_seeding, "fixed on gymnasium ids, per-episode on metaworld/, "
+                                                         "dmc/, panda/"),
+    "eval_every_episodes": 10,
+    "eval_on": "train",
+    "eval_episodes": 10,
 }
 SACConfig.PRESETS = {"paper": {}, "authors": AUTHORS_PRESET}
 
@@ -289,6 +315,7 @@ class SACBase(abc.ABC):
         self.actor = SquashedGaussianActor(
             obs_dim, action_dim, action_space.low, action_space.high, hidden, cfg.actor_activation,
             log_std_min=cfg.log_std_min, log_std_max=cfg.log_std_max, separate_heads=cfg.actor_heads == "separate",
+            tanh_correction=cfg.tanh_correction,
         ).to(device)
         self.critic = EnsembleCritic(obs_dim, action_dim, cfg.critics, hidden, cfg.critic_activation).to(device)
         init_weights_(self.actor, cfg.init)  # --init: PyTorch's (default), xavier (the authors') or orthogonal

@@ -95,14 +95,16 @@ VARIANTS: dict[str, Variant] = {
 }
 ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
-#: ``--preset authors``: the reset and causal settings of the ACE authors' released code
-#: (their SAC; see :data:`integrations.sac_ace.AUTHORS_PRESET`); TD3's own networks,
-#: schedule and random steps stay TD3's. ``reset_interval`` / ``reset_start`` are their
+#: ``--preset authors``: the reset and causal settings, blocking fits, episode seeding and
+#: evaluation protocol of the ACE authors' released code (their SAC; see
+#: :data:`integrations.sac_ace.AUTHORS_PRESET`); TD3's own networks, schedule and random
+#: steps stay TD3's (it has no log-probs: no tanh correction). ``reset_interval`` / ``reset_start`` are their
 #: 100,000 / 5,000 updates in policy updates (``/ --policy-delay``).
 TD3_AUTHORS_PRESET: dict[str, Any] = {
     k: AUTHORS_PRESET[k] for k in (
         "reset_interval", "reset_start", "dormancy_tau", "dormancy_strict", "eta_min", "eta_max", "reset_init",
-        "target_reset", "max_episode_steps", "causal_method",
+        "target_reset", "max_episode_steps", "causal_method", "causal_sync", "episode_seeding",
+        "eval_every_episodes", "eval_on", "eval_episodes",
     )
 }
 

@@ -67,7 +67,7 @@ __all__ = [
     "set_threads", "resolve_device",
     "progress_postfix", "advance_progress", "print_summary", "RESUME_MAY_DIFFER", "STOP_SIGNALS",
     "resume_config_differences", "check_resume_config", "interruptible", "progress_bar", "load_into",
-    "PRESET_NAMES", "update_start", "TrainingRun", "train_runs", "recover_checkpoints", "NEXT_CHECKPOINT",
+    "PRESET_NAMES", "EPISODE_SEEDINGS", "EVAL_ENVS", "episode_seed", "update_start", "TrainingRun", "train_runs", "recover_checkpoints", "NEXT_CHECKPOINT",
 ]
 
 #: Configuration fields that may differ between a checkpoint and the run resuming it:
@@ -77,9 +77,14 @@ __all__ = [
 RESUME_MAY_DIFFER: frozenset[str] = frozenset({
     "total_steps", "resume", "resume_override", "progress", "device", "threads", "eval_every", "checkpoint_every",
     "causal_sync",  # when background fits land, not what is fitted
-    "log_every", "out", "eval_episodes",
+    "log_every", "out", "eval_episodes", "eval_every_episodes", "eval_on",
     "wandb", "wandb_project", "wandb_mode",  # an extra log sink (integrations.common.runlog.WandbSink)
 })
+
+#: ``--episode-seeding``: a new reset seed per episode (default) or ``--seed`` for every episode.
+EPISODE_SEEDINGS: tuple[str, ...] = ("per-episode", "fixed")
+#: ``--eval-on``: evaluate on a separate environment (default) or on the training one.
+EVAL_ENVS: tuple[str, ...] = ("separate", "train")
 
 #: The signals a running loop turns into "checkpoint at the end of this step, then stop".
 STOP_SIGNALS: tuple[signal.Signals, ...] = tuple(
@@ -173,6 +178,30 @@ class OnlineConfig(RunConfig):
         0, "truncate episodes after this many agent steps (0: the suite's own limit: MuJoCo 1,000, "
            "Meta-World 500 (the authors' code: 200), DMC 1,000 control steps, Adroit 200)", low=0,
     )
+    episode_seeding: str = flag(
+        "per-episode", "reset seeds of the episodes: per-episode (a new seed for every episode, drawn from --seed) "
+                       "or fixed (every training and evaluation episode resets with --seed itself, so all start "
+                       "from the same initial state: what the authors' code does for gymnasium ids, "
+                       "envs/gymnasium_env.py; the paper does not describe it)", choices=EPISODE_SEEDINGS,
+    )
+    eval_every_episodes: int = flag(
+        0, "evaluate after every this many training episodes instead of every --eval-every steps (0: by steps; "
+           "the authors' code: 10, main_causal.py); a last evaluation at --total-steps either way", low=0,
+    )
+    eval_on: str = flag(
+        "separate", "environment of the evaluations: separate (its own env, seed --seed + 10,000, the training "
+                    "task) or train (the training env between its episodes: the authors' code)", choices=EVAL_ENVS,
+    )
+
+    def __post_init__(self) -> None:
+        """:class:`RunConfig`'s checks, and that an evaluation on the training env comes
+        between its episodes (``eval_on="train"`` needs ``eval_every_episodes``)."""
+        super().__post_init__()
+        if self.eval_on == "train" and not self.eval_every_episodes:
+            raise ValueError(
+                f"{type(self).__name__}: eval_on='train' needs eval_every_episodes >= 1: an evaluation every "
+                "--eval-every steps would reset the training env in the middle of an episode"
+            )
 
 
 #: The online agents' config under its name before the online / offline split (kept for
@@ -253,12 +282,30 @@ def _success(info: dict[str, Any]) -> bool | None:
     return None
 
 
-def evaluate(agent: _Acts, env: gym.Env, episodes: int, seed: int) -> dict[str, float]:
+def episode_seed(seed: int, episode: int, seeding: str = "per-episode") -> int:
+    """The reset seed of episode ``episode`` (0-based) of a run of seed ``seed``: a new one per
+    episode (``"per-episode"``), or ``seed`` itself for every episode (``"fixed"``, the
+    authors' ``gymnasium2gymEnv.reset``: ``env.reset(seed=self.seed)``, ``envs/gymnasium_env.py``
+    lines 12-14).
+
+    Example:
+        >>> episode_seed(3, 0) != episode_seed(3, 1), episode_seed(3, 0, "fixed"), episode_seed(3, 7, "fixed")
+        (True, 3, 3)
+    """
+    if seeding == "fixed":
+        return seed
+    if seeding != "per-episode":
+        raise ValueError(f"episode seeding must be one of {EPISODE_SEEDINGS}, got {seeding!r}")
+    return _episode_seed(seed, episode)
+
+
+def evaluate(agent: _Acts, env: gym.Env, episodes: int, seed: int, seeding: str = "per-episode") -> dict[str, float]:
     """Deterministic-policy episodes: mean/std return, mean length, success rate (nan if
-    the environment reports no success)."""
+    the environment reports no success). Episode ``k`` resets with
+    ``episode_seed(seed, k, seeding)``: ``seeding="fixed"`` starts every one from ``seed``."""
     returns, lengths, successes = [], [], []
     for ep in range(episodes):
-        obs, _ = env.reset(seed=_episode_seed(seed, ep))
+        obs, _ = env.reset(seed=episode_seed(seed, ep, seeding))
         done, ret, length, success = False, 0.0, 0, None
         while not done:
             obs, reward, terminated, truncated, info = env.step(agent.act(obs, deterministic=True))
@@ -527,7 +574,8 @@ class TrainingRun:
         self.low: np.ndarray[Any, Any]
         self.high: np.ndarray[Any, Any]
         self.low, self.high = box.low, box.high
-        self.obs, _ = self.env.reset(seed=_episode_seed(cfg.seed, self.episode))
+        self.evaluated_at = -1
+        self.obs, _ = self.env.reset(seed=episode_seed(cfg.seed, self.episode, cfg.episode_seeding))
         self.ep_success: bool | None
         self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
         self.last_return = math.nan
@@ -580,14 +628,27 @@ class TrainingRun:
                 ep_log["success"] = float(self.ep_success)
             self.logger.log("episodes", step, ep_log)
             self.episode += 1
-            self.obs, _ = self.env.reset(seed=_episode_seed(cfg.seed, self.episode))
+            if cfg.eval_every_episodes and self.episode % cfg.eval_every_episodes == 0:
+                self.evaluate(step)  # between training episodes, as the authors' main_causal.py (lines 149-161)
+            self.obs, _ = self.env.reset(seed=episode_seed(cfg.seed, self.episode, cfg.episode_seeding))
             self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
         if step % cfg.log_every == 0 and self.metrics:
             self.logger.log("train", step, {**self.metrics, **_scalars(self.agent.progress()),
                                             "steps_per_second": sps()})
-        if step % cfg.eval_every == 0 or step == cfg.total_steps:
-            self.last_eval = evaluate(self.agent, self.eval_env, cfg.eval_episodes, cfg.seed + 10_000)
-            self.logger.log("eval", step, self.last_eval)
+        if (not cfg.eval_every_episodes and step % cfg.eval_every == 0) or step == cfg.total_steps:
+            self.evaluate(step)
+
+    def evaluate(self, step: int) -> None:
+        """Evaluate (once per step) on the evaluation env or, with ``eval_on="train"``, the
+        training env; seeds from ``seed + 10,000``, or ``seed`` itself with fixed seeding."""
+        cfg = self.cfg
+        if self.evaluated_at == step:
+            return
+        env = self.env if cfg.eval_on == "train" else self.eval_env
+        seed = cfg.seed if cfg.episode_seeding == "fixed" else cfg.seed + 10_000
+        self.last_eval = evaluate(self.agent, env, cfg.eval_episodes, seed, cfg.episode_seeding)
+        self.logger.log("eval", step, self.last_eval)
+        self.evaluated_at = step
 
     def summary(self, step: int) -> dict[str, Any]:
         plots = _final_plots(self.agent, self.out, self.cfg.env)

@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from ace_plug import SquashedGaussianSample, squashed_gaussian
+from ace_plug.entropy import TANH_CORRECTIONS
 
 __all__ = [
     "mlp", "EnsembleLinear", "EnsembleCritic", "SquashedGaussianActor", "soft_update", "adam", "frozen",
@@ -247,8 +248,14 @@ class SquashedGaussianActor(nn.Module):
         log_std_min: float = -5.0,
         log_std_max: float = 2.0,
         separate_heads: bool = False,
+        tanh_correction: str = "exact",
     ) -> None:
         super().__init__()
+        if tanh_correction not in TANH_CORRECTIONS:
+            raise ValueError(f"tanh_correction must be one of {TANH_CORRECTIONS}, got {tanh_correction!r}")
+        #: the tanh correction of the log-probs (:func:`ace_plug.squashed_gaussian_log_prob`):
+        #: ``"exact"`` or ``"authors"`` (``log(scale (1 - tanh(u)^2) + 1e-6)``, the released ACE code's)
+        self.tanh_correction = tanh_correction
         if not (math.isfinite(log_std_min) and math.isfinite(log_std_max) and log_std_min <= log_std_max):
             raise ValueError(f"need finite log_std_min <= log_std_max, got {log_std_min}, {log_std_max}")
         self.separate_heads = bool(separate_heads)
@@ -288,7 +295,7 @@ class SquashedGaussianActor(nn.Module):
             noise = torch.stack([torch.randn(mean.shape[1:], dtype=mean.dtype, device=mean.device, generator=g)
                                  for g in self.generators])
         return squashed_gaussian(mean, log_std, self.action_scale, self.action_bias, deterministic=deterministic,
-                                 noise=noise)
+                                 noise=noise, tanh_correction=self.tanh_correction)
 
 
 def orthogonal_init_(
