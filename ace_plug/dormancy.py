@@ -691,6 +691,11 @@ class DormancyGuidedReset:
         policy_targets: target copies of the policy (TD3's and DDPG's actor target),
             blended with the policy's eta toward its fresh network (``"shared"``) or a
             fresh init of their own (``"own"``), like a group's targets.
+        zero_based: number the updates from 0, as the authors' ``updates`` counter
+            (``model/algorithm.py`` line 117: ``updates % reset_interval == 0 and updates >
+            5000``): update ``n`` (0-based) is due when ``n % interval == 0`` and ``n >=
+            start``, one update later than the default 1-based count (due at update ``u``
+            when ``u % interval == 0`` and ``u >= start``). Their ``> 5000`` is ``start=5001``.
 
     Example:
         >>> import torch
@@ -723,6 +728,7 @@ class DormancyGuidedReset:
         init_fn: Callable[[nn.Module], None] | None = None,
         target_init: str = "shared",
         policy_targets: TargetsLike = (),
+        zero_based: bool = False,
     ) -> None:
         if interval < 1:
             raise ValueError(f"interval must be >= 1, got {interval}")
@@ -737,6 +743,7 @@ class DormancyGuidedReset:
         if init_fn is not None and not callable(init_fn):
             raise TypeError(f"init_fn must be callable or None, got {type(init_fn).__name__}")
         self.strict = bool(strict)
+        self.zero_based = bool(zero_based)
         self.init_fn = init_fn
         self.target_init = target_init
         self.policy = policy
@@ -780,9 +787,19 @@ class DormancyGuidedReset:
         return cls(policy, policy_optim, **options)
 
     def due(self, update: int | None = None) -> bool:
-        """Whether a reset happens at ``update`` (default: the next call of :meth:`step`)."""
+        """Whether a reset happens at ``update`` (1-based, as :attr:`updates` counts; default:
+        the next call of :meth:`step`).
+
+        Example:
+            >>> policy = torch.nn.Linear(2, 2)
+            >>> [u for u in range(1, 12) if DormancyGuidedReset(policy, interval=5, start=0).due(u)]
+            [5, 10]
+            >>> [u for u in range(1, 12) if DormancyGuidedReset(policy, interval=5, start=1, zero_based=True).due(u)]
+            [6, 11]
+        """
         u = self.updates + 1 if update is None else update
-        return u >= self.start and u % self.interval == 0
+        n = u - 1 if self.zero_based else u
+        return n >= self.start and n % self.interval == 0
 
     def step(self) -> ResetEvent | None:
         """Count one update; measure and reset when due. Returns the event, or None.

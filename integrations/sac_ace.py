@@ -162,6 +162,9 @@ class SACBaseConfig(RunConfig):
     reset_interval: int = flag(200_000, "policy updates between soft resets (the authors' code: 100,000 updates, "
                                         "i.e. 50,000 policy updates at its policy delay 2)", low=1)
     reset_start: int = flag(5_000, "no reset before this many policy updates", low=0)
+    reset_zero_based: bool = flag(False, "count policy updates from 0 in the reset schedule (the authors' "
+                                         "0-based updates counter): a reset at 0-based policy update "
+                                         "--reset-interval, one policy update later than the default count from 1")
     dormancy_tau: float = flag(0.025, "gradient dormancy threshold tau (authors' code: 0.05)", low=0.0)
     dormancy_strict: bool = flag(False, "a neuron is dormant when its gradient ratio is < tau (the authors' code) "
                                         "instead of <= tau (the paper's Definition 3.1)")
@@ -223,8 +226,11 @@ def _authors_episode_seeding(cfg: Any) -> str:
 #: ``model/algorithm.py``, ``model/dormant_utils.py``, ``main_causal.py``; see
 #: ``docs/paper-vs-code.md``). Every other field keeps the paper's value (batch 512, lr
 #: 3e-4, gamma 0.99, Polyak 0.005, N_c = I = 10,000 agree). Reset counters count policy
-#: updates here, the authors' count every update: at policy delay d, their 100,000 / 5,000
-#: updates are 100,000 / d and 5,000 / d policy updates.
+#: updates here, the authors' count every update from 0 (``updates % 100000 == 0 and
+#: updates > 5000``): at policy delay d their update n is policy update n / d (0-based), so
+#: the preset counts policy updates from 0 too (``reset_zero_based``), every 100,000 / d of
+#: them, from 5,000 / d + 1: the first reset lands on their update 100,000 (0-based), the
+#: 50,001st policy update at d = 2.
 AUTHORS_PRESET: dict[str, Any] = {
     "hidden": 1024,
     "layers": 3,
@@ -239,7 +245,8 @@ AUTHORS_PRESET: dict[str, Any] = {
     "learning_starts": 10_000,
     "update_after": Derived(lambda c: c.batch_size, "--batch-size (updates once the buffer holds more than a batch)"),
     "reset_interval": Derived(lambda c: max(1, 100_000 // c.policy_delay), "100,000 / --policy-delay"),
-    "reset_start": Derived(lambda c: 5_000 // c.policy_delay, "5,000 / --policy-delay"),
+    "reset_zero_based": True,
+    "reset_start": Derived(lambda c: 5_000 // c.policy_delay + 1, "5,000 / --policy-delay + 1 (their updates > 5000)"),
     "dormancy_tau": 0.05,
     "dormancy_strict": True,
     "eta_min": 0.1,
@@ -341,6 +348,7 @@ class SACBase(abc.ABC):
                 start=cfg.reset_start, tau=cfg.dormancy_tau, eta_max=cfg.eta_max, eta_min=cfg.eta_min,
                 measure_every=cfg.log_every, generator=cfg.seed, strict=cfg.dormancy_strict,
                 init_fn=orthogonal_init if cfg.reset_init == "orthogonal" else None, target_init=cfg.target_reset,
+                zero_based=cfg.reset_zero_based,
             )
         # ACE: the causal weights (all 1 until the first fit, or for good without the causal piece).
         self.ace = ACE(

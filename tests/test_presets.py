@@ -56,8 +56,9 @@ def test_authors_preset_values() -> None:
     assert (cfg.actor_heads, cfg.init, cfg.log_std_min, cfg.log_std_max) == ("separate", "xavier", -20.0, 2.0)
     assert (cfg.policy_delay, cfg.target_update_interval, cfg.learning_starts) == (2, 1, 10_000)
     assert cfg.update_after == cfg.batch_size == 512  # updates once the buffer holds more than a batch
-    # 100,000 / 5,000 updates of the authors' counter = 50,000 / 2,500 policy updates at delay 2
-    assert (cfg.reset_interval, cfg.reset_start) == (50_000, 2_500)
+    # the authors' 0-based `updates % 100000 == 0 and updates > 5000` = 0-based policy updates
+    # every 50,000 from 2,501 at delay 2 (issue 30: their first reset is their update 100,000)
+    assert (cfg.reset_interval, cfg.reset_start, cfg.reset_zero_based) == (50_000, 2_501, True)
     assert (cfg.dormancy_tau, cfg.dormancy_strict, cfg.eta_min, cfg.eta_max) == (0.05, True, 0.1, 0.8)
     assert (cfg.reset_init, cfg.target_reset, cfg.max_episode_steps) == ("orthogonal", "own", 0)
     assert set(AUTHORS_PRESET) <= {f.name for f in dataclasses.fields(SACConfig)}
@@ -71,7 +72,7 @@ def test_explicit_values_win_over_the_preset_in_python_and_on_the_command_line()
     assert py == cli
     # layers 2 is the paper's default: given explicitly it still wins over the preset's 3
     assert (py.hidden, py.layers, py.batch_size) == (64, 2, 32)
-    assert py.update_after == 32 and py.reset_interval == 100_000 and py.reset_start == 5_000  # derived from them
+    assert py.update_after == 32 and py.reset_interval == 100_000 and py.reset_start == 5_001  # derived from them
     assert py.init == "xavier" and py.learning_starts == 10_000  # the rest is the preset's
     assert {"hidden", "layers", "batch_size", "preset"} <= explicit_fields(py)
     assert parse_config(SACConfig, ["--preset", "authors"]) == SACConfig(preset="authors")
@@ -252,8 +253,8 @@ def test_eta_floor_and_the_agents_reset_settings() -> None:
     assert event.reset and event.dormancy == 0.0 and event.eta == 0.1
     agent = SACAgent(3, BOX, SACConfig(**TINY, preset="authors", algo="ace"), torch.device("cpu"))
     r = agent.ace.ace_reset
-    assert (r.interval, r.start, r.tau, r.strict, r.eta_min, r.eta_max) == (50_000, 2_500, 0.05, True, 0.1, 0.8)
-    assert r.init_fn is orthogonal_init and r.target_init == "own"
+    assert (r.interval, r.start, r.tau, r.strict, r.eta_min, r.eta_max) == (50_000, 2_501, 0.05, True, 0.1, 0.8)
+    assert r.init_fn is orthogonal_init and r.target_init == "own" and r.zero_based
     agent.close()
     paper = SACAgent(3, BOX, SACConfig(**TINY, algo="ace"), torch.device("cpu")).ace.ace_reset
     assert (paper.interval, paper.tau, paper.strict, paper.eta_min, paper.init_fn, paper.target_init) == (
