@@ -66,7 +66,7 @@ from stable_baselines3.sac.policies import Actor, CnnPolicy, MultiInputPolicy, S
 if __package__ in (None, ""):  # run as a script: make `ace_plug` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ace_plug import ACE, CausalWeights, DormancyGuidedReset, causal_log_prob, causal_noise_std
+from ace_plug import ACE, CausalWeights, DormancyGuidedReset, causal_log_prob, causal_noise_std, squashed_gaussian_log_prob
 from ace_plug.causal.estimators import ESTIMATORS
 from ace_plug.dormancy import ResetEvent, ResetGroup, orthogonal_init
 
@@ -116,18 +116,21 @@ PAPER_KWARGS: dict[str, Any] = {
 #: so left as SB3 has them: ELU in the first layer (SB3 takes one ``activation_fn``), the
 #: xavier init (SB3 keeps PyTorch's), the policy delay of 2 (SB3 updates the actor every
 #: step; ``target_update_interval`` only spaces Polyak) and updates during the random steps
-#: (SB3 trains only after ``learning_starts``).
+#: (SB3 trains only after ``learning_starts``). Also from the release: the tanh correction
+#: ``log(scale (1 - tanh(u)^2) + 1e-6)`` (``tanh_correction="authors"``) and blocking causal
+#: fits (``causal_options={"background": False}``, taken when no ``causal_options`` are given).
 SB3_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {
         "ace": {"causal_method": "reward-row", "reset_interval": 200_000, "reset_start": 5_000,
                 "dormancy_tau": 0.025, "dormancy_strict": False, "eta_max": 0.8, "eta_min": 0.0,
-                "reset_init": "default", "target_reset": "shared"},
+                "reset_init": "default", "target_reset": "shared", "tanh_correction": "sb3"},
         "sb3": {},
     },
     "authors": {
         "ace": {"causal_method": "authors-lingam" if "authors-lingam" in ESTIMATORS else "directlingam",
                 "reset_interval": 100_000, "reset_start": 5_000, "dormancy_tau": 0.05, "dormancy_strict": True,
-                "eta_max": 0.8, "eta_min": 0.1, "reset_init": "orthogonal", "target_reset": "own"},
+                "eta_max": 0.8, "eta_min": 0.1, "reset_init": "orthogonal", "target_reset": "own",
+                "tanh_correction": "authors", "causal_options": {"background": False}},
         "sb3": {"learning_starts": 10_000, "batch_size": 512, "policy_kwargs": {"net_arch": [1024, 1024, 1024]}},
     },
 }
@@ -153,6 +156,11 @@ class ACEActorMixin:
         self.register_buffer(  # type: ignore[attr-defined]
             "causal_weights", th.ones(int(np.prod(self.action_space.shape)), dtype=th.float32))
         self._causal = not self.use_sde
+        #: the tanh correction of the log-probs: ``"sb3"`` (SB3's ``log(1 - tanh(u)^2 + 1e-6)`` in
+        #: its [-1, 1] action space), or ``"exact"`` / ``"authors"`` of
+        #: :func:`ace_plug.squashed_gaussian_log_prob` with the env box's scale (set by the model's
+        #: ``tanh_correction`` option, :class:`SB3ACEOptions`)
+        self.tanh_correction = "sb3"
 
     @property
     def causal(self) -> bool:
@@ -187,14 +195,22 @@ class ACEActorMixin:
         mean_actions, log_std, kwargs = self.get_action_dist_params(obs)  # type: ignore[attr-defined]
         dist = self.action_dist
         actions = dist.actions_from_params(mean_actions, log_std, **kwargs)  # sets dist.gaussian_actions
+        if self.tanh_correction != "sb3":  # the authors' or the exact form, with the env box's scale
+            scale = (self.action_space.high - self.action_space.low) / 2.0
+            return actions, squashed_gaussian_log_prob(dist.gaussian_actions, mean_actions, log_std, scale,
+                                                       tanh_correction=self.tanh_correction)
         gaussian = dist.distribution.log_prob(dist.gaussian_actions)
         squash = th.log(1 - actions**2 + dist.epsilon)
         return actions, gaussian - squash
 
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
-        """``(actions, sum_i w_i log pi(a_i|s))``; the actor's own sum when ``causal`` is off."""
+        """``(actions, sum_i w_i log pi(a_i|s))``; the actor's own sum when ``causal`` is off
+        (with the ``"sb3"`` tanh correction: SB3's own method)."""
         if not self.causal:
-            return super().action_log_prob(obs)  # type: ignore[misc]
+            if self.tanh_correction == "sb3":
+                return super().action_log_prob(obs)  # type: ignore[misc]
+            actions, per_dim = self.per_dim_log_prob(obs)
+            return actions, per_dim.sum(dim=-1)
         actions, per_dim = self.per_dim_log_prob(obs)
         return actions, causal_log_prob(per_dim, self.causal_weights)  # ACE: the causality-aware log-prob (Eq. 2)
 
@@ -463,6 +479,12 @@ class SB3ACEOptions:
             (``"orthogonal"``, gain 1, zero biases: the authors' code).
         target_reset: the critic target moves toward the critic's fresh network (``"shared"``)
             or toward its own (``"own"``, the authors' code).
+        tanh_correction: the tanh correction of the actor's log-probs (SAC, TQC, CrossQ):
+            ``"sb3"`` (SB3's ``log(1 - tanh(u)^2 + 1e-6)``, preset ``paper``), ``"authors"``
+            (``log(scale (1 - tanh(u)^2) + 1e-6)`` with the env box's scale, the authors'
+            ``model/model.py`` line 117; preset ``authors``; SB3's own form when the box is
+            ``[-1, 1]``) or ``"exact"`` (:func:`ace_plug.squashed_gaussian_log_prob`).
+            Models only: :class:`ACECallback` leaves the algorithm's actor as it is.
         dormancy_log_every: measure and log the actor's gradient dormancy every this many
             updates (0: only at resets).
 
@@ -497,6 +519,7 @@ class SB3ACEOptions:
     reset_init: str | None = None
     target_reset: str | None = None
     dormancy_log_every: int = 1_000
+    tanh_correction: str | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in SB3_PRESETS:
@@ -508,6 +531,8 @@ class SB3ACEOptions:
             raise ValueError(f"reset_init must be 'default' or 'orthogonal', got {self.reset_init!r}")
         if self.target_reset not in ("shared", "own"):
             raise ValueError(f"target_reset must be 'shared' or 'own', got {self.target_reset!r}")
+        if self.tanh_correction not in ("sb3", "exact", "authors"):
+            raise ValueError(f"tanh_correction must be 'sb3', 'exact' or 'authors', got {self.tanh_correction!r}")
         if self.dormancy_log_every < 0:
             raise ValueError(f"dormancy_log_every must be >= 0, got {self.dormancy_log_every}")
         object.__setattr__(self, "causal_options", dict(self.causal_options or {}))
@@ -656,6 +681,9 @@ class ACEOffPolicyMixin:
                 "Gaussian, which gSDE does not have, and the soft reset cannot copy gSDE's actor (it holds "
                 "the sampled noise matrix, a non-leaf tensor)"
             )
+        if kwargs.get("use_sde", False) and opts.tanh_correction != "sb3":
+            raise ValueError(f"{type(self).__name__}: tanh_correction={opts.tanh_correction!r} needs the squashed "
+                             "diagonal Gaussian; gSDE (use_sde=True) keeps SB3's: pass tanh_correction='sb3'")
         _store_ace_options(self, opts)
         self.ace: ACE | None = None  # built by _setup_model, on the policy's networks
         self._ace_hook: Any = None
@@ -683,6 +711,7 @@ class ACEOffPolicyMixin:
                     "into your policy class"
                 )
             self.actor.causal = self.causal
+            self.actor.tanh_correction = self.tanh_correction  # "sb3" unless asked (preset authors: theirs)
         self.ace = _build_ace(self, self, self.seed)
         self._ace_hook = self.actor.optimizer.register_step_post_hook(self._after_actor_step)
         _attach_noise(self.action_noise, self.ace)

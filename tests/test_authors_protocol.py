@@ -107,7 +107,7 @@ def test_preset_fits_block_and_the_new_weights_are_used_at_once() -> None:
     tracker = agent.ace.causal_tracker
     assert tracker is not None and tracker.background is False
     rng = np.random.default_rng(0)
-    for t in range(40):
+    for _ in range(40):
         a = rng.uniform(-1, 1, 2)
         s = rng.normal(size=3)
         assert torch.equal(agent.ace.weights, torch.ones(2))  # uniform until the fit at the 40th transition
@@ -227,3 +227,32 @@ def test_fixed_seeding_starts_every_episode_from_the_same_state() -> None:
     assert evaluate(Mean(), short, 3, 3)["return_std"] > 1e-6  # per-episode seeds: three initial states
     with pytest.raises(ValueError, match="episode seeding"):
         episode_seed(3, 0, "same")
+
+
+# ---------------------------------------------------------------- stable-baselines3
+def test_acesac_tanh_correction_and_blocking_fits_of_the_authors_preset() -> None:
+    pytest.importorskip("stable_baselines3")
+    from integrations.sb3_ace import ACESAC
+
+    env = gym.make("Pendulum-v1")  # action box [-2, 2]: scale 2
+    obs = torch.randn(32, 3, generator=torch.Generator().manual_seed(0))
+    for preset, correction in (("paper", "sb3"), ("authors", "authors")):
+        model = ACESAC("MlpPolicy", env, preset=preset, policy_kwargs={"net_arch": [8]}, seed=0, learning_starts=10)
+        actor = model.actor
+        assert actor.tanh_correction == model.tanh_correction == correction
+        assert model.causal_tracker.background is False or preset == "paper"
+        torch.manual_seed(3)
+        actions, logp = actor.action_log_prob(obs)
+        torch.manual_seed(3)
+        mean, log_std, _ = actor.get_action_dist_params(obs)
+        u = mean + log_std.exp() * torch.randn(mean.shape)
+        gauss = torch.distributions.Normal(mean, log_std.exp()).log_prob(u)
+        if correction == "authors":
+            hand = gauss - torch.log(2.0 * (1 - torch.tanh(u) ** 2) + 1e-6)  # their formula, scale inside
+        else:
+            hand = gauss - torch.log(1 - torch.tanh(u) ** 2 + 1e-6)  # SB3's own, in its [-1, 1] space
+        torch.testing.assert_close(actions, torch.tanh(u), rtol=0, atol=1e-6)
+        torch.testing.assert_close(logp, hand.sum(-1), rtol=1e-5, atol=1e-4)
+        model.close()
+    with pytest.raises(ValueError, match="tanh_correction must be"):
+        ACESAC("MlpPolicy", env, tanh_correction="epsilon")
