@@ -66,7 +66,14 @@ from stable_baselines3.sac.policies import Actor, CnnPolicy, MultiInputPolicy, S
 if __package__ in (None, ""):  # run as a script: make `ace_plug` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ace_plug import ACE, CausalWeights, DormancyGuidedReset, causal_log_prob, causal_noise_std, squashed_gaussian_log_prob
+from ace_plug import (
+    ACE,
+    CausalWeights,
+    DormancyGuidedReset,
+    causal_log_prob,
+    causal_noise_std,
+    squashed_gaussian_log_prob,
+)
 from ace_plug.causal.estimators import ESTIMATORS
 from ace_plug.dormancy import ResetEvent, ResetGroup, orthogonal_init
 
