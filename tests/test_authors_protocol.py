@@ -256,3 +256,29 @@ def test_acesac_tanh_correction_and_blocking_fits_of_the_authors_preset() -> Non
         model.close()
     with pytest.raises(ValueError, match="tanh_correction must be"):
         ACESAC("MlpPolicy", env, tanh_correction="epsilon")
+
+
+# ---------------------------------------------------------------- the one table of the authors' values
+def test_the_docs_table_is_the_one_generated_from_the_preset() -> None:
+    from integrations.authors_table import AUTHORS_SOURCES, TABLE_END, TABLE_START, authors_preset_table
+    from integrations.sac_ace import AUTHORS_PRESET
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "paper-vs-code.md").read_text()
+    assert page.count(TABLE_START) == 1 and page.count(TABLE_END) == 1
+    held = page.split(TABLE_START)[1].split(TABLE_END)[0].strip()
+    assert held == authors_preset_table(), "regenerate the table: python -m integrations.authors_table"
+    # one row per field of the preset, each with a file:line of the release
+    fields = [f for row in AUTHORS_SOURCES for f in row.fields]
+    assert sorted(fields) == sorted(AUTHORS_PRESET) and len(fields) == len(set(fields))
+    assert all(":" in row.code and "`" in row.code for row in AUTHORS_SOURCES)
+    # the authors' column shows the resolved values: e.g. the reset's 50,000 and 2,501 at delay 2
+    row = next(line for line in held.splitlines() if line.startswith("| reset counting"))
+    assert row.endswith("| off; 5,000 | on; 5,000 / --policy-delay + 1 (their updates > 5000): 2,501 |")
+
+
+def test_the_table_refuses_a_preset_field_without_a_source(monkeypatch: pytest.MonkeyPatch) -> None:
+    import integrations.authors_table as table
+
+    monkeypatch.setitem(table.AUTHORS_PRESET, "gamma", 0.98)
+    with pytest.raises(ValueError, match=r"missing \['gamma'\]"):
+        table.authors_preset_table()

@@ -391,7 +391,11 @@ def authors_lingam_effects(
     ``DirectLiNGAM()`` on ``[s, a, r]`` and read ``adjacency_matrix_[-1, S:S+A]``. Here:
 
     1. the causal order of an unconstrained DirectLiNGAM (``lingam.DirectLiNGAM``, whose
-       pairwise-likelihood order search is causal-learn's; no prior knowledge);
+       pairwise-likelihood order search is causal-learn's up to one detail: from lingam
+       1.9 its residual regresses with ``np.cov(xi, xj, bias=True)`` where causal-learn's
+       ``_residual`` uses the unbiased ``np.cov``, a factor n / (n - 1) on each
+       coefficient; the orders agreed on the synthetic checks made, not guaranteed; no
+       prior knowledge);
     2. the reward's row: :func:`shrunk_adaptive_lasso` of ``r`` on the variables before
        it in that order (raw data, shrunk, no refit); an action after ``r`` in the order
        gets 0, and so does every action when ``r`` comes first.
