@@ -68,6 +68,7 @@ from ace_plug.dormancy import ResetGroup, fresh_init, orthogonal_init
 __all__ = [
     "CausalSACLoss",
     "CausalTanhNormal",
+    "TORCHRL_TANH_CORRECTIONS",
     "FunctionalParams",
     "action_dim_of",
     "make_ace",
@@ -80,6 +81,11 @@ WeightsSource = ACE | CausalWeights | torch.Tensor | np.ndarray | Sequence[float
 
 
 # ---------------------------------------------------------------------- (1) the loss
+#: ``tanh_correction`` of :class:`CausalTanhNormal` and :class:`CausalSACLoss`: TorchRL's exact
+#: Jacobian (default) or the released ACE code's ``log(scale (1 - tanh(u)^2) + 1e-6)``.
+TORCHRL_TANH_CORRECTIONS: tuple[str, ...] = ("exact", "authors")
+
+
 class CausalTanhNormal(TanhNormal):
     """TorchRL's :class:`~torchrl.modules.TanhNormal` whose log-probability is ``sum_i w_i log pi(a_i|s)``.
 
@@ -98,6 +104,11 @@ class CausalTanhNormal(TanhNormal):
         **kwargs: the rest of :class:`~torchrl.modules.TanhNormal`'s arguments
             (``event_dims`` must be 1, the action dimension).
         causal_weights: the weights ``w`` (a tensor or array of shape ``(dim A,)``), or None.
+        tanh_correction: ``"exact"`` (TorchRL's own Jacobian, the default) or ``"authors"``:
+            ``log(scale (1 - tanh(u_i)^2) + 1e-6)`` per dimension with ``scale = (high - low) / 2``,
+            the released ACE code's (``model/model.py`` line 117; see
+            :func:`ace_plug.squashed_gaussian_log_prob`). With ``"authors"`` the log-probs are
+            this class's also when ``causal_weights`` is None (weights 1).
 
     Example:
         >>> loc, scale = torch.zeros(2, 3), torch.ones(2, 3)
@@ -114,8 +125,14 @@ class CausalTanhNormal(TanhNormal):
     """
 
     def __init__(self, loc: torch.Tensor, scale: Any, *args: Any,
-                 causal_weights: torch.Tensor | ArrayLike | None = None, **kwargs: Any) -> None:
+                 causal_weights: torch.Tensor | ArrayLike | None = None, tanh_correction: str = "exact",
+                 **kwargs: Any) -> None:
         super().__init__(loc, scale, *args, **kwargs)
+        if tanh_correction not in TORCHRL_TANH_CORRECTIONS:
+            raise ValueError(f"tanh_correction must be one of {TORCHRL_TANH_CORRECTIONS}, got {tanh_correction!r}")
+        self.tanh_correction = tanh_correction
+        if tanh_correction == "authors" and causal_weights is None:
+            causal_weights = torch.ones(self.event_shape[-1:] if len(self.event_shape) else (1,))
         if causal_weights is not None and self._event_dims != 1:
             raise ValueError(f"CausalTanhNormal weights the action dimension: event_dims must be 1, got {self._event_dims}")
         if causal_weights is not None:
@@ -134,7 +151,11 @@ class CausalTanhNormal(TanhNormal):
         w = self.causal_weights
         assert w is not None  # the callers pass to TanhNormal's own methods without weights
         normal = self.root_dist.log_prob(preimage)  # per dimension, (..., A)
-        jacobian = self.transforms[0].log_abs_det_jacobian(preimage, sample)
+        if self.tanh_correction == "authors":  # the release's log(scale (1 - tanh(u)^2) + 1e-6), model/model.py:117
+            half_range = (self.high - self.low) / 2
+            jacobian = torch.log(half_range * (1 - torch.tanh(preimage) ** 2) + 1e-6)
+        else:
+            jacobian = self.transforms[0].log_abs_det_jacobian(preimage, sample)
         if jacobian.shape != normal.shape:
             jacobian = jacobian.expand_as(normal)
         return causal_log_prob(normal, w) - causal_log_prob(jacobian, w)
@@ -217,6 +238,9 @@ class CausalSACLoss(SACLoss):
             (its ``.weights``), an :class:`ace_plug.CausalWeights` (its ``.weights``), a
             fixed tensor / array of shape ``(dim A,)``, or None (``w = 1``: SACLoss's
             values). Assignable later (``loss.causal_weights = ace``).
+        tanh_correction: ``"exact"`` (TorchRL's, default) or ``"authors"`` (the released ACE
+            code's ``log(scale (1 - tanh(u)^2) + 1e-6)``, :class:`CausalTanhNormal`), in every
+            log-prob of the loss.
 
     Raises:
         TypeError: the actor's distribution is not a TanhNormal.
@@ -224,7 +248,9 @@ class CausalSACLoss(SACLoss):
     """
 
     def __init__(self, actor_network: ProbabilisticTensorDictSequential, qvalue_network: Any, *args: Any,
-                 causal_weights: WeightsSource = None, **kwargs: Any) -> None:
+                 causal_weights: WeightsSource = None, tanh_correction: str = "exact", **kwargs: Any) -> None:
+        if tanh_correction not in TORCHRL_TANH_CORRECTIONS:
+            raise ValueError(f"tanh_correction must be one of {TORCHRL_TANH_CORRECTIONS}, got {tanh_correction!r}")
         prob = _probabilistic_module(actor_network)
         dist_class = prob.distribution_class
         if not (dist_class is TanhNormal or isinstance(dist_class, type) and issubclass(dist_class, CausalTanhNormal)):
@@ -235,6 +261,7 @@ class CausalSACLoss(SACLoss):
         super().__init__(actor_network, qvalue_network, *args, **kwargs)
         self.__dict__["_prob_module"] = prob  # not a submodule: its params are the actor's
         self.__dict__["_causal_class"] = CausalTanhNormal if dist_class is TanhNormal else dist_class
+        self.__dict__["tanh_correction"] = tanh_correction
         self.causal_weights = causal_weights
 
     @property
@@ -255,12 +282,13 @@ class CausalSACLoss(SACLoss):
     @contextmanager
     def _causal_distribution(self) -> Iterator[None]:
         weights = self.weights
-        if weights is None:  # no source: SACLoss's own distribution
+        if weights is None and self.tanh_correction == "exact":  # no source: SACLoss's own distribution
             yield
             return
         prob = self._prob_module
         original = prob.distribution_class
-        prob.distribution_class = partial(self._causal_class, causal_weights=weights)
+        prob.distribution_class = partial(self._causal_class, causal_weights=weights,
+                                          tanh_correction=self.tanh_correction)
         try:
             yield
         finally:

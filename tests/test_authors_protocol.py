@@ -282,3 +282,46 @@ def test_the_table_refuses_a_preset_field_without_a_source(monkeypatch: pytest.M
     monkeypatch.setitem(table.AUTHORS_PRESET, "gamma", 0.98)
     with pytest.raises(ValueError, match=r"missing \['gamma'\]"):
         table.authors_preset_table()
+
+
+# ---------------------------------------------------------------- TorchRL
+def test_torchrl_authors_correction_in_the_distribution_and_the_loss() -> None:
+    pytest.importorskip("torchrl")
+    from torchrl.modules import TanhNormal
+
+    from integrations.torchrl_ace import CausalSACLoss, CausalTanhNormal
+    from tests.test_torchrl_ace import SPEC, batch, build
+
+    loc = torch.tensor([[0.0, 0.5, 6.0]])  # the third dimension saturates (std e^2 around 6)
+    scale = torch.tensor([[1.0, 0.5, 7.4]])
+    low, high = torch.tensor([-1.0, -2.0, 0.0]), torch.tensor([1.0, 2.0, 4.0])
+    for weights in (None, torch.tensor([2.0, 1.0, 0.5])):
+        torch.manual_seed(0)
+        _, lp = CausalTanhNormal(loc, scale, low=low, high=high, causal_weights=weights,
+                                 tanh_correction="authors").rsample_and_log_prob()
+        torch.manual_seed(0)
+        u = loc + scale * torch.randn(loc.shape)
+        hand = torch.distributions.Normal(loc, scale).log_prob(u) \
+            - torch.log((high - low) / 2 * (1 - torch.tanh(u) ** 2) + 1e-6)
+        w = torch.ones(3) if weights is None else weights
+        torch.testing.assert_close(lp, (hand * w).sum(-1), rtol=1e-5, atol=1e-4)
+    # exact by default: TorchRL's own values
+    torch.manual_seed(0)
+    _, exact = CausalTanhNormal(loc, scale, low=low, high=high).rsample_and_log_prob()
+    torch.manual_seed(0)
+    _, ref = TanhNormal(loc, scale, low=low, high=high).rsample_and_log_prob()
+    assert torch.equal(exact, ref)
+    # the loss: every log-prob with the authors' correction, also without causal weights
+    loss = CausalSACLoss(*build(), action_spec=SPEC, alpha_init=0.7, tanh_correction="authors")
+    td = batch()
+    with torch.no_grad():
+        torch.manual_seed(5)
+        _, meta = loss.actor_loss(td.clone())
+        torch.manual_seed(5)
+        params = loss.actor_network.get_dist_params(td.clone().select("observation"))
+        u = params["loc"] + params["scale"] * torch.randn(params["loc"].shape)
+        hand = (torch.distributions.Normal(params["loc"], params["scale"]).log_prob(u)
+                - torch.log(1 - torch.tanh(u) ** 2 + 1e-6)).sum(-1)  # SPEC's box is [-1, 1]: scale 1
+    torch.testing.assert_close(meta["log_prob"], hand, rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError, match="tanh_correction must be one of"):
+        CausalSACLoss(*build(), action_spec=SPEC, tanh_correction="epsilon")
