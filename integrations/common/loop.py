@@ -159,6 +159,12 @@ class RunConfig(Presets):
 
         apply_preset(self)
         validate(self)
+        self.check_together()
+
+    def check_together(self) -> None:
+        """Checks of fields against each other that a range cannot say (raise ``ValueError``);
+        a config class adds its own here, not in a ``__post_init__`` of its own."""
+        return None
 
 
 @dataclass
@@ -193,10 +199,9 @@ class OnlineConfig(RunConfig):
                     "task) or train (the training env between its episodes: the authors' code)", choices=EVAL_ENVS,
     )
 
-    def __post_init__(self) -> None:
-        """:class:`RunConfig`'s checks, and that an evaluation on the training env comes
-        between its episodes (``eval_on="train"`` needs ``eval_every_episodes``)."""
-        super().__post_init__()
+    def check_together(self) -> None:
+        """An evaluation on the training env comes between its episodes: ``eval_on="train"``
+        needs ``eval_every_episodes``."""
         if self.eval_on == "train" and not self.eval_every_episodes:
             raise ValueError(
                 f"{type(self).__name__}: eval_on='train' needs eval_every_episodes >= 1: an evaluation every "
