@@ -116,7 +116,8 @@ PAPER_KWARGS: dict[str, Any] = {
 #: paper's table for ACE, SB3's own defaults otherwise). ``"authors"`` is the ACE release as
 #: read (``docs/paper-vs-code.md``) where SB3 expresses it: 3 x 1024 networks, batch 512,
 #: 10,000 random steps, the reset every 100,000 updates (SB3 updates the actor with every
-#: gradient step, so updates are the authors' count) from 5,000, tau 0.05 with a strict
+#: gradient step, so updates are the authors' count, from 0 as theirs: ``reset_zero_based``)
+#: after update 5,000 (their ``updates > 5000``: ``reset_start`` 5,001), tau 0.05 with a strict
 #: ``<``, eta in [0.1, 0.8], orthogonal fresh init and the target's own; the estimator
 #: ``authors-lingam`` once registered (else ``directlingam``). SB3's actor already has
 #: separate mean and log-std heads and clamps the log-std to [-20, 2]. Not expressible in SB3,
@@ -129,13 +130,14 @@ PAPER_KWARGS: dict[str, Any] = {
 SB3_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {
         "ace": {"causal_method": "reward-row", "reset_interval": 200_000, "reset_start": 5_000,
-                "dormancy_tau": 0.025, "dormancy_strict": False, "eta_max": 0.8, "eta_min": 0.0,
+                "dormancy_tau": 0.025, "dormancy_strict": False, "eta_max": 0.8, "eta_min": 0.0, "reset_zero_based": False,
                 "reset_init": "default", "target_reset": "shared", "tanh_correction": "sb3"},
         "sb3": {},
     },
     "authors": {
         "ace": {"causal_method": "authors-lingam" if "authors-lingam" in ESTIMATORS else "directlingam",
-                "reset_interval": 100_000, "reset_start": 5_000, "dormancy_tau": 0.05, "dormancy_strict": True,
+                "reset_interval": 100_000, "reset_start": 5_001, "reset_zero_based": True, "dormancy_tau": 0.05,
+                "dormancy_strict": True,
                 "eta_max": 0.8, "eta_min": 0.1, "reset_init": "orthogonal", "target_reset": "own",
                 "tanh_correction": "authors", "causal_options": {"background": False}},
         "sb3": {"learning_starts": 10_000, "batch_size": 512, "policy_kwargs": {"net_arch": [1024, 1024, 1024]}},
@@ -480,6 +482,9 @@ class SB3ACEOptions:
         reset_start: no reset before this many updates (authors' code: 5,000).
         dormancy_tau: gradient dormancy threshold tau (paper: 0.025; authors' code: 0.05).
         dormancy_strict: dormant when the gradient ratio is ``< tau`` (authors' code) instead of ``<= tau``.
+        reset_zero_based: count updates from 0 in the reset schedule, as the authors' code
+            (:class:`ace_plug.DormancyGuidedReset` ``zero_based``): a reset at 0-based update
+            ``reset_interval``, one update later than the count from 1.
         eta_max: upper clip of the reset factor eta (paper: 0.8).
         eta_min: lower clip of the reset factor eta (paper: 0; the authors' code floors it at 0.1).
         reset_init: fresh networks of a reset by PyTorch's init (``"default"``) or orthogonal
@@ -521,6 +526,7 @@ class SB3ACEOptions:
     reset_start: int | None = None
     dormancy_tau: float | None = None
     dormancy_strict: bool | None = None
+    reset_zero_based: bool | None = None
     eta_max: float | None = None
     eta_min: float | None = None
     reset_init: str | None = None
@@ -585,6 +591,7 @@ def _build_ace(opts: Any, model: Any, seed: int | None) -> ACE:
             interval=opts.reset_interval, start=opts.reset_start, tau=opts.dormancy_tau, eta_max=opts.eta_max,
             eta_min=opts.eta_min, measure_every=opts.dormancy_log_every or None, generator=seed,
             strict=opts.dormancy_strict, init_fn=orthogonal_init if opts.reset_init == "orthogonal" else None,
+            zero_based=opts.reset_zero_based,
             target_init=opts.target_reset,
         )
     # ACE: D_c and the causal weights (all 1 until the first fit).

@@ -234,6 +234,8 @@ def test_acesac_tanh_correction_and_blocking_fits_of_the_authors_preset() -> Non
     pytest.importorskip("stable_baselines3")
     from integrations.sb3_ace import ACESAC
 
+    assert [n - 1 for n in (100_001, 200_001)] == _authors_reset_updates(200_001, 100_000, 5_000, 1)
+
     env = gym.make("Pendulum-v1")  # action box [-2, 2]: scale 2
     obs = torch.randn(32, 3, generator=torch.Generator().manual_seed(0))
     for preset, correction in (("paper", "sb3"), ("authors", "authors")):
@@ -241,6 +243,9 @@ def test_acesac_tanh_correction_and_blocking_fits_of_the_authors_preset() -> Non
         actor = model.actor
         assert actor.tanh_correction == model.tanh_correction == correction
         assert model.causal_tracker.background is False or preset == "paper"
+        # SB3 updates the actor every update: their 0-based update n is SB3's update n + 1
+        due = [u for u in (100_000, 100_001, 200_000, 200_001) if model.ace_reset.due(u)]
+        assert due == ([100_001, 200_001] if preset == "authors" else [200_000])  # paper: every 200,000 from 1
         torch.manual_seed(3)
         actions, logp = actor.action_log_prob(obs)
         torch.manual_seed(3)
