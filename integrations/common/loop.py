@@ -276,10 +276,6 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def _episode_seed(seed: int, episode: int) -> int:
-    return (seed * 1_000_003 + episode) % 2**31
-
-
 def _success(info: dict[str, Any]) -> bool | None:
     """The step's success flag, or None when the environment reports no success."""
     if "success" in info or "is_success" in info:
@@ -301,7 +297,7 @@ def episode_seed(seed: int, episode: int, seeding: str = "per-episode") -> int:
         return seed
     if seeding != "per-episode":
         raise ValueError(f"episode seeding must be one of {EPISODE_SEEDINGS}, got {seeding!r}")
-    return _episode_seed(seed, episode)
+    return (seed * 1_000_003 + episode) % 2**31
 
 
 def evaluate(agent: _Acts, env: gym.Env, episodes: int, seed: int, seeding: str = "per-episode") -> dict[str, float]:
