@@ -767,7 +767,9 @@ class DormancyGuidedReset:
     def authors_defaults(
         cls, policy: nn.Module, policy_optim: torch.optim.Optimizer | None = None, **kwargs: Any
     ) -> DormancyGuidedReset:
-        """The released ACE code's schedule: interval 100,000, start 5,000, tau 0.05 with a
+        """The released ACE code's schedule: every 100,000 updates counted from 0 after update
+        5,000 (``zero_based=True, start=5_001``: their ``updates % 100000 == 0 and updates >
+        5000``, ``model/algorithm.py`` line 117), tau 0.05 with a
         strict ``<``, eta in [0.1, 0.8], orthogonal fresh init (gain 1, zero bias:
         :func:`orthogonal_init`) and a fresh init of their own for the targets
         (``target_init="own"``); read from ``model/algorithm.py`` and
@@ -781,8 +783,8 @@ class DormancyGuidedReset:
         changes almost nothing. The interval still counts updates: scale ``interval`` and ``start`` to your
         run (``kwargs`` override any of these, e.g. ``interval=20_000``).
         """
-        options: dict[str, Any] = dict(interval=100_000, start=5_000, tau=0.05, eta_min=0.1, eta_max=0.8,
-                                       strict=True, init_fn=orthogonal_init, target_init="own")
+        options: dict[str, Any] = dict(interval=100_000, start=5_001, tau=0.05, eta_min=0.1, eta_max=0.8,
+                                       strict=True, init_fn=orthogonal_init, target_init="own", zero_based=True)
         options.update(kwargs)
         return cls(policy, policy_optim, **options)
 

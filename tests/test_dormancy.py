@@ -292,7 +292,9 @@ def test_schedule_state_dict_round_trip_and_authors_defaults():
     assert b.updates == 4 and b.history == a.history and b.last == a.last
     assert torch.equal(a.generator.get_state(), b.generator.get_state())
     c = DormancyGuidedReset.authors_defaults(policy)
-    assert (c.interval, c.start, c.tau, c.eta_min, c.eta_max) == (100_000, 5_000, 0.05, 0.1, 0.8)
+    assert (c.interval, c.start, c.tau, c.eta_min, c.eta_max, c.zero_based) == (100_000, 5_001, 0.05, 0.1, 0.8, True)
+    # their `updates % 100000 == 0 and updates > 5000` on the 0-based count: update n is our n + 1
+    assert [u - 1 for u in range(1, 300_002) if c.due(u)] == [100_000, 200_000, 300_000]
     with pytest.raises(ValueError):
         DormancyGuidedReset(policy, interval=0)
     with pytest.raises(TypeError):
@@ -442,7 +444,7 @@ def test_authors_defaults_accept_overrides_for_short_runs():
     policy = nn.Linear(3, 4)
     s = DormancyGuidedReset.authors_defaults(policy, interval=20, start=20)
     assert (s.interval, s.start, s.tau, s.eta_min, s.eta_max) == (20, 20, 0.05, 0.1, 0.8)
-    assert [u for u in range(1, 61) if s.due(u)] == [20, 40, 60]
+    assert [u for u in range(1, 61) if s.due(u)] == [21, 41]  # 0-based updates 20 and 40, as the authors count
     paper = DormancyGuidedReset(policy)
     assert not any(paper.due(u) for u in range(1, 199_999))  # the default never resets a short run
 
