@@ -92,7 +92,8 @@ class Args:
     hidden: int = 256
     """units of the two hidden layers of actor and Q networks"""
     tanh_correction: str = "exact"
-    """tanh log-det form: "exact" (stable) or "epsilon" (log(scale (1 - tanh^2) + 1e-6), CleanRL's numbers)"""
+    """tanh log-det form: "exact" (stable), "epsilon" (log(scale (1 - tanh^2) + 1e-6), CleanRL's numbers) or
+    "authors" (the same form with the ACE release's 1e-6)"""
     log_every: int = 1_000
     """print losses, return and causal weights every this many steps (0: never)"""
 
