@@ -356,7 +356,7 @@ def test_one_options_object_feeds_models_and_callbacks() -> None:
     by_object = ACETD3("MlpPolicy", synthetic(), ace_options=opts, **TD3_KW)
     callback = ACECallback(opts)
     names = [f.name for f in dataclasses.fields(SB3ACEOptions)]
-    assert len(names) == 17
+    assert len(names) == 19  # tanh_correction and reset_zero_based (issue 30) included
     for name in names:
         assert getattr(by_keywords, name) == getattr(by_object, name) == getattr(callback, name) == getattr(opts, name)
     assert (opts.reset_interval, opts.causal_interval) == (40, 64)  # given
