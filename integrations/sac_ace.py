@@ -56,7 +56,7 @@ from ace_plug import ACE
 from ace_plug.causal.estimators import ESTIMATORS
 from ace_plug.dormancy import TARGET_INITS, DormancyGuidedReset, GroupLike, ResetEvent, ResetGroup, orthogonal_init
 from integrations.common.buffer import Batch, ReplayBuffer
-from integrations.common.config import Derived, flag, parse_config
+from integrations.common.config import Derived, explicit_fields, flag, parse_config
 from integrations.common.envs import env_suite, make_env
 from integrations.common.loop import (
     OnlineConfig,
@@ -222,6 +222,13 @@ def _authors_episode_seeding(cfg: Any) -> str:
     return "per-episode" if env_suite(str(cfg.env)) in _AUTHORS_UNSEEDED_SUITES else "fixed"
 
 
+def _authors_eval_every_episodes(cfg: Any) -> int:
+    """10 (the authors' ``eval_interval``, ``utilis/default_config.py`` line 14), or 0 when
+    ``eval_every`` was given explicitly: a step cadence asked for (a study's ``--eval-every``,
+    whose report lines the runs up by step) wins over the preset's episode cadence."""
+    return 0 if "eval_every" in explicit_fields(cfg) else 10
+
+
 #: ``--preset authors``: the authors' released code as read (``model/model.py``,
 #: ``model/algorithm.py``, ``model/dormant_utils.py``, ``main_causal.py``; see
 #: ``docs/paper-vs-code.md``). Every other field keeps the paper's value (batch 512, lr
@@ -259,8 +266,9 @@ AUTHORS_PRESET: dict[str, Any] = {
     "tanh_correction": "authors",
     "episode_seeding": Derived(_authors_episode_seeding, "fixed on gymnasium ids, per-episode on metaworld/, "
                                                          "dmc/, panda/"),
-    "eval_every_episodes": 10,
-    "eval_on": "train",
+    "eval_every_episodes": Derived(_authors_eval_every_episodes, "10, or 0 (by steps) when --eval-every is given"),
+    "eval_on": Derived(lambda c: "train" if c.eval_every_episodes else "separate",
+                       "train when evaluating by episodes, else separate"),
     "eval_episodes": 10,
 }
 SACConfig.PRESETS = {"paper": {}, "authors": AUTHORS_PRESET}

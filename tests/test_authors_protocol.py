@@ -36,6 +36,13 @@ def test_preset_sets_the_protocol_and_the_defaults_stay() -> None:
     for env, seeding in (("Pendulum-v1", "fixed"), ("AdroitHandDoor-v1", "fixed"), ("metaworld/reach", "per-episode"),
                          ("dmc/cheetah-run", "per-episode")):
         assert SACConfig(preset="authors", env=env).episode_seeding == seeding, env
+    # a step cadence given explicitly (a study's --eval-every) wins over the episode cadence, on the separate env
+    by_steps = SACConfig(preset="authors", eval_every=5_000)
+    assert (by_steps.eval_every, by_steps.eval_every_episodes, by_steps.eval_on) == (5_000, 0, "separate")
+    from integrations.common.config import parse_config
+
+    cli = parse_config(SACConfig, ["--preset", "authors", "--eval-every", "5000"])
+    assert (cli.eval_every_episodes, cli.eval_on) == (0, "separate")
     # explicit values win
     mine = SACConfig(preset="authors", tanh_correction="exact", causal_sync=False, eval_on="separate",
                      eval_every_episodes=0)
