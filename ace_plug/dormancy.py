@@ -691,6 +691,11 @@ class DormancyGuidedReset:
         policy_targets: target copies of the policy (TD3's and DDPG's actor target),
             blended with the policy's eta toward its fresh network (``"shared"``) or a
             fresh init of their own (``"own"``), like a group's targets.
+        zero_based: number the updates from 0, as the authors' ``updates`` counter
+            (``model/algorithm.py`` line 117: ``updates % reset_interval == 0 and updates >
+            5000``): update ``n`` (0-based) is due when ``n % interval == 0`` and ``n >=
+            start``, one update later than the default 1-based count (due at update ``u``
+            when ``u % interval == 0`` and ``u >= start``). Their ``> 5000`` is ``start=5001``.
 
     Example:
         >>> import torch
@@ -723,6 +728,7 @@ class DormancyGuidedReset:
         init_fn: Callable[[nn.Module], None] | None = None,
         target_init: str = "shared",
         policy_targets: TargetsLike = (),
+        zero_based: bool = False,
     ) -> None:
         if interval < 1:
             raise ValueError(f"interval must be >= 1, got {interval}")
@@ -737,6 +743,7 @@ class DormancyGuidedReset:
         if init_fn is not None and not callable(init_fn):
             raise TypeError(f"init_fn must be callable or None, got {type(init_fn).__name__}")
         self.strict = bool(strict)
+        self.zero_based = bool(zero_based)
         self.init_fn = init_fn
         self.target_init = target_init
         self.policy = policy
@@ -760,7 +767,9 @@ class DormancyGuidedReset:
     def authors_defaults(
         cls, policy: nn.Module, policy_optim: torch.optim.Optimizer | None = None, **kwargs: Any
     ) -> DormancyGuidedReset:
-        """The released ACE code's schedule: interval 100,000, start 5,000, tau 0.05 with a
+        """The released ACE code's schedule: every 100,000 updates counted from 0 after update
+        5,000 (``zero_based=True, start=5_001``: their ``updates % 100000 == 0 and updates >
+        5000``, ``model/algorithm.py`` line 117), tau 0.05 with a
         strict ``<``, eta in [0.1, 0.8], orthogonal fresh init (gain 1, zero bias:
         :func:`orthogonal_init`) and a fresh init of their own for the targets
         (``target_init="own"``); read from ``model/algorithm.py`` and
@@ -774,15 +783,25 @@ class DormancyGuidedReset:
         changes almost nothing. The interval still counts updates: scale ``interval`` and ``start`` to your
         run (``kwargs`` override any of these, e.g. ``interval=20_000``).
         """
-        options: dict[str, Any] = dict(interval=100_000, start=5_000, tau=0.05, eta_min=0.1, eta_max=0.8,
-                                       strict=True, init_fn=orthogonal_init, target_init="own")
+        options: dict[str, Any] = dict(interval=100_000, start=5_001, tau=0.05, eta_min=0.1, eta_max=0.8,
+                                       strict=True, init_fn=orthogonal_init, target_init="own", zero_based=True)
         options.update(kwargs)
         return cls(policy, policy_optim, **options)
 
     def due(self, update: int | None = None) -> bool:
-        """Whether a reset happens at ``update`` (default: the next call of :meth:`step`)."""
+        """Whether a reset happens at ``update`` (1-based, as :attr:`updates` counts; default:
+        the next call of :meth:`step`).
+
+        Example:
+            >>> policy = torch.nn.Linear(2, 2)
+            >>> [u for u in range(1, 12) if DormancyGuidedReset(policy, interval=5, start=0).due(u)]
+            [5, 10]
+            >>> [u for u in range(1, 12) if DormancyGuidedReset(policy, interval=5, start=1, zero_based=True).due(u)]
+            [6, 11]
+        """
         u = self.updates + 1 if update is None else update
-        return u >= self.start and u % self.interval == 0
+        n = u - 1 if self.zero_based else u
+        return n >= self.start and n % self.interval == 0
 
     def step(self) -> ResetEvent | None:
         """Count one update; measure and reset when due. Returns the event, or None.

@@ -23,7 +23,11 @@ is the authors' released code (:data:`AUTHORS_PRESET`: 3 x 1024 networks with EL
 ReLU, separate mean and log-std heads, xavier init, log-std in [-20, 2], a policy delay of
 2, 10,000 random steps with updates already running on them, the reset's strict threshold
 0.05, eta in [0.1, 0.8], orthogonal fresh init and the target's own, 200-step Meta-World
-episodes). Flags given explicitly win over either; ``config.json`` records what ran.
+episodes, the tanh correction ``log(scale (1 - tanh(u)^2) + 1e-6)``, blocking causal fits,
+every gymnasium episode reset with the run's seed, and 10 evaluation episodes on the training
+env after every 10 training episodes). Flags given explicitly win over either;
+``config.json`` records what ran. ``docs/paper-vs-code.md`` lists each value with the
+authors' file and line.
 
 Run ``python integrations/sac_ace.py --help`` for every flag.
 """
@@ -52,8 +56,8 @@ from ace_plug import ACE
 from ace_plug.causal.estimators import ESTIMATORS
 from ace_plug.dormancy import TARGET_INITS, DormancyGuidedReset, GroupLike, ResetEvent, ResetGroup, orthogonal_init
 from integrations.common.buffer import Batch, ReplayBuffer
-from integrations.common.config import Derived, flag, parse_config
-from integrations.common.envs import make_env
+from integrations.common.config import Derived, explicit_fields, flag, parse_config
+from integrations.common.envs import env_suite, make_env
 from integrations.common.loop import (
     OnlineConfig,
     RunConfig,
@@ -141,6 +145,10 @@ class SACBaseConfig(RunConfig):
                                 "zero biases: the authors' code) or orthogonal (gain 1, zero biases)", choices=INITS)
     log_std_min: float = flag(-5.0, "lower clamp of the actor's log-std (the authors' code: -20)", at_most="log_std_max")
     log_std_max: float = flag(2.0, "upper clamp of the actor's log-std", unbounded="a log-std bound is any real number")
+    tanh_correction: str = flag("exact", "tanh correction of the policy's per-dimension log-probs: exact "
+                                         "(2 (log 2 - u - softplus(-2u)), finite for any u) or authors "
+                                         "(log(scale (1 - tanh(u)^2) + 1e-6), the authors' code: saturates at "
+                                         "-13.8 nats)", choices=("exact", "authors"))
     critics: int = flag(2, "Q-networks in the critic ensemble (SAC: 2, clipped double Q)", low=1)
     batch_size: int = flag(512, "minibatch size (sampled with replacement: may exceed the buffer's fill)", low=1)
     gamma: float = flag(0.99, "discount factor", low=0.0, high=1.0)
@@ -154,6 +162,9 @@ class SACBaseConfig(RunConfig):
     reset_interval: int = flag(200_000, "policy updates between soft resets (the authors' code: 100,000 updates, "
                                         "i.e. 50,000 policy updates at its policy delay 2)", low=1)
     reset_start: int = flag(5_000, "no reset before this many policy updates", low=0)
+    reset_zero_based: bool = flag(False, "count policy updates from 0 in the reset schedule (the authors' "
+                                         "0-based updates counter): a reset at 0-based policy update "
+                                         "--reset-interval, one policy update later than the default count from 1")
     dormancy_tau: float = flag(0.025, "gradient dormancy threshold tau (authors' code: 0.05)", low=0.0)
     dormancy_strict: bool = flag(False, "a neuron is dormant when its gradient ratio is < tau (the authors' code) "
                                         "instead of <= tau (the paper's Definition 3.1)")
@@ -200,12 +211,33 @@ def _authors_episode_limit(cfg: Any) -> int:
     return 200 if str(cfg.env).lower().startswith("metaworld/") else 0
 
 
+#: Suites the authors' code builds without its gymnasium wrapper (``envs/make_env.py``):
+#: their episodes reset unseeded, so each starts from a new draw.
+_AUTHORS_UNSEEDED_SUITES: tuple[str, ...] = ("metaworld", "dmc", "panda")
+
+
+def _authors_episode_seeding(cfg: Any) -> str:
+    """``"fixed"`` for gymnasium ids (the authors' ``gymnasium2gymEnv`` resets every episode
+    with the run's seed, ``envs/gymnasium_env.py`` lines 12-14), else ``"per-episode"``."""
+    return "per-episode" if env_suite(str(cfg.env)) in _AUTHORS_UNSEEDED_SUITES else "fixed"
+
+
+def _authors_eval_every_episodes(cfg: Any) -> int:
+    """10 (the authors' ``eval_interval``, ``utilis/default_config.py`` line 14), or 0 when
+    ``eval_every`` was given explicitly: a step cadence asked for (a study's ``--eval-every``,
+    whose report lines the runs up by step) wins over the preset's episode cadence."""
+    return 0 if "eval_every" in explicit_fields(cfg) else 10
+
+
 #: ``--preset authors``: the authors' released code as read (``model/model.py``,
 #: ``model/algorithm.py``, ``model/dormant_utils.py``, ``main_causal.py``; see
 #: ``docs/paper-vs-code.md``). Every other field keeps the paper's value (batch 512, lr
 #: 3e-4, gamma 0.99, Polyak 0.005, N_c = I = 10,000 agree). Reset counters count policy
-#: updates here, the authors' count every update: at policy delay d, their 100,000 / 5,000
-#: updates are 100,000 / d and 5,000 / d policy updates.
+#: updates here, the authors' count every update from 0 (``updates % 100000 == 0 and
+#: updates > 5000``): at policy delay d their update n is policy update n / d (0-based), so
+#: the preset counts policy updates from 0 too (``reset_zero_based``), every 100,000 / d of
+#: them, from 5,000 / d + 1: the first reset lands on their update 100,000 (0-based), the
+#: 50,001st policy update at d = 2.
 AUTHORS_PRESET: dict[str, Any] = {
     "hidden": 1024,
     "layers": 3,
@@ -220,7 +252,8 @@ AUTHORS_PRESET: dict[str, Any] = {
     "learning_starts": 10_000,
     "update_after": Derived(lambda c: c.batch_size, "--batch-size (updates once the buffer holds more than a batch)"),
     "reset_interval": Derived(lambda c: max(1, 100_000 // c.policy_delay), "100,000 / --policy-delay"),
-    "reset_start": Derived(lambda c: 5_000 // c.policy_delay, "5,000 / --policy-delay"),
+    "reset_zero_based": True,
+    "reset_start": Derived(lambda c: 5_000 // c.policy_delay + 1, "5,000 / --policy-delay + 1 (their updates > 5000)"),
     "dormancy_tau": 0.05,
     "dormancy_strict": True,
     "eta_min": 0.1,
@@ -229,6 +262,14 @@ AUTHORS_PRESET: dict[str, Any] = {
     "target_reset": "own",
     "max_episode_steps": Derived(_authors_episode_limit, "200 on metaworld/*, else 0 (the suite's limit)"),
     "causal_method": AUTHORS_CAUSAL_METHOD,
+    "causal_sync": True,
+    "tanh_correction": "authors",
+    "episode_seeding": Derived(_authors_episode_seeding, "fixed on gymnasium ids, per-episode on metaworld/, "
+                                                         "dmc/, panda/"),
+    "eval_every_episodes": Derived(_authors_eval_every_episodes, "10, or 0 (by steps) when --eval-every is given"),
+    "eval_on": Derived(lambda c: "train" if c.eval_every_episodes else "separate",
+                       "train when evaluating by episodes, else separate"),
+    "eval_episodes": 10,
 }
 SACConfig.PRESETS = {"paper": {}, "authors": AUTHORS_PRESET}
 
@@ -289,6 +330,7 @@ class SACBase(abc.ABC):
         self.actor = SquashedGaussianActor(
             obs_dim, action_dim, action_space.low, action_space.high, hidden, cfg.actor_activation,
             log_std_min=cfg.log_std_min, log_std_max=cfg.log_std_max, separate_heads=cfg.actor_heads == "separate",
+            tanh_correction=cfg.tanh_correction,
         ).to(device)
         self.critic = EnsembleCritic(obs_dim, action_dim, cfg.critics, hidden, cfg.critic_activation).to(device)
         init_weights_(self.actor, cfg.init)  # --init: PyTorch's (default), xavier (the authors') or orthogonal
@@ -314,6 +356,7 @@ class SACBase(abc.ABC):
                 start=cfg.reset_start, tau=cfg.dormancy_tau, eta_max=cfg.eta_max, eta_min=cfg.eta_min,
                 measure_every=cfg.log_every, generator=cfg.seed, strict=cfg.dormancy_strict,
                 init_fn=orthogonal_init if cfg.reset_init == "orthogonal" else None, target_init=cfg.target_reset,
+                zero_based=cfg.reset_zero_based,
             )
         # ACE: the causal weights (all 1 until the first fit, or for good without the causal piece).
         self.ace = ACE(
