@@ -57,14 +57,13 @@ from ace_plug.causal.estimators import ESTIMATORS
 from ace_plug.dormancy import TARGET_INITS, DormancyGuidedReset, GroupLike, ResetEvent, ResetGroup, orthogonal_init
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import Derived, explicit_fields, flag, parse_config
-from integrations.common.envs import env_suite, make_env
+from integrations.common.envs import env_suite
 from integrations.common.loop import (
     OnlineConfig,
     RunConfig,
+    online_envs,
     print_summary,
-    resolve_device,
     run_off_policy,
-    seed_everything,
 )
 from integrations.common.networks import (
     INITS,
@@ -615,13 +614,7 @@ def build_run(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> tuple[SACAg
     """The agent, training and evaluation envs and replay buffer of one run of seed
     ``cfg.seed`` (the global generators seeded with it first, as the networks' init draws
     from them)."""
-    seed_everything(cfg.seed)
-    device = resolve_device(cfg.device)
-    kw = dict(sparse=cfg.sparse, max_episode_steps=cfg.max_episode_steps or None)
-    env = make_env(cfg.env, cfg.seed, **kw)
-    # the evaluation env has its own seed but the training env's task (Meta-World's fixed goal)
-    eval_env = make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, **kw)
-    obs_dim = int(np.prod(env.observation_space.shape))
+    device, env, eval_env, obs_dim = online_envs(cfg)
     agent = agent_cls(obs_dim, env.action_space, cfg, device)
     buffer: ReplayBuffer | IntrinsicRewardBuffer = ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)
     if getattr(agent, "rnd", None) is not None:

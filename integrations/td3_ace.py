@@ -76,8 +76,7 @@ from ace_plug import ACE
 from ace_plug.dormancy import TARGET_INITS, DormancyGuidedReset, ResetGroup, orthogonal_init
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
-from integrations.common.envs import make_env
-from integrations.common.loop import OnlineConfig, print_summary, resolve_device, run_off_policy, seed_everything
+from integrations.common.loop import OnlineConfig, online_envs, print_summary, run_off_policy
 from integrations.common.networks import INITS, EnsembleCritic, adam, frozen, init_weights_, mlp, soft_update
 from integrations.common.precision import autocast_for, check_precision, default_dtype, full_precision
 from integrations.sac_ace import AUTHORS_PRESET, RESET_INITS, Variant, reset_metrics, variants_help
@@ -411,13 +410,7 @@ def train(cfg: TD3Config) -> dict[str, Any]:
                         batch_size=64, causal_sample_size=500, causal_interval=500, out="runs/demo"))
     """
     with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
-        seed_everything(cfg.seed)
-        device = resolve_device(cfg.device)
-        kw = dict(sparse=cfg.sparse, max_episode_steps=cfg.max_episode_steps or None)
-        env = make_env(cfg.env, cfg.seed, **kw)
-        # the evaluation env has its own seed but the training env's task (Meta-World's fixed goal)
-        eval_env = make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, **kw)
-        obs_dim = int(np.prod(env.observation_space.shape))
+        device, env, eval_env, obs_dim = online_envs(cfg)
         agent = TD3Agent(obs_dim, env.action_space, cfg, device)
         buffer = ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)
         with closing(agent), closing(env), closing(eval_env):

@@ -278,6 +278,22 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def online_envs(cfg: OnlineConfig) -> tuple[torch.device, gym.Env, gym.Env, int]:
+    """The start of every online run of seed ``cfg.seed``: the global generators seeded (the
+    networks' init draws from them), the torch device, the training env and the evaluation env
+    (its own seed ``seed + 10,000`` but the training env's task, e.g. Meta-World's fixed
+    goal), and the flat observation size."""
+    from integrations.common.envs import make_env
+
+    seed_everything(cfg.seed)
+    device = resolve_device(cfg.device)
+    kw: dict[str, Any] = dict(sparse=cfg.sparse, max_episode_steps=cfg.max_episode_steps or None)
+    env = make_env(cfg.env, cfg.seed, **kw)
+    eval_env = make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, **kw)
+    shape = env.observation_space.shape
+    return device, env, eval_env, int(np.prod(shape if shape is not None else ()))
+
+
 def _success(info: dict[str, Any]) -> bool | None:
     """The step's success flag, or None when the environment reports no success."""
     if "success" in info or "is_success" in info:
