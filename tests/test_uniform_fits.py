@@ -109,7 +109,7 @@ def test_failures_appear_in_the_summary() -> None:
     cw = _tracker(method=_raises, background=False)
     assert not _feed(cw, _effect(0))
     assert cw.summary_line() == (
-        "0 of 0 fits gave uniform weights (0 skipped, 1 failed): no fit found an effect, "
+        "0 of 0 fits gave uniform weights (0 skipped, 1 failed): no fit produced weights, "
         "so ACE's entropy was plain SAC's throughout"
     )
 

@@ -722,18 +722,25 @@ class CausalWeights:
 
         ``n`` counts the fits that produced weights, ``k`` those whose weights were all 1
         (every effect pruned), ``s`` the fits the data refused (e.g. a constant reward);
-        failures are added when there were any. When no fit found an effect, the line
-        says that ACE's entropy was plain SAC's for the whole run.
+        failures are added when there were any. The reason the line gives when ACE's
+        entropy was plain SAC's for the whole run is the true one: no fit ran at all
+        (D_c never filled), no fit produced weights (all skipped or failed), or every fit
+        found no effect.
 
         Example:
             >>> CausalWeights(2, sample_size=10, interval=10).summary_line()
-            "0 of 0 fits gave uniform weights (0 skipped): no fit found an effect, so ACE's entropy was plain SAC's throughout"
+            "0 of 0 fits gave uniform weights (0 skipped): no causal fit ran (D_c held 0 of the 10 transitions a fit needs), so the weights stayed 1 and ACE's entropy was plain SAC's throughout"
         """
         c = self._counts
         n, k = c["fits"], c["uniform_fits"]
         line = f"{k} of {n} fits gave uniform weights ({c['skips']} skipped"
         line += f", {c['failures']} failed)" if c["failures"] else ")"
-        if k == n:
+        if n + c["skips"] + c["failures"] == 0 and self._pending is None:
+            line += (f": no causal fit ran (D_c held {self._size} of the {self.warmup} transitions a fit "
+                     "needs), so the weights stayed 1 and ACE's entropy was plain SAC's throughout")
+        elif n == 0:
+            line += ": no fit produced weights, so ACE's entropy was plain SAC's throughout"
+        elif k == n:
             line += ": no fit found an effect, so ACE's entropy was plain SAC's throughout"
         return line
 

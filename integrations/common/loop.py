@@ -582,7 +582,7 @@ class TrainingRun:
             self.episode += 1
             self.obs, _ = self.env.reset(seed=_episode_seed(cfg.seed, self.episode))
             self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
-        if step % cfg.log_every == 0 and self.metrics:
+        if (step % cfg.log_every == 0 or step == cfg.total_steps) and self.metrics:  # the last partial interval too
             self.logger.log("train", step, {**self.metrics, **_scalars(self.agent.progress()),
                                             "steps_per_second": sps()})
         if step % cfg.eval_every == 0 or step == cfg.total_steps:
@@ -592,7 +592,8 @@ class TrainingRun:
     def summary(self, step: int) -> dict[str, Any]:
         plots = _final_plots(self.agent, self.out, self.cfg.env)
         return {"step": step, "episodes": self.episode, "last_eval": self.last_eval, "out": str(self.out),
-                "plots": plots, "causal_summary": causal_summary(self.agent)}
+                "plots": plots, "causal_summary": causal_summary(self.agent),
+                "notes": end_notes(self.agent, step, self.cfg)}
 
 
 #: A population member's checkpoint written but not yet committed (see :func:`train_runs`).
@@ -688,6 +689,8 @@ def train_runs(
             os.replace(run.ckpt_path.with_name(NEXT_CHECKPOINT), run.ckpt_path)
 
     update_after = update_start(cfg)
+    for note in schedule_notes(runs[0].agent, runs[0].cfg):
+        print(f"note: {note}", file=sys.stderr)
     bar = progress_bar(cfg, step)
     t0, steps_at_t0 = time.perf_counter(), step
 
@@ -767,7 +770,8 @@ def progress_postfix(progress: dict[str, Any], last_eval: dict[str, float], **he
     extra = {k: v for k, v in progress.items() if not k.startswith("causal/")}  # the log's, not the bar's
     if "weights" in extra:
         post["w"] = _format_weights(extra.pop("weights"))
-    post.update({k: (f"{v:.3g}" if isinstance(v, float) else str(v)) for k, v in extra.items()})
+    post.update({k: (f"{v:.3g}" if isinstance(v, float) else str(v)) for k, v in extra.items()
+                 if not (isinstance(v, float) and math.isnan(v))})  # e.g. reset/last_eta before a reset
     return post
 
 
@@ -779,6 +783,60 @@ def advance_progress(bar: Any, step: int, total: int, agent: Any, last_eval: dic
     bar.update(1)
     if step % 50 == 0 or step == total:
         bar.set_postfix(progress_postfix(agent.progress(), last_eval, **head), refresh=False)
+
+
+def first_reset_update(interval: int, start: int) -> int:
+    """The first policy update at which a reset schedule of ``interval`` and ``start`` is
+    due (:meth:`ace_plug.DormancyGuidedReset.due`: a multiple of ``interval``, at least ``start``).
+
+    Example:
+        >>> first_reset_update(3_000, 3_000), first_reset_update(200_000, 5_000), first_reset_update(40, 100)
+        (3000, 200000, 120)
+    """
+    return max(interval, -(-start // interval) * interval)
+
+
+def schedule_notes(agent: Any, cfg: Any) -> list[str]:
+    """What a run cannot do within ``cfg.total_steps``, said before it starts: no update
+    (learning starts at or after the last step), no causal fit (D_c cannot fill), no soft
+    reset (the first is due after the run's last policy update). Empty when all can happen.
+
+    Policy updates are counted as at most ``updates_per_step`` per step after the first
+    update, divided by ``policy_delay`` where the agent has one, so a note is given only
+    when even that upper bound falls short.
+    """
+    total, start = int(cfg.total_steps), update_start(cfg)
+    notes: list[str] = []
+    if start >= total:
+        notes.append(f"no gradient update can happen: updates start after step {start} (--learning-starts / "
+                     f"--update-after) and the run ends at step {total} (--total-steps)")
+    ace = getattr(agent, "ace", None)
+    tracker = getattr(ace, "causal_tracker", None)
+    if tracker is not None and tracker.warmup > total:
+        notes.append(f"no causal fit can happen: the first needs {tracker.warmup} transitions in D_c "
+                     f"(--causal-sample-size) and the run makes {total}; the weights stay 1")
+    reset = getattr(ace, "ace_reset", None)
+    if reset is not None:
+        updates = max(0, total - start) * int(getattr(cfg, "updates_per_step", 1)) // int(getattr(cfg, "policy_delay", 1))
+        first = first_reset_update(int(reset.interval), int(reset.start))
+        if first > updates:
+            notes.append(f"no soft reset can happen: the first is due at policy update {first} (--reset-interval "
+                         f"{reset.interval}, --reset-start {reset.start}) and the run makes at most {updates}")
+    return notes
+
+
+def end_notes(agent: Any, step: int, cfg: Any) -> list[str]:
+    """The end-of-run lines on what did not happen: no gradient update, no soft reset."""
+    notes: list[str] = []
+    if step <= update_start(cfg):
+        notes.append(f"no gradient update was made: updates start after step {update_start(cfg)}, the run ended "
+                     f"at step {step}; the policy is its initial one")
+    ace = getattr(agent, "ace", None)
+    reset = getattr(ace, "ace_reset", None)
+    if reset is not None and ace is not None and not ace.history["resets"]:
+        first = first_reset_update(int(reset.interval), int(reset.start))
+        notes.append(f"no soft reset happened: the first is due at policy update {first}, the run made {ace.updates}")
+    return notes
 
 
 def print_summary(summary: dict[str, Any], run: str, unit: str = "step") -> dict[str, Any]:
@@ -801,6 +859,8 @@ def print_summary(summary: dict[str, Any], run: str, unit: str = "step") -> dict
     if "normalized_score" in ev:
         line += f", normalised score {ev['normalized_score']:.1f}"
     print(line)
+    for note in summary.get("notes", []):
+        print(note)
     if summary.get("causal_summary"):
         print(summary["causal_summary"])
     print(f"logs, checkpoint and plots in {summary['out']}/: " + ", ".join(Path(p).name for p in summary["plots"].values()))

@@ -153,7 +153,7 @@ def run_offline(
         while step < cfg.total_steps:
             metrics = agent.update(buffer)
             step += 1
-            if step % cfg.log_every == 0:
+            if step % cfg.log_every == 0 or step == cfg.total_steps:  # the last partial interval too
                 ups = (step - steps_at_t0) / max(time.perf_counter() - t0, 1e-9)
                 logger.log("train", step, {**_floats(metrics), "updates_per_second": ups})
             if eval_env is not None and (step % cfg.eval_every == 0 or step == cfg.total_steps):
