@@ -1,6 +1,7 @@
 """Runs that cannot do what was asked say so (issue 32): before the first step (no update, no
 causal fit or no soft reset can happen within ``--total-steps``) and at the end (with the
-true reason), and the last partial logging interval reaches ``train.csv``."""
+true reason); the last partial logging interval reaches ``train.csv``, and every causal fit
+and soft reset is logged at the step it happened (``fits.csv``, ``resets.csv``)."""
 
 from __future__ import annotations
 
@@ -52,6 +53,12 @@ def test_a_run_that_fits_and_resets_gives_no_notes_and_logs_its_last_partial_int
     assert steps == [70, 140, 210, 250]  # 250 is the last, partial interval
     train = read_csv(tmp_path / "run" / "train.csv")
     assert train[-1]["resets"] == 3  # policy updates 60, 120, 180 of 200
+    # each event at its true step, not at the train.csv row after it
+    resets = read_csv(tmp_path / "run" / "resets.csv")
+    assert [(r["step"], r["update"]) for r in resets] == [(110, 60), (170, 120), (230, 180)]  # updates from step 51
+    assert all(0.0 <= r["eta"] <= 0.8 for r in resets)
+    fits = read_csv(tmp_path / "run" / "fits.csv")
+    assert [r["data_step"] for r in fits] == [100, 200] and set(fits[0]) >= {"step", "uniform", "w_0"}
 
 
 def test_first_reset_update_and_the_reset_note_follow_the_schedule() -> None:

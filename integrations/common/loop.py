@@ -532,6 +532,7 @@ class TrainingRun:
         self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
         self.last_return = math.nan
         self.metrics: dict[str, Any] = {}
+        self.logged_events = _event_counts(self.agent)  # a resumed run's earlier events are logged already
 
     def checkpoint(self, step: int, path: Path | None = None) -> None:
         """Write the run's checkpoint at ``step`` (once per step) to its ``checkpoint.pt``,
@@ -573,6 +574,7 @@ class TrainingRun:
     def after_updates(self, step: int, sps: Callable[[], float]) -> None:
         """End of the step: episode bookkeeping, the training log, an evaluation when due."""
         cfg = self.cfg
+        self.log_events(step)
         if self.done:
             self.last_return = self.ep_return
             ep_log = {"return": self.ep_return, "length": self.ep_len}
@@ -589,11 +591,36 @@ class TrainingRun:
             self.last_eval = evaluate(self.agent, self.eval_env, cfg.eval_episodes, cfg.seed + 10_000)
             self.logger.log("eval", step, self.last_eval)
 
+    def log_events(self, step: int) -> None:
+        """Log each causal fit and soft reset at the step it landed: ``fits.csv`` (the fit's
+        data step, whether its weights are uniform, the weights ``w_i``) and ``resets.csv``
+        (the policy update, its eta and dormancy), so the plots mark every event at its
+        true step, not only the ``train.csv`` row after it."""
+        fits, resets = _event_counts(self.agent)
+        if (fits, resets) == self.logged_events:
+            return
+        ace = self.agent.ace
+        if ace.causal_tracker is not None:
+            for rec in ace.causal_tracker.history[self.logged_events[0]:]:
+                weights = {f"w_{i}": float(w) for i, w in enumerate(np.asarray(rec.weights).ravel())}
+                self.logger.log("fits", step, {"data_step": rec.step, "uniform": float(rec.uniform), **weights})
+        if ace.ace_reset is not None:
+            for event in ace.ace_reset.history[self.logged_events[1]:]:
+                self.logger.log("resets", step, {"update": event.update, "eta": event.eta, "dormancy": event.dormancy})
+        self.logged_events = (fits, resets)
+
     def summary(self, step: int) -> dict[str, Any]:
         plots = _final_plots(self.agent, self.out, self.cfg.env)
         return {"step": step, "episodes": self.episode, "last_eval": self.last_eval, "out": str(self.out),
                 "plots": plots, "causal_summary": causal_summary(self.agent),
                 "notes": end_notes(self.agent, step, self.cfg)}
+
+
+def _event_counts(agent: Any) -> tuple[int, int]:
+    """``(fits, resets)`` an agent's ACE object has recorded so far; ``(0, 0)`` without one."""
+    ace = getattr(agent, "ace", None)
+    tracker, reset = getattr(ace, "causal_tracker", None), getattr(ace, "ace_reset", None)
+    return (len(tracker.history) if tracker is not None else 0, len(reset.history) if reset is not None else 0)
 
 
 #: A population member's checkpoint written but not yet committed (see :func:`train_runs`).
