@@ -6,6 +6,8 @@ exclude_docs: |
   *.py
 extra_css:
   - stylesheets/extra.css
+hooks:
+  - docs/hooks.py
 theme:
   name: material
   features:
@@ -86,10 +88,10 @@ nav:
       - benchmarks/index.md
       - Causal weights: benchmarks/causal.md
       - Causal weights, costs: benchmarks/causal-costs.md
-      - Throughput: benchmarks/throughput.md
-      - Throughput, finer interleaving: benchmarks/throughput-updates.md
+      - Throughput, first measurement: benchmarks/throughput.md
+      - Throughput, no host sync: benchmarks/throughput-updates.md
+      - Throughput, fused update (current): benchmarks/throughput-fused.md
       - Throughput, 64x2: benchmarks/throughput-small.md
-      - Throughput, fused update: benchmarks/throughput-fused.md
       - stable-baselines3: benchmarks/sb3.md
       - Ensembles, populations, Ray: benchmarks/scaling.md
   - API reference:

@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
                 load_before=load_before, load_after=load_after, budgets=budgets)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
-    lines = ["# Population training: seed-steps per second (issue 16)", "",
+    lines = ["# Population training: seed-steps per second", "",
              f"`python benchmarks/bench_population.py`{' --quick' if args.quick else ''}: a whole ACE run on "
              "HalfCheetah-v5 (env steps, causal refits every 1,000 steps, a reset every 500 policy updates, "
              "500 random steps), one torch thread per process, all measured one after another in one run. "

@@ -1,4 +1,4 @@
-"""Studies: algorithms x environments x seeds of any reference agent, on this machine or on Ray.
+"""Studies: algorithms x environments x seeds of any reference agent, on one machine or on Ray.
 
 Every run is one agent process (``python -m integrations.<agent> ...``), so a crash stays in
 its run and each run is seeded and single-threaded. Runs live in
@@ -24,7 +24,7 @@ Backends (``--backend``):
 * ``ray`` (``pip install 'ace-plug[study]'``): each run is a Ray task that runs the agent
   process and is retried up to ``--max-retries`` times when it fails or its node dies;
   the retry resumes from the run's own checkpoint. Without ``--address`` Ray starts
-  embedded on this machine (``--num-cpus``); ``--address auto`` or
+  embedded on the local machine (``--num-cpus``); ``--address auto`` or
   ``--address ray://host:10001`` joins a cluster. ``--cpus-per-run`` and
   ``--gpus-per-run`` are the resources of each run (fractions allowed: ``--gpus-per-run
   0.25`` puts four runs on one GPU). ``--storage`` is where runs write: a local path or a
@@ -749,7 +749,7 @@ def _with_out(argv: Sequence[str], out: Path) -> tuple[str, ...]:
 
 
 def init_ray(address: str | None, num_cpus: float | None) -> tuple[Any, bool]:
-    """Connect to Ray (joined cluster, or embedded on this machine); returns the module and
+    """Connect to Ray (joined cluster, or embedded on the local machine); returns the module and
     whether this call started it (and so should shut it down). An already initialised Ray
     (a test fixture, a notebook) is used as it is."""
     ray = _import_ray()

@@ -74,7 +74,7 @@ from typing import Any, ClassVar, TypeVar
 
 __all__ = [
     "parse_config", "build_parser", "flag", "validate", "Bounds", "field_bounds", "numeric_fields",
-    "Presets", "Derived", "apply_preset", "explicit_fields", "preset_values",
+    "Presets", "Derived", "apply_preset", "explicit_fields", "preset_values", "flags_table_markdown",
 ]
 
 T = TypeVar("T")
@@ -400,6 +400,75 @@ class _ConfigParser(argparse.ArgumentParser):
         return ns, extras
 
 
+def _range_text(f: dataclasses.Field[Any]) -> str:
+    """The declared range of a field in words (``>= 1``, ``in (0, 1], <= --hidden``); empty
+    when it declares none: the text ``--help`` puts after "must be" and the flags tables show."""
+    bounds: Bounds | None = f.metadata.get("bounds")
+    if bounds is None or not bounds.bounded:
+        return ""
+    rng = bounds.describe() if bounds.low is not None or bounds.high is not None else ""
+    if bounds.at_most:
+        rng += (", " if rng else "") + f"<= {_cli_name(bounds.at_most)}"
+    return rng
+
+
+def _cell(text: str) -> str:
+    """``text`` safe inside a Markdown table cell (pipes escaped, one line)."""
+    return " ".join(str(text).split()).replace("|", "\\|")
+
+
+def _value_text(value: Any) -> str:
+    """A default or preset value as a flags table shows it, in code: ``on``/``off`` for
+    booleans, numbers without a trailing ``.0``, a :class:`Derived` value by its text."""
+    if isinstance(value, Derived):
+        return value.text
+    if isinstance(value, bool):
+        return "`on`" if value else "`off`"
+    if isinstance(value, float | int):
+        return f"`{_fmt(value)}`"
+    if value is None:
+        return "`none`"
+    return f"`{value}`" if value != "" else "(empty)"
+
+
+def flags_table_markdown(cls: type) -> str:
+    """The flags of the config dataclass ``cls`` as a Markdown table: flag, default, range
+    (as ``--help`` states it), the value of each preset other than the defaults' where it
+    sets the field, and the help text. The site's agent pages show it (``docs/hooks.py``),
+    so a flag added to a config class appears there with no page to edit.
+
+    Example:
+        >>> from dataclasses import dataclass
+        >>> @dataclass
+        ... class Demo(Presets):
+        ...     PRESETS = {"paper": {}, "big": {"hidden": 1024}}
+        ...     preset: str = flag("paper", "named defaults", choices=("paper", "big"))
+        ...     hidden: int = flag(256, "units per layer", low=1)
+        ...     sync: bool = flag(False, "fit in the foreground")
+        >>> print(flags_table_markdown(Demo), end="")
+        | flag | default | range | `--preset big` | what it does |
+        |---|---|---|---|---|
+        | `--preset` | `paper` | `paper`, `big` |  | named defaults |
+        | `--hidden` | `256` | >= 1 | `1024` | units per layer |
+        | `--sync` / `--no-sync` | `off` |  |  | fit in the foreground |
+    """
+    table: Mapping[str, Mapping[str, Any]] = getattr(cls, "PRESETS", {})
+    presets = [name for name, values in table.items() if values]
+    head = ["flag", "default", "range", *(f"`--preset {name}`" for name in presets), "what it does"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for f, tp, _ in _fields(cls):
+        name = _cli_name(f.name)
+        flag_text = f"`{name}` / `--no-{name[2:]}`" if tp is bool else f"`{name}`"
+        default = f.default if f.default is not dataclasses.MISSING else typing.cast(Callable[[], Any], f.default_factory)()
+        choices = f.metadata.get("choices")
+        rng = ", ".join(f"`{c}`" for c in choices) if choices else _range_text(f)
+        cells = [flag_text, _value_text(default), rng,
+                 *(_value_text(table[p][f.name]) if f.name in table[p] else "" for p in presets),
+                 f.metadata.get("help", "")]
+        lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def build_parser(cls: type, description: str | None = None) -> argparse.ArgumentParser:
     """An ``argparse`` parser with one flag per field of the dataclass ``cls``.
 
@@ -413,11 +482,8 @@ def build_parser(cls: type, description: str | None = None) -> argparse.Argument
         # mypy does not narrow default_factory from the default's test (a field has one or the other)
         default = f.default if f.default is not dataclasses.MISSING else typing.cast(Callable[[], Any], f.default_factory)()
         help_text = f.metadata.get("help", "")
-        bounds: Bounds | None = f.metadata.get("bounds")
-        if bounds is not None and bounds.bounded:
-            rng = bounds.describe() if bounds.low is not None or bounds.high is not None else ""
-            if bounds.at_most:
-                rng += (", " if rng else "") + f"<= {_cli_name(bounds.at_most)}"
+        rng = _range_text(f)
+        if rng:
             help_text += f"; must be {rng}"
         for preset_name, values in table.items():
             if f.name in values:

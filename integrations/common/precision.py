@@ -1,4 +1,4 @@
-"""``--precision {fp32,bf16}``: bfloat16 forward passes in the agents' updates (issue 19).
+"""``--precision {fp32,bf16}``: bfloat16 forward passes in the agents' updates.
 
 With ``bf16`` the forward passes of actor, critics and targets in an agent's update run
 under ``torch.autocast(device_type, dtype=torch.bfloat16)`` (the matmuls, ``baddbmm`` and
