@@ -169,3 +169,36 @@ def test_plot_run_regenerates_every_figure(tmp_path: Path) -> None:
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(FileNotFoundError, match="nope"):
         P.plot_run(tmp_path / "nope")
+
+
+def test_resets_and_uniform_fits_are_marked_at_their_logged_steps(tmp_path: Path) -> None:
+    # train.csv, every 1,000 steps, saw one reset between its rows; resets.csv has all three
+    run = _run_dir(tmp_path)
+    events = [{"step": 210.0, "update": 100.0, "eta": 0.2, "dormancy": 0.2},
+              {"step": 310.0, "update": 200.0, "eta": 0.3, "dormancy": 0.3},
+              {"step": 410.0, "update": 300.0, "eta": 0.1, "dormancy": 0.1}]
+    _write(run / "resets.csv", events)
+    fig = P.dormancy_figure(run / "train.csv", resets_csv=run / "resets.csv")
+    assert _vlines_x(fig.axes[0], "reset") == [210.0, 310.0, 410.0]
+    assert [t.get_text() for t in fig.axes[0].texts] == ["eta=0.20", "eta=0.30", "eta=0.10"]
+    fig = P.learning_curve_figure(run / "eval.csv", episodes_csv=run / "episodes.csv", train_csv=run / "train.csv",
+                                  resets_csv=run / "resets.csv")
+    assert _vlines_x(fig.axes[0], "reset") == [210.0, 310.0, 410.0]
+    fits = [{"step": 150.0, "data_step": 150.0, "uniform": 1.0, "w_0": 1.0, "w_1": 1.0},
+            {"step": 250.0, "data_step": 250.0, "uniform": 0.0, "w_0": 1.5, "w_1": 0.5}]
+    fig = P.causal_weights_figure([150.0, 250.0], [[1.0, 1.0], [1.5, 0.5]], fits_csv=fits,
+                                  train_csv=run / "train.csv")
+    assert _vlines_x(fig.axes[0], "uniform_fit") == [150.0]  # from fits.csv, not from train.csv's counters
+    plt.close("all")
+
+
+def test_a_single_training_episode_is_drawn_and_plot_run_titles_name_the_run(tmp_path: Path) -> None:
+    fig = P.learning_curve_figure(None, episodes_csv=[{"step": 200.0, "return": -5.0, "length": 200.0}])
+    raw, = _by_gid(fig.axes[0], "episode_return")
+    assert raw.get_marker() == "o" and raw.get_alpha() == 1.0  # one point: visible, not a zero-length line
+    plt.close(fig)
+    run = _run_dir(tmp_path)
+    (run / "config.json").write_text('{"algo": "ace", "env": "Hopper-v5", "seed": 2}')
+    assert P.run_title(run) == "ace on Hopper-v5, seed 2"
+    (run / "config.json").write_text("not json")
+    assert P.run_title(run) == run.name

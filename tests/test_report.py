@@ -7,6 +7,7 @@ import csv
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -407,6 +408,46 @@ def test_report_plots(study: Path, tmp_path: Path) -> None:
     assert [p.name for p in summary["pngs"]] == ["s.png", "s_profiles.png"]
     assert all(p.stat().st_size > 1000 for p in summary["pngs"])
     assert "`s.png`, `s_profiles.png`" in (tmp_path / "res" / "s.md").read_text()
+
+
+@pytest.mark.slow  # matplotlib's savefig
+def test_report_curves_show_each_seed_a_reference_and_only_possible_values(
+        study: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from matplotlib.figure import Figure
+
+    figures: list[Figure] = []
+    save = Figure.savefig
+
+    def keep(self: Figure, *args: Any, **kwargs: Any) -> None:
+        figures.append(self)
+        save(self, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", keep)
+    rp.write_report(study, tmp_path / "res", name="s", reps=20)
+    curves = figures[0]
+    assert "ace, sac" in curves.texts[0].get_text()  # the suptitle names the algorithms
+    panels = {ax.get_title().split(":")[0]: ax for ax in curves.axes}
+    reach, cheetah = panels["metaworld/reach"], panels["HalfCheetah-v5"]
+    assert reach.get_ylim() == (0.0, 1.0) and reach.get_ylabel() == "success rate"  # no negative success rate
+    assert [ln.get_gid() for ln in reach.get_lines()].count("seed_ace") == 3  # each seed's own curve
+    assert [ln.get_gid() for ln in reach.get_lines()].count("seed_sac") == 2
+    assert "zero_line" in [ln.get_gid() for ln in cheetah.get_lines()] and cheetah.get_ylabel() == "raw return"
+    assert "zero_line" not in [ln.get_gid() for ln in reach.get_lines()]
+
+
+def test_score_axis_says_when_every_curve_is_the_same_constant() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    flat = rp.TaskScores("metaworld/reach", "success", np.array([1, 2]),
+                         {a: ([0, 1], np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2))) for a in ("ace", "sac")}, {})
+    fig, ax = plt.subplots()
+    rp._score_axis(ax, "success rate", [flat])
+    assert [t.get_text() for t in ax.texts] == ["every run of every arm: 0 at every evaluation"]
+    assert ax.get_ylim() == (0.0, 1.0)
+    plt.close(fig)
 
 
 def test_report_errors(tmp_path: Path) -> None:

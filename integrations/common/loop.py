@@ -610,7 +610,7 @@ class TrainingRun:
         self.logged_events = (fits, resets)
 
     def summary(self, step: int) -> dict[str, Any]:
-        plots = _final_plots(self.agent, self.out, self.cfg.env)
+        plots = _final_plots(self.agent, self.out, f"{self.cfg.algo} on {self.cfg.env}, seed {self.cfg.seed}")
         return {"step": step, "episodes": self.episode, "last_eval": self.last_eval, "out": str(self.out),
                 "plots": plots, "causal_summary": causal_summary(self.agent),
                 "notes": end_notes(self.agent, step, self.cfg)}
@@ -901,23 +901,26 @@ def causal_summary(agent: Any) -> str | None:
     return ace.causal_summary() if ace is not None else None
 
 
-def _final_plots(agent: OffPolicyAgent, out: Path, env_name: str) -> dict[str, str]:
+def _final_plots(agent: OffPolicyAgent, out: Path, title: str) -> dict[str, str]:
     from integrations.common.plots import plot_dormancy
 
     plots: dict[str, str] = {}
     try:
-        # the learning curve with the training episodes and the resets; the weights at each
-        # fit with the uniform / skipped fits marked; the dormancy (see integrations.common.plots)
-        curve = plot_learning_curve(out / "eval.csv", out / "learning_curve.png", title=env_name, ylabel="return",
-                                    episodes_csv=out / "episodes.csv", train_csv=out / "train.csv")
+        # the learning curve with the training episodes and the resets at their steps; the
+        # weights at each fit with the uniform / skipped fits marked; the dormancy
+        # (see integrations.common.plots)
+        curve = plot_learning_curve(out / "eval.csv", out / "learning_curve.png", title=title, ylabel="return",
+                                    episodes_csv=out / "episodes.csv", train_csv=out / "train.csv",
+                                    resets_csv=out / "resets.csv")
         if curve is not None:
             plots["learning_curve"] = str(curve)
         steps, weights = agent.causal_history()
-        fig = plot_causal_weights(steps, weights, out / "causal_weights.png", title=f"causal weights, {env_name}",
-                                  train_csv=out / "train.csv")
+        fig = plot_causal_weights(steps, weights, out / "causal_weights.png", title=f"causal weights, {title}",
+                                  train_csv=out / "train.csv", fits_csv=out / "fits.csv")
         if fig is not None:
             plots["causal_weights"] = str(fig)
-        dorm = plot_dormancy(out / "train.csv", out / "dormancy.png", title=f"gradient dormancy, {env_name}")
+        dorm = plot_dormancy(out / "train.csv", out / "dormancy.png", title=f"gradient dormancy, {title}",
+                             resets_csv=out / "resets.csv")
         if dorm is not None:
             plots["dormancy"] = str(dorm)
     except ImportError:  # matplotlib is the optional `plots` extra

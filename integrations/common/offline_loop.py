@@ -163,13 +163,12 @@ def run_offline(
                 stop.save()
             advance_progress(bar, step, cfg.total_steps, agent, last_eval)
             stop.at_step_boundary(step)
-    return {"step": step, "last_eval": last_eval, "out": str(out), "plots": _final_plots(agent, out, cfg.env, last_eval),
+    return {"step": step, "last_eval": last_eval, "out": str(out), "plots": _final_plots(agent, out, f"{cfg.algo} on {Path(cfg.env).name}, seed {cfg.seed}", last_eval),
             "causal_summary": causal_summary(agent)}
 
 
-def _final_plots(agent: OfflineAgent, out: Path, name: str, last_eval: dict[str, float]) -> dict[str, str]:
+def _final_plots(agent: OfflineAgent, out: Path, title: str, last_eval: dict[str, float]) -> dict[str, str]:
     plots: dict[str, str] = {}
-    title = Path(name).name
     scored = math.isfinite(last_eval.get("normalized_score", math.nan))
     try:
         curve = plot_learning_curve(

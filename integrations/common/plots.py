@@ -41,7 +41,7 @@ if TYPE_CHECKING:
 __all__ = [
     "HEATMAP_ABOVE", "smooth", "reset_points", "count_increases", "train_causal_weights",
     "learning_curve_figure", "causal_weights_figure", "dormancy_figure",
-    "plot_learning_curve", "plot_causal_weights", "plot_dormancy", "plot_run", "main",
+    "plot_learning_curve", "plot_causal_weights", "plot_dormancy", "plot_run", "run_title", "main",
 ]
 
 #: Action dimensions above which the causal weights are a heatmap, not one line each
@@ -129,8 +129,13 @@ def count_increases(rows: Rows, key: str) -> list[float]:
     return out
 
 
-def reset_points(rows: Rows) -> list[tuple[float, float]]:
+def reset_points(rows: Rows, events: Rows | None = None) -> list[tuple[float, float]]:
     """``(step, eta)`` of the soft resets a training log records.
+
+    With ``events`` (a run's ``resets.csv``: one row per reset at the step it happened,
+    :meth:`~integrations.common.loop.TrainingRun.log_events`): those, every reset at its
+    true step. Else, from ``rows`` (a train.csv, one row every ``log_every`` steps, so
+    several resets between two rows show as one):
 
     With a ``resets`` counter column (an agent that logs :meth:`ace_plug.ACE.reset_progress`,
     with ``reset/last_eta`` the last reset's eta on every row; or :meth:`ace_plug.ACE.progress`,
@@ -138,7 +143,14 @@ def reset_points(rows: Rows) -> list[tuple[float, float]]:
     Otherwise the rows with a finite ``reset_eta``: the SAC family's update metrics carry it
     only at the update that reset, so a train.csv row has it when that update was the last
     before the row was logged.
+
+    Example:
+        >>> reset_points([{"step": 1000, "resets": 1, "reset/last_eta": 0.2}],
+        ...              events=[{"step": 620, "eta": 0.1}, {"step": 940, "eta": 0.2}])
+        [(620.0, 0.1), (940.0, 0.2)]
     """
+    if events:
+        return [(float(r["step"]), float(r.get("eta", math.nan))) for r in events]
     if _has(rows, "resets"):
         at = set(count_increases(rows, "resets"))
         eta_key = "reset/last_eta" if _has(rows, "reset/last_eta") else "reset_eta"
@@ -175,13 +187,14 @@ def _mark_resets(ax: Axes, resets: Sequence[tuple[float, float]], *, annotate: b
 def learning_curve_figure(
     eval_csv: PathLike | Rows | None, title: str = "", *, episodes_csv: PathLike | Rows | None = None,
     train_csv: PathLike | Rows | None = None, metric: str = "return_mean", ylabel: str = "return",
-    xlabel: str = "environment steps", window: int = 10,
+    xlabel: str = "environment steps", window: int = 10, resets_csv: PathLike | Rows | None = None,
 ) -> Figure | None:
     """The learning curve: training-episode returns (raw, faint; a ``window``-episode
     trailing mean, :func:`smooth`), evaluation ``metric`` (mean +- std when the CSV has
     ``return_std``) on top, success rate on a right-hand axis when eval.csv (or, without
-    it, episodes.csv) has one, soft resets from ``train_csv`` as vertical lines
-    (:func:`reset_points`). None when there is nothing to draw."""
+    it, episodes.csv) has one, soft resets as vertical lines at their steps (``resets_csv``,
+    else ``train_csv``'s rows: :func:`reset_points`). A single training episode or
+    evaluation is drawn as a marker. None when there is nothing to draw."""
     evals, episodes, train = _rows(eval_csv), _rows(episodes_csv), _rows(train_csv)
     evals = [r for r in evals if math.isfinite(float(r.get(metric, math.nan)))] if _has(evals, metric) else []
     episodes = [r for r in episodes if math.isfinite(float(r.get("return", math.nan)))]
@@ -192,7 +205,8 @@ def learning_curve_figure(
     fig, ax = plt.subplots(figsize=(7, 4))
     if episodes:
         steps, ret = _column(episodes, "step"), _column(episodes, "return")
-        ax.plot(steps, ret, color="tab:blue", alpha=0.25, lw=0.8, label="training episodes", gid="episode_return")
+        ax.plot(steps, ret, color="tab:blue", alpha=0.25 if len(ret) > 1 else 1.0, lw=0.8,
+                marker="o" if len(ret) == 1 else None, label="training episodes", gid="episode_return")
         ax.plot(steps, smooth(ret, min(window, len(ret))), color="tab:blue", lw=1.8,
                 label=f"training, mean of {min(window, len(ret))}", gid="episode_return_smoothed")
     if evals:
@@ -201,7 +215,7 @@ def learning_curve_figure(
         if np.isfinite(std).any():
             ax.fill_between(steps, val - np.nan_to_num(std), val + np.nan_to_num(std), color="tab:orange", alpha=0.15)
         ax.plot(steps, val, color="tab:orange", marker="o", ms=4, lw=1.2, label="evaluation", gid="eval", zorder=3)
-    _mark_resets(ax, reset_points(train))
+    _mark_resets(ax, reset_points(train, _rows(resets_csv)))
     ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
     ax.grid(alpha=0.3)
     src = evals if _has(evals, "success_rate") else episodes if _has(episodes, "success") else []
@@ -226,11 +240,13 @@ def learning_curve_figure(
 def causal_weights_figure(
     steps: Sequence[float], weights: Sequence[Sequence[float]], title: str = "", *,
     labels: Sequence[str] | None = None, xlabel: str = "environment steps", train_csv: PathLike | Rows | None = None,
+    fits_csv: PathLike | Rows | None = None,
 ) -> Figure | None:
     """The causal weights at each step of ``steps``: one line per action dimension, or a
-    heatmap (rows: dimensions, columns: fits) above :data:`HEATMAP_ABOVE` dimensions. The
-    steps where ``train_csv``'s ``causal/uniform_fits`` / ``causal/skipped_fits`` counts
-    rose are marked (grey dashed / black dash-dotted): fits after which ACE's weights were
+    heatmap (rows: dimensions, columns: fits) above :data:`HEATMAP_ABOVE` dimensions.
+    Uniform fits (grey dashed; at their steps from ``fits_csv``'s ``uniform`` column when
+    given, else where ``train_csv``'s ``causal/uniform_fits`` count rose) and skipped fits
+    (black dash-dotted, ``causal/skipped_fits``) are marked: after them ACE's weights were
     all 1, that is plain SAC. None without any step."""
     if len(steps) == 0:
         return None
@@ -238,7 +254,7 @@ def causal_weights_figure(
     if w.ndim != 2 or w.shape[0] != len(steps):
         raise ValueError(f"causal_weights_figure: weights must be (len(steps)={len(steps)}, dim A), got shape {w.shape}")
     x = np.asarray(steps, dtype=float)
-    train = _rows(train_csv)
+    train, fits = _rows(train_csv), _rows(fits_csv)
     plt = _pyplot()
     dim = w.shape[1]
     fig: Figure
@@ -259,9 +275,12 @@ def causal_weights_figure(
             ax.plot(x, w[:, i], marker=".", label=labels[i] if labels else f"a{i}", gid=f"causal_weight_{i}")
         ax.axhline(1.0, color="grey", lw=0.8, ls="--", gid="uniform_level")
         ax.set_ylabel("causal weight")
-    for key, gid, style, name in (("causal/uniform_fits", "uniform_fit", dict(color="grey", ls="--"), "uniform fit (= SAC)"),
-                                  ("causal/skipped_fits", "skipped_fit", dict(color="black", ls="-."), "skipped fit")):
-        for j, step in enumerate(count_increases(train, key)):
+    uniform = ([float(r["step"]) for r in fits if float(r.get("uniform", 0.0)) == 1.0] if _has(fits, "uniform")
+               else count_increases(train, "causal/uniform_fits"))
+    for marks, gid, style, name in ((uniform, "uniform_fit", dict(color="grey", ls="--"), "uniform fit (= SAC)"),
+                                    (count_increases(train, "causal/skipped_fits"), "skipped_fit",
+                                     dict(color="black", ls="-."), "skipped fit")):
+        for j, step in enumerate(marks):
             ax.axvline(step, lw=1.0, alpha=0.7, label=name if j == 0 else None, gid=gid, **style)
     ax.set(xlabel=xlabel, title=title or "causal weights of action dimensions")
     if ax.get_legend_handles_labels()[0]:
@@ -272,6 +291,7 @@ def causal_weights_figure(
 
 def dormancy_figure(
     train_csv: PathLike | Rows | None, title: str = "", *, xlabel: str = "environment steps",
+    resets_csv: PathLike | Rows | None = None,
 ) -> Figure | None:
     """The policy's gradient dormancy degree (ACE paper Definition 3.2; the ``dorm`` column,
     or ``dormancy``) over training, the soft resets as vertical lines annotated with their
@@ -286,7 +306,7 @@ def dormancy_figure(
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.plot(_column(rows_k, "step"), _column(rows_k, key), color="tab:purple", marker=".", label="gradient dormancy",
             gid="dormancy")
-    _mark_resets(ax, reset_points(rows), annotate=True)
+    _mark_resets(ax, reset_points(rows, _rows(resets_csv)), annotate=True)
     ax.set(xlabel=xlabel, ylabel="gradient dormancy degree", title=title or "policy gradient dormancy")
     ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3)
@@ -298,29 +318,57 @@ def plot_learning_curve(
     eval_csv: PathLike, path: PathLike, title: str = "", *, metric: str = "return_mean",
     ylabel: str = "evaluation return", xlabel: str = "environment steps",
     episodes_csv: PathLike | None = None, train_csv: PathLike | None = None, window: int = 10,
+    resets_csv: PathLike | None = None,
 ) -> Path | None:
     """Save :func:`learning_curve_figure` to ``path``; None when there is nothing to draw.
 
     ``metric`` / ``ylabel`` / ``xlabel`` pick another column and axis names (offline RL
     plots the normalised score against gradient steps)."""
     fig = learning_curve_figure(eval_csv, title, episodes_csv=episodes_csv, train_csv=train_csv, metric=metric,
-                                ylabel=ylabel, xlabel=xlabel, window=window)
+                                ylabel=ylabel, xlabel=xlabel, window=window, resets_csv=resets_csv)
     return None if fig is None else _save(fig, path)
 
 
 def plot_causal_weights(
     steps: Sequence[float], weights: Sequence[Sequence[float]], path: PathLike, title: str = "",
     labels: Sequence[str] | None = None, xlabel: str = "environment steps", *, train_csv: PathLike | None = None,
+    fits_csv: PathLike | None = None,
 ) -> Path | None:
     """Save :func:`causal_weights_figure` to ``path``; None without any step."""
-    fig = causal_weights_figure(steps, weights, title, labels=labels, xlabel=xlabel, train_csv=train_csv)
+    fig = causal_weights_figure(steps, weights, title, labels=labels, xlabel=xlabel, train_csv=train_csv,
+                                fits_csv=fits_csv)
     return None if fig is None else _save(fig, path)
 
 
-def plot_dormancy(train_csv: PathLike, path: PathLike, title: str = "", *, xlabel: str = "environment steps") -> Path | None:
+def plot_dormancy(train_csv: PathLike, path: PathLike, title: str = "", *, xlabel: str = "environment steps",
+                  resets_csv: PathLike | None = None) -> Path | None:
     """Save :func:`dormancy_figure` to ``path``; None when the log has no dormancy."""
-    fig = dormancy_figure(train_csv, title, xlabel=xlabel)
+    fig = dormancy_figure(train_csv, title, xlabel=xlabel, resets_csv=resets_csv)
     return None if fig is None else _save(fig, path)
+
+
+def run_title(run_dir: PathLike) -> str:
+    """A run's figure title from its ``config.json``: ``"<algo> on <env>, seed <seed>"``
+    (the parts it has; the folder's name without one).
+
+    Example:
+        >>> import json, tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> _ = (d / "config.json").write_text(json.dumps({"algo": "ace", "env": "HalfCheetah-v5", "seed": 3}))
+        >>> run_title(d)
+        'ace on HalfCheetah-v5, seed 3'
+    """
+    import json
+
+    run = Path(run_dir)
+    try:
+        cfg = json.loads((run / "config.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return run.name
+    if not isinstance(cfg, dict) or "env" not in cfg:
+        return run.name
+    title = f"{cfg['algo']} on {cfg['env']}" if "algo" in cfg else str(cfg["env"])
+    return title + (f", seed {cfg['seed']}" if "seed" in cfg else "")
 
 
 def plot_run(run_dir: PathLike, out_dir: PathLike | None = None, title: str | None = None) -> dict[str, Path]:
@@ -336,7 +384,7 @@ def plot_run(run_dir: PathLike, out_dir: PathLike | None = None, title: str | No
         raise FileNotFoundError(f"plot_run: {str(run)!r} holds no eval.csv, episodes.csv or train.csv")
     out = Path(out_dir) if out_dir is not None else run
     out.mkdir(parents=True, exist_ok=True)
-    title = run.name if title is None else title
+    title = run_title(run) if title is None else title
     online = (run / "episodes.csv").is_file()
     xlabel = "environment steps" if online else "gradient steps"
     evals = read_csv(run / "eval.csv")
@@ -346,14 +394,14 @@ def plot_run(run_dir: PathLike, out_dir: PathLike | None = None, title: str | No
         "learning_curve": plot_learning_curve(
             run / "eval.csv", out / "learning_curve.png", title=title, xlabel=xlabel,
             metric="normalized_score" if scored else "return_mean", ylabel="normalised score" if scored else "return",
-            episodes_csv=run / "episodes.csv", train_csv=run / "train.csv"),
+            episodes_csv=run / "episodes.csv", train_csv=run / "train.csv", resets_csv=run / "resets.csv"),
     }
     steps, weights = train_causal_weights(train)
     plots["causal_weights"] = plot_causal_weights(steps, weights, out / "causal_weights.png",
                                                   title=f"causal weights, {title}", xlabel=xlabel,
-                                                  train_csv=run / "train.csv")
+                                                  train_csv=run / "train.csv", fits_csv=run / "fits.csv")
     plots["dormancy"] = plot_dormancy(run / "train.csv", out / "dormancy.png", title=f"gradient dormancy, {title}",
-                                      xlabel=xlabel)
+                                      xlabel=xlabel, resets_csv=run / "resets.csv")
     return {k: v for k, v in plots.items() if v is not None}
 
 

@@ -760,6 +760,23 @@ def _uniform_cell(row: Mapping[str, Any]) -> str:
     return f"{int(uniform)} of {int(fits)} ({share}){tail}"
 
 
+def _score_axis(ax: Any, kind: str, group: Sequence[TaskScores]) -> None:
+    """The y axis of a curve panel: a success rate on [0, 1] only (no negative success
+    rates), a raw return with its zero line (the reference an untrained or
+    do-nothing policy sits near on locomotion tasks); and, when every run of every arm has
+    the same value at every evaluation (lines drawn on top of each other), a note saying so."""
+    if all(t.kind == "success" for t in group):
+        ax.set_ylim(0.0, 1.0)
+        for line in ax.get_lines():
+            line.set_clip_on(False)  # a curve at exactly 0 or 1 stays visible on the frame
+    elif all(t.kind == "return" for t in group):
+        ax.axhline(0.0, color="black", lw=0.8, ls="--", label="return 0", gid="zero_line")
+    values = np.concatenate([t.algos[a][1].ravel() for t in group for a in t.algos])
+    if values.size and np.all(values == values[0]):
+        ax.text(0.5, 0.5, f"every run of every arm: {values[0]:g} at every evaluation", transform=ax.transAxes,
+                ha="center", va="center", fontsize=8, bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+
+
 def _plot(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores], algos: Sequence[str], results: Path,
           name: str, reps: int, seed: int, notes: list[str]) -> list[Path]:
     """``<name>.png`` (IQM curves with CI bands) and ``<name>_profiles.png`` (performance profiles)."""
@@ -801,13 +818,20 @@ def _plot(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores], algos: 
                 n = min(len(c) for c in cols)
                 curves = np.stack([c[:n] for c in cols], axis=1)
             point, low, high = iqm_curve(curves, reps, seed)
-            ax.plot(steps, point, color=colors[algo], label=f"{algo} (n={curves.shape[0]})")
+            if len(group) == 1:  # one task: each seed's own curve, faint, under the IQM
+                for run in curves[:, 0, :]:
+                    ax.plot(steps, run, color=colors[algo], lw=0.6, alpha=0.3, gid=f"seed_{algo}")
+            ax.plot(steps, point, color=colors[algo], lw=1.8, label=f"{algo} (IQM of {curves.shape[0]} runs)",
+                    gid=f"iqm_{algo}")
             ax.fill_between(steps, low, high, color=colors[algo], alpha=0.2, linewidth=0)
+        _score_axis(ax, kind, group)
         ax.set_title(f"{title}: IQM of {kind}", fontsize=9)
         ax.set_xlabel("environment steps")
+        ax.set_ylabel(kind)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"IQM over runs (x tasks), band: 95% stratified bootstrap CI ({reps} reps)", fontsize=9)
+    fig.suptitle(f"{', '.join(algos)}: IQM over runs (x tasks), thin lines: single runs, band: 95% stratified "
+                 f"bootstrap CI ({reps} reps)", fontsize=9)
     fig.tight_layout()
     paths.append(results / f"{name}.png")
     fig.savefig(paths[-1], dpi=120)
