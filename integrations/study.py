@@ -1019,10 +1019,18 @@ def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, list[str
                                 epilog="Unknown options are passed to every run (see the agents' --help).")
     p.add_argument("--spec", type=Path, default=None, help="study spec (TOML); command-line options override it")
     p.add_argument("--algos", nargs="+", default=None, help=f"--algo values of the agents (default {SPEC_KEYS['algos']})")
-    p.add_argument("--envs", nargs="+", default=None, help="make_env names")
-    p.add_argument("--seeds", nargs="+", type=int, default=None)
+    p.add_argument("--envs", nargs="+", default=None,
+                   help="environments, as integrations.common.make_env names: a gymnasium id (HalfCheetah-v5), "
+                        "metaworld/<task>, dmc/<domain>-<task>, panda/<id>, ... (default: the spec's, "
+                        f"else {' '.join(SPEC_KEYS['envs'])})")
+    p.add_argument("--seeds", nargs="+", type=int, default=None,
+                   help="seeds of every (env, algo), one run each, e.g. --seeds 0 1 2 (default: the spec's, "
+                        f"else {' '.join(map(str, SPEC_KEYS['seeds']))})")
     p.add_argument("--total-steps", type=int, default=None, help="steps per run (overrides the spec's per-env budgets)")
-    p.add_argument("--eval-every", type=int, default=None)
+    p.add_argument("--eval-every", type=int, default=None,
+                   help="evaluate every this many environment steps (the agents' --eval-every; the report "
+                        "compares runs at their common evaluation steps; default: the spec's, "
+                        f"else {SPEC_KEYS['eval_every']})")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "_runs" / "study" if CHECKOUT else Path("runs", "study"),
                    help="root of the run folders (installed: runs/study in the current directory)")
     p.add_argument("--results", type=Path, default=None, help="folder of the report (default: --out)")

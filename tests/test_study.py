@@ -419,3 +419,12 @@ def test_driver_stop_kills_an_agent_that_ignores_sigterm_after_the_grace_time(tm
     assert exc.value.code == 143
     with pytest.raises(ValueError, match="grace_s must be > 0 seconds, got 0"):
         S.DriverStop(grace_s=0)
+
+
+def test_help_explains_envs_seeds_and_eval_every(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        S.parse_args(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--seeds SEEDS [SEEDS ...] seeds of every (env, algo), one run each" in text
+    assert "--eval-every EVAL_EVERY evaluate every this many environment steps" in text
+    assert "make_env names: a gymnasium id (HalfCheetah-v5), metaworld/<task>" in text
