@@ -206,6 +206,32 @@ def test_no_page_speaks_in_internal_terms(site: Path, page: Path) -> None:
     assert not found, f"{page.relative_to(DOCS)}: internal wording {found}"
 
 
+AGENT_PAGES = {"integrations/sac.md": ("integrations.sac_ace", "SACConfig"),
+               "integrations/td3.md": ("integrations.td3_ace", "TD3Config"),
+               "integrations/redq.md": ("integrations.redq_ace", "REDQConfig"),
+               "integrations/bac.md": ("integrations.bac_ace", "BACConfig"),
+               "integrations/cql.md": ("integrations.cql_ace", "CQLConfig"),
+               "integrations/drm.md": ("integrations.drm_ace", "DrMConfig")}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page", sorted(AGENT_PAGES))
+def test_agent_pages_have_a_flags_table_not_the_config_source(site: Path, page: str) -> None:
+    import importlib
+
+    from integrations.common.config import build_parser
+
+    module, name = AGENT_PAGES[page]
+    parser = build_parser(getattr(importlib.import_module(module), name))
+    flags = {opt for action in parser._actions for opt in action.option_strings
+             if opt.startswith("--") and opt != "--help" and not opt.startswith("--no-")}
+    text = _words("".join(_article(site, DOCS / page).text))
+    missing = sorted(f for f in flags if f"{f} " not in text and f"--[no-]{f[2:]} " not in text)
+    assert not missing, f"{page}: flags missing from its table: {missing}"
+    assert len(flags) >= 15
+    assert "flag(" not in text  # the config class's raw source (its flag(...) calls) is not on the page
+
+
 def test_the_checks_catch_what_they_are_for() -> None:
     # a list without its blank line is one paragraph: no <li>, so the item is reported
     parser = _Article()

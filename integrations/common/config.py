@@ -413,8 +413,15 @@ def _range_text(f: dataclasses.Field[Any]) -> str:
 
 
 def _cell(text: str) -> str:
-    """``text`` safe inside a Markdown table cell (pipes escaped, one line)."""
-    return " ".join(str(text).split()).replace("|", "\\|")
+    """``text`` safe inside a Markdown table cell: one line, pipes escaped, ``<`` outside
+    code spans written as an entity (a help text's ``<out>`` is not an HTML tag).
+
+    Example:
+        >>> print(_cell("resume from <out>/checkpoint.pt | `a<b`"))
+        resume from &lt;out>/checkpoint.pt \\| `a<b`
+    """
+    parts = " ".join(str(text).split()).replace("|", "\\|").split("`")
+    return "`".join(p if i % 2 else p.replace("<", "&lt;") for i, p in enumerate(parts))
 
 
 def _value_text(value: Any) -> str:
@@ -450,7 +457,7 @@ def flags_table_markdown(cls: type) -> str:
         |---|---|---|---|---|
         | `--preset` | `paper` | `paper`, `big` |  | named defaults |
         | `--hidden` | `256` | >= 1 | `1024` | units per layer |
-        | `--sync` / `--no-sync` | `off` |  |  | fit in the foreground |
+        | `--[no-]sync` | `off` |  |  | fit in the foreground |
     """
     table: Mapping[str, Mapping[str, Any]] = getattr(cls, "PRESETS", {})
     presets = [name for name, values in table.items() if values]
@@ -458,7 +465,7 @@ def flags_table_markdown(cls: type) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for f, tp, _ in _fields(cls):
         name = _cli_name(f.name)
-        flag_text = f"`{name}` / `--no-{name[2:]}`" if tp is bool else f"`{name}`"
+        flag_text = f"`--[no-]{name[2:]}`" if tp is bool else f"`{name}`"
         default = f.default if f.default is not dataclasses.MISSING else typing.cast(Callable[[], Any], f.default_factory)()
         choices = f.metadata.get("choices")
         rng = ", ".join(f"`{c}`" for c in choices) if choices else _range_text(f)
