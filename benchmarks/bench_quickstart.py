@@ -26,6 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from integrations.common.precision import cpu_model  # noqa: E402
 from integrations.common.runlog import read_csv  # noqa: E402
 
 
@@ -37,16 +38,6 @@ def readme_main_job(readme: Path) -> list[str]:
     first = next(line for line in joined.split("\n") if line.strip() and not line.strip().startswith("#"))
     job = next(part.strip() for part in first.split("&&") if part.strip().startswith("python integrations/"))
     return shlex.split(job)
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Command (the README's first command, after its install): `{shown}`",
         "",
-        f"Machine: {_cpu()}, {os.cpu_count()} CPUs (shared with other jobs; load average "
+        f"Machine: {cpu_model()}, {os.cpu_count()} CPUs (shared with other jobs; load average "
         f"{', '.join(f'{x:.2f}' for x in load_before)} at the start, "
         f"{', '.join(f'{x:.2f}' for x in load_after)} at the end), Python {platform.python_version()}, "
         f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC.",
