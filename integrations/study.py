@@ -683,9 +683,24 @@ def _import_ray() -> Any:
     return ray
 
 
-def ray_execute(run: Run, threads: int, storage: str | None = None) -> dict[str, Any]:
-    """The body of one Ray task: run the agent (resuming from the run's checkpoint), print its
-    evaluations (Ray forwards them to the driver), write the marker.
+def _ray_node() -> str:
+    """The id of the Ray node this task runs on ("?" outside a Ray worker)."""
+    try:
+        import ray
+
+        return str(ray.get_runtime_context().get_node_id())
+    except Exception:  # noqa: BLE001 - only a label in the driver's line
+        return "?"
+
+
+def ray_execute(run: Run, threads: int, storage: str | None = None, lines: Any = None) -> dict[str, Any]:
+    """The body of one Ray task: run the agent (resuming from the run's checkpoint), send its
+    evaluations to the driver, write the marker.
+
+    Each evaluation line goes into ``lines`` (a ``ray.util.queue.Queue`` the driver drains
+    and prints), or is printed when there is none. Not through the task's stdout: Ray's log
+    monitors forward a worker's stdout once per node that tails it, and two nodes on one
+    machine share the log folder, so every line reached the driver twice.
 
     With a URI ``storage``, the run works in a scratch folder of this node: it downloads
     its folder first (a retry on another node resumes from the last uploaded checkpoint),
@@ -696,13 +711,19 @@ def ray_execute(run: Run, threads: int, storage: str | None = None) -> dict[str,
     """
     t0 = time.perf_counter()
     here = Path(importlib.import_module("integrations").__file__).resolve().parent.parent
+
+    def emit(row: dict[str, float]) -> None:
+        if lines is not None:
+            lines.put(format_eval(run.name, row))
+        else:
+            print(format_eval(run.name, row), flush=True)
+
     if storage is None:
-        rc = run_agent(run.command(), run.watch, threads, lambda row: print(format_eval(run.name, row), flush=True),
-                       cwd=here)
+        rc = run_agent(run.command(), run.watch, threads, emit, cwd=here)
         if rc != 0:
             raise StudyError(f"{run.name}: exit {rc} (see {run.watch / 'study_stdout.log'})")
         _write_marker(run, time.perf_counter() - t0)
-        return {"run": run.rel, "seconds": time.perf_counter() - t0}
+        return {"run": run.rel, "seconds": time.perf_counter() - t0, "node": _ray_node()}
     fs, base = _fs(storage)
     remote = f"{base.rstrip('/')}/{run.rel}"
     scratch = Path(tempfile.gettempdir()) / "ace-study" / run.rel
@@ -723,8 +744,7 @@ def ray_execute(run: Run, threads: int, storage: str | None = None) -> dict[str,
     thread = threading.Thread(target=uploader, daemon=True)
     thread.start()
     try:
-        rc = run_agent(local_run.command(), scratch, threads,
-                       lambda row: print(format_eval(run.name, row), flush=True), cwd=here)
+        rc = run_agent(local_run.command(), scratch, threads, emit, cwd=here)
     except BaseException:  # cancelled (the study is stopping): keep the checkpoint the agent just wrote
         stop.set()
         thread.join()
@@ -739,7 +759,7 @@ def ray_execute(run: Run, threads: int, storage: str | None = None) -> dict[str,
     seconds = time.perf_counter() - t0
     (scratch / DONE).write_text(json.dumps({"argv": list(run.argv), "seconds": seconds}, indent=2))
     sync_dir(str(scratch), remote, upload=True, fs=fs)
-    return {"run": run.rel, "seconds": seconds}
+    return {"run": run.rel, "seconds": seconds, "node": _ray_node()}
 
 
 def _with_out(argv: Sequence[str], out: Path) -> tuple[str, ...]:
@@ -789,7 +809,16 @@ def run_ray(runs: Sequence[Run], *, threads: int = 1, cpus_per_run: float = 1.0,
     task = ray.remote(ray_execute).options(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=max_retries,
                                            retry_exceptions=True)
     uri = storage if storage is not None and is_uri(storage) else None
-    pending = {task.remote(r, threads, uri): r for r in todo}
+    from ray.util.queue import Queue
+
+    lines = Queue(actor_options={"num_cpus": 0})  # the tasks' evaluation lines, printed here once each
+
+    def print_lines() -> None:
+        waiting = lines.qsize()
+        for line in lines.get_nowait_batch(waiting) if waiting else []:
+            print(line, flush=True)
+
+    pending = {task.remote(r, threads, uri, lines): r for r in todo}
     failed: list[Run] = []
     t0 = time.perf_counter()
     done_count = 0
@@ -809,12 +838,13 @@ def run_ray(runs: Sequence[Run], *, threads: int = 1, cpus_per_run: float = 1.0,
                     ray.cancel(ref, force=True)
                 force_at = math.inf
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)  # 1 s: a signal is acted on promptly
+            print_lines()
             for ref in ready:
                 run = pending.pop(ref)
                 done_count += 1
                 try:
                     info = ray.get(ref)
-                    status = f"ok in {info['seconds'] / 60:.1f} min"
+                    status = f"ok in {info['seconds'] / 60:.1f} min on node {str(info.get('node', '?'))[:12]}"
                 except Exception as exc:  # noqa: BLE001 - a failed run is reported, the study goes on
                     if stopper.signum is not None:
                         status = "stopped; resumes from its checkpoint when the study runs again"
@@ -824,8 +854,10 @@ def run_ray(runs: Sequence[Run], *, threads: int = 1, cpus_per_run: float = 1.0,
                     failed.append(run)
                 print(f"[{done_count}/{len(todo)}] {run.name}: {status} (study {(time.perf_counter() - t0) / 60:.1f} min)",
                       flush=True)
+        print_lines()
     finally:
         stopper.restore()
+        ray.kill(lines.actor)
     if uri is not None:
         fs, base = _fs(uri)
         for run in runs:  # the logs for the report; the checkpoints stay in the storage
