@@ -135,7 +135,9 @@ def test_offline_run_holds_the_csv_scalars_and_resume_continues_it(tmp_path: Pat
     assert len(runs) == 1
     run, history = wandb_history(runs[0])
     expected = csv_scalars(out)
-    assert set(expected) == {40, 50, 75, 80, 100}  # episodes every 40, train (once updates run) every 25
+    # episodes every 40, train (once updates run) every 25, causal fits (fits.csv) every 25 from step 20
+    assert set(expected) == {20, 40, 45, 50, 70, 75, 80, 95, 100}
+    assert {"fits/w_0", "fits/uniform"} <= set(expected[20])
     assert {"train/critic_loss", "eval/return_mean"} <= set(expected[100]) and "episodes/return" in expected[80]
     assert history == expected  # every scalar, step for step, bit for bit (JSON floats round-trip)
     assert (run.project, run.run_group, run.display_name) == ("mystudy", "Pendulum-v1/ace", "seed_0")
