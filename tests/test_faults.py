@@ -119,8 +119,9 @@ def _online(out: Path, plan: dict[int, list[int]] | None = None, **kw) -> tuple[
     return agent, result
 
 
-def _rows(path: Path) -> list[dict[str, float]]:
-    return [{k: v for k, v in r.items() if not k.endswith("per_second")} for r in read_csv(path)]
+def _rows(path: Path) -> list[dict[str, float | None]]:
+    """A log's rows without wall-clock rates, NaN as None (so two NaN cells compare equal)."""
+    return [{k: (None if v != v else v) for k, v in r.items() if not k.endswith("per_second")} for r in read_csv(path)]
 
 
 #: Wall-clock entries of the causal tracker's state (fit durations, messages quoting them).

@@ -59,6 +59,11 @@ def test_a_run_that_fits_and_resets_gives_no_notes_and_logs_its_last_partial_int
     assert all(0.0 <= r["eta"] <= 0.8 for r in resets)
     fits = read_csv(tmp_path / "run" / "fits.csv")
     assert [r["data_step"] for r in fits] == [100, 200] and set(fits[0]) >= {"step", "uniform", "w_0"}
+    # extended with --resume: the old end's partial row goes, the log reads as one run of 300 steps
+    _run(tmp_path, "--total-steps", "300", "--learning-starts", "50", "--causal-sample-size", "100",
+         "--causal-interval", "100", "--reset-interval", "60", "--reset-start", "60",
+         "--log-every", "70", "--eval-every", "250", "--resume")
+    assert [int(row["step"]) for row in read_csv(tmp_path / "run" / "train.csv")] == [70, 140, 210, 280, 300]
 
 
 def test_first_reset_update_and_the_reset_note_follow_the_schedule() -> None:

@@ -521,6 +521,8 @@ class TrainingRun:
             self.last_eval = dict(state.get("last_eval", {}))
             resumed = True
         self.logger = RunLogger(self.out, resume_step=self.step if resumed else None, wandb=wandb_options(cfg))
+        if resumed:
+            self.logger.drop_partial_row("train", self.step, cfg.log_every)
         (self.out / "config.json").write_text(_to_json(cfg))
         self.saved_at = -1
         box = typing.cast(gym.spaces.Box, self.env.action_space)  # checked above
@@ -584,12 +586,20 @@ class TrainingRun:
             self.episode += 1
             self.obs, _ = self.env.reset(seed=_episode_seed(cfg.seed, self.episode))
             self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
-        if (step % cfg.log_every == 0 or step == cfg.total_steps) and self.metrics:  # the last partial interval too
-            self.logger.log("train", step, {**self.metrics, **_scalars(self.agent.progress()),
-                                            "steps_per_second": sps()})
+        if step % cfg.log_every == 0 or step == cfg.total_steps:  # the last partial interval too
+            self.log_train(step, sps)
         if step % cfg.eval_every == 0 or step == cfg.total_steps:
             self.last_eval = evaluate(self.agent, self.eval_env, cfg.eval_episodes, cfg.seed + 10_000)
             self.logger.log("eval", step, self.last_eval)
+
+    def log_train(self, step: int, sps: Callable[[], float]) -> None:
+        """One ``train.csv`` row at ``step``: the last update's metrics and the agent's
+        progress (nothing before the first update); every ``log_every`` steps and at the
+        last step (the partial interval, which a resumed, longer run drops again:
+        :meth:`~integrations.common.runlog.RunLogger.drop_partial_row`)."""
+        if self.metrics:
+            self.logger.log("train", step, {**self.metrics, **_scalars(self.agent.progress()),
+                                            "steps_per_second": sps()})
 
     def log_events(self, step: int) -> None:
         """Log each causal fit and soft reset at the step it landed: ``fits.csv`` (the fit's

@@ -125,6 +125,8 @@ def run_offline(
         step, last_eval = int(state["step"]), dict(state.get("last_eval", {}))
         resumed = True
     logger = RunLogger(out, resume_step=step if resumed else None, wandb=wandb_options(cfg))
+    if resumed:  # the previous run's last, partial interval: this run goes on past it
+        logger.drop_partial_row("train", step, cfg.log_every)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
 
     saved_at = -1

@@ -92,6 +92,33 @@ class RunLogger:
                 self.writer = SummaryWriter(str(self.out_dir / "tb"), purge_step=resume_step)
         self.wandb = WandbSink(self.out_dir, wandb, resume_step) if wandb is not None else None
 
+    def drop_partial_row(self, stream: str, step: int, every: int) -> bool:
+        """On resume at ``step``: drop ``<stream>.csv``'s row at ``step`` when ``step`` is not
+        a multiple of ``every``. That row closed the previous run's last, partial logging
+        interval; the resumed run goes on to the next multiple, so its log equals that of
+        one uninterrupted run. Returns whether a row was dropped.
+
+        Example:
+            >>> import tempfile
+            >>> log = RunLogger(tempfile.mkdtemp(), tensorboard=False)
+            >>> for s in (10, 20, 25):
+            ...     log.log("train", s, {"loss": 1.0})
+            >>> log.drop_partial_row("train", 25, every=10), [r["step"] for r in read_csv(log.out_dir / "train.csv")]
+            (True, [10.0, 20.0])
+            >>> log.drop_partial_row("train", 20, every=10)
+            False
+        """
+        path = self.out_dir / f"{stream}.csv"
+        if step % every == 0 or not path.is_file():
+            return False
+        rows = _complete_rows(path)
+        kept = [r for r in rows if r.get("step") != step]
+        if len(kept) == len(rows):
+            return False
+        cols = self._columns.get(stream) or (list(rows[0]) if rows else [])
+        self._rewrite(path, cols, kept)
+        return True
+
     @staticmethod
     def _rewrite(path: Path, cols: list[str], rows: list[dict[str, float]]) -> None:
         """Replace ``path`` atomically (a kill while rewriting must not lose the rows)."""
