@@ -374,7 +374,7 @@ def test_a_log_step_without_an_update_still_logs_the_last_update(tmp_path):
     """DrM updates every 2nd step and returns {} between: an odd log_every still logs every row."""
     train(tiny(tmp_path, algo="drm", log_every=15))
     rows = read_csv(tmp_path / "run" / "train.csv")
-    assert [int(r["step"]) for r in rows] == [30, 45, 60]
+    assert [int(r["step"]) for r in rows] == [30, 45, 60, 64]  # and the last, partial interval (64 steps)
     assert all(math.isfinite(float(r["critic_loss"])) for r in rows)
 
 
