@@ -587,6 +587,8 @@ class TrainingRun:
             self.last_eval = dict(state.get("last_eval", {}))
             resumed = True
         self.logger = RunLogger(self.out, resume_step=self.step if resumed else None, wandb=wandb_options(cfg))
+        if resumed:
+            self.logger.drop_partial_row("train", self.step, cfg.log_every)
         (self.out / "config.json").write_text(_to_json(cfg))
         self.saved_at = -1
         box = typing.cast(gym.spaces.Box, self.env.action_space)  # checked above
@@ -599,6 +601,7 @@ class TrainingRun:
         self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
         self.last_return = math.nan
         self.metrics: dict[str, Any] = {}
+        self.logged_events = _event_counts(self.agent)  # a resumed run's earlier events are logged already
 
     def checkpoint(self, step: int, path: Path | None = None) -> None:
         """Write the run's checkpoint at ``step`` (once per step) to its ``checkpoint.pt``,
@@ -640,6 +643,7 @@ class TrainingRun:
     def after_updates(self, step: int, sps: Callable[[], float]) -> None:
         """End of the step: episode bookkeeping, the training log, an evaluation when due."""
         cfg = self.cfg
+        self.log_events(step)
         if self.done:
             self.last_return = self.ep_return
             ep_log = {"return": self.ep_return, "length": self.ep_len}
@@ -651,9 +655,8 @@ class TrainingRun:
                 self.evaluate(step)  # between training episodes, as the authors' main_causal.py (lines 149-161)
             self.obs, _ = self.env.reset(seed=episode_seed(cfg.seed, self.episode, cfg.episode_seeding))
             self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
-        if step % cfg.log_every == 0 and self.metrics:
-            self.logger.log("train", step, {**self.metrics, **_scalars(self.agent.progress()),
-                                            "steps_per_second": sps()})
+        if step % cfg.log_every == 0 or step == cfg.total_steps:  # the last partial interval too
+            self.log_train(step, sps)
         if (not cfg.eval_every_episodes and step % cfg.eval_every == 0) or step == cfg.total_steps:
             self.evaluate(step)
 
@@ -669,10 +672,45 @@ class TrainingRun:
         self.logger.log("eval", step, self.last_eval)
         self.evaluated_at = step
 
+    def log_train(self, step: int, sps: Callable[[], float]) -> None:
+        """One ``train.csv`` row at ``step``: the last update's metrics and the agent's
+        progress (nothing before the first update); every ``log_every`` steps and at the
+        last step (the partial interval, which a resumed, longer run drops again:
+        :meth:`~integrations.common.runlog.RunLogger.drop_partial_row`)."""
+        if self.metrics:
+            self.logger.log("train", step, {**self.metrics, **_scalars(self.agent.progress()),
+                                            "steps_per_second": sps()})
+
+    def log_events(self, step: int) -> None:
+        """Log each causal fit and soft reset at the step it landed: ``fits.csv`` (the fit's
+        data step, whether its weights are uniform, the weights ``w_i``) and ``resets.csv``
+        (the policy update, its eta and dormancy), so the plots mark every event at its
+        true step, not only the ``train.csv`` row after it."""
+        fits, resets = _event_counts(self.agent)
+        if (fits, resets) == self.logged_events:
+            return
+        ace = self.agent.ace
+        if ace.causal_tracker is not None:
+            for rec in ace.causal_tracker.history[self.logged_events[0]:]:
+                weights = {f"w_{i}": float(w) for i, w in enumerate(np.asarray(rec.weights).ravel())}
+                self.logger.log("fits", step, {"data_step": rec.step, "uniform": float(rec.uniform), **weights})
+        if ace.ace_reset is not None:
+            for event in ace.ace_reset.history[self.logged_events[1]:]:
+                self.logger.log("resets", step, {"update": event.update, "eta": event.eta, "dormancy": event.dormancy})
+        self.logged_events = (fits, resets)
+
     def summary(self, step: int) -> dict[str, Any]:
-        plots = _final_plots(self.agent, self.out, self.cfg.env)
+        plots = _final_plots(self.agent, self.out, f"{self.cfg.algo} on {self.cfg.env}, seed {self.cfg.seed}")
         return {"step": step, "episodes": self.episode, "last_eval": self.last_eval, "out": str(self.out),
-                "plots": plots, "causal_summary": causal_summary(self.agent)}
+                "plots": plots, "causal_summary": causal_summary(self.agent),
+                "notes": end_notes(self.agent, step, self.cfg)}
+
+
+def _event_counts(agent: Any) -> tuple[int, int]:
+    """``(fits, resets)`` an agent's ACE object has recorded so far; ``(0, 0)`` without one."""
+    ace = getattr(agent, "ace", None)
+    tracker, reset = getattr(ace, "causal_tracker", None), getattr(ace, "ace_reset", None)
+    return (len(tracker.history) if tracker is not None else 0, len(reset.history) if reset is not None else 0)
 
 
 #: A population member's checkpoint written but not yet committed (see :func:`train_runs`).
@@ -768,6 +806,8 @@ def train_runs(
             os.replace(run.ckpt_path.with_name(NEXT_CHECKPOINT), run.ckpt_path)
 
     update_after = update_start(cfg)
+    for note in schedule_notes(runs[0].agent, runs[0].cfg):
+        print(f"note: {note}", file=sys.stderr)
     bar = progress_bar(cfg, step)
     t0, steps_at_t0 = time.perf_counter(), step
 
@@ -847,7 +887,8 @@ def progress_postfix(progress: dict[str, Any], last_eval: dict[str, float], **he
     extra = {k: v for k, v in progress.items() if not k.startswith("causal/")}  # the log's, not the bar's
     if "weights" in extra:
         post["w"] = _format_weights(extra.pop("weights"))
-    post.update({k: (f"{v:.3g}" if isinstance(v, float) else str(v)) for k, v in extra.items()})
+    post.update({k: (f"{v:.3g}" if isinstance(v, float) else str(v)) for k, v in extra.items()
+                 if not (isinstance(v, float) and math.isnan(v))})  # e.g. reset/last_eta before a reset
     return post
 
 
@@ -859,6 +900,60 @@ def advance_progress(bar: Any, step: int, total: int, agent: Any, last_eval: dic
     bar.update(1)
     if step % 50 == 0 or step == total:
         bar.set_postfix(progress_postfix(agent.progress(), last_eval, **head), refresh=False)
+
+
+def first_reset_update(interval: int, start: int) -> int:
+    """The first policy update at which a reset schedule of ``interval`` and ``start`` is
+    due (:meth:`ace_plug.DormancyGuidedReset.due`: a multiple of ``interval``, at least ``start``).
+
+    Example:
+        >>> first_reset_update(3_000, 3_000), first_reset_update(200_000, 5_000), first_reset_update(40, 100)
+        (3000, 200000, 120)
+    """
+    return max(interval, -(-start // interval) * interval)
+
+
+def schedule_notes(agent: Any, cfg: Any) -> list[str]:
+    """What a run cannot do within ``cfg.total_steps``, said before it starts: no update
+    (learning starts at or after the last step), no causal fit (D_c cannot fill), no soft
+    reset (the first is due after the run's last policy update). Empty when all can happen.
+
+    Policy updates are counted as at most ``updates_per_step`` per step after the first
+    update, divided by ``policy_delay`` where the agent has one, so a note is given only
+    when even that upper bound falls short.
+    """
+    total, start = int(cfg.total_steps), update_start(cfg)
+    notes: list[str] = []
+    if start >= total:
+        notes.append(f"no gradient update can happen: updates start after step {start} (--learning-starts / "
+                     f"--update-after) and the run ends at step {total} (--total-steps)")
+    ace = getattr(agent, "ace", None)
+    tracker = getattr(ace, "causal_tracker", None)
+    if tracker is not None and tracker.warmup > total:
+        notes.append(f"no causal fit can happen: the first needs {tracker.warmup} transitions in D_c "
+                     f"(--causal-sample-size) and the run makes {total}; the weights stay 1")
+    reset = getattr(ace, "ace_reset", None)
+    if reset is not None:
+        updates = max(0, total - start) * int(getattr(cfg, "updates_per_step", 1)) // int(getattr(cfg, "policy_delay", 1))
+        first = first_reset_update(int(reset.interval), int(reset.start))
+        if first > updates:
+            notes.append(f"no soft reset can happen: the first is due at policy update {first} (--reset-interval "
+                         f"{reset.interval}, --reset-start {reset.start}) and the run makes at most {updates}")
+    return notes
+
+
+def end_notes(agent: Any, step: int, cfg: Any) -> list[str]:
+    """The end-of-run lines on what did not happen: no gradient update, no soft reset."""
+    notes: list[str] = []
+    if step <= update_start(cfg):
+        notes.append(f"no gradient update was made: updates start after step {update_start(cfg)}, the run ended "
+                     f"at step {step}; the policy is its initial one")
+    ace = getattr(agent, "ace", None)
+    reset = getattr(ace, "ace_reset", None)
+    if reset is not None and ace is not None and not ace.history["resets"]:
+        first = first_reset_update(int(reset.interval), int(reset.start))
+        notes.append(f"no soft reset happened: the first is due at policy update {first}, the run made {ace.updates}")
+    return notes
 
 
 def print_summary(summary: dict[str, Any], run: str, unit: str = "step") -> dict[str, Any]:
@@ -881,6 +976,8 @@ def print_summary(summary: dict[str, Any], run: str, unit: str = "step") -> dict
     if "normalized_score" in ev:
         line += f", normalised score {ev['normalized_score']:.1f}"
     print(line)
+    for note in summary.get("notes", []):
+        print(note)
     if summary.get("causal_summary"):
         print(summary["causal_summary"])
     print(f"logs, checkpoint and plots in {summary['out']}/: " + ", ".join(Path(p).name for p in summary["plots"].values()))
@@ -894,23 +991,26 @@ def causal_summary(agent: Any) -> str | None:
     return ace.causal_summary() if ace is not None else None
 
 
-def _final_plots(agent: OffPolicyAgent, out: Path, env_name: str) -> dict[str, str]:
+def _final_plots(agent: OffPolicyAgent, out: Path, title: str) -> dict[str, str]:
     from integrations.common.plots import plot_dormancy
 
     plots: dict[str, str] = {}
     try:
-        # the learning curve with the training episodes and the resets; the weights at each
-        # fit with the uniform / skipped fits marked; the dormancy (see integrations.common.plots)
-        curve = plot_learning_curve(out / "eval.csv", out / "learning_curve.png", title=env_name, ylabel="return",
-                                    episodes_csv=out / "episodes.csv", train_csv=out / "train.csv")
+        # the learning curve with the training episodes and the resets at their steps; the
+        # weights at each fit with the uniform / skipped fits marked; the dormancy
+        # (see integrations.common.plots)
+        curve = plot_learning_curve(out / "eval.csv", out / "learning_curve.png", title=title, ylabel="return",
+                                    episodes_csv=out / "episodes.csv", train_csv=out / "train.csv",
+                                    resets_csv=out / "resets.csv")
         if curve is not None:
             plots["learning_curve"] = str(curve)
         steps, weights = agent.causal_history()
-        fig = plot_causal_weights(steps, weights, out / "causal_weights.png", title=f"causal weights, {env_name}",
-                                  train_csv=out / "train.csv")
+        fig = plot_causal_weights(steps, weights, out / "causal_weights.png", title=f"causal weights, {title}",
+                                  train_csv=out / "train.csv", fits_csv=out / "fits.csv")
         if fig is not None:
             plots["causal_weights"] = str(fig)
-        dorm = plot_dormancy(out / "train.csv", out / "dormancy.png", title=f"gradient dormancy, {env_name}")
+        dorm = plot_dormancy(out / "train.csv", out / "dormancy.png", title=f"gradient dormancy, {title}",
+                             resets_csv=out / "resets.csv")
         if dorm is not None:
             plots["dormancy"] = str(dorm)
     except ImportError:  # matplotlib is the optional `plots` extra

@@ -125,6 +125,8 @@ def run_offline(
         step, last_eval = int(state["step"]), dict(state.get("last_eval", {}))
         resumed = True
     logger = RunLogger(out, resume_step=step if resumed else None, wandb=wandb_options(cfg))
+    if resumed:  # the previous run's last, partial interval: this run goes on past it
+        logger.drop_partial_row("train", step, cfg.log_every)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
 
     saved_at = -1
@@ -153,7 +155,7 @@ def run_offline(
         while step < cfg.total_steps:
             metrics = agent.update(buffer)
             step += 1
-            if step % cfg.log_every == 0:
+            if step % cfg.log_every == 0 or step == cfg.total_steps:  # the last partial interval too
                 ups = (step - steps_at_t0) / max(time.perf_counter() - t0, 1e-9)
                 logger.log("train", step, {**_floats(metrics), "updates_per_second": ups})
             if eval_env is not None and (step % cfg.eval_every == 0 or step == cfg.total_steps):
@@ -163,13 +165,12 @@ def run_offline(
                 stop.save()
             advance_progress(bar, step, cfg.total_steps, agent, last_eval)
             stop.at_step_boundary(step)
-    return {"step": step, "last_eval": last_eval, "out": str(out), "plots": _final_plots(agent, out, cfg.env, last_eval),
+    return {"step": step, "last_eval": last_eval, "out": str(out), "plots": _final_plots(agent, out, f"{cfg.algo} on {Path(cfg.env).name}, seed {cfg.seed}", last_eval),
             "causal_summary": causal_summary(agent)}
 
 
-def _final_plots(agent: OfflineAgent, out: Path, name: str, last_eval: dict[str, float]) -> dict[str, str]:
+def _final_plots(agent: OfflineAgent, out: Path, title: str, last_eval: dict[str, float]) -> dict[str, str]:
     plots: dict[str, str] = {}
-    title = Path(name).name
     scored = math.isfinite(last_eval.get("normalized_score", math.nan))
     try:
         curve = plot_learning_curve(

@@ -1,5 +1,5 @@
-"""``--precision {fp32,bf16,fp64}``: bfloat16 forward passes in the agents' updates (issue 19),
-or every tensor of a run in float64 (issue 27).
+"""``--precision {fp32,bf16,fp64}``: bfloat16 forward passes in the agents' updates, or every
+tensor of a run in float64.
 
 With ``bf16`` the forward passes of actor, critics and targets in an agent's update run
 under ``torch.autocast(device_type, dtype=torch.bfloat16)`` (the matmuls, ``baddbmm`` and
