@@ -94,3 +94,12 @@ def test_spread_from_runs_by_hand(tmp_path: Path) -> None:
     assert f"| HalfCheetah-v5 | sac | 2000 | 3 | 120.0 | 20.0 | 0.17 | {n} / " in table
     with pytest.raises(ValueError, match="no runs of algorithm"):
         seed_spread(find_runs(tmp_path), "td3")
+
+
+def test_extreme_effects_give_an_answer_not_nan() -> None:
+    """statsmodels' own root finder returns nan here; the integer search does not."""
+    assert seeds_for_effect(0.7, 0.01) == 2  # d = 70: two seeds are plenty
+    assert seeds_for_effect(1e-4, 50.0) == 1_000_000  # d = 2e-6: more than any study
+    n = seeds_for_effect(0.05, 2.0)  # d = 0.025: ~25,000 per arm
+    assert _power_unpaired(n, 0.025) >= 0.8 > _power_unpaired(n - 1, 0.025)
+    assert math.isfinite(minimum_detectable_effect(2, 5.0))

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SpreadRow", "minimum_detectable_effect", "seed_spread", "seeds_for_effect", "power_table", "main"]
+__all__ = ["MAX_SEEDS", "SpreadRow", "minimum_detectable_effect", "seed_spread", "seeds_for_effect", "power_table", "main"]
 
 
 @dataclass(frozen=True)
@@ -77,13 +77,30 @@ def _standardised(effect: float, cv: float, paired: bool, rho: float) -> float:
     return abs(effect) / spread
 
 
+#: The largest number of seeds per arm :func:`seeds_for_effect` searches (a larger answer is
+#: returned as this, with the same meaning: "more than any study here can run").
+MAX_SEEDS = 10**6
+
+
+def _power(d: float, n: int, alpha: float, paired: bool) -> float:
+    """Power of the two-sided t test at standardised effect ``d`` with ``n`` per arm (pairs)."""
+    from statsmodels.stats.power import TTestIndPower, TTestPower
+
+    if paired:
+        return float(TTestPower().power(effect_size=d, nobs=n, alpha=alpha, alternative="two-sided"))
+    return float(TTestIndPower().power(effect_size=d, nobs1=n, alpha=alpha, alternative="two-sided"))
+
+
 def seeds_for_effect(effect: float, cv: float, *, power: float = 0.8, alpha: float = 0.05, paired: bool = False,
                      rho: float = 0.0) -> int:
     """Seeds per arm that detect a relative ``effect`` at coefficient of variation ``cv``.
 
     Unpaired: ``n`` per group of a two-sample t-test with equal variances, Cohen's
     ``d = effect / cv``. Paired by seed: ``n`` pairs of a one-sample t-test on the
-    differences, ``d_z = effect / (cv sqrt(2 (1 - rho)))``. Rounded up, at least 2.
+    differences, ``d_z = effect / (cv sqrt(2 (1 - rho)))``. The smallest integer ``n >= 2``
+    whose power reaches ``power`` (a doubling then bisection search on statsmodels' power
+    function, which stays exact where its own root finder fails: very large or very small
+    effects); :data:`MAX_SEEDS` when even that many would not do.
 
     Example (the paper's 1.1x locomotion claim at the ~40% spread of a 60k-step check)::
 
@@ -94,13 +111,19 @@ def seeds_for_effect(effect: float, cv: float, *, power: float = 0.8, alpha: flo
         ValueError: a power outside ``(alpha, 1)``, an alpha outside ``(0, 1)``, a zero or
             non-finite effect or cv, a rho outside ``[-1, 1)``.
     """
-    from statsmodels.stats.power import TTestIndPower, TTestPower
-
     _check(power, alpha, rho)
     d = _standardised(effect, cv, paired, rho)
-    solver = TTestPower() if paired else TTestIndPower()
-    n = float(solver.solve_power(effect_size=d, power=power, alpha=alpha, alternative="two-sided"))
-    return max(2, math.ceil(n - 1e-9))
+    if _power(d, 2, alpha, paired) >= power:
+        return 2
+    lo, hi = 2, 4  # power(lo) < power <= power(hi) once the doubling stops
+    while _power(d, hi, alpha, paired) < power:
+        if hi >= MAX_SEEDS:
+            return MAX_SEEDS
+        lo, hi = hi, min(2 * hi, MAX_SEEDS)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if _power(d, mid, alpha, paired) >= power else (mid, hi)
+    return hi
 
 
 def minimum_detectable_effect(n: int, cv: float, *, power: float = 0.8, alpha: float = 0.05, paired: bool = False,
@@ -115,15 +138,16 @@ def minimum_detectable_effect(n: int, cv: float, *, power: float = 0.8, alpha: f
     Raises:
         ValueError: ``n < 2``, or the arguments :func:`seeds_for_effect` refuses.
     """
-    from statsmodels.stats.power import TTestIndPower, TTestPower
+    from scipy.optimize import brentq
 
     _check(power, alpha, rho)
     if isinstance(n, bool) or int(n) != n or n < 2:
         raise ValueError(f"n must be an integer >= 2 seeds per arm, got {n!r}")
     _standardised(1.0, cv, paired, rho)  # validates cv
-    solver = TTestPower() if paired else TTestIndPower()
-    d = float(solver.solve_power(nobs=int(n), power=power, alpha=alpha, alternative="two-sided")
-              if paired else solver.solve_power(nobs1=int(n), power=power, alpha=alpha, alternative="two-sided"))
+    hi = 1.0
+    while _power(hi, int(n), alpha, paired) < power:  # bracket the root (power grows with d)
+        hi *= 2.0
+    d = float(brentq(lambda x: _power(x, int(n), alpha, paired) - power, 1e-9, hi, xtol=1e-12))
     return d * (cv * math.sqrt(2.0 * (1.0 - rho)) if paired else cv)
 
 
