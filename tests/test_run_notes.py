@@ -66,6 +66,15 @@ def test_a_run_that_fits_and_resets_gives_no_notes_and_logs_its_last_partial_int
     assert [int(row["step"]) for row in read_csv(tmp_path / "run" / "train.csv")] == [70, 140, 210, 280, 300]
 
 
+def test_resuming_with_another_log_interval_keeps_the_last_regular_row(tmp_path: Path) -> None:
+    """The previous run's interval decides what was partial: its row at 100 (a multiple of
+    its --log-every 25) stays when the resumed run logs every 30."""
+    flags = ["--learning-starts", "50", "--eval-every", "100"]
+    _run(tmp_path, "--total-steps", "100", "--log-every", "25", *flags)
+    _run(tmp_path, "--total-steps", "130", "--log-every", "30", "--resume", *flags)
+    assert [int(row["step"]) for row in read_csv(tmp_path / "run" / "train.csv")] == [75, 100, 120, 130]
+
+
 def test_first_reset_update_and_the_reset_note_follow_the_schedule() -> None:
     assert first_reset_update(50, 0) == 50 and first_reset_update(50, 50) == 50 and first_reset_update(50, 51) == 100
     cfg = SACConfig(env="Pendulum-v1", total_steps=1_000, learning_starts=100, hidden=16, batch_size=16,

@@ -572,7 +572,7 @@ class TrainingRun:
         self.on_checkpoint = on_checkpoint
         self.seed_streams(cfg.seed)
         self.action_rng = np.random.default_rng(cfg.seed)
-        self.step, self.episode, resumed = 0, 0, False
+        self.step, self.episode, resumed, saved_log_every = 0, 0, False, cfg.log_every
         self.last_eval: dict[str, float] = {}
         if cfg.resume and self.ckpt_path.is_file():
             path = self.ckpt_path
@@ -586,9 +586,12 @@ class TrainingRun:
             self.step, self.episode = int(state["step"]), int(state["episode"])
             self.last_eval = dict(state.get("last_eval", {}))
             resumed = True
+            # the interval of the run that wrote the checkpoint decides whether its last row was a
+            # partial one (resuming may change --log-every)
+            saved_log_every = int(state["config"].get("log_every", cfg.log_every) or cfg.log_every)
         self.logger = RunLogger(self.out, resume_step=self.step if resumed else None, wandb=wandb_options(cfg))
         if resumed:
-            self.logger.drop_partial_row("train", self.step, cfg.log_every)
+            self.logger.drop_partial_row("train", self.step, saved_log_every)
         (self.out / "config.json").write_text(_to_json(cfg))
         self.saved_at = -1
         box = typing.cast(gym.spaces.Box, self.env.action_space)  # checked above
