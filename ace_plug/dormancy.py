@@ -597,6 +597,18 @@ def soft_reset(
     return eta
 
 
+def first_due_update(interval: int, start: int, *, zero_based: bool = False) -> int:
+    """The first update (1-based) at which a reset every ``interval`` updates, none before
+    ``start``, is due (:meth:`DormancyGuidedReset.due`; ``zero_based``: the count from 0).
+
+    Example:
+        >>> first_due_update(40, 100), first_due_update(5, 1, zero_based=True)
+        (120, 6)
+    """
+    first = -(-start // interval) * interval  # the first multiple of interval >= start
+    return first + 1 if zero_based else max(interval, first)
+
+
 @dataclass
 class ResetGroup:
     """A network reset together with the policy: its optimiser and its target copies.
@@ -802,6 +814,18 @@ class DormancyGuidedReset:
         u = self.updates + 1 if update is None else update
         n = u - 1 if self.zero_based else u
         return n >= self.start and n % self.interval == 0
+
+    def first_due(self) -> int:
+        """The first update (1-based, as :meth:`due` takes it) at which a reset is due.
+
+        Example:
+            >>> policy = torch.nn.Linear(2, 2)
+            >>> DormancyGuidedReset(policy, interval=40, start=100).first_due()
+            120
+            >>> DormancyGuidedReset(policy, interval=5, start=1, zero_based=True).first_due()
+            6
+        """
+        return first_due_update(self.interval, self.start, zero_based=self.zero_based)
 
     def step(self) -> ResetEvent | None:
         """Count one update; measure and reset when due. Returns the event, or None.

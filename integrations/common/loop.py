@@ -57,7 +57,7 @@ import torch
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.config import Presets, apply_preset, flag
-from integrations.common.envs import success_from_info
+from integrations.common.envs import make_env, success_from_info
 from integrations.common.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.precision import PRECISIONS
 from integrations.common.runlog import WANDB_MODES, RunLogger, wandb_options
@@ -283,8 +283,6 @@ def online_envs(cfg: OnlineConfig) -> tuple[torch.device, gym.Env, gym.Env, int]
     networks' init draws from them), the torch device, the training env and the evaluation env
     (its own seed ``seed + 10,000`` but the training env's task, e.g. Meta-World's fixed
     goal), and the flat observation size."""
-    from integrations.common.envs import make_env
-
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
     kw: dict[str, Any] = dict(sparse=cfg.sparse, max_episode_steps=cfg.max_episode_steps or None)
@@ -906,14 +904,16 @@ def advance_progress(bar: Any, step: int, total: int, agent: Any, last_eval: dic
 
 
 def first_reset_update(interval: int, start: int) -> int:
-    """The first policy update at which a reset schedule of ``interval`` and ``start`` is
-    due (:meth:`ace_plug.DormancyGuidedReset.due`: a multiple of ``interval``, at least ``start``).
+    """The first policy update at which a 1-based reset schedule of ``interval`` and ``start``
+    is due: :meth:`ace_plug.DormancyGuidedReset.first_due` of such a schedule.
 
     Example:
         >>> first_reset_update(3_000, 3_000), first_reset_update(200_000, 5_000), first_reset_update(40, 100)
         (3000, 200000, 120)
     """
-    return max(interval, -(-start // interval) * interval)
+    from ace_plug.dormancy import first_due_update
+
+    return first_due_update(interval, start)
 
 
 def schedule_notes(agent: Any, cfg: Any) -> list[str]:
@@ -938,7 +938,7 @@ def schedule_notes(agent: Any, cfg: Any) -> list[str]:
     reset = getattr(ace, "ace_reset", None)
     if reset is not None:
         updates = max(0, total - start) * int(getattr(cfg, "updates_per_step", 1)) // int(getattr(cfg, "policy_delay", 1))
-        first = first_reset_update(int(reset.interval), int(reset.start))
+        first = int(reset.first_due())  # the reset's own schedule (1- or 0-based count)
         if first > updates:
             notes.append(f"no soft reset can happen: the first is due at policy update {first} (--reset-interval "
                          f"{reset.interval}, --reset-start {reset.start}) and the run makes at most {updates}")
@@ -954,7 +954,7 @@ def end_notes(agent: Any, step: int, cfg: Any) -> list[str]:
     ace = getattr(agent, "ace", None)
     reset = getattr(ace, "ace_reset", None)
     if reset is not None and ace is not None and not ace.history["resets"]:
-        first = first_reset_update(int(reset.interval), int(reset.start))
+        first = int(reset.first_due())  # the reset's own schedule (1- or 0-based count)
         notes.append(f"no soft reset happened: the first is due at policy update {first}, the run made {ace.updates}")
     return notes
 
