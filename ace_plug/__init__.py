@@ -8,7 +8,9 @@ Three backbone-independent pieces (paper Section 3):
 * the gradient-dormancy-guided soft reset of any ``torch.nn.Module``
   (:mod:`ace_plug.dormancy`, Definitions 3.1-3.2 and Eq. 4).
 
-:class:`ACE` (:mod:`ace_plug.ace`) composes the three for any training loop.
+:class:`ACE` (:mod:`ace_plug.ace`) composes the three for any training loop;
+:class:`ACESettings` (:mod:`ace_plug.settings`) holds its settings, with the paper's and
+the authors' values, and builds one.
 """
 
 from ace_plug.ace import ACE
@@ -44,6 +46,7 @@ from ace_plug.noise import (
     linear_decay,
     perturb_factor,
 )
+from ace_plug.settings import ACE_PRESETS, ACESettings
 from ace_plug.wrappers import CausalWeightTracker, VectorCausalWeightTracker
 
 __version__ = "0.1.0"
@@ -51,6 +54,8 @@ __version__ = "0.1.0"
 __all__ = [
     # the three plug-ins composed (ace_plug.ace)
     "ACE",
+    "ACESettings",
+    "ACE_PRESETS",
     # causality-aware entropy (ace_plug.entropy)
     "SquashedGaussianSample",
     "causal_entropy",

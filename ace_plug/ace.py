@@ -18,7 +18,7 @@ policy's gradient dormancy for the logs only. The bare functions (:func:`causal_
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike
 from torch import nn
 
 from ace_plug.causal import CausalWeights, FitRecord, weight_spread
-from ace_plug.dormancy import DormancyGuidedReset, GroupLike, ResetEvent, gradient_dormancy
+from ace_plug.dormancy import DormancyGuidedReset, GroupLike, ResetEvent, TargetsLike, gradient_dormancy
 from ace_plug.entropy import causal_log_prob
 from ace_plug.noise import causal_noise_std
 
@@ -81,6 +81,14 @@ class ACE:
         causal_options: more keyword arguments of :class:`~ace_plug.causal.CausalWeights`.
         reset_interval: updates between resets (paper 200,000; choose for your run length).
         reset_start: no reset before this many updates.
+        reset_zero_based: count the updates from 0 in the reset schedule (the authors' code;
+            :class:`~ace_plug.dormancy.DormancyGuidedReset` ``zero_based``).
+        reset_init: per-module initialiser of a reset's fresh networks (e.g.
+            :func:`~ace_plug.dormancy.orthogonal_init`; None: PyTorch's default init).
+        target_reset: ``"shared"`` or ``"own"``: the targets' fresh network (see
+            :func:`~ace_plug.dormancy.soft_reset`).
+        policy_targets: target copies of the policy (TD3's, DDPG's actor target), reset
+            with the policy.
         tau: dormancy threshold of Definition 3.1 (paper 0.025).
         strict: count a neuron dormant when its ratio is ``< tau`` (the authors' code) instead
             of ``<= tau`` (Definition 3.1); also for the dormancy measured without the reset.
@@ -112,7 +120,7 @@ class ACE:
         >>> event.reset, 0.0 <= event.eta <= 0.8
         (True, True)
         >>> sorted(ace.progress())
-        ['causal/fits', 'causal/skipped_fits', 'causal/uniform_fits', 'causal/weight_spread', 'causal_fits', 'dormancy', 'reset_eta', 'resets', 'weights']
+        ['causal/failures', 'causal/fits', 'causal/skipped_fits', 'causal/uniform_fits', 'causal/weight_spread', 'dormancy', 'reset/count', 'reset/last_eta', 'weights']
         >>> ace.causal_summary()
         '0 of 1 fits gave uniform weights (0 skipped)'
         >>> ace.close()
@@ -125,6 +133,7 @@ class ACE:
         actor_optimizer: torch.optim.Optimizer | None = None,
         *,
         others: Sequence[GroupLike] = (),
+        policy_targets: TargetsLike = (),
         causal: bool | CausalWeights = True,
         reset: bool | DormancyGuidedReset = True,
         causal_sample_size: int = 10_000,
@@ -135,6 +144,9 @@ class ACE:
         causal_options: Mapping[str, Any] | None = None,
         reset_interval: int = 200_000,
         reset_start: int = 5_000,
+        reset_zero_based: bool = False,
+        reset_init: Callable[[nn.Module], None] | None = None,
+        target_reset: str = "shared",
         tau: float = 0.025,
         strict: bool = False,
         eta_max: float = 0.8,
@@ -183,7 +195,8 @@ class ACE:
             self.ace_reset = DormancyGuidedReset(
                 actor, actor_optimizer, others=others, interval=reset_interval, start=reset_start,
                 tau=tau, eta_max=eta_max, eta_min=eta_min, measure_every=measure_every, generator=generator,
-                strict=strict,
+                strict=strict, init_fn=reset_init, target_init=target_reset, policy_targets=policy_targets,
+                zero_based=reset_zero_based,
             )
         elif reset is False or reset is None:
             self.ace_reset = None
@@ -193,8 +206,21 @@ class ACE:
             raise ValueError("measure_every needs the actor (its gradients are measured)")
 
         self._weights = torch.ones(self.action_dim, device=self.device)
-        self.updates = 0
+        self._updates = 0  # policy updates, counted here only without the reset (which counts them)
         self.dormancy = float("nan")  # the policy's last measured gradient dormancy degree
+
+    @property
+    def updates(self) -> int:
+        """Policy updates so far (:meth:`after_actor_backward` calls): the reset's count
+        when there is one, so the schedule and this number cannot drift apart."""
+        return self.ace_reset.updates if self.ace_reset is not None else self._updates
+
+    @updates.setter
+    def updates(self, value: int) -> None:
+        if self.ace_reset is not None:
+            self.ace_reset.updates = int(value)
+        else:
+            self._updates = int(value)
 
     # ------------------------------------------------------------------ (1) causal weights
     @property
@@ -285,13 +311,13 @@ class ACE:
             The :class:`~ace_plug.dormancy.ResetEvent` of an update that measured
             (``event.reset`` tells whether it also reset), else None.
         """
-        self.updates += 1
+        event: ResetEvent | None = None
         if self.ace_reset is not None:
             event = self.ace_reset.step()
-        elif self.measure_every is not None and self.updates % self.measure_every == 0 and self.actor is not None:
-            event = ResetEvent(self.updates, gradient_dormancy(self.actor, self.tau, strict=self.strict), 0.0, False)
         else:
-            event = None
+            self._updates += 1
+            if self.measure_every is not None and self._updates % self.measure_every == 0 and self.actor is not None:
+                event = ResetEvent(self._updates, gradient_dormancy(self.actor, self.tau, strict=self.strict), 0.0, False)
         if event is not None:
             self.dormancy = float(event.dormancy)
         return event
@@ -305,56 +331,35 @@ class ACE:
         return {"fits": fits, "resets": resets}
 
     def progress(self) -> dict[str, Any]:
-        """Numbers for logs and progress bars.
+        """Numbers for logs and progress bars, under the keys every agent logs.
 
-        Keys, with the causal piece: ``weights`` (numpy), ``causal_fits`` (fits that
-        produced weights; ``causal/fits`` is the same count under the ``causal/`` prefix
-        the agents log), ``causal/uniform_fits`` (those whose weights came out all 1:
-        every effect pruned), ``causal/skipped_fits`` (fits the data refused, e.g. a
-        constant reward before a sparse task's first success), ``causal/weight_spread``
-        (``max(w) / min(w)`` of the current :attr:`weights`, 1.0 when uniform): while the
-        weights are uniform, ACE's entropy is plain SAC's. The four ``causal/`` keys are
-        always there (0 / 1.0 before a fit), so a CSV gets its columns from the first row.
-        ``causal_skips`` / ``causal_failures`` only once there are any (``causal_skips``
-        is the older name of ``causal/skipped_fits``, kept for existing logs). Then
-        ``dormancy`` (the last measured gradient dormancy degree, once measured), and
-        ``resets`` and ``reset_eta`` (the last reset's eta, nan before one), with the
-        reset piece.
+        With the causal piece: ``weights`` (numpy), ``causal/fits`` (fits that produced
+        weights), ``causal/uniform_fits`` (those whose weights came out all 1: every effect
+        pruned), ``causal/skipped_fits`` (fits the data refused, e.g. a constant reward
+        before a sparse task's first success), ``causal/failures`` (fits that raised) and
+        ``causal/weight_spread`` (``max(w) / min(w)`` of the current :attr:`weights`, 1.0
+        when uniform): while the weights are uniform, ACE's entropy is plain SAC's. They
+        are always there (0 / 1.0 before a fit), so a CSV gets its columns from the first
+        row. Then ``dormancy`` (the last measured gradient dormancy degree, once measured),
+        and with the reset piece ``reset/count`` (resets so far) and ``reset/last_eta``
+        (the last reset's eta, nan before one): a plot finds the resets where the count rises.
         """
         out: dict[str, Any] = {}
         if self.causal_tracker is not None:
             out["weights"] = self._weights.cpu().numpy()
             diag = self.causal_tracker.diagnostics
-            out["causal_fits"] = int(diag["fits"])
-            for key in ("skips", "failures"):
-                if diag[key]:
-                    out[f"causal_{key}"] = int(diag[key])
             out["causal/fits"] = int(diag["fits"])
             out["causal/uniform_fits"] = int(diag["uniform_fits"])
             out["causal/skipped_fits"] = int(diag["skips"])
+            out["causal/failures"] = int(diag["failures"])
             out["causal/weight_spread"] = weight_spread(out["weights"])
         if self.dormancy == self.dormancy:  # not nan
             out["dormancy"] = self.dormancy
         if self.ace_reset is not None:
             events = self.ace_reset.history
-            out["resets"] = len(events)
-            out["reset_eta"] = float(events[-1].eta) if events else float("nan")
+            out["reset/count"] = len(events)
+            out["reset/last_eta"] = float(events[-1].eta) if events else float("nan")
         return out
-
-    def causal_progress(self) -> dict[str, Any]:
-        """The ``causal/`` keys of :meth:`progress` (uniform and skipped fits, weight
-        spread: whether ACE's entropy is SAC's), for an agent's training log; empty
-        without the causal piece."""
-        return {k: v for k, v in self.progress().items() if k.startswith("causal/")}
-
-    def reset_progress(self) -> dict[str, Any]:
-        """``resets`` (soft resets so far) and ``reset/last_eta`` (the last one's eta, nan
-        before one), for an agent's training log: a plot finds the resets where the count
-        rises (:func:`integrations.common.plots.reset_points`); empty without the reset piece."""
-        if self.ace_reset is None:
-            return {}
-        events = self.ace_reset.history
-        return {"resets": len(events), "reset/last_eta": float(events[-1].eta) if events else float("nan")}
 
     def fit_history(self) -> tuple[list[int], list[list[float]]]:
         """``(steps, weights)`` of the causal fits: the transitions observed at each fit's

@@ -795,8 +795,14 @@ class DormancyGuidedReset:
         changes almost nothing. The interval still counts updates: scale ``interval`` and ``start`` to your
         run (``kwargs`` override any of these, e.g. ``interval=20_000``).
         """
-        options: dict[str, Any] = dict(interval=100_000, start=5_001, tau=0.05, eta_min=0.1, eta_max=0.8,
-                                       strict=True, init_fn=orthogonal_init, target_init="own", zero_based=True)
+        from ace_plug.settings import ACE_PRESETS  # the one table of the authors' values
+
+        a = ACE_PRESETS["authors"]
+        options: dict[str, Any] = dict(
+            interval=a["reset_interval"], start=a["reset_start"], tau=a["dormancy_tau"], eta_min=a["eta_min"],
+            eta_max=a["eta_max"], strict=a["dormancy_strict"],
+            init_fn=orthogonal_init if a["reset_init"] == "orthogonal" else None, target_init=a["target_reset"],
+            zero_based=a["reset_zero_based"])
         options.update(kwargs)
         return cls(policy, policy_optim, **options)
 

@@ -56,7 +56,7 @@ def smoke(env: str, out: Path, **overrides: Any) -> dict[str, Any]:
             for h in tracker.history]
     train_rows = read_csv(out / "train.csv")
     reset_steps = [int(b["step"]) for a, b in zip(train_rows, train_rows[1:], strict=False)
-                   if b.get("resets", 0) > a.get("resets", 0)]
+                   if b.get("reset/count", 0) > a.get("reset/count", 0)]
     resets = [{"policy_update": e.update, "authors_update_0_based": cfg.policy_delay * (e.update - 1),
                "env_step": s, "eta": round(e.eta, 4), "dormancy": round(e.dormancy, 4)}
               for e, s in zip(agent.ace.ace_reset.history, reset_steps, strict=False)]

@@ -4,7 +4,7 @@
     python examples/sb3_halfcheetah.py --steps 1000000 --paper   # the paper's settings (N_c = I = 10,000)
 
 It trains ``ACESAC`` on HalfCheetah-v5 with SB3's ``EvalCallback`` and TensorBoard logs
-(``ace/causal_weight_i``, ``ace/dormancy``, ``ace/reset_eta`` next to SB3's own), saves
+(``ace/causal_weight_i``, ``ace/dormancy``, ``ace/reset/eta`` next to SB3's own), saves
 the model, loads it back and evaluates it.
 """
 

@@ -171,7 +171,7 @@ def train(args: Args) -> dict[str, Any]:
         ace.close()
     progress = ace.progress()
     assert ace.causal_tracker is not None
-    return {"frames": frames, "observed": ace.causal_tracker.steps, "updates": updates, "fits": progress["causal_fits"], "weights": progress["weights"],
+    return {"frames": frames, "observed": ace.causal_tracker.steps, "updates": updates, "fits": progress["causal/fits"], "weights": progress["weights"],
             "resets": list(ace.history["resets"]), "losses": history, "summary": ace.causal_summary()}
 
 

@@ -48,12 +48,13 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ace_plug.dormancy import GroupLike, ResetGroup
+from integrations.common.agent import Variant, total, variants_help
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.losses import expectile_loss
 from integrations.common.networks import adam, init_weights_, mlp
 from integrations.common.precision import full_precision
-from integrations.sac_ace import SACAgent, SACConfig, Variant, report, total, train_agent, variants_help
+from integrations.sac_ace import SACAgent, SACConfig, report, train_agent
 
 __all__ = ["BACConfig", "BACAgent", "expectile_loss", "train", "main", "VARIANTS", "ALGOS"]
 
@@ -95,7 +96,7 @@ class BACAgent(SACAgent):
     VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
 
     #: --population batches V and its optimiser with SAC's networks.
-    POPULATION_NETWORKS: ClassVar[dict[str, str | None]] = {**SACAgent.POPULATION_NETWORKS, "value": "value_opt"}
+    NETWORKS: ClassVar[dict[str, str | None]] = {**SACAgent.NETWORKS, "value": "value_opt"}
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: BACConfig, device: torch.device) -> None:
         if not 0.0 <= cfg.bee_lambda <= 1.0:
@@ -153,13 +154,6 @@ class BACAgent(SACAgent):
         return metrics | self.learn(batch)
 
     # -- checkpoints --------------------------------------------------------------------
-    def state_dict(self) -> dict[str, Any]:
-        return super().state_dict() | {"value": self.value.state_dict(), "value_opt": self.value_opt.state_dict()}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.value.load_state_dict(state["value"])
-        self.value_opt.load_state_dict(state["value_opt"])
 
 
 def train(cfg: BACConfig) -> dict[str, Any]:

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from contextlib import closing
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -53,6 +53,7 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from integrations.common import networks
+from integrations.common.agent import Variant, reset_metrics, variants_help
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.datasets import OfflineDataset, load_dataset
@@ -60,7 +61,7 @@ from integrations.common.loop import print_summary, resolve_device, seed_everyth
 from integrations.common.networks import adam, soft_update
 from integrations.common.offline_loop import run_offline
 from integrations.common.precision import default_dtype
-from integrations.sac_ace import SACBase, SACBaseConfig, Variant, reset_metrics, variants_help
+from integrations.sac_ace import SACBase, SACBaseConfig
 
 __all__ = [
     "CQLConfig", "CQLAgent", "CQLPenalty", "orthogonal_init_", "state_normalization", "dataset_buffer", "train", "main",
@@ -360,8 +361,8 @@ class CQLAgent(SACBase):
         return metrics
 
     # -- reporting and checkpoints ------------------------------------------------------
-    def progress(self) -> dict[str, Any]:
-        out = super().progress()
+    def own_progress(self) -> dict[str, Any]:
+        out = super().own_progress()
         if self.cfg.cql_lagrange:
             out["alpha'"] = float(self.alpha_prime.item())
         return out
@@ -376,17 +377,12 @@ class CQLAgent(SACBase):
         steps = [(h.step // tracker.sample_size - 1) * self.cfg.causal_refit_every for h in fits]
         return steps, [np.asarray(h.weights).tolist() for h in fits]
 
-    def state_dict(self) -> dict[str, Any]:
-        return super().state_dict() | {
-            "log_alpha_prime": self.log_alpha_prime.detach().clone(), "alpha_prime_opt": self.alpha_prime_opt.state_dict(),
-            "obs_mean": self.obs_mean.cpu(), "obs_std": self.obs_std.cpu(),
-        }
+    SCALARS: ClassVar[dict[str, str | None]] = {**SACBase.SCALARS, "log_alpha_prime": "alpha_prime_opt"}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        with torch.no_grad():
-            self.log_alpha_prime.copy_(state["log_alpha_prime"])
-        self.alpha_prime_opt.load_state_dict(state["alpha_prime_opt"])
+    def extra_state(self) -> dict[str, Any]:
+        return {"obs_mean": self.obs_mean.cpu(), "obs_std": self.obs_std.cpu()}
+
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
         self.obs_mean = state["obs_mean"].to(self.device)
         self.obs_std = state["obs_std"].to(self.device)
 

@@ -33,11 +33,11 @@ from __future__ import annotations
 import contextlib
 import copy
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -48,9 +48,10 @@ from torch import nn
 if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ace_plug import ACE, soft_reset
+from ace_plug import soft_reset
 from ace_plug.dormancy import activation_dormant_ratio
 from ace_plug.noise import AwakenSchedule, exploitation_lambda, perturb_factor
+from integrations.common.agent import CausalFlags, DeclaredState, RefitFlags
 from integrations.common.config import flag, parse_config
 from integrations.common.envs import env_suite, make_env
 from integrations.common.loop import (
@@ -90,7 +91,7 @@ ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
 
 @dataclass
-class DrMConfig(OnlineConfig):
+class DrMConfig(CausalFlags, RefitFlags, OnlineConfig):
     """ACE-DrM / DrM settings. Defaults: DrM's (Xu et al. 2023) for DeepMind Control."""
 
     env: str = flag("dmc/cheetah-run", "environment: dmc/<domain>-<task> (pixels); any Box env with --obs state")
@@ -129,9 +130,6 @@ class DrMConfig(OnlineConfig):
                             high_exclusive=True)
     target_lambda: float = flag(0.6, "maximum weight lambda of V in the critic target", low=0.0, high=1.0)
     lambda_temperature: float = flag(50.0, "temperature of lambda(beta)", low=0.0)
-    causal_sample_size: int = flag(10_000, "N_c: transitions in the local buffer D_c", low=10)
-    causal_interval: int = flag(10_000, "I: agent steps between causal refits", low=1)
-    causal_temperature: float = flag(1.0, "softmax temperature of the causal weights", low=0.0, low_exclusive=True)
     noise_min_std: float = flag(0.0, "lower bound of each dimension's noise std (ace-drm)", low=0.0,
                                 at_most="noise_max_std")
     noise_max_std: float = flag(1.0, "upper bound of each dimension's noise std (ace-drm)", low=0.0)
@@ -239,7 +237,7 @@ def clipped_noise_action(mu: torch.Tensor, std: torch.Tensor | float, clip: floa
 # ----------------------------------------------------------------------------- agent
 
 
-class DrMAgent:
+class DrMAgent(DeclaredState):
     """DrM with the ACE plug-ins switchable by ``cfg.algo`` (see the module docstring).
 
     The backbone is DrQ-v2's (Yarats et al. 2021): a 4-conv encoder (32 channels,
@@ -302,11 +300,8 @@ class DrMAgent:
         self.use_causal_noise = VARIANTS[cfg.algo]
         # ACE: causal weights (all 1 until the first fit) and the actor's gradient dormancy every
         # update for ace-drm; DrM's perturbation is its own, so ACE's reset stays off.
-        self.ace = ACE(
-            self.action_dim, self.actor, self.actor_opt, causal=self.use_causal_noise, reset=False,
-            causal_sample_size=cfg.causal_sample_size, causal_interval=cfg.causal_interval,
-            causal_method=cfg.causal_method, causal_temperature=cfg.causal_temperature, causal_sync=cfg.causal_sync,
-            tau=cfg.dormancy_tau, measure_every=1 if self.use_causal_noise else None, device=device,
+        self.ace = cfg.ace_settings(measure_every=1 if self.use_causal_noise else None).build(
+            self.action_dim, self.actor, self.actor_opt, causal=self.use_causal_noise, reset=False, device=device,
         )
 
     # -- exploration ----------------------------------------------------------------
@@ -456,41 +451,27 @@ class DrMAgent:
         return metrics
 
     # -- reporting and checkpoints --------------------------------------------------
-    def progress(self) -> dict[str, Any]:
-        """``dorm`` (beta), ``std`` (mean noise std) and ``weights`` (the causal weights; DrM: ones)."""
-        return {"dorm": float(self.beta), "std": float(self.noise_std().mean()),
-                "weights": self.ace.weights.cpu().numpy(),
-                **self.ace.causal_progress()}
+    #: The checkpointed state (:class:`integrations.common.agent.DeclaredState`; no encoder
+    #: optimiser on states).
+    NETWORKS: ClassVar[dict[str, str | None]] = {
+        "encoder": "encoder_opt", "actor": "actor_opt", "critic": "critic_opt", "critic_target": None,
+        "value": "value_opt"}
+    COUNTERS: ClassVar[tuple[str, ...]] = ("steps", "updates", "last_perturb", "perturbations")
+
+    def own_progress(self) -> dict[str, Any]:
+        """``dormancy`` (beta: DrM's dormancy, the actor's gradient dormancy for ace-drm) and
+        ``std`` (the mean noise std)."""
+        return {"dormancy": float(self.beta), "std": float(self.noise_std().mean())}
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:
         return self.ace.fit_history()
 
-    def state_dict(self) -> dict[str, Any]:
-        nets = ("encoder", "actor", "critic", "critic_target", "value")
-        opts = ("encoder_opt", "actor_opt", "critic_opt", "value_opt")
-        state: dict[str, Any] = {n: getattr(self, n).state_dict() for n in nets}
-        state.update({n: (getattr(self, n).state_dict() if getattr(self, n) is not None else None) for n in opts})
-        state.update(
-            schedule=self.schedule.state_dict(), beta=self.beta, steps=self.steps, updates=self.updates,
-            last_perturb=self.last_perturb, perturbations=self.perturbations, ace=self.ace.state_dict(),
-        )
-        return state
+    def extra_state(self) -> dict[str, Any]:
+        return {"schedule": self.schedule.state_dict(), "beta": self.beta}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        for n in ("encoder", "actor", "critic", "critic_target", "value"):
-            getattr(self, n).load_state_dict(state[n])
-        for n in ("encoder_opt", "actor_opt", "critic_opt", "value_opt"):
-            if getattr(self, n) is not None:
-                getattr(self, n).load_state_dict(state[n])
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
         self.schedule.load_state_dict(state["schedule"])
-        self.beta, self.steps, self.updates = float(state["beta"]), int(state["steps"]), int(state["updates"])
-        self.last_perturb, self.perturbations = int(state["last_perturb"]), int(state["perturbations"])
-        if "ace" in state:
-            self.ace.load_state_dict(state["ace"])
-        else:  # a checkpoint of the code before the ACE object: "weights" and "causal" at the top
-            self.ace.set_weights(state["weights"])
-            if self.ace.causal_tracker is not None and state.get("causal") is not None:
-                self.ace.causal_tracker.load_state_dict(state["causal"])
+        self.beta = float(state["beta"])
 
     def close(self) -> None:
         self.ace.close()

@@ -48,19 +48,11 @@ import torch
 if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from integrations.common.agent import Variant, reset_metrics, variants_help
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.networks import soft_update
-from integrations.sac_ace import (
-    AUTHORS_PRESET,
-    SACAgent,
-    SACConfig,
-    Variant,
-    report,
-    reset_metrics,
-    train_agent,
-    variants_help,
-)
+from integrations.sac_ace import AUTHORS_PRESET, SACAgent, SACConfig, report, train_agent
 
 __all__ = [
     "REDQConfig", "REDQAgent", "MBPO_TARGET_ENTROPY", "resolve_target_entropy", "train", "main", "VARIANTS", "ALGOS",
@@ -154,6 +146,7 @@ class REDQAgent(SACAgent):
     """
 
     VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
+    RNGS: ClassVar[tuple[str, ...]] = ("subset_rng",)
 
     #: REDQ draws each update's target critics from one generator; a population would need a
     #: subset per member and a population critic evaluating per-member subsets (not built yet).
@@ -209,13 +202,6 @@ class REDQAgent(SACAgent):
         return metrics
 
     # -- checkpoints ------------------------------------------------------------------
-    def state_dict(self) -> dict[str, Any]:
-        return super().state_dict() | {"critic_updates": self.critic_updates, "subset_rng": self.subset_rng.get_state()}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.critic_updates = int(state["critic_updates"])
-        self.subset_rng.set_state(state["subset_rng"])
 
 
 def train(cfg: REDQConfig) -> dict[str, Any]:

@@ -39,11 +39,11 @@ import contextlib
 import copy
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -52,9 +52,17 @@ import torch
 if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ace_plug import ACE
-from ace_plug.causal.estimators import ESTIMATORS
-from ace_plug.dormancy import TARGET_INITS, DormancyGuidedReset, GroupLike, ResetEvent, ResetGroup, orthogonal_init
+from ace_plug.dormancy import GroupLike, ResetGroup
+from integrations.common.agent import (
+    DeclaredState,
+    RefitFlags,
+    ResetFlags,
+    Variant,
+    ace_preset_fields,
+    reset_metrics,
+    total,
+    variants_help,
+)
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import Derived, explicit_fields, flag, parse_config
 from integrations.common.envs import env_suite
@@ -78,25 +86,12 @@ from integrations.common.precision import autocast_for, check_precision, default
 from integrations.common.rnd import RND, IntrinsicRewardBuffer
 
 __all__ = [
-    "Variant", "VARIANTS", "ALGOS", "SACBaseConfig", "SACConfig", "SACBase", "SACAgent", "reset_metrics",
-    "variants_help", "train", "train_agent", "report", "main", "AUTHORS_PRESET", "AUTHORS_CAUSAL_METHOD",
-    "RESET_INITS", "ACTOR_HEADS", "build_run", "total",
+    "VARIANTS", "ALGOS", "SACBaseConfig", "SACConfig", "SACBase", "SACAgent",
+    "train", "train_agent", "report", "main", "AUTHORS_PRESET", "ACTOR_HEADS", "build_run",
 ]
 
-#: ``--reset-init``: the fresh network of a soft reset drawn by each layer's
-#: ``reset_parameters()`` (PyTorch's default) or orthogonally (gain 1, zero bias, the authors').
-RESET_INITS: tuple[str, ...] = ("default", "orthogonal")
 #: ``--actor-heads``: one output layer of 2 dim A (mean and log-std halves) or two of dim A.
 ACTOR_HEADS: tuple[str, ...] = ("joint", "separate")
-
-
-class Variant(NamedTuple):
-    """Which ACE plug-ins an ``--algo`` variant uses."""
-
-    causal_entropy: bool  #: the causality-aware entropy, with causal weights refitted on D_c (Eq. 1-3)
-    soft_reset: bool  #: the gradient-dormancy-guided soft reset (Eq. 4)
-    #: RND's intrinsic reward (Burda et al. 2018, :mod:`integrations.common.rnd`) added to sampled batches
-    rnd: bool = False
 
 
 #: ``--algo`` -> the plug-ins it uses: the one list of SAC's variants (the CLI choices come from it).
@@ -113,23 +108,8 @@ ALGOS: tuple[str, ...] = tuple(VARIANTS)
 SUPPORTS_POPULATION = True
 
 
-def variants_help(variants: dict[str, Variant]) -> str:
-    """The ``--algo`` help text of a table of variants.
-
-    Example:
-        >>> variants_help({"ace": Variant(True, True), "sac": Variant(False, False), "sac-rnd": Variant(False, False, rnd=True)})
-        'variant: ace (causal entropy + reset), sac (neither), sac-rnd (RND)'
-    """
-    def what(v: Variant) -> str:
-        plugs = (("causal entropy", v.causal_entropy), ("reset", v.soft_reset), ("RND", v.rnd))
-        parts = [name for name, on in plugs if on]
-        return " + ".join(parts) or "neither"
-
-    return "variant: " + ", ".join(f"{name} ({what(v)})" for name, v in variants.items())
-
-
 @dataclass
-class SACBaseConfig(RunConfig):
+class SACBaseConfig(ResetFlags, RunConfig):
     """SAC's networks, losses and ACE settings: what the online SAC agents (SAC, REDQ, BAC)
     and the offline CQL share. Defaults: the paper's hyperparameter table (Appendix D)."""
 
@@ -156,34 +136,16 @@ class SACBaseConfig(RunConfig):
                                           "code: Polyak with every policy update, which come every 2nd update)", low=1)
     init_alpha: float = flag(1.0, "initial entropy temperature (learned as its log)", low=0.0, low_exclusive=True)
     autotune_alpha: bool = flag(True, "learn the temperature toward target entropy -dim A")
-    causal_sample_size: int = flag(10_000, "N_c: transitions in the local buffer D_c (a fit needs max(10, 2 x variables))", low=10)
-    causal_temperature: float = flag(1.0, "softmax temperature of the causal weights", low=0.0, low_exclusive=True)
-    reset_interval: int = flag(200_000, "policy updates between soft resets (the authors' code: 100,000 updates, "
-                                        "i.e. 50,000 policy updates at its policy delay 2)", low=1)
-    reset_start: int = flag(5_000, "no reset before this many policy updates", low=0)
-    reset_zero_based: bool = flag(False, "count policy updates from 0 in the reset schedule (the authors' "
-                                         "0-based updates counter): a reset at 0-based policy update "
-                                         "--reset-interval, one policy update later than the default count from 1")
-    dormancy_tau: float = flag(0.025, "gradient dormancy threshold tau (authors' code: 0.05)", low=0.0)
-    dormancy_strict: bool = flag(False, "a neuron is dormant when its gradient ratio is < tau (the authors' code) "
-                                        "instead of <= tau (the paper's Definition 3.1)")
-    eta_max: float = flag(0.8, "maximum reset factor", low=0.0, high=1.0)
-    eta_min: float = flag(0.0, "minimum reset factor (authors' code: 0.1)", low=0.0, high=1.0, at_most="eta_max")
-    reset_init: str = flag("default", "fresh network of a soft reset: default (PyTorch's init) or orthogonal "
-                                      "(gain 1, zero biases: the authors' code)", choices=RESET_INITS)
-    target_reset: str = flag("shared", "target critics move toward the critic's fresh network (shared) or toward "
-                                       "a fresh init of their own (own: the authors' code)", choices=TARGET_INITS)
 
 
 @dataclass
-class SACConfig(SACBaseConfig, OnlineConfig):
+class SACConfig(SACBaseConfig, RefitFlags, OnlineConfig):
     """ACE / SAC settings. Defaults: the paper's hyperparameter table (Appendix D)."""
 
     algo: str = flag("ace", variants_help(VARIANTS), choices=ALGOS)
     out: str = flag("runs/sac_ace", "run directory: logs, checkpoints, plots")
     buffer_size: int = flag(1_000_000, "replay buffer capacity", low=1)
     lr: float = flag(3e-4, "learning rate of actor, critics and temperature", low=0.0, low_exclusive=True)
-    causal_interval: int = flag(10_000, "I: environment steps between causal refits", low=1)
     policy_delay: int = flag(1, "updates per policy update: the critic steps every update; actor, temperature and "
                                 "Polyak every policy_delay-th (the 1st, (1 + d)-th, ...; the authors' code: 2)", low=1)
     population: int = flag(1, "train this many agents of seeds seed, seed+1, ... in one process with batched "
@@ -197,12 +159,6 @@ class SACConfig(SACBaseConfig, OnlineConfig):
                          low_exclusive=True)
 
     PRESETS: ClassVar[dict[str, dict[str, Any]]]  # set below the class: {"paper": {}, "authors": AUTHORS_PRESET}
-
-
-#: The estimator of the authors' preset: their unconstrained DirectLiNGAM with the
-#: causal-learn adaptive lasso (``authors-lingam``) once registered; until then
-#: ``directlingam``, the unconstrained DirectLiNGAM of the lingam package.
-AUTHORS_CAUSAL_METHOD: str = "authors-lingam" if "authors-lingam" in ESTIMATORS else "directlingam"
 
 
 def _authors_episode_limit(cfg: Any) -> int:
@@ -250,18 +206,8 @@ AUTHORS_PRESET: dict[str, Any] = {
     "target_update_interval": 1,
     "learning_starts": 10_000,
     "update_after": Derived(lambda c: c.batch_size, "--batch-size (updates once the buffer holds more than a batch)"),
-    "reset_interval": Derived(lambda c: max(1, 100_000 // c.policy_delay), "100,000 / --policy-delay"),
-    "reset_zero_based": True,
-    "reset_start": Derived(lambda c: 5_000 // c.policy_delay + 1, "5,000 / --policy-delay + 1 (their updates > 5000)"),
-    "dormancy_tau": 0.05,
-    "dormancy_strict": True,
-    "eta_min": 0.1,
-    "eta_max": 0.8,
-    "reset_init": "orthogonal",
-    "target_reset": "own",
     "max_episode_steps": Derived(_authors_episode_limit, "200 on metaworld/*, else 0 (the suite's limit)"),
-    "causal_method": AUTHORS_CAUSAL_METHOD,
-    "causal_sync": True,
+    **ace_preset_fields("authors"),  # the reset and causal values: ace_plug.settings.ACE_PRESETS
     "tanh_correction": "authors",
     "episode_seeding": Derived(_authors_episode_seeding, "fixed on gymnasium ids, per-episode on metaworld/, "
                                                          "dmc/, panda/"),
@@ -273,29 +219,7 @@ AUTHORS_PRESET: dict[str, Any] = {
 SACConfig.PRESETS = {"paper": {}, "authors": AUTHORS_PRESET}
 
 
-def total(loss: torch.Tensor) -> torch.Tensor:
-    """The loss to differentiate: ``loss`` itself (one agent, a 0-dim loss) or the sum of a
-    population's per-agent losses ``(P,)``, which gives each agent the gradient of its own
-    loss alone (its parameters appear in no other agent's term)."""
-    return loss if loss.dim() == 0 else loss.sum()
-
-
-def reset_metrics(event: ResetEvent | None | list[ResetEvent | None]) -> dict[str, Any]:
-    """The metrics of a soft reset (``reset_eta``, ``reset_dormancy``) from what
-    :meth:`ace_plug.ACE.after_actor_backward` returned; empty unless it reset. For a
-    population (a list, one event per member): lists with None for the members that did
-    not reset (:func:`integrations.common.population.split_metrics` leaves those out)."""
-    if isinstance(event, list):
-        per_member = [reset_metrics(e) for e in event]
-        if not any(per_member):
-            return {}
-        return {key: [m.get(key) for m in per_member] for key in ("reset_eta", "reset_dormancy")}
-    if event is None or not event.reset:
-        return {}
-    return {"reset_eta": event.eta, "reset_dormancy": event.dormancy}
-
-
-class SACBase(abc.ABC):
+class SACBase(DeclaredState, abc.ABC):
     """SAC's networks, temperature and ACE object, with SAC's actor and temperature steps:
     what the online SAC agents (:class:`SACAgent`) and the offline CQL agent share.
 
@@ -345,25 +269,12 @@ class SACBase(abc.ABC):
         self.updates = 0  # policy updates
 
         variant = self.VARIANTS[cfg.algo]
-        # ACE: the soft reset of the policy and reset_groups() by the policy's gradient dormancy
-        # every reset_interval policy updates (Eq. 4), that dormancy measured every log_every
-        # updates for the logs; the fresh networks by --reset-init, the targets' by --target-reset.
-        reset: DormancyGuidedReset | bool = False
-        if variant.soft_reset:
-            reset = DormancyGuidedReset(
-                self.actor, self.actor_opt, others=self.reset_groups(), interval=cfg.reset_interval,
-                start=cfg.reset_start, tau=cfg.dormancy_tau, eta_max=cfg.eta_max, eta_min=cfg.eta_min,
-                measure_every=cfg.log_every, generator=cfg.seed, strict=cfg.dormancy_strict,
-                init_fn=orthogonal_init if cfg.reset_init == "orthogonal" else None, target_init=cfg.target_reset,
-                zero_based=cfg.reset_zero_based,
-            )
-        # ACE: the causal weights (all 1 until the first fit, or for good without the causal piece).
-        self.ace = ACE(
-            action_dim, self.actor, self.actor_opt,
-            causal=variant.causal_entropy, causal_sample_size=causal_sample_size, causal_interval=causal_interval,
-            causal_method=cfg.causal_method, causal_temperature=cfg.causal_temperature, causal_sync=cfg.causal_sync,
-            reset=reset, tau=cfg.dormancy_tau, strict=cfg.dormancy_strict, measure_every=cfg.log_every,
-            generator=cfg.seed,
+        # ACE: the causal weights (all 1 until the first fit, or for good without the causal piece) and the
+        # soft reset of the policy and reset_groups() by the policy's gradient dormancy every reset_interval
+        # policy updates (Eq. 4), that dormancy measured every log_every updates for the logs.
+        self.ace = cfg.ace_settings(causal_sample_size=causal_sample_size, causal_interval=causal_interval).build(
+            action_dim, self.actor, self.actor_opt, causal=variant.causal_entropy, reset=variant.soft_reset,
+            others=self.reset_groups(), generator=cfg.seed,
         )
 
     # -- construction hooks (defaults: SAC's) ---------------------------------------
@@ -447,41 +358,20 @@ class SACBase(abc.ABC):
         return {"alpha_loss": alpha_loss.detach()}
 
     # -- reporting and checkpoints --------------------------------------------------
-    def progress(self) -> dict[str, Any]:
-        """Scalars for the progress bar and the training log (read only at log time)."""
-        out: dict[str, Any] = {"alpha": float(self.alpha.item())}
-        if self.ace.causal_tracker is not None:
-            out["weights"] = self.ace.weights.cpu().numpy()
-            # causal/uniform_fits, causal/skipped_fits, causal/weight_spread: when ACE was SAC
-            out.update(self.ace.causal_progress())
-        if math.isfinite(self.ace.dormancy):
-            out["dorm"] = self.ace.dormancy
-        out.update(self.ace.reset_progress())  # resets, reset/last_eta: where the plots mark the resets
-        return out
+    #: The checkpointed (and ``--population``-fused) state, see
+    #: :class:`integrations.common.agent.DeclaredState`: network -> its optimiser (None: a
+    #: target), learned scalars -> theirs, the update counters.
+    NETWORKS: ClassVar[dict[str, str | None]] = {"actor": "actor_opt", "critic": "critic_opt", "critic_target": None}
+    SCALARS: ClassVar[dict[str, str | None]] = {"log_alpha": "alpha_opt"}
+    COUNTERS: ClassVar[tuple[str, ...]] = ("updates",)
+
+    def own_progress(self) -> dict[str, Any]:
+        """The temperature (read only at log time)."""
+        return {"alpha": float(self.alpha.item())}
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:
         """Steps (transitions observed at each fit's data snapshot) and weights of the fits."""
         return self.ace.fit_history()
-
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-            "critic_target": self.critic_target.state_dict(), "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(), "log_alpha": self.log_alpha.detach().clone(),
-            "alpha_opt": self.alpha_opt.state_dict(), "updates": self.updates, "ace": self.ace.state_dict(),
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.critic_target.load_state_dict(state["critic_target"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
-        with torch.no_grad():
-            self.log_alpha.copy_(state["log_alpha"])
-        self.alpha_opt.load_state_dict(state["alpha_opt"])
-        self.updates = int(state["updates"])
-        self.ace.load_state_dict(state["ace"])
 
     def close(self) -> None:
         self.ace.close()
@@ -502,14 +392,9 @@ class SACAgent(SACBase):
     their update has other steps, :meth:`update`.
     """
 
-    #: What ``--population`` batches (:mod:`integrations.common.population`): network ->
-    #: its optimiser (None: a target), learned scalars -> theirs, and the update counters.
-    #: A subclass whose update uses more (or other) state says so here, or sets
-    #: :attr:`POPULATION_UNSUPPORTED` to the reason it cannot be batched.
-    POPULATION_NETWORKS: ClassVar[dict[str, str | None]] = {
-        "actor": "actor_opt", "critic": "critic_opt", "critic_target": None}
-    POPULATION_SCALARS: ClassVar[dict[str, str | None]] = {"log_alpha": "alpha_opt"}
-    POPULATION_COUNTERS: ClassVar[tuple[str, ...]] = ("updates", "critic_updates", "polyak_updates")
+    COUNTERS: ClassVar[tuple[str, ...]] = ("updates", "critic_updates", "polyak_updates")
+    #: Why ``--population`` cannot batch this agent (None: it can): a subclass whose update
+    #: uses state the tables do not declare says so here.
     POPULATION_UNSUPPORTED: ClassVar[str | None] = None
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: SACConfig, device: torch.device) -> None:
@@ -576,23 +461,18 @@ class SACAgent(SACBase):
             soft_update(self.critic_target, self.critic, cfg.polyak)
             self.polyak_updates += 1
         if cfg.policy_delay > 1:
-            self._policy_metrics = {k: v for k, v in policy_metrics.items() if not k.startswith("reset_")}
+            self._policy_metrics = {k: v for k, v in policy_metrics.items() if not k.startswith("reset/")}
         return metrics | policy_metrics
 
-    def progress(self) -> dict[str, Any]:
-        return super().progress() | (self.rnd.progress() if self.rnd is not None else {})
+    def own_progress(self) -> dict[str, Any]:
+        return super().own_progress() | (self.rnd.progress() if self.rnd is not None else {})
 
-    def state_dict(self) -> dict[str, Any]:
-        rnd = {"rnd": self.rnd.state_dict()} if self.rnd is not None else {}
-        return super().state_dict() | {"critic_updates": self.critic_updates, "polyak_updates": self.polyak_updates} | rnd
+    def extra_state(self) -> dict[str, Any]:
+        return {"rnd": self.rnd.state_dict()} if self.rnd is not None else {}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
         if self.rnd is not None:
             self.rnd.load_state_dict(state["rnd"])
-        # checkpoints from before the policy delay: every update was a policy update
-        self.critic_updates = int(state.get("critic_updates", self.updates))
-        self.polyak_updates = int(state.get("polyak_updates", self.updates // self.cfg.target_update_interval))
 
 
 def train(cfg: SACConfig) -> dict[str, Any]:
@@ -639,8 +519,8 @@ def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str,
                 raise ValueError(f"--population {cfg.population}: {agent_cls.__name__} cannot be batched: {reason}")
             from integrations.common.population import train_population
 
-            return train_population(cfg, lambda mc: build_run(agent_cls, mc), networks=agent_cls.POPULATION_NETWORKS,
-                                    scalars=agent_cls.POPULATION_SCALARS, counters=agent_cls.POPULATION_COUNTERS)
+            return train_population(cfg, lambda mc: build_run(agent_cls, mc), networks=agent_cls.NETWORKS,
+                                    scalars=agent_cls.SCALARS, counters=agent_cls.COUNTERS)
         agent, env, eval_env, buffer = build_run(agent_cls, cfg)
         with closing(agent), closing(env), closing(eval_env):
             return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent, "buffer": buffer}

@@ -34,7 +34,7 @@ What ACE adds is one :class:`ace_plug.ACE` object, ``model.ace``; the algorithms
 ``causal`` and ``reset`` switch the two plug-ins (``ACESAC(causal=False, reset=False)`` is
 SB3's SAC, parameter for parameter, also with ``use_sde=True``, which the plug-ins do not
 support; likewise for TQC, CrossQ, TD3 and DDPG). Logs: ``ace/causal_weight_i``,
-``ace/dormancy``, ``ace/reset_eta``, ... . ``load`` also takes a plain SB3 checkpoint of
+``ace/dormancy``, ``ace/reset/eta``, ``ace/causal/fits``, ... . ``load`` also takes a plain SB3 checkpoint of
 the algorithm (the ACE state starts fresh, with a warning). Loading is SB3's cloudpickle
 ``load``, which can run code: load only checkpoints you trust.
 """
@@ -42,6 +42,7 @@ the algorithm (the ACE state starts fresh, with a warning). Loading is SB3's clo
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import sys
 import warnings
@@ -68,14 +69,14 @@ if __package__ in (None, ""):  # run as a script: make `ace_plug` importable
 
 from ace_plug import (
     ACE,
+    ACESettings,
     CausalWeights,
     DormancyGuidedReset,
     causal_log_prob,
     causal_noise_std,
     squashed_gaussian_log_prob,
 )
-from ace_plug.causal.estimators import ESTIMATORS
-from ace_plug.dormancy import ResetEvent, ResetGroup, orthogonal_init
+from ace_plug.dormancy import ResetEvent, ResetGroup
 
 __all__ = [
     "ACEActor",
@@ -126,20 +127,13 @@ PAPER_KWARGS: dict[str, Any] = {
 #: step; ``target_update_interval`` only spaces Polyak) and updates during the random steps
 #: (SB3 trains only after ``learning_starts``). Also from the release: the tanh correction
 #: ``log(scale (1 - tanh(u)^2) + 1e-6)`` (``tanh_correction="authors"``) and blocking causal
-#: fits (``causal_options={"background": False}``, taken when no ``causal_options`` are given).
+#: fits (``causal_sync=True``). The ACE values themselves come from :data:`ace_plug.ACE_PRESETS`
+#: (the one table); ``"ace"`` here holds only what is SB3's own (the tanh correction).
 SB3_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "paper": {
-        "ace": {"causal_method": "reward-row", "reset_interval": 200_000, "reset_start": 5_000,
-                "dormancy_tau": 0.025, "dormancy_strict": False, "eta_max": 0.8, "eta_min": 0.0, "reset_zero_based": False,
-                "reset_init": "default", "target_reset": "shared", "tanh_correction": "sb3"},
-        "sb3": {},
-    },
+    # "ace": what a preset sets over ace_plug.ACE_PRESETS[preset] (the one table of ACE's values)
+    "paper": {"ace": {"tanh_correction": "sb3"}, "sb3": {}},
     "authors": {
-        "ace": {"causal_method": "authors-lingam" if "authors-lingam" in ESTIMATORS else "directlingam",
-                "reset_interval": 100_000, "reset_start": 5_001, "reset_zero_based": True, "dormancy_tau": 0.05,
-                "dormancy_strict": True,
-                "eta_max": 0.8, "eta_min": 0.1, "reset_init": "orthogonal", "target_reset": "own",
-                "tanh_correction": "authors", "causal_options": {"background": False}},
+        "ace": {"tanh_correction": "authors"},
         "sb3": {"learning_starts": 10_000, "batch_size": 512, "policy_kwargs": {"net_arch": [1024, 1024, 1024]}},
     },
 }
@@ -434,14 +428,15 @@ def _drop_sampled_tensors(actor: Any) -> None:
 
 
 def _record_event(logger: Any, event: ResetEvent, ace_obj: ACE | None, verbose: int = 0) -> None:
-    """``ace/dormancy`` of a measured update; ``ace/reset_eta``, ``ace/reset_dormancy`` and
-    ``ace/resets`` of a reset, in SB3's logger."""
+    """``ace/dormancy`` of a measured update; ``ace/reset/eta``, ``ace/reset/dormancy`` and
+    ``ace/reset/count`` of a reset, in SB3's logger (the agents' keys,
+    :data:`integrations.common.agent.LOGGED_KEYS`, under SB3's ``ace/`` namespace)."""
     logger.record("ace/dormancy", event.dormancy)
     if event.reset:
-        logger.record("ace/reset_eta", event.eta)
-        logger.record("ace/reset_dormancy", event.dormancy)
+        logger.record("ace/reset/eta", event.eta)
+        logger.record("ace/reset/dormancy", event.dormancy)
         resets = ace_obj.ace_reset if ace_obj is not None else None
-        logger.record("ace/resets", len(resets.history) if resets is not None else 0)
+        logger.record("ace/reset/count", len(resets.history) if resets is not None else 0)
         if verbose >= 1:
             print(f"ACE: soft reset at update {event.update}, dormancy {event.dormancy:.3f}, eta {event.eta:.3f}")
 
@@ -452,7 +447,7 @@ def _record_progress(logger: Any, ace_obj: ACE) -> None:
         if key == "weights":
             for i, wi in enumerate(np.asarray(value).ravel().tolist()):
                 logger.record(f"ace/causal_weight_{i}", wi)
-        elif math.isfinite(value):  # reset_eta is nan before the first reset
+        elif math.isfinite(value):  # reset/last_eta is nan before the first reset
             logger.record(f"ace/{key}", value)
 
 
@@ -463,8 +458,9 @@ class SB3ACEOptions:
     the paper's table where it has one). Pass them as keywords to either class, or build one
     object and pass it as ``ace_options=`` to share it between a model and a callback.
 
-    Every option that defaults to None takes the value of ``preset`` (:data:`SB3_PRESETS`);
-    an option given explicitly wins. The resolved values are the attributes.
+    Every option that defaults to None takes the value of ``preset`` (:data:`ace_plug.ACE_PRESETS`,
+    SB3's own in :data:`SB3_PRESETS`); an option given explicitly wins. The resolved values
+    are the attributes; :func:`ace_settings` gives them as an :class:`ace_plug.ACESettings`.
 
     Args:
         causal: causality-aware entropy on (Eq. 2; TD3/DDPG: the causal exploration noise).
@@ -476,6 +472,8 @@ class SB3ACEOptions:
         causal_sample_size: N_c, transitions in D_c (paper: 10,000).
         causal_interval: I, collected transitions (all envs) between refits (paper: 10,000).
         causal_temperature: softmax temperature of the weights.
+        causal_sync: fit in the foreground, blocking (preset ``authors``; it wins over a
+            ``background`` in ``causal_options``).
         causal_options: further :class:`ace_plug.CausalWeights` keywords (``warmup``,
             ``magnitude``, ``standardize``, ``background``, ``method_options``, ...).
         reset_interval: gradient updates between soft resets (paper: 200,000; authors' code: 100,000).
@@ -511,7 +509,7 @@ class SB3ACEOptions:
         >>> SB3ACEOptions(reset_init="xavier")
         Traceback (most recent call last):
         ...
-        ValueError: reset_init must be 'default' or 'orthogonal', got 'xavier'
+        ValueError: ACESettings.reset_init must be one of ('default', 'orthogonal'), got 'xavier'
     """
 
     causal: bool = True
@@ -521,6 +519,7 @@ class SB3ACEOptions:
     causal_sample_size: int = 10_000
     causal_interval: int = 10_000
     causal_temperature: float = 1.0
+    causal_sync: bool | None = None
     causal_options: Mapping[str, Any] | None = None
     reset_interval: int | None = None
     reset_start: int | None = None
@@ -537,18 +536,18 @@ class SB3ACEOptions:
     def __post_init__(self) -> None:
         if self.preset not in SB3_PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; choose one of {tuple(SB3_PRESETS)}")
-        for key, value in SB3_PRESETS[self.preset]["ace"].items():
-            if getattr(self, key) is None:
+        # ACE's values of the preset (ace_plug.ACE_PRESETS; SB3 updates the actor every gradient step,
+        # so the authors' counts are SB3's updates), then the SB3-only options
+        preset = dataclasses.asdict(ACESettings.preset(self.preset)) | SB3_PRESETS[self.preset]["ace"]
+        for key, value in preset.items():
+            if hasattr(self, key) and getattr(self, key) is None:
                 object.__setattr__(self, key, value)
-        if self.reset_init not in ("default", "orthogonal"):
-            raise ValueError(f"reset_init must be 'default' or 'orthogonal', got {self.reset_init!r}")
-        if self.target_reset not in ("shared", "own"):
-            raise ValueError(f"target_reset must be 'shared' or 'own', got {self.target_reset!r}")
         if self.tanh_correction not in ("sb3", "exact", "authors"):
             raise ValueError(f"tanh_correction must be 'sb3', 'exact' or 'authors', got {self.tanh_correction!r}")
         if self.dormancy_log_every < 0:
             raise ValueError(f"dormancy_log_every must be >= 0, got {self.dormancy_log_every}")
         object.__setattr__(self, "causal_options", dict(self.causal_options or {}))
+        ace_settings(self)  # ACESettings checks the ACE values (a ValueError naming the field)
 
     @classmethod
     def take(cls, options: SB3ACEOptions | None, kwargs: dict[str, Any], owner: str) -> SB3ACEOptions:
@@ -583,25 +582,21 @@ def _build_ace(opts: Any, model: Any, seed: int | None) -> ACE:
         raise TypeError(f"ACE needs an actor-critic with .actor and .critic networks; {type(model).__name__} "
                         "has none (ACE is for continuous actions: SAC, TD3, DDPG, TQC, CrossQ)")
     action_dim = int(np.prod(model.action_space.shape))
-    reset: DormancyGuidedReset | bool = False
-    if opts.reset:  # ACE: the soft reset of actor, critic and their targets
-        reset = DormancyGuidedReset(
-            actor, actor.optimizer, policy_targets=_targets(model, "actor_target"),
-            others=[ResetGroup(critic, critic.optimizer, _targets(model, "critic_target"))],
-            interval=opts.reset_interval, start=opts.reset_start, tau=opts.dormancy_tau, eta_max=opts.eta_max,
-            eta_min=opts.eta_min, measure_every=opts.dormancy_log_every or None, generator=seed,
-            strict=opts.dormancy_strict, init_fn=orthogonal_init if opts.reset_init == "orthogonal" else None,
-            zero_based=opts.reset_zero_based,
-            target_init=opts.target_reset,
-        )
-    # ACE: D_c and the causal weights (all 1 until the first fit).
-    return ACE(
-        action_dim, actor, actor.optimizer,
-        causal=opts.causal, reset=reset, causal_method=opts.causal_method,
-        causal_sample_size=opts.causal_sample_size, causal_interval=opts.causal_interval,
-        causal_temperature=opts.causal_temperature, causal_options=opts.causal_options,
-        tau=opts.dormancy_tau, measure_every=opts.dormancy_log_every or None, generator=seed,
+    # ACE: D_c and the causal weights (all 1 until the first fit), and the soft reset of actor, critic
+    # and their targets.
+    return ace_settings(opts).build(
+        action_dim, actor, actor.optimizer, causal=bool(opts.causal), reset=bool(opts.reset),
+        others=[ResetGroup(critic, critic.optimizer, _targets(model, "critic_target"))],
+        policy_targets=_targets(model, "actor_target"), generator=seed,
     )
+
+
+def ace_settings(opts: Any) -> ACESettings:
+    """The :class:`ace_plug.ACESettings` of the ACE options stored on ``opts`` (an
+    :class:`SB3ACEOptions`, or a model / callback that stored them): the dormancy measured
+    every ``dormancy_log_every`` updates (0: only at resets)."""
+    return ACESettings.from_fields(opts, measure_every=opts.dormancy_log_every or None,
+                                   causal_sync=bool(opts.causal_sync))
 
 
 def _targets(model: Any, name: str) -> list[th.nn.Module]:

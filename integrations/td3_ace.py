@@ -56,7 +56,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import math
 import sys
 from collections.abc import Sequence
 from contextlib import closing
@@ -72,14 +71,22 @@ from torch import nn
 if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ace_plug import ACE
-from ace_plug.dormancy import TARGET_INITS, DormancyGuidedReset, ResetGroup, orthogonal_init
+from ace_plug.dormancy import ResetGroup
+from integrations.common.agent import (
+    DeclaredState,
+    RefitFlags,
+    ResetFlags,
+    Variant,
+    ace_preset_fields,
+    reset_metrics,
+    variants_help,
+)
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.loop import OnlineConfig, online_envs, print_summary, run_off_policy
 from integrations.common.networks import INITS, EnsembleCritic, adam, frozen, init_weights_, mlp, soft_update
 from integrations.common.precision import autocast_for, check_precision, default_dtype, full_precision
-from integrations.sac_ace import AUTHORS_PRESET, RESET_INITS, Variant, reset_metrics, variants_help
+from integrations.sac_ace import AUTHORS_PRESET
 
 __all__ = [
     "VARIANTS", "ALGOS", "TD3Config", "TD3Agent", "DeterministicActor", "TD3_AUTHORS_PRESET", "train", "main",
@@ -100,16 +107,14 @@ ALGOS: tuple[str, ...] = tuple(VARIANTS)
 #: steps stay TD3's (it has no log-probs: no tanh correction). ``reset_interval`` / ``reset_start`` are their
 #: 100,000 / 5,000 updates in policy updates (``/ --policy-delay``).
 TD3_AUTHORS_PRESET: dict[str, Any] = {
-    k: AUTHORS_PRESET[k] for k in (
-        "reset_interval", "reset_start", "dormancy_tau", "dormancy_strict", "eta_min", "eta_max", "reset_init",
-        "target_reset", "max_episode_steps", "causal_method", "causal_sync", "episode_seeding",
-        "eval_every_episodes", "eval_on", "eval_episodes",
-    )
+    **ace_preset_fields("authors"),
+    **{k: AUTHORS_PRESET[k] for k in ("max_episode_steps", "episode_seeding", "eval_every_episodes", "eval_on",
+                                       "eval_episodes")},
 }
 
 
 @dataclass
-class TD3Config(OnlineConfig):
+class TD3Config(ResetFlags, RefitFlags, OnlineConfig):
     """TD3 / ACE-TD3 settings. Defaults: TD3's (Fujimoto et al. 2018 and its code), ACE's
     causal and reset settings as in the ACE paper's table."""
 
@@ -138,21 +143,6 @@ class TD3Config(OnlineConfig):
     noise_min_std: float = flag(0.0, "ace-td3: lower bound of each dimension's noise std, in half-ranges", low=0.0,
                                 at_most="noise_max_std")
     noise_max_std: float = flag(1.0, "ace-td3: upper bound of each dimension's noise std, in half-ranges", low=0.0)
-    causal_sample_size: int = flag(10_000, "N_c: transitions in the local buffer D_c", low=10)
-    causal_interval: int = flag(10_000, "I: environment steps between causal refits", low=1)
-    causal_temperature: float = flag(1.0, "softmax temperature of the causal weights", low=0.0, low_exclusive=True)
-    reset_interval: int = flag(200_000, "policy updates between soft resets", low=1)
-    reset_start: int = flag(5_000, "no reset before this many policy updates", low=0)
-    dormancy_tau: float = flag(0.025, "gradient dormancy threshold tau (authors' code: 0.05)", low=0.0)
-    dormancy_strict: bool = flag(False, "a neuron is dormant when its gradient ratio is < tau (the authors' code) "
-                                        "instead of <= tau (the paper's Definition 3.1)")
-    eta_max: float = flag(0.8, "maximum reset factor", low=0.0, high=1.0)
-    eta_min: float = flag(0.0, "minimum reset factor (authors' code: 0.1)", low=0.0, high=1.0, at_most="eta_max")
-    reset_init: str = flag("default", "fresh network of a soft reset: default (PyTorch's init) or orthogonal "
-                                      "(gain 1, zero biases: the authors' code)", choices=RESET_INITS)
-    target_reset: str = flag("shared", "critic targets move toward the critic's fresh network (shared) or toward a "
-                                       "fresh init of their own (own: the authors' code); the actor target always "
-                                       "moves toward its own", choices=TARGET_INITS)
 
     PRESETS: ClassVar[dict[str, dict[str, Any]]]  # set below the class
 
@@ -191,7 +181,7 @@ class DeterministicActor(nn.Module):
         return torch.tanh(full_precision(self.trunk(obs))) * self.action_scale + self.action_bias
 
 
-class TD3Agent:
+class TD3Agent(DeclaredState):
     """TD3 with ACE's causal noise and soft reset switchable (see the module docstring).
 
     Args:
@@ -205,6 +195,11 @@ class TD3Agent:
     """
 
     VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
+    #: The checkpointed state (:class:`integrations.common.agent.DeclaredState`).
+    NETWORKS: ClassVar[dict[str, str | None]] = {
+        "actor": "actor_opt", "actor_target": None, "critic": "critic_opt", "critic_target": None}
+    COUNTERS: ClassVar[tuple[str, ...]] = ("updates", "critic_updates")
+    RNGS: ClassVar[tuple[str, ...]] = ("noise_rng", "smoothing_gen")
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: TD3Config, device: torch.device) -> None:
         if not isinstance(action_space, gym.spaces.Box):
@@ -231,27 +226,20 @@ class TD3Agent:
         self.updates = 0  # actor (policy) updates
         self.critic_updates = 0
         self._policy_metrics: dict[str, Any] = {}  # the last policy update's, logged with critic-only updates
+        # noise_std per base std, for the causal weights it was computed from: they change only at a refit,
+        # so the acting and update hot paths do not recompute it (nor sync the device) every step
+        self._noise_cache: dict[float, tuple[torch.Tensor, np.ndarray]] = {}
+        self._noise_weights: torch.Tensor | None = None
+        self._isotropic_target_std = torch.full((action_dim,), cfg.target_noise, device=device)
 
         variant = self.VARIANTS[cfg.algo]
-        # ACE: the soft reset of the actor, the critics with their targets and the actor target,
-        # by the actor's gradient dormancy every reset_interval policy updates (Eq. 4).
-        reset: DormancyGuidedReset | bool = False
-        if variant.soft_reset:
-            reset = DormancyGuidedReset(
-                self.actor, self.actor_opt,
-                others=[ResetGroup(self.critic, self.critic_opt, [self.critic_target])], policy_targets=[self.actor_target],
-                interval=cfg.reset_interval, start=cfg.reset_start, tau=cfg.dormancy_tau, eta_max=cfg.eta_max,
-                eta_min=cfg.eta_min, measure_every=cfg.log_every, generator=cfg.seed, strict=cfg.dormancy_strict,
-                init_fn=orthogonal_init if cfg.reset_init == "orthogonal" else None, target_init=cfg.target_reset,
-            )
-        # ACE: the causal weights (all 1 until the first fit, or for good without the causal piece).
-        self.ace = ACE(
-            action_dim, self.actor, self.actor_opt,
-            causal=variant.causal_entropy, causal_sample_size=cfg.causal_sample_size,
-            causal_interval=cfg.causal_interval, causal_method=cfg.causal_method,
-            causal_temperature=cfg.causal_temperature, causal_sync=cfg.causal_sync,
-            reset=reset, tau=cfg.dormancy_tau, strict=cfg.dormancy_strict, measure_every=cfg.log_every,
-            generator=cfg.seed,
+        # ACE: the causal weights (all 1 until the first fit, or for good without the causal piece) and the
+        # soft reset of the actor, the critics with their targets and the actor target, by the actor's
+        # gradient dormancy every reset_interval policy updates (Eq. 4).
+        self.ace = cfg.ace_settings().build(
+            action_dim, self.actor, self.actor_opt, causal=variant.causal_entropy, reset=variant.soft_reset,
+            others=[ResetGroup(self.critic, self.critic_opt, [self.critic_target])],
+            policy_targets=[self.actor_target], generator=cfg.seed,
         )
 
     def amp(self) -> contextlib.AbstractContextManager[Any]:
@@ -262,22 +250,34 @@ class TD3Agent:
     def noise_std(self, base_std: float) -> torch.Tensor:
         """Per-dimension std ``(dim A,)`` in action half-ranges: ``base_std`` in every
         dimension, or with the causal piece ``causal_noise_std(base_std, w)`` (mean over
-        dimensions ``base_std``, clipped to ``[noise_min_std, noise_max_std]``)."""
-        if self.ace.causal_tracker is None:
-            return torch.full((self.action_dim,), float(base_std), device=self.device)
-        # ACE: more noise where the action's causal effect on the reward is larger, same mean std.
-        return self.ace.noise_std(base_std, min_std=self.cfg.noise_min_std, max_std=self.cfg.noise_max_std)
+        dimensions ``base_std``, clipped to ``[noise_min_std, noise_max_std]``); computed
+        once per base std and causal weights (they change only at a refit)."""
+        return self._noise(base_std)[0]
+
+    def _noise(self, base_std: float) -> tuple[torch.Tensor, np.ndarray]:
+        if self.ace.weights is not self._noise_weights:  # new weights (a refit, a restore): recompute
+            self._noise_cache.clear()
+            self._noise_weights = self.ace.weights
+        key = float(base_std)
+        if key not in self._noise_cache:
+            if self.ace.causal_tracker is None:
+                std = torch.full((self.action_dim,), key, device=self.device)
+            else:
+                # ACE: more noise where the action's causal effect on the reward is larger, same mean std.
+                std = self.ace.noise_std(key, min_std=self.cfg.noise_min_std, max_std=self.cfg.noise_max_std)
+            self._noise_cache[key] = (std, std.cpu().numpy() * self._scale)
+        return self._noise_cache[key]
 
     def exploration_std(self) -> np.ndarray:
         """The exploration noise std of each action dimension, in action units: ``noise_std(0.1) * h``."""
-        return self.noise_std(self.cfg.exploration_noise).cpu().numpy() * self._scale
+        return self._noise(self.cfg.exploration_noise)[1]
 
     def target_noise_std(self) -> torch.Tensor:
         """The target smoothing noise std in half-ranges: isotropic ``0.2``, or scaled by the
         causal weights with ``--causal-target-noise``."""
         if self.cfg.causal_target_noise:
             return self.noise_std(self.cfg.target_noise)
-        return torch.full((self.action_dim,), self.cfg.target_noise, device=self.device)
+        return self._isotropic_target_std
 
     # -- acting -----------------------------------------------------------------------
     @torch.no_grad()
@@ -351,49 +351,20 @@ class TD3Agent:
         policy_metrics |= reset_metrics(self.ace.after_actor_backward())
         soft_update(self.actor_target, self.actor, cfg.polyak)
         soft_update(self.critic_target, self.critic, cfg.polyak)
-        self._policy_metrics = {k: v for k, v in policy_metrics.items() if not k.startswith("reset_")}
+        self._policy_metrics = {k: v for k, v in policy_metrics.items() if not k.startswith("reset/")}
         return metrics | policy_metrics
 
     # -- reporting and checkpoints ----------------------------------------------------
-    def progress(self) -> dict[str, Any]:
-        """Scalars for the progress bar and the training log (read only at log time)."""
-        out: dict[str, Any] = {}
-        if self.ace.causal_tracker is not None:
-            out["weights"] = self.ace.weights.cpu().numpy()
-            out.update(self.ace.causal_progress())
-            std = self.noise_std(self.cfg.exploration_noise)
-            out["noise_std_max"] = float(std.max())
-            out["noise_std_min"] = float(std.min())
-        if math.isfinite(self.ace.dormancy):
-            out["dorm"] = self.ace.dormancy
-        out.update(self.ace.reset_progress())  # resets, reset/last_eta: where the plots mark the resets
-        return out
+    def own_progress(self) -> dict[str, Any]:
+        """The noise std's range over the action dimensions with the causal piece."""
+        if self.ace.causal_tracker is None:
+            return {}
+        std = self.noise_std(self.cfg.exploration_noise)
+        return {"noise_std_max": float(std.max()), "noise_std_min": float(std.min())}
 
     def causal_history(self) -> tuple[list[int], list[list[float]]]:
         """Steps (transitions observed at each fit's data snapshot) and weights of the fits."""
         return self.ace.fit_history()
-
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor.state_dict(), "actor_target": self.actor_target.state_dict(),
-            "critic": self.critic.state_dict(), "critic_target": self.critic_target.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
-            "updates": self.updates, "critic_updates": self.critic_updates, "ace": self.ace.state_dict(),
-            "noise_rng": self.noise_rng.bit_generator.state, "smoothing_gen": self.smoothing_gen.get_state(),
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.actor.load_state_dict(state["actor"])
-        self.actor_target.load_state_dict(state["actor_target"])
-        self.critic.load_state_dict(state["critic"])
-        self.critic_target.load_state_dict(state["critic_target"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
-        self.updates = int(state["updates"])
-        self.critic_updates = int(state["critic_updates"])
-        self.ace.load_state_dict(state["ace"])
-        self.noise_rng.bit_generator.state = state["noise_rng"]
-        self.smoothing_gen.set_state(state["smoothing_gen"])
 
     def close(self) -> None:
         self.ace.close()

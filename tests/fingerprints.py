@@ -92,18 +92,20 @@ def close(a: float, b: float, tol: float) -> bool:
 
 
 def differences(got: Mapping[str, Any], recorded: Mapping[str, Any], tol: float,
-                renamed: Callable[[str], str] = str) -> list[str]:
+                renamed: Callable[[str], str] = str, renamed_metric: Callable[[str], str] = str) -> list[str]:
     """What differs between fingerprint ``got`` and ``recorded`` at relative ``tol``:
-    empty when they agree. ``renamed`` maps a recorded state path to today's."""
+    empty when they agree. ``renamed`` maps a recorded state path to today's,
+    ``renamed_metric`` a recorded logged metric's name to today's."""
     want_state = {renamed(p): v for p, v in recorded["state"].items()}
     if sorted(got["state"]) != sorted(want_state):
         return [f"the agent's state has other tensors than recorded: {sorted(set(got['state']) ^ set(want_state))}"]
     out = [f"{path}: now {got['state'][path]}, recorded {ref}" for path, ref in want_state.items()
            if not all(close(x, y, tol) for x, y in zip(got["state"][path], ref, strict=True))]
-    if sorted(got["train"]) != sorted(recorded["train"]):
-        out.append(f"logged metrics: now {sorted(got['train'])}, recorded {sorted(recorded['train'])}")
+    want_train = {renamed_metric(k): v for k, v in recorded["train"].items()}
+    if sorted(got["train"]) != sorted(want_train):
+        out.append(f"logged metrics: now {sorted(got['train'])}, recorded {sorted(want_train)}")
     else:
-        out += [f"metric {k}: now {got['train'][k]}, recorded {v}" for k, v in recorded["train"].items()
+        out += [f"metric {k}: now {got['train'][k]}, recorded {v}" for k, v in want_train.items()
                 if not close(got["train"][k], v, tol)]
     return out
 

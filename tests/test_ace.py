@@ -216,7 +216,7 @@ def test_fit_on_fits_at_once_and_maybe_refit_adds_nothing():
     ace.close()
 
 
-def test_fit_history_and_causal_progress_come_from_the_fits():
+def test_fit_history_and_the_causal_keys_come_from_the_fits():
     ace = ACE(3, causal_sample_size=200, causal_interval=200, reset=False, causal_sync=True)
     s, a, r, _ = synthetic_transitions(400, state_dim=4, action_dim=3)
     ace.observe(s[:200], a[:200], r[:200])
@@ -224,24 +224,26 @@ def test_fit_history_and_causal_progress_come_from_the_fits():
     steps, weights = ace.fit_history()
     assert steps == [h.step for h in ace.history["fits"]] == [200, 400]
     np.testing.assert_allclose(weights[-1], ace.weights.numpy(), rtol=1e-6)
-    progress = ace.causal_progress()
-    assert sorted(progress) == ["causal/fits", "causal/skipped_fits", "causal/uniform_fits", "causal/weight_spread"]
-    assert progress["causal/fits"] == 2
+    progress = ace.progress()
+    assert sorted(progress) == ["causal/failures", "causal/fits", "causal/skipped_fits", "causal/uniform_fits",
+                                "causal/weight_spread", "weights"]
+    assert progress["causal/fits"] == 2 and progress["causal/failures"] == 0
     assert progress["causal/weight_spread"] == pytest.approx(float(ace.weights.max() / ace.weights.min()), rel=1e-6)
-    assert ACE(3, causal=False, reset=False).causal_progress() == {}
+    assert ACE(3, causal=False, reset=False).progress() == {}
     ace.close()
 
 
-def test_reset_progress_counts_resets_and_keeps_the_last_eta():
+def test_the_reset_keys_count_resets_and_keep_the_last_eta():
     actor = nn.Linear(3, 2)
     opt = torch.optim.Adam(actor.parameters())
     ace = ACE(2, actor, opt, causal=False, reset_interval=2, reset_start=0)
-    assert ace.reset_progress()["resets"] == 0 and math.isnan(ace.reset_progress()["reset/last_eta"])
+    assert ace.progress()["reset/count"] == 0 and math.isnan(ace.progress()["reset/last_eta"])
     for _ in range(4):
         opt.zero_grad()
         actor(torch.randn(8, 3)).pow(2).sum().backward()
         opt.step()
         ace.after_actor_backward()
     events = ace.history["resets"]
-    assert ace.reset_progress() == {"resets": 2, "reset/last_eta": events[-1].eta}
-    assert ACE(2, causal=False, reset=False).reset_progress() == {}
+    progress = ace.progress()
+    assert (progress["reset/count"], progress["reset/last_eta"]) == (2, events[-1].eta)
+    assert not any(k.startswith("reset/") for k in ACE(2, causal=False, reset=False).progress())

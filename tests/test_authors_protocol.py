@@ -154,7 +154,7 @@ def test_the_reset_fires_on_the_stated_update_of_a_running_agent() -> None:
     cfg = SACConfig(**TINY, preset="authors", algo="ace", reset_interval=3, reset_start=3)
     agent = SACAgent(3, BOX, cfg, torch.device("cpu"))
     buffer = _filled_buffer()
-    fired = [n for n in range(14) if "reset_eta" in agent.update(buffer)]  # n: the 0-based update
+    fired = [n for n in range(14) if "reset/eta" in agent.update(buffer)]  # n: the 0-based update
     assert fired == _authors_reset_updates(14, 6, 4, 2) == [6, 12]
     assert [e.update for e in agent.ace.ace_reset.history] == [4, 7]  # 1-based policy updates
     agent.close()

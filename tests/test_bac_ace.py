@@ -210,7 +210,7 @@ def test_update_is_v_step_then_sacs_update_on_the_same_minibatch(tmp_path, monke
     metrics = agent.update(buf)
     assert order == ["value", "critic", "actor", "reset", "temperature", "polyak"]
     assert len(batches) == 3 and all(b is batches[0] for b in batches)
-    assert {"value_loss", "q_minus_v", "critic_loss", "actor_loss", "reset_eta", "alpha_loss"} <= set(metrics)
+    assert {"value_loss", "q_minus_v", "critic_loss", "actor_loss", "reset/eta", "alpha_loss"} <= set(metrics)
 
 
 def test_bad_settings_are_refused(tmp_path):

@@ -57,6 +57,25 @@ RECORD = json.loads(DATA.read_text())
 #: prefix wins). A refactor that moves a tensor in the agent's state dict says so here
 #: instead of re-recording, so that the values are still compared with the old code's.
 RENAMED: dict[str, str] = {}
+#: Logged metrics renamed since the record (issue 31: one vocabulary of ACE's keys,
+#: ``integrations.common.agent.LOGGED_KEYS``), recorded name -> today's.
+METRICS_RENAMED: dict[str, str] = {
+    "dorm": "dormancy", "resets": "reset/count", "reset_eta": "reset/eta", "reset_dormancy": "reset/dormancy",
+    "causal_fits": "causal/fits", "causal_skips": "causal/skipped_fits",
+}
+
+
+#: Logged metrics added since the record (no recorded value to compare).
+METRICS_ADDED: frozenset[str] = frozenset({"causal/failures"})
+
+
+def _metric(name: str) -> str:
+    return METRICS_RENAMED.get(name, name)
+
+
+def _recorded_part(fingerprint: dict[str, Any]) -> dict[str, Any]:
+    """``fingerprint`` without the metrics added since the record."""
+    return {**fingerprint, "train": {k: v for k, v in fingerprint["train"].items() if k not in METRICS_ADDED}}
 
 
 def _renamed(path: str) -> str:
@@ -98,7 +117,7 @@ def test_tolerances_stay_far_above_the_measured_spread() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(VARIANTS))
 def test_same_seed_same_numbers(name: str) -> None:
-    bad = differences(compute(name), RECORD["variants"][name], rel_tol(name), _renamed)
+    bad = differences(_recorded_part(compute(name)), RECORD["variants"][name], rel_tol(name), _renamed, _metric)
     assert not bad, f"{len(bad)} numbers differ from the record (rel tol {rel_tol(name)}): {bad[:4]}"
 
 
@@ -112,7 +131,7 @@ def test_another_cpus_kernels_stay_within_the_tolerance() -> None:
     other = in_subprocess(names, KERNELS["no AVX (scalar ATen, SSE2 MKL)"])
     kernels_differ = False
     for name in names:
-        bad = differences(other[name], RECORD["variants"][name], rel_tol(name), _renamed)
+        bad = differences(_recorded_part(other[name]), RECORD["variants"][name], rel_tol(name), _renamed, _metric)
         assert not bad, (name, bad[:4])
         kernels_differ |= other[name] != compute(name)
     assert kernels_differ, "the forced kernels gave bit-identical numbers: the environment variables did nothing"
@@ -206,7 +225,7 @@ def test_wiring_mutations_fail_the_fingerprint(mutation: str) -> None:
     """(b) of issue 27: each mutation of ACE's SAC (``ace``: causal entropy, reset and Polyak
     targets all at work) misses the record by more than 100x the tolerance."""
     with MUTATIONS[mutation]():
-        got = compute("ace")
+        got = _recorded_part(compute("ace"))
     recorded = RECORD["variants"]["ace"]
-    assert differences(got, recorded, rel_tol("ace"), _renamed), f"{mutation}: the fingerprint did not notice"
+    assert differences(got, recorded, rel_tol("ace"), _renamed, _metric), f"{mutation}: the fingerprint did not notice"
     assert largest_relative_difference(got, recorded) > 100 * rel_tol("ace"), mutation

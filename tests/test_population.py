@@ -207,8 +207,8 @@ def test_population_adam_is_adam_per_member_and_clears_one() -> None:
 
 
 def test_split_metrics() -> None:
-    out = split_metrics({"loss": torch.tensor([1.0, 2.0]), "reset_eta": [None, 0.3], "shared": 5.0}, 2)
-    assert out == [{"loss": torch.tensor(1.0), "shared": 5.0}, {"loss": torch.tensor(2.0), "reset_eta": 0.3, "shared": 5.0}]
+    out = split_metrics({"loss": torch.tensor([1.0, 2.0]), "reset/eta": [None, 0.3], "shared": 5.0}, 2)
+    assert out == [{"loss": torch.tensor(1.0), "shared": 5.0}, {"loss": torch.tensor(2.0), "reset/eta": 0.3, "shared": 5.0}]
 
 
 def test_refusals() -> None:
@@ -300,8 +300,8 @@ def test_a_members_reset_touches_only_its_slice_and_its_adam_state() -> None:
         for _ in range(20):
             buf.add(rng.normal(size=3), rng.uniform(-1, 1, 2), rng.normal(), rng.normal(size=3), False, False)
         buffers.append(buf)
-    pop = Population(agents, buffers, networks=SACAgent.POPULATION_NETWORKS, scalars=SACAgent.POPULATION_SCALARS,
-                     counters=SACAgent.POPULATION_COUNTERS, seeds=[0, 1, 2])
+    pop = Population(agents, buffers, networks=SACAgent.NETWORKS, scalars=SACAgent.SCALARS,
+                     counters=SACAgent.COUNTERS, seeds=[0, 1, 2])
     for _ in range(3):
         pop.update()
     fused_opt = pop.fused.actor_opt

@@ -142,7 +142,7 @@ def test_ace_reset_follows_the_policy_step_after_all_critic_steps(tmp_path, monk
     metrics = agent.update(_buffer())
     assert order == ["critic", "polyak"] * 3 + ["actor", "reset", "temperature"]
     (event,) = agent.ace.ace_reset.history
-    assert metrics["reset_eta"] == event.eta and event.update == 1
+    assert metrics["reset/eta"] == event.eta and event.update == 1
 
 
 def test_target_entropy_auto_mbpo_number_and_errors(tmp_path):

@@ -52,7 +52,7 @@ def test_a_run_that_fits_and_resets_gives_no_notes_and_logs_its_last_partial_int
     steps = [int(row["step"]) for row in read_csv(tmp_path / "run" / "train.csv")]
     assert steps == [70, 140, 210, 250]  # 250 is the last, partial interval
     train = read_csv(tmp_path / "run" / "train.csv")
-    assert train[-1]["resets"] == 3  # policy updates 60, 120, 180 of 200
+    assert train[-1]["reset/count"] == 3  # policy updates 60, 120, 180 of 200
     # each event at its true step, not at the train.csv row after it
     resets = read_csv(tmp_path / "run" / "resets.csv")
     assert [(r["step"], r["update"]) for r in resets] == [(110, 60), (170, 120), (230, 180)]  # updates from step 51

@@ -250,7 +250,7 @@ def test_dormancy_is_measured_once_per_update_and_logged_from_ace(tmp_path, monk
     metrics = agent.update(buf)
     assert calls == [agent.actor]  # update 2: reset and log measurement, one reading
     (event,) = agent.ace.ace_reset.history
-    assert metrics["reset_dormancy"] == event.dormancy == agent.progress()["dorm"] == agent.ace.dormancy
+    assert metrics["reset/dormancy"] == event.dormancy == agent.progress()["dormancy"] == agent.ace.dormancy
     assert not hasattr(agent, "weights") and "weights" not in agent.state_dict()  # the weights live in agent.ace
 
 

@@ -221,7 +221,7 @@ def test_tensorboard_gets_the_causal_weights(tmp_path: Path) -> None:
     events = EventAccumulator(str(run))
     events.Reload()
     tags = events.Tags()["scalars"]
-    assert {"ace/causal_weight_0", "ace/causal_weight_2", "ace/causal_fits"} <= set(tags)
+    assert {"ace/causal_weight_0", "ace/causal_weight_2", "ace/causal/fits"} <= set(tags)
     last = events.Scalars("ace/causal_weight_0")[-1].value
     assert last == pytest.approx(model.actor.causal_weights[0].item(), rel=1e-6) and last != 1.0
 
@@ -258,7 +258,7 @@ def test_soft_reset_blends_actor_critic_and_target_toward_fresh_init(tmp_path: P
     ace.dump_logs()
     import csv
     rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
-    assert float(rows[-1]["ace/reset_eta"]) == pytest.approx(eta)
+    assert float(rows[-1]["ace/reset/eta"]) == pytest.approx(eta)
     assert float(rows[-1]["ace/dormancy"]) == pytest.approx(event.dormancy)
 
 

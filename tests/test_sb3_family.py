@@ -271,7 +271,7 @@ def test_td3_with_causal_noise_trains_and_save_load_keeps_the_ace_state(tmp_path
     assert len(model.causal_tracker.history) == 2 and not torch.equal(w, torch.ones(3))
     assert model.ace.updates == 80 and len(model.ace_reset.history) == 2  # actor updates 30, 60
     np.testing.assert_allclose(model.action_noise.std(), 0.1 * w.numpy(), rtol=1e-6)
-    assert model.logger.name_to_value["ace/resets"] == 2
+    assert model.logger.name_to_value["ace/reset/count"] == 2
     model.save(tmp_path / "td3")
     loaded = ACETD3.load(tmp_path / "td3", env=synthetic())
     assert torch.equal(loaded.ace.weights, w) and loaded.ace.updates == 80
@@ -333,8 +333,8 @@ def test_callback_reset_on_schedule_blends_exactly_and_logs(tmp_path: Path) -> N
     (event,) = callback.ace.ace_reset.history
     assert model._n_updates == 20 and event.update == 10 and event.reset
     _assert_blended(model, ref, event.eta, 2)  # the callback's seed: the model's
-    assert model.logger.name_to_value["ace/resets"] == 1
-    assert model.logger.name_to_value["ace/reset_eta"] == pytest.approx(event.eta)
+    assert model.logger.name_to_value["ace/reset/count"] == 1
+    assert model.logger.name_to_value["ace/reset/eta"] == pytest.approx(event.eta)
 
 
 def test_callback_weights_reach_a_causal_noise(tmp_path: Path) -> None:
@@ -356,7 +356,7 @@ def test_one_options_object_feeds_models_and_callbacks() -> None:
     by_object = ACETD3("MlpPolicy", synthetic(), ace_options=opts, **TD3_KW)
     callback = ACECallback(opts)
     names = [f.name for f in dataclasses.fields(SB3ACEOptions)]
-    assert len(names) == 19  # tanh_correction and reset_zero_based (issue 30) included
+    assert len(names) == 20  # tanh_correction, reset_zero_based (issue 30) and causal_sync (issue 31) included
     for name in names:
         assert getattr(by_keywords, name) == getattr(by_object, name) == getattr(callback, name) == getattr(opts, name)
     assert (opts.reset_interval, opts.causal_interval) == (40, 64)  # given

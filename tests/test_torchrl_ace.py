@@ -320,7 +320,7 @@ def test_ace_reset_moves_actor_and_critics_of_the_loss_by_hand() -> None:
         phi = torch.stack([dict(f.named_parameters())[".".join(key)].detach() for f in fresh])
         torch.testing.assert_close(now.detach(), (1 - eta) * critic_before[key] + eta * phi)
     assert len(actor_opt.state) == 0 and len(critic_opt.state) == 0
-    assert ace.progress()["resets"] == 1
+    assert ace.progress()["reset/count"] == 1
 
 
 def test_authors_reset_draws_orthogonal_members_and_own_targets() -> None:

@@ -126,8 +126,8 @@ def test_ace_progress_keys_and_summary() -> None:
         ace.observe(*_constant())
         ace.observe(*_no_effect(0))
         p = ace.progress()
-        assert (p["causal_fits"], p["causal/uniform_fits"], p["causal/skipped_fits"]) == (1, 1, 1)
-        assert p["causal/weight_spread"] == 1.0 and p["causal_skips"] == 1  # the older name stays
+        assert (p["causal/fits"], p["causal/uniform_fits"], p["causal/skipped_fits"]) == (1, 1, 1)
+        assert p["causal/weight_spread"] == 1.0 and "causal_skips" not in p  # one name per number
         assert ace.observe(*_effect(1))
         p = ace.progress()
         w = ace.weights.double()
@@ -168,7 +168,7 @@ def test_counts_and_the_warning_survive_resume(caplog: pytest.LogCaptureFixture)
     with ACE(3, actor, causal_sample_size=N, causal_interval=N, reset=False) as resumed:
         resumed.load_state_dict(pickle.loads(pickle.dumps(state)))
         p = resumed.progress()
-        assert (p["causal_fits"], p["causal/uniform_fits"], p["causal/skipped_fits"]) == (1, 1, 1)
+        assert (p["causal/fits"], p["causal/uniform_fits"], p["causal/skipped_fits"]) == (1, 1, 1)
         resumed.observe(*_no_effect(1))  # uniform again: the resumed run does not warn twice
         assert resumed.progress()["causal/uniform_fits"] == 2
         assert len(_sac_warnings(caplog)) == 1

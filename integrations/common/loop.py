@@ -129,8 +129,6 @@ class RunConfig(Presets):
     eval_every: int = flag(10_000, "evaluate every this many environment steps", low=1)
     eval_episodes: int = flag(10, "episodes per evaluation", low=1)
     checkpoint_every: int = flag(50_000, "save a checkpoint every this many environment steps", low=1)
-    causal_method: str = flag("reward-row", "causal estimator: reward-row, reward-ols (no lasso pruning), directlingam, authors-lingam "
-                                   "(the authors' code: unconstrained DirectLiNGAM, shrunk adaptive lasso on raw data) or dagma")
     log_every: int = flag(1_000, "write training metrics every this many steps", low=1)
     progress: bool = flag(True, "show a live progress bar")
     threads: int = flag(0, "torch CPU threads (0: torch's default); 1 is often fastest for small networks on a busy CPU", low=0)
@@ -140,10 +138,6 @@ class RunConfig(Presets):
                 "on CPUs without AMX / AVX512-BF16); or fp64 (every network, optimiser state and loss in float64: "
                 "numerical reference runs whose numbers hardly depend on the CPU's kernels; ~2x slower, not on MPS). "
                 "See integrations.common.precision", choices=PRECISIONS,
-    )
-    causal_sync: bool = flag(
-        False, "fit the causal model in the foreground (blocks at every refit; reproducible with slow estimators "
-               "such as directlingam, whose background fits land at machine-dependent steps)",
     )
     resume_override: bool = flag(False, "with --resume: accept settings that differ from the checkpoint's (listed in a warning)")
     wandb: bool = flag(False, "also log the CSV's scalars to Weights & Biases (pip install 'ace-plug[wandb]'); "

@@ -522,9 +522,9 @@ class Population:
             ``seed + k`` builds it.
         buffers: their replay buffers.
         networks, scalars: what :func:`fuse_agents` fuses (the agent class's
-            ``POPULATION_NETWORKS`` / ``POPULATION_SCALARS``).
+            ``NETWORKS`` / ``SCALARS``).
         counters: the update counters the fused agent advances and each member's
-            ``state_dict`` reports (``POPULATION_COUNTERS``).
+            ``state_dict`` reports (``COUNTERS``).
         seeds: member ``k``'s seed: its policy-noise generator starts there.
     """
 

@@ -1,0 +1,278 @@
+"""What every reference agent shares: ACE's flags, the variant table's type, the logged
+metrics of a reset, and a checkpoint built from a declared table of the agent's state.
+
+* :class:`CausalFlags`, :class:`RefitFlags` (online agents) and :class:`ResetFlags`
+  declare ACE's command-line flags once (the
+  fields of :class:`ace_plug.ACESettings`, with its defaults: the paper's table); an agent's
+  config inherits them and :meth:`ResetFlags.ace_settings` gives the settings object its
+  :class:`ace_plug.ACE` is built from (:meth:`ace_plug.ACESettings.build`).
+* :func:`ace_preset_fields` is the ACE part of an agent's ``--preset authors`` table, read
+  from the one table :data:`ace_plug.settings.ACE_PRESETS`.
+* :class:`Variant` / :func:`variants_help`: which plug-ins an ``--algo`` uses.
+* :func:`reset_metrics`: a reset's update metrics (``reset/eta``, ``reset/dormancy``).
+* :class:`DeclaredState`: ``state_dict`` / ``load_state_dict`` / ``progress`` from the
+  agent's declared :attr:`~DeclaredState.NETWORKS`, :attr:`~DeclaredState.SCALARS` and
+  :attr:`~DeclaredState.COUNTERS` (the same table ``--population`` fuses), so a network
+  or counter added to an agent is checkpointed and batched by saying so once.
+
+The logged keys of ACE, in every agent's training log (``train.csv``) and the reports
+that read them: ``causal/fits``, ``causal/uniform_fits``, ``causal/skipped_fits``,
+``causal/failures``, ``causal/weight_spread`` and ``weights`` (the causal weights),
+``dormancy`` (the policy's last measured gradient dormancy degree), ``reset/count`` and
+``reset/last_eta`` (every row), ``reset/eta`` and ``reset/dormancy`` (the update rows of a
+reset). :data:`LOGGED_KEYS` lists them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, NamedTuple
+
+import torch
+
+from ace_plug import ACESettings
+from ace_plug.dormancy import ResetEvent
+from ace_plug.settings import RESET_INITS, preset_values
+from integrations.common.config import Derived, flag
+
+__all__ = [
+    "CausalFlags", "RefitFlags", "ResetFlags", "Variant", "variants_help", "reset_metrics", "total", "ace_preset_fields",
+    "DeclaredState", "LOGGED_KEYS", "RESET_INITS",
+]
+
+#: ACE's keys in the training logs (see the module docstring); the reports read these only.
+LOGGED_KEYS: tuple[str, ...] = (
+    "causal/fits", "causal/uniform_fits", "causal/skipped_fits", "causal/failures", "causal/weight_spread",
+    "weights", "dormancy", "reset/count", "reset/last_eta", "reset/eta", "reset/dormancy",
+)
+
+_DEFAULTS = ACESettings()
+
+
+@dataclass
+class CausalFlags:
+    """The causal weights' flags (Section 3.1, Eq. 1), defaults :class:`ace_plug.ACESettings`'."""
+
+    causal_method: str = flag(
+        _DEFAULTS.causal_method, "causal estimator: reward-row, reward-ols (no lasso pruning), directlingam, "
+        "authors-lingam (the authors' code: unconstrained DirectLiNGAM, shrunk adaptive lasso on raw data) or dagma")
+    causal_sample_size: int = flag(_DEFAULTS.causal_sample_size, "N_c: transitions in the local buffer D_c (a fit "
+                                                                 "needs max(10, 2 x variables))", low=10)
+    causal_temperature: float = flag(_DEFAULTS.causal_temperature, "softmax temperature of the causal weights",
+                                     low=0.0, low_exclusive=True)
+    causal_sync: bool = flag(
+        _DEFAULTS.causal_sync, "fit the causal model in the foreground (blocks at every refit; reproducible with slow "
+        "estimators such as directlingam, whose background fits land at machine-dependent steps)")
+
+    def ace_settings(self, **overrides: Any) -> ACESettings:
+        """The :class:`ace_plug.ACESettings` of this config's ACE flags (``measure_every``:
+        the policy's dormancy measured every ``log_every`` updates for the logs)."""
+        every = getattr(self, "log_every", None)
+        measure = {} if every is None else {"measure_every": every}
+        return ACESettings.from_fields(self, **(measure | overrides))
+
+
+@dataclass
+class RefitFlags:
+    """The refit interval of an agent that steps an environment (an offline agent refits by
+    its own schedule)."""
+
+    causal_interval: int = flag(_DEFAULTS.causal_interval, "I: environment steps between causal refits", low=1)
+
+
+@dataclass
+class ResetFlags(CausalFlags):
+    """The causal flags plus the dormancy-guided reset's (Definitions 3.1-3.2, Eq. 4)."""
+
+    reset_interval: int = flag(_DEFAULTS.reset_interval, "policy updates between soft resets (the authors' code: "
+                                                         "100,000 updates, i.e. 50,000 policy updates at its "
+                                                         "policy delay 2)", low=1)
+    reset_start: int = flag(_DEFAULTS.reset_start, "no reset before this many policy updates", low=0)
+    reset_zero_based: bool = flag(_DEFAULTS.reset_zero_based, "count policy updates from 0 in the reset schedule "
+                                  "(the authors' 0-based updates counter): a reset at 0-based policy update "
+                                  "--reset-interval, one policy update later than the default count from 1")
+    dormancy_tau: float = flag(_DEFAULTS.dormancy_tau, "gradient dormancy threshold tau (authors' code: 0.05)", low=0.0)
+    dormancy_strict: bool = flag(_DEFAULTS.dormancy_strict, "a neuron is dormant when its gradient ratio is < tau "
+                                 "(the authors' code) instead of <= tau (the paper's Definition 3.1)")
+    eta_max: float = flag(_DEFAULTS.eta_max, "maximum reset factor", low=0.0, high=1.0)
+    eta_min: float = flag(_DEFAULTS.eta_min, "minimum reset factor (authors' code: 0.1)", low=0.0, high=1.0,
+                          at_most="eta_max")
+    reset_init: str = flag(_DEFAULTS.reset_init, "fresh network of a soft reset: default (PyTorch's init) or "
+                                                 "orthogonal (gain 1, zero biases: the authors' code)",
+                           choices=RESET_INITS)
+    target_reset: str = flag(_DEFAULTS.target_reset, "target networks move toward the online network's fresh init "
+                                                     "(shared) or toward a fresh init of their own (own: the "
+                                                     "authors' code)", choices=("shared", "own"))
+
+
+def ace_preset_fields(name: str = "authors", *, reset: bool = True) -> dict[str, Any]:
+    """The ACE part of an agent's ``PRESETS[name]`` table, from :data:`ace_plug.settings.ACE_PRESETS`:
+    the reset's counts as :class:`~integrations.common.config.Derived` values of the
+    config's ``--policy-delay`` (1 where it has none); ``reset=False`` (an agent without the
+    reset's flags) leaves the reset's fields out.
+
+    Example:
+        >>> fields = ace_preset_fields("authors")
+        >>> fields["dormancy_tau"], fields["reset_interval"](type("C", (), {"policy_delay": 2})())
+        (0.05, 50000)
+    """
+    values = preset_values(name)
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        if key in ("reset_interval", "reset_start"):
+            if not reset:
+                continue
+
+            def derived(cfg: Any, key: str = key) -> Any:
+                return preset_values(name, int(getattr(cfg, "policy_delay", 1)))[key]
+
+            text = "100,000 / --policy-delay" if key == "reset_interval" else \
+                "5,000 / --policy-delay + 1 (their updates > 5000)"
+            out[key] = Derived(derived, text)
+        elif reset or not (key.startswith(("reset_", "dormancy_", "eta_")) or key == "target_reset"):
+            out[key] = value
+    return out
+
+
+class Variant(NamedTuple):
+    """Which ACE plug-ins an ``--algo`` variant uses."""
+
+    causal_entropy: bool  #: the causality-aware entropy (or noise), with causal weights refitted on D_c (Eq. 1-3)
+    soft_reset: bool  #: the gradient-dormancy-guided soft reset (Eq. 4)
+    #: RND's intrinsic reward (Burda et al. 2018, :mod:`integrations.common.rnd`) added to sampled batches
+    rnd: bool = False
+
+
+def variants_help(variants: Mapping[str, Variant]) -> str:
+    """The ``--algo`` help text of a table of variants.
+
+    Example:
+        >>> variants_help({"ace": Variant(True, True), "sac": Variant(False, False), "sac-rnd": Variant(False, False, rnd=True)})
+        'variant: ace (causal entropy + reset), sac (neither), sac-rnd (RND)'
+    """
+    def what(v: Variant) -> str:
+        plugs = (("causal entropy", v.causal_entropy), ("reset", v.soft_reset), ("RND", v.rnd))
+        return " + ".join(name for name, on in plugs if on) or "neither"
+
+    return "variant: " + ", ".join(f"{name} ({what(v)})" for name, v in variants.items())
+
+
+def total(loss: torch.Tensor) -> torch.Tensor:
+    """The loss to differentiate: ``loss`` itself (one agent, a 0-dim loss) or the sum of a
+    population's per-agent losses ``(P,)``, which gives each agent the gradient of its own
+    loss alone (its parameters appear in no other agent's term)."""
+    return loss if loss.dim() == 0 else loss.sum()
+
+
+def reset_metrics(event: ResetEvent | None | list[ResetEvent | None]) -> dict[str, Any]:
+    """The update metrics of a soft reset (``reset/eta``, ``reset/dormancy``) from what
+    :meth:`ace_plug.ACE.after_actor_backward` returned; empty unless it reset. For a
+    population (a list, one event per member): lists with None for the members that did
+    not reset (:func:`integrations.common.population.split_metrics` leaves those out).
+
+    Example:
+        >>> reset_metrics(ResetEvent(update=10, dormancy=0.25, eta=0.25, reset=True))
+        {'reset/eta': 0.25, 'reset/dormancy': 0.25}
+        >>> reset_metrics(None), reset_metrics([None, ResetEvent(10, 0.1, 0.1, True)])
+        ({}, {'reset/eta': [None, 0.1], 'reset/dormancy': [None, 0.1]})
+    """
+    if isinstance(event, list):
+        per_member = [reset_metrics(e) for e in event]
+        if not any(per_member):
+            return {}
+        return {key: [m.get(key) for m in per_member] for key in ("reset/eta", "reset/dormancy")}
+    if event is None or not event.reset:
+        return {}
+    return {"reset/eta": event.eta, "reset/dormancy": event.dormancy}
+
+
+class DeclaredState:
+    """An agent's checkpoint and progress row, from the state it declares.
+
+    A subclass sets:
+
+    * :attr:`NETWORKS`: ``module attribute -> its optimiser attribute`` (None: a target,
+      or an optimiser the agent may leave None), in the order they are saved;
+    * :attr:`SCALARS`: learned scalar tensors (``log_alpha``) -> their optimisers;
+    * :attr:`COUNTERS`: integer attributes (update counts);
+    * :attr:`RNGS`: ``torch.Generator`` / ``numpy.random.Generator`` attributes of its own
+      random streams;
+
+    and has an ``ace`` attribute (an :class:`ace_plug.ACE`). ``state_dict`` saves them under
+    their attribute names with ``"ace"``; :meth:`extra_state` / :meth:`load_extra_state`
+    add what a table cannot say (an RND model, normalisation statistics). ``--population``
+    fuses :attr:`NETWORKS` and :attr:`SCALARS` (:mod:`integrations.common.population`).
+    :meth:`progress` is :meth:`ace_plug.ACE.progress` plus :meth:`own_progress`.
+    """
+
+    NETWORKS: ClassVar[dict[str, str | None]] = {}
+    SCALARS: ClassVar[dict[str, str | None]] = {}
+    COUNTERS: ClassVar[tuple[str, ...]] = ()
+    RNGS: ClassVar[tuple[str, ...]] = ()
+    ace: Any
+
+    def state_dict(self) -> dict[str, Any]:
+        """Every declared network, optimiser, scalar, counter and random stream, and ACE's state."""
+        state: dict[str, Any] = {}
+        for net, opt in self.NETWORKS.items():
+            state[net] = getattr(self, net).state_dict()
+            if opt is not None:
+                optimizer = getattr(self, opt)
+                state[opt] = optimizer.state_dict() if optimizer is not None else None
+        for name, opt in self.SCALARS.items():
+            state[name] = getattr(self, name).detach().clone()
+            if opt is not None:
+                state[opt] = getattr(self, opt).state_dict()
+        for name in self.COUNTERS:
+            state[name] = int(getattr(self, name))
+        for name in self.RNGS:
+            state[name] = _rng_state(getattr(self, name))
+        state["ace"] = self.ace.state_dict()
+        return state | self.extra_state()
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`state_dict` saved (a missing key raises ``KeyError`` naming it)."""
+        for net, opt in self.NETWORKS.items():
+            getattr(self, net).load_state_dict(state[net])
+            if opt is not None and getattr(self, opt) is not None:
+                getattr(self, opt).load_state_dict(state[opt])
+        for name, opt in self.SCALARS.items():
+            with torch.no_grad():
+                getattr(self, name).copy_(state[name])
+            if opt is not None:
+                getattr(self, opt).load_state_dict(state[opt])
+        for name in self.COUNTERS:
+            setattr(self, name, int(state[name]))
+        for name in self.RNGS:
+            _set_rng_state(getattr(self, name), state[name])
+        self.ace.load_state_dict(state["ace"])
+        self.load_extra_state(state)
+
+    def extra_state(self) -> dict[str, Any]:
+        """State the tables cannot declare (default none)."""
+        return {}
+
+    def load_extra_state(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`extra_state` (default nothing)."""
+        return None
+
+    def progress(self) -> dict[str, Any]:
+        """The progress row: ACE's keys (:data:`LOGGED_KEYS`) and :meth:`own_progress`
+        (read only at log time: it may sync the device)."""
+        return self.ace.progress() | self.own_progress()
+
+    def own_progress(self) -> dict[str, Any]:
+        """The agent's own numbers for the progress row (the temperature, the noise std)."""
+        return {}
+
+
+def _rng_state(rng: Any) -> Any:
+    return rng.get_state() if isinstance(rng, torch.Generator) else rng.bit_generator.state
+
+
+def _set_rng_state(rng: Any, state: Any) -> None:
+    if isinstance(rng, torch.Generator):
+        rng.set_state(state)
+    else:
+        rng.bit_generator.state = state
