@@ -35,7 +35,7 @@ from integrations.common.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from integrations.common.loop import RESUME_MAY_DIFFER, CommonConfig, run_off_policy
+from integrations.common.loop import RESUME_MAY_DIFFER, OnlineConfig, run_off_policy
 from integrations.common.offline_loop import run_offline
 from integrations.common.runlog import read_csv
 
@@ -102,8 +102,8 @@ class CountingAgent:
         self.w, self.started, self.finished = state["w"].copy(), int(state["started"]), int(state["finished"])
 
 
-def _cfg(out: Path, **kw) -> CommonConfig:
-    base = CommonConfig(env="walk", algo="counting", total_steps=40, learning_starts=5, eval_every=1000,
+def _cfg(out: Path, **kw) -> OnlineConfig:
+    base = OnlineConfig(env="walk", algo="counting", total_steps=40, learning_starts=5, eval_every=1000,
                         eval_episodes=1, checkpoint_every=10, log_every=5, out=str(out), progress=False, seed=0)
     return dataclasses.replace(base, **kw)
 

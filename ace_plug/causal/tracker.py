@@ -792,12 +792,7 @@ class CausalWeights:
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        # defaults for attributes newer than the pickle
-        self.__dict__.update(max_lag=None, _last_job=0, _late_warned=False, _sac_warned=False)
         self.__dict__.update(state)
-        self.__dict__.pop("_job_ids", None)  # an itertools.count in older versions
-        self._counts.setdefault("late_fits", 0)
-        self._counts.setdefault("uniform_fits", sum(rec.uniform for rec in self.history))
 
     # ------------------------------------------------------------------ checkpoints
 

@@ -5,12 +5,12 @@
 * :mod:`~integrations.common.networks`: actor, batched critic ensemble, Polyak update.
 * :mod:`~integrations.common.loop`: the off-policy training loop (eval, logs, checkpoints,
   resume, plots) and the shared command-line flags (:class:`RunConfig` for every agent,
-  :class:`OnlineConfig` for the online ones; :class:`CommonConfig` is its alias).
+  :class:`OnlineConfig` for the online ones).
 """
 
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.envs import list_suites, make_env, success_from_info
-from integrations.common.loop import CommonConfig, OnlineConfig, RunConfig, evaluate, run_off_policy
+from integrations.common.loop import OnlineConfig, RunConfig, evaluate, run_off_policy
 from integrations.common.networks import EnsembleCritic, EnsembleLinear, SquashedGaussianActor, soft_update
 
 __all__ = [
@@ -19,7 +19,6 @@ __all__ = [
     "list_suites",
     "make_env",
     "success_from_info",
-    "CommonConfig",
     "OnlineConfig",
     "RunConfig",
     "evaluate",

@@ -16,7 +16,7 @@ checks run twice over the same declarations:
   (``--batch-size must be >= 1, got 0``);
 * in Python, where :func:`validate` raises ``ValueError`` (``TypeError`` for a value of the
   wrong type) naming the field; the agents' configs call it from
-  ``CommonConfig.__post_init__``, so ``SACConfig(batch_size=0)`` and
+  ``RunConfig.__post_init__``, so ``SACConfig(batch_size=0)`` and
   ``dataclasses.replace(cfg, batch_size=0)`` are refused as the command line refuses them.
 
 Example:

@@ -63,7 +63,7 @@ from integrations.common.precision import PRECISIONS
 from integrations.common.runlog import WANDB_MODES, RunLogger, wandb_options
 
 __all__ = [
-    "RunConfig", "OnlineConfig", "CommonConfig", "OffPolicyAgent", "evaluate", "run_off_policy", "seed_everything",
+    "RunConfig", "OnlineConfig", "OffPolicyAgent", "evaluate", "run_off_policy", "seed_everything",
     "set_threads", "resolve_device",
     "progress_postfix", "advance_progress", "print_summary", "RESUME_MAY_DIFFER", "STOP_SIGNALS",
     "resume_config_differences", "check_resume_config", "interruptible", "progress_bar", "load_into",
@@ -204,10 +204,6 @@ class OnlineConfig(RunConfig):
                 "--eval-every steps would reset the training env in the middle of an episode"
             )
 
-
-#: The online agents' config under its name before the online / offline split (kept for
-#: existing imports: ``DrMConfig(CommonConfig)``, tests); new code names :class:`OnlineConfig`.
-CommonConfig = OnlineConfig
 
 
 class _Acts(Protocol):
