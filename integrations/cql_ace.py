@@ -252,6 +252,13 @@ class CQLAgent(SACBase):
         return per_dim_log_prob.sum(-1)
 
     # -- CQL ------------------------------------------------------------------------------
+    def log_uniform_density(self) -> torch.Tensor:
+        """``log prod_i 1 / (high_i - low_i)``: the log-density of a uniform action in the box
+        (a constant of the action space, computed once)."""
+        if getattr(self, "_log_uniform", None) is None:
+            self._log_uniform = -torch.log(2.0 * self.actor.action_scale).sum()
+        return self._log_uniform
+
     def _policy_samples(self, obs: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         b = obs.shape[0]
         sample = self.actor.sample(obs.repeat_interleave(n, dim=0))
@@ -280,7 +287,7 @@ class CQLAgent(SACBase):
         q_current = self._q_many(batch.obs, current_actions)
         q_next = self._q_many(batch.obs, next_actions)  # pi(.|s') samples scored at s, as in the references
         if cfg.cql_importance_sample:
-            log_uniform = -torch.log(2.0 * scale).sum()  # density of Uniform(box) is prod 1 / (high - low)
+            log_uniform = self.log_uniform_density()
             cat = torch.cat([q_rand - log_uniform, q_next - next_lp, q_current - current_lp], dim=2)
         else:
             cat = torch.cat([q_rand, q_data.unsqueeze(2), q_next, q_current], dim=2)

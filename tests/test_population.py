@@ -54,7 +54,9 @@ def test_member_k_follows_the_single_run_of_seed_plus_k(population_and_singles) 
     population = pop["population"]
     for k, single in enumerate(singles):
         a, m = single["agent"], population.members[k]
-        assert m.updates == a.updates == 200 and m.critic_updates == a.critic_updates
+        saved = population.member_agent(k).state_dict()  # the member's counters: the population's
+        assert saved["updates"] == a.updates == 200 and saved["critic_updates"] == a.critic_updates
+        assert m.ace.updates == a.ace.updates == 200  # each member's ACE counts its own policy updates
         for p1, p2 in zip(_params(a), _params(m), strict=True):
             torch.testing.assert_close(p2, p1, rtol=0, atol=1e-5)
         assert float(m.log_alpha.detach()) == pytest.approx(float(a.log_alpha.detach()), abs=1e-6)
@@ -105,7 +107,8 @@ def test_resumed_population_equals_resumed_single_runs(tmp_path) -> None:
         train(single)
         a = train(dataclasses.replace(single, total_steps=250, resume=True))["agent"]
         m = population.members[k]
-        assert m.updates == a.updates == 150
+        assert population.member_agent(k).state_dict()["updates"] == a.updates == 150
+        assert m.ace.updates == a.ace.updates
         for p1, p2 in zip(_params(a), _params(m), strict=True):
             torch.testing.assert_close(p2, p1, rtol=0, atol=1e-5)
         for opt in ("actor_opt", "critic_opt"):

@@ -559,13 +559,11 @@ class Population:
         """One update of every member (the agent class's ``update`` on the fused agent);
         each member's metrics."""
         metrics = self.fused.update(self.buffer)
-        self.sync_counters()
         return split_metrics(metrics, self.size) if metrics else [{} for _ in self.members]
 
-    def sync_counters(self) -> None:
-        for m in self.members:
-            for c in self.counters:
-                setattr(m, c, getattr(self.fused, c))
+    def counter_values(self) -> dict[str, int]:
+        """The update counters (``COUNTERS``): the fused agent advances them for every member."""
+        return {c: int(getattr(self.fused, c)) for c in self.counters}
 
     def member_agent(self, k: int) -> MemberAgent:
         return MemberAgent(self, k)
@@ -579,14 +577,17 @@ class MemberAgent:
     """Member ``k`` as :func:`~integrations.common.loop.train_runs` sees an agent: its own
     ``observe`` (its causal weights), evaluation, progress and checkpoints (an ordinary
     ``P = 1`` state dict, tensors copied out of the fused storage), the updates done by the
-    population."""
+    population. The member agent itself is :attr:`agent` (no attribute forwarding: what the
+    loop uses is spelled out here)."""
 
     def __init__(self, population: Population, k: int) -> None:
         self.population, self.k = population, k
         self.agent = population.members[k]
 
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.agent, name)
+    @property
+    def ace(self) -> Any:
+        """The member's own :class:`ace_plug.ACE` (its causal weights, fits and resets)."""
+        return self.agent.ace
 
     def act(self, obs: np.ndarray[Any, Any], deterministic: bool = False) -> np.ndarray[Any, Any]:
         action: np.ndarray[Any, Any] = self.agent.act(obs, deterministic=deterministic)
@@ -604,8 +605,8 @@ class MemberAgent:
         return history
 
     def state_dict(self) -> dict[str, Any]:
-        self.population.sync_counters()
-        state: dict[str, Any] = _cloned(self.agent.state_dict())
+        # the member's own state, its counters the population's (the fused agent counts every update)
+        state: dict[str, Any] = _cloned(self.agent.state_dict()) | self.population.counter_values()
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
