@@ -260,7 +260,8 @@ class DeclaredState:
     def progress(self) -> dict[str, Any]:
         """The progress row: ACE's keys (:data:`LOGGED_KEYS`) and :meth:`own_progress`
         (read only at log time: it may sync the device)."""
-        return self.ace.progress() | self.own_progress()
+        row: dict[str, Any] = self.ace.progress()
+        return row | self.own_progress()
 
     def own_progress(self) -> dict[str, Any]:
         """The agent's own numbers for the progress row (the temperature, the noise std)."""
