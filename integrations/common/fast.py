@@ -1,0 +1,403 @@
+"""A fast update path for the reference agents (issue 28): pieces, measured, not yet wired in.
+
+An SAC update at the issue's small size (64x2 networks, batch 128) is overhead-bound: about
+a thousand operator calls of a few microseconds each, against ~23 MFLOP of matmuls that one
+core does in well under a millisecond. What helps, measured by ``benchmarks/bench_update.py``
+(``benchmarks/results/update_speed.md``):
+
+* :func:`compile_or_eager`: ``torch.compile`` of the *pure loss computations* (target value,
+  critic loss, actor + temperature loss), with ``backward()`` and the optimiser steps left
+  outside; on any compile failure (no C++ compiler, an exception at the first call) the eager
+  function, with one warning.
+* :func:`fused_adam`: Adam's fused kernel (CPU float32 / float64 / bfloat16 from torch 2.4).
+* :func:`polyak_`: the target update as one ``torch._foreach_lerp_``.
+* :func:`sac_target_value`, :func:`sac_critic_loss`, :func:`sac_actor_loss`: SAC's losses as
+  functions of tensors only, the form that compiles without graph breaks: the policy's
+  Gaussian noise and ACE's causal weights are *inputs* (drawn / read eagerly outside), so the
+  compiled and eager paths consume torch's random stream identically (resume works across
+  them) and a refit of the weights does not recompile.
+* :func:`matmul_rate` and :func:`update_flops`: the FLOP limit an update is compared with.
+"""
+
+from __future__ import annotations
+
+import functools
+import inspect
+import time
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import torch
+from torch import nn
+
+from ace_plug import squashed_gaussian
+from ace_plug.entropy import causal_log_prob
+from integrations.common.networks import SquashedGaussianActor
+
+__all__ = [
+    "fused_adam", "FusedAdamStep", "zero_grad_", "compile_or_eager", "CompiledOrEager", "polyak_", "matmul_rate", "update_flops", "mlp_flops",
+    "sac_target_value", "sac_critic_loss", "sac_actor_loss", "COMPILE_MODES",
+]
+
+#: ``torch.compile`` modes :func:`compile_or_eager` accepts (``None``: torch's default).
+COMPILE_MODES: tuple[str | None, ...] = (None, "default", "reduce-overhead", "max-autotune",
+                                         "max-autotune-no-cudagraphs")
+
+_ADAM_HAS_FUSED = "fused" in inspect.signature(torch.optim.Adam).parameters
+
+
+def fused_adam(params: Iterable[torch.Tensor], lr: float, **kwargs: Any) -> torch.optim.Adam:
+    """``torch.optim.Adam(params, lr, fused=True)``, or the default (foreach) Adam where this
+    torch has no fused kernel for the parameters (torch < 2.4 on a CPU, a non-floating
+    parameter, a device without one). Both follow the same update rule and keep the same
+    state (a checkpoint of one loads into the other); they agree to rounding
+    (``tests/test_fast.py``: float64 within 1e-12, float32 within 1e-6 after 20 steps).
+
+    Example:
+        >>> w = nn.Parameter(torch.ones(3))
+        >>> opt = fused_adam([w], lr=0.1)
+        >>> w.grad = torch.ones(3)
+        >>> opt.step()
+        >>> [round(float(x), 4) for x in w.detach()], opt.defaults["fused"]
+        ([0.9, 0.9, 0.9], True)
+    """
+    params = list(params)
+    if _ADAM_HAS_FUSED and params and all(p.is_floating_point() for p in params):
+        try:
+            return torch.optim.Adam(params, lr=lr, fused=True, **kwargs)
+        except (RuntimeError, ValueError):  # no fused kernel for this device / dtype
+            pass
+    return torch.optim.Adam(params, lr=lr, **kwargs)
+
+
+def _step_hooks_registered(opt: torch.optim.Optimizer) -> bool:
+    from torch.optim import optimizer as _optimizer
+
+    return bool(opt._optimizer_step_pre_hooks or opt._optimizer_step_post_hooks
+                or _optimizer._global_optimizer_pre_hooks or _optimizer._global_optimizer_post_hooks)
+
+
+class FusedAdamStep:
+    """``opt.step()`` of a fused ``torch.optim.Adam`` as two direct kernel calls
+    (``torch._foreach_add_`` of the step counts, ``torch._fused_adam_``): the same kernel on
+    the same state tensors, so the same numbers bit for bit, without ``Optimizer.step``'s
+    Python (state grouping, hooks, profiler scopes): about 40 us instead of 300 us per step
+    of a 64x2 critic on a loaded 2-core machine (``benchmarks/bench_update.py``).
+
+    The optimiser stays the owner of its state (``state_dict`` / ``load_state_dict``, a soft
+    reset's moment reset work as before: the state is read at every call). Anything this
+    shortcut does not cover falls back to ``opt.step()``: a non-fused optimiser, AMSGrad,
+    AdamW-style decay, a tensor learning rate, ``capturable`` / ``differentiable``, a grad
+    scaler, registered step hooks, mixed devices / dtypes in a group, or a parameter that
+    has no state yet (its first step initialises it).
+
+    Example:
+        >>> w = nn.Parameter(torch.ones(3))
+        >>> step = FusedAdamStep(fused_adam([w], lr=0.1))
+        >>> for _ in range(2):
+        ...     w.grad = torch.ones(3)
+        ...     step()
+        >>> [round(float(x), 4) for x in w.detach()], step.direct_steps
+        ([0.8, 0.8, 0.8], 1)
+    """
+
+    def __init__(self, opt: torch.optim.Optimizer) -> None:
+        self.opt = opt
+        #: steps taken by the direct kernel call (the others went through ``opt.step()``)
+        self.direct_steps = 0
+
+    def _direct_ok(self, group: dict[str, Any]) -> bool:
+        return bool(group.get("fused") and not group.get("amsgrad") and not group.get("capturable")
+                    and not group.get("differentiable") and not group.get("decoupled_weight_decay")
+                    and not isinstance(group["lr"], torch.Tensor))
+
+    def __call__(self) -> None:
+        opt = self.opt
+        if (not isinstance(opt, torch.optim.Adam) or _step_hooks_registered(opt)
+                or getattr(opt, "grad_scale", None) is not None or getattr(opt, "found_inf", None) is not None):
+            opt.step()
+            return
+        plans = []
+        for group in opt.param_groups:
+            params = [p for p in group["params"] if p.grad is not None]
+            if not params:
+                continue
+            if not self._direct_ok(group):
+                opt.step()
+                return
+            states: list[dict[str, Any]] = [opt.state.get(p) or {} for p in params]
+            if any(not s for s in states) or len({(p.device, p.dtype) for p in params}) != 1:
+                opt.step()
+                return
+            plans.append((group, params, states))
+        for group, params, states in plans:
+            steps = [s["step"] for s in states]
+            torch._foreach_add_(steps, 1)
+            beta1, beta2 = group["betas"]
+            torch._fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in states],
+                               [s["exp_avg_sq"] for s in states], [], steps, lr=float(group["lr"]),
+                               beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
+                               amsgrad=False, maximize=bool(group["maximize"]))
+        self.direct_steps += 1
+
+
+def zero_grad_(params: Iterable[torch.Tensor]) -> None:
+    """``p.grad = None`` for each tensor: ``optimizer.zero_grad(set_to_none=True)`` without its
+    Python overhead (a profiler scope and a hook check per call).
+
+    Example:
+        >>> w = torch.ones(2, requires_grad=True); w.sum().backward(); zero_grad_([w]); w.grad is None
+        True
+    """
+    for p in params:
+        p.grad = None
+
+
+class CompiledOrEager:
+    """A callable that runs ``torch.compile(fn)`` and, if compiling or its first call fails,
+    ``fn`` itself from then on (one ``RuntimeWarning`` naming ``name`` and the error).
+
+    Attributes:
+        fn: the eager function.
+        name: what the warning calls it.
+        compiled: the compiled callable (None when disabled or after a failure).
+        failure: the exception that made it fall back (None otherwise).
+        first_call_seconds: wall time of the first call (compilation included), None before it.
+    """
+
+    def __init__(self, fn: Callable[..., Any], *, enabled: bool = True, name: str | None = None,
+                 mode: str | None = None, dynamic: bool | None = False, fullgraph: bool = True) -> None:
+        if mode not in COMPILE_MODES:
+            raise ValueError(f"unknown torch.compile mode {mode!r}; choose one of {COMPILE_MODES}")
+        self.fn = fn
+        self.name = name or getattr(fn, "__qualname__", repr(fn))
+        self.failure: BaseException | None = None
+        self.first_call_seconds: float | None = None
+        self._calls = 0
+        self.compiled: Callable[..., Any] | None = None
+        if enabled:
+            try:
+                self.compiled = torch.compile(fn, mode=mode, dynamic=dynamic, fullgraph=fullgraph)
+            except Exception as exc:  # torch.compile itself raised (an unsupported Python / platform)
+                self._fall_back(exc)
+        functools.update_wrapper(self, fn)
+
+    @property
+    def is_compiled(self) -> bool:
+        """Whether calls go to the compiled function."""
+        return self.compiled is not None
+
+    def _fall_back(self, exc: BaseException) -> None:
+        self.failure, self.compiled = exc, None
+        warnings.warn(f"torch.compile of {self.name} failed ({type(exc).__name__}: {str(exc).strip()[:300]}); "
+                      "running it eagerly (same numbers, slower)", RuntimeWarning, stacklevel=3)
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        if self.compiled is None:
+            return self.fn(*args, **kwargs)
+        if self._calls > 0:
+            return self.compiled(*args, **kwargs)
+        t0 = time.perf_counter()
+        try:
+            out = self.compiled(*args, **kwargs)
+        except Exception as exc:  # the first call compiles: no C++ compiler, an inductor / dynamo error
+            self._fall_back(exc)
+            out = self.fn(*args, **kwargs)
+        self.first_call_seconds = time.perf_counter() - t0
+        self._calls += 1
+        return out
+
+
+def compile_or_eager(fn: Callable[..., Any], *, enabled: bool = True, name: str | None = None,
+                     mode: str | None = None, dynamic: bool | None = False,
+                     fullgraph: bool = True) -> CompiledOrEager:
+    """``torch.compile(fn, mode=mode, dynamic=dynamic, fullgraph=fullgraph)`` that never crashes a
+    run: if compiling or the first (compiling) call raises, it warns once and runs ``fn``
+    eagerly from then on. ``enabled=False`` is the eager function behind the same interface.
+
+    ``fullgraph=True`` (the default) makes a graph break an error, and so a fallback with its
+    warning, rather than a silently slower split function. Only the first call is guarded:
+    an exception of a later call (a shape error in the caller's data) propagates as eagerly.
+
+    Example:
+        >>> f = compile_or_eager(lambda x: x * 2 + 1, enabled=False, name="affine")
+        >>> f(torch.ones(2)), f.is_compiled
+        (tensor([3., 3.]), False)
+    """
+    return CompiledOrEager(fn, enabled=enabled, name=name, mode=mode, dynamic=dynamic, fullgraph=fullgraph)
+
+
+@torch.no_grad()
+def polyak_(target: Iterable[torch.Tensor] | nn.Module, source: Iterable[torch.Tensor] | nn.Module,
+            tau: float) -> None:
+    """``target <- (1 - tau) target + tau source`` in place, as one ``torch._foreach_lerp_``.
+
+    Example:
+        >>> t, s = [torch.zeros(2)], [torch.ones(2)]
+        >>> polyak_(t, s, 0.25); t
+        [tensor([0.2500, 0.2500])]
+    """
+    tgt: list[torch.Tensor] = list(target.parameters()) if isinstance(target, nn.Module) else list(target)
+    src: list[torch.Tensor] = list(source.parameters()) if isinstance(source, nn.Module) else list(source)
+    if len(tgt) != len(src):
+        raise ValueError(f"target has {len(tgt)} tensors, source {len(src)}")
+    torch._foreach_lerp_(tgt, src, tau)
+
+
+# ----------------------------------------------------------------------------- the FLOP limit
+
+
+def mlp_flops(dims: Sequence[int], batch: int, *, weight_grad: bool, input_grad: bool | None,
+              members: int = 1, backward: bool = True) -> int:
+    """Matmul FLOPs (``2 m n k`` per product, biases and activations not counted) of one pass
+    of ``members`` MLPs with layer sizes ``dims`` over ``batch`` rows.
+
+    The backward (``backward=True``) adds a product per layer for the weights' gradient
+    (``weight_grad``) and one for the input's, except into the first layer when
+    ``input_grad`` is False (the data needs none); ``input_grad=None`` means False.
+
+    Example:
+        >>> mlp_flops([4, 8, 1], 2, weight_grad=True, input_grad=False, backward=False)
+        160
+        >>> mlp_flops([4, 8, 1], 2, weight_grad=True, input_grad=False)  # 160 fwd + 160 dW + 32 dX of layer 2
+        352
+    """
+    if len(dims) < 2:
+        raise ValueError(f"an MLP needs at least an input and an output size, got {list(dims)}")
+    layer = [2 * batch * i * o for i, o in zip(dims[:-1], dims[1:], strict=False)]
+    flops = sum(layer)
+    if backward:
+        if weight_grad:
+            flops += sum(layer)
+        flops += sum(layer[1:]) + (layer[0] if input_grad else 0)
+    return members * flops
+
+
+def update_flops(obs_dim: int, action_dim: int, hidden: int, layers: int, batch: int, critics: int = 2, *,
+                 target_critics: int | None = None, policy_update: bool = True, actor_out: int | None = None) -> int:
+    """Matmul FLOPs one SAC-style update executes (what it cannot do with fewer):
+
+    * target: the actor on ``s'`` and ``target_critics`` (default ``critics``) target critics, forward only;
+    * critic step: ``critics`` critics forward and backward (weights' gradients, no gradient into the data);
+    * actor step (``policy_update``): the actor forward and backward (no gradient into ``s``), and the
+      frozen critics forward and backward to the action (no weight gradients).
+
+    ``actor_out`` is the actor's output width (default ``2 action_dim``: mean and log-std;
+    TD3's deterministic actor: ``action_dim``). By this count the issue's 64x2 / batch 128
+    HalfCheetah update is 22.4 MFLOP (the issue's ~26 counted every backward as twice its
+    forward, also where no gradient flows into the data).
+
+    Example:
+        >>> round(update_flops(17, 6, 64, 2, 128) / 1e6, 1)
+        22.4
+    """
+    if target_critics is None:
+        target_critics = critics
+    actor_dims = [obs_dim] + [hidden] * layers + [actor_out if actor_out is not None else 2 * action_dim]
+    critic_dims = [obs_dim + action_dim] + [hidden] * layers + [1]
+    target = (mlp_flops(actor_dims, batch, weight_grad=False, input_grad=False, backward=False)
+              + mlp_flops(critic_dims, batch, weight_grad=False, input_grad=False, members=target_critics,
+                          backward=False))
+    critic = mlp_flops(critic_dims, batch, weight_grad=True, input_grad=False, members=critics)
+    actor = 0
+    if policy_update:
+        actor = (mlp_flops(actor_dims, batch, weight_grad=True, input_grad=False)
+                 + mlp_flops(critic_dims, batch, weight_grad=False, input_grad=True, members=critics))
+    return target + critic + actor
+
+
+def matmul_rate(shapes: Sequence[tuple[int, int, int, int]], *, seconds: float = 0.3, repeats: int = 5,
+                dtype: torch.dtype = torch.float32) -> float:
+    """Measured matmul rate in GFLOP/s of this machine (at torch's current thread count) on
+    ``shapes``: each ``(members, m, k, n)`` a ``baddbmm`` of ``members`` ``(m, k) @ (k, n)``
+    products (``members = 1``: an ``addmm``), as the networks run them. The median of
+    ``repeats`` timings of the whole set, each about ``seconds / repeats`` long.
+
+    Example:
+        >>> matmul_rate([(1, 64, 64, 64)], seconds=0.01, repeats=1) > 0
+        True
+    """
+    if not shapes:
+        raise ValueError("matmul_rate needs at least one shape")
+    ops: list[Callable[[], torch.Tensor]] = []
+    flops = 0
+    for e, m, k, n in shapes:
+        if e == 1:
+            x, w, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype), torch.randn(n, dtype=dtype)
+            ops.append(functools.partial(torch.addmm, b, x, w))
+        else:
+            x, w, b = (torch.randn(e, m, k, dtype=dtype), torch.randn(e, k, n, dtype=dtype),
+                       torch.randn(e, 1, n, dtype=dtype))
+            ops.append(functools.partial(torch.baddbmm, b, x, w))
+        flops += 2 * e * m * k * n
+
+    def once() -> None:
+        for op in ops:
+            op()
+
+    once()
+    t0 = time.perf_counter()
+    once()
+    per = max(time.perf_counter() - t0, 1e-7)
+    reps = max(1, int(seconds / repeats / per))
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            once()
+        rates.append(reps * flops / (time.perf_counter() - t0) / 1e9)
+    rates.sort()
+    return rates[len(rates) // 2]
+
+
+# ----------------------------------------------------------------------------- SAC's losses as pure functions
+
+
+def sac_target_value(actor: SquashedGaussianActor, critic_target: nn.Module, next_obs: torch.Tensor, rewards: torch.Tensor,
+                     terminated: torch.Tensor, noise: torch.Tensor, weights: torch.Tensor, log_alpha: torch.Tensor,
+                     gamma: float) -> torch.Tensor:
+    """SAC's soft target ``r + gamma (1 - d) (min_j Qbar_j(s', a') - alpha logp_w(a'|s'))``,
+    ``a' = tanh(mean + std * noise)`` (scaled to the box), computed without gradients;
+    ``weights``: ACE's causal weights ``(A,)`` (ones: plain SAC). Equals
+    ``SACBase.critic_target_value`` when ``noise`` is the ``torch.randn`` draw the actor's
+    ``sample`` would make. ``actor``: a :class:`~integrations.common.networks.SquashedGaussianActor`."""
+    with torch.no_grad():
+        mean, log_std = actor(next_obs)
+        nxt = squashed_gaussian(mean, log_std, actor.action_scale, actor.action_bias, noise=noise,
+                                tanh_correction=actor.tanh_correction)
+        q_next: torch.Tensor = critic_target(next_obs, nxt.action).min(dim=-2).values
+        soft = q_next - log_alpha.exp() * causal_log_prob(nxt.log_prob, weights)
+        y: torch.Tensor = rewards + gamma * (1.0 - terminated) * soft
+        return y
+
+
+def sac_critic_loss(critic: nn.Module, obs: torch.Tensor, actions: torch.Tensor,
+                    target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``sum_j 0.5 MSE(Q_j(s, a), y)`` over the ensemble, and the mean Q (detached); as
+    ``SACAgent.critic_loss``."""
+    q: torch.Tensor = critic(obs, actions)
+    loss = 0.5 * ((q - target.unsqueeze(-2)) ** 2).mean(dim=-1).sum(dim=-1)
+    return loss, q.detach().mean()
+
+
+def sac_actor_loss(actor: SquashedGaussianActor, critic: nn.Module, obs: torch.Tensor, noise: torch.Tensor,
+                   weights: torch.Tensor, log_alpha: torch.Tensor,
+                   target_entropy: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The actor loss ``alpha logp_w(a|s) - min_j Q_j(s, a)`` (``alpha`` detached) and the
+    temperature loss ``-log alpha (logp_w + target entropy)`` (``logp_w`` detached) of one
+    policy forward pass; returns ``(actor_loss, alpha_loss, logp_w)`` (the last detached).
+
+    Their sum has, for each of the actor's parameters and ``log alpha``, exactly the gradient
+    of its own loss (neither appears in the other's term), so ONE ``backward()`` of the sum
+    replaces ``SACBase.actor_step``'s and ``temperature_step``'s two. Call it with the
+    critic's parameters frozen (:func:`~integrations.common.networks.frozen`, outside the
+    compiled function: the compiled graph then always sees them frozen)."""
+    mean, log_std = actor(obs)
+    pi = squashed_gaussian(mean, log_std, actor.action_scale, actor.action_bias, noise=noise,
+                           tanh_correction=actor.tanh_correction)
+    log_prob = causal_log_prob(pi.log_prob, weights)
+    q_pi: torch.Tensor = critic(obs, pi.action).min(dim=-2).values
+    actor_loss = (log_alpha.detach().exp() * log_prob - q_pi).mean()
+    alpha_loss = -(log_alpha * (log_prob.detach() + target_entropy)).mean()
+    return actor_loss, alpha_loss, log_prob.detach()
