@@ -167,7 +167,8 @@ class CompiledOrEager:
     """
 
     def __init__(self, fn: Callable[..., Any], *, enabled: bool = True, name: str | None = None,
-                 mode: str | None = None, dynamic: bool | None = False, fullgraph: bool = True) -> None:
+                 mode: str | None = None, dynamic: bool | None = False, fullgraph: bool = True,
+                 backend: str = "inductor") -> None:
         if mode not in COMPILE_MODES:
             raise ValueError(f"unknown torch.compile mode {mode!r}; choose one of {COMPILE_MODES}")
         self.fn = fn
@@ -178,7 +179,7 @@ class CompiledOrEager:
         self.compiled: Callable[..., Any] | None = None
         if enabled:
             try:
-                self.compiled = torch.compile(fn, mode=mode, dynamic=dynamic, fullgraph=fullgraph)
+                self.compiled = torch.compile(fn, mode=mode, dynamic=dynamic, fullgraph=fullgraph, backend=backend)
             except Exception as exc:  # torch.compile itself raised (an unsupported Python / platform)
                 self._fall_back(exc)
         functools.update_wrapper(self, fn)
@@ -211,8 +212,8 @@ class CompiledOrEager:
 
 def compile_or_eager(fn: Callable[..., Any], *, enabled: bool = True, name: str | None = None,
                      mode: str | None = None, dynamic: bool | None = False,
-                     fullgraph: bool = True) -> CompiledOrEager:
-    """``torch.compile(fn, mode=mode, dynamic=dynamic, fullgraph=fullgraph)`` that never crashes a
+                     fullgraph: bool = True, backend: str = "inductor") -> CompiledOrEager:
+    """``torch.compile(fn, mode=mode, dynamic=dynamic, fullgraph=fullgraph, backend=backend)`` that never crashes a
     run: if compiling or the first (compiling) call raises, it warns once and runs ``fn``
     eagerly from then on. ``enabled=False`` is the eager function behind the same interface.
 
@@ -225,7 +226,8 @@ def compile_or_eager(fn: Callable[..., Any], *, enabled: bool = True, name: str 
         >>> f(torch.ones(2)), f.is_compiled
         (tensor([3., 3.]), False)
     """
-    return CompiledOrEager(fn, enabled=enabled, name=name, mode=mode, dynamic=dynamic, fullgraph=fullgraph)
+    return CompiledOrEager(fn, enabled=enabled, name=name, mode=mode, dynamic=dynamic, fullgraph=fullgraph,
+                           backend=backend)
 
 
 @torch.no_grad()
