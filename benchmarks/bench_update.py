@@ -17,6 +17,9 @@ alternates every round), medians over rounds:
   (:func:`~integrations.common.fast.compile_or_eager`);
 * ``fast-compiled``: ``fast-eager`` with the target value, the critic loss and the actor +
   temperature loss compiled (backward and steps eager);
+* ``fast-compiled-noguards``: ``fast-compiled`` run under
+  ``torch.compiler.set_stance(skip_guard_eval_unsafe=True)`` (Dynamo's guard checks skipped
+  after warm-up: what the guards cost per update; unsafe if shapes or dtypes changed);
 * ``sb3``: stable-baselines3's ``SAC.train()`` (``bench_throughput.build_sb3``).
 
 :class:`StandaloneSAC` is this benchmark's stand-in for the agents' fast path until it is
@@ -74,11 +77,18 @@ from bench_throughput import ENV, Transitions, build_ours, build_sb3, collect_tr
 from integrations.common import fast  # noqa: E402
 from integrations.common.buffer import Batch, ReplayBuffer  # noqa: E402
 from integrations.common.networks import frozen  # noqa: E402
-from integrations.sac_ace import SACAgent, reset_metrics  # noqa: E402
+from integrations.sac_ace import SACAgent  # noqa: E402
+
+try:  # its home from issue 31 on
+    from integrations.common.agent import reset_metrics  # type: ignore[import-not-found, unused-ignore]
+except ImportError:
+    from integrations.sac_ace import reset_metrics
 
 SIZES: dict[str, tuple[int, int]] = {"64x2/128": (64, 128), "256x2/256": (256, 256)}
-VARIANTS = ("today", "standalone-eager", "fast-eager", "fast-compiled", "fast-compiled-target", "sb3")
-COMPILED = {"fast-compiled-target": ("target",), "fast-compiled": ("target", "critic", "actor")}
+VARIANTS = ("today", "standalone-eager", "fast-eager", "fast-compiled", "fast-compiled-noguards",
+            "fast-compiled-target", "sb3")
+COMPILED = {"fast-compiled-target": ("target",), "fast-compiled": ("target", "critic", "actor"),
+            "fast-compiled-noguards": ("target", "critic", "actor")}
 
 
 class StandaloneSAC:
@@ -202,6 +212,13 @@ def build_standalone(data: Transitions, hidden: int, batch: int, variant: str,
             sac.learn(buffer.sample(batch))
         return time.perf_counter() - t0
 
+    if variant == "fast-compiled-noguards":
+        def run_unguarded(n: int) -> float:
+            if sac.compile_seconds == 0.0:  # not warmed up yet: compile with the guards
+                return run(n)
+            with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
+                return run(n)
+        return run_unguarded, sac
     return run, sac
 
 
@@ -309,7 +326,7 @@ def loss_agreement(data: Transitions, hidden: int, batch: int, compiled: Standal
     for s_fn, e_fn, args in ((compiled.target_fn, eager.target_fn, (b.next_obs, b.rewards, b.terminated, n, w, la)),):
         diffs.append(float((s_fn(*args) - e_fn(*args)).abs().max()))
     y = eager.target_fn(b.next_obs, b.rewards, b.terminated, n, w, la)
-    diffs.append(float((compiled.critic_fn(b.obs, b.actions, y)[0] - eager.critic_fn(b.obs, b.actions, y)[0]).abs()))
+    diffs.append(float((compiled.critic_fn(b.obs, b.actions, y)[0] - eager.critic_fn(b.obs, b.actions, y)[0]).detach().abs()))
     with frozen(compiled.agent.critic):
         ca, ce = compiled.actor_fn(b.obs, n, w, la), eager.actor_fn(b.obs, n, w, la)
     diffs += [float((x - y_).abs().max()) for x, y_ in zip(ca, ce, strict=True)]
@@ -341,21 +358,32 @@ def bench_size(size: str, hidden: int, batch: int, data: Transitions, args: argp
     if args.baseline_tree is not None:
         runners["baseline"] = build_baseline(args.baseline_tree, data, hidden, batch, tmp)
         runners["baseline"](args.warmup)
-    n = args.updates or max(10, int(round(6000 / hidden)))
+    n = args.updates or max(10, int(round(3000 / hidden)))
     ups: dict[str, list[float]] = {v: [] for v in runners}
+    rates: list[float] = []  # the matmul rate, measured in every round too (the limit moves with the load)
+    shapes = matmul_shapes(hidden, batch)
     for r in range(args.rounds):
         order = list(runners) if r % 2 == 0 else list(reversed(runners))
-        for v in order:
+        for i, v in enumerate(order):
+            if i == len(order) // 2:
+                rates.append(fast.matmul_rate(shapes, seconds=0.05 if args.quick else 0.2, repeats=1))
             ups[v].append(n / runners[v](n))
-        print(f"  {size} round {r + 1}/{args.rounds}: " + ", ".join(f"{v} {ups[v][-1]:.0f}" for v in runners),
-              flush=True)
+        print(f"  {size} round {r + 1}/{args.rounds}: " + ", ".join(f"{v} {ups[v][-1]:.0f}" for v in runners)
+              + f", matmul {rates[-1]:.1f} GFLOP/s", flush=True)
     med = {v: statistics.median(x) for v, x in ups.items()}
+    # paired: each round's ratio to today's of the same round (the load drifts between rounds)
+    paired = ({v: statistics.median(a / t for a, t in zip(x, ups["today"], strict=True)) for v, x in ups.items()}
+              if "today" in ups else {})
     flops = fast.update_flops(17, 6, hidden, 2, batch)
-    rate = fast.matmul_rate(matmul_shapes(hidden, batch))
+    rate = statistics.median(rates)
     limit_s = flops / (rate * 1e9)
+    # of the limit, paired: each round's updates/s against that round's FLOP limit
+    of_limit = {v: statistics.median(u * flops / (g * 1e9) for u, g in zip(x, rates, strict=True))
+                for v, x in ups.items()}
     out: dict[str, Any] = {"size": size, "hidden": hidden, "batch": batch, "updates_per_round": n, "ups": ups,
-                           "median_ups": med, "update_mflop": flops / 1e6, "matmul_gflops": rate,
-                           "limit_ups": 1.0 / limit_s, "compile_s": compile_s}
+                           "median_ups": med, "paired_ratio_to_today": paired, "update_mflop": flops / 1e6, "matmul_gflops": rate,
+                           "limit_ups": 1.0 / limit_s, "matmul_gflops_per_round": rates,
+                           "of_limit_paired": of_limit, "compile_s": compile_s}
     if "fast-eager" in med:
         t_eager = 1.0 / med["fast-eager"]
         out["break_even_updates"] = {v: (compile_s[v] / (t_eager - 1.0 / med[v]) if med[v] > med["fast-eager"]
@@ -364,7 +392,7 @@ def bench_size(size: str, hidden: int, batch: int, data: Transitions, args: argp
     if agree:
         out["max_abs_diff_compiled_vs_eager"] = loss_agreement(data, hidden, batch, standalone[agree[0]])
     if args.profile:
-        out["profile"] = {v: profile_top(runners[v], max(5, n // 4)) for v in runners if v not in ("sb3", "baseline")}
+        out["profile"] = {v: profile_top(runners[v], max(20, n)) for v in runners if v not in ("sb3", "baseline")}
     return out
 
 
@@ -381,19 +409,24 @@ def write_report(result: dict[str, Any], path: Path) -> str:
         f"stable-baselines3 {m['stable_baselines3']}, 1 torch thread, {m['date']}.", "",
         "All variants of a size run in one process, interleaved (the order alternates every round); medians "
         "over rounds. Absolute numbers move with the load; compare within a size. `x today`: the median's ratio "
-        "to `today` (this tree's `SACAgent.update`). `of limit`: the FLOP limit's time per update / the measured "
-        "one (limit = the update's matmul FLOPs / the matmul rate measured here on its shapes). `run steps/s`: "
+        "to `today` (this tree's `SACAgent.update`); `paired`: the median over rounds of each round's ratio to "
+        "that round's `today` (robust to the load drifting between rounds). `of limit`: the FLOP limit's time per update / the measured "
+        "one (limit = the update's matmul FLOPs / the matmul rate measured here on its shapes, in every round: the "
+        "median over rounds of each round's fraction). `run steps/s`: "
         f"1 / (env step + update) with the measured HalfCheetah-v5 step of {1e3 * env_s:.3f} ms, one update per "
         "step (the FLOP-plus-environment bound in the last line of each size).", "",
     ]
     for s in result["sizes"]:
         med, base = s["median_ups"], s["median_ups"].get("today")
-        lines += [f"## {s['size']} (update {s['update_mflop']:.1f} MFLOP, matmul rate {s['matmul_gflops']:.1f} GFLOP/s, "
+        lines += [f"## {s['size']} (update {s['update_mflop']:.1f} MFLOP, matmul rate {s['matmul_gflops']:.1f} GFLOP/s median, "
                   f"{s['updates_per_round']} updates x {len(next(iter(s['ups'].values())))} rounds)", "",
-                  "| variant | updates/s | x today | of limit | run steps/s | rounds |", "|---|---:|---:|---:|---:|---|"]
+                  "| variant | updates/s | x today | x today, paired | of limit | run steps/s | rounds |",
+                  "|---|---:|---:|---:|---:|---:|---|"]
         for v, u in med.items():
             ratio = f"{u / base:.2f}" if base else ""
-            lines.append(f"| {v} | {u:.1f} | {ratio} | {u / s['limit_ups']:.1%} | {1.0 / (env_s + 1.0 / u):.0f} | "
+            pr = s["paired_ratio_to_today"].get(v)
+            lines.append(f"| {v} | {u:.1f} | {ratio} | {'' if pr is None else f'{pr:.2f}'} | {s['of_limit_paired'][v]:.1%} | "
+                         f"{1.0 / (env_s + 1.0 / u):.0f} | "
                          + ", ".join(f"{x:.0f}" for x in s["ups"][v]) + " |")
         lines.append(f"| FLOP limit | {s['limit_ups']:.0f} | | 100% | {1.0 / (env_s + 1.0 / s['limit_ups']):.0f} | |")
         if s.get("compile_s"):
@@ -401,7 +434,10 @@ def write_report(result: dict[str, Any], path: Path) -> str:
             lines += ["", "Compile (first calls, " + ("warm" if result["warm_cache"] else "empty") + " inductor cache): "
                       + "; ".join(f"{v} {c:.1f} s, break-even "
                                   + (f"{be[v]:,.0f} updates" if be.get(v) else "never (not faster than fast-eager)")
-                                  for v, c in s["compile_s"].items()) + "."]
+                                  for v, c in s["compile_s"].items())
+                      + ". A variant compiled after another that compiled the same functions reuses its graphs "
+                      "(Dynamo caches by code object; new modules' parameters are inputs, not constants), so only "
+                      "the first one's seconds are a compile from nothing."]
         if "max_abs_diff_compiled_vs_eager" in s:
             lines.append(f"Compiled vs eager losses on one batch: max |diff| {s['max_abs_diff_compiled_vs_eager']:.2e}.")
         if "profile" in s:
@@ -422,8 +458,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES), help="network/batch sizes")
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
-    p.add_argument("--rounds", type=int, default=7, help="interleaved rounds per size")
-    p.add_argument("--updates", type=int, default=0, help="updates per round and variant (0: 6000 / hidden)")
+    p.add_argument("--rounds", type=int, default=15, help="interleaved rounds per size")
+    p.add_argument("--updates", type=int, default=0, help="updates per round and variant (0: 3000 / hidden)")
     p.add_argument("--warmup", type=int, default=20, help="untimed updates per variant first (compiles)")
     p.add_argument("--prefill", type=int, default=10_000, help="transitions in the replay buffers")
     p.add_argument("--mode", default=None, choices=[m for m in fast.COMPILE_MODES if m], help="torch.compile mode")
