@@ -329,7 +329,7 @@ def loss_agreement(data: Transitions, hidden: int, batch: int, compiled: Standal
     diffs.append(float((compiled.critic_fn(b.obs, b.actions, y)[0] - eager.critic_fn(b.obs, b.actions, y)[0]).detach().abs()))
     with frozen(compiled.agent.critic):
         ca, ce = compiled.actor_fn(b.obs, n, w, la), eager.actor_fn(b.obs, n, w, la)
-    diffs += [float((x - y_).abs().max()) for x, y_ in zip(ca, ce, strict=True)]
+    diffs += [float((x - y_).detach().abs().max()) for x, y_ in zip(ca, ce, strict=True)]
     return max(diffs)
 
 
