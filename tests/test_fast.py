@@ -165,6 +165,27 @@ def test_compile_or_eager_falls_back_with_one_warning(monkeypatch):
         fast.compile_or_eager(lambda x: x, mode="fastest")
 
 
+def test_compile_or_eager_without_a_cxx_compiler_warns_once_and_runs_eagerly(monkeypatch, tmp_path):
+    """The real failure, not a mock: inductor pointed at a C++ compiler that does not exist
+    (as on a machine without one); an empty cache, so nothing compiled before can be reused."""
+    import torch._inductor.config as inductor_config
+
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "inductor"))
+    torch._dynamo.reset()
+    f = fast.compile_or_eager(lambda x: torch.tanh(x) * 3.0 + x.exp().sum() - 0.25, name="toy loss")
+    x = torch.linspace(-1.0, 1.0, 5)
+    with inductor_config.patch({"cpp.cxx": ("/nonexistent/g++",)}), warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        got, again = f(x), f(x)
+    ours = [w for w in rec if "torch.compile of toy loss failed" in str(w.message)]
+    assert len(ours) == 1 and issubclass(ours[0].category, RuntimeWarning)
+    assert "C++ compiler" in str(ours[0].message) and not f.is_compiled
+    expect = torch.tanh(x) * 3.0 + x.exp().sum() - 0.25
+    torch.testing.assert_close(got, expect, rtol=0.0, atol=0.0)
+    torch.testing.assert_close(again, expect, rtol=0.0, atol=0.0)
+    torch._dynamo.reset()
+
+
 def test_eager_sac_losses_are_the_agents(tmp_path):
     """The pure losses with the noise drawn outside give SACAgent's numbers exactly: a
     standalone eager update (benchmarks/bench_update.py) equals SACAgent.learn for 4 updates."""
