@@ -51,6 +51,7 @@ from ace_plug.dormancy import GroupLike, ResetGroup
 from integrations.common.agent import Variant, total, variants_help
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
+from integrations.common.fast import adam_step, clear_grads
 from integrations.common.losses import expectile_loss
 from integrations.common.networks import adam, init_weights_, mlp
 from integrations.common.precision import full_precision
@@ -141,9 +142,9 @@ class BACAgent(SACAgent):
                 q_data = self.target_q(batch.obs, batch.actions)
             v = self.v(batch.obs)
         value_loss = expectile_loss(v, q_data, self.cfg.expectile, dim=-1)  # (P,) in a population
-        self.value_opt.zero_grad(set_to_none=True)
+        clear_grads(self.value_opt)
         total(value_loss).backward()
-        self.value_opt.step()
+        adam_step(self.value_opt)
         return {"value_loss": value_loss.detach(), "q_minus_v": (q_data - v.detach()).mean(dim=-1)}
 
     def update(self, buffer: ReplayBuffer) -> dict[str, Any]:

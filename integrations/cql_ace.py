@@ -57,6 +57,7 @@ from integrations.common.agent import Variant, reset_metrics, variants_help
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.datasets import OfflineDataset, load_dataset
+from integrations.common.fast import adam_step, clear_grads
 from integrations.common.loop import print_summary, resolve_device, seed_everything
 from integrations.common.networks import adam, soft_update
 from integrations.common.offline_loop import run_offline
@@ -332,9 +333,9 @@ class CQLAgent(SACBase):
         """
         cfg = self.cfg
         alpha_prime_loss = -0.5 * (alpha_prime * cfg.cql_alpha * (gap - cfg.cql_target_action_gap)).sum()
-        self.alpha_prime_opt.zero_grad(set_to_none=True)
+        clear_grads(self.alpha_prime_opt)
         alpha_prime_loss.backward()
-        self.alpha_prime_opt.step()
+        adam_step(self.alpha_prime_opt)
         return {"alpha_prime": alpha_prime.detach(), "alpha_prime_loss": alpha_prime_loss.detach()}
 
     def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
@@ -352,9 +353,9 @@ class CQLAgent(SACBase):
         critic_loss, metrics = self.critic_loss(q, target, penalty, None if alpha_prime is None else alpha_prime.detach())
         if alpha_prime is not None:
             metrics |= self.lagrange_step(alpha_prime, penalty.gap.detach())
-        self.critic_opt.zero_grad(set_to_none=True)
+        clear_grads(self.critic_opt)
         critic_loss.backward()
-        self.critic_opt.step()
+        adam_step(self.critic_opt)
         log_prob, actor_metrics = self.actor_step(batch)
         metrics |= actor_metrics
         # ACE: right after the actor's step: measure its gradient dormancy (when due) and soft reset (Eq. 4).

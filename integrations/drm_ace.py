@@ -54,6 +54,7 @@ from ace_plug.noise import AwakenSchedule, exploitation_lambda, perturb_factor
 from integrations.common.agent import CausalFlags, DeclaredState, RefitFlags
 from integrations.common.config import flag, parse_config
 from integrations.common.envs import env_suite, make_env
+from integrations.common.fast import adam_step, clear_grads
 from integrations.common.loop import (
     OnlineConfig,
     print_summary,
@@ -76,7 +77,7 @@ from integrations.common.nstep import (
     NStepReplayBuffer,
 )
 from integrations.common.pixels import RandomShift, make_pixel_env
-from integrations.common.precision import autocast_for, check_precision, default_dtype, full_precision
+from integrations.common.precision import autocast_for, default_dtype, full_precision
 
 __all__ = [
     "DrMConfig", "DrMAgent", "Encoder", "activation_dormant_ratio", "clipped_noise_action", "train", "main", "ALGOS",
@@ -266,16 +267,11 @@ class DrMAgent(DeclaredState):
 
     def __init__(self, obs_shape: Sequence[int], action_space: gym.spaces.Box, cfg: DrMConfig,
                  device: torch.device) -> None:
-        if not isinstance(action_space, gym.spaces.Box):
-            raise TypeError(f"DrM needs a continuous Box action space, got {action_space}")
+        self.action_dim = self.check_arguments(action_space, cfg, device, ALGOS)
         if not (np.allclose(action_space.low, -1.0) and np.allclose(action_space.high, 1.0)):
             raise ValueError("DrM acts in [-1, 1]: build the env with make_env(..., normalize_actions=True)")
-        if cfg.algo not in ALGOS:
-            raise ValueError(f"unknown algo {cfg.algo!r}; choose one of {ALGOS}")
         self.cfg, self.device = cfg, device
-        check_precision(cfg.precision, device)  # --precision bf16 on a CPU without AMX: a warning (slower)
         self.pixels = len(obs_shape) == 3
-        self.action_dim = int(np.prod(action_space.shape))
         self.encoder: nn.Module = Encoder(obs_shape).to(device) if self.pixels else nn.Identity()
         repr_dim = self.encoder.repr_dim if self.pixels else int(np.prod(obs_shape))
         self.actor = Actor(repr_dim, self.action_dim, cfg.feature_dim, cfg.hidden).to(device)
@@ -410,9 +406,9 @@ class DrMAgent(DeclaredState):
                 q_data = self.critic(h.detach(), batch.actions).min(dim=0).values
             v = self.value(h.detach())
         value_loss = expectile_loss(v, q_data, cfg.expectile)
-        self.value_opt.zero_grad(set_to_none=True)
+        clear_grads(self.value_opt)
         value_loss.backward()
-        self.value_opt.step()
+        adam_step(self.value_opt)
 
         # critic (and encoder, through it)
         target = self.critic_target_value(batch, next_h, std)
@@ -420,12 +416,12 @@ class DrMAgent(DeclaredState):
             q = self.critic(h, batch.actions)  # (2, B)
         critic_loss = F.mse_loss(q[0], target) + F.mse_loss(q[1], target)
         if self.encoder_opt is not None:
-            self.encoder_opt.zero_grad(set_to_none=True)
-        self.critic_opt.zero_grad(set_to_none=True)
+            clear_grads(self.encoder_opt)
+        clear_grads(self.critic_opt)
         critic_loss.backward()
-        self.critic_opt.step()
+        adam_step(self.critic_opt)
         if self.encoder_opt is not None:
-            self.encoder_opt.step()
+            adam_step(self.encoder_opt)
 
         # actor on detached features
         hd = h.detach()
@@ -433,9 +429,9 @@ class DrMAgent(DeclaredState):
             action = clipped_noise_action(self.actor(hd), std, cfg.std_clip)
             q_pi = self.critic(hd, action)
         actor_loss = -q_pi.min(dim=0).values.mean()
-        self.actor_opt.zero_grad(set_to_none=True)
+        clear_grads(self.actor_opt)
         actor_loss.backward()
-        self.actor_opt.step()
+        adam_step(self.actor_opt)
         event = self.ace.after_actor_backward()  # ACE: the actor's gradient dormancy (ace-drm: every update)
         if event is not None:  # ace-drm: beta is the gradient dormancy degree (Def. 3.2)
             self.beta = event.dormancy

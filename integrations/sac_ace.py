@@ -59,6 +59,7 @@ from integrations.common.agent import (
     ResetFlags,
     Variant,
     ace_preset_fields,
+    build_online_run,
     reset_metrics,
     total,
     variants_help,
@@ -66,10 +67,10 @@ from integrations.common.agent import (
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import Derived, explicit_fields, flag, parse_config
 from integrations.common.envs import env_suite
+from integrations.common.fast import adam_step, clear_grads
 from integrations.common.loop import (
     OnlineConfig,
     RunConfig,
-    online_envs,
     print_summary,
     run_off_policy,
 )
@@ -82,7 +83,7 @@ from integrations.common.networks import (
     init_weights_,
     soft_update,
 )
-from integrations.common.precision import autocast_for, check_precision, default_dtype
+from integrations.common.precision import autocast_for, default_dtype
 from integrations.common.rnd import RND, IntrinsicRewardBuffer
 
 __all__ = [
@@ -241,13 +242,8 @@ class SACBase(DeclaredState, abc.ABC):
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: SACBaseConfig, device: torch.device, *,
                  causal_sample_size: int, causal_interval: int) -> None:
-        if not isinstance(action_space, gym.spaces.Box):
-            raise TypeError(f"{type(self).__name__} needs a continuous Box action space, got {action_space}")
-        if cfg.algo not in self.VARIANTS:
-            raise ValueError(f"unknown algo {cfg.algo!r}; choose one of {tuple(self.VARIANTS)}")
+        action_dim = self.check_arguments(action_space, cfg, device, self.VARIANTS)
         self.cfg, self.device, self.obs_dim = cfg, device, obs_dim
-        check_precision(cfg.precision, device)  # --precision bf16 on a CPU without AMX: a warning (slower)
-        action_dim = int(np.prod(action_space.shape))
         self.action_dim = action_dim
         hidden = (cfg.hidden,) * cfg.layers
         self.actor = SquashedGaussianActor(
@@ -339,9 +335,9 @@ class SACBase(DeclaredState, abc.ABC):
             with frozen(self.critic):  # gradients to the action only, not to the critic's weights
                 q_pi = self.policy_q(batch.obs, pi.action)
         actor_loss = (self.alpha.detach() * log_prob - q_pi).mean(dim=-1)  # (P,) in a population
-        self.actor_opt.zero_grad(set_to_none=True)
+        clear_grads(self.actor_opt)
         total(actor_loss).backward()
-        self.actor_opt.step()
+        adam_step(self.actor_opt)
         self.updates += 1
         # metrics stay tensors: converting them here would force a device sync every update
         return log_prob.detach(), {"actor_loss": actor_loss.detach(), "log_prob": log_prob.detach().mean(dim=-1)}
@@ -352,9 +348,9 @@ class SACBase(DeclaredState, abc.ABC):
         if not self.cfg.autotune_alpha:
             return {}
         alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean(dim=-1)
-        self.alpha_opt.zero_grad(set_to_none=True)
+        clear_grads(self.alpha_opt)
         total(alpha_loss).backward()
-        self.alpha_opt.step()
+        adam_step(self.alpha_opt)
         return {"alpha_loss": alpha_loss.detach()}
 
     # -- reporting and checkpoints --------------------------------------------------
@@ -432,9 +428,9 @@ class SACAgent(SACBase):
         with self.amp():  # --precision bf16: the forward pass; q comes out float32
             q = self.critic(batch.obs, batch.actions)  # (critics, B)
         critic_loss, metrics = self.critic_loss(batch, q, target)
-        self.critic_opt.zero_grad(set_to_none=True)
+        clear_grads(self.critic_opt)
         total(critic_loss).backward()
-        self.critic_opt.step()
+        adam_step(self.critic_opt)
         return metrics
 
     def update(self, buffer: ReplayBuffer) -> dict[str, Any]:
@@ -494,9 +490,8 @@ def build_run(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> tuple[SACAg
     """The agent, training and evaluation envs and replay buffer of one run of seed
     ``cfg.seed`` (the global generators seeded with it first, as the networks' init draws
     from them)."""
-    device, env, eval_env, obs_dim = online_envs(cfg)
-    agent = agent_cls(obs_dim, env.action_space, cfg, device)
-    buffer: ReplayBuffer | IntrinsicRewardBuffer = ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)
+    agent, env, eval_env, replay = build_online_run(agent_cls, cfg)
+    buffer: ReplayBuffer | IntrinsicRewardBuffer = replay
     if getattr(agent, "rnd", None) is not None:
         # RND: sampled batches get r + rnd_coef * r_int(s'); the buffer keeps (and ACE's causal model, fed in
         # agent.observe, sees) the environment's reward only.

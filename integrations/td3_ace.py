@@ -78,14 +78,16 @@ from integrations.common.agent import (
     ResetFlags,
     Variant,
     ace_preset_fields,
+    build_online_run,
     reset_metrics,
     variants_help,
 )
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
-from integrations.common.loop import OnlineConfig, online_envs, print_summary, run_off_policy
+from integrations.common.fast import adam_step, clear_grads
+from integrations.common.loop import OnlineConfig, print_summary, run_off_policy
 from integrations.common.networks import INITS, EnsembleCritic, adam, frozen, init_weights_, mlp, soft_update
-from integrations.common.precision import autocast_for, check_precision, default_dtype, full_precision
+from integrations.common.precision import autocast_for, default_dtype, full_precision
 from integrations.sac_ace import AUTHORS_PRESET
 
 __all__ = [
@@ -202,13 +204,9 @@ class TD3Agent(DeclaredState):
     RNGS: ClassVar[tuple[str, ...]] = ("noise_rng", "smoothing_gen")
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: TD3Config, device: torch.device) -> None:
-        if not isinstance(action_space, gym.spaces.Box):
-            raise TypeError(f"{type(self).__name__} needs a continuous Box action space, got {action_space}")
-        if cfg.algo not in self.VARIANTS:
-            raise ValueError(f"unknown algo {cfg.algo!r}; choose one of {tuple(self.VARIANTS)}")
-        check_precision(cfg.precision, device)
+        action_dim = self.check_arguments(action_space, cfg, device, self.VARIANTS)
         self.cfg, self.device, self.obs_dim = cfg, device, obs_dim
-        self.action_dim = action_dim = int(np.prod(action_space.shape))
+        self.action_dim = action_dim
         hidden = (cfg.hidden,) * cfg.layers
         self.actor = DeterministicActor(obs_dim, action_dim, action_space.low, action_space.high, hidden,
                                         cfg.actor_activation).to(device)
@@ -317,9 +315,9 @@ class TD3Agent(DeclaredState):
         with self.amp():
             q = self.critic(batch.obs, batch.actions)  # (2, B)
         critic_loss = ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum()
-        self.critic_opt.zero_grad(set_to_none=True)
+        clear_grads(self.critic_opt)
         critic_loss.backward()
-        self.critic_opt.step()
+        adam_step(self.critic_opt)
         return {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
 
     def actor_step(self, batch: Batch) -> dict[str, Any]:
@@ -328,9 +326,9 @@ class TD3Agent(DeclaredState):
         with self.amp(), frozen(self.critic):  # gradients to the action only, not to the critic's weights
             q = self.critic(batch.obs, self.actor(batch.obs), members=first)[0]
         actor_loss = -q.mean()
-        self.actor_opt.zero_grad(set_to_none=True)
+        clear_grads(self.actor_opt)
         actor_loss.backward()
-        self.actor_opt.step()
+        adam_step(self.actor_opt)
         self.updates += 1
         return {"actor_loss": actor_loss.detach()}
 
@@ -381,9 +379,7 @@ def train(cfg: TD3Config) -> dict[str, Any]:
                         batch_size=64, causal_sample_size=500, causal_interval=500, out="runs/demo"))
     """
     with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
-        device, env, eval_env, obs_dim = online_envs(cfg)
-        agent = TD3Agent(obs_dim, env.action_space, cfg, device)
-        buffer = ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)
+        agent, env, eval_env, buffer = build_online_run(TD3Agent, cfg)
         with closing(agent), closing(env), closing(eval_env):
             return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent}
 

@@ -25,7 +25,8 @@ reset). :data:`LOGGED_KEYS` lists them.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple
 
@@ -34,11 +35,12 @@ import torch
 from ace_plug import ACESettings
 from ace_plug.dormancy import ResetEvent
 from ace_plug.settings import RESET_INITS, preset_values
+from integrations.common.buffer import ReplayBuffer
 from integrations.common.config import Derived, flag
 
 __all__ = [
     "CausalFlags", "RefitFlags", "ResetFlags", "Variant", "variants_help", "reset_metrics", "total", "ace_preset_fields",
-    "DeclaredState", "LOGGED_KEYS", "RESET_INITS",
+    "DeclaredState", "LOGGED_KEYS", "RESET_INITS", "build_online_run",
 ]
 
 #: ACE's keys in the training logs (see the module docstring); the reports read these only.
@@ -249,6 +251,21 @@ class DeclaredState:
         self.ace.load_state_dict(state["ace"])
         self.load_extra_state(state)
 
+    def check_arguments(self, action_space: Any, cfg: Any, device: torch.device, algos: Collection[str]) -> int:
+        """The checks every agent's constructor makes, with errors naming the problem: a
+        bounded ``Box`` action space, ``cfg.algo`` one of ``algos``, ``--precision`` usable
+        on ``device`` (bf16 without AMX: a warning). Returns ``dim A``."""
+        import gymnasium as gym
+
+        from integrations.common.precision import check_precision
+
+        if not isinstance(action_space, gym.spaces.Box):
+            raise TypeError(f"{type(self).__name__} needs a continuous Box action space, got {action_space}")
+        if cfg.algo not in algos:
+            raise ValueError(f"unknown algo {cfg.algo!r}; choose one of {tuple(algos)}")
+        check_precision(cfg.precision, device)  # --precision bf16 on a CPU without AMX: a warning (slower)
+        return int(math.prod(action_space.shape))
+
     def extra_state(self) -> dict[str, Any]:
         """State the tables cannot declare (default none)."""
         return {}
@@ -266,6 +283,19 @@ class DeclaredState:
     def own_progress(self) -> dict[str, Any]:
         """The agent's own numbers for the progress row (the temperature, the noise std)."""
         return {}
+
+
+def build_online_run(agent_cls: Callable[..., Any], cfg: Any) -> tuple[Any, Any, Any, ReplayBuffer]:
+    """The agent, training and evaluation envs and replay buffer of one online run of seed
+    ``cfg.seed``: the envs and device of :func:`integrations.common.loop.online_envs` (the
+    global generators seeded first: the networks' init draws from them), then
+    ``agent_cls(obs_dim, action_space, cfg, device)`` and a :class:`ReplayBuffer` of
+    ``cfg.buffer_size`` seeded with ``cfg.seed``."""
+    from integrations.common.loop import online_envs
+
+    device, env, eval_env, obs_dim = online_envs(cfg)
+    agent = agent_cls(obs_dim, env.action_space, cfg, device)
+    return agent, env, eval_env, ReplayBuffer(obs_dim, agent.action_dim, cfg.buffer_size, seed=cfg.seed)
 
 
 def _rng_state(rng: Any) -> Any:

@@ -36,7 +36,7 @@ from ace_plug.entropy import causal_log_prob
 from integrations.common.networks import SquashedGaussianActor
 
 __all__ = [
-    "fused_adam", "FusedAdamStep", "zero_grad_", "compile_or_eager", "CompiledOrEager", "polyak_", "matmul_rate", "update_flops", "mlp_flops",
+    "fused_adam", "FusedAdamStep", "zero_grad_", "adam_step", "clear_grads", "compile_or_eager", "CompiledOrEager", "polyak_", "matmul_rate", "update_flops", "mlp_flops",
     "sac_target_value", "sac_critic_loss", "sac_actor_loss", "COMPILE_MODES",
 ]
 
@@ -69,6 +69,11 @@ def fused_adam(params: Iterable[torch.Tensor], lr: float, **kwargs: Any) -> torc
         except (RuntimeError, ValueError):  # no fused kernel for this device / dtype
             pass
     return torch.optim.Adam(params, lr=lr, **kwargs)
+
+
+#: torch's fused Adam kernel (``torch._fused_adam_``, CPU since torch 2.4): without it every
+#: step goes through ``opt.step()``.
+_HAS_FUSED_KERNEL: bool = hasattr(torch, "_fused_adam_") and hasattr(torch, "_foreach_add_")
 
 
 def _step_hooks_registered(opt: torch.optim.Optimizer) -> bool:
@@ -114,7 +119,7 @@ class FusedAdamStep:
 
     def __call__(self) -> None:
         opt = self.opt
-        if (not isinstance(opt, torch.optim.Adam) or _step_hooks_registered(opt)
+        if (not _HAS_FUSED_KERNEL or not isinstance(opt, torch.optim.Adam) or _step_hooks_registered(opt)
                 or getattr(opt, "grad_scale", None) is not None or getattr(opt, "found_inf", None) is not None):
             opt.step()
             return
@@ -152,6 +157,21 @@ def zero_grad_(params: Iterable[torch.Tensor]) -> None:
     """
     for p in params:
         p.grad = None
+
+
+def adam_step(opt: torch.optim.Optimizer) -> None:
+    """``opt.step()`` through :class:`FusedAdamStep` (the direct fused kernel where it
+    applies, ``opt.step()`` otherwise): what the agents call after each backward. It reads
+    the optimiser it is given at every call, so an agent whose optimiser attribute is
+    replaced (a ``--population``'s fused optimiser) steps the new one."""
+    FusedAdamStep(opt)()
+
+
+def clear_grads(opt: torch.optim.Optimizer) -> None:
+    """``opt.zero_grad(set_to_none=True)`` without its Python overhead (:func:`zero_grad_`
+    of every parameter of ``opt``)."""
+    for group in opt.param_groups:
+        zero_grad_(group["params"])
 
 
 class CompiledOrEager:
