@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from integrations.common import fast
-from integrations.common.networks import EnsembleCritic, SquashedGaussianActor, frozen
+from integrations.common.networks import EnsembleCritic, SquashedGaussianActor, adam, frozen
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,7 +37,7 @@ def test_fused_adam_matches_the_loop_adam(dtype, tol):
     ref = [nn.Parameter(t.clone()) for t in init]
     fus = [nn.Parameter(t.clone()) for t in init]
     opt_ref = torch.optim.Adam(ref, lr=1e-2, foreach=False)
-    opt_fus = fast.fused_adam(fus, lr=1e-2)
+    opt_fus = adam(fus, lr=1e-2)
     assert opt_fus.defaults["fused"]
     for grads in _grads(0, shapes, dtype, 20):
         for p, q, g in zip(ref, fus, grads, strict=True):
@@ -51,7 +51,7 @@ def test_fused_adam_matches_the_loop_adam(dtype, tol):
 
 
 def test_fused_adam_falls_back_for_parameters_without_a_kernel():
-    opt = fast.fused_adam([torch.zeros(2, dtype=torch.int64)], lr=0.1)
+    opt = adam([torch.zeros(2, dtype=torch.int64)], lr=0.1)
     assert not opt.defaults.get("fused")
 
 

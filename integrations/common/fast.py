@@ -22,7 +22,6 @@ core does in well under a millisecond. What helps, measured by ``benchmarks/benc
 from __future__ import annotations
 
 import functools
-import inspect
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -36,39 +35,13 @@ from ace_plug.entropy import causal_log_prob
 from integrations.common.networks import SquashedGaussianActor
 
 __all__ = [
-    "fused_adam", "FusedAdamStep", "zero_grad_", "adam_step", "clear_grads", "compile_or_eager", "CompiledOrEager", "polyak_", "matmul_rate", "update_flops", "mlp_flops",
+    "FusedAdamStep", "zero_grad_", "adam_step", "clear_grads", "compile_or_eager", "CompiledOrEager", "polyak_", "matmul_rate", "update_flops", "mlp_flops",
     "sac_target_value", "sac_critic_loss", "sac_actor_loss", "COMPILE_MODES",
 ]
 
 #: ``torch.compile`` modes :func:`compile_or_eager` accepts (``None``: torch's default).
 COMPILE_MODES: tuple[str | None, ...] = (None, "default", "reduce-overhead", "max-autotune",
                                          "max-autotune-no-cudagraphs")
-
-_ADAM_HAS_FUSED = "fused" in inspect.signature(torch.optim.Adam).parameters
-
-
-def fused_adam(params: Iterable[torch.Tensor], lr: float, **kwargs: Any) -> torch.optim.Adam:
-    """``torch.optim.Adam(params, lr, fused=True)``, or the default (foreach) Adam where this
-    torch has no fused kernel for the parameters (torch < 2.4 on a CPU, a non-floating
-    parameter, a device without one). Both follow the same update rule and keep the same
-    state (a checkpoint of one loads into the other); they agree to rounding
-    (``tests/test_fast.py``: float64 within 1e-12, float32 within 1e-6 after 20 steps).
-
-    Example:
-        >>> w = nn.Parameter(torch.ones(3))
-        >>> opt = fused_adam([w], lr=0.1)
-        >>> w.grad = torch.ones(3)
-        >>> opt.step()
-        >>> [round(float(x), 4) for x in w.detach()], opt.defaults["fused"]
-        ([0.9, 0.9, 0.9], True)
-    """
-    params = list(params)
-    if _ADAM_HAS_FUSED and params and all(p.is_floating_point() for p in params):
-        try:
-            return torch.optim.Adam(params, lr=lr, fused=True, **kwargs)
-        except (RuntimeError, ValueError):  # no fused kernel for this device / dtype
-            pass
-    return torch.optim.Adam(params, lr=lr, **kwargs)
 
 
 #: torch's fused Adam kernel (``torch._fused_adam_``, CPU since torch 2.4): without it every
@@ -98,8 +71,9 @@ class FusedAdamStep:
     has no state yet (its first step initialises it).
 
     Example:
+        >>> from integrations.common.networks import adam
         >>> w = nn.Parameter(torch.ones(3))
-        >>> step = FusedAdamStep(fused_adam([w], lr=0.1))
+        >>> step = FusedAdamStep(adam([w], lr=0.1))
         >>> for _ in range(2):
         ...     w.grad = torch.ones(3)
         ...     step()
