@@ -13,7 +13,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-__all__ = ["Batch", "ReplayBuffer"]
+__all__ = ["Batch", "ReplayBuffer", "BATCH_FIELDS", "as_batch_tensor"]
 
 
 def as_batch_tensor(array: npt.ArrayLike, device: torch.device | str = "cpu") -> torch.Tensor:
@@ -40,7 +40,8 @@ class Batch(NamedTuple):
     truncated: torch.Tensor
 
 
-_FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
+#: The stored fields, in :class:`Batch`'s order.
+BATCH_FIELDS: tuple[str, ...] = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
 
 
 class ReplayBuffer:
@@ -119,11 +120,11 @@ class ReplayBuffer:
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         idx = self.rng.integers(0, self.size, size=batch_size)
-        return Batch(*(as_batch_tensor(getattr(self, f)[idx], device) for f in _FIELDS))
+        return Batch(*(as_batch_tensor(getattr(self, f)[idx], device) for f in BATCH_FIELDS))
 
     def state_dict(self) -> dict[str, Any]:
         """The stored transitions (filled part only), position and RNG state."""
-        state: dict[str, Any] = {f: getattr(self, f)[: self.size].copy() for f in _FIELDS}
+        state: dict[str, Any] = {f: getattr(self, f)[: self.size].copy() for f in BATCH_FIELDS}
         state.update(pos=self.pos, size=self.size, capacity=self.capacity, rng=self.rng.bit_generator.state)
         return state
 
@@ -139,12 +140,12 @@ class ReplayBuffer:
         size, pos = int(state["size"]), int(state["pos"])
         if not (0 <= size <= self.capacity and 0 <= pos < self.capacity):
             raise ValueError(f"checkpoint buffer has size {size} and position {pos} for a capacity of {self.capacity}")
-        for f in _FIELDS:
+        for f in BATCH_FIELDS:
             value = np.asarray(state[f])
             want = (size, *getattr(self, f).shape[1:])
             if value.shape != want:
                 raise ValueError(f"checkpoint buffer field {f!r} has shape {value.shape}, this buffer needs {want}")
-        for f in _FIELDS:
+        for f in BATCH_FIELDS:
             getattr(self, f)[:size] = state[f]
         self.pos, self.size = int(state["pos"]), size
         self.rng.bit_generator.state = state["rng"]

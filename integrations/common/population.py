@@ -49,7 +49,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from integrations.common.buffer import Batch, ReplayBuffer
+from integrations.common.buffer import BATCH_FIELDS, Batch, ReplayBuffer, as_batch_tensor
 from integrations.common.networks import EnsembleLinear
 
 __all__ = [
@@ -404,17 +404,48 @@ class PopulationACE:
 
 class PopulationBuffer:
     """The members' replay buffers sampled together: ``sample`` draws each member's minibatch
-    from its own buffer (its own generator, as a ``P = 1`` run) and stacks them ``(P, B, .)``."""
+    indices from its own buffer's generator (as a ``P = 1`` run draws them) and returns the
+    stacked batch ``(P, B, .)``.
+
+    When the members' buffers are plain :class:`ReplayBuffer` s of one shape, their storage
+    is moved into one ``(P, capacity, .)`` array per field, each member's buffer keeping a
+    view of its row (so its ``add``, ``state_dict`` and ``load_state_dict`` work unchanged):
+    a sample is then one gather per field for all members, not ``P`` gathers and a stack.
+    Other buffers (RND's :class:`~integrations.common.rnd.IntrinsicRewardBuffer`) are
+    sampled one by one and stacked.
+    """
 
     def __init__(self, buffers: Sequence[ReplayBuffer]) -> None:
         self.buffers = list(buffers)
+        self.stacked: dict[str, np.ndarray[Any, Any]] | None = None
+        shapes = {(b.capacity, b.obs_dim, b.action_dim, b.obs_dtype) for b in self.buffers if type(b) is ReplayBuffer}
+        if len(shapes) == 1 and all(type(b) is ReplayBuffer for b in self.buffers):
+            self.stacked = {}
+            for f in BATCH_FIELDS:
+                first = getattr(self.buffers[0], f)
+                stacked = np.zeros((len(self.buffers), *first.shape), dtype=first.dtype)
+                for k, b in enumerate(self.buffers):  # one member's copy at a time: the peak is one buffer more
+                    stacked[k] = getattr(b, f)
+                    setattr(b, f, stacked[k])
+                self.stacked[f] = stacked
+            #: member k's row r is row k * capacity + r of each field's (P * capacity, .) view
+            self._offsets = (np.arange(len(self.buffers)) * self.buffers[0].capacity)[:, None]
+            self._flat = {f: a.reshape(-1, *a.shape[2:]) for f, a in self.stacked.items()}
 
     def __len__(self) -> int:
         return min(len(b) for b in self.buffers)
 
     def sample(self, batch_size: int, device: torch.device | str = "cpu") -> Batch:
-        batches = [b.sample(batch_size, device) for b in self.buffers]
-        return Batch(*(torch.stack(parts) for parts in zip(*batches, strict=True)))
+        if self.stacked is None:
+            batches = [b.sample(batch_size, device) for b in self.buffers]
+            return Batch(*(torch.stack(parts) for parts in zip(*batches, strict=True)))
+        if any(b.size == 0 for b in self.buffers):
+            raise ValueError("cannot sample from an empty replay buffer")
+        idx = np.stack([b.rng.integers(0, b.size, size=batch_size) for b in self.buffers])  # ReplayBuffer.sample's draw
+        flat = (idx + self._offsets).ravel()
+        p = len(self.buffers)
+        return Batch(*(as_batch_tensor(self._flat[f].take(flat, axis=0).reshape(p, batch_size, *self._flat[f].shape[1:]),
+                                       device) for f in BATCH_FIELDS))
 
 
 def split_metrics(metrics: dict[str, Any], population: int) -> list[dict[str, Any]]:
