@@ -350,7 +350,7 @@ class ACE:
     def reset_progress(self) -> dict[str, Any]:
         """``resets`` (soft resets so far) and ``reset/last_eta`` (the last one's eta, nan
         before one), for an agent's training log: a plot finds the resets where the count
-        rises (:func:`integrations.common.plots.reset_points`); empty without the reset piece."""
+        rises (:func:`integrations.analysis.plots.reset_points`); empty without the reset piece."""
         if self.ace_reset is None:
             return {}
         events = self.ace_reset.history

@@ -10,7 +10,7 @@ tolerance, so no action caused it), the causal fits by outcome (the last ``train
 ``|w_i - 1|`` of any logged causal weight, and, for each pair of arms given with ``--same``,
 the seeds whose episode logs (step, return, length, success of every training episode) are
 identical: equal outcomes, not necessarily equal trajectories. The study report
-(``integrations.common.report``) scores evaluations; this reads the training logs.
+(``integrations.analysis.report``) scores evaluations; this reads the training logs.
 """
 
 from __future__ import annotations

@@ -12,8 +12,8 @@ algorithm; each is its module's ``main``, so the flags and their ``--help`` are 
 ``ace-cql``                   ``python -m integrations.cql_ace``
 ``ace-make-dataset``          ``python -m integrations.make_dataset``
 ``ace-study``                 ``python -m integrations.study``
-``ace-report``                ``python -m integrations.common.report``
-``ace-plot``                  ``python -m integrations.common.plot_run``
+``ace-report``                ``python -m integrations.analysis.report``
+``ace-plot``                  ``python -m integrations.analysis.plot_run``
 ============================  ==========================================
 
 The installer's wrapper calls ``sys.exit(command())``: an agent's ``main`` returns its run
@@ -41,8 +41,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "ace-cql": ("integrations.cql_ace", "main"),
     "ace-make-dataset": ("integrations.make_dataset", "main"),
     "ace-study": ("integrations.study", "main"),
-    "ace-report": ("integrations.common.report", "_main"),
-    "ace-plot": ("integrations.common.plots", "main"),
+    "ace-report": ("integrations.analysis.report", "_main"),
+    "ace-plot": ("integrations.analysis.plots", "main"),
 }
 
 
@@ -105,10 +105,10 @@ def study(argv: Sequence[str] | None = None) -> int:
 
 
 def report(argv: Sequence[str] | None = None) -> int:
-    """``ace-report``: a study's report rebuilt from its run folders (:mod:`integrations.common.report`)."""
+    """``ace-report``: a study's report rebuilt from its run folders (:mod:`integrations.analysis.report`)."""
     return _run("ace-report", argv)
 
 
 def plot(argv: Sequence[str] | None = None) -> int:
-    """``ace-plot``: a run folder's figures redrawn (:mod:`integrations.common.plot_run`)."""
+    """``ace-plot``: a run folder's figures redrawn (:mod:`integrations.analysis.plot_run`)."""
     return _run("ace-plot", argv)

@@ -41,7 +41,7 @@ Backends (``--backend``):
 
 Every evaluation is printed as it is logged (``[ace Hopper-v5 seed 0] step 10,000:
 return 512.3``). The report (``<name>.md``, ``<name>.csv``, plots in ``--results``) is
-:func:`integrations.common.report.write_report` over the run folders, the same for both
+:func:`integrations.analysis.report.write_report` over the run folders, the same for both
 backends (``--ref``, ``--compare``, ``--report-only``).
 
 The agents come from tables, not from a list kept here: :data:`AGENT_SCRIPTS` names each
@@ -86,8 +86,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from integrations.analysis.logs import env_slug  # one folder naming for runs and their report
 from integrations.cli import prog
-from integrations.common.report import env_slug  # one folder naming for runs and their report
 
 __all__ = [
     "AgentSpec", "AGENT_SCRIPTS", "agent_table", "Run", "Study", "EnvSettings", "env_slug", "plan_runs",
@@ -1083,7 +1083,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, list[str
     p.add_argument("--search", choices=("optuna",), default=None, help="ray: hyperparameter search instead of a grid")
     p.add_argument("--num-samples", type=int, default=8, help="search: trials per (env, algo)")
     p.add_argument("--space", nargs="+", default=[], help="search: key=low:high[:log] agent settings")
-    p.add_argument("--ref", nargs="+", default=[], help="report: reference returns (see integrations.common.report)")
+    p.add_argument("--ref", nargs="+", default=[], help="report: reference returns (see integrations.analysis.report)")
     p.add_argument("--compare", nargs="+", default=[], help="report: pairs X:Y for P(X > Y), e.g. ace:sac")
     p.add_argument("--report-only", action="store_true", help="only report the runs already in --out")
     p.add_argument("--dry-run", action="store_true", help="print the runs' commands and exit")
@@ -1125,13 +1125,14 @@ def build_study(args: argparse.Namespace, passthrough: Sequence[str]) -> Study:
 
 
 def write_study_report(study: Study, args: argparse.Namespace, header: str) -> Path | None:
-    """The report over the run folders (:func:`integrations.common.report.write_report`)."""
+    """The report over the run folders (:func:`integrations.analysis.report.write_report`)."""
     results = args.results or study.root
     results.mkdir(parents=True, exist_ok=True)
     try:
-        from integrations.common.report import parse_compare, parse_refs, write_report
+        from integrations.analysis.report import parse_compare, write_report
+        from integrations.analysis.scores import parse_refs
     except ImportError as exc:
-        print(f"no report: integrations.common.report is not available ({exc})", file=sys.stderr)
+        print(f"no report: integrations.analysis.report is not available ({exc})", file=sys.stderr)
         return None
     try:
         write_report(study.root, results, name=args.name, refs=parse_refs(args.ref) if args.ref else None,

@@ -1,4 +1,4 @@
-"""The study's mechanism figures (integrations/common/mechanism.py): values by hand."""
+"""The study's mechanism figures (integrations/analysis/mechanism.py): values by hand."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from integrations.common.mechanism import causal_weight_curves, dormancy_curves, main, mechanism_figure
-from integrations.common.report import find_runs
+from integrations.analysis.logs import find_runs
+from integrations.analysis.mechanism import causal_weight_curves, dormancy_curves, main, mechanism_figure
 
 
 def _run(root: Path, algo: str, seed: int, rows: list[dict[str, float]]) -> None:

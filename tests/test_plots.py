@@ -1,4 +1,4 @@
-"""The end-of-run figures (integrations.common.plots) on a synthetic run directory: what they
+"""The end-of-run figures (integrations.analysis.plots) on a synthetic run directory: what they
 draw (axis labels, lines, heatmap shape, reset and fit markers at the logged steps)."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import pytest
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from integrations.common import plots as P  # noqa: E402
+from integrations.analysis import plots as P  # noqa: E402
 from integrations.common.runlog import read_csv  # noqa: E402
 
 NAN = math.nan

@@ -17,6 +17,7 @@ import pytest
 import torch
 from torch import nn
 
+from integrations.analysis.logs import find_runs
 from integrations.common.networks import EnsembleCritic, SquashedGaussianActor
 from integrations.common.population import (
     PopulationAdam,
@@ -26,7 +27,6 @@ from integrations.common.population import (
     split_metrics,
     stack_modules,
 )
-from integrations.common.report import find_runs
 from integrations.sac_ace import SACConfig, train
 
 TINY = dict(env="Pendulum-v1", hidden=32, batch_size=32, causal_sample_size=100, causal_interval=100,

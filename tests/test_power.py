@@ -1,4 +1,4 @@
-"""The power tool (integrations/common/power.py) against scipy's noncentral t and by hand."""
+"""The power tool (integrations/analysis/power.py) against scipy's noncentral t and by hand."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from integrations.common.power import minimum_detectable_effect, power_table, seed_spread, seeds_for_effect
-from integrations.common.report import find_runs
+from integrations.analysis.logs import find_runs
+from integrations.analysis.power import minimum_detectable_effect, power_table, seed_spread, seeds_for_effect
 
 
 def _power_unpaired(n: int, d: float, alpha: float = 0.05) -> float:

@@ -1,4 +1,4 @@
-"""The study report (integrations/common/report.py): statistics against hand computations,
+"""The study report (integrations/analysis/: stats, logs, scores, report): statistics against hand computations,
 scipy and rliable, and a report built from a tiny fake run folder written here."""
 
 from __future__ import annotations
@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from integrations.common import report as rp
+from integrations.analysis import logs, markdown, report_plots, scores
+from integrations.analysis import report as rp
+from integrations.analysis import stats as st
 
 REPS = 200
 
@@ -25,32 +27,32 @@ def test_iqm_uses_scipys_whole_value_trimming() -> None:
     # N = 6: int(0.25 * 6) = 1 value cut at each end -> mean(1, 2, 4, 8) = 3.75; a fractional
     # trimming (1.5 values per end) would give (0.5*1 + 2 + 4 + 0.5*8) / 3 = 3.5.
     x = [0, 1, 2, 4, 8, 50]
-    assert rp.iqm(x) == pytest.approx(3.75)
-    assert rp.iqm(x) == pytest.approx(scipy.stats.trim_mean(x, 0.25))
+    assert st.iqm(x) == pytest.approx(3.75)
+    assert st.iqm(x) == pytest.approx(scipy.stats.trim_mean(x, 0.25))
     # N = 10 -> 2 cut per end: mean(3, 4, 6, 7, 8, 9)
     y = np.array([[1, 2, 3, 4, 100], [6, 7, 8, 9, 10]], dtype=float)
-    assert rp.iqm(y) == pytest.approx(37 / 6)
-    assert rp.iqm(y) == pytest.approx(scipy.stats.trim_mean(y, 0.25, axis=None))
+    assert st.iqm(y) == pytest.approx(37 / 6)
+    assert st.iqm(y) == pytest.approx(scipy.stats.trim_mean(y, 0.25, axis=None))
 
 
 def test_mean_median_and_optimality_gap_by_hand() -> None:
     s = np.array([[0.0, 1.0, 10.0], [2.0, 3.0, 20.0]])  # task means 1, 2, 15
-    assert rp.aggregate_mean(s) == pytest.approx(6.0)
-    assert rp.aggregate_median(s) == pytest.approx(2.0)
+    assert st.aggregate_mean(s) == pytest.approx(6.0)
+    assert st.aggregate_median(s) == pytest.approx(2.0)
     g = np.array([[0.5, 1.2], [0.9, 0.1]])  # min(., 1): 0.5, 1, 0.9, 0.1 -> mean 0.625
-    assert rp.optimality_gap(g) == pytest.approx(0.375)
-    assert rp.optimality_gap(g, gamma=0.5) == pytest.approx(0.5 - (0.5 + 0.5 + 0.5 + 0.1) / 4)
+    assert st.optimality_gap(g) == pytest.approx(0.375)
+    assert st.optimality_gap(g, gamma=0.5) == pytest.approx(0.5 - (0.5 + 0.5 + 0.5 + 0.1) / 4)
 
 
 def test_metrics_equal_rliables() -> None:
     metrics = pytest.importorskip("rliable.metrics")
     s = np.random.default_rng(3).normal(0.5, 0.4, size=(7, 4))
-    assert rp.iqm(s) == pytest.approx(metrics.aggregate_iqm(s))
-    assert rp.aggregate_mean(s) == pytest.approx(metrics.aggregate_mean(s))
-    assert rp.aggregate_median(s) == pytest.approx(metrics.aggregate_median(s))
-    assert rp.optimality_gap(s) == pytest.approx(metrics.aggregate_optimality_gap(s))
+    assert st.iqm(s) == pytest.approx(metrics.aggregate_iqm(s))
+    assert st.aggregate_mean(s) == pytest.approx(metrics.aggregate_mean(s))
+    assert st.aggregate_median(s) == pytest.approx(metrics.aggregate_median(s))
+    assert st.optimality_gap(s) == pytest.approx(metrics.aggregate_optimality_gap(s))
     x, y = s[:, :3], np.round(s[:5, 1:] * 2) / 2  # ties included
-    assert rp.probability_of_improvement(x, y) == pytest.approx(metrics.probability_of_improvement(x, y))
+    assert st.probability_of_improvement(x, y) == pytest.approx(metrics.probability_of_improvement(x, y))
 
 
 def test_probability_of_improvement_by_hand() -> None:
@@ -58,26 +60,26 @@ def test_probability_of_improvement_by_hand() -> None:
     # task 2: X never beats Y -> 0; mean over tasks 0.375
     x = np.array([[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
     y = np.array([[2.0, 1.0], [0.0, 1.0]])
-    assert rp.probability_of_improvement(x[:, 0], y[:, 0]) == pytest.approx(0.75)
-    assert rp.probability_of_improvement(x, y) == pytest.approx(0.375)
-    assert rp.probability_of_improvement(y, x) == pytest.approx(1 - 0.375)
-    assert rp.probability_of_improvement(x, x) == pytest.approx(0.5)
+    assert st.probability_of_improvement(x[:, 0], y[:, 0]) == pytest.approx(0.75)
+    assert st.probability_of_improvement(x, y) == pytest.approx(0.375)
+    assert st.probability_of_improvement(y, x) == pytest.approx(1 - 0.375)
+    assert st.probability_of_improvement(x, x) == pytest.approx(0.5)
     with pytest.raises(ValueError, match="same tasks"):
-        rp.probability_of_improvement(x, y[:, :1])
-    iv = rp.probability_of_improvement_interval([5.0, 6.0, 7.0], [1.0, 2.0], reps=REPS)
+        st.probability_of_improvement(x, y[:, :1])
+    iv = st.probability_of_improvement_interval([5.0, 6.0, 7.0], [1.0, 2.0], reps=REPS)
     assert (iv.point, iv.low, iv.high) == (1.0, 1.0, 1.0)
-    iv = rp.probability_of_improvement_interval(x, y, reps=REPS)
+    iv = st.probability_of_improvement_interval(x, y, reps=REPS)
     assert iv.contains(0.375) and iv.low < iv.high
 
 
 def test_probability_of_improvement_over_tasks_with_different_runs() -> None:
     xs = [np.array([1.0, 2.0, 3.0]), np.array([0.0])]
     ys = [np.array([2.0, 0.0]), np.array([1.0, 1.0, -1.0])]  # task 2: 0 beats -1 only -> 1/3
-    iv = rp.probability_of_improvement_tasks(xs, ys, reps=REPS)
+    iv = st.probability_of_improvement_tasks(xs, ys, reps=REPS)
     assert iv.point == pytest.approx((0.75 + 1 / 3) / 2)
     assert iv.low <= iv.point <= iv.high
     with pytest.raises(ValueError, match="same non-zero number of tasks"):
-        rp.probability_of_improvement_tasks(xs, ys[:1])
+        st.probability_of_improvement_tasks(xs, ys[:1])
 
 
 def test_intervals_agree_with_rliables_bootstrap() -> None:
@@ -101,7 +103,7 @@ def test_intervals_agree_with_rliables_bootstrap() -> None:
             {"a": s}, lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)]), reps=2000)
     finally:
         np.random.set_state(state)
-    ours = rp.interval_estimates(s, ("iqm", "mean"), reps=2000, seed=0)
+    ours = st.interval_estimates(s, ("iqm", "mean"), reps=2000, seed=0)
     for i, m in enumerate(("iqm", "mean")):
         width = ours[m].high - ours[m].low
         assert ours[m].low == pytest.approx(ci["a"][0, i], abs=0.1 * width)
@@ -113,8 +115,8 @@ def test_interval_contains_point_and_shrinks_with_more_seeds() -> None:
     widths = []
     for n in (5, 80):
         s = rng.normal(0.5, 0.2, size=(n, 3))
-        stats = rp.interval_estimates(s, reps=REPS, seed=1)
-        for m in rp.METRICS:
+        stats = st.interval_estimates(s, reps=REPS, seed=1)
+        for m in st.METRICS:
             assert stats[m].contains(stats[m].point), (n, m, stats[m])
         widths.append(stats["iqm"].high - stats["iqm"].low)
     assert widths[1] < widths[0] / 2
@@ -122,7 +124,7 @@ def test_interval_contains_point_and_shrinks_with_more_seeds() -> None:
 
 def test_bootstrap_interval_of_the_mean_matches_the_normal_approximation() -> None:
     s = np.random.default_rng(5).normal(0.0, 1.0, size=(400, 1))
-    iv = rp.interval_estimates(s, ("mean",), reps=2000, seed=0)["mean"]
+    iv = st.interval_estimates(s, ("mean",), reps=2000, seed=0)["mean"]
     half = 1.96 * s.std(ddof=0) / math.sqrt(len(s))
     assert (iv.high - iv.low) / 2 == pytest.approx(half, rel=0.1)
     assert (iv.high + iv.low) / 2 == pytest.approx(s.mean(), abs=0.2 * half)
@@ -132,42 +134,42 @@ def test_bootstrap_is_stratified_by_task_and_seeded() -> None:
     # task 0 always scores 0 and task 1 always 1: resampling runs within each task keeps the
     # mean at exactly 0.5 (pooling runs across tasks would not).
     s = np.column_stack([np.zeros(6), np.ones(6)])
-    stats = rp.interval_estimates(s, ("mean", "iqm"), reps=REPS)
+    stats = st.interval_estimates(s, ("mean", "iqm"), reps=REPS)
     assert (stats["mean"].low, stats["mean"].high) == (0.5, 0.5)
-    boot = rp.stratified_bootstrap(np.arange(12.0).reshape(6, 2), reps=50, seed=7)
+    boot = st.stratified_bootstrap(np.arange(12.0).reshape(6, 2), reps=50, seed=7)
     assert boot.shape == (50, 6, 2)
     assert set(np.unique(boot[..., 0])) <= set(range(0, 12, 2))  # task 0 draws only task 0's runs
-    np.testing.assert_array_equal(boot, rp.stratified_bootstrap(np.arange(12.0).reshape(6, 2), reps=50, seed=7))
-    assert not np.array_equal(boot, rp.stratified_bootstrap(np.arange(12.0).reshape(6, 2), reps=50, seed=8))
+    np.testing.assert_array_equal(boot, st.stratified_bootstrap(np.arange(12.0).reshape(6, 2), reps=50, seed=7))
+    assert not np.array_equal(boot, st.stratified_bootstrap(np.arange(12.0).reshape(6, 2), reps=50, seed=8))
 
 
 def test_aggregate_and_bad_scores() -> None:
-    out = rp.aggregate({"a": np.ones((3, 2)), "b": np.zeros((5, 2))}, reps=REPS)
-    assert out["a"]["iqm"] == rp.Interval(1.0, 1.0, 1.0)
-    assert out["b"]["optimality_gap"] == rp.Interval(1.0, 1.0, 1.0)
+    out = st.aggregate({"a": np.ones((3, 2)), "b": np.zeros((5, 2))}, reps=REPS)
+    assert out["a"]["iqm"] == st.Interval(1.0, 1.0, 1.0)
+    assert out["b"]["optimality_gap"] == st.Interval(1.0, 1.0, 1.0)
     with pytest.raises(ValueError, match="non-finite"):
-        rp.iqm([1.0, math.nan])
+        st.iqm([1.0, math.nan])
     with pytest.raises(ValueError, match="empty"):
-        rp.aggregate({})
+        st.aggregate({})
     with pytest.raises(ValueError, match="unknown metric"):
-        rp.interval_estimates(np.ones((2, 2)), ("best",))
+        st.interval_estimates(np.ones((2, 2)), ("best",))
 
 
 def test_iqm_curve_and_performance_profile() -> None:
     curves = np.stack([np.linspace(0, 1, 5) + i for i in range(4)])[:, None, :]  # (4 runs, 1 task, 5 steps)
-    point, low, high = rp.iqm_curve(curves, reps=REPS)
+    point, low, high = st.iqm_curve(curves, reps=REPS)
     np.testing.assert_allclose(point, np.linspace(0, 1, 5) + 1.5)  # IQM of {0,1,2,3}+c: mean(1, 2) + c
     assert np.all(low <= point) and np.all(point <= high)
     # the curve's bands are the per-step intervals of the same resampled runs
     rng = np.random.default_rng(2)
     noisy = rng.normal(size=(6, 2, 4))
-    _, low, high = rp.iqm_curve(noisy, reps=REPS, seed=4)
+    _, low, high = st.iqm_curve(noisy, reps=REPS, seed=4)
     for t in range(4):
-        iv = rp.interval_estimates(noisy[:, :, t], ("iqm",), reps=REPS, seed=4)["iqm"]
+        iv = st.interval_estimates(noisy[:, :, t], ("iqm",), reps=REPS, seed=4)["iqm"]
         assert (low[t], high[t]) == pytest.approx((iv.low, iv.high))
     s = np.array([0.1, 0.5, 0.9, 1.0])
-    np.testing.assert_allclose(rp.score_distribution(s, [0.0, 0.5, 0.95]), [1.0, 0.5, 0.25])
-    p, lo, hi = rp.performance_profile(s, [0.0, 0.5, 0.95], reps=REPS)
+    np.testing.assert_allclose(st.score_distribution(s, [0.0, 0.5, 0.95]), [1.0, 0.5, 0.25])
+    p, lo, hi = st.performance_profile(s, [0.0, 0.5, 0.95], reps=REPS)
     np.testing.assert_allclose(p, [1.0, 0.5, 0.25])
     assert lo[0] == hi[0] == 1.0 and lo[2] <= 0.25 <= hi[2]
 
@@ -176,17 +178,17 @@ def test_iqm_curve_and_performance_profile() -> None:
 
 
 def test_parse_refs() -> None:
-    assert rp.parse_refs(["HalfCheetah-v5:random=-280,expert=12000", "dmc/cheetah-run:expert=900, random=1"]) == {
+    assert scores.parse_refs(["HalfCheetah-v5:random=-280,expert=12000", "dmc/cheetah-run:expert=900, random=1"]) == {
         "HalfCheetah-v5": (-280.0, 12000.0), "dmc/cheetah-run": (1.0, 900.0)}
-    assert rp.parse_refs(["random=0,expert=10"]) == {"*": (0.0, 10.0)}
+    assert scores.parse_refs(["random=0,expert=10"]) == {"*": (0.0, 10.0)}
     for bad, message in [("X:random=1", "needs both"), ("X:random=a,expert=2", "not a number"),
                          ("X:random=1,expert=1", "expert equals random"), ("X:rnd=1,expert=2", "expected"),
                          ("X:random=1,random=2,expert=3", "twice"), (":random=1,expert=2", "empty task"),
                          ("X:random=nan,expert=2", "not finite")]:
         with pytest.raises(ValueError, match=message):
-            rp.parse_refs([bad])
+            scores.parse_refs([bad])
     with pytest.raises(ValueError, match="given twice"):
-        rp.parse_refs(["X:random=0,expert=1", "X:random=0,expert=2"])
+        scores.parse_refs(["X:random=0,expert=1", "X:random=0,expert=2"])
 
 
 def test_parse_compare() -> None:
@@ -213,7 +215,7 @@ def test_uniform_fits_detected_from_logged_weights() -> None:
     rows = _train_rows([0, 1, 1, 2, 3, 5],
                        [[1, 1], [1 + 1e-7, 1 - 1e-7], [1, 1], [0.8, 1.2], [1, 1], [0.5, 1.5]],
                        causal_skips=[math.nan, math.nan, 2, 2, 3, 4])
-    out = rp.uniform_fits(rows)
+    out = logs.uniform_fits(rows)
     # fits seen at rows 2 (uniform within 1e-6), 4 (not), 5 (uniform), 6 (not); row 1 is before any fit
     assert (out["fits"], out["uniform"], out["skipped"], out["source"]) == (4, 2, 4, "rows")
     assert out["spread"] == pytest.approx(3.0)
@@ -222,7 +224,7 @@ def test_uniform_fits_detected_from_logged_weights() -> None:
 def test_uniform_fits_from_weight_changes_without_a_fit_counter() -> None:
     weights = [[1, 1], [1, 1], [0.8, 1.2], [0.8, 1.2], [1, 1], [0.7, 1.3]]
     rows = [{k: v for k, v in r.items() if k != "causal_fits"} for r in _train_rows([0] * 6, weights)]
-    out = rp.uniform_fits(rows)
+    out = logs.uniform_fits(rows)
     # changes at rows 3 (to 0.8/1.2), 5 (to all 1: uniform) and 6
     assert (out["fits"], out["uniform"], out["source"]) == (3, 1, "weight changes")
     assert out["spread"] == pytest.approx(1.3 / 0.7)
@@ -231,9 +233,9 @@ def test_uniform_fits_from_weight_changes_without_a_fit_counter() -> None:
 def test_uniform_fits_from_counters_win() -> None:
     rows = _train_rows([1, 4], [[1, 1], [0.9, 1.1]], **{"causal/uniform_fits": [1, 3], "causal/skipped_fits": [0, 2],
                                                          "causal/weight_spread": [1.0, 1.25]})
-    out = rp.uniform_fits(rows)
+    out = logs.uniform_fits(rows)
     assert (out["fits"], out["uniform"], out["skipped"], out["spread"], out["source"]) == (4, 3, 2, 1.25, "counter")
-    assert rp.uniform_fits([{"step": "1", "critic_loss": "0.1"}])["source"] == "none"
+    assert logs.uniform_fits([{"step": "1", "critic_loss": "0.1"}])["source"] == "none"
 
 
 def test_uniform_counters_without_a_fit_count_are_used_not_guessed() -> None:
@@ -242,10 +244,10 @@ def test_uniform_counters_without_a_fit_count_are_used_not_guessed() -> None:
     uniform one), the number of fits stays unknown."""
     rows = [{"step": "1000", "causal_weight_0": "1.0", "causal/uniform_fits": "1", "causal/skipped_fits": "0"},
             {"step": "2000", "causal_weight_0": "1.0", "causal/uniform_fits": "3", "causal/skipped_fits": "1"}]
-    out = rp.uniform_fits(rows)
+    out = logs.uniform_fits(rows)
     assert (out["uniform"], out["skipped"], out["source"]) == (3, 1, "counter, no fit count")
     assert math.isnan(out["fits"])
-    cell = rp._uniform_cell({"uniform_source": "counter, no fit count", "causal_fits": math.nan, "uniform_fits": 3.0,
+    cell = markdown._uniform_cell({"uniform_source": "counter, no fit count", "causal_fits": math.nan, "uniform_fits": 3.0,
                              "skipped_fits": 1.0, "weight_spread": 1.0})
     assert cell == "3 uniform (fits not counted); 1 skipped; max/min w 1.00"
 
@@ -256,7 +258,7 @@ def test_the_agents_fit_count_gives_the_uniform_share() -> None:
              "causal/skipped_fits": "0"},
             {"step": "2000", "causal_weight_0": "1.0", "causal/fits": "4", "causal/uniform_fits": "3",
              "causal/skipped_fits": "1"}]
-    out = rp.uniform_fits(rows)
+    out = logs.uniform_fits(rows)
     assert (out["fits"], out["uniform"], out["skipped"], out["source"]) == (4, 3, 1, "counter")
 
 
@@ -266,7 +268,7 @@ def test_the_agents_fit_count_gives_the_uniform_share() -> None:
 def _write_run(out: Path, env: str, algo: str, seed: int, steps: list[int], returns: list[float],
                success: list[float] | None = None, train: list[dict[str, str]] | None = None,
                config: bool = True) -> Path:
-    folder = out / rp.env_slug(env) / algo / f"seed_{seed}"
+    folder = out / logs.env_slug(env) / algo / f"seed_{seed}"
     folder.mkdir(parents=True)
     with open(folder / "eval.csv", "w", newline="") as fh:
         w = csv.writer(fh)
@@ -367,7 +369,7 @@ def test_report_numbers_from_a_fake_study(study: Path, tmp_path: Path) -> None:
 def test_report_aggregates_normalised_and_success_tasks(study: Path, tmp_path: Path) -> None:
     res = tmp_path / "res"
     _write_run(study, "HalfCheetah-v5", "ace", 3, [1000, 2000, 3000], [0, 400, 400])  # a 4th seed on one task only
-    refs = rp.parse_refs(["HalfCheetah-v5:random=0,expert=400"])
+    refs = scores.parse_refs(["HalfCheetah-v5:random=0,expert=400"])
     summary = rp.write_report(study, res, refs=refs, compare=[("ace", "sac")], reps=REPS, plots=False)
     assert summary["tasks"]["HalfCheetah-v5"] == "normalised"
     rows = {(r["env"], r["algo"]): r for r in _read(res / "study.csv")}
@@ -403,7 +405,7 @@ def test_report_nan_success_falls_back_to_return(tmp_path: Path) -> None:
 
 @pytest.mark.slow  # matplotlib's savefig: a few seconds on a loaded 2-core machine
 def test_report_plots(study: Path, tmp_path: Path) -> None:
-    refs = rp.parse_refs(["HalfCheetah-v5:random=0,expert=400"])
+    refs = scores.parse_refs(["HalfCheetah-v5:random=0,expert=400"])
     summary = rp.write_report(study, tmp_path / "res", refs=refs, name="s", reps=50)
     assert [p.name for p in summary["pngs"]] == ["s.png", "s_profiles.png"]
     assert all(p.stat().st_size > 1000 for p in summary["pngs"])
@@ -441,10 +443,10 @@ def test_score_axis_says_when_every_curve_is_the_same_constant() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    flat = rp.TaskScores("metaworld/reach", "success", np.array([1, 2]),
+    flat = scores.TaskScores("metaworld/reach", "success", np.array([1, 2]),
                          {a: ([0, 1], np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2))) for a in ("ace", "sac")}, {})
     fig, ax = plt.subplots()
-    rp._score_axis(ax, "success rate", [flat])
+    report_plots._score_axis(ax, "success rate", [flat])
     assert [t.get_text() for t in ax.texts] == ["every run of every arm: 0 at every evaluation"]
     assert ax.get_ylim() == (0.0, 1.0)
     plt.close(fig)

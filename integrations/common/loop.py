@@ -54,11 +54,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from integrations.analysis.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.config import Presets, apply_preset, flag
 from integrations.common.envs import make_env, success_from_info
-from integrations.common.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.precision import PRECISIONS
 from integrations.common.runlog import WANDB_MODES, RunLogger, wandb_options
 
@@ -995,7 +995,7 @@ def causal_summary(agent: Any) -> str | None:
 
 
 def _final_plots(agent: OffPolicyAgent, out: Path, title: str) -> dict[str, str]:
-    from integrations.common.plots import plot_dormancy
+    from integrations.analysis.plots import plot_dormancy
 
     plots: dict[str, str] = {}
     try:

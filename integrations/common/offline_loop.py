@@ -34,6 +34,7 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
+from integrations.analysis.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.loop import (
@@ -48,7 +49,6 @@ from integrations.common.loop import (
     seed_everything,
     set_threads,
 )
-from integrations.common.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.runlog import RunLogger, wandb_options
 
 __all__ = ["OfflineAgent", "run_offline"]

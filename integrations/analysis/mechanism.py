@@ -4,7 +4,7 @@ The paper backs its two mechanisms with figures, not only returns: the gradient 
 degree of the policy (Definition 3.2) is high early in SAC's training and the
 dormancy-guided reset lowers it (its Figures 5 and 17), and the causal weights of the
 action dimensions change over training (its Figure 2). For a folder of study runs
-(``<env>/<algo>/seed_<k>/train.csv``, as :func:`integrations.common.report.find_runs`
+(``<env>/<algo>/seed_<k>/train.csv``, as :func:`integrations.analysis.logs.find_runs`
 reads them) this module computes, per task:
 
 * :func:`dormancy_curves`: per algorithm, the logged ``dorm`` (the policy's gradient
@@ -16,7 +16,7 @@ reads them) this module computes, per task:
 
 and draws them (:func:`mechanism_figure`, one PNG per task). Command line::
 
-    python -m integrations.common.mechanism RUNS --results OUT
+    python -m integrations.analysis.mechanism RUNS --results OUT
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
-from integrations.common.plots import _pyplot
+from integrations.analysis.plots import _pyplot
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -174,7 +174,7 @@ def mechanism_figure(env: str, dormancy: Mapping[str, Curves], weights: Mapping[
 
 def write_mechanism_figures(runs: Sequence[Any], results: Path, name: str = "mechanism") -> list[Path]:
     """One ``<name>_<env>.png`` per task under ``results``; returns their paths."""
-    from integrations.common.report import env_slug
+    from integrations.analysis.logs import env_slug
 
     results.mkdir(parents=True, exist_ok=True)
     dorm, weights = dormancy_curves(runs), causal_weight_curves(runs)
@@ -190,9 +190,9 @@ def write_mechanism_figures(runs: Sequence[Any], results: Path, name: str = "mec
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from integrations.common.report import find_runs
+    from integrations.analysis.logs import find_runs
 
-    p = argparse.ArgumentParser(prog="python -m integrations.common.mechanism", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m integrations.analysis.mechanism", description=__doc__.split("\n\n")[0])
     p.add_argument("runs", type=Path, help="folder of study runs (<env>/<algo>/seed_<k>/train.csv)")
     p.add_argument("--results", type=Path, required=True, help="folder of the PNG files")
     p.add_argument("--name", default="mechanism", help="stem of the PNG files")

@@ -17,7 +17,7 @@ notebooks); the ``plot_*`` functions save it as a PNG. Marked artists carry a ``
 ``"causal_heatmap"``, ``"causal_weight_<i>"``). :func:`plot_run` redraws every figure of a
 run directory; from the shell::
 
-    python -m integrations.common.plot_run RUN_DIR [--out DIR] [--title TITLE]
+    python -m integrations.analysis.plot_run RUN_DIR [--out DIR] [--title TITLE]
 """
 
 from __future__ import annotations
@@ -32,7 +32,6 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 
 from integrations.cli import prog
-from integrations.common.runlog import read_csv
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -66,6 +65,9 @@ def _rows(source: PathLike | Rows | None) -> list[Mapping[str, float]]:
     if source is None:
         return []
     if isinstance(source, (str, os.PathLike)):
+        # imported here, not at the top: integrations.common (its loop's closing plots) imports this module
+        from integrations.common.runlog import read_csv
+
         return list(read_csv(source))
     return list(source)
 
@@ -387,9 +389,8 @@ def plot_run(run_dir: PathLike, out_dir: PathLike | None = None, title: str | No
     title = run_title(run) if title is None else title
     online = (run / "episodes.csv").is_file()
     xlabel = "environment steps" if online else "gradient steps"
-    evals = read_csv(run / "eval.csv")
+    evals, train = _rows(run / "eval.csv"), _rows(run / "train.csv")
     scored = _has(evals, "normalized_score")
-    train = read_csv(run / "train.csv")
     plots: dict[str, Path | None] = {
         "learning_curve": plot_learning_curve(
             run / "eval.csv", out / "learning_curve.png", title=title, xlabel=xlabel,
@@ -406,8 +407,8 @@ def plot_run(run_dir: PathLike, out_dir: PathLike | None = None, title: str | No
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Path]:
-    """``python -m integrations.common.plot_run RUN_DIR [--out DIR] [--title TITLE]``."""
-    parser = argparse.ArgumentParser(prog=prog("python -m integrations.common.plot_run"),
+    """``python -m integrations.analysis.plot_run RUN_DIR [--out DIR] [--title TITLE]``."""
+    parser = argparse.ArgumentParser(prog=prog("python -m integrations.analysis.plot_run"),
                                      description="Redraw a run directory's learning curve, causal weights and dormancy.")
     parser.add_argument("run_dir", help="a run directory (eval.csv, episodes.csv, train.csv)")
     parser.add_argument("--out", default=None, help="where to write the PNGs (default: the run directory)")

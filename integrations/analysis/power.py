@@ -22,7 +22,7 @@ meaningful where that mean is well away from zero (the table flags a CV above 1)
 
 Command line (markdown to stdout, or to ``--out``)::
 
-    python -m integrations.common.power RUNS --algo sac --effects 0.1 0.3 --seeds 10 20
+    python -m integrations.analysis.power RUNS --algo sac --effects 0.1 0.3 --seeds 10 20
 """
 
 from __future__ import annotations
@@ -156,7 +156,7 @@ def seed_spread(runs: Sequence[Any], algo: str | None = None) -> list[SpreadRow]
     step, on the steps every seed of that task and algorithm reached.
 
     Args:
-        runs: :class:`integrations.common.report.RunLog` objects (``report.find_runs``).
+        runs: :class:`integrations.analysis.logs.RunLog` objects (``logs.find_runs``).
         algo: keep only this algorithm (None: all).
 
     Raises:
@@ -208,9 +208,9 @@ def power_table(rows: Sequence[SpreadRow], effects: Sequence[float], seeds: Sequ
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from integrations.common.report import find_runs
+    from integrations.analysis.logs import find_runs
 
-    p = argparse.ArgumentParser(prog="python -m integrations.common.power", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m integrations.analysis.power", description=__doc__.split("\n\n")[0])
     p.add_argument("runs", type=Path, help="folder of pilot runs (<env>/<algo>/seed_<k>/eval.csv)")
     p.add_argument("--algo", default=None, help="the reference arm whose spread sets the power (default: every algo)")
     p.add_argument("--effects", type=float, nargs="+", default=[0.1, 0.3], help="relative effects to detect")
