@@ -1,20 +1,11 @@
 """The console commands of an installed ace-plug (``[project.scripts]`` in ``pyproject.toml``).
 
 One command per reference agent, as CleanRL and rl-baselines3-zoo users run one script per
-algorithm; each is its module's ``main``, so the flags and their ``--help`` are the script's:
-
-============================  ==========================================
-``ace-sac``                   ``python -m integrations.sac_ace``
-``ace-redq``                  ``python -m integrations.redq_ace``
-``ace-bac``                   ``python -m integrations.bac_ace``
-``ace-td3``                   ``python -m integrations.td3_ace``
-``ace-drm``                   ``python -m integrations.drm_ace``
-``ace-cql``                   ``python -m integrations.cql_ace``
-``ace-make-dataset``          ``python -m integrations.make_dataset``
-``ace-study``                 ``python -m integrations.study``
-``ace-report``                ``python -m integrations.analysis.report``
-``ace-plot``                  ``python -m integrations.analysis.plot_run``
-============================  ==========================================
+algorithm, and one per tool; both lists are :mod:`integrations.registry`'s
+(:data:`~integrations.registry.AGENTS`: ``ace-sac`` is ``python -m integrations.sac_ace``, and
+so on; :data:`~integrations.registry.TOOLS`: ``ace-make-dataset``, ``ace-study``,
+``ace-report``, ``ace-plot``). Each command is its module's ``main``, so the flags and their
+``--help`` are the script's.
 
 The installer's wrapper calls ``sys.exit(command())``: an agent's ``main`` returns its run
 summary (a dict), which ``sys.exit`` would print and turn into status 1, so each command
@@ -29,21 +20,12 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from integrations.registry import commands
+
 __all__ = ["COMMANDS", "prog", "bac", "cql", "drm", "make_dataset", "plot", "redq", "report", "sac", "study", "td3"]
 
-#: Console command -> (module, its entry function).
-COMMANDS: dict[str, tuple[str, str]] = {
-    "ace-sac": ("integrations.sac_ace", "main"),
-    "ace-redq": ("integrations.redq_ace", "main"),
-    "ace-bac": ("integrations.bac_ace", "main"),
-    "ace-td3": ("integrations.td3_ace", "main"),
-    "ace-drm": ("integrations.drm_ace", "main"),
-    "ace-cql": ("integrations.cql_ace", "main"),
-    "ace-make-dataset": ("integrations.make_dataset", "main"),
-    "ace-study": ("integrations.study", "main"),
-    "ace-report": ("integrations.analysis.report", "_main"),
-    "ace-plot": ("integrations.analysis.plots", "main"),
-}
+#: Console command -> (module, its entry function), from :mod:`integrations.registry`.
+COMMANDS: dict[str, tuple[str, str]] = commands()
 
 
 def prog(module_form: str) -> str:
