@@ -12,10 +12,11 @@ variant in an agent file needs no change here.
 :data:`TOOLS` are the other console commands (datasets, the study, its report, a run's
 plots). Nothing here imports an agent until one of its methods is called.
 
->>> [a.command for a in AGENTS]
-['ace-sac', 'ace-redq', 'ace-bac', 'ace-td3', 'ace-drm', 'ace-cql']
->>> agent_named("drm").module
-'integrations.drm_ace'
+Example:
+    >>> [a.command for a in AGENTS]
+    ['ace-sac', 'ace-redq', 'ace-bac', 'ace-td3', 'ace-drm', 'ace-cql']
+    >>> agent_named("drm").module
+    'integrations.drm_ace'
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The study command (integrations/study.py): planning, skip and resume, the Ray backend
+"""The study command (integrations/study/): planning, skip and resume, the Ray backend
 against the local one, a killed Ray run, the Optuna search and the paper's spec."""
 
 from __future__ import annotations
@@ -13,7 +13,10 @@ from pathlib import Path
 
 import pytest
 
+from integrations import registry
 from integrations import study as S
+from integrations.study import local, storage
+from integrations.study import ray as ray_backend
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "benchmarks" / "specs" / "paper_grid.toml"
@@ -32,10 +35,10 @@ def _study(tmp_path: Path, **kw) -> S.Study:
 # ----------------------------------------------------------------------------- agents and planning
 
 
-def test_agent_table_comes_from_the_agents_own_tables():
+def test_algo_table_comes_from_the_agents_own_tables():
     from integrations import bac_ace, drm_ace, redq_ace, sac_ace
 
-    table = S.agent_table()
+    table = registry.algo_table()
     for module, algos in ((sac_ace, sac_ace.VARIANTS), (redq_ace, redq_ace.ALGOS), (bac_ace, bac_ace.ALGOS),
                           (drm_ace, drm_ace.ALGOS)):
         for algo in algos:
@@ -112,7 +115,7 @@ def test_finished_runs_are_skipped_and_others_resume(tmp_path, monkeypatch, caps
     (other.out / S.DONE).write_text(json.dumps({"argv": [*other.argv[:-1], "999"]}))  # another command line
     assert done.finished() and not other.finished()
     started = []
-    monkeypatch.setattr(S, "execute", lambda run, threads, verbose=True: (started.append(run), (run, 0, 0.0))[1])
+    monkeypatch.setattr(local, "execute", lambda run, threads, verbose=True: (started.append(run), (run, 0, 0.0))[1])
     assert S.run_local(runs, jobs=2, threads=1) == []
     assert started == [other] and "2 runs, 1 already finished, 1 to run" in capsys.readouterr().out
     assert other.command()[-1] == "--resume"
@@ -297,7 +300,7 @@ def test_tiny_optuna_search(tmp_path, ray_session):
 def test_ray_missing_gives_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(SystemExit, match=r"pip install 'ace-plug\[study\]'"):
-        S._import_ray()
+        ray_backend.import_ray()
 
 
 def test_sync_dir_through_a_pyarrow_uri(tmp_path):
@@ -310,16 +313,16 @@ def test_sync_dir_through_a_pyarrow_uri(tmp_path):
     (run / "checkpoint.pt").write_bytes(b"\x00" * 10)
     (run / "tb" / "events").write_text("e")
     uri = (tmp_path / "store").as_uri()
-    fs, base = S._fs(uri)
-    S.sync_dir(str(run), f"{base}/Pendulum-v1/sac/seed_0", upload=True, fs=fs)
+    fs, base = storage.uri_fs(uri)
+    storage.sync_dir(str(run), f"{base}/Pendulum-v1/sac/seed_0", upload=True, fs=fs)
     stored = tmp_path / "store" / "Pendulum-v1" / "sac" / "seed_0"
     assert sorted(p.name for p in stored.rglob("*") if p.is_file()) == ["checkpoint.pt", "eval.csv", "events"]
     (stored / S.DONE).write_text(json.dumps({"argv": ["--env", "x"]}))
-    assert S._uri_marker_matches(uri, "Pendulum-v1/sac/seed_0", ["--env", "x"])
-    assert not S._uri_marker_matches(uri, "Pendulum-v1/sac/seed_0", ["--env", "y"])
-    assert not S._uri_marker_matches(uri, "Pendulum-v1/sac/seed_1", ["--env", "x"])
+    assert storage.uri_marker_matches(uri, "Pendulum-v1/sac/seed_0", ["--env", "x"])
+    assert not storage.uri_marker_matches(uri, "Pendulum-v1/sac/seed_0", ["--env", "y"])
+    assert not storage.uri_marker_matches(uri, "Pendulum-v1/sac/seed_1", ["--env", "x"])
     back = tmp_path / "back"
-    S.sync_dir(f"{base}/Pendulum-v1/sac/seed_0", str(back), upload=False, fs=fs, skip=("checkpoint.pt", "tb"))
+    storage.sync_dir(f"{base}/Pendulum-v1/sac/seed_0", str(back), upload=False, fs=fs, skip=("checkpoint.pt", "tb"))
     assert sorted(p.name for p in back.rglob("*") if p.is_file()) == ["eval.csv", S.DONE]
     assert (back / "eval.csv").read_text() == (run / "eval.csv").read_text()
 
@@ -405,10 +408,10 @@ def test_driver_stop_kills_an_agent_that_ignores_sigterm_after_the_grace_time(tm
         stopper.add(late)  # an agent started after the signal is told to stop at once
         assert late.wait(timeout=10) == -signal.SIGTERM
         run = S.plan_runs(_study(tmp_path, envs=["Pendulum-v1"], seeds=[0]))[0]
-        S._driver_stop = stopper
-        assert S.execute(run, 1, verbose=False) == (run, S.NOT_STARTED, 0.0)  # no run starts any more
+        local._driver_stop = stopper
+        assert local.execute(run, 1, verbose=False) == (run, S.NOT_STARTED, 0.0)  # no run starts any more
     finally:
-        S._driver_stop = None
+        local._driver_stop = None
         stopper.restore()
         for proc in procs:
             if proc.poll() is None:

@@ -1,4 +1,4 @@
-"""Stopping a study on Ray (integrations/study.py, ``run_ray``): a SIGTERM of the driver
+"""Stopping a study on Ray (integrations/study/ray.py, ``run_ray``): a SIGTERM of the driver
 cancels its Ray tasks, each task SIGTERMs its agent, the agent checkpoints at the step it is
 at, the driver exits 143, and the same command resumes. A file of its own so that pytest-xdist
 (``--dist loadfile``) runs it beside tests/test_study.py's Ray tests."""

@@ -24,6 +24,7 @@ UNIFORM_TOL = 1e-6
 
 
 def _read_csv(path: Path) -> list[dict[str, str]]:
+    """The rows of a CSV file as strings (none when the file is missing)."""
     if not path.is_file():
         return []
     with open(path, newline="") as fh:
@@ -31,6 +32,7 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
 
 
 def _num(value: str | None) -> float:
+    """A CSV cell as a float (nan when empty or not a number)."""
     try:
         return float(value) if value not in (None, "") else math.nan
     except ValueError:
@@ -118,6 +120,7 @@ def _last(rows: Sequence[Mapping[str, str]], column: str) -> float:
 
 
 def _weight_columns(rows: Sequence[Mapping[str, str]]) -> list[str]:
+    """The ``causal_weight_<i>`` columns of the rows, by ``i``."""
     cols = list(rows[0].keys()) if rows else []
     return sorted((c for c in cols if c.startswith("causal_weight_")), key=lambda c: int(c.rsplit("_", 1)[1]))
 

@@ -87,13 +87,16 @@ class TaskScores:
     runs: dict[str, list[RunLog]]
 
     def final(self, algo: str) -> np.ndarray[Any, Any]:
+        """``algo``'s score of each run at the task's last common step."""
         return self.algos[algo][1][:, -1]
 
     def auc(self, algo: str) -> np.ndarray[Any, Any]:
+        """``algo``'s time-averaged score of each run (:func:`time_average`)."""
         return np.array([time_average(self.steps, c) for c in self.algos[algo][1]])
 
 
 def _ref_for(env: str, refs: Mapping[str, tuple[float, float]]) -> tuple[float, float] | None:
+    """The reference returns of ``env`` (by name, folder name, else ``*``), None if none."""
     for key in (env, env_slug(env), "*"):
         if key in refs:
             return refs[key]
