@@ -235,7 +235,9 @@ def test_killed_ray_worker_is_retried_and_resumes_from_its_checkpoint(tmp_path, 
     """SIGKILL the Ray worker (its agent process dies with it) after the run's first
     checkpoint: Ray retries the task, the agent resumes, and eval.csv has every evaluation
     once, equal to an uninterrupted local run's."""
-    common = ["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "--total-steps", "800", "--eval-every",
+    # 500 steps: the kill lands after the first checkpoint (step 100), and evaluations after the
+    # resume tell a resumed run from a fresh one
+    common = ["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "--total-steps", "500", "--eval-every",
               "100", *TINY]
     run = tmp_path / "ray" / "Pendulum-v1" / "sac" / "seed_0"
     killed: list[int] = []
@@ -262,11 +264,11 @@ def test_killed_ray_worker_is_retried_and_resumes_from_its_checkpoint(tmp_path, 
         thread.join()
     assert killed and rc == 0
     k = killed[0]  # the step of the checkpoint the retry resumed from
-    assert 100 <= k < 800
+    assert 100 <= k < 500
     log = (run / "study_stdout.log").read_text()
     assert log.count("\n$ ") == 2  # the first attempt and the retry
     resumed = _numbers(run / "eval.csv")
-    assert [row["step"] for row in resumed] == list(range(100, 801, 100))  # none lost, none twice
+    assert [row["step"] for row in resumed] == list(range(100, 501, 100))  # none lost, none twice
     assert S.main([*common, "--out", str(tmp_path / "local")]) == 0
     local = _numbers(tmp_path / "local" / "Pendulum-v1" / "sac" / "seed_0" / "eval.csv")
     done = [i for i, row in enumerate(local) if row["step"] <= k]

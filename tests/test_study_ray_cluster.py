@@ -45,25 +45,30 @@ def _free_ports(n: int) -> list[int]:
             s.close()
 
 
-def _stop(proc: subprocess.Popen[bytes]) -> None:
-    """Stop a ``ray start --block`` node: SIGTERM to its process group (it stops the Ray
-    processes it started), then SIGKILL to what is left."""
+def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
+    """Stop ``ray start --block`` nodes, all at once: SIGTERM to each one's process group (it
+    stops the Ray processes it started), then SIGKILL to what is left."""
     for sig, wait in ((signal.SIGTERM, 30.0), (signal.SIGKILL, 10.0)):
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            return
-        try:
-            proc.wait(timeout=wait)
-        except subprocess.TimeoutExpired:
-            continue
-        if sig is signal.SIGTERM:  # the node's daemons may outlive the command by a moment
-            time.sleep(2.0)
+        live = [p for p in procs if p.poll() is None]
+        for proc in live:
             try:
-                os.killpg(proc.pid, signal.SIGKILL)
+                os.killpg(proc.pid, sig)
             except ProcessLookupError:
                 pass
-        return
+        deadline = time.monotonic() + wait
+        for proc in live:
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        if all(p.poll() is not None for p in procs):
+            break
+    time.sleep(2.0)  # the nodes' daemons may outlive their command by a moment
+    for proc in procs:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
 
 
 def _node(ray: str, args: list[str], temp: Path, log: Path) -> subprocess.Popen[bytes]:
@@ -73,7 +78,9 @@ def _node(ray: str, args: list[str], temp: Path, log: Path) -> subprocess.Popen[
            f"--dashboard-agent-grpc-port={ports[2]}", f"--metrics-export-port={ports[3]}",
            f"--dashboard-agent-listen-port={ports[4]}", f"--runtime-env-agent-port={ports[5]}",
            "--disable-usage-stats", *args]
-    env = {**os.environ, "RAY_TMPDIR": str(temp), "RAY_USAGE_STATS_ENABLED": "0"}
+    # no drain on SIGTERM: Ray (2.61 here) otherwise waits up to 30 s per node for work that this
+    # test's teardown has already finished
+    env = {**os.environ, "RAY_TMPDIR": str(temp), "RAY_USAGE_STATS_ENABLED": "0", "RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S": "0"}
     return subprocess.Popen(cmd, stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
 
@@ -103,26 +110,26 @@ def cluster(tmp_path: Path) -> Iterator[str]:
             time.sleep(0.5)
         yield address
     finally:
-        for proc in reversed(nodes):
-            _stop(proc)
+        _stop(nodes)
         shutil.rmtree(temp, ignore_errors=True)
 
 
 def test_a_study_on_a_two_node_cluster_uses_both_and_prints_each_evaluation_once(cluster: str, tmp_path: Path) -> None:
     out = tmp_path / "study"
     argv = [sys.executable, "-m", "integrations.study", "--backend", "ray", "--address", cluster, "--cpus-per-run", "1",
-            "--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "1", "2", "3", "--total-steps", "300",
+            "--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "1", "--total-steps", "300",
             "--eval-every", "100", "--out", str(out), *TINY]
     env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"}
     proc = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=420)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     lines = [ANSI.sub("", line) for line in proc.stdout.splitlines()]
     evals = collections.Counter((m["run"], m["step"]) for line in lines if (m := EVAL_LINE.match(line)))
-    assert sorted({run for run, _ in evals}) == [f"sac Pendulum-v1 seed {k}" for k in range(4)], proc.stdout[-3000:]
+    assert sorted({run for run, _ in evals}) == [f"sac Pendulum-v1 seed {k}" for k in range(2)], proc.stdout[-3000:]
     assert sorted({step for _, step in evals}) == ["100", "200", "300"]
     twice = {key: n for key, n in evals.items() if n != 1}
     assert not twice, f"evaluation lines printed more than once: {twice}"
     nodes = {m["run"]: m["node"] for line in lines if (m := DONE_LINE.match(line))}
-    assert len(nodes) == 4 and len(set(nodes.values())) == 2, f"runs per node: {nodes}"
+    # two runs of one CPU each, submitted at once, on two one-CPU nodes: one on each
+    assert len(nodes) == 2 and len(set(nodes.values())) == 2, f"runs per node: {nodes}"
     report = (out / "study.md").read_text(encoding="utf-8")
     assert "Pendulum-v1" in report and "sac" in report

@@ -33,7 +33,10 @@ def test_sigterm_to_the_ray_driver_checkpoints_its_agents_and_the_rerun_resumes(
     flags = list(TINY)
     flags[flags.index("--checkpoint-every") + 1] = "100000"  # no periodic checkpoint: only the SIGTERM's
     # 3,000 steps: long enough that the signal lands mid-run on a fast machine (400 did not)
-    argv = ["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "--total-steps", "3000", "--eval-every", "100",
+    # evaluations and causal fits every 1,000 steps, not TINY's 100: most of what the resumed run
+    # does is the steps after the signal, and nothing here reads them
+    flags[flags.index("--causal-interval") + 1] = "1000"
+    argv = ["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "--total-steps", "3000", "--eval-every", "1000",
             "--log-every", "50", "--out", str(tmp_path), "--backend", "ray", *flags]
     run_dir = tmp_path / "Pendulum-v1" / "sac" / "seed_0"
     seen: list[int] = []
