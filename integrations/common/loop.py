@@ -54,11 +54,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from integrations.analysis.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.config import Presets, apply_preset, flag
 from integrations.common.envs import make_env, success_from_info
-from integrations.common.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.precision import PRECISIONS
 from integrations.common.runlog import WANDB_MODES, RunLogger, wandb_options
 
@@ -985,13 +985,13 @@ def causal_summary(agent: Any) -> str | None:
 
 
 def _final_plots(agent: OffPolicyAgent, out: Path, title: str) -> dict[str, str]:
-    from integrations.common.plots import plot_dormancy
+    from integrations.analysis.plots import plot_dormancy
 
     plots: dict[str, str] = {}
     try:
         # the learning curve with the training episodes and the resets at their steps; the
         # weights at each fit with the uniform / skipped fits marked; the dormancy
-        # (see integrations.common.plots)
+        # (see integrations.analysis.plots)
         curve = plot_learning_curve(out / "eval.csv", out / "learning_curve.png", title=title, ylabel="return",
                                     episodes_csv=out / "episodes.csv", train_csv=out / "train.csv",
                                     resets_csv=out / "resets.csv")
