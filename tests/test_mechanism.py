@@ -26,11 +26,11 @@ def _run(root: Path, algo: str, seed: int, rows: list[dict[str, float]]) -> None
 
 @pytest.fixture()
 def runs(tmp_path: Path):
-    _run(tmp_path, "sac", 0, [{"step": 1000, "dorm": 0.5}, {"step": 2000, "dorm": 0.4}, {"step": 3000, "dorm": 0.3}])
-    _run(tmp_path, "sac", 1, [{"step": 1000, "dorm": 0.7}, {"step": 2000, "dorm": 0.6}])  # stopped early
-    _run(tmp_path, "ace", 0, [{"step": 1000, "dorm": 0.2, "causal_weight_0": 1.5, "causal_weight_1": 0.5},
-                              {"step": 2000, "dorm": 0.1, "causal_weight_0": 1.2, "causal_weight_1": 0.8}])
-    _run(tmp_path, "ace", 1, [{"step": 1000, "dorm": 0.4, "causal_weight_0": 1.1, "causal_weight_1": 0.9},
+    _run(tmp_path, "sac", 0, [{"step": 1000, "dormancy": 0.5}, {"step": 2000, "dormancy": 0.4}, {"step": 3000, "dormancy": 0.3}])
+    _run(tmp_path, "sac", 1, [{"step": 1000, "dormancy": 0.7}, {"step": 2000, "dormancy": 0.6}])  # stopped early
+    _run(tmp_path, "ace", 0, [{"step": 1000, "dormancy": 0.2, "causal_weight_0": 1.5, "causal_weight_1": 0.5},
+                              {"step": 2000, "dormancy": 0.1, "causal_weight_0": 1.2, "causal_weight_1": 0.8}])
+    _run(tmp_path, "ace", 1, [{"step": 1000, "dormancy": 0.4, "causal_weight_0": 1.1, "causal_weight_1": 0.9},
                               {"step": 2000, "causal_weight_0": 1.0, "causal_weight_1": 1.0}])  # no dorm at 2000
     return find_runs(tmp_path)
 

@@ -42,13 +42,13 @@ def _run_dir(tmp_path: Path, dim: int = 2, success: bool = False) -> Path:
                               for s, m, sr in ((300, 1.0, 0.0), (600, 4.0, 0.5), (1000, 8.0, 1.0))])
     train = []
     for j, step in enumerate((200, 400, 600, 800, 1000)):
-        row: dict[str, float] = {"step": step, "critic_loss": 1.0, "reset_eta": NAN, "reset_dormancy": NAN}
+        row: dict[str, float] = {"step": step, "critic_loss": 1.0, "reset/eta": NAN, "reset/dormancy": NAN}
         row.update({f"causal_weight_{i}": 1.0 + 0.1 * i * j for i in range(dim)})
         row["causal/uniform_fits"] = (1, 1, 2, 2, 2)[j]
         row["causal/skipped_fits"] = (0, 1, 1, 1, 1)[j]
-        row["dorm"] = (0.05, 0.3, 0.2, 0.1, 0.15)[j]
+        row["dormancy"] = (0.05, 0.3, 0.2, 0.1, 0.15)[j]
         train.append(row)
-    train[1]["reset_eta"], train[3]["reset_eta"] = 0.3, 0.1
+    train[1]["reset/eta"], train[3]["reset/eta"] = 0.3, 0.1
     _write(run / "train.csv", train)
     return run
 
@@ -74,19 +74,17 @@ def test_smooth_is_the_trailing_mean() -> None:
         P.smooth([1.0], 0)
 
 
-def test_reset_points_from_reset_eta_or_from_a_resets_counter() -> None:
-    rows = [{"step": 1.0, "reset_eta": NAN}, {"step": 2.0, "reset_eta": 0.4}, {"step": 3.0, "reset_eta": NAN}]
+def test_reset_points_from_reset_eta_or_from_the_reset_counter() -> None:
+    # update rows: reset/eta only on the row whose last update reset
+    rows = [{"step": 1.0, "reset/eta": NAN}, {"step": 2.0, "reset/eta": 0.4}, {"step": 3.0, "reset/eta": NAN}]
     assert P.reset_points(rows) == [(2.0, 0.4)]
-    # ACE.progress() style: reset_eta is the last reset's eta on every row; the counter tells when
-    rows = [{"step": 1.0, "resets": 0, "reset_eta": NAN}, {"step": 2.0, "resets": 1, "reset_eta": 0.4},
-            {"step": 3.0, "resets": 1, "reset_eta": 0.4}, {"step": 4.0, "resets": 2, "reset_eta": 0.2}]
-    assert P.reset_points(rows) == [(2.0, 0.4), (4.0, 0.2)]
-    # the agents' logs (ACE.reset_progress): the update's reset_eta is NaN on most rows, the
+    # the agents' logs: the update's reset/eta is NaN on most rows, the counter tells when, the
     # last eta rides along as reset/last_eta
-    rows = [{"step": 1.0, "resets": 0, "reset/last_eta": NAN, "reset_eta": NAN},
-            {"step": 2.0, "resets": 1, "reset/last_eta": 0.4, "reset_eta": NAN},
-            {"step": 3.0, "resets": 3, "reset/last_eta": 0.1, "reset_eta": 0.1}]
-    assert P.reset_points(rows) == [(2.0, 0.4), (3.0, 0.1)]
+    rows = [{"step": 1.0, "reset/count": 0, "reset/last_eta": NAN, "reset/eta": NAN},
+            {"step": 2.0, "reset/count": 1, "reset/last_eta": 0.4, "reset/eta": NAN},
+            {"step": 3.0, "reset/count": 1, "reset/last_eta": 0.4, "reset/eta": NAN},
+            {"step": 4.0, "reset/count": 3, "reset/last_eta": 0.1, "reset/eta": 0.1}]
+    assert P.reset_points(rows) == [(2.0, 0.4), (4.0, 0.1)]
 
 
 def test_learning_curve_draws_episodes_smoothed_evals_and_resets(tmp_path: Path) -> None:

@@ -204,7 +204,7 @@ def test_parse_compare() -> None:
 def _train_rows(fits: list[int], weights: list[list[float]], **extra: list[float]) -> list[dict[str, str]]:
     rows = []
     for i, (f, w) in enumerate(zip(fits, weights, strict=True)):
-        row = {"step": str(1000 * (i + 1)), "causal_fits": str(f)}
+        row = {"step": str(1000 * (i + 1)), "causal/fits": str(f)}
         row.update({f"causal_weight_{j}": repr(x) for j, x in enumerate(w)})
         row.update({k: ("" if math.isnan(v[i]) else repr(v[i])) for k, v in extra.items()})
         rows.append(row)
@@ -214,7 +214,7 @@ def _train_rows(fits: list[int], weights: list[list[float]], **extra: list[float
 def test_uniform_fits_detected_from_logged_weights() -> None:
     rows = _train_rows([0, 1, 1, 2, 3, 5],
                        [[1, 1], [1 + 1e-7, 1 - 1e-7], [1, 1], [0.8, 1.2], [1, 1], [0.5, 1.5]],
-                       causal_skips=[math.nan, math.nan, 2, 2, 3, 4])
+                       **{"causal/skipped_fits": [math.nan, math.nan, 2, 2, 3, 4]})
     out = logs.uniform_fits(rows)
     # fits seen at rows 2 (uniform within 1e-6), 4 (not), 5 (uniform), 6 (not); row 1 is before any fit
     assert (out["fits"], out["uniform"], out["skipped"], out["source"]) == (4, 2, 4, "rows")
@@ -223,7 +223,7 @@ def test_uniform_fits_detected_from_logged_weights() -> None:
 
 def test_uniform_fits_from_weight_changes_without_a_fit_counter() -> None:
     weights = [[1, 1], [1, 1], [0.8, 1.2], [0.8, 1.2], [1, 1], [0.7, 1.3]]
-    rows = [{k: v for k, v in r.items() if k != "causal_fits"} for r in _train_rows([0] * 6, weights)]
+    rows = [{k: v for k, v in r.items() if k != "causal/fits"} for r in _train_rows([0] * 6, weights)]
     out = logs.uniform_fits(rows)
     # changes at rows 3 (to 0.8/1.2), 5 (to all 1: uniform) and 6
     assert (out["fits"], out["uniform"], out["source"]) == (3, 1, "weight changes")

@@ -175,32 +175,6 @@ def test_counts_and_the_warning_survive_resume(caplog: pytest.LogCaptureFixture)
         assert resumed.causal_summary().startswith("2 of 2 fits gave uniform weights (1 skipped)")
 
 
-def test_old_checkpoints_without_the_counter_still_load(caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.WARNING, logger="ace_plug.causal")
-    cw = _tracker()
-    _feed(cw, _no_effect(0))
-    _feed(cw, _effect(1))
-    _feed(cw, _no_effect(2))
-    state = cw.state_dict()
-    del state["sac_warned"]  # as saved before this counter and the warning existed
-    del state["counts"]["uniform_fits"]
-    old = _tracker()
-    old.load_state_dict(state)
-    assert old.diagnostics["uniform_fits"] == 2  # recounted from the history
-    assert old.summary_line() == "2 of 3 fits gave uniform weights (0 skipped)"
-    caplog.clear()
-    _feed(old, _no_effect(3))  # the warning was never given by that run's code: it is given now
-    assert len(_sac_warnings(caplog)) == 1
-    # pickles of an older CausalWeights (no _sac_warned, no uniform_fits) too
-    pickled = cw.__getstate__()
-    del pickled["_sac_warned"]
-    pickled["_counts"] = {k: v for k, v in pickled["_counts"].items() if k != "uniform_fits"}
-    revived = CausalWeights.__new__(CausalWeights)
-    revived.__setstate__(pickled)
-    assert revived.diagnostics["uniform_fits"] == 2 and revived._sac_warned is False
-
-
-@pytest.mark.slow
 def test_background_fits_are_counted_the_same_way(caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.WARNING, logger="ace_plug.causal")
     with _tracker(background=True) as cw:

@@ -853,8 +853,6 @@ class CausalWeights:
         self.history = [FitRecord.from_dict(d) for d in state["history"]]
         self._counts = {k: int(v) for k, v in state["counts"].items()}
         self._diag = dict(state["diagnostics"])
-        self._counts.setdefault("late_fits", 0)
-        self._counts.setdefault("uniform_fits", sum(rec.uniform for rec in self.history))
-        self._sac_warned = bool(state.get("sac_warned", False))
+        self._sac_warned = bool(state["sac_warned"])
         if self._diag.get("status") == "pending":
             self._diag.update(status="waiting", reason="restored", message="pending fit dropped on load")

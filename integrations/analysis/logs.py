@@ -128,13 +128,14 @@ def _weight_columns(rows: Sequence[Mapping[str, str]]) -> list[str]:
 def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
     """Uniform and skipped causal fits of one run from its ``train.csv`` rows.
 
-    Returns ``{"fits", "uniform", "skipped", "spread", "source"}``. With the logged counters
-    (``causal/uniform_fits``, ``causal_fits`` or ``causal/fits``; ``causal/skipped_fits`` or ``causal_skips``)
-    their last values are used (``source="counter"``). Otherwise the fits are detected in
-    the logged rows (``source="rows"``): a row where ``causal_fits`` grew shows the newest
+    Reads ACE's logged keys (:data:`integrations.common.agent.LOGGED_KEYS`). Returns
+    ``{"fits", "uniform", "skipped", "spread", "source"}``. With the logged counters
+    (``causal/uniform_fits``, ``causal/fits``, ``causal/skipped_fits``) their last values are
+    used (``source="counter"``). Otherwise the fits are detected in
+    the logged rows (``source="rows"``): a row where ``causal/fits`` grew shows the newest
     fit's weights, uniform when every ``causal_weight_<i>`` is within 1e-6 of 1; fits that a
     later fit replaced before the next row are not seen, so ``fits`` counts the seen ones.
-    Without even ``causal_fits`` (an agent that logs only its weights), a fit is a change of
+    Without even ``causal/fits`` (an agent that logs only its weights), a fit is a change of
     the logged weights (``source="weight changes"``): the changes seen and those to all 1;
     a uniform fit that follows a uniform one cannot be seen there.
     With the counters but no fit count (logs written before the agents logged ``causal/fits``), ``uniform`` and
@@ -147,12 +148,8 @@ def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
     if not train:
         return out
     wcols = _weight_columns(train)
-    fits = _last(train, "causal_fits")
-    if not math.isfinite(fits):
-        fits = _last(train, "causal/fits")  # the reference agents log the count under causal/
+    fits = _last(train, "causal/fits")
     skipped = _last(train, "causal/skipped_fits")
-    if not math.isfinite(skipped):
-        skipped = _last(train, "causal_skips")
     spread = _last(train, "causal/weight_spread")
     if not math.isfinite(spread) and wcols:
         for row in reversed(train):
@@ -192,7 +189,7 @@ def uniform_fits(train: Sequence[Mapping[str, str]]) -> dict[str, Any]:
     seen = n_uniform = 0
     previous = 0.0
     for row in train:
-        count = _num(row.get("causal_fits"))
+        count = _num(row.get("causal/fits"))
         if not math.isfinite(count) or count <= previous:
             continue
         previous = count

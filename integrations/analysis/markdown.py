@@ -110,7 +110,7 @@ def report_markdown(tasks: Sequence[TaskScores], rows: Sequence[Mapping[str, Any
               "Uniform causal fits: fits whose weights were all 1 (within 1e-6), when ACE's causality-aware entropy "
               "is plain SAC's, summed over the cell's seeds, with the skipped fits (constant reward, e.g. before a "
               "sparse task's first success); from each run's last train.csv row (counter 'causal/uniform_fits' / "
-              "'causal_fits'), or detected in the logged causal_weight_* rows where the counter is absent (only "
+              "'causal/fits'), or detected in the logged causal_weight_* rows where the counter is absent (only "
               "the fits current at a logged row are seen; 'weight changes': without a fit counter, the changes of "
               "the logged weights, where a uniform fit after a uniform one is invisible). 'max/min w': the spread of the last logged weights, mean "
               "over the seeds (1 = uniform). Source per cell: "

@@ -7,7 +7,7 @@ action dimensions change over training (its Figure 2). For a folder of study run
 (``<env>/<algo>/seed_<k>/train.csv``, as :func:`integrations.analysis.logs.find_runs`
 reads them) this module computes, per task:
 
-* :func:`dormancy_curves`: per algorithm, the logged ``dorm`` (the policy's gradient
+* :func:`dormancy_curves`: per algorithm, the logged ``dormancy`` (the policy's gradient
   dormancy, measured every ``--log-every`` steps by every SAC-based agent of ours, with or
   without the reset) at the steps every seed logged: each seed's trace, the mean over seeds
   and a 95% Student-t interval of that mean;
@@ -38,7 +38,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Curves", "causal_weight_curves", "dormancy_curves", "mechanism_figure", "write_mechanism_figures", "main"]
 
-DORMANCY_KEY = "dorm"
+DORMANCY_KEY = "dormancy"
 WEIGHT_PREFIX = "causal_weight_"
 
 
@@ -97,7 +97,7 @@ def _group(runs: Sequence[Any]) -> dict[str, dict[str, list[Any]]]:
 
 
 def dormancy_curves(runs: Sequence[Any]) -> dict[str, dict[str, Curves]]:
-    """``{env: {algo: Curves}}`` of the policy's gradient dormancy (``dorm`` in ``train.csv``)
+    """``{env: {algo: Curves}}`` of the policy's gradient dormancy (``dormancy`` in ``train.csv``)
     at the steps every seed of that task and algorithm logged; algorithms that logged none
     are left out."""
     out: dict[str, dict[str, Curves]] = {}

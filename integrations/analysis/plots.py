@@ -139,25 +139,23 @@ def reset_points(rows: Rows, events: Rows | None = None) -> list[tuple[float, fl
     true step. Else, from ``rows`` (a train.csv, one row every ``log_every`` steps, so
     several resets between two rows show as one):
 
-    With a ``resets`` counter column (an agent that logs :meth:`ace_plug.ACE.reset_progress`,
-    with ``reset/last_eta`` the last reset's eta on every row; or :meth:`ace_plug.ACE.progress`,
-    with ``reset_eta``): the rows where it rises (the first row logged after the reset).
-    Otherwise the rows with a finite ``reset_eta``: the SAC family's update metrics carry it
-    only at the update that reset, so a train.csv row has it when that update was the last
-    before the row was logged.
+    With the ``reset/count`` column (every agent's progress row, with ``reset/last_eta`` the
+    last reset's eta): the rows where it rises (the first row logged after the reset).
+    Otherwise the rows with a finite ``reset/eta``: the update metrics carry it only at the
+    update that reset, so a train.csv row has it when that update was the last before the
+    row was logged.
 
     Example:
-        >>> reset_points([{"step": 1000, "resets": 1, "reset/last_eta": 0.2}],
+        >>> reset_points([{"step": 1000, "reset/count": 1, "reset/last_eta": 0.2}],
         ...              events=[{"step": 620, "eta": 0.1}, {"step": 940, "eta": 0.2}])
         [(620.0, 0.1), (940.0, 0.2)]
     """
     if events:
         return [(float(r["step"]), float(r.get("eta", math.nan))) for r in events]
-    if _has(rows, "resets"):
-        at = set(count_increases(rows, "resets"))
-        eta_key = "reset/last_eta" if _has(rows, "reset/last_eta") else "reset_eta"
-        return [(float(r["step"]), float(r.get(eta_key, math.nan))) for r in rows if float(r["step"]) in at]
-    return [(float(r["step"]), float(r["reset_eta"])) for r in rows if math.isfinite(float(r.get("reset_eta", math.nan)))]
+    if _has(rows, "reset/count"):
+        at = set(count_increases(rows, "reset/count"))
+        return [(float(r["step"]), float(r.get("reset/last_eta", math.nan))) for r in rows if float(r["step"]) in at]
+    return [(float(r["step"]), float(r["reset/eta"])) for r in rows if math.isfinite(float(r.get("reset/eta", math.nan)))]
 
 
 def train_causal_weights(rows: Rows) -> tuple[list[float], list[list[float]]]:
@@ -295,12 +293,12 @@ def dormancy_figure(
     train_csv: PathLike | Rows | None, title: str = "", *, xlabel: str = "environment steps",
     resets_csv: PathLike | Rows | None = None,
 ) -> Figure | None:
-    """The policy's gradient dormancy degree (ACE paper Definition 3.2; the ``dorm`` column,
-    or ``dormancy``) over training, the soft resets as vertical lines annotated with their
+    """The policy's gradient dormancy degree (ACE paper Definition 3.2; the ``dormancy``
+    column) over training, the soft resets as vertical lines annotated with their
     eta (:func:`reset_points`). None when the log has no dormancy."""
     rows = _rows(train_csv)
-    key = "dorm" if _has(rows, "dorm") else "dormancy" if _has(rows, "dormancy") else None
-    if key is None:
+    key = "dormancy"
+    if not _has(rows, key):
         return None
     rows_k = [r for r in rows if math.isfinite(float(r.get(key, math.nan)))]
     plt = _pyplot()
