@@ -38,7 +38,7 @@ def test_only_the_logs_are_copied_to_the_same_places(tmp_path: Path) -> None:
 def test_old_logged_keys_are_renamed_and_a_doubled_number_dropped(tmp_path: Path) -> None:
     rename_keys = _module().rename_keys
     f = tmp_path / "train.csv"
-    f.write_text("step,dorm,resets,reset_eta,causal_fits,causal/fits,q_mean\r\n1000,0.5,1,0.2,3,3,7.0\r\n")
+    f.write_bytes(b"step,dorm,resets,reset_eta,causal_fits,causal/fits,q_mean\r\n1000,0.5,1,0.2,3,3,7.0\r\n")
     assert rename_keys(f)
-    assert f.read_text() == "step,dormancy,reset/count,reset/eta,causal/fits,q_mean\r\n1000,0.5,1,0.2,3,7.0\r\n"
+    assert f.read_bytes() == b"step,dormancy,reset/count,reset/eta,causal/fits,q_mean\r\n1000,0.5,1,0.2,3,7.0\r\n"
     assert not rename_keys(f)  # already today's names: untouched
