@@ -65,8 +65,6 @@ VARIANTS: dict[str, Variant] = {
     "bac": Variant(causal_entropy=False, soft_reset=False),
 }
 ALGOS: tuple[str, ...] = tuple(VARIANTS)
-#: ``--population P`` trains P seeds in one process (``python -m integrations.study --population``).
-SUPPORTS_POPULATION = True
 
 
 @dataclass

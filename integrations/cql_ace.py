@@ -386,6 +386,7 @@ class CQLAgent(SACBase):
         return steps, [np.asarray(h.weights).tolist() for h in fits]
 
     SCALARS: ClassVar[dict[str, str | None]] = {**SACBase.SCALARS, "log_alpha_prime": "alpha_prime_opt"}
+    POPULATION_UNSUPPORTED: ClassVar[str | None] = "an offline agent: its runs are separate processes"
 
     def extra_state(self) -> dict[str, Any]:
         return {"obs_mean": self.obs_mean.cpu(), "obs_std": self.obs_std.cpu()}

@@ -453,6 +453,9 @@ class DrMAgent(DeclaredState):
         "encoder": "encoder_opt", "actor": "actor_opt", "critic": "critic_opt", "critic_target": None,
         "value": "value_opt"}
     COUNTERS: ClassVar[tuple[str, ...]] = ("steps", "updates", "last_perturb", "perturbations")
+    POPULATION_UNSUPPORTED: ClassVar[str | None] = (
+        "its encoder, n-step buffer and perturbation schedule are not batched per member; run seeds as separate "
+        "processes")
 
     def own_progress(self) -> dict[str, Any]:
         """``dormancy`` (beta: DrM's dormancy, the actor's gradient dormancy for ace-drm) and

@@ -65,8 +65,6 @@ VARIANTS: dict[str, Variant] = {
     "redq": Variant(causal_entropy=False, soft_reset=False),
 }
 ALGOS: tuple[str, ...] = tuple(VARIANTS)
-#: REDQ's random target subsets are not batched per member yet (``REDQAgent.POPULATION_UNSUPPORTED``).
-SUPPORTS_POPULATION = False
 
 #: Target entropies of MBPO (Janner et al. 2019) that the REDQ release uses by default.
 MBPO_TARGET_ENTROPY: dict[str, float] = {"Hopper": -1.0, "HalfCheetah": -3.0, "Walker2d": -3.0, "Ant": -4.0, "Humanoid": -2.0}

@@ -5,8 +5,7 @@ Each :class:`Agent` names its module (run as ``python -m <module>``), its consol
 (``study``: the online agents; CQL trains from a dataset). What an agent trains and what it
 can batch are read from the agent's own module, not kept here: its ``--algo`` values from
 the module's ``ALGOS`` table (:meth:`Agent.algos`), its ``--population`` support from the
-module's ``SUPPORTS_POPULATION`` and the agent class's ``POPULATION_UNSUPPORTED``
-(:meth:`Agent.population_unsupported`). A new agent is one entry of :data:`AGENTS`; a new
+agent class's ``POPULATION_UNSUPPORTED`` (:meth:`Agent.population_unsupported`). A new agent is one entry of :data:`AGENTS`; a new
 variant in an agent file needs no change here.
 
 :data:`TOOLS` are the other console commands (datasets, the study, its report, a run's
@@ -87,16 +86,15 @@ class Agent:
     def population_unsupported(self) -> str | None:
         """Why this agent cannot train a ``--population`` (None: it can).
 
-        Read from the agent itself: the agent class's ``POPULATION_UNSUPPORTED`` reason, and
-        the module's ``SUPPORTS_POPULATION`` (absent or false: not supported).
+        Read from the agent class itself: its ``POPULATION_UNSUPPORTED`` reason
+        (:class:`integrations.common.agent.DeclaredState`; a class without the attribute
+        is not batched).
         """
-        mod = self.load()
-        reason = getattr(getattr(mod, self.agent_class), "POPULATION_UNSUPPORTED", None)
-        if reason:
-            return str(reason)
-        if not getattr(mod, "SUPPORTS_POPULATION", False):
-            return f"{self.module} does not set SUPPORTS_POPULATION = True"
-        return None
+        cls = getattr(self.load(), self.agent_class)
+        if not hasattr(cls, "POPULATION_UNSUPPORTED"):
+            return f"{cls.__name__} does not declare POPULATION_UNSUPPORTED"
+        reason = cls.POPULATION_UNSUPPORTED
+        return None if reason is None else str(reason)
 
     def supports_population(self) -> bool:
         """Whether ``--population`` batches several seeds of this agent in one process."""

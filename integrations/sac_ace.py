@@ -105,8 +105,6 @@ VARIANTS: dict[str, Variant] = {
     "ace-rnd": Variant(causal_entropy=True, soft_reset=True, rnd=True),  # both together (an ablation)
 }
 ALGOS: tuple[str, ...] = tuple(VARIANTS)
-#: ``--population P`` trains P seeds in one process (``python -m integrations.study --population``).
-SUPPORTS_POPULATION = True
 
 
 @dataclass
@@ -389,8 +387,8 @@ class SACAgent(SACBase):
     """
 
     COUNTERS: ClassVar[tuple[str, ...]] = ("updates", "critic_updates", "polyak_updates")
-    #: Why ``--population`` cannot batch this agent (None: it can): a subclass whose update
-    #: uses state the tables do not declare says so here.
+    #: ``--population`` batches SAC (a subclass whose update uses state the tables do not
+    #: declare says why it cannot here).
     POPULATION_UNSUPPORTED: ClassVar[str | None] = None
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: SACConfig, device: torch.device) -> None:

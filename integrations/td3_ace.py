@@ -202,6 +202,8 @@ class TD3Agent(DeclaredState):
         "actor": "actor_opt", "actor_target": None, "critic": "critic_opt", "critic_target": None}
     COUNTERS: ClassVar[tuple[str, ...]] = ("updates", "critic_updates")
     RNGS: ClassVar[tuple[str, ...]] = ("noise_rng", "smoothing_gen")
+    POPULATION_UNSUPPORTED: ClassVar[str | None] = (
+        "its exploration and smoothing noise streams are not drawn per member yet; run seeds as separate processes")
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: TD3Config, device: torch.device) -> None:
         action_dim = self.check_arguments(action_space, cfg, device, self.VARIANTS)

@@ -134,9 +134,12 @@ def test_ace_reset_follows_the_policy_step_after_all_critic_steps(tmp_path, monk
     agent = REDQAgent(3, SPACE, tiny(tmp_path, algo="ace-redq", utd_ratio=3, critics=4, reset_interval=1,
                                      reset_start=0), CPU)
     order: list[str] = []
-    for obj, name, label in ((agent.critic_opt, "step", "critic"), (agent.actor_opt, "step", "actor"),
-                             (agent.ace, "after_actor_backward", "reset"), (agent.alpha_opt, "step", "temperature"),
-                             (redq_ace, "soft_update", "polyak")):
+    import integrations.sac_ace as sac_ace
+
+    labels = {id(agent.critic_opt): "critic", id(agent.actor_opt): "actor", id(agent.alpha_opt): "temperature"}
+    real_step = sac_ace.adam_step
+    monkeypatch.setattr(sac_ace, "adam_step", lambda opt: (order.append(labels[id(opt)]), real_step(opt))[1])
+    for obj, name, label in ((agent.ace, "after_actor_backward", "reset"), (redq_ace, "soft_update", "polyak")):
         real = getattr(obj, name)
         monkeypatch.setattr(obj, name, lambda *a, _real=real, _label=label, **k: (order.append(_label), _real(*a, **k))[1])
     metrics = agent.update(_buffer())

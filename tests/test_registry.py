@@ -40,4 +40,4 @@ def test_population_support_is_read_from_each_agent() -> None:
     redq = registry.agent_named("redq")
     reason = redq.population_unsupported()
     assert reason == redq.load().REDQAgent.POPULATION_UNSUPPORTED  # the class's own reason
-    assert "SUPPORTS_POPULATION" in str(registry.agent_named("td3").population_unsupported())
+    assert "noise streams" in str(registry.agent_named("td3").population_unsupported())

@@ -200,6 +200,7 @@ class DeclaredState:
     * :attr:`COUNTERS`: integer attributes (update counts);
     * :attr:`RNGS`: ``torch.Generator`` / ``numpy.random.Generator`` attributes of its own
       random streams;
+    * :attr:`POPULATION_UNSUPPORTED`: None when ``--population`` can batch it, else why not;
 
     and has an ``ace`` attribute (an :class:`ace_plug.ACE`). ``state_dict`` saves them under
     their attribute names with ``"ace"``; :meth:`extra_state` / :meth:`load_extra_state`
@@ -210,6 +211,9 @@ class DeclaredState:
 
     NETWORKS: ClassVar[dict[str, str | None]] = {}
     SCALARS: ClassVar[dict[str, str | None]] = {}
+    #: Why ``--population`` cannot batch this agent (None: it can; the registry and the
+    #: study read it, :meth:`integrations.registry.Agent.population_unsupported`).
+    POPULATION_UNSUPPORTED: ClassVar[str | None] = "its update is not written for batched populations yet"
     COUNTERS: ClassVar[tuple[str, ...]] = ()
     RNGS: ClassVar[tuple[str, ...]] = ()
     ace: Any
