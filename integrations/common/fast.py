@@ -1,21 +1,24 @@
-"""A fast update path for the reference agents (issue 28): pieces, measured, not yet wired in.
+"""A faster update for the reference agents: measured pieces, the Adam step wired in.
 
-An SAC update at the issue's small size (64x2 networks, batch 128) is overhead-bound: about
-a thousand operator calls of a few microseconds each, against ~23 MFLOP of matmuls that one
-core does in well under a millisecond. What helps, measured by ``benchmarks/bench_update.py``
+An SAC update with small networks (64x2, batch 128) is overhead-bound: about a thousand
+operator calls of a few microseconds each, against ~23 MFLOP of matmuls that one core does
+in well under a millisecond. What helps, measured by ``benchmarks/bench_update.py``
 (``benchmarks/results/update_speed.md``):
 
+* :func:`adam_step` / :class:`FusedAdamStep` and :func:`clear_grads`: Adam's fused kernel
+  called directly, without ``Optimizer.step``'s and ``zero_grad``'s Python (the same kernel
+  and state, so the same numbers): every reference agent steps its optimisers this way.
 * :func:`compile_or_eager`: ``torch.compile`` of the *pure loss computations* (target value,
   critic loss, actor + temperature loss), with ``backward()`` and the optimiser steps left
   outside; on any compile failure (no C++ compiler, an exception at the first call) the eager
-  function, with one warning.
-* :func:`fused_adam`: Adam's fused kernel (CPU float32 / float64 / bfloat16 from torch 2.4).
+  function, with one warning. Not wired into the agents: on a 2-core CPU it did not beat the
+  eager path reliably (the benchmark's results).
 * :func:`polyak_`: the target update as one ``torch._foreach_lerp_``.
 * :func:`sac_target_value`, :func:`sac_critic_loss`, :func:`sac_actor_loss`: SAC's losses as
   functions of tensors only, the form that compiles without graph breaks: the policy's
   Gaussian noise and ACE's causal weights are *inputs* (drawn / read eagerly outside), so the
-  compiled and eager paths consume torch's random stream identically (resume works across
-  them) and a refit of the weights does not recompile.
+  compiled and eager paths consume torch's random stream identically and a refit of the
+  weights does not recompile.
 * :func:`matmul_rate` and :func:`update_flops`: the FLOP limit an update is compared with.
 """
 
@@ -280,9 +283,9 @@ def update_flops(obs_dim: int, action_dim: int, hidden: int, layers: int, batch:
       frozen critics forward and backward to the action (no weight gradients).
 
     ``actor_out`` is the actor's output width (default ``2 action_dim``: mean and log-std;
-    TD3's deterministic actor: ``action_dim``). By this count the issue's 64x2 / batch 128
-    HalfCheetah update is 22.4 MFLOP (the issue's ~26 counted every backward as twice its
-    forward, also where no gradient flows into the data).
+    TD3's deterministic actor: ``action_dim``). By this count a 64x2 / batch 128
+    HalfCheetah update is 22.4 MFLOP (counting every backward as twice its forward, also
+    where no gradient flows into the data, gives ~26).
 
     Example:
         >>> round(update_flops(17, 6, 64, 2, 128) / 1e6, 1)
@@ -305,7 +308,7 @@ def update_flops(obs_dim: int, action_dim: int, hidden: int, layers: int, batch:
 
 def matmul_rate(shapes: Sequence[tuple[int, int, int, int]], *, seconds: float = 0.3, repeats: int = 5,
                 dtype: torch.dtype = torch.float32) -> float:
-    """Measured matmul rate in GFLOP/s of this machine (at torch's current thread count) on
+    """Measured matmul rate in GFLOP/s of the machine it runs on (at torch's current thread count) on
     ``shapes``: each ``(members, m, k, n)`` a ``baddbmm`` of ``members`` ``(m, k) @ (k, n)``
     products (``members = 1``: an ``addmm``), as the networks run them. The median of
     ``repeats`` timings of the whole set, each about ``seconds / repeats`` long.
