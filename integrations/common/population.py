@@ -357,8 +357,9 @@ def attach_member_optimizer(member_opt: torch.optim.Optimizer, fused: Population
 
 
 class PopulationACE:
-    """The fused agent's ``ace``: the members' :class:`ace_plug.ACE` objects behind the
-    calls an agent's update makes (``log_prob``, ``after_actor_backward``).
+    """The fused agent's ``ace``: the members' :class:`ace_plug.ACE` objects behind the two
+    calls an agent's update makes (``log_prob``, ``after_actor_backward``), and nothing
+    else (each member's own ACE answers for its weights, fits, dormancy and resets).
 
     ``log_prob`` weights member ``k``'s per-dimension log-probabilities by member ``k``'s
     causal weights (Eq. 2, each agent its own ``w``); ``after_actor_backward`` hands the
@@ -380,14 +381,6 @@ class PopulationACE:
         if ids != self._ids or self._stacked is None:
             self._stacked, self._ids = torch.stack(current), ids
         return self._stacked
-
-    @property
-    def causal_tracker(self) -> Any:
-        return self.members[0].causal_tracker
-
-    @property
-    def dormancy(self) -> float:
-        return float("nan")
 
     def log_prob(self, per_dim_log_prob: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
         """``sum_i w_{k,i} log pi_k(a_i|s)`` for every member ``k``: ``(P, B, A)`` -> ``(P, B)``."""
