@@ -260,7 +260,6 @@ class SACBase(DeclaredState, abc.ABC):
         self.log_alpha = torch.tensor(math.log(cfg.init_alpha), device=device, requires_grad=True)
         self.alpha_opt = adam([self.log_alpha], alpha_lr)
         self.target_entropy = -float(action_dim)
-        self.updates = 0  # policy updates
 
         variant = self.VARIANTS[cfg.algo]
         # ACE: the causal weights (all 1 until the first fit, or for good without the causal piece) and the
@@ -284,6 +283,16 @@ class SACBase(DeclaredState, abc.ABC):
     def reset_groups(self) -> list[GroupLike]:
         """What the dormancy-guided reset resets with the policy: the critics and their targets."""
         return [ResetGroup(self.critic, self.critic_opt, [self.critic_target])]
+
+    @property
+    def updates(self) -> int:
+        """Policy updates so far: ACE's count (:attr:`ace_plug.ACE.updates`, advanced by
+        ``after_actor_backward`` right after each actor step), the one count of them."""
+        return int(self.ace.updates)
+
+    @updates.setter
+    def updates(self, value: int) -> None:
+        self.ace.updates = int(value)
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -336,7 +345,6 @@ class SACBase(DeclaredState, abc.ABC):
         clear_grads(self.actor_opt)
         total(actor_loss).backward()
         adam_step(self.actor_opt)
-        self.updates += 1
         # metrics stay tensors: converting them here would force a device sync every update
         return log_prob.detach(), {"actor_loss": actor_loss.detach(), "log_prob": log_prob.detach().mean(dim=-1)}
 

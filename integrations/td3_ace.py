@@ -223,7 +223,6 @@ class TD3Agent(DeclaredState):
         self.smoothing_gen = torch.Generator(device=device).manual_seed(cfg.seed)  # target smoothing noise
         self._low, self._high = self.actor.action_low.cpu().numpy(), self.actor.action_high.cpu().numpy()
         self._scale = self.actor.action_scale.cpu().numpy()
-        self.updates = 0  # actor (policy) updates
         self.critic_updates = 0
         self._policy_metrics: dict[str, Any] = {}  # the last policy update's, logged with critic-only updates
         # noise_std per base std, for the causal weights it was computed from: they change only at a refit,
@@ -241,6 +240,16 @@ class TD3Agent(DeclaredState):
             others=[ResetGroup(self.critic, self.critic_opt, [self.critic_target])],
             policy_targets=[self.actor_target], generator=cfg.seed,
         )
+
+    @property
+    def updates(self) -> int:
+        """Actor (policy) updates so far: ACE's count (advanced by ``after_actor_backward``
+        right after each actor step), the one count of them."""
+        return int(self.ace.updates)
+
+    @updates.setter
+    def updates(self, value: int) -> None:
+        self.ace.updates = int(value)
 
     def amp(self) -> contextlib.AbstractContextManager[Any]:
         """The update's forward passes under ``--precision`` (bf16 autocast, or nothing)."""
@@ -331,7 +340,6 @@ class TD3Agent(DeclaredState):
         clear_grads(self.actor_opt)
         actor_loss.backward()
         adam_step(self.actor_opt)
-        self.updates += 1
         return {"actor_loss": actor_loss.detach()}
 
     def update(self, buffer: ReplayBuffer) -> dict[str, Any]:

@@ -382,6 +382,16 @@ class PopulationACE:
             self._stacked, self._ids = torch.stack(current), ids
         return self._stacked
 
+    @property
+    def updates(self) -> int:
+        """Policy updates so far: the members' (in lockstep, so member 0's)."""
+        return int(self.members[0].updates)
+
+    @updates.setter
+    def updates(self, value: int) -> None:
+        for m in self.members:
+            m.updates = int(value)
+
     def log_prob(self, per_dim_log_prob: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
         """``sum_i w_{k,i} log pi_k(a_i|s)`` for every member ``k``: ``(P, B, A)`` -> ``(P, B)``."""
         return (per_dim_log_prob * self.weights.unsqueeze(1)).sum(dim=-1, keepdim=keepdim)
