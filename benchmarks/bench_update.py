@@ -173,9 +173,9 @@ class StandaloneSAC:
         self._zero(a.alpha_opt)
         (actor_loss + alpha_loss if cfg.autotune_alpha else actor_loss).backward()
         self.steps[1]()
-        a.updates += 1
         metrics |= {"actor_loss": actor_loss.detach(), "log_prob": log_prob.mean()}
-        metrics |= reset_metrics(a.ace.after_actor_backward())  # reads the actor's .grad: before any zeroing
+        # reads the actor's .grad (before any zeroing) and advances the policy-update count (agent.updates)
+        metrics |= reset_metrics(a.ace.after_actor_backward())
         if cfg.autotune_alpha:
             self.steps[2]()
             metrics["alpha_loss"] = alpha_loss.detach()
