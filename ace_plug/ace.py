@@ -301,6 +301,22 @@ class ACE:
         return causal_noise_std(base_std, self._weights, **options)
 
     # ------------------------------------------------------------------ (3) dormancy / reset
+    def measures_next(self) -> bool:
+        """Whether the next :meth:`after_actor_backward` reads the actor's gradients (a reset
+        is due, or a ``measure_every``-th update). Most updates do not: code that keeps the
+        gradients elsewhere (a population's fused networks) hands them over only when this
+        is True.
+
+        Example:
+            >>> actor = torch.nn.Linear(3, 2)
+            >>> ace = ACE(2, actor=actor, causal=False, reset=False, measure_every=2)
+            >>> [ace.measures_next(), ace.after_actor_backward(), ace.measures_next()]
+            [False, None, True]
+        """
+        if self.ace_reset is not None:
+            return self.ace_reset.measures()
+        return self.measure_every is not None and self.actor is not None and (self._updates + 1) % self.measure_every == 0
+
     def after_actor_backward(self) -> ResetEvent | None:
         """Count one policy update; measure dormancy and soft reset when due (Eq. 4).
 

@@ -821,6 +821,21 @@ class DormancyGuidedReset:
         n = u - 1 if self.zero_based else u
         return n >= self.start and n % self.interval == 0
 
+    def measures(self, update: int | None = None) -> bool:
+        """Whether :meth:`step` reads the policy's gradients at ``update`` (1-based; default:
+        the next call): a reset is due there, or it is a ``measure_every``-th update. Code
+        that keeps gradients somewhere else (a population's fused networks) needs to hand them
+        to the policy only then.
+
+        Example:
+            >>> policy = torch.nn.Linear(2, 2)
+            >>> reset = DormancyGuidedReset(policy, interval=5, start=0, measure_every=3)
+            >>> [u for u in range(1, 11) if reset.measures(u)]
+            [3, 5, 6, 9, 10]
+        """
+        u = self.updates + 1 if update is None else update
+        return self.due(u) or (self.measure_every is not None and u % self.measure_every == 0)
+
     def first_due(self) -> int:
         """The first update (1-based, as :meth:`due` takes it) at which a reset is due.
 
@@ -846,8 +861,7 @@ class DormancyGuidedReset:
         """
         self.updates += 1
         reset = self.due(self.updates)
-        measure = reset or (self.measure_every is not None and self.updates % self.measure_every == 0)
-        if not measure:
+        if not self.measures(self.updates):
             return None
         try:
             counts = dormant_neuron_counts(self.policy, self.tau, strict=self.strict)

@@ -209,6 +209,50 @@ def test_population_adam_is_adam_per_member_and_clears_one() -> None:
             torch.testing.assert_close(sm["state"][i]["exp_avg_sq"], sr["state"][i]["exp_avg_sq"], rtol=0, atol=1e-7)
 
 
+def test_population_adam_fused_kernel_equals_fused_adam_per_member() -> None:
+    """While the members share their step counts, PopulationAdam is one call of Adam's fused
+    kernel, equal to each member's own fused torch.optim.Adam (the P = 1 runs' optimiser)
+    fed the same gradients (to the last bit or two: the kernel's vector lanes fall on other
+    elements of the stacked tensor); after one member's state is cleared alone it takes the
+    per-member path, and is back on the kernel once the counts agree again."""
+    from integrations.common.fast import HAS_FUSED_ADAM
+
+    if not HAS_FUSED_ADAM:
+        pytest.skip("this torch has no fused Adam kernel")
+    gen = torch.Generator().manual_seed(3)
+    shapes = [(3, 4, 5), (3, 1, 5)]
+    fused = [nn.Parameter(torch.randn(*s, generator=gen)) for s in shapes]
+    members = [[nn.Parameter(f.detach()[k].clone()) for f in fused] for k in range(3)]
+    opt = PopulationAdam(fused, 3, lr=1e-2)
+    refs = [torch.optim.Adam(m, lr=1e-2, fused=True) for m in members]
+    kernel_steps = []
+    for step in range(8):
+        grads = [torch.randn(*s, generator=gen) for s in shapes]
+        for f, g in zip(fused, grads, strict=True):
+            f.grad = g.clone()
+        before = opt.fused_steps
+        opt.step()
+        kernel_steps.append(opt.fused_steps - before)
+        for k, (m, ro) in enumerate(zip(members, refs, strict=True)):
+            for q, g in zip(m, grads, strict=True):
+                q.grad = g[k].clone()
+            ro.step()
+        if step == 2:  # member 1 alone forgets its moments: the counts differ
+            for f in fused:
+                opt.clear_member(f, 1)
+            refs[1].state.clear()
+        if step == 5:  # ... until all forget theirs (as a population's lockstep resets do)
+            for f in fused:
+                for k in range(3):
+                    opt.clear_member(f, k)
+            for ro in refs:
+                ro.state.clear()
+        for k, m in enumerate(members):
+            for f, q in zip(fused, m, strict=True):
+                torch.testing.assert_close(f.detach()[k], q.detach(), rtol=0, atol=1e-6)
+    assert kernel_steps == [1, 1, 1, 0, 0, 0, 1, 1]
+
+
 def test_split_metrics() -> None:
     out = split_metrics({"loss": torch.tensor([1.0, 2.0]), "reset/eta": [None, 0.3], "shared": 5.0}, 2)
     assert out == [{"loss": torch.tensor(1.0), "shared": 5.0}, {"loss": torch.tensor(2.0), "reset/eta": 0.3, "shared": 5.0}]

@@ -38,7 +38,7 @@ from ace_plug.entropy import causal_log_prob
 from integrations.common.networks import SquashedGaussianActor
 
 __all__ = [
-    "FusedAdamStep", "zero_grad_", "adam_step", "clear_grads", "compile_or_eager", "CompiledOrEager", "polyak_", "matmul_rate", "update_flops", "mlp_flops",
+    "FusedAdamStep", "fused_adam_", "HAS_FUSED_ADAM", "zero_grad_", "adam_step", "clear_grads", "compile_or_eager", "CompiledOrEager", "polyak_", "matmul_rate", "update_flops", "mlp_flops",
     "sac_target_value", "sac_critic_loss", "sac_actor_loss", "COMPILE_MODES",
 ]
 
@@ -48,8 +48,21 @@ COMPILE_MODES: tuple[str | None, ...] = (None, "default", "reduce-overhead", "ma
 
 
 #: torch's fused Adam kernel (``torch._fused_adam_``, CPU since torch 2.4): without it every
-#: step goes through ``opt.step()``.
-_HAS_FUSED_KERNEL: bool = hasattr(torch, "_fused_adam_") and hasattr(torch, "_foreach_add_")
+#: step goes through ``opt.step()`` (and a population's ``PopulationAdam`` through its own
+#: ``torch._foreach`` steps).
+HAS_FUSED_ADAM: bool = hasattr(torch, "_fused_adam_") and hasattr(torch, "_foreach_add_")
+
+
+def fused_adam_(params: Sequence[torch.Tensor], exp_avgs: Sequence[torch.Tensor], exp_avg_sqs: Sequence[torch.Tensor],
+                steps: Sequence[torch.Tensor], *, lr: float, betas: tuple[float, float], eps: float,
+                weight_decay: float = 0.0, maximize: bool = False) -> None:
+    """One Adam step (Kingma & Ba 2015, ``torch.optim.Adam``'s rule) of ``params`` with their
+    ``.grad`` through torch's fused kernel, in place; ``steps`` hold each parameter's step
+    count *after* this step (the kernel's bias corrections read them). Needs
+    :data:`HAS_FUSED_ADAM`."""
+    torch._fused_adam_(list(params), [p.grad for p in params], list(exp_avgs), list(exp_avg_sqs), [], list(steps),
+                       lr=lr, beta1=betas[0], beta2=betas[1], weight_decay=weight_decay, eps=eps, amsgrad=False,
+                       maximize=maximize)
 
 
 def _step_hooks_registered(opt: torch.optim.Optimizer) -> bool:
@@ -96,7 +109,7 @@ class FusedAdamStep:
 
     def __call__(self) -> None:
         opt = self.opt
-        if (not _HAS_FUSED_KERNEL or not isinstance(opt, torch.optim.Adam) or _step_hooks_registered(opt)
+        if (not HAS_FUSED_ADAM or not isinstance(opt, torch.optim.Adam) or _step_hooks_registered(opt)
                 or getattr(opt, "grad_scale", None) is not None or getattr(opt, "found_inf", None) is not None):
             opt.step()
             return
@@ -116,11 +129,9 @@ class FusedAdamStep:
         for group, params, states in plans:
             steps = [s["step"] for s in states]
             torch._foreach_add_(steps, 1)
-            beta1, beta2 = group["betas"]
-            torch._fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in states],
-                               [s["exp_avg_sq"] for s in states], [], steps, lr=float(group["lr"]),
-                               beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
-                               amsgrad=False, maximize=bool(group["maximize"]))
+            fused_adam_(params, [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], steps,
+                        lr=float(group["lr"]), betas=group["betas"], eps=group["eps"],
+                        weight_decay=group["weight_decay"], maximize=bool(group["maximize"]))
         self.direct_steps += 1
 
 

@@ -50,6 +50,7 @@ import torch
 from torch import nn
 
 from integrations.common.buffer import BATCH_FIELDS, Batch, ReplayBuffer, as_batch_tensor
+from integrations.common.fast import HAS_FUSED_ADAM, fused_adam_
 from integrations.common.networks import EnsembleLinear
 
 __all__ = [
@@ -212,6 +213,9 @@ class PopulationAdam(torch.optim.Optimizer):
             raise ValueError(f"lr must be > 0, got {lr}")
         super().__init__(params, dict(lr=lr, betas=betas, eps=eps))
         self.population = int(population)
+        #: parameter-group steps taken by the fused kernel (:meth:`_fused_step`); the others
+        #: took the per-member path
+        self.fused_steps = 0
         for group in self.param_groups:
             for p in group["params"]:
                 if p.dim() == 0 or p.shape[0] % self.population:
@@ -244,6 +248,8 @@ class PopulationAdam(torch.optim.Optimizer):
             params = [p for p in group["params"] if p.grad is not None]
             if not params:
                 continue
+            if self._fused_step(params, lr, beta1, beta2, eps):
+                continue
             cache: dict[tuple[bytes, Any, Any], tuple[torch.Tensor, torch.Tensor]] = {}
             step_sizes, bc2_sqrts, flat, grads, avgs, avg_sqs = [], [], [], [], [], []
             for p in params:
@@ -273,6 +279,32 @@ class PopulationAdam(torch.optim.Optimizer):
             torch._foreach_div_(update, denom)
             torch._foreach_sub_(flat, update)
         return loss
+
+    def _fused_step(self, params: list[torch.Tensor], lr: float, beta1: float, beta2: float, eps: float) -> bool:
+        """The step of ``params`` as one call of Adam's fused kernel (``torch._fused_adam_``,
+        the kernel a ``P = 1`` run's fused ``torch.optim.Adam`` uses), when it applies: every
+        member of a parameter at the same step count (the members of a population reset
+        together, so this is the rule; a parameter whose members' counts differ, after one
+        member's state was cleared alone, takes the per-member path) and one device and
+        dtype. Returns whether it stepped."""
+        if not HAS_FUSED_ADAM or len({(p.device, p.dtype) for p in params}) != 1:
+            return False
+        states = [self._state(p) for p in params]
+        counts = [s["step"] for s in states]
+        if any(c.min() != c.max() for c in counts):
+            return False
+        tensors: dict[float, torch.Tensor] = {}  # one step tensor per distinct count
+        steps = []
+        for c in counts:
+            c += 1.0
+            value = float(c[0])
+            if value not in tensors:
+                tensors[value] = torch.tensor(value, dtype=torch.float32, device=params[0].device)
+            steps.append(tensors[value])
+        fused_adam_(params, [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], steps,
+                    lr=float(lr), betas=(beta1, beta2), eps=eps)
+        self.fused_steps += 1
+        return True
 
     def clear_member(self, p: torch.Tensor, member: int) -> None:
         """Forget member ``member``'s Adam state of the fused parameter ``p`` (moments and step)."""
@@ -364,7 +396,9 @@ class PopulationACE:
     ``log_prob`` weights member ``k``'s per-dimension log-probabilities by member ``k``'s
     causal weights (Eq. 2, each agent its own ``w``); ``after_actor_backward`` hands the
     fused policy gradients to the members and runs each member's dormancy measurement and
-    soft reset (Eq. 4) on its own slice, returning one event (or None) per member.
+    soft reset (Eq. 4) on its own slice, returning one event (or None) per member (the
+    gradients are handed over only at an update where some member measures:
+    :meth:`ace_plug.ACE.measures_next`).
     """
 
     def __init__(self, members: Sequence[Any], actor_links: Sequence[MemberLink]) -> None:
@@ -397,7 +431,8 @@ class PopulationACE:
         return (per_dim_log_prob * self.weights.unsqueeze(1)).sum(dim=-1, keepdim=keepdim)
 
     def after_actor_backward(self) -> list[Any]:
-        share_grads(self.actor_links)
+        if any(m.measures_next() for m in self.members):  # only then do the members read their gradients
+            share_grads(self.actor_links)
         return [m.after_actor_backward() for m in self.members]
 
     def close(self) -> None:
