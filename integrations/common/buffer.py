@@ -96,6 +96,17 @@ class ReplayBuffer:
     ) -> None:
         """Add one transition, or a batch of them (leading dimension = batch)."""
         obs = np.asarray(obs, dtype=self.obs_dtype)
+        if obs.shape == (self.obs_dim,):  # one transition (every step of a training loop): row writes only
+            i = self.pos
+            self.obs[i] = obs
+            self.actions[i] = np.asarray(action, dtype=np.float32).reshape(self.action_dim)
+            self.rewards[i] = np.asarray(reward, dtype=np.float32).reshape(())
+            self.next_obs[i] = np.asarray(next_obs, dtype=self.obs_dtype).reshape(self.obs_dim)
+            self.terminated[i] = np.asarray(terminated, dtype=np.float32).reshape(())
+            self.truncated[i] = np.asarray(truncated, dtype=np.float32).reshape(())
+            self.pos = (i + 1) % self.capacity
+            self.size = min(self.size + 1, self.capacity)
+            return
         batched = obs.ndim == 2
         obs = obs.reshape(-1, self.obs_dim)
         n = obs.shape[0]

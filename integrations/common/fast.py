@@ -28,7 +28,7 @@ import functools
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -60,7 +60,8 @@ def fused_adam_(params: Sequence[torch.Tensor], exp_avgs: Sequence[torch.Tensor]
     ``.grad`` through torch's fused kernel, in place; ``steps`` hold each parameter's step
     count *after* this step (the kernel's bias corrections read them). Needs
     :data:`HAS_FUSED_ADAM`."""
-    torch._fused_adam_(list(params), [p.grad for p in params], list(exp_avgs), list(exp_avg_sqs), [], list(steps),
+    grads = [cast(torch.Tensor, p.grad) for p in params]
+    torch._fused_adam_(list(params), grads, list(exp_avgs), list(exp_avg_sqs), [], list(steps),
                        lr=lr, beta1=betas[0], beta2=betas[1], weight_decay=weight_decay, eps=eps, amsgrad=False,
                        maximize=maximize)
 
@@ -84,7 +85,10 @@ class FusedAdamStep:
     shortcut does not cover falls back to ``opt.step()``: a non-fused optimiser, AMSGrad,
     AdamW-style decay, a tensor learning rate, ``capturable`` / ``differentiable``, a grad
     scaler, registered step hooks, mixed devices / dtypes in a group, or a parameter that
-    has no state yet (its first step initialises it).
+    has no state yet (its first step initialises it). An optimiser with its own
+    ``direct_step()`` (a population's :class:`~integrations.common.population.PopulationAdam`)
+    is stepped through it, also without ``Optimizer.step``'s wrapper, unless hooks are
+    registered.
 
     Example:
         >>> from integrations.common.networks import adam
@@ -109,6 +113,11 @@ class FusedAdamStep:
 
     def __call__(self) -> None:
         opt = self.opt
+        direct = getattr(opt, "direct_step", None)  # a population's PopulationAdam
+        if direct is not None and not _step_hooks_registered(opt):
+            direct()
+            self.direct_steps += 1
+            return
         if (not HAS_FUSED_ADAM or not isinstance(opt, torch.optim.Adam) or _step_hooks_registered(opt)
                 or getattr(opt, "grad_scale", None) is not None or getattr(opt, "found_inf", None) is not None):
             opt.step()

@@ -44,7 +44,7 @@ import sys
 import threading
 import time
 import typing
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -591,7 +591,7 @@ class TrainingRun:
         self.ep_success: bool | None
         self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
         self.last_return = math.nan
-        self.metrics: dict[str, Any] = {}
+        self.metrics: Mapping[str, Any] = {}
         self.logged_events = _event_counts(self.agent)  # a resumed run's earlier events are logged already
 
     def checkpoint(self, step: int, path: Path | None = None) -> None:
@@ -761,7 +761,7 @@ def train_runs(
     runs: list[TrainingRun],
     cfg: OnlineConfig,
     act: Callable[[list[np.ndarray[Any, Any]]], list[np.ndarray[Any, Any]]],
-    update: Callable[[], list[dict[str, Any]]],
+    update: Callable[[], Sequence[Mapping[str, Any]]],
     on_checkpoint: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """The off-policy loop over one run (:func:`run_off_policy`) or the members of a

@@ -40,7 +40,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import random
-from collections.abc import Callable, Iterator, MutableMapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
@@ -55,7 +55,7 @@ from integrations.common.networks import EnsembleLinear
 
 __all__ = [
     "stack_modules", "bind_members", "MemberLink", "PopulationAdam", "FusedOptimizerState", "PopulationACE",
-    "PopulationBuffer", "split_metrics", "fuse_agents", "Population", "MemberAgent", "train_population",
+    "PopulationBuffer", "MemberMetrics", "split_metrics", "fuse_agents", "Population", "MemberAgent", "train_population",
     "member_configs",
 ]
 
@@ -234,13 +234,22 @@ class PopulationAdam(torch.optim.Optimizer):
 
     @torch.no_grad()
     def step(self, closure: Callable[[], float] | None = None) -> float | None:  # type: ignore[override]
-        """One Adam step of every member: the moments with ``torch._foreach`` ops over all
-        parameters at once, the bias corrections per member (one ``(P, 1)`` factor per
-        parameter, shared by the parameters whose members are at the same steps)."""
+        """One Adam step of every member (:meth:`direct_step`), after ``closure`` if given."""
         loss = None
         if closure is not None:
             with torch.enable_grad():
                 loss = closure()
+        self.direct_step()
+        return loss
+
+    @torch.no_grad()
+    def direct_step(self) -> None:
+        """One Adam step of every member, without ``Optimizer.step``'s wrapper (its hooks and
+        profiler scope; :func:`integrations.common.fast.adam_step` calls this when no hook is
+        registered): Adam's fused kernel where the members share their step counts
+        (:meth:`_fused_step`), else the moments with ``torch._foreach`` ops over all
+        parameters at once and the bias corrections per member (one ``(P, 1)`` factor per
+        parameter, shared by the parameters whose members are at the same steps)."""
         n = self.population
         for group in self.param_groups:
             beta1, beta2 = group["betas"]
@@ -278,7 +287,6 @@ class PopulationAdam(torch.optim.Optimizer):
             update = torch._foreach_mul(avgs, step_sizes)
             torch._foreach_div_(update, denom)
             torch._foreach_sub_(flat, update)
-        return loss
 
     def _fused_step(self, params: list[torch.Tensor], lr: float, beta1: float, beta2: float, eps: float) -> bool:
         """The step of ``params`` as one call of Adam's fused kernel (``torch._fused_adam_``,
@@ -486,23 +494,43 @@ class PopulationBuffer:
                                        device) for f in BATCH_FIELDS))
 
 
-def split_metrics(metrics: dict[str, Any], population: int) -> list[dict[str, Any]]:
-    """One metrics dict per member from the fused update's: a ``(P,)`` tensor gives member
-    ``k`` its ``k``-th entry, a list (per-member reset metrics) its ``k``-th item (None:
-    left out), anything else is shared."""
-    out: list[dict[str, Any]] = [{} for _ in range(population)]
-    for key, value in metrics.items():
-        if isinstance(value, torch.Tensor) and value.dim() == 1 and value.shape[0] == population:
-            for k in range(population):
-                out[k][key] = value[k]
-        elif isinstance(value, list) and len(value) == population:
-            for k in range(population):
-                if value[k] is not None:
-                    out[k][key] = value[k]
-        else:
-            for k in range(population):
-                out[k][key] = value
-    return out
+class MemberMetrics(Mapping[str, Any]):
+    """Member ``k``'s metrics of a fused update, split only when read: a ``(P,)`` tensor
+    gives its ``k``-th entry, a list (per-member reset metrics) its ``k``-th item (None:
+    the key is absent), anything else is shared. The loop keeps the last update's metrics
+    and reads them at a logged row, so most updates' metrics are never split."""
+
+    __slots__ = ("_metrics", "_k", "_p")
+
+    def __init__(self, metrics: dict[str, Any], k: int, population: int) -> None:
+        self._metrics, self._k, self._p = metrics, k, population
+
+    def _per_member(self, value: Any) -> bool:
+        if isinstance(value, torch.Tensor):
+            return value.dim() == 1 and value.shape[0] == self._p
+        return isinstance(value, list) and len(value) == self._p
+
+    def __getitem__(self, key: str) -> Any:
+        value = self._metrics[key]
+        if not self._per_member(value):
+            return value
+        item = value[self._k]
+        if item is None:
+            raise KeyError(key)
+        return item
+
+    def __iter__(self) -> Iterator[str]:
+        return (key for key, value in self._metrics.items()
+                if not (isinstance(value, list) and self._per_member(value) and value[self._k] is None))
+
+    def __len__(self) -> int:
+        return sum(1 for _ in self)
+
+
+def split_metrics(metrics: dict[str, Any], population: int) -> list[MemberMetrics]:
+    """One metrics mapping per member from the fused update's (:class:`MemberMetrics`:
+    split when read)."""
+    return [MemberMetrics(metrics, k, population) for k in range(population)]
 
 
 @dataclass
@@ -624,11 +652,13 @@ class Population:
         actions = self.fused.actor.sample(obs.unsqueeze(1)).action[:, 0].cpu().numpy()
         return list(actions)
 
-    def update(self) -> list[dict[str, Any]]:
+    def update(self) -> list[Mapping[str, Any]]:
         """One update of every member (the agent class's ``update`` on the fused agent);
-        each member's metrics."""
+        each member's metrics (split when read)."""
         metrics = self.fused.update(self.buffer)
-        return split_metrics(metrics, self.size) if metrics else [{} for _ in self.members]
+        if not metrics:
+            return [{} for _ in self.members]
+        return list(split_metrics(metrics, self.size))
 
     def counter_values(self) -> dict[str, int]:
         """The update counters (``COUNTERS``): the fused agent advances them for every member."""
