@@ -4,7 +4,8 @@ Run folders are ``<out>/<env-slug>/<algo>/seed_<seed>/`` with ``eval.csv``
 (``step,return_mean,...,success_rate``), ``train.csv`` and ``config.json`` (``env``,
 ``algo``, ``seed``); only those three small files are needed, so a report can be rebuilt
 from committed logs. :func:`find_runs` reads them into :class:`RunLog` objects;
-:func:`uniform_fits` counts a run's uniform and skipped causal fits from its ``train.csv``.
+:func:`uniform_fits` counts a run's uniform and skipped causal fits from its ``train.csv``;
+:func:`random_phase_episodes` reads the episodes of its random warm-up from ``episodes.csv``.
 """
 
 from __future__ import annotations
@@ -108,6 +109,25 @@ def find_runs(out: Path) -> list[RunLog]:
         if keys.count(key) > 1:
             raise ValueError(f"run {key} found twice: " + ", ".join(str(r.path) for r in runs if (r.env, r.algo, r.seed) == key))
     return runs
+
+
+def random_phase_episodes(run: RunLog) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
+    """The returns and success flags of ``run``'s training episodes that acted at random.
+
+    An agent of ours acts with uniformly random actions for its first ``learning_starts``
+    steps (``config.json``), so an episode of ``episodes.csv`` (``step`` = steps taken when
+    it ended) with ``step <= learning_starts`` is one episode of the random policy: the
+    study's own random reference, measured on its tasks. Empty arrays when the run has no
+    ``episodes.csv``, no ``learning_starts`` or no such episode; success is nan where the
+    task logs none.
+    """
+    try:
+        starts = float(json.loads((run.path / "config.json").read_text()).get("learning_starts", math.nan))
+    except (OSError, json.JSONDecodeError, TypeError, ValueError):
+        starts = math.nan
+    rows = [r for r in _read_csv(run.path / "episodes.csv") if _num(r.get("step")) <= starts]
+    return (np.array([_num(r.get("return")) for r in rows], dtype=float),
+            np.array([_num(r.get("success")) for r in rows], dtype=float))
 
 
 def _last(rows: Sequence[Mapping[str, str]], column: str) -> float:

@@ -128,7 +128,8 @@ def _causal_summary(runs: Sequence[RunLog]) -> dict[str, Any]:
 
 def write_report(out: Path, results: Path, *, name: str = "study", refs: Mapping[str, tuple[float, float]] | None = None,
                  compare: Sequence[tuple[str, str]] = (), header: str = "", reps: int = 2000, seed: int = 0,
-                 plots: bool = True, envs: Sequence[str] | None = None, algos: Sequence[str] | None = None
+                 plots: bool = True, envs: Sequence[str] | None = None, algos: Sequence[str] | None = None,
+                 runs: Sequence[RunLog] | None = None, reference_lines: Mapping[str, Mapping[str, float]] | None = None
                  ) -> dict[str, Any]:
     """Read every run under ``out`` and write ``<name>.md``, ``<name>.csv``,
     ``<name>_improvement.csv`` and the plots into ``results``.
@@ -145,6 +146,10 @@ def write_report(out: Path, results: Path, *, name: str = "study", refs: Mapping
         plots: also write the PNGs (needs matplotlib).
         envs, algos: report only these tasks / algorithms (None: every run under ``out``;
             a study folder can hold runs of earlier studies).
+        runs: the runs to report, already read and chosen (say, only the finished ones);
+            None: every run under ``out`` (:func:`~integrations.analysis.logs.find_runs`).
+        reference_lines: ``{task: {label: score}}``, horizontal lines drawn on that task's
+            curve (a random policy's score, say).
 
     Returns:
         A summary: ``{"md", "csv", "improvement_csv", "pngs", "tasks": {env: kind}, "rows",
@@ -152,12 +157,15 @@ def write_report(out: Path, results: Path, *, name: str = "study", refs: Mapping
         "reps", "seed"}``.
 
     Raises:
-        FileNotFoundError: ``out`` holds no run.
+        FileNotFoundError: ``out`` holds no run (or ``runs`` is empty).
         ValueError: a compared algorithm has no runs, or no task has common evaluations.
     """
     refs = dict(refs or {})
     notes: list[str] = []
-    runs = find_runs(Path(out))
+    if runs is None:
+        runs = find_runs(Path(out))
+    elif not runs:
+        raise FileNotFoundError(f"no runs given to report (of {out})")
     if envs is not None or algos is not None:
         wanted_envs = None if envs is None else {k for e in envs for k in (e, env_slug(e))}
         kept = [r for r in runs if (wanted_envs is None or r.env in wanted_envs) and (algos is None or r.algo in algos)]
@@ -246,7 +254,8 @@ def write_report(out: Path, results: Path, *, name: str = "study", refs: Mapping
         if not shared:
             notes.append(f"P({x} > {y}): no task has runs of both.")
 
-    pngs = report_figures(tasks, comparable, algos, results, name, reps, seed, notes) if plots else []
+    pngs = report_figures(tasks, comparable, algos, results, name, reps, seed, notes,
+                          reference_lines=reference_lines) if plots else []
 
     columns = _csv_columns()
     csv_path = results / f"{name}.csv"

@@ -4,7 +4,8 @@ environment steps, with pointwise CI bands) and performance profiles of the fina
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import textwrap
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,8 +33,11 @@ def _score_axis(ax: Any, kind: str, group: Sequence[TaskScores]) -> None:
 
 
 def report_figures(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores], algos: Sequence[str], results: Path,
-          name: str, reps: int, seed: int, notes: list[str]) -> list[Path]:
-    """``<name>.png`` (IQM curves with CI bands) and ``<name>_profiles.png`` (performance profiles)."""
+          name: str, reps: int, seed: int, notes: list[str],
+          reference_lines: Mapping[str, Mapping[str, float]] | None = None) -> list[Path]:
+    """``<name>.png`` (IQM curves with CI bands) and ``<name>_profiles.png`` (performance
+    profiles); ``reference_lines`` (``{task: {label: score}}``) are dotted horizontal lines
+    on that task's curve panel."""
     try:
         import matplotlib
 
@@ -79,13 +83,17 @@ def report_figures(tasks: Sequence[TaskScores], comparable: Sequence[TaskScores]
                     gid=f"iqm_{algo}")
             ax.fill_between(steps, low, high, color=colors[algo], alpha=0.2, linewidth=0)
         _score_axis(ax, kind, group)
+        if len(group) == 1:
+            for label, value in (reference_lines or {}).get(group[0].env, {}).items():
+                ax.axhline(value, color="dimgrey", lw=1.0, ls=":", label=label, gid="reference_line", clip_on=False)
         ax.set_title(f"{title}: IQM of {kind}", fontsize=9)
         ax.set_xlabel("environment steps")
         ax.set_ylabel(kind)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"{', '.join(algos)}: IQM over runs (x tasks), thin lines: single runs, band: 95% stratified "
-                 f"bootstrap CI ({reps} reps)", fontsize=9)
+    title = (f"{', '.join(algos)}: IQM over runs (x tasks), thin lines: single runs, band: 95% stratified "
+             f"bootstrap CI ({reps} reps)")
+    fig.suptitle(textwrap.fill(title, width=int(13 * 4.6 * len(panels))), fontsize=9)  # ~13 characters an inch
     fig.tight_layout()
     paths.append(results / f"{name}.png")
     fig.savefig(paths[-1], dpi=120)

@@ -212,6 +212,36 @@ def probability_of_improvement_interval(x: Any, y: Any, reps: int = 2000, seed: 
     return Interval(point, float(low), float(high))
 
 
+def mean_difference_interval(x: Any, y: Any, reps: int = 2000, seed: int = 0, size: float = 0.95, *,
+                             relative: bool = False) -> Interval:
+    """``mean(X) - mean(Y)``, or with ``relative`` ``mean(X) / mean(Y) - 1`` (0.1: X's mean
+    10% above Y's), with its CI.
+
+    X's and Y's runs (1-D, one task) are resampled independently, with the draws of
+    :func:`probability_of_improvement_interval` (seeds ``seed`` and ``seed + 1``);
+    percentile interval. A relative difference means nothing where Y's mean is 0 or its
+    resamples change sign: then the interval is :data:`NAN_INTERVAL`.
+
+    >>> round(mean_difference_interval([110.0, 120.0], [100.0, 100.0], reps=10, relative=True).point, 6)
+    0.15
+    >>> mean_difference_interval([0.5, 0.7], [0.2, 0.2], reps=10).format(1)
+    '0.4 [0.3, 0.5]'
+    """
+    a, b = _as_matrix(x, "x"), _as_matrix(y, "y")
+    if a.shape[1] != 1 or b.shape[1] != 1:
+        raise ValueError(f"x and y must be the runs of one task (1-D), got shapes {a.shape} and {b.shape}")
+    xm = stratified_bootstrap(a, reps, seed).mean(axis=(1, 2))
+    ym = stratified_bootstrap(b, reps, seed + 1).mean(axis=(1, 2))
+    point_x, point_y = float(a.mean()), float(b.mean())
+    if not relative:
+        low, high = _percentile_ci(xm - ym, size)
+        return Interval(point_x - point_y, float(low), float(high))
+    if point_y == 0.0 or not np.all(np.sign(ym) == np.sign(point_y)):
+        return NAN_INTERVAL
+    low, high = _percentile_ci(xm / ym - 1.0, size)
+    return Interval(point_x / point_y - 1.0, float(low), float(high))
+
+
 def probability_of_improvement_tasks(xs: Sequence[Any], ys: Sequence[Any], reps: int = 2000, seed: int = 0,
                                      size: float = 0.95) -> Interval:
     """P(X > Y) averaged over tasks whose numbers of runs may differ from task to task.
