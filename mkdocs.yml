@@ -79,6 +79,7 @@ nav:
   - Reproducing the paper:
       - Presets and the study command: reproducing.md
       - Paper vs code: paper-vs-code.md
+      - "Evidence: ACE vs CausalSAC vs SAC, the powered study": evidence/long.md
       - "Evidence: HalfCheetah, 10 seeds": evidence/halfcheetah.md
       - "Evidence: pilot": evidence/pilot.md
       - "Evidence: sparse rewards": evidence/sparse.md

@@ -274,6 +274,15 @@ def test_the_site_builds_strictly(tmp_path: Path) -> None:
     for cell in [c.strip() for c in row.strip("|").split("|")][-2:]:
         assert cell in page, cell
     assert "--8&lt;--" not in page and "--8<--" not in page
+    # So are the powered study's: its page includes the report benchmarks/evidence_report.py generates.
+    report = (ROOT / "benchmarks/results/evidence/long/report.md").read_text(encoding="utf-8")
+    page = (site / "evidence" / "long" / "index.html").read_text(encoding="utf-8")
+    rows = [line for line in report.splitlines() if line.startswith("| HalfCheetah-v5 |")]
+    assert len(rows) >= 3  # the status table's rows at least
+    for row in rows:
+        for cell in [c.strip() for c in row.strip("|").split("|")]:
+            assert cell in page, cell
+    assert "--8&lt;--" not in page and "--8<--" not in page
 
 
 def _site_extension():  # type: ignore[no-untyped-def]

@@ -1,0 +1,197 @@
+"""The evidence study's report (benchmarks/evidence_report.py) is what its committed logs give.
+
+The report, its CSVs, the README's Evidence block and the site page are rebuilt here from the
+committed per-run logs and compared with the committed files; a changed log or a hand edit
+of the report is caught; the numbers are checked against the logs read directly (IQM as
+``scipy.stats.trim_mean``, the power statement as ``power.minimum_detectable_effect``), and
+an arm whose seeds have not all reached the budget is reported as running, not compared.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import math
+import shutil
+import sys
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from integrations.analysis.power import minimum_detectable_effect
+
+ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.slow  # each rebuild draws the figures: a few seconds on a loaded 2-core machine
+
+
+def _module() -> ModuleType:
+    if "evidence_report" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("evidence_report", ROOT / "benchmarks" / "evidence_report.py")
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["evidence_report"] = module  # dataclasses look their module up there
+        spec.loader.exec_module(module)
+    return sys.modules["evidence_report"]
+
+
+@pytest.fixture(scope="module")
+def rebuilt(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """The report rebuilt from the committed logs (once for this file)."""
+    return _module().build(tmp_path_factory.mktemp("rebuilt"))
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _write_rows(path: Path, rows: list[dict[str, str]]) -> None:
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _final(env_slug: str, algo: str, budget: int, column: str = "return_mean") -> np.ndarray[Any, Any]:
+    """Each seed's evaluation ``column`` at step ``budget``, read from the committed eval.csv files."""
+    runs = _module().RUNS / env_slug / algo
+    values = []
+    for folder in sorted(runs.glob("seed_*")):
+        row = next(r for r in _rows(folder / "eval.csv") if int(float(r["step"])) == budget)
+        values.append(float(row[column]))
+    return np.array(values)
+
+
+def _copy_runs(tmp_path: Path) -> Path:
+    runs = tmp_path / "runs"
+    shutil.copytree(_module().RUNS, runs)
+    return runs
+
+
+def test_the_committed_report_is_what_the_committed_logs_give(rebuilt: Any) -> None:
+    m = _module()
+    assert m.compare(rebuilt) == []
+    names = {p.name for p in rebuilt.files}
+    assert {"report.md", "report.csv", "report_improvement.csv", "report_status.csv", "report_power.csv",
+            "report_dormancy.csv"} <= names
+    assert rebuilt.readme_block in m.README.read_text()  # the README's block is the generated one
+    assert m.PAGE.read_text() == rebuilt.page
+    for png in (p for p in rebuilt.files if p.suffix == ".png"):  # the page shows every figure
+        assert f"../results/evidence/long/{png.name}" in rebuilt.page
+        assert (m.RESULTS / png.name).is_file()
+
+
+def test_an_edited_report_or_log_is_caught(rebuilt: Any, tmp_path: Path) -> None:
+    m = _module()
+    committed = tmp_path / "committed"
+    committed.mkdir()
+    for path in rebuilt.files:
+        shutil.copy(m.RESULTS / path.name, committed / path.name)
+    text = (committed / "report.md").read_text()
+    (committed / "report.md").write_text(text.replace("of 6 arms finished", "of 6 arms done", 1))
+    diffs = m.compare(rebuilt, committed)
+    assert len(diffs) == 1 and "committed/report.md" in diffs[0] and "arms done" in diffs[0]
+    # a finished run's final evaluation changed: the rebuilt report differs, through the data
+    runs = _copy_runs(tmp_path)
+    status = {(r["env"], r["algo"]): r for r in _rows(m.RESULTS / "report_status.csv")}
+    env, algo = next(k for k, r in status.items() if r["status"].startswith("finished"))
+    budget = int(status[(env, algo)]["budget"])
+    eval_csv = runs / env.replace("/", "-") / algo / "seed_0" / "eval.csv"
+    rows = _rows(eval_csv)
+    for row in rows:
+        if int(float(row["step"])) == budget:
+            row["return_mean"] = str(float(row["return_mean"]) + 100.0)
+    _write_rows(eval_csv, rows)
+    out = tmp_path / "mutated"
+    changed = m.build(out, runs)
+    assert any("report.md" in d for d in m.compare(changed))
+    before = next(r for r in _rows(m.RESULTS / "report.csv") if (r["env"], r["algo"]) == (env, algo))
+    after = next(r for r in _rows(out / "report.csv") if (r["env"], r["algo"]) == (env, algo))
+    if before["score"] == "return":
+        n = int(before["seeds"])
+        assert float(after["final_return_mean"]) == pytest.approx(float(before["final_return_mean"]) + 100.0 / n)
+
+
+def test_the_numbers_are_the_logs(rebuilt: Any) -> None:
+    m = _module()
+    status = {(r["env"], r["algo"]): r for r in _rows(m.RESULTS / "report_status.csv")}
+    report = {(r["env"], r["algo"]): r for r in _rows(m.RESULTS / "report.csv") if r["env"] != "aggregate"}
+    for (env, algo), s in status.items():
+        folder = m.RUNS / env.replace("/", "-") / algo
+        budget = int(s["budget"])
+        lasts = [max(int(float(r["step"])) for r in _rows(f / "eval.csv")) for f in sorted(folder.glob("seed_*"))]
+        assert int(s["logged"]) == len(lasts) and int(s["finished"]) == sum(x >= budget for x in lasts)
+        assert (env, algo) in report if s["finished"] == s["seeds"] else (env, algo) not in report
+    assert report, "no finished arm: nothing to check"
+    for (env, algo), row in report.items():
+        budget = int(status[(env, algo)]["budget"])
+        assert int(row["final_step"]) == budget and int(row["seeds"]) == int(status[(env, algo)]["seeds"])
+        column = "success_rate" if row["score"] == "success" else "return_mean"
+        final = _final(env.replace("/", "-"), algo, budget, column)
+        assert float(row["final_iqm"]) == pytest.approx(scipy.stats.trim_mean(final, 0.25), rel=1e-12)
+    powers = _rows(m.RESULTS / "report_power.csv")
+    done = {k for k, s in status.items() if s["finished"] == s["seeds"]}
+    expected = {(e, x, y) for e in {k[0] for k in status} for x, y, _ in m.COMPARE if (e, x) in done and (e, y) in done}
+    assert {(p["env"], p["x"], p["y"]) for p in powers} == expected
+    text = (m.RESULTS / "report.md").read_text()
+    for p in powers:
+        budget = int(status[(p["env"], p["x"])]["budget"])
+        column = "success_rate" if p["score"] == "success" else "return_mean"
+        fx, fy = (_final(p["env"].replace("/", "-"), a, budget, column) for a in (p["x"], p["y"]))
+        pooled = math.sqrt((np.var(fx, ddof=1) + np.var(fy, ddof=1)) / 2)
+        cv = pooled / (1.0 if p["score"] == "success" else abs(fy.mean()))
+        assert float(p["cv"]) == pytest.approx(cv, rel=1e-9)
+        mde = minimum_detectable_effect(min(len(fx), len(fy)), cv, power=0.8, alpha=0.05)
+        assert float(p["mde"]) == pytest.approx(mde, rel=1e-9)
+        diff = fx.mean() - fy.mean() if p["score"] == "success" else fx.mean() / fy.mean() - 1
+        assert float(p["difference"]) == pytest.approx(diff, rel=1e-9)
+        assert float(p["difference_low"]) <= float(p["difference"]) <= float(p["difference_high"])
+        if p["score"] != "success":  # the report states the detectable effect and the observed difference
+            assert f"power a difference of the mean final raw return of {mde:.0%}" in text
+            assert f"a difference of {diff:+.0%} [" in text
+
+
+def test_the_random_reference_is_the_warm_up_episodes(rebuilt: Any) -> None:
+    m = _module()
+    for env in {r["env"] for r in _rows(m.RESULTS / "report.csv") if r["env"] != "aggregate"}:
+        folder = m.RUNS / env.replace("/", "-")
+        algo = sorted(p.name for p in folder.iterdir())[0]
+        values = [float(r["return"]) for f in sorted((folder / algo).glob("seed_*"))
+                  for r in _rows(f / "episodes.csv") if float(r["step"]) <= 5000]
+        if next(r for r in _rows(m.RESULTS / "report.csv") if r["env"] == env)["score"] == "return":
+            assert f"uniformly random actions score {np.mean(values):.1f} (raw return, mean of the {len(values)} " \
+                   in rebuilt.text
+
+
+def test_an_arm_short_of_the_budget_is_running_not_compared(tmp_path: Path) -> None:
+    m = _module()
+    runs = _copy_runs(tmp_path)
+    eval_csv = runs / "HalfCheetah-v5" / "ace" / "seed_3" / "eval.csv"
+    _write_rows(eval_csv, [r for r in _rows(eval_csv) if int(float(r["step"])) <= 50_000])
+    out = tmp_path / "report"
+    built = m.build(out, runs)
+    status = {(r["env"], r["algo"]): r for r in _rows(out / "report_status.csv")}
+    assert status[("HalfCheetah-v5", "ace")]["status"] == (
+        "running: 10 of 10 seeds at 50,000-100,000 steps (budget 100,000, 9 of them at the budget)")
+    assert "| HalfCheetah-v5 | ACE | running: 10 of 10 seeds at 50,000-100,000 steps" in built.text
+    assert "- ACE vs CausalSAC (the reset's part: CausalSAC is ACE without the reset): not compared yet; ACE running" \
+        in built.text
+    assert not any(r["x"] == "ace" or r["y"] == "ace" for r in _rows(out / "report_power.csv"))
+    assert not any(r["algo"] == "ace" for r in _rows(out / "report.csv"))
+    assert "ACE running: 10 of 10 seeds at 50,000-100,000 steps" in built.readme_block
+    assert "P(ACE > CausalSAC)" not in built.readme_block
+
+
+def test_help_and_a_readme_without_the_block(capsys: pytest.CaptureFixture[str]) -> None:
+    m = _module()
+    with pytest.raises(SystemExit) as exit_:
+        m.main(["--help"])
+    assert exit_.value.code == 0 and "--check" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="evidence:start"):
+        m.replace_block("# no block\n", "x")
+    assert m.replace_block(f"a\n{m.START}\nold\n{m.END}\nb\n", "new") == "a\nnew\nb\n"
