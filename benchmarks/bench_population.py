@@ -1,30 +1,40 @@
-"""Seed throughput of population training (``--population P``, issue 16).
+"""Seed throughput of population training (``--population P``, issues 16 and 28), against
+another checkout and against the machine's limit.
 
-A whole ACE training run (environment steps, causal refits, updates, logs; HalfCheetah-v5)
-is timed for
+A whole ACE training run on HalfCheetah-v5 (environment steps, causal refits, soft resets,
+updates, logs) is timed for each network size (``64x2`` / batch 128 and ``256x2`` / batch
+256) and each population size P (default 1, 4, 8, 16, 32; ``P = 1`` is the plain agent),
+every process with one torch thread, and reported as **seed-steps per second**:
 
-* one ``P = 1`` process (the baseline),
-* one population process of ``P`` members for P in {4, 8, 16},
-* ``P`` separate ``P = 1`` processes, two at a time on this machine's 2 cores (what a study
-  without ``--population`` does),
-* stable-baselines3's ``SAC`` with the same network, batch and random steps,
+* ``steady``: environment steps of all members after the random warm-up (500 steps, when
+  the updates start) divided by the seconds from the first update to the end: the rate a
+  long run trains at;
+* ``whole``: all steps over the whole training loop (``train_runs``: the warm-up included;
+  imports, building the agents, the final evaluation and the plots excluded, as in
+  stable-baselines3's ``learn()``).
 
-at ``64x2`` / batch 128 and ``256x2`` / batch 256, every process with one torch thread,
-measured one after another in this one run (compare the ratios, not absolute rates
-across runs). The number is **seed-steps per second**: environment steps of all seeds
-trained, divided by the seconds of training (``train()`` inside the process, imports
-and the agents' construction excluded: the training loop alone, as SB3's ``learn()``; for
-separate processes the wall time of the whole batch, start-up included,
-is given too). Like stable-baselines3's ``learn()``, our runs are timed without the final
-evaluation episode and the end-of-run plots (both patched out in the benchmark process).
-The load average before and after is recorded.
+With ``--baseline-tree PATH`` the same runs of another checkout (``git worktree add
+/tmp/base <commit>``) are timed side by side, alternating which goes first, and the table
+gives the ratio (this tree / the baseline), per round and its median: compare ratios
+measured in one run, not rates across runs (the machine is shared and noisy).
+
+**The limit.** One seed-step costs at least one update's matmul FLOPs at the machine's
+measured matmul rate (:func:`integrations.common.fast.update_flops` at the run's sizes,
+:func:`integrations.common.fast.matmul_rate` on the population's own batched shapes)
+plus one environment step (HalfCheetah-v5 through our wrappers, measured here). The
+``of limit`` column is the steady rate over ``1 / (flops / rate + env step)``: what share
+of that floor the loop reaches (activations, the optimiser, the causal fits and all
+Python come on top of it).
+
+The load average before and after is recorded: a result measured beside other work says
+so. stable-baselines3's ``SAC`` (same network, batch and warm-up) is timed once per size.
 
 Usage::
 
-    python benchmarks/bench_population.py            # full (about 10 minutes on 2 cores)
-    python benchmarks/bench_population.py --quick    # smoke test: seconds, to a temp folder
+    python benchmarks/bench_population.py --baseline-tree /tmp/base   # about 10-15 minutes
+    python benchmarks/bench_population.py --quick                     # smoke test: seconds, to a temp folder
 
-Writes ``benchmarks/results/population.md`` and ``population.json``.
+Writes ``benchmarks/results/population.md`` and ``population.json`` (``--out`` stem).
 """
 
 from __future__ import annotations
@@ -33,6 +43,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -41,15 +52,19 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
+#: size -> (hidden, batch)
 SIZES = {"64x2/128": (64, 128), "256x2/256": (256, 256)}
+#: random warm-up steps of every timed run (the updates start after them)
+WARMUP = 500
+#: HalfCheetah-v5's observation and action sizes (the FLOP count's inputs)
+OBS_DIM, ACTION_DIM = 17, 6
 
 CHILD = r"""
 import json, sys, time, tempfile
 sys.path.insert(0, {root!r})
 import torch
 torch.set_num_threads(1)
-kind, hidden, batch, steps, population, seed = {args!r}
-out = tempfile.mkdtemp(prefix="bench_pop_")
+kind, hidden, batch, steps, population, warmup = {args!r}
 if kind == "ours":
     import integrations.common.loop as loop
     from integrations.sac_ace import SACConfig, train
@@ -57,117 +72,200 @@ if kind == "ours":
     loop.evaluate = lambda *a, **k: {{"return_mean": 0.0, "return_std": 0.0, "length_mean": 0.0,
                                       "success_rate": float("nan")}}
     loop._final_plots = lambda *a, **k: {{}}
-    timed = []  # the training loop only: building agents and envs (lazy torch imports) is not timed
+    marks = {{}}
     inner = loop.train_runs
-    def train_runs(*a, **k):
-        t = time.perf_counter()
+    def train_runs(runs, cfg, act, update, *a, **k):
+        def timed_update():
+            marks.setdefault("first_update", time.perf_counter())
+            return update()
+        marks["start"] = time.perf_counter()
         try:
-            return inner(*a, **k)
+            return inner(runs, cfg, act, timed_update, *a, **k)
         finally:
-            timed.append(time.perf_counter() - t)
+            marks["end"] = time.perf_counter()
     loop.train_runs = train_runs
     cfg = SACConfig(env="HalfCheetah-v5", algo="ace", hidden=hidden, batch_size=batch, total_steps=steps,
-                    learning_starts=500, seed=seed, population=population, out=out, progress=False, threads=1,
-                    eval_every=10**9, eval_episodes=1, checkpoint_every=10**9, causal_interval=1000,
-                    causal_sample_size=1000, reset_interval=500, reset_start=0, log_every=1000)
-    train(cfg); dt = timed[0]
+                    learning_starts=warmup, seed=0, population=population, out=tempfile.mkdtemp(prefix="bench_pop_"),
+                    progress=False, threads=1, eval_every=10**9, eval_episodes=1, checkpoint_every=10**9,
+                    causal_interval=1000, causal_sample_size=1000, reset_interval=500, reset_start=0,
+                    log_every=1000)
+    train(cfg)
+    whole = marks["end"] - marks["start"]
+    steady = marks["end"] - marks["first_update"]
 else:
     import gymnasium as gym
     from stable_baselines3 import SAC
     env = gym.make("HalfCheetah-v5")
-    model = SAC("MlpPolicy", env, learning_starts=500, batch_size=batch, seed=seed, device="cpu",
+    model = SAC("MlpPolicy", env, learning_starts=warmup, batch_size=batch, seed=0, device="cpu",
                 policy_kwargs=dict(net_arch=[hidden, hidden]))
-    t = time.perf_counter(); model.learn(steps); dt = time.perf_counter() - t
-print("RESULT", json.dumps({{"seconds": dt}}))
+    t = time.perf_counter(); model.learn(steps); whole = time.perf_counter() - t
+    steady = float("nan")
+print("RESULT", json.dumps({{"whole": whole, "steady": steady}}))
+"""
+
+LIMIT_CHILD = r"""
+import json, sys, time
+sys.path.insert(0, {root!r})
+import numpy as np, torch
+torch.set_num_threads(1)
+from integrations.common.envs import make_env
+from integrations.common.fast import matmul_rate, update_flops
+hidden, batch, pops, obs_dim, act_dim = {args!r}
+env = make_env("HalfCheetah-v5", seed=0)
+env.reset(seed=0)
+rng = np.random.default_rng(0)
+actions = rng.uniform(env.action_space.low, env.action_space.high, size=(3000, env.action_space.shape[0])).astype(np.float32)
+for a in actions[:200]:
+    env.step(a)
+t = time.perf_counter()
+for a in actions:
+    _, _, term, trunc, _ = env.step(a)
+    if term or trunc:
+        env.reset()
+env_s = (time.perf_counter() - t) / len(actions)
+out = {{"env_step_s": env_s, "flops": update_flops(obs_dim, act_dim, hidden, 2, batch), "rate": {{}}}}
+for p in pops:
+    shapes = [(2 * p, batch, obs_dim + act_dim, hidden), (2 * p, batch, hidden, hidden), (2 * p, batch, hidden, 1),
+              (p, batch, obs_dim, hidden), (p, batch, hidden, hidden), (p, batch, hidden, 2 * act_dim)]
+    out["rate"][str(p)] = matmul_rate(shapes, seconds=0.5)
+print("RESULT", json.dumps(out))
 """
 
 
-def child(kind: str, hidden: int, batch: int, steps: int, population: int = 1, seed: int = 0) -> subprocess.Popen:
-    code = CHILD.format(root=str(ROOT), args=(kind, hidden, batch, steps, population, seed))
+def _run(code: str) -> dict[str, Any]:
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            text=True, env=env)
-
-
-def seconds_of(proc: subprocess.Popen) -> float:
-    out, _ = proc.communicate()
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     if proc.returncode != 0:
-        raise RuntimeError(f"benchmark child failed ({proc.returncode})")
-    line = next(ln for ln in out.splitlines() if ln.startswith("RESULT "))
-    return float(json.loads(line[7:])["seconds"])
+        raise RuntimeError(f"benchmark child failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))
+    result: dict[str, Any] = json.loads(line[7:])
+    return result
 
 
-def separate(hidden: int, batch: int, steps: int, population: int, jobs: int = 2) -> tuple[float, float]:
-    """``population`` P = 1 processes, ``jobs`` at a time: (sum of train seconds / jobs, wall seconds)."""
-    t0 = time.perf_counter()
-    seeds = list(range(population))
-    running: list[subprocess.Popen] = []
-    times: list[float] = []
-    while seeds or running:
-        while seeds and len(running) < jobs:
-            running.append(child("ours", hidden, batch, steps, 1, seeds.pop(0)))
-        done = running.pop(0)
-        times.append(seconds_of(done))
-    return sum(times) / jobs, time.perf_counter() - t0
+def timed_run(tree: Path, kind: str, hidden: int, batch: int, steps: int, population: int) -> dict[str, float]:
+    """One training run of ``tree``'s code in a fresh process: ``{"whole": s, "steady": s}``."""
+    return _run(CHILD.format(root=str(tree), args=(kind, hidden, batch, steps, population, WARMUP)))
+
+
+def machine_limit(hidden: int, batch: int, pops: list[int]) -> dict[str, Any]:
+    """The env step time, one update's FLOPs and the matmul rate per population size (GFLOP/s)."""
+    return _run(LIMIT_CHILD.format(root=str(ROOT), args=(hidden, batch, pops, OBS_DIM, ACTION_DIM)))
+
+
+def limit_rate(limit: dict[str, Any], population: int) -> float:
+    """Seed-steps/s at the floor: one update's FLOPs at the measured rate plus one env step."""
+    per_step = limit["flops"] / (limit["rate"][str(population)] * 1e9) + limit["env_step_s"]
+    return 1.0 / per_step
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true", help="tiny budgets, P in {1, 2}, to a temp folder")
+    p.add_argument("--quick", action="store_true", help="tiny budgets, P in {1, 2}, 64x2 only, to a temp folder")
+    p.add_argument("--baseline-tree", type=Path, default=None, help="another checkout timed side by side")
+    p.add_argument("--pops", type=int, nargs="+", default=[1, 4, 8, 16, 32], help="population sizes")
+    p.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
+    p.add_argument("--rounds", type=int, default=1, help="repeats of every (size, P) pair (ratios: their median)")
+    p.add_argument("--steps", type=int, nargs=2, default=[900, 600], metavar=("SMALL", "LARGE"),
+                   help="steps per member at 64x2 and at 256x2 (the first 500 are the random warm-up)")
+    p.add_argument("--no-sb3", action="store_true", help="skip the stable-baselines3 rows")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "population")
     args = p.parse_args(argv)
-    pops = (2,) if args.quick else (4, 8, 16)
-    separate_pops = (2,) if args.quick else (4, 8)
-    budgets = {"64x2/128": 2000, "256x2/256": 800} if not args.quick else {"64x2/128": 600, "256x2/256": 600}
+    if args.quick:
+        args.pops, args.sizes, args.steps, args.rounds = [1, 2], ["64x2/128"], [WARMUP + 60, WARMUP + 60], 1
+    budgets = dict(zip(SIZES, args.steps, strict=True))
+    if min(budgets[s] for s in args.sizes) <= WARMUP:
+        p.error(f"--steps must exceed the {WARMUP} warm-up steps")
     out = Path(tempfile.mkdtemp()) / "population" if args.quick else args.out
+    trees = {"this tree": ROOT} | ({"baseline": args.baseline_tree.resolve()} if args.baseline_tree else {})
     load_before = os.getloadavg()
+    started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     rows: list[dict[str, Any]] = []
-    for size, (hidden, batch) in SIZES.items():
+    limits: dict[str, Any] = {}
+    for size in args.sizes:
+        hidden, batch = SIZES[size]
         steps = budgets[size]
-        base = seconds_of(child("ours", hidden, batch, steps))
-        rows.append(dict(size=size, setup="one P=1 process", P=1, seed_steps_per_s=steps / base, ratio=1.0))
-        print(rows[-1], flush=True)
-        for pop in pops:
-            sec = seconds_of(child("ours", hidden, batch, steps, pop))
-            rows.append(dict(size=size, setup=f"population P={pop}", P=pop, seed_steps_per_s=pop * steps / sec,
-                             ratio=(pop * steps / sec) / (steps / base)))
-            print(rows[-1], flush=True)
-        for pop in separate_pops:
-            train_s, wall = separate(hidden, batch, steps, pop)
-            rows.append(dict(size=size, setup=f"{pop} separate P=1 processes, 2 at a time", P=pop,
-                             seed_steps_per_s=pop * steps / train_s, ratio=(pop * steps / train_s) / (steps / base),
-                             wall_seed_steps_per_s=pop * steps / wall))
-            print(rows[-1], flush=True)
-        sec = seconds_of(child("sb3", hidden, batch, steps))
-        rows.append(dict(size=size, setup="stable-baselines3 SAC, one process", P=1, seed_steps_per_s=steps / sec,
-                         ratio=(steps / sec) / (steps / base)))
-        print(rows[-1], flush=True)
+        limits[size] = limit = machine_limit(hidden, batch, args.pops)
+        print(f"{size}: env step {limit['env_step_s'] * 1e6:.0f} us, update {limit['flops'] / 1e6:.1f} MFLOP, "
+              f"matmul GFLOP/s by P {({k: round(v, 1) for k, v in limit['rate'].items()})}", flush=True)
+        for pop in args.pops:
+            per: dict[str, list[dict[str, float]]] = {name: [] for name in trees}
+            for r in range(args.rounds):
+                order = list(trees) if r % 2 == 0 else list(reversed(trees))
+                for name in order:
+                    per[name].append(timed_run(trees[name], "ours", hidden, batch, steps, pop))
+            row: dict[str, Any] = dict(size=size, P=pop, steps=steps, limit=limit_rate(limit, pop))
+            for name, results in per.items():
+                key = "base" if name == "baseline" else "new"
+                row[f"{key}_steady"] = [pop * (steps - WARMUP) / t["steady"] for t in results]
+                row[f"{key}_whole"] = [pop * steps / t["whole"] for t in results]
+            if "baseline" in trees:
+                row["ratio"] = [n / b for n, b in zip(row["new_steady"], row["base_steady"], strict=True)]
+            rows.append(row)
+            print({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items() if not isinstance(v, list)},
+                  {k: [round(x, 2) for x in v] for k, v in row.items() if isinstance(v, list)}, flush=True)
+        if not args.no_sb3:
+            t = timed_run(ROOT, "sb3", hidden, batch, steps, 1)
+            rows.append(dict(size=size, P=1, steps=steps, sb3_whole=[steps / t["whole"]]))
     load_after = os.getloadavg()
     import torch
 
     meta = dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), torch=torch.__version__,
-                load_before=load_before, load_after=load_after, budgets=budgets)
+                started=started, load_before=load_before, load_after=load_after, budgets=budgets, warmup=WARMUP,
+                rounds=args.rounds, baseline_tree=str(args.baseline_tree) if args.baseline_tree else None,
+                limits=limits)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
-    lines = ["# Population training: seed-steps per second", "",
-             f"`python benchmarks/bench_population.py`{' --quick' if args.quick else ''}: a whole ACE run on "
-             "HalfCheetah-v5 (env steps, causal refits every 1,000 steps, a reset every 500 policy updates, "
-             "500 random steps), one torch thread per process, all measured one after another in one run. "
-             "Seed-steps/s = environment steps of all seeds / training seconds (imports, the final evaluation and "
-             "the plots excluded, as SB3's learn() has none); the ratio is "
-             "against one P=1 process of the same size. Separate processes run 2 at a time on the 2 cores, so "
-             "their ratio can reach 2 at most; a population uses one core.", "",
-             f"CPU: {meta['cpu']}, {meta['cores']} cores, torch {meta['torch']}; load average before "
-             f"{load_before[0]:.2f}, after {load_after[0]:.2f}. Steps per seed: {budgets}.", "",
-             "| size | setup | seed-steps/s | x one P=1 process | wall seed-steps/s (start-up included) |",
-             "|---|---|---|---|---|"]
-    for r in rows:
-        wall = f"{r['wall_seed_steps_per_s']:.0f}" if "wall_seed_steps_per_s" in r else ""
-        lines.append(f"| {r['size']} | {r['setup']} | {r['seed_steps_per_s']:.0f} | {r['ratio']:.2f} | {wall} |")
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    out.with_suffix(".md").write_text(markdown(rows, meta, args))
+    print(out.with_suffix(".md").read_text())
     print(f"wrote {out.with_suffix('.md')}")
     return 0
+
+
+def _med(values: list[float]) -> float:
+    return statistics.median(values)
+
+
+def markdown(rows: list[dict[str, Any]], meta: dict[str, Any], args: argparse.Namespace) -> str:
+    """The results page: one row per (size, P), the SB3 rows, how it was measured."""
+    base = meta["baseline_tree"] is not None
+    lines = ["# Population training: seed-steps per second, against the baseline and the limit", "",
+             f"`python benchmarks/bench_population.py{' --quick' if args.quick else ''}"
+             f"{' --baseline-tree ' + str(meta['baseline_tree']) if base else ''}"
+             f"{' --rounds ' + str(args.rounds) if args.rounds != 1 else ''}` ({meta['started']}): a whole ACE run "
+             f"on HalfCheetah-v5 per (size, P), {meta['warmup']} random warm-up steps then one update per step, causal "
+             "refits every 1,000 steps, a soft reset every 500 policy updates, one torch thread per process, every run "
+             "in a fresh process. 'steady': seed-steps/s from the first update on; 'whole': over the whole loop, the "
+             "warm-up included. "
+             + ("'x baseline': this tree's steady rate over the baseline tree's, measured side by side (alternating "
+                "which runs first), the median over rounds with every round's ratio in brackets. " if base else "")
+             + "'of limit': the steady rate over the floor 1 / (update FLOPs / matmul rate + env step), with the "
+               "matmul rate measured on the population's own batched shapes and the env step through our wrappers, on "
+               "this machine in this run.", "",
+             f"CPU: {meta['cpu']}, {meta['cores']} cores, torch {meta['torch']}; load average before "
+             f"{meta['load_before'][0]:.2f} / {meta['load_before'][1]:.2f} / {meta['load_before'][2]:.2f} (1 / 5 / 15 min), "
+             f"after {meta['load_after'][0]:.2f}. Steps per member: {meta['budgets']}; rounds: {meta['rounds']}.", ""]
+    for size, limit in meta["limits"].items():
+        rates = ", ".join(f"P={k}: {v:.0f}" for k, v in limit["rate"].items())
+        lines.append(f"- {size}: one update {limit['flops'] / 1e6:.1f} MFLOP per member; env step "
+                     f"{limit['env_step_s'] * 1e6:.0f} us; matmul GFLOP/s {rates}.")
+    lines += ["", "| size | P | steady seed-steps/s | whole seed-steps/s | "
+              + ("baseline steady | x baseline | " if base else "") + "limit seed-steps/s | of limit |",
+              "|---|---:|---:|---:|" + ("---:|---:|" if base else "") + "---:|---:|"]
+    for r in rows:
+        if "sb3_whole" in r:
+            continue
+        steady = _med(r["new_steady"])
+        cells = [r["size"], str(r["P"]), f"{steady:.0f}", f"{_med(r['new_whole']):.0f}"]
+        if base:
+            ratios = ", ".join(f"{x:.2f}" for x in r["ratio"])
+            cells += [f"{_med(r['base_steady']):.0f}", f"{_med(r['ratio']):.2f} [{ratios}]"]
+        cells += [f"{r['limit']:.0f}", f"{steady / r['limit']:.0%}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    sb3 = [r for r in rows if "sb3_whole" in r]
+    if sb3:
+        lines += ["", "stable-baselines3 SAC, one process, same network, batch and warm-up (whole `learn()`): "
+                  + "; ".join(f"{r['size']}: {r['sb3_whole'][0]:.0f} steps/s" for r in sb3) + "."]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
