@@ -33,6 +33,7 @@ Usage::
 
     python benchmarks/bench_population.py --baseline-tree /tmp/base   # about 10-15 minutes
     python benchmarks/bench_population.py --quick                     # smoke test: seconds, to a temp folder
+    python benchmarks/bench_population.py --sizes 64x2/128 --pops 16 --profile 16   # + where the time goes
 
 Writes ``benchmarks/results/population.md`` and ``population.json`` (``--out`` stem).
 """
@@ -132,6 +133,44 @@ print("RESULT", json.dumps(out))
 """
 
 
+PROFILE_CHILD = r"""
+import json, sys, tempfile
+sys.path.insert(0, {root!r})
+import torch
+from torch.profiler import ProfilerActivity, profile
+torch.set_num_threads(1)
+import integrations.common.loop as loop
+import integrations.common.population as popmod
+from integrations.sac_ace import SACConfig, train
+hidden, batch, population, warmup, skip, updates = {args!r}
+loop.evaluate = lambda *a, **k: {{"return_mean": 0.0, "return_std": 0.0, "length_mean": 0.0, "success_rate": float("nan")}}
+loop._final_plots = lambda *a, **k: {{}}
+prof = profile(activities=[ProfilerActivity.CPU])
+count = [0]
+inner = popmod.Population.update
+def update(self):
+    count[0] += 1
+    if count[0] == skip + 1:
+        prof.__enter__()
+    out = inner(self)
+    if count[0] == skip + updates:
+        prof.__exit__(None, None, None)
+    return out
+popmod.Population.update = update
+cfg = SACConfig(env="HalfCheetah-v5", algo="ace", hidden=hidden, batch_size=batch, total_steps=warmup + skip + updates,
+                learning_starts=warmup, seed=0, population=population, out=tempfile.mkdtemp(prefix="bench_pop_"),
+                progress=False, threads=1, eval_every=10**9, eval_episodes=1, checkpoint_every=10**9,
+                causal_interval=10**9, causal_sample_size=1000, reset_interval=10**9, reset_start=0, log_every=1000)
+train(cfg)
+events = prof.key_averages()
+total = sum(e.self_cpu_time_total for e in events)
+top = sorted(events, key=lambda e: e.self_cpu_time_total, reverse=True)[:15]
+print("RESULT", json.dumps({{"total_us_per_update": total / updates, "top": [
+    {{"name": e.key, "share": e.self_cpu_time_total / total, "calls_per_update": e.count / updates,
+      "us_per_call": e.self_cpu_time_total / max(e.count, 1)}} for e in top]}}))
+"""
+
+
 def _run(code: str) -> dict[str, Any]:
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
@@ -152,9 +191,16 @@ def machine_limit(hidden: int, batch: int, pops: list[int]) -> dict[str, Any]:
     return _run(LIMIT_CHILD.format(root=str(ROOT), args=(hidden, batch, pops, OBS_DIM, ACTION_DIM)))
 
 
+def profile_population(hidden: int, batch: int, population: int, skip: int = 50, updates: int = 100) -> dict[str, Any]:
+    """``torch.profiler`` of ``updates`` population updates of this tree (after ``skip``
+    untimed ones; no causal fit or reset among them): the self-CPU time per update and the
+    top operators by it."""
+    return _run(PROFILE_CHILD.format(root=str(ROOT), args=(hidden, batch, population, WARMUP, skip, updates)))
+
+
 def limit_rate(limit: dict[str, Any], population: int) -> float:
     """Seed-steps/s at the floor: one update's FLOPs at the measured rate plus one env step."""
-    per_step = limit["flops"] / (limit["rate"][str(population)] * 1e9) + limit["env_step_s"]
+    per_step = float(limit["flops"]) / (float(limit["rate"][str(population)]) * 1e9) + float(limit["env_step_s"])
     return 1.0 / per_step
 
 
@@ -168,7 +214,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, nargs=2, default=[900, 600], metavar=("SMALL", "LARGE"),
                    help="steps per member at 64x2 and at 256x2 (the first 500 are the random warm-up)")
     p.add_argument("--no-sb3", action="store_true", help="skip the stable-baselines3 rows")
+    p.add_argument("--profile", type=int, nargs="*", default=None, metavar="P",
+                   help="also profile the population update of these P (default 16) at every size")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "population")
+    p.add_argument("--note", default="", help="a sentence for the results page (what else ran, say)")
     args = p.parse_args(argv)
     if args.quick:
         args.pops, args.sizes, args.steps, args.rounds = [1, 2], ["64x2/128"], [WARMUP + 60, WARMUP + 60], 1
@@ -181,6 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     rows: list[dict[str, Any]] = []
     limits: dict[str, Any] = {}
+    profiles: dict[str, dict[str, Any]] = {}
     for size in args.sizes:
         hidden, batch = SIZES[size]
         steps = budgets[size]
@@ -203,6 +253,9 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
             print({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items() if not isinstance(v, list)},
                   {k: [round(x, 2) for x in v] for k, v in row.items() if isinstance(v, list)}, flush=True)
+        if args.profile is not None:
+            for pop in args.profile or [16]:
+                profiles.setdefault(size, {})[str(pop)] = profile_population(hidden, batch, pop)
         if not args.no_sb3:
             t = timed_run(ROOT, "sb3", hidden, batch, steps, 1)
             rows.append(dict(size=size, P=1, steps=steps, sb3_whole=[steps / t["whole"]]))
@@ -212,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), torch=torch.__version__,
                 started=started, load_before=load_before, load_after=load_after, budgets=budgets, warmup=WARMUP,
                 rounds=args.rounds, baseline_tree=str(args.baseline_tree) if args.baseline_tree else None,
-                limits=limits)
+                limits=limits, profiles=profiles, argv=list(sys.argv[1:] if argv is None else argv), note=args.note)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
     out.with_suffix(".md").write_text(markdown(rows, meta, args))
@@ -229,9 +282,8 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any], args: argparse.Na
     """The results page: one row per (size, P), the SB3 rows, how it was measured."""
     base = meta["baseline_tree"] is not None
     lines = ["# Population training: seed-steps per second, against the baseline and the limit", "",
-             f"`python benchmarks/bench_population.py{' --quick' if args.quick else ''}"
-             f"{' --baseline-tree ' + str(meta['baseline_tree']) if base else ''}"
-             f"{' --rounds ' + str(args.rounds) if args.rounds != 1 else ''}` ({meta['started']}): a whole ACE run "
+             f"`python benchmarks/bench_population.py {' '.join(meta['argv'])}`".replace(" `", "`")
+             + f" ({meta['started']}): a whole ACE run "
              f"on HalfCheetah-v5 per (size, P), {meta['warmup']} random warm-up steps then one update per step, causal "
              "refits every 1,000 steps, a soft reset every 500 policy updates, one torch thread per process, every run "
              "in a fresh process. 'steady': seed-steps/s from the first update on; 'whole': over the whole loop, the "
@@ -243,7 +295,8 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any], args: argparse.Na
                "this machine in this run.", "",
              f"CPU: {meta['cpu']}, {meta['cores']} cores, torch {meta['torch']}; load average before "
              f"{meta['load_before'][0]:.2f} / {meta['load_before'][1]:.2f} / {meta['load_before'][2]:.2f} (1 / 5 / 15 min), "
-             f"after {meta['load_after'][0]:.2f}. Steps per member: {meta['budgets']}; rounds: {meta['rounds']}.", ""]
+             f"after {meta['load_after'][0]:.2f}. Steps per member: {meta['budgets']}; rounds: {meta['rounds']}."
+             + (f" {meta['note']}" if meta.get("note") else ""), ""]
     for size, limit in meta["limits"].items():
         rates = ", ".join(f"P={k}: {v:.0f}" for k, v in limit["rate"].items())
         lines.append(f"- {size}: one update {limit['flops'] / 1e6:.1f} MFLOP per member; env step "
@@ -261,6 +314,13 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any], args: argparse.Na
             cells += [f"{_med(r['base_steady']):.0f}", f"{_med(r['ratio']):.2f} [{ratios}]"]
         cells += [f"{r['limit']:.0f}", f"{steady / r['limit']:.0%}"]
         lines.append("| " + " | ".join(cells) + " |")
+    for size, by_pop in meta.get("profiles", {}).items():
+        for pop, prof in by_pop.items():
+            lines += ["", f"Where a population update's time goes ({size}, P={pop}, this tree; `torch.profiler`, "
+                      f"self CPU time, {prof['total_us_per_update'] / 1e3:.1f} ms per update under the profiler):", "",
+                      "| operator | share | calls per update | us per call |", "|---|---:|---:|---:|"]
+            lines += [f"| `{t['name']}` | {t['share']:.1%} | {t['calls_per_update']:.0f} | {t['us_per_call']:.0f} |"
+                      for t in prof["top"]]
     sb3 = [r for r in rows if "sb3_whole" in r]
     if sb3:
         lines += ["", "stable-baselines3 SAC, one process, same network, batch and warm-up (whole `learn()`): "
