@@ -274,6 +274,19 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _shown(argv: list[str]) -> list[str]:
+    """The command line as the results page shows it (without ``--note``'s sentence)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--note":
+            skip = True
+        elif not a.startswith("--note="):
+            out.append(a)
+    return out
+
+
 def _med(values: list[float]) -> float:
     return statistics.median(values)
 
@@ -282,7 +295,7 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any], args: argparse.Na
     """The results page: one row per (size, P), the SB3 rows, how it was measured."""
     base = meta["baseline_tree"] is not None
     lines = ["# Population training: seed-steps per second, against the baseline and the limit", "",
-             f"`python benchmarks/bench_population.py {' '.join(meta['argv'])}`".replace(" `", "`")
+             f"`python benchmarks/bench_population.py {' '.join(_shown(meta['argv']))}`".replace(" `", "`")
              + f" ({meta['started']}): a whole ACE run "
              f"on HalfCheetah-v5 per (size, P), {meta['warmup']} random warm-up steps then one update per step, causal "
              "refits every 1,000 steps, a soft reset every 500 policy updates, one torch thread per process, every run "
@@ -292,7 +305,7 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any], args: argparse.Na
                 "which runs first), the median over rounds with every round's ratio in brackets. " if base else "")
              + "'of limit': the steady rate over the floor 1 / (update FLOPs / matmul rate + env step), with the "
                "matmul rate measured on the population's own batched shapes and the env step through our wrappers, on "
-               "this machine in this run.", "",
+               "the machine it ran on, in the same run.", "",
              f"CPU: {meta['cpu']}, {meta['cores']} cores, torch {meta['torch']}; load average before "
              f"{meta['load_before'][0]:.2f} / {meta['load_before'][1]:.2f} / {meta['load_before'][2]:.2f} (1 / 5 / 15 min), "
              f"after {meta['load_after'][0]:.2f}. Steps per member: {meta['budgets']}; rounds: {meta['rounds']}."
