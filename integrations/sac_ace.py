@@ -55,6 +55,7 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
 from ace_plug.dormancy import GroupLike, ResetGroup
 from integrations.common.agent import (
     DeclaredState,
+    PopulationFlags,
     RefitFlags,
     ResetFlags,
     Variant,
@@ -138,7 +139,7 @@ class SACBaseConfig(ResetFlags, RunConfig):
 
 
 @dataclass
-class SACConfig(SACBaseConfig, RefitFlags, OnlineConfig):
+class SACConfig(SACBaseConfig, PopulationFlags, RefitFlags, OnlineConfig):
     """ACE / SAC settings. Defaults: the paper's hyperparameter table (Appendix D)."""
 
     algo: str = flag("ace", variants_help(VARIANTS), choices=ALGOS)
@@ -147,9 +148,6 @@ class SACConfig(SACBaseConfig, RefitFlags, OnlineConfig):
     lr: float = flag(3e-4, "learning rate of actor, critics and temperature", low=0.0, low_exclusive=True)
     policy_delay: int = flag(1, "updates per policy update: the critic steps every update; actor, temperature and "
                                 "Polyak every policy_delay-th (the 1st, (1 + d)-th, ...; the authors' code: 2)", low=1)
-    population: int = flag(1, "train this many agents of seeds seed, seed+1, ... in one process with batched "
-                              "networks, each writing a run of its own to <out>/seed_<seed+k>/ "
-                              "(integrations.common.population); 1: one agent", low=1)
     rnd_coef: float = flag(1.0, "sac-rnd / ace-rnd: weight of RND's normalised intrinsic reward in sampled batches "
                                 "(the paper gives none for its SAC+RND)", low=0.0)
     rnd_hidden: int = flag(256, "sac-rnd / ace-rnd: hidden units of RND's target and predictor (2 layers)", low=1)
@@ -515,13 +513,9 @@ def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str,
     """
     with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
         if cfg.population > 1:
-            reason = getattr(agent_cls, "POPULATION_UNSUPPORTED", None)
-            if reason:
-                raise ValueError(f"--population {cfg.population}: {agent_cls.__name__} cannot be batched: {reason}")
-            from integrations.common.population import train_population
+            from integrations.common.population import train_population_of
 
-            return train_population(cfg, lambda mc: build_run(agent_cls, mc), networks=agent_cls.NETWORKS,
-                                    scalars=agent_cls.SCALARS, counters=agent_cls.COUNTERS)
+            return train_population_of(agent_cls, cfg, lambda mc: build_run(agent_cls, mc))
         agent, env, eval_env, buffer = build_run(agent_cls, cfg)
         with closing(agent), closing(env), closing(eval_env):
             return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent, "buffer": buffer}

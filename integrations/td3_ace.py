@@ -74,12 +74,14 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
 from ace_plug.dormancy import ResetGroup
 from integrations.common.agent import (
     DeclaredState,
+    PopulationFlags,
     RefitFlags,
     ResetFlags,
     Variant,
     ace_preset_fields,
     build_online_run,
     reset_metrics,
+    total,
     variants_help,
 )
 from integrations.common.buffer import Batch, ReplayBuffer
@@ -116,7 +118,7 @@ TD3_AUTHORS_PRESET: dict[str, Any] = {
 
 
 @dataclass
-class TD3Config(ResetFlags, RefitFlags, OnlineConfig):
+class TD3Config(ResetFlags, PopulationFlags, RefitFlags, OnlineConfig):
     """TD3 / ACE-TD3 settings. Defaults: TD3's (Fujimoto et al. 2018 and its code), ACE's
     causal and reset settings as in the ACE paper's table."""
 
@@ -202,8 +204,9 @@ class TD3Agent(DeclaredState):
         "actor": "actor_opt", "actor_target": None, "critic": "critic_opt", "critic_target": None}
     COUNTERS: ClassVar[tuple[str, ...]] = ("updates", "critic_updates")
     RNGS: ClassVar[tuple[str, ...]] = ("noise_rng", "smoothing_gen")
-    POPULATION_UNSUPPORTED: ClassVar[str | None] = (
-        "its exploration and smoothing noise streams are not drawn per member yet; run seeds as separate processes")
+    #: ``--population`` batches TD3: each member's exploration noise from its own numpy
+    #: generator and its smoothing noise from its own torch generator (:meth:`bind_population`).
+    POPULATION_UNSUPPORTED: ClassVar[str | None] = None
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: TD3Config, device: torch.device) -> None:
         action_dim = self.check_arguments(action_space, cfg, device, self.VARIANTS)
@@ -230,6 +233,8 @@ class TD3Agent(DeclaredState):
         self._noise_cache: dict[float, tuple[torch.Tensor, np.ndarray]] = {}
         self._noise_weights: torch.Tensor | None = None
         self._isotropic_target_std = torch.full((action_dim,), cfg.target_noise, device=device)
+        #: a population's fused agent: each member's smoothing generator (:meth:`bind_population`)
+        self.smoothing_gens: list[torch.Generator] | None = None
 
         variant = self.VARIANTS[cfg.algo]
         # ACE: the causal weights (all 1 until the first fit, or for good without the causal piece) and the
@@ -306,39 +311,72 @@ class TD3Agent(DeclaredState):
         # ACE: every transition feeds D_c; a refit every causal_interval steps (slow estimators in the background).
         self.ace.observe(obs, action, reward)
 
+    # -- a population (--population P) ----------------------------------------------------
+    def bind_population(self, members: Sequence[TD3Agent]) -> None:
+        """On a population's fused agent (:class:`integrations.common.population.Population`):
+        the smoothing noise from each member's own generator, and a noise-std cache of its
+        own (the fused agent's stds are ``(P, 1, dim A)``, its members' ``(dim A,)``)."""
+        self.smoothing_gens = [m.smoothing_gen for m in members]
+        self._noise_cache, self._noise_weights = {}, None
+
+    @torch.no_grad()
+    def act_members(self, obs: torch.Tensor, members: Sequence[TD3Agent]) -> np.ndarray:
+        """On a population's fused agent: every member's exploring action for its observation
+        (``obs`` ``(P, obs_dim)``), one batched forward pass; member ``k``'s noise from its own
+        generator at its own std, drawn as a ``P = 1`` run's :meth:`act` draws it."""
+        action = self.actor(obs.unsqueeze(1))[:, 0].cpu().numpy()  # (P, dim A)
+        noise = np.stack([m.noise_rng.standard_normal((1, self.action_dim)).astype(np.float32)[0] * m.exploration_std()
+                          for m in members])
+        out: np.ndarray = np.clip(action + noise, self._low, self._high).astype(np.float32)
+        return out
+
+    def _smoothing_eps(self, shape: torch.Size) -> torch.Tensor:
+        """``eps ~ N(0, I)`` of the target smoothing noise: from :attr:`smoothing_gen`, or in a
+        population member ``k``'s slice ``(B, dim A)`` from member ``k``'s generator."""
+        if self.smoothing_gens is None:
+            return torch.randn(shape, generator=self.smoothing_gen, device=self.device)
+        return torch.stack([torch.randn(shape[1:], generator=g, device=self.device) for g in self.smoothing_gens])
+
     # -- learning ---------------------------------------------------------------------
     @torch.no_grad()
     def critic_target_value(self, batch: Batch) -> torch.Tensor:
         """``y = r + gamma (1 - terminated) min_j Qbar_j(s', a')`` with the smoothed target action
         ``a' = clip(mubar(s') + clip(sigma * eps, -c, c) * h, low, high)``, ``eps ~ N(0, I)``
-        drawn from :attr:`smoothing_gen` (Fujimoto et al. 2018, Section 5.3)."""
-        eps = torch.randn(batch.actions.shape, generator=self.smoothing_gen, device=self.device)
+        drawn from :attr:`smoothing_gen` (Fujimoto et al. 2018, Section 5.3). In a population
+        the batch is ``(P, B, .)`` and ``y`` ``(P, B)``."""
+        eps = self._smoothing_eps(batch.actions.shape)
         clip = self.cfg.target_noise_clip
         noise = (eps * self.target_noise_std()).clamp(-clip, clip) * self.actor.action_scale
         with self.amp():
             next_action = self.actor_target(batch.next_obs) + noise
             next_action = torch.max(torch.min(next_action, self.actor.action_high), self.actor.action_low)
-            q_next = self.critic_target(batch.next_obs, next_action).min(dim=0).values  # clipped double Q
+            q_next = self.critic_target(batch.next_obs, next_action).min(dim=-2).values  # clipped double Q
         return batch.rewards + self.cfg.gamma * (1.0 - batch.terminated) * q_next
 
     def critic_step(self, batch: Batch, target: torch.Tensor) -> dict[str, Any]:
-        """One Adam step of both critics on ``MSE(Q_1, y) + MSE(Q_2, y)`` (``TD3.py``)."""
+        """One Adam step of both critics on ``MSE(Q_1, y) + MSE(Q_2, y)`` (``TD3.py``); per
+        member ``(P,)`` in a population, their sum differentiated."""
         with self.amp():
-            q = self.critic(batch.obs, batch.actions)  # (2, B)
-        critic_loss = ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum()
+            q = self.critic(batch.obs, batch.actions)  # (2, B); (P, 2, B) in a population
+        critic_loss = ((q - target.unsqueeze(-2)) ** 2).mean(dim=-1).sum(dim=-1)
         clear_grads(self.critic_opt)
-        critic_loss.backward()
+        total(critic_loss).backward()
         adam_step(self.critic_opt)
-        return {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
+        return {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean(dim=(-2, -1))}
 
     def actor_step(self, batch: Batch) -> dict[str, Any]:
-        """One Adam step of the actor on ``-Q_1(s, mu(s))`` (the first critic, as ``TD3.py``)."""
-        first = torch.zeros(1, dtype=torch.long, device=self.device)
+        """One Adam step of the actor on ``-Q_1(s, mu(s))`` (the first critic, as ``TD3.py``).
+        A population's critic evaluates both critics of every member and the first is taken
+        (a population critic has no ``members=``; Q_2's output gets no gradient)."""
         with self.amp(), frozen(self.critic):  # gradients to the action only, not to the critic's weights
-            q = self.critic(batch.obs, self.actor(batch.obs), members=first)[0]
-        actor_loss = -q.mean()
+            action = self.actor(batch.obs)
+            if self.critic.population > 1:
+                q = self.critic(batch.obs, action)[:, 0]  # (P, B)
+            else:
+                q = self.critic(batch.obs, action, members=torch.zeros(1, dtype=torch.long, device=self.device))[0]
+        actor_loss = -q.mean(dim=-1)
         clear_grads(self.actor_opt)
-        actor_loss.backward()
+        total(actor_loss).backward()
         adam_step(self.actor_opt)
         return {"actor_loss": actor_loss.detach()}
 
@@ -380,7 +418,9 @@ class TD3Agent(DeclaredState):
 
 def train(cfg: TD3Config) -> dict[str, Any]:
     """Train one run with the common loop; returns its summary (last evaluation, run
-    directory, plots) and ``"agent"``.
+    directory, plots), ``"agent"`` and ``"buffer"``; with ``cfg.population = P > 1`` the
+    ``P`` runs of seeds ``seed .. seed + P - 1`` batched (member 0's summary with
+    ``members`` and ``population``).
 
     Example (a few seconds)::
 
@@ -389,9 +429,13 @@ def train(cfg: TD3Config) -> dict[str, Any]:
                         batch_size=64, causal_sample_size=500, causal_interval=500, out="runs/demo"))
     """
     with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
+        if cfg.population > 1:  # P runs of seeds seed .. seed + P - 1, networks batched; member 0's summary
+            from integrations.common.population import train_population_of
+
+            return train_population_of(TD3Agent, cfg, lambda mc: build_online_run(TD3Agent, mc))
         agent, env, eval_env, buffer = build_online_run(TD3Agent, cfg)
         with closing(agent), closing(env), closing(eval_env):
-            return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent}
+            return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent, "buffer": buffer}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

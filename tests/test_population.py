@@ -76,6 +76,32 @@ def test_member_k_follows_the_single_run_of_seed_plus_k(population_and_singles) 
         np.testing.assert_allclose(pb.obs[: pb.size], sb.obs[: sb.size], rtol=0, atol=1e-4)
 
 
+def test_td3_member_k_follows_the_single_run_of_seed_plus_k(tmp_path) -> None:
+    """ACE-TD3 (causal noise, a soft reset every 50 policy updates) for 200 updates: member k
+    of a P = 3 population equals the P = 1 run of seed 4 + k (its exploration noise from its
+    own numpy generator, its smoothing noise from its own torch generator)."""
+    from integrations.td3_ace import TD3Config
+    from integrations.td3_ace import train as train_td3
+
+    cfg = TD3Config(**TINY, algo="ace-td3", total_steps=300, seed=4, population=3, out=str(tmp_path / "p3"))
+    population = train_td3(cfg)["population"]
+    for k in range(3):
+        single = train_td3(dataclasses.replace(cfg, population=1, seed=4 + k, out=str(tmp_path / f"s{k}")))
+        a, m = single["agent"], population.members[k]
+        assert population.member_agent(k).state_dict()["critic_updates"] == a.critic_updates == 200
+        assert m.ace.updates == a.ace.updates == 100  # policy delay 2
+        for net in ("actor", "actor_target", "critic", "critic_target"):
+            for p1, p2 in zip(getattr(a, net).parameters(), getattr(m, net).parameters(), strict=True):
+                torch.testing.assert_close(p2, p1, rtol=0, atol=1e-5)
+        assert [e.update for e in m.ace.ace_reset.history] == [e.update for e in a.ace.ace_reset.history] == [50, 100]
+        assert m.noise_rng.bit_generator.state == a.noise_rng.bit_generator.state  # the same exploration draws
+        assert torch.equal(m.smoothing_gen.get_state(), a.smoothing_gen.get_state())  # the same smoothing draws
+        np.testing.assert_allclose(m.ace.weights.numpy(), a.ace.weights.numpy(), atol=1e-5)
+        pb, sb = population.buffer.buffers[k], single["buffer"]
+        np.testing.assert_array_equal(pb.actions[: cfg.learning_starts], sb.actions[: cfg.learning_starts])
+        np.testing.assert_allclose(pb.actions[:300], sb.actions[:300], rtol=0, atol=1e-5)
+
+
 def test_members_write_the_files_of_single_runs(population_and_singles) -> None:
     cfg, pop, singles = population_and_singles
     members = pop["members"]
@@ -307,10 +333,10 @@ def test_the_study_packs_seeds_into_population_runs(tmp_path) -> None:
     from integrations.study import Study, plan_runs
     from integrations.study import main as study
 
-    plan = plan_runs(Study(algos=["sac", "td3"], envs=["Pendulum-v1"], seeds=[0, 1, 2], total_steps=10, eval_every=10,
+    plan = plan_runs(Study(algos=["sac", "redq"], envs=["Pendulum-v1"], seeds=[0, 1, 2], total_steps=10, eval_every=10,
                            root=tmp_path / "plan", population=2))
     assert [(r.algo, r.seed, r.population) for r in plan] == [
-        ("sac", 0, 2), ("td3", 0, 1), ("td3", 1, 1), ("sac", 2, 1), ("td3", 2, 1)]  # TD3 has no --population
+        ("sac", 0, 2), ("redq", 0, 1), ("redq", 1, 1), ("sac", 2, 1), ("redq", 2, 1)]  # REDQ has no --population
     assert plan[0].out == tmp_path / "plan" / "Pendulum-v1" / "sac" and "--population" in plan[0].argv
     assert plan[3].out.name == "seed_2" and "--population" not in plan[3].argv  # a group of one: an ordinary run
     argv = ["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "1", "--population", "2",

@@ -84,6 +84,16 @@ class RefitFlags:
 
 
 @dataclass
+class PopulationFlags:
+    """``--population P``: ``P`` agents of seeds ``seed .. seed + P - 1`` trained in one
+    process with batched networks (:mod:`integrations.common.population`)."""
+
+    population: int = flag(1, "train this many agents of seeds seed, seed+1, ... in one process with batched "
+                              "networks, each writing a run of its own to <out>/seed_<seed+k>/ "
+                              "(integrations.common.population); 1: one agent", low=1)
+
+
+@dataclass
 class ResetFlags(CausalFlags):
     """The causal flags plus the dormancy-guided reset's (Definitions 3.1-3.2, Eq. 4)."""
 

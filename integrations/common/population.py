@@ -3,8 +3,8 @@
 A study of ten seeds runs ten copies of small networks whose updates cost per-operation
 overhead, not arithmetic. A population stacks the ``P`` agents' networks along a leading
 axis, as :class:`~integrations.common.networks.EnsembleCritic` stacks critics, so one
-kernel serves every agent (``--population P`` on ``sac_ace.py``, ``redq_ace.py``,
-``bac_ace.py``).
+kernel serves every agent (``--population P`` on ``sac_ace.py``, ``bac_ace.py``,
+``td3_ace.py``).
 
 How it stays exact and uses the agents' own code:
 
@@ -56,6 +56,7 @@ from integrations.common.networks import EnsembleLinear
 __all__ = [
     "stack_modules", "bind_members", "MemberLink", "PopulationAdam", "FusedOptimizerState", "PopulationACE",
     "PopulationBuffer", "MemberMetrics", "split_metrics", "fuse_agents", "Population", "MemberAgent", "train_population",
+    "train_population_of",
     "member_configs",
 ]
 
@@ -397,9 +398,10 @@ def attach_member_optimizer(member_opt: torch.optim.Optimizer, fused: Population
 
 
 class PopulationACE:
-    """The fused agent's ``ace``: the members' :class:`ace_plug.ACE` objects behind the two
-    calls an agent's update makes (``log_prob``, ``after_actor_backward``), and nothing
-    else (each member's own ACE answers for its weights, fits, dormancy and resets).
+    """The fused agent's ``ace``: the members' :class:`ace_plug.ACE` objects behind the
+    calls an agent's update makes (``log_prob`` for SAC's family, ``noise_std`` for TD3's,
+    ``after_actor_backward``), and nothing else (each member's own ACE answers for its
+    weights, fits, dormancy and resets).
 
     ``log_prob`` weights member ``k``'s per-dimension log-probabilities by member ``k``'s
     causal weights (Eq. 2, each agent its own ``w``); ``after_actor_backward`` hands the
@@ -433,6 +435,11 @@ class PopulationACE:
     def updates(self, value: int) -> None:
         for m in self.members:
             m.updates = int(value)
+
+    def noise_std(self, base_std: float, **options: Any) -> torch.Tensor:
+        """``(P, 1, dim A)``: each member's causally scaled noise std
+        (:meth:`ace_plug.ACE.noise_std`), shaped to broadcast over a ``(P, B, dim A)`` batch."""
+        return torch.stack([m.noise_std(base_std, **options) for m in self.members]).unsqueeze(1)
 
     def log_prob(self, per_dim_log_prob: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
         """``sum_i w_{k,i} log pi_k(a_i|s)`` for every member ``k``: ``(P, B, A)`` -> ``(P, B)``."""
@@ -639,6 +646,9 @@ class Population:
         self.fused.actor.generators = self.generators
         self.fused.ace = PopulationACE([m.ace for m in self.members], self.fused.population_parts.links["actor"])
         self.buffer = PopulationBuffer(buffers)
+        bind = getattr(self.fused, "bind_population", None)
+        if bind is not None:  # what the agent class keeps per member besides networks (TD3: its noise streams)
+            bind(self.members)
         #: optimiser attribute -> the fused PopulationAdam
         self.optimizers: dict[str, PopulationAdam] = {
             opt: getattr(self.fused, opt) for opt in {**networks, **scalars}.values() if opt is not None}
@@ -649,6 +659,9 @@ class Population:
         member ``k``'s noise from its own generator (as a ``P = 1`` run's ``act``)."""
         obs = torch.as_tensor(np.stack([np.asarray(o, dtype=np.float32) for o in observations]),
                               device=self.device).to(torch.get_default_dtype())
+        act_members = getattr(self.fused, "act_members", None)
+        if act_members is not None:  # the agent's own batched acting (TD3: per-member exploration noise)
+            return list(act_members(obs, self.members))
         actions = self.fused.actor.sample(obs.unsqueeze(1)).action[:, 0].cpu().numpy()
         return list(actions)
 
@@ -727,6 +740,18 @@ def member_configs(cfg: Any) -> list[Any]:
     out = Path(cfg.out)
     return [dataclasses.replace(cfg, seed=cfg.seed + k, out=str(out / f"seed_{cfg.seed + k}"))
             for k in range(cfg.population)]
+
+
+def train_population_of(agent_cls: Any, cfg: Any, build: Callable[[Any], tuple[Any, Any, Any, ReplayBuffer]]
+                        ) -> dict[str, Any]:
+    """:func:`train_population` of ``agent_cls`` with the networks, scalars and counters its
+    class declares (:class:`integrations.common.agent.DeclaredState`); a ``ValueError``
+    naming the reason when the class says it cannot be batched (``POPULATION_UNSUPPORTED``)."""
+    reason = getattr(agent_cls, "POPULATION_UNSUPPORTED", None)
+    if reason:
+        raise ValueError(f"--population {cfg.population}: {agent_cls.__name__} cannot be batched: {reason}")
+    return train_population(cfg, build, networks=agent_cls.NETWORKS, scalars=agent_cls.SCALARS,
+                            counters=agent_cls.COUNTERS)
 
 
 def train_population(cfg: Any, build: Callable[[Any], tuple[Any, Any, Any, ReplayBuffer]], *,
