@@ -146,11 +146,9 @@ class REDQAgent(SACAgent):
     VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
     RNGS: ClassVar[tuple[str, ...]] = ("subset_rng",)
 
-    #: REDQ draws each update's target critics from one generator; a population would need a
-    #: subset per member and a population critic evaluating per-member subsets (not built yet).
-    POPULATION_UNSUPPORTED: ClassVar[str | None] = (
-        "its random target subset (M of N critics per update) is not batched per member yet; run seeds as "
-        "separate processes (python -m integrations.study --algos redq ...)")
+    #: ``--population`` batches REDQ: each member draws its target subsets from its own
+    #: generator (:meth:`bind_population`, :meth:`target_q`).
+    POPULATION_UNSUPPORTED: ClassVar[str | None] = None
 
     def __init__(self, obs_dim: int, action_space: gym.spaces.Box, cfg: REDQConfig, device: torch.device) -> None:
         if not 1 <= cfg.target_critics <= cfg.critics:
@@ -164,6 +162,13 @@ class REDQAgent(SACAgent):
         self.subset_rng = torch.Generator().manual_seed(cfg.seed)
         self.last_subset = torch.arange(cfg.target_critics)
         self.critic_updates = 0
+        #: a population's fused agent: its members (each draws its own subsets; :meth:`bind_population`)
+        self.subset_members: list[REDQAgent] | None = None
+
+    def bind_population(self, members: Sequence[REDQAgent]) -> None:
+        """On a population's fused agent (:class:`integrations.common.population.Population`):
+        each member's target subsets come from the member's own generator."""
+        self.subset_members = list(members)
 
     # -- the two REDQ value estimates -------------------------------------------------
     def target_subset(self) -> torch.Tensor:
@@ -172,13 +177,23 @@ class REDQAgent(SACAgent):
         return self.last_subset
 
     def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """REDQ (2): ``min_{i in M} Qbar_i(s, a)``, ``M`` a fresh random subset of the targets."""
-        idx = self.target_subset().to(self.device)
-        return self.critic_target(obs, action, members=idx).min(dim=0).values  # only the M drawn are evaluated
+        """REDQ (2): ``min_{i in M} Qbar_i(s, a)``, ``M`` a fresh random subset of the targets.
+
+        In a population (``(P, B, .)`` inputs) each member draws its subset from its own
+        generator, as its ``P = 1`` run does; all ``N`` target critics of every member are
+        evaluated (a population critic has no ``members=``) and each member's ``M`` gathered:
+        ``(P, B)``."""
+        if self.subset_members is None:
+            idx = self.target_subset().to(self.device)
+            return self.critic_target(obs, action, members=idx).min(dim=0).values  # only the M drawn are evaluated
+        q = self.critic_target(obs, action)  # (P, N, B)
+        idx = torch.stack([m.target_subset() for m in self.subset_members]).to(self.device)  # (P, M)
+        return q.gather(1, idx.unsqueeze(-1).expand(-1, -1, q.shape[-1])).min(dim=1).values
 
     def policy_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """REDQ (2): the policy maximises ``(1/N) sum_i Q_i(s, a)`` over all online critics."""
-        return self.critic(obs, action).mean(dim=0)
+        """REDQ (2): the policy maximises ``(1/N) sum_i Q_i(s, a)`` over all online critics
+        (``(B,)``; ``(P, B)`` in a population)."""
+        return self.critic(obs, action).mean(dim=-2)
 
     # -- learning -----------------------------------------------------------------------
     def update(self, buffer: ReplayBuffer) -> dict[str, Any]:

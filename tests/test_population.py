@@ -102,6 +102,27 @@ def test_td3_member_k_follows_the_single_run_of_seed_plus_k(tmp_path) -> None:
         np.testing.assert_allclose(pb.actions[:300], sb.actions[:300], rtol=0, atol=1e-5)
 
 
+def test_redq_member_k_follows_the_single_run_of_seed_plus_k(tmp_path) -> None:
+    """ACE-REDQ (N = 4 critics, M = 2 drawn per target, G = 2 critic updates per step): member
+    k of a P = 2 population equals the P = 1 run of seed 3 + k, its target subsets drawn from
+    its own generator."""
+    from integrations.redq_ace import REDQConfig
+    from integrations.redq_ace import train as train_redq
+
+    cfg = REDQConfig(**TINY, algo="ace-redq", total_steps=200, seed=3, population=2, critics=4, target_critics=2,
+                     utd_ratio=2, out=str(tmp_path / "p2"))
+    population = train_redq(cfg)["population"]
+    for k in range(2):
+        single = train_redq(dataclasses.replace(cfg, population=1, seed=3 + k, out=str(tmp_path / f"s{k}")))
+        a, m = single["agent"], population.members[k]
+        assert population.member_agent(k).state_dict()["critic_updates"] == a.critic_updates == 200
+        assert torch.equal(m.subset_rng.get_state(), a.subset_rng.get_state())  # the same 200 subset draws
+        assert torch.equal(m.last_subset, a.last_subset)
+        for p1, p2 in zip(_params(a), _params(m), strict=True):
+            torch.testing.assert_close(p2, p1, rtol=0, atol=1e-5)
+        assert [e.update for e in m.ace.ace_reset.history] == [e.update for e in a.ace.ace_reset.history] == [50, 100]
+
+
 def test_members_write_the_files_of_single_runs(population_and_singles) -> None:
     cfg, pop, singles = population_and_singles
     members = pop["members"]
@@ -285,11 +306,16 @@ def test_split_metrics() -> None:
 
 
 def test_refusals() -> None:
-    from integrations.redq_ace import REDQConfig
-    from integrations.redq_ace import train as train_redq
+    from integrations.common.population import train_population_of
 
-    with pytest.raises(ValueError, match="REDQAgent cannot be batched: its random target subset"):
-        train_redq(REDQConfig(**TINY, total_steps=10, population=2, out="/tmp/never"))
+    class Unbatchable:
+        POPULATION_UNSUPPORTED = "its encoder is convolutional"
+
+    def never(_cfg):
+        raise AssertionError("nothing is built for an agent that cannot be batched")
+
+    with pytest.raises(ValueError, match="--population 2: Unbatchable cannot be batched: its encoder is convolutional"):
+        train_population_of(Unbatchable, SACConfig(**TINY, population=2), never)
     with pytest.raises(ValueError, match="buffer 'action_scale' differs"):
         stack_modules([SquashedGaussianActor(3, 2, -1.0, 1.0, (4,)), SquashedGaussianActor(3, 2, -2.0, 2.0, (4,))])
     with pytest.raises(ValueError, match="outside linear layers"):
@@ -333,10 +359,10 @@ def test_the_study_packs_seeds_into_population_runs(tmp_path) -> None:
     from integrations.study import Study, plan_runs
     from integrations.study import main as study
 
-    plan = plan_runs(Study(algos=["sac", "redq"], envs=["Pendulum-v1"], seeds=[0, 1, 2], total_steps=10, eval_every=10,
+    plan = plan_runs(Study(algos=["sac", "drm"], envs=["Pendulum-v1"], seeds=[0, 1, 2], total_steps=10, eval_every=10,
                            root=tmp_path / "plan", population=2))
     assert [(r.algo, r.seed, r.population) for r in plan] == [
-        ("sac", 0, 2), ("redq", 0, 1), ("redq", 1, 1), ("sac", 2, 1), ("redq", 2, 1)]  # REDQ has no --population
+        ("sac", 0, 2), ("drm", 0, 1), ("drm", 1, 1), ("sac", 2, 1), ("drm", 2, 1)]  # DrM has no --population
     assert plan[0].out == tmp_path / "plan" / "Pendulum-v1" / "sac" and "--population" in plan[0].argv
     assert plan[3].out.name == "seed_2" and "--population" not in plan[3].argv  # a group of one: an ordinary run
     argv = ["--algos", "sac", "--envs", "Pendulum-v1", "--seeds", "0", "1", "--population", "2",

@@ -36,8 +36,8 @@ def test_study_agents_are_the_online_ones_and_train_their_own_algos() -> None:
 
 def test_population_support_is_read_from_each_agent() -> None:
     supported = {a.name: a.supports_population() for a in registry.AGENTS}
-    assert supported == {"sac": True, "redq": False, "bac": True, "td3": True, "drm": False, "cql": False}
-    redq = registry.agent_named("redq")
-    reason = redq.population_unsupported()
-    assert reason == redq.load().REDQAgent.POPULATION_UNSUPPORTED  # the class's own reason
+    assert supported == {"sac": True, "redq": True, "bac": True, "td3": True, "drm": False, "cql": False}
+    drm = registry.agent_named("drm")
+    reason = drm.population_unsupported()
+    assert reason and reason == drm.load().DrMAgent.POPULATION_UNSUPPORTED  # the class's own reason
     assert registry.agent_named("td3").population_unsupported() is None

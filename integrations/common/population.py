@@ -3,8 +3,8 @@
 A study of ten seeds runs ten copies of small networks whose updates cost per-operation
 overhead, not arithmetic. A population stacks the ``P`` agents' networks along a leading
 axis, as :class:`~integrations.common.networks.EnsembleCritic` stacks critics, so one
-kernel serves every agent (``--population P`` on ``sac_ace.py``, ``bac_ace.py``,
-``td3_ace.py``).
+kernel serves every agent (``--population P`` on ``sac_ace.py``, ``redq_ace.py``,
+``bac_ace.py``, ``td3_ace.py``).
 
 How it stays exact and uses the agents' own code:
 
