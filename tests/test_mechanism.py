@@ -59,7 +59,9 @@ def test_the_figure_draws_every_algorithm_and_dimension(runs, tmp_path: Path) ->
                            causal_weight_curves(runs)["HalfCheetah-v5"])
     gids = {line.get_gid() for ax in fig.axes for line in ax.get_lines()}
     assert {"dormancy_sac", "dormancy_ace", "weight_0", "weight_1"} <= gids
-    assert fig.axes[0].get_ylim() == (0.0, 1.0)
+    drawn = dormancy_curves(runs)["HalfCheetah-v5"]
+    top = max(float(np.nanmax(np.concatenate([c.per_seed.ravel(), c.mean, c.hi]))) for c in drawn.values())
+    assert fig.axes[0].get_ylim() == pytest.approx((0.0, min(1.0, 1.15 * top)))  # the largest value drawn, and room
     out = tmp_path / "figs"
     assert main([str(tmp_path / "HalfCheetah-v5").rsplit("/", 1)[0], "--results", str(out)]) == 0
     assert (out / "mechanism_HalfCheetah-v5.png").stat().st_size > 10_000

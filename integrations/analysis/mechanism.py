@@ -134,9 +134,29 @@ def causal_weight_curves(runs: Sequence[Any]) -> dict[str, dict[str, Curves]]:
     return out
 
 
+def dormancy_axis_top(dormancy: Mapping[str, Curves]) -> float:
+    """The top of the dormancy axis: 1.15 x the largest value drawn (seeds, means, bands),
+    at most 1 (dormancy is a share) and at least 0.01, so that a small-network run's
+    dormancy of ~1% is visible rather than a line on the floor of ``[0, 1]``.
+
+    Example:
+        >>> nan = np.array([np.nan, np.nan])
+        >>> c = Curves(np.array([1, 2]), [0], np.array([[0.01, 0.02]]), np.array([0.01, 0.02]), nan, nan)
+        >>> round(dormancy_axis_top({"ace": c}), 4), dormancy_axis_top({})
+        (0.023, 1.0)
+    """
+    if not dormancy:
+        return 1.0
+    values = np.concatenate([np.concatenate([c.per_seed.ravel(), c.mean, c.hi]) for c in dormancy.values()])
+    values = values[np.isfinite(values)]
+    if not values.size:
+        return 1.0
+    return float(min(1.0, max(0.01, 1.15 * values.max())))
+
+
 def mechanism_figure(env: str, dormancy: Mapping[str, Curves], weights: Mapping[str, Curves]) -> Figure:
     """Left: each algorithm's dormancy (thin: seeds; thick: mean; band: 95% t interval of the
-    mean), on ``[0, 1]``. Right: the mean causal weight of each action dimension of the
+    mean), from 0 to a little above the largest value (:func:`dormancy_axis_top`). Right: the mean causal weight of each action dimension of the
     first algorithm with weights (1 = SAC's entropy)."""
     plt = _pyplot()
     fig: Figure
@@ -149,7 +169,7 @@ def mechanism_figure(env: str, dormancy: Mapping[str, Curves], weights: Mapping[
         ax.plot(c.steps, c.mean, color=color, lw=2.0, label=f"{algo} ({len(c.seeds)} seeds)", gid=f"dormancy_{algo}")
         if np.isfinite(c.lo).any():
             ax.fill_between(c.steps, c.lo, c.hi, color=color, alpha=0.2)
-    ax.set(xlabel="environment step", ylabel="policy gradient dormancy", ylim=(0.0, 1.0),
+    ax.set(xlabel="environment step", ylabel="policy gradient dormancy", ylim=(0.0, dormancy_axis_top(dormancy)),
            title=f"{env}: gradient dormancy (Def. 3.2)")
     ax.grid(alpha=0.3)
     if dormancy:
