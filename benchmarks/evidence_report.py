@@ -440,6 +440,7 @@ def _sections(arms: Sequence[Arm], envs: Sequence[str], tasks: Mapping[str, Task
                       + ("; the dashed line is a return of 0, about what a policy that does nothing scores on a "
                          "locomotion task." if t.kind == "return" else ".")]
         lines.append("")
+    says[:0] = _baseline_learned(envs, tasks, refs)
     lines += ["## Mechanisms: gradient dormancy and causal weights", ""]
     if dormancy:
         lines += [f"The policy's gradient dormancy (the share of its neurons whose gradient is dormant at tau = "
@@ -471,6 +472,33 @@ def _sections(arms: Sequence[Arm], envs: Sequence[str], tasks: Mapping[str, Task
     lines += [f"- {s}" for s in says] or ["- Nothing yet: no two arms of a task have finished."]
     lines += ["", "## What this does not say", ""] + [f"- {s}" for s in _not_says(arms, envs, config)]
     return "\n".join(lines) + "\n\n"
+
+
+def _baseline_learned(envs: Sequence[str], tasks: Mapping[str, TaskScores],
+                      refs: Mapping[str, tuple[float, int, int]]) -> list[str]:
+    """Whether SAC learned each task within the budget (the study's premise: a comparison
+    means something only where the baseline learns): on a success task how many seeds end
+    with a nonzero success rate; on a return task whether the bootstrap interval of SAC's
+    final IQM lies above the random policy's score."""
+    out = []
+    for env in envs:
+        t = tasks.get(env)
+        if t is None or "sac" not in t.algos:
+            continue
+        final = t.final("sac")
+        if t.kind == "success":
+            k, n = int((final > 0).sum()), len(final)
+            verdict = ("learned it in most seeds" if 2 * k > n else
+                       "learned it only in part: an effect on success is measured on few successes")
+            out.append(f"{env}, did SAC learn it within the budget? {k} of {n} seeds end with a nonzero success rate "
+                       f"(mean {float(final.mean()):.2f}): SAC {verdict}.")
+        elif env in refs:
+            random = refs[env][0]
+            lo = interval_estimates(final[:, None], reps=REPS, seed=SEED)["iqm"].low  # the table's interval
+            verdict = "above" if lo > random else "not above"
+            out.append(f"{env}, did SAC learn it within the budget? Its final IQM's 95% interval starts at {lo:.1f}, "
+                       f"{verdict} the random policy's {random:.1f}.")
+    return out
 
 
 def _dormancy_says(envs: Sequence[str], dormancy: Sequence[Dormancy]) -> list[str]:

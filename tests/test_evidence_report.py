@@ -168,6 +168,19 @@ def test_the_random_reference_is_the_warm_up_episodes(rebuilt: Any) -> None:
                    in rebuilt.text
 
 
+def test_whether_sac_learned_is_read_from_its_logs(rebuilt: Any) -> None:
+    """The study's premise per task: on a success task, the seeds of SAC with a nonzero final
+    success rate, counted here from eval.csv; on a return task, the IQM interval's low end
+    against the random reference (the report's own table)."""
+    hammer = _final("metaworld-hammer", "sac", 100_000, "success_rate")
+    k = int((hammer > 0).sum())
+    assert f"metaworld/hammer, did SAC learn it within the budget? {k} of {len(hammer)} seeds end with a nonzero " \
+           f"success rate (mean {hammer.mean():.2f})" in rebuilt.text
+    row = next(r for r in _rows(_module().RESULTS / "report.csv") if (r["env"], r["algo"]) == ("HalfCheetah-v5", "sac"))
+    assert f"Its final IQM's 95% interval starts at {float(row['final_iqm_low']):.1f}, above the random policy's" \
+           in rebuilt.text
+
+
 def test_an_arm_short_of_the_budget_is_running_not_compared(tmp_path: Path) -> None:
     m = _module()
     runs = _copy_runs(tmp_path)
@@ -181,8 +194,8 @@ def test_an_arm_short_of_the_budget_is_running_not_compared(tmp_path: Path) -> N
     assert "| HalfCheetah-v5 | ACE | running: 10 of 10 seeds at 50,000-100,000 steps" in built.text
     assert "- ACE vs CausalSAC (the reset's part: CausalSAC is ACE without the reset): not compared yet; ACE running" \
         in built.text
-    assert not any(r["x"] == "ace" or r["y"] == "ace" for r in _rows(out / "report_power.csv"))
-    assert not any(r["algo"] == "ace" for r in _rows(out / "report.csv"))
+    assert not any("ace" in (r["x"], r["y"]) and r["env"] == "HalfCheetah-v5" for r in _rows(out / "report_power.csv"))
+    assert not any((r["env"], r["algo"]) == ("HalfCheetah-v5", "ace") for r in _rows(out / "report.csv"))
     assert "ACE running: 10 of 10 seeds at 50,000-100,000 steps" in built.readme_block
     assert "P(ACE > CausalSAC)" not in built.readme_block
 
