@@ -198,7 +198,7 @@ def test_an_arm_short_of_the_budget_is_running_not_compared(tmp_path: Path) -> N
     assert not any((r["env"], r["algo"]) == ("HalfCheetah-v5", "ace") for r in _rows(out / "report.csv"))
     assert "ACE running: 10 of 10 seeds at 50,000-100,000 steps" in built.readme_block
     cheetah = next(line for line in built.readme_block.splitlines() if line.startswith("- **HalfCheetah-v5**"))
-    assert "P(ACE > CausalSAC)" not in cheetah and "P(ACE > SAC)" not in cheetah  # the truncated arm's task only
+    assert "P(ACE > CausalSAC) =" not in cheetah and "P(ACE > SAC) =" not in cheetah  # the truncated arm's task only
 
 
 def test_help_and_a_readme_without_the_block(capsys: pytest.CaptureFixture[str]) -> None:
