@@ -190,6 +190,8 @@ class REDQAgent(SACAgent):
         idx = torch.stack([m.target_subset() for m in self.subset_members]).to(self.device)  # (P, M)
         return q.gather(1, idx.unsqueeze(-1).expand(-1, -1, q.shape[-1])).min(dim=1).values
 
+    POLICY_Q_REDUCTION: ClassVar[str] = "mean"  # the hand-derived actor gradient of policy_q below
+
     def policy_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """REDQ (2): the policy maximises ``(1/N) sum_i Q_i(s, a)`` over all online critics
         (``(B,)``; ``(P, B)`` in a population)."""

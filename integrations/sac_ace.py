@@ -53,6 +53,7 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ace_plug.dormancy import GroupLike, ResetGroup
+from integrations.common import analytic
 from integrations.common.agent import (
     DeclaredState,
     PopulationFlags,
@@ -65,6 +66,7 @@ from integrations.common.agent import (
     total,
     variants_help,
 )
+from integrations.common.analytic import GRADIENTS
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import Derived, explicit_fields, flag, parse_config
 from integrations.common.envs import env_suite
@@ -136,6 +138,12 @@ class SACBaseConfig(ResetFlags, RunConfig):
                                           "code: Polyak with every policy update, which come every 2nd update)", low=1)
     init_alpha: float = flag(1.0, "initial entropy temperature (learned as its log)", low=0.0, low_exclusive=True)
     autotune_alpha: bool = flag(True, "learn the temperature toward target entropy -dim A")
+    gradients: str = flag(
+        "auto", "gradients of the critic and actor steps: auto (hand-derived closed forms where the agent and its "
+                "networks allow it, else autograd), analytic (hand-derived, or an error saying why not) or autograd "
+                "(loss.backward()); the same numbers up to float rounding, see integrations.common.analytic",
+        choices=GRADIENTS,
+    )
 
 
 @dataclass
@@ -268,6 +276,44 @@ class SACBase(DeclaredState, abc.ABC):
             others=self.reset_groups(), generator=cfg.seed,
         )
 
+        # --gradients: the hand-derived gradients of the actor (and, SACAgent, critic) step where they apply
+        reason = analytic.unsupported_reason(self, critic_step_owner=self.CRITIC_STEP_OWNER, actor_step_owner=SACBase)
+        if cfg.gradients == "analytic" and reason is not None:
+            raise ValueError(f"--gradients analytic: {reason}; use --gradients auto or autograd")
+        #: why this agent's steps take autograd's gradients (None: they take the hand-derived ones)
+        self.analytic_reason: str | None = "--gradients autograd" if cfg.gradients == "autograd" else reason
+        self._stacks: tuple[tuple[int, int, int], analytic.Stack, analytic.Stack, analytic.Stack] | None = None
+        #: SAC's own soft target (neither critic_target_value nor target_q overridden): computed in closed form too
+        self._plain_target = all(analytic.definer(type(self), name) is SACBase
+                                 for name in ("critic_target_value", "target_q"))
+
+    #: The class whose ``critic_step`` / ``critic_loss`` the hand-derived gradients implement
+    #: (None: the agent's critic keeps autograd; SACAgent sets itself).
+    CRITIC_STEP_OWNER: ClassVar[type | None] = None
+    #: How :meth:`policy_q` reduces the critics (the hand-derived actor gradient follows it);
+    #: a subclass that overrides ``policy_q`` declares its own or takes autograd.
+    POLICY_Q_REDUCTION: ClassVar[str] = "min"
+
+    @property
+    def analytic(self) -> bool:
+        """Whether the update's steps take the hand-derived gradients (``--gradients``)."""
+        return self.analytic_reason is None
+
+    def analytic_stacks(self) -> tuple[analytic.Stack, analytic.Stack, analytic.Stack]:
+        """The actor's, the critic's and the target critic's :class:`~integrations.common.analytic.Stack`
+        (rebuilt when the networks are replaced, e.g. by a population's fused ones)."""
+        key = (id(self.actor), id(self.critic), id(self.critic_target))
+        if self._stacks is None or self._stacks[0] != key:
+            self._stacks = (key, analytic.actor_stack(self.actor), analytic.stack_of(self.critic.net),
+                            analytic.stack_of(self.critic_target.net))
+        return self._stacks[1], self._stacks[2], self._stacks[3]
+
+    @staticmethod
+    def set_grads(params: Sequence[torch.Tensor], grads: Sequence[torch.Tensor]) -> None:
+        """``p.grad = g`` for each pair: what ``zero_grad(set_to_none=True)`` and one ``backward()`` leave."""
+        for p, g in zip(params, grads, strict=True):
+            p.grad = g
+
     # -- construction hooks (defaults: SAC's) ---------------------------------------
     def init_networks(self) -> None:
         """Called on the new actor and critics, before the target copy and the optimisers:
@@ -320,7 +366,15 @@ class SACBase(DeclaredState, abc.ABC):
 
     @torch.no_grad()
     def critic_target_value(self, batch: Batch) -> torch.Tensor:
-        """``y = r + gamma (1 - terminated) (min_j Qbar_j(s', a') - alpha * logp_w(a'|s'))``, ``a' ~ pi(s')``."""
+        """``y = r + gamma (1 - terminated) (min_j Qbar_j(s', a') - alpha * logp_w(a'|s'))``, ``a' ~ pi(s')``
+        (from the networks' parameters with :attr:`analytic`: :func:`integrations.common.analytic.target_value`)."""
+        if self.analytic_reason is None and self._plain_target:
+            actor, (a_stack, _, t_stack) = self.actor, self.analytic_stacks()
+            noise = actor.draw_noise((*batch.next_obs.shape[:-1], self.action_dim), batch.next_obs)
+            return analytic.target_value(
+                a_stack.spec, a_stack.params, analytic.ActorShape.of(actor, self.POLICY_Q_REDUCTION), t_stack.spec,
+                t_stack.params, analytic.CriticShape.of(self.critic_target), batch.next_obs, noise, self.ace.weights,
+                self.alpha, actor.action_scale, actor.action_bias, batch.rewards, batch.terminated, self.cfg.gamma)
         with self.amp():  # --precision bf16: the forward passes; y itself is float32
             nxt = self.actor.sample(batch.next_obs)
             q_next = self.target_q(batch.next_obs, nxt.action)
@@ -332,8 +386,12 @@ class SACBase(DeclaredState, abc.ABC):
         """One Adam step of the policy on ``alpha * logp_w(a|s) - policy_q(s, a)``, ``a ~ pi(s)``.
 
         Returns the (detached) weighted log-prob for the temperature step, and the metrics.
-        The ACE reset reads the gradients this step leaves: call it next.
+        The ACE reset reads the gradients this step leaves: call it next. With the
+        hand-derived gradients (:attr:`analytic`) the same loss, its gradient in closed form
+        (:func:`integrations.common.analytic.actor_grads`).
         """
+        if self.analytic_reason is None:
+            return self.analytic_actor_step(batch)
         with self.amp():  # --precision bf16: the forward passes (outputs, log-probs and q_pi are float32)
             pi = self.actor.sample(batch.obs)
             log_prob = self.ace.log_prob(pi.log_prob)  # ACE: causality-aware entropy in the actor loss (Eq. 2)
@@ -346,14 +404,33 @@ class SACBase(DeclaredState, abc.ABC):
         # metrics stay tensors: converting them here would force a device sync every update
         return log_prob.detach(), {"actor_loss": actor_loss.detach(), "log_prob": log_prob.detach().mean(dim=-1)}
 
+    @torch.no_grad()
+    def analytic_actor_step(self, batch: Batch) -> tuple[torch.Tensor, dict[str, Any]]:
+        """:meth:`actor_step` with the gradient in closed form (:func:`integrations.common.analytic.actor_grads`);
+        the policy's noise drawn as ``actor.sample`` draws it."""
+        actor, stack = self.actor, self.analytic_stacks()[:2]
+        noise = actor.draw_noise((*batch.obs.shape[:-1], self.action_dim), batch.obs)
+        actor_loss, log_prob, grads = analytic.actor_grads(
+            stack[0].spec, stack[0].params, analytic.ActorShape.of(actor, self.POLICY_Q_REDUCTION), stack[1].spec,
+            stack[1].params, analytic.CriticShape.of(self.critic), batch.obs, noise, self.ace.weights,
+            self.log_alpha.exp(), actor.action_scale, actor.action_bias)
+        self.set_grads(stack[0].params, grads)
+        adam_step(self.actor_opt)
+        return log_prob, {"actor_loss": actor_loss, "log_prob": log_prob.mean(dim=-1)}
+
     def temperature_step(self, log_prob: torch.Tensor) -> dict[str, Any]:
         """One Adam step of ``log alpha`` on ``-log alpha * (logp_w + target entropy)`` (with
         ``--autotune-alpha``); ``log_prob`` is the actor step's weighted log-prob."""
         if not self.cfg.autotune_alpha:
             return {}
-        alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean(dim=-1)
-        clear_grads(self.alpha_opt)
-        total(alpha_loss).backward()
+        if self.analytic_reason is None:  # d/dlog_alpha of its loss: -mean_b (logp_w + H)
+            with torch.no_grad():
+                alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean(dim=-1)
+                self.log_alpha.grad = (-(log_prob + self.target_entropy).mean(dim=-1)).reshape(self.log_alpha.shape)
+        else:
+            alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean(dim=-1)
+            clear_grads(self.alpha_opt)
+            total(alpha_loss).backward()
         adam_step(self.alpha_opt)
         return {"alpha_loss": alpha_loss.detach()}
 
@@ -393,6 +470,7 @@ class SACAgent(SACBase):
     """
 
     COUNTERS: ClassVar[tuple[str, ...]] = ("updates", "critic_updates", "polyak_updates")
+    CRITIC_STEP_OWNER: ClassVar[type | None] = None  # set to SACAgent below the class
     #: ``--population`` batches SAC (a subclass whose update uses state the tables do not
     #: declare says why it cannot here).
     POPULATION_UNSUPPORTED: ClassVar[str | None] = None
@@ -428,7 +506,17 @@ class SACAgent(SACBase):
         return critic_loss, {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean(dim=(-2, -1))}
 
     def critic_step(self, batch: Batch, target: torch.Tensor) -> dict[str, Any]:
-        """One Adam step of all critics on :meth:`critic_loss` toward the target ``y``."""
+        """One Adam step of all critics on :meth:`critic_loss` toward the target ``y``
+        (its gradient in closed form with :attr:`analytic`:
+        :func:`integrations.common.analytic.critic_grads`)."""
+        if self.analytic_reason is None:
+            stack = self.analytic_stacks()[1]
+            with torch.no_grad():
+                q, grads = analytic.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),
+                                                 batch.obs, batch.actions, target)
+                self.set_grads(stack.params, grads)
+                adam_step(self.critic_opt)
+                return self.critic_loss(batch, q, target)[1]
         with self.amp():  # --precision bf16: the forward pass; q comes out float32
             q = self.critic(batch.obs, batch.actions)  # (critics, B)
         critic_loss, metrics = self.critic_loss(batch, q, target)
@@ -473,6 +561,9 @@ class SACAgent(SACBase):
     def load_extra_state(self, state: Mapping[str, Any]) -> None:
         if self.rnd is not None:
             self.rnd.load_state_dict(state["rnd"])
+
+
+SACAgent.CRITIC_STEP_OWNER = SACAgent
 
 
 def train(cfg: SACConfig) -> dict[str, Any]:

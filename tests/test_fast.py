@@ -207,7 +207,7 @@ def test_eager_sac_losses_are_the_agents(tmp_path):
     def agent() -> tuple[SACAgent, ReplayBuffer]:
         torch.manual_seed(3)
         cfg = SACConfig(algo="ace", hidden=16, layers=2, batch_size=16, target_update_interval=1, device="cpu",
-                        progress=False, out=str(tmp_path))
+                        progress=False, out=str(tmp_path), gradients="autograd")  # the loss.backward() agent
         a = SACAgent(5, gym.spaces.Box(-1.0, 1.0, (3,), np.float32), cfg, torch.device("cpu"))
         a.ace.set_weights(torch.tensor([1.6, 0.9, 0.5]))  # non-uniform causal weights: ACE's term matters
         buf = ReplayBuffer(5, 3, n, seed=0)

@@ -289,12 +289,19 @@ class SquashedGaussianActor(nn.Module):
         # (--precision bf16); a no-op otherwise
         return full_precision(mean), full_precision(log_std).clamp(self.log_std_min, self.log_std_max)
 
+    def draw_noise(self, shape: Sequence[int], like: torch.Tensor) -> torch.Tensor:
+        """The standard normal draw ``eps`` of a sample of ``shape`` (dtype and device of
+        ``like``): from torch's global generator, or in a population (``(P, ..., A)``) agent
+        ``k``'s slice from ``generators[k]``. :meth:`sample` draws through it, so code that
+        samples by hand (:mod:`integrations.common.analytic`) consumes the streams identically."""
+        if self.generators is None:
+            return torch.randn(tuple(shape), dtype=like.dtype, device=like.device)
+        return torch.stack([torch.randn(tuple(shape[1:]), dtype=like.dtype, device=like.device, generator=g)
+                            for g in self.generators])
+
     def sample(self, obs: torch.Tensor, deterministic: bool = False) -> SquashedGaussianSample:
         mean, log_std = self(obs)
-        noise = None
-        if self.generators is not None and not deterministic:  # a population: (P, ..., A), one stream per agent
-            noise = torch.stack([torch.randn(mean.shape[1:], dtype=mean.dtype, device=mean.device, generator=g)
-                                 for g in self.generators])
+        noise = None if deterministic else self.draw_noise(mean.shape, mean)
         return squashed_gaussian(mean, log_std, self.action_scale, self.action_bias, deterministic=deterministic,
                                  noise=noise, tanh_correction=self.tanh_correction)
 

@@ -1,0 +1,435 @@
+"""SAC's critic and actor steps with hand-derived gradients: no autograd graph on the hot path.
+
+A SAC update with small networks (64x2, batch 128) is bound by operator overhead, not
+arithmetic: autograd records ~1,000 operator calls per update (views, copies, the
+backward of every elementwise op) against ~22 MFLOP of matmuls. The gradients of SAC's
+losses through an MLP are short closed forms, so this module computes them directly,
+writes them into each parameter's ``.grad`` and leaves the optimiser step to the agent, as
+``loss.backward()`` would: about a fifth of the operator calls, the same numbers up to
+floating-point reassociation (``tests/test_analytic.py`` holds the gradients to autograd's
+within 1e-5 and whole runs to the autograd runs').
+
+What is differentiated (the losses of :class:`integrations.sac_ace.SACAgent`):
+
+* **critic step**: ``sum_j 0.5 mean_b (Q_j(s, a) - y)^2`` (SAC, Haarnoja et al. 2018, Eq. 5,
+  one term per critic of the ensemble): ``dL/dQ_j = (Q_j - y) / B``, back through each
+  critic's layers into its weights;
+* **actor step**: ``mean_b (alpha logp_w(a|s) - Q_pi(s, a))``, ``a = scale tanh(u) + bias``,
+  ``u = mean + exp(log_std) eps`` (Eq. 7 and 11 with ACE's causality-aware log-prob, Eq. 2:
+  ``logp_w = sum_i w_i log pi(a_i|s)``), ``Q_pi`` the min over the critics (SAC, TD3's clipped
+  double Q) or their mean (REDQ, Eq. 2 of Chen et al. 2021). With ``d = dL/du``:
+  ``d = dL/da * scale (1 - tanh^2 u) + alpha w / B * dlogp/du`` and the Gaussian's own
+  density contributes ``-1`` per dimension to ``dlog_std`` only (``(u - mean) / std = eps``
+  does not depend on the parameters), so ``dmean = d``, ``dlog_std = d * std * eps -
+  alpha w / B``, zero where the log-std clamp is active; the critic's weights get no
+  gradient (frozen, as :func:`~integrations.common.networks.frozen`);
+* **temperature**: ``-mean_b log_alpha (logp_w + H)``: ``dL/dlog_alpha = -mean_b (logp_w + H)``.
+
+The tanh correction of the log-prob (:func:`ace_plug.squashed_gaussian_log_prob`) gives
+``dlogp/du = 2 tanh u`` for ``"exact"`` and ``2 tanh u |s| (1 - tanh^2 u) / (|s| (1 - tanh^2 u)
++ eps)`` for ``"epsilon"`` / ``"authors"``. Forward values come from the same functions the
+autograd path calls (:func:`ace_plug.squashed_gaussian`), so losses, actions and metrics are
+the autograd path's bit for bit; only gradients are summed in another order.
+
+Where it applies (:func:`unsupported_reason` says why not, and the agent then takes the
+autograd path): updates without autocast (``--precision fp32`` or ``fp64``), critics that are an
+:class:`~integrations.common.networks.EnsembleCritic`, a
+:class:`~integrations.common.networks.SquashedGaussianActor`, hidden activations among
+:data:`ACTIVATION_GRADS`, and an agent class whose ``critic_loss`` / ``critic_step`` are
+SAC's and whose ``policy_q`` declares its reduction (``POLICY_Q_REDUCTION``). Populations
+(``--population``) are covered: the layers then carry a leading member axis.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ace_plug import squashed_gaussian_log_prob
+from integrations.common.networks import EnsembleCritic, EnsembleLinear, SquashedGaussianActor
+
+__all__ = [
+    "ACTIVATIONS", "GRADIENTS", "Spec", "Stack", "stack_of", "mlp_forward", "mlp_backward", "critic_grads",
+    "actor_grads", "target_value", "definer", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
+]
+
+#: ``--gradients``: ``auto`` (hand-derived where :func:`unsupported_reason` allows it,
+#: autograd otherwise), ``analytic`` (hand-derived or a ``ValueError`` saying why not),
+#: ``autograd`` (``loss.backward()`` always).
+GRADIENTS: tuple[str, ...] = ("auto", "analytic", "autograd")
+
+#: Activation modules the hand-derived gradients know, by the name :class:`Spec` uses.
+ACTIVATIONS: dict[type[nn.Module], str] = {nn.ReLU: "relu", nn.ELU: "elu", nn.Tanh: "tanh", nn.SiLU: "silu"}
+
+
+def _activate(name: str, z: torch.Tensor) -> torch.Tensor:
+    if name == "relu":
+        return torch.relu(z)
+    if name == "elu":
+        return F.elu(z)
+    if name == "tanh":
+        return torch.tanh(z)
+    return F.silu(z)
+
+
+def _activation_grad(name: str, dh: torch.Tensor, z: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    """``dL/dz`` from ``dL/dh`` for ``h = act(z)``."""
+    if name == "relu":
+        out: torch.Tensor = torch.ops.aten.threshold_backward(dh, h, 0.0)  # ReLU's own backward kernel
+        return out
+    if name == "elu":  # d elu(z) / dz = exp(z) = elu(z) + 1 for z <= 0 (alpha 1)
+        return torch.where(z > 0, dh, dh * (h + 1.0))
+    if name == "tanh":
+        return dh * (1.0 - h * h)
+    s = torch.sigmoid(z)  # silu
+    return dh * (s * (1.0 + z * (1.0 - s)))
+
+
+@dataclass(frozen=True)
+class Spec:
+    """The structure of an MLP (what a compiled step specialises on): per linear layer,
+    whether it is an :class:`~integrations.common.networks.EnsembleLinear` (weights
+    ``(M, in, out)``) or an ``nn.Linear`` (``(out, in)``), and the activation after it
+    (None: none, the output layer)."""
+
+    ensemble: tuple[bool, ...]
+    acts: tuple[str | None, ...]
+
+
+@dataclass
+class Stack:
+    """An MLP as :func:`mlp_forward` / :func:`mlp_backward` run it: its :class:`Spec` and
+    its parameters ``[w_0, b_0, w_1, b_1, ...]`` (the modules' own ``Parameter`` objects)."""
+
+    spec: Spec
+    params: list[torch.Tensor] = field(default_factory=list)
+
+
+def stack_of(seq: nn.Sequential | Sequence[nn.Module]) -> Stack:
+    """The :class:`Stack` of ``Linear -> act -> ... [-> Linear]``; ``ValueError`` naming a
+    layer this module cannot differentiate.
+
+    Example:
+        >>> s = stack_of(nn.Sequential(nn.Linear(3, 4), nn.ReLU(), nn.Linear(4, 1)))
+        >>> s.spec, [tuple(p.shape) for p in s.params]
+        (Spec(ensemble=(False, False), acts=('relu', None)), [(4, 3), (4,), (1, 4), (1,)])
+    """
+    ensemble: list[bool] = []
+    acts: list[str | None] = []
+    params: list[torch.Tensor] = []
+    for m in seq:
+        if isinstance(m, (nn.Linear, EnsembleLinear)):
+            if m.bias is None:
+                raise ValueError(f"cannot differentiate {m!r} by hand: a linear layer without a bias")
+            ensemble.append(isinstance(m, EnsembleLinear))
+            acts.append(None)
+            params += [m.weight, m.bias]
+        elif type(m) in ACTIVATIONS and acts and acts[-1] is None:
+            if isinstance(m, nn.ELU) and m.alpha != 1.0:
+                raise ValueError(f"ELU with alpha {m.alpha}: the hand-derived gradient assumes alpha 1")
+            acts[-1] = ACTIVATIONS[type(m)]
+        else:
+            raise ValueError(f"cannot differentiate layer {m!r} by hand (supported: Linear, EnsembleLinear, "
+                             f"{', '.join(t.__name__ for t in ACTIVATIONS)} after a linear layer)")
+    return Stack(Spec(tuple(ensemble), tuple(acts)), params)
+
+
+def _affine(ensemble: bool, w: torch.Tensor, b: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    if ensemble:
+        if w.shape[-1] == 1:  # a Q head: a batched matrix-vector product is 4-10x faster as multiply-and-sum
+            return (x * w.transpose(1, 2)).sum(dim=-1, keepdim=True) + b  # (a 2-D x broadcasts over the members)
+        if x.dim() == 2:  # an input shared by the members
+            x = x.unsqueeze(0).expand(w.shape[0], -1, -1)
+        return torch.baddbmm(b, x, w)
+    return F.linear(x, w, b)
+
+
+Tape = list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
+
+
+def mlp_forward(spec: Spec, params: Sequence[torch.Tensor], x: torch.Tensor) -> tuple[torch.Tensor, Tape]:
+    """The MLP's output and its tape (each layer's input, pre-activation, output), no autograd.
+
+    A 2-D input of an ensemble layer is shared by all its members (as
+    :meth:`EnsembleLinear.forward`)."""
+    tape: Tape = []
+    for i, (ens, act) in enumerate(zip(spec.ensemble, spec.acts, strict=True)):
+        z = _affine(ens, params[2 * i], params[2 * i + 1], x)
+        h = z if act is None else _activate(act, z)
+        tape.append((x, z, h))
+        x = h
+    return x, tape
+
+
+def mlp_backward(spec: Spec, params: Sequence[torch.Tensor], tape: Tape, dy: torch.Tensor, *,
+                 weight_grads: bool, input_grad: bool) -> tuple[list[torch.Tensor], torch.Tensor | None]:
+    """Back-propagate ``dy = dL/d(output)`` through the MLP of ``tape``: the gradients of
+    ``params`` (in their order; empty without ``weight_grads``) and ``dL/dx`` when
+    ``input_grad`` (summed over an ensemble's members for a shared 2-D input), else None."""
+    n = len(spec.ensemble)
+    grads: list[torch.Tensor] = [dy] * (2 * n) if weight_grads else []
+    dx: torch.Tensor | None = None
+    for i in range(n - 1, -1, -1):
+        ens, act = spec.ensemble[i], spec.acts[i]
+        x, z, h = tape[i]
+        if act is not None:
+            dy = _activation_grad(act, dy, z, h)
+        w = params[2 * i]
+        vector = ens and w.shape[-1] == 1  # a Q head (width 1): products as multiply-and-sum, as _affine
+        if weight_grads:
+            if vector:
+                grads[2 * i], grads[2 * i + 1] = (x * dy).sum(dim=1).unsqueeze(-1), dy.sum(dim=1, keepdim=True)
+            elif ens:
+                xe = x if x.dim() == 3 else x.unsqueeze(0).expand(w.shape[0], -1, -1)
+                grads[2 * i], grads[2 * i + 1] = torch.bmm(xe.transpose(1, 2), dy), dy.sum(dim=1, keepdim=True)
+            else:
+                rows = dy.reshape(-1, dy.shape[-1])
+                grads[2 * i], grads[2 * i + 1] = rows.t().mm(x.reshape(-1, x.shape[-1])), rows.sum(dim=0)
+        if i == 0 and not input_grad:
+            break
+        if ens:
+            dx = dy * w.transpose(1, 2) if vector else torch.bmm(dy, w.transpose(1, 2))
+            if i == 0 and x.dim() == 2:
+                dx = dx.sum(dim=0)
+        else:
+            dx = dy.matmul(w)
+        dy = dx
+    return grads, dx
+
+
+@dataclass(frozen=True)
+class CriticShape:
+    """What an :class:`~integrations.common.networks.EnsembleCritic`'s layout needs:
+    ``E`` critics per agent, ``P`` agents (a population; 1 otherwise)."""
+
+    ensemble_size: int
+    population: int
+
+    @classmethod
+    def of(cls, critic: EnsembleCritic) -> CriticShape:
+        return cls(critic.ensemble_size, critic.population)
+
+    def input(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The net's input (``EnsembleCritic.forward``'s): ``(B, in)``, or ``(P E, B, in)``
+        in a population (agent ``k``'s ``E`` critics see agent ``k``'s batch)."""
+        x = torch.cat([obs, action], dim=-1)
+        if self.population > 1:
+            p, b = x.shape[0], x.shape[1]
+            x = x.unsqueeze(1).expand(p, self.ensemble_size, b, x.shape[-1]).reshape(p * self.ensemble_size, b, -1)
+        return x
+
+    def q(self, out: torch.Tensor) -> torch.Tensor:
+        """The net's ``(members, B, 1)`` output as the critic returns it: ``(E, B)`` or ``(P, E, B)``."""
+        if self.population > 1:
+            return out.view(self.population, self.ensemble_size, out.shape[1])
+        return out.squeeze(-1)
+
+    def input_grad(self, dx: torch.Tensor, batch: int) -> torch.Tensor:
+        """``dL/d(input)`` of the agents' ``(B, in)`` / ``(P, B, in)`` inputs from the members'."""
+        if self.population > 1:
+            return dx.view(self.population, self.ensemble_size, batch, -1).sum(dim=1)
+        return dx
+
+
+def critic_grads(spec: Spec, params: Sequence[torch.Tensor], shape: CriticShape, obs: torch.Tensor,
+                 actions: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """``Q(s, a)`` (``(E, B)``, ``(P, E, B)`` in a population) and the gradients of ``params``
+    of ``sum_j 0.5 mean_b (Q_j - y)^2`` (summed over a population's agents: each gets its
+    own loss's gradient). A pure function of tensors (compiles without graph breaks).
+
+    Example:
+        >>> critic = EnsembleCritic(3, 2, ensemble_size=2, hidden=(8,))
+        >>> s = stack_of(critic.net)
+        >>> obs, act, y = torch.randn(5, 3), torch.randn(5, 2), torch.randn(5)
+        >>> q, grads = critic_grads(s.spec, s.params, CriticShape.of(critic), obs, act, y)
+        >>> loss = 0.5 * ((critic(obs, act) - y) ** 2).mean(dim=-1).sum()
+        >>> auto = torch.autograd.grad(loss, s.params)
+        >>> all(torch.allclose(g, a, atol=1e-6) for g, a in zip(grads, auto))
+        True
+    """
+    out, tape = mlp_forward(spec, params, shape.input(obs, actions))
+    q = shape.q(out)
+    dq = (q - target.unsqueeze(-2)) * (1.0 / q.shape[-1])
+    grads, _ = mlp_backward(spec, params, tape, dq.reshape(out.shape), weight_grads=True, input_grad=False)
+    return q, grads
+
+
+@dataclass(frozen=True)
+class ActorShape:
+    """What a :class:`~integrations.common.networks.SquashedGaussianActor` adds to its
+    trunk's :class:`Spec`: separate heads (their parameters follow the trunk's), the
+    log-std clamp, the tanh correction; and how ``policy_q`` reduces the critics."""
+
+    separate_heads: bool
+    log_std_min: float
+    log_std_max: float
+    tanh_correction: str
+    reduction: str  #: "min" (SAC, TD3's clipped double Q) or "mean" (REDQ)
+
+    @classmethod
+    def of(cls, actor: SquashedGaussianActor, reduction: str) -> ActorShape:
+        if reduction not in ("min", "mean"):
+            raise ValueError(f"unknown policy_q reduction {reduction!r}: min or mean")
+        return cls(actor.separate_heads, float(actor.log_std_min), float(actor.log_std_max), actor.tanh_correction,
+                   reduction)
+
+
+def _policy_head(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape,
+                 obs: torch.Tensor) -> tuple[torch.Tensor, Tape, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The trunk's output and tape, the mean, the raw (unclamped) and the clamped log-std
+    (``SquashedGaussianActor.forward``'s), the two halves contiguous (elementwise kernels on
+    a strided half of the joint head run 2-3x slower)."""
+    n = len(spec.ensemble)
+    h, tape = mlp_forward(spec, params[: 2 * n], obs)
+    if shape.separate_heads:
+        ens = spec.ensemble[-1]
+        mean = _affine(ens, params[2 * n], params[2 * n + 1], h)
+        raw = _affine(ens, params[2 * n + 2], params[2 * n + 3], h)
+    else:
+        half = h.shape[-1] // 2
+        mean, raw = h[..., :half].contiguous(), h[..., half:].contiguous()
+    return h, tape, mean, raw, raw.clamp(shape.log_std_min, shape.log_std_max)
+
+
+def _sample(mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor, action_scale: torch.Tensor,
+            action_bias: torch.Tensor, tanh_correction: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor,
+                                                                      torch.Tensor]:
+    """``(std * eps, tanh(u), action)`` and the per-dimension log-probs of
+    :func:`ace_plug.squashed_gaussian` (the same expressions, so the same values), without
+    its unused mean action."""
+    std_noise = log_std.exp() * noise
+    u = mean + std_noise
+    t = torch.tanh(u)
+    action = t * action_scale + action_bias
+    log_prob = squashed_gaussian_log_prob(u, mean, log_std, action_scale, tanh_correction=tanh_correction)
+    return std_noise, t, action, log_prob
+
+
+def target_value(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, critic_spec: Spec,
+                 target_params: Sequence[torch.Tensor], critic_shape: CriticShape, next_obs: torch.Tensor,
+                 noise: torch.Tensor, weights: torch.Tensor, alpha: torch.Tensor, action_scale: torch.Tensor,
+                 action_bias: torch.Tensor, rewards: torch.Tensor, terminated: torch.Tensor,
+                 gamma: float) -> torch.Tensor:
+    """SAC's soft target ``y = r + gamma (1 - d) (min_j Qbar_j(s', a') - alpha logp_w(a'|s'))``,
+    ``a' ~ pi(s')`` (SAC Eq. 3 with ACE's weighted log-prob, Eq. 3 of the ACE paper), as
+    ``SACBase.critic_target_value`` computes it, from the networks' parameters (the target
+    critics' in ``target_params``); ``noise`` the policy's draw for ``s'``."""
+    _, _, mean, _, log_std = _policy_head(spec, params, shape, next_obs)
+    _, _, action, log_prob = _sample(mean, log_std, noise, action_scale, action_bias, shape.tanh_correction)
+    w = (weights.unsqueeze(1) if weights.dim() == 2 else weights).to(log_prob.dtype)
+    out, _ = mlp_forward(critic_spec, target_params, critic_shape.input(next_obs, action))
+    q_next = critic_shape.q(out).min(dim=-2).values
+    return rewards + gamma * (1.0 - terminated) * (q_next - alpha * (log_prob * w).sum(dim=-1))
+
+
+def actor_grads(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, critic_spec: Spec,
+                critic_params: Sequence[torch.Tensor], critic_shape: CriticShape, obs: torch.Tensor,
+                noise: torch.Tensor, weights: torch.Tensor, alpha: torch.Tensor, action_scale: torch.Tensor,
+                action_bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+    """The actor loss ``mean_b (alpha logp_w(a|s) - Q_pi(s, a))`` (``()`` / ``(P,)``), the
+    weighted log-prob ``logp_w`` (``(B,)`` / ``(P, B)``, for the temperature step) and the
+    gradients of the actor's ``params`` (trunk, then the heads' when separate), in the
+    closed form of the module docstring; the critics' weights get none.
+
+    ``noise``: the standard normal draw ``eps`` of the policy's sample (drawn by the caller,
+    ``SquashedGaussianActor.draw_noise``, so the random streams are autograd's); ``weights``:
+    ACE's causal weights ``(A,)`` (``(P, A)`` in a population); ``alpha``: the temperature
+    (0-dim, ``(P, 1)`` in a population), not differentiated. A pure function of tensors."""
+    n = len(spec.ensemble)
+    trunk = params[: 2 * n]
+    h, tape, mean, raw, log_std = _policy_head(spec, params, shape, obs)
+    std_noise, t, action, per_dim = _sample(mean, log_std, noise, action_scale, action_bias, shape.tanh_correction)
+    pop = weights.dim() == 2
+    w = (weights.unsqueeze(1) if pop else weights).to(per_dim.dtype)  # (P, 1, A) or (A,); float64 runs: float64
+    log_prob = (per_dim * w).sum(dim=-1)  # ACE: the causality-aware log-prob (Eq. 2, causal_log_prob's sum)
+    out, ctape = mlp_forward(critic_spec, critic_params, critic_shape.input(obs, action))
+    q = critic_shape.q(out)  # (E, B) / (P, E, B)
+    batch = q.shape[-1]
+    if shape.reduction == "min":
+        q_pi, idx = q.min(dim=-2)
+        dq = torch.zeros_like(q).scatter_(-2, idx.unsqueeze(-2), -1.0 / batch)
+    else:
+        q_pi = q.mean(dim=-2)
+        dq = torch.full_like(q, -1.0 / (batch * q.shape[-2]))
+    actor_loss = (alpha * log_prob - q_pi).mean(dim=-1)
+    _, dx = mlp_backward(critic_spec, critic_params, ctape, dq.reshape(out.shape), weight_grads=False, input_grad=True)
+    assert dx is not None
+    dx = critic_shape.input_grad(dx, batch)
+    da = dx[..., dx.shape[-1] - noise.shape[-1]:]
+    one_minus = 1.0 - t * t
+    g_logp = (alpha.unsqueeze(-1) if pop else alpha) * w * (1.0 / batch)  # dL/dlogp_i = alpha w_i / B
+    if shape.tanh_correction == "exact":
+        dlogp_du = 2.0 * t
+    else:  # "epsilon" / "authors": log(|s| (1 - t^2) + 1e-6)
+        s_abs = action_scale.abs()
+        dlogp_du = 2.0 * t * s_abs * one_minus / (s_abs * one_minus + 1e-6)
+    du = da * action_scale * one_minus + g_logp * dlogp_du
+    dlog_std = (du * std_noise - g_logp) * ((raw >= shape.log_std_min) & (raw <= shape.log_std_max))
+    if shape.separate_heads:
+        head_spec = Spec((spec.ensemble[-1],), (None,))
+        gm, dhm = mlp_backward(head_spec, params[2 * n: 2 * n + 2], [(h, mean, mean)], du, weight_grads=True,
+                               input_grad=True)
+        gs, dhs = mlp_backward(head_spec, params[2 * n + 2: 2 * n + 4], [(h, raw, raw)], dlog_std,
+                               weight_grads=True, input_grad=True)
+        assert dhm is not None and dhs is not None
+        grads, _ = mlp_backward(spec, trunk, tape, dhm + dhs, weight_grads=True, input_grad=False)
+        grads += gm + gs
+    else:
+        grads, _ = mlp_backward(spec, trunk, tape, torch.cat([du, dlog_std], dim=-1), weight_grads=True,
+                                input_grad=False)
+    return actor_loss, log_prob, grads
+
+
+def actor_stack(actor: SquashedGaussianActor) -> Stack:
+    """The actor's trunk :class:`Stack` with the separate heads' parameters appended (mean's, then log-std's)."""
+    s = stack_of(actor.trunk)
+    if actor.separate_heads:
+        s.params += [actor.mean_head.weight, actor.mean_head.bias, actor.log_std_head.weight, actor.log_std_head.bias]
+    return s
+
+
+def definer(cls: type, name: str) -> type | None:
+    """The class of ``cls``'s MRO that defines attribute ``name`` (None: none does)."""
+    for c in cls.__mro__:
+        if name in c.__dict__:
+            return c
+    return None
+
+
+def unsupported_reason(agent: Any, *, critic_step_owner: type | None, actor_step_owner: type) -> str | None:
+    """Why ``agent``'s update cannot take the hand-derived gradients (None: it can).
+
+    ``critic_step_owner``: the class whose ``critic_step`` / ``critic_loss`` are SAC's (None:
+    the agent has no online critic step, e.g. CQL, whose critic keeps autograd);
+    ``actor_step_owner``: the class whose ``actor_step`` is SAC's. The agent's own class must
+    not override them, its ``policy_q`` must be declared by ``POLICY_Q_REDUCTION`` in the
+    class that defines it, and its networks must be what this module differentiates."""
+    cls = type(agent)
+    cfg = agent.cfg
+    if getattr(cfg, "precision", "fp32") not in ("fp32", "fp64"):
+        return f"--precision {cfg.precision} (the hand-derived gradients have no autocast: fp32 and fp64 only)"
+    if definer(cls, "actor_step") is not actor_step_owner:
+        return f"{cls.__name__} has its own actor_step"
+    if critic_step_owner is not None:
+        for name in ("critic_step", "critic_loss"):
+            if definer(cls, name) is not critic_step_owner:
+                return f"{cls.__name__} has its own {name}"
+    owner = definer(cls, "policy_q")
+    if owner is None or "POLICY_Q_REDUCTION" not in owner.__dict__:
+        return f"{cls.__name__}.policy_q declares no POLICY_Q_REDUCTION"
+    if not isinstance(agent.critic, EnsembleCritic) or not isinstance(agent.actor, SquashedGaussianActor):
+        return "the networks are not an EnsembleCritic and a SquashedGaussianActor"
+    try:
+        stack_of(agent.critic.net)
+        actor_stack(agent.actor)
+    except ValueError as exc:
+        return str(exc)
+    dtypes = {p.dtype for p in (*agent.actor.parameters(), *agent.critic.parameters())}
+    if len(dtypes) != 1 or not dtypes <= {torch.float32, torch.float64}:
+        return f"the networks' parameters are {sorted(map(str, dtypes))}, not all float32 or all float64"
+    return None

@@ -1,0 +1,199 @@
+"""The hand-derived gradients (``--gradients``, :mod:`integrations.common.analytic`) against autograd.
+
+Each test runs the same agent twice from the same state and random stream, once with the
+closed-form gradients and once with ``loss.backward()``, and compares what autograd is the
+reference for: every parameter's gradient, the losses and targets, the parameters after a
+few updates, the random streams consumed. The fp64 fingerprints of
+``tests/test_numbers_unchanged.py`` (recorded with autograd) also run on this path: a 1%
+error in one gradient term fails them (checked when this path was added).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from integrations.common import analytic
+from integrations.common.buffer import ReplayBuffer
+from integrations.sac_ace import SACAgent, SACConfig
+
+OBS, ACT, N, BATCH = 5, 3, 96, 24
+#: an asymmetric box: action scale and bias both matter
+SPACE = gym.spaces.Box(np.array([-2.0, -1.0, 0.0], np.float32), np.array([2.0, 0.5, 3.0], np.float32))
+
+
+def _data(seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return [rng.normal(size=(N, OBS)).astype(np.float32), rng.uniform(-1, 1, (N, ACT)).astype(np.float32),
+            rng.normal(size=N).astype(np.float32), rng.normal(size=(N, OBS)).astype(np.float32),
+            (rng.uniform(size=N) < 0.1).astype(np.float32), np.zeros(N, np.float32)]
+
+
+def _pair(agent_cls, cfg_cls=SACConfig, **kw):
+    """Two agents of the same seed: (hand-derived, autograd), with non-uniform causal weights."""
+    out = []
+    for grads in ("analytic", "autograd"):
+        torch.manual_seed(5)
+        cfg = cfg_cls(**({"hidden": 16, "layers": 2, "batch_size": BATCH, "device": "cpu", "progress": False} | kw),
+                      gradients=grads)
+        agent = agent_cls(OBS, SPACE, cfg, torch.device("cpu"))
+        agent.ace.set_weights(torch.tensor([1.7, 0.8, 0.5]))
+        buf = ReplayBuffer(OBS, ACT, N, seed=0)
+        buf.add(*_data())
+        out.append((agent, buf))
+    assert out[0][0].analytic and not out[1][0].analytic
+    return out
+
+
+def _assert_same_update(pair, updates: int = 4, grad_tol: float = 2e-5, param_tol: float = 1e-5) -> None:
+    (fast, buf_f), (ref, buf_r) = pair
+    for u in range(updates):
+        torch.manual_seed(100 + u)
+        m_f = fast.update(buf_f)
+        state_f = torch.get_rng_state()
+        torch.manual_seed(100 + u)
+        m_r = ref.update(buf_r)
+        assert torch.equal(state_f, torch.get_rng_state())  # the same draws from torch's stream
+        assert set(m_f) == set(m_r)
+        for k in m_r:
+            if isinstance(m_r[k], torch.Tensor):
+                assert m_f[k].shape == m_r[k].shape, k
+                torch.testing.assert_close(m_f[k], m_r[k], rtol=param_tol, atol=param_tol, msg=k)
+        for net in ("actor", "critic"):  # the gradients each step left (the critic's: its own step's)
+            for (name, p), q in zip(getattr(fast, net).named_parameters(), getattr(ref, net).parameters(), strict=True):
+                assert p.grad is not None and q.grad is not None, (net, name)
+                scale = float(q.grad.abs().max()) + 1e-8
+                torch.testing.assert_close(p.grad, q.grad, rtol=0, atol=grad_tol * scale, msg=f"{net}.{name}")
+        torch.testing.assert_close(fast.log_alpha.grad, ref.log_alpha.grad, rtol=param_tol, atol=param_tol)
+    for net in ("actor", "critic", "critic_target"):
+        for p, q in zip(getattr(fast, net).parameters(), getattr(ref, net).parameters(), strict=True):
+            torch.testing.assert_close(p, q, rtol=0, atol=param_tol)
+    torch.testing.assert_close(fast.log_alpha, ref.log_alpha, rtol=0, atol=param_tol)
+
+
+CASES = {
+    "default": {},
+    "separate heads": {"actor_heads": "separate"},
+    "authors' tanh correction": {"tanh_correction": "authors"},
+    "elu, tanh, silu": {"critic_activation": "elu,relu", "actor_activation": "tanh,silu"},
+    "log-std clamp active": {"log_std_min": -0.3, "log_std_max": 0.2},
+    "policy delay 2, three critics": {"policy_delay": 2, "critics": 3},
+    "the authors' preset": {"preset": "authors", "hidden": 16, "layers": 3},
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_sac_update_equals_autograd(case: str) -> None:
+    """In float64, where rounding cannot hide a wrong term: gradients within 1e-9 of the
+    largest entry (a float32 constant in one term showed as 7e-8), parameters within 1e-9."""
+    from integrations.common.precision import default_dtype
+
+    kw = dict(CASES[case])
+    kw.setdefault("algo", "ace")
+    with default_dtype("fp64"):
+        _assert_same_update(_pair(SACAgent, precision="fp64", **kw), grad_tol=1e-9, param_tol=1e-9)
+
+
+@pytest.mark.parametrize("case", ["default", "separate heads", "elu, tanh, silu"])
+def test_float32_update_equals_autograd(case: str) -> None:
+    """In float32 (the default precision): the same within float32 rounding."""
+    _assert_same_update(_pair(SACAgent, algo="ace", **CASES[case]))
+
+
+def test_soft_target_equals_the_agents() -> None:
+    """``analytic.target_value`` is ``SACBase.critic_target_value`` (same noise draw)."""
+    (fast, buf), (ref, _) = _pair(SACAgent, algo="ace")
+    batch = buf.sample(BATCH)
+    torch.manual_seed(7)
+    y_f = fast.critic_target_value(batch)
+    torch.manual_seed(7)
+    y_r = ref.critic_target_value(batch)
+    torch.testing.assert_close(y_f, y_r, rtol=1e-6, atol=1e-6)
+    assert y_f.shape == (BATCH,)
+
+
+def test_redq_mean_policy_value_and_its_own_target() -> None:
+    """REDQ: the actor's gradient through the mean of all N critics; its subset target stays its own."""
+    from integrations.common.precision import default_dtype
+    from integrations.redq_ace import REDQAgent, REDQConfig
+
+    with default_dtype("fp64"):
+        pair = _pair(REDQAgent, REDQConfig, algo="ace-redq", critics=4, target_critics=2, utd_ratio=2, precision="fp64")
+        assert pair[0][0].analytic and not pair[0][0]._plain_target
+        _assert_same_update(pair, updates=3, grad_tol=1e-9, param_tol=1e-9)
+
+
+def test_population_equals_autograd(tmp_path) -> None:
+    """A P = 3 population (fused networks, per-member noise streams and causal weights) on
+    the hand-derived gradients follows the autograd population: 100 updates of ACE with
+    causal refits and soft resets."""
+    from integrations.sac_ace import train
+
+    cfg = SACConfig(env="Pendulum-v1", algo="ace", hidden=32, batch_size=32, causal_sample_size=100,
+                    causal_interval=100, reset_interval=50, reset_start=0, eval_every=10_000, eval_episodes=1,
+                    progress=False, log_every=50, threads=1, checkpoint_every=100_000, learning_starts=100,
+                    total_steps=200, seed=4, population=3, out=str(tmp_path / "a"), gradients="analytic")
+    fast = train(cfg)["population"]
+    ref = train(dataclasses.replace(cfg, gradients="autograd", out=str(tmp_path / "b")))["population"]
+    assert fast.fused.analytic and not ref.fused.analytic
+    for m_f, m_r in zip(fast.members, ref.members, strict=True):
+        for net in ("actor", "critic", "critic_target"):
+            for p, q in zip(getattr(m_f, net).parameters(), getattr(m_r, net).parameters(), strict=True):
+                torch.testing.assert_close(p, q, rtol=0, atol=1e-4)
+        assert [e.update for e in m_f.ace.ace_reset.history] == [e.update for e in m_r.ace.ace_reset.history]
+        assert [e.eta for e in m_f.ace.ace_reset.history] == pytest.approx(
+            [e.eta for e in m_r.ace.ace_reset.history], abs=1e-4)
+
+
+def test_where_it_does_not_apply() -> None:
+    """bf16 autocast: autograd under auto, an error naming the reason under analytic; an
+    agent class that overrides policy_q without declaring its reduction: autograd."""
+    kw = dict(hidden=8, layers=1, batch_size=4, device="cpu", progress=False)
+    bf16 = SACAgent(OBS, SPACE, SACConfig(precision="bf16", **kw), torch.device("cpu"))
+    assert not bf16.analytic and "bf16" in str(bf16.analytic_reason)
+    with pytest.raises(ValueError, match="--gradients analytic: --precision bf16"):
+        SACAgent(OBS, SPACE, SACConfig(precision="bf16", gradients="analytic", **kw), torch.device("cpu"))
+
+    class OwnQ(SACAgent):
+        def policy_q(self, obs, action):
+            return self.critic(obs, action).max(dim=-2).values
+
+    own = OwnQ(OBS, SPACE, SACConfig(**kw), torch.device("cpu"))
+    assert own.analytic_reason == "OwnQ.policy_q declares no POLICY_Q_REDUCTION"
+    assert SACAgent(OBS, SPACE, SACConfig(gradients="autograd", **kw), torch.device("cpu")).analytic_reason == \
+        "--gradients autograd"
+
+
+def test_stack_refuses_what_it_cannot_differentiate() -> None:
+    with pytest.raises(ValueError, match="cannot differentiate layer"):
+        analytic.stack_of(torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.LayerNorm(4)))
+    with pytest.raises(ValueError, match="alpha 0.5"):
+        analytic.stack_of(torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.ELU(alpha=0.5)))
+
+
+def test_mlp_backward_equals_autograd_for_every_layer_kind() -> None:
+    """``mlp_backward`` of a random output gradient: nn.Linear and EnsembleLinear stacks (a
+    shared 2-D input, a per-member 3-D one, a width-1 head), input gradient included."""
+    from integrations.common.networks import EnsembleLinear
+
+    torch.manual_seed(0)
+    for ensemble, x in ((False, torch.randn(7, 4)), (True, torch.randn(7, 4)), (True, torch.randn(3, 7, 4))):
+        lin = (lambda i, o: EnsembleLinear(3, i, o)) if ensemble else torch.nn.Linear  # noqa: E731
+        for act in (torch.nn.ReLU, torch.nn.ELU, torch.nn.Tanh, torch.nn.SiLU):
+            for width in (1, 5):
+                net = torch.nn.Sequential(lin(4, 6), act(), lin(6, width))
+                s = analytic.stack_of(net)
+                xr = x.clone().requires_grad_(True)
+                out = net(xr)
+                dy = torch.randn_like(out)
+                auto = torch.autograd.grad(out, [*s.params, xr], dy)
+                with torch.no_grad():
+                    mine, tape = analytic.mlp_forward(s.spec, s.params, x)
+                    torch.testing.assert_close(mine, out.detach(), rtol=1e-5, atol=1e-6)
+                    grads, dx = analytic.mlp_backward(s.spec, s.params, tape, dy, weight_grads=True, input_grad=True)
+                for g, a in zip([*grads, dx], auto, strict=True):
+                    torch.testing.assert_close(g, a, rtol=1e-5, atol=1e-6)
