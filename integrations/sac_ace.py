@@ -352,7 +352,26 @@ class SACBase(DeclaredState, abc.ABC):
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         o = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).to(torch.get_default_dtype()).unsqueeze(0)
-        return self.actor.sample(o, deterministic=deterministic).action[0].cpu().numpy()
+        return self.policy_action(o, deterministic)[0].cpu().numpy()
+
+    @torch.no_grad()
+    def act_members(self, obs: torch.Tensor, members: Sequence[Any]) -> np.ndarray:
+        """On a population's fused agent: every member's stochastic action for its observation
+        (``obs`` ``(P, obs_dim)``), one batched pass, member ``k``'s noise from its own generator."""
+        out: np.ndarray = self.policy_action(obs.unsqueeze(1), False)[:, 0].cpu().numpy()
+        return out
+
+    def policy_action(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        """``a = scale tanh(mean + std eps) + bias`` (``tanh(mean)`` when ``deterministic``), the
+        action of ``actor.sample``; with :attr:`analytic` without its log-probs and module calls
+        (:func:`integrations.common.analytic.policy_action`: a third of the operator calls)."""
+        actor = self.actor
+        if self.analytic_reason is not None:
+            return actor.sample(obs, deterministic=deterministic).action
+        stack = self.analytic_stacks()[0]
+        noise = None if deterministic else actor.draw_noise((*obs.shape[:-1], self.action_dim), obs)
+        return analytic.policy_action(stack.spec, stack.params, analytic.ActorShape.of(actor, self.POLICY_Q_REDUCTION),
+                                      obs, noise, actor.action_scale, actor.action_bias)
 
     # -- value hooks -------------------------------------------------------------------
     def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

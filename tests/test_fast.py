@@ -8,6 +8,7 @@ inductor reorders sums); the eager standalone update vs ``SACAgent.learn`` bit f
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import sys
 import warnings
@@ -80,6 +81,41 @@ def test_fused_adam_step_is_bitwise_opt_step_and_keeps_its_state():
     opt2 = torch.optim.Adam(b, lr=3e-3, fused=True, weight_decay=0.01)
     opt2.load_state_dict(state)
     assert fast.FusedAdamStep(opt2).opt.state[b[0]]["step"] == 6.0
+
+
+def test_adam_step_reuses_its_kernel_arguments_only_while_the_state_is_the_same():
+    """``adam_step`` keeps one stepper per optimiser with the kernel's argument lists; a
+    reloaded state (a resume) or a deleted one (a soft reset's moment reset) must be seen:
+    the same parameters as ``opt.step()`` of a twin optimiser bit for bit throughout."""
+    torch.manual_seed(0)
+    a = [nn.Parameter(torch.randn(4, 3)), nn.Parameter(torch.randn(3))]
+    b = [nn.Parameter(p.detach().clone()) for p in a]
+    ref, mine = torch.optim.Adam(a, lr=1e-2, fused=True), torch.optim.Adam(b, lr=1e-2, fused=True)
+
+    def step(k: int) -> None:
+        g = torch.Generator().manual_seed(k)
+        for p, q in zip(a, b, strict=True):
+            p.grad = torch.randn(p.shape, generator=g)
+            q.grad = p.grad.clone()
+        ref.step()
+        fast.adam_step(mine)
+
+    for k in range(3):
+        step(k)
+    assert fast._STEPPERS[mine]._plan is not None  # the arguments are kept
+    saved = copy.deepcopy(ref.state_dict())
+    for k in range(3, 5):
+        step(k)
+    ref.load_state_dict(copy.deepcopy(saved))
+    mine.load_state_dict(copy.deepcopy(saved))  # a resume: new state tensors
+    step(5)
+    del ref.state[a[0]], mine.state[b[0]]  # a soft reset's moment reset of one parameter
+    for k in range(6, 9):
+        step(k)
+    for p, q in zip(a, b, strict=True):
+        torch.testing.assert_close(q, p, rtol=0.0, atol=0.0)
+    assert float(mine.state[b[0]]["step"]) == 3.0 and float(mine.state[b[1]]["step"]) == 7.0
+    assert fast._STEPPERS[mine].direct_steps == 7  # the first step and the one after the reset: opt.step()
 
 
 @pytest.mark.parametrize("kwargs", [{"lr": 1e-2}, {"lr": 1e-2, "fused": True, "amsgrad": True},

@@ -55,7 +55,7 @@ from integrations.common.networks import EnsembleCritic, EnsembleLinear, Squashe
 
 __all__ = [
     "ACTIVATIONS", "GRADIENTS", "Spec", "Stack", "stack_of", "mlp_forward", "mlp_backward", "critic_grads",
-    "actor_grads", "target_value", "definer", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
+    "actor_grads", "target_value", "policy_action", "definer", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
 ]
 
 #: ``--gradients``: ``auto`` (hand-derived where :func:`unsupported_reason` allows it,
@@ -279,11 +279,11 @@ class ActorShape:
                    reduction)
 
 
-def _policy_head(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape,
-                 obs: torch.Tensor) -> tuple[torch.Tensor, Tape, torch.Tensor, torch.Tensor, torch.Tensor]:
+def _policy_head(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, obs: torch.Tensor,
+                 contiguous: bool = True) -> tuple[torch.Tensor, Tape, torch.Tensor, torch.Tensor, torch.Tensor]:
     """The trunk's output and tape, the mean, the raw (unclamped) and the clamped log-std
-    (``SquashedGaussianActor.forward``'s), the two halves contiguous (elementwise kernels on
-    a strided half of the joint head run 2-3x slower)."""
+    (``SquashedGaussianActor.forward``'s), the two halves contiguous unless told not to
+    (elementwise kernels on a strided half of the joint head run 2-3x slower on a batch)."""
     n = len(spec.ensemble)
     h, tape = mlp_forward(spec, params[: 2 * n], obs)
     if shape.separate_heads:
@@ -292,7 +292,9 @@ def _policy_head(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape,
         raw = _affine(ens, params[2 * n + 2], params[2 * n + 3], h)
     else:
         half = h.shape[-1] // 2
-        mean, raw = h[..., :half].contiguous(), h[..., half:].contiguous()
+        mean, raw = h[..., :half], h[..., half:]
+        if contiguous:
+            mean, raw = mean.contiguous(), raw.contiguous()
     return h, tape, mean, raw, raw.clamp(shape.log_std_min, shape.log_std_max)
 
 
@@ -308,6 +310,16 @@ def _sample(mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor, acti
     action = t * action_scale + action_bias
     log_prob = squashed_gaussian_log_prob(u, mean, log_std, action_scale, tanh_correction=tanh_correction)
     return std_noise, t, action, log_prob
+
+
+def policy_action(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, obs: torch.Tensor,
+                  noise: torch.Tensor | None, action_scale: torch.Tensor, action_bias: torch.Tensor) -> torch.Tensor:
+    """The policy's action ``scale tanh(mean + std eps) + bias`` for ``noise = eps`` (None: the
+    deterministic ``scale tanh(mean) + bias``), as :func:`ace_plug.squashed_gaussian` computes it,
+    without the log-probs acting does not need."""
+    _, _, mean, _, log_std = _policy_head(spec, params, shape, obs, contiguous=False)
+    u = mean if noise is None else mean + log_std.exp() * noise
+    return torch.tanh(u) * action_scale + action_bias
 
 
 def target_value(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, critic_spec: Spec,

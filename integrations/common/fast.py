@@ -27,11 +27,13 @@ from __future__ import annotations
 import functools
 import time
 import warnings
+import weakref
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, cast
 
 import torch
 from torch import nn
+from torch.optim import optimizer as _optimizer
 
 from ace_plug import squashed_gaussian
 from ace_plug.entropy import causal_log_prob
@@ -67,8 +69,6 @@ def fused_adam_(params: Sequence[torch.Tensor], exp_avgs: Sequence[torch.Tensor]
 
 
 def _step_hooks_registered(opt: torch.optim.Optimizer) -> bool:
-    from torch.optim import optimizer as _optimizer
-
     return bool(opt._optimizer_step_pre_hooks or opt._optimizer_step_post_hooks
                 or _optimizer._global_optimizer_pre_hooks or _optimizer._global_optimizer_post_hooks)
 
@@ -105,6 +105,24 @@ class FusedAdamStep:
         self.opt = opt
         #: steps taken by the direct kernel call (the others went through ``opt.step()``)
         self.direct_steps = 0
+        # the last call's kernel arguments, reused while every parameter keeps its state dict and
+        # its state tensors (load_state_dict, or a soft reset's deleted moments, replace them)
+        self._plan: list[tuple[dict[str, Any], list[torch.Tensor], list[dict[str, Any]], list[torch.Tensor],
+                               list[torch.Tensor], list[torch.Tensor]]] | None = None
+
+    def _plan_holds(self) -> bool:
+        plan, opt = self._plan, self.opt
+        if plan is None or len(plan) != len(opt.param_groups):
+            return False
+        state = opt.state
+        for (group, params, states, avgs, sqs, steps), current in zip(plan, opt.param_groups, strict=True):
+            if group is not current or len(params) != len(group["params"]):
+                return False
+            for p, st, a, q, n in zip(params, states, avgs, sqs, steps, strict=True):
+                if (p.grad is None or state.get(p) is not st or st.get("exp_avg") is not a
+                        or st.get("exp_avg_sq") is not q or st.get("step") is not n):
+                    return False
+        return True
 
     def _direct_ok(self, group: dict[str, Any]) -> bool:
         return bool(group.get("fused") and not group.get("amsgrad") and not group.get("capturable")
@@ -113,6 +131,14 @@ class FusedAdamStep:
 
     def __call__(self) -> None:
         opt = self.opt
+        if self._plan is not None and not _step_hooks_registered(opt) and self._plan_holds():
+            for group, params, _, avgs, sqs, steps in self._plan:
+                torch._foreach_add_(steps, 1)
+                fused_adam_(params, avgs, sqs, steps, lr=float(group["lr"]), betas=group["betas"], eps=group["eps"],
+                            weight_decay=group["weight_decay"], maximize=bool(group["maximize"]))
+            self.direct_steps += 1
+            return
+        self._plan = None
         direct = getattr(opt, "direct_step", None)  # a population's PopulationAdam
         if direct is not None and not _step_hooks_registered(opt):
             direct()
@@ -135,12 +161,16 @@ class FusedAdamStep:
                 opt.step()
                 return
             plans.append((group, params, states))
+        plan = []
         for group, params, states in plans:
             steps = [s["step"] for s in states]
+            avgs, sqs = [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states]
             torch._foreach_add_(steps, 1)
-            fused_adam_(params, [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], steps,
-                        lr=float(group["lr"]), betas=group["betas"], eps=group["eps"],
+            fused_adam_(params, avgs, sqs, steps, lr=float(group["lr"]), betas=group["betas"], eps=group["eps"],
                         weight_decay=group["weight_decay"], maximize=bool(group["maximize"]))
+            plan.append((group, params, states, avgs, sqs, steps))
+        if all(len(params) == len(group["params"]) for group, params, *_ in plan) and len(plan) == len(opt.param_groups):
+            self._plan = plan  # every parameter had a gradient: the next call may reuse these arguments
         self.direct_steps += 1
 
 
@@ -156,12 +186,19 @@ def zero_grad_(params: Iterable[torch.Tensor]) -> None:
         p.grad = None
 
 
+_STEPPERS: weakref.WeakKeyDictionary[torch.optim.Optimizer, FusedAdamStep] = weakref.WeakKeyDictionary()
+
+
 def adam_step(opt: torch.optim.Optimizer) -> None:
     """``opt.step()`` through :class:`FusedAdamStep` (the direct fused kernel where it
-    applies, ``opt.step()`` otherwise): what the agents call after each backward. It reads
-    the optimiser it is given at every call, so an agent whose optimiser attribute is
-    replaced (a ``--population``'s fused optimiser) steps the new one."""
-    FusedAdamStep(opt)()
+    applies, ``opt.step()`` otherwise): what the agents call after each backward. One
+    stepper per optimiser, kept while the optimiser lives, so the kernel's argument lists
+    are built once (and rebuilt when its state changes); an agent whose optimiser
+    attribute is replaced (a ``--population``'s fused optimiser) steps the new one."""
+    step = _STEPPERS.get(opt)
+    if step is None:
+        step = _STEPPERS[opt] = FusedAdamStep(opt)
+    step()
 
 
 def clear_grads(opt: torch.optim.Optimizer) -> None:
