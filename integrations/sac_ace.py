@@ -282,7 +282,8 @@ class SACBase(DeclaredState, abc.ABC):
             raise ValueError(f"--gradients analytic: {reason}; use --gradients auto or autograd")
         #: why this agent's steps take autograd's gradients (None: they take the hand-derived ones)
         self.analytic_reason: str | None = "--gradients autograd" if cfg.gradients == "autograd" else reason
-        self._stacks: tuple[tuple[int, int, int], analytic.Stack, analytic.Stack, analytic.Stack] | None = None
+        self._stacks: tuple[tuple[int, int, int], analytic.Stack, analytic.Stack, analytic.Stack,
+                            analytic.ActorShape] | None = None
         #: SAC's own soft target (neither critic_target_value nor target_q overridden): computed in closed form too
         self._plain_target = all(analytic.definer(type(self), name) is SACBase
                                  for name in ("critic_target_value", "target_q"))
@@ -299,14 +300,16 @@ class SACBase(DeclaredState, abc.ABC):
         """Whether the update's steps take the hand-derived gradients (``--gradients``)."""
         return self.analytic_reason is None
 
-    def analytic_stacks(self) -> tuple[analytic.Stack, analytic.Stack, analytic.Stack]:
+    def analytic_stacks(self) -> tuple[analytic.Stack, analytic.Stack, analytic.Stack, analytic.ActorShape]:
         """The actor's, the critic's and the target critic's :class:`~integrations.common.analytic.Stack`
-        (rebuilt when the networks are replaced, e.g. by a population's fused ones)."""
+        and the actor's :class:`~integrations.common.analytic.ActorShape` (rebuilt when the networks
+        are replaced, e.g. by a population's fused ones)."""
         key = (id(self.actor), id(self.critic), id(self.critic_target))
         if self._stacks is None or self._stacks[0] != key:
             self._stacks = (key, analytic.actor_stack(self.actor), analytic.stack_of(self.critic.net),
-                            analytic.stack_of(self.critic_target.net))
-        return self._stacks[1], self._stacks[2], self._stacks[3]
+                            analytic.stack_of(self.critic_target.net),
+                            analytic.ActorShape.of(self.actor, self.POLICY_Q_REDUCTION))
+        return self._stacks[1], self._stacks[2], self._stacks[3], self._stacks[4]
 
     @staticmethod
     def set_grads(params: Sequence[torch.Tensor], grads: Sequence[torch.Tensor]) -> None:
@@ -368,10 +371,9 @@ class SACBase(DeclaredState, abc.ABC):
         actor = self.actor
         if self.analytic_reason is not None:
             return actor.sample(obs, deterministic=deterministic).action
-        stack = self.analytic_stacks()[0]
+        stack, _, _, shape = self.analytic_stacks()
         noise = None if deterministic else actor.draw_noise((*obs.shape[:-1], self.action_dim), obs)
-        return analytic.policy_action(stack.spec, stack.params, analytic.ActorShape.of(actor, self.POLICY_Q_REDUCTION),
-                                      obs, noise, actor.action_scale, actor.action_bias)
+        return analytic.policy_action(stack.spec, stack.params, shape, obs, noise)
 
     # -- value hooks -------------------------------------------------------------------
     def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -388,12 +390,12 @@ class SACBase(DeclaredState, abc.ABC):
         """``y = r + gamma (1 - terminated) (min_j Qbar_j(s', a') - alpha * logp_w(a'|s'))``, ``a' ~ pi(s')``
         (from the networks' parameters with :attr:`analytic`: :func:`integrations.common.analytic.target_value`)."""
         if self.analytic_reason is None and self._plain_target:
-            actor, (a_stack, _, t_stack) = self.actor, self.analytic_stacks()
-            noise = actor.draw_noise((*batch.next_obs.shape[:-1], self.action_dim), batch.next_obs)
+            a_stack, _, t_stack, a_shape = self.analytic_stacks()
+            noise = self.actor.draw_noise((*batch.next_obs.shape[:-1], self.action_dim), batch.next_obs)
             return analytic.target_value(
-                a_stack.spec, a_stack.params, analytic.ActorShape.of(actor, self.POLICY_Q_REDUCTION), t_stack.spec,
-                t_stack.params, analytic.CriticShape.of(self.critic_target), batch.next_obs, noise, self.ace.weights,
-                self.alpha, actor.action_scale, actor.action_bias, batch.rewards, batch.terminated, self.cfg.gamma)
+                a_stack.spec, a_stack.params, a_shape, t_stack.spec, t_stack.params,
+                analytic.CriticShape.of(self.critic_target), batch.next_obs, noise, self.ace.weights, self.alpha,
+                batch.rewards, batch.terminated, self.cfg.gamma)
         with self.amp():  # --precision bf16: the forward passes; y itself is float32
             nxt = self.actor.sample(batch.next_obs)
             q_next = self.target_q(batch.next_obs, nxt.action)
@@ -427,13 +429,12 @@ class SACBase(DeclaredState, abc.ABC):
     def analytic_actor_step(self, batch: Batch) -> tuple[torch.Tensor, dict[str, Any]]:
         """:meth:`actor_step` with the gradient in closed form (:func:`integrations.common.analytic.actor_grads`);
         the policy's noise drawn as ``actor.sample`` draws it."""
-        actor, stack = self.actor, self.analytic_stacks()[:2]
-        noise = actor.draw_noise((*batch.obs.shape[:-1], self.action_dim), batch.obs)
+        a_stack, c_stack, _, a_shape = self.analytic_stacks()
+        noise = self.actor.draw_noise((*batch.obs.shape[:-1], self.action_dim), batch.obs)
         actor_loss, log_prob, grads = analytic.actor_grads(
-            stack[0].spec, stack[0].params, analytic.ActorShape.of(actor, self.POLICY_Q_REDUCTION), stack[1].spec,
-            stack[1].params, analytic.CriticShape.of(self.critic), batch.obs, noise, self.ace.weights,
-            self.log_alpha.exp(), actor.action_scale, actor.action_bias)
-        self.set_grads(stack[0].params, grads)
+            a_stack.spec, a_stack.params, a_shape, c_stack.spec, c_stack.params, analytic.CriticShape.of(self.critic),
+            batch.obs, noise, self.ace.weights, self.log_alpha.exp())
+        self.set_grads(a_stack.params, grads)
         adam_step(self.actor_opt)
         return log_prob, {"actor_loss": actor_loss, "log_prob": log_prob.mean(dim=-1)}
 
@@ -444,8 +445,9 @@ class SACBase(DeclaredState, abc.ABC):
             return {}
         if self.analytic_reason is None:  # d/dlog_alpha of its loss: -mean_b (logp_w + H)
             with torch.no_grad():
-                alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean(dim=-1)
-                self.log_alpha.grad = (-(log_prob + self.target_entropy).mean(dim=-1)).reshape(self.log_alpha.shape)
+                grad = (log_prob + self.target_entropy).mean(dim=-1).neg_()  # (,) / (P,)
+                alpha_loss = self.log_alpha.view(grad.shape) * grad
+                self.log_alpha.grad = grad.view(self.log_alpha.shape)
         else:
             alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean(dim=-1)
             clear_grads(self.alpha_opt)

@@ -197,3 +197,32 @@ def test_mlp_backward_equals_autograd_for_every_layer_kind() -> None:
                     grads, dx = analytic.mlp_backward(s.spec, s.params, tape, dy, weight_grads=True, input_grad=True)
                 for g, a in zip([*grads, dx], auto, strict=True):
                     torch.testing.assert_close(g, a, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("correction", ["exact", "authors"])
+def test_sampled_weighted_log_prob_equals_the_librarys(correction: str) -> None:
+    """The analytic path's weighted log-prob (fewer operator calls, ``(u - mean) / std = eps``)
+    is ``causal_log_prob(squashed_gaussian(...).log_prob, w)`` also on saturated samples
+    (``|u|`` up to ~30), for one agent's ``(A,)`` and a population's ``(P, A)`` weights."""
+    from ace_plug import causal_log_prob, squashed_gaussian
+    from integrations.common.networks import SquashedGaussianActor
+
+    torch.set_default_dtype(torch.float64)
+    try:
+        actor = SquashedGaussianActor(4, 3, SPACE.low, SPACE.high, hidden=(8,), tanh_correction=correction)
+        shape = analytic.ActorShape.of(actor, "min")
+        g = torch.Generator().manual_seed(0)
+        mean = torch.randn(2, 50, 3, generator=g) * 10.0
+        log_std = torch.rand(2, 50, 3, generator=g) * 3.0 - 1.0
+        noise = torch.randn(2, 50, 3, generator=g)
+        weights = torch.tensor([[1.7, 0.8, 0.5], [0.2, 2.0, 0.8]])
+        ref = squashed_gaussian(mean, log_std, actor.action_scale, actor.action_bias, noise=noise,
+                                tanh_correction=correction)
+        _, _, action, lw = analytic._sample(shape, mean, log_std, noise, analytic._weights(weights, mean))
+        torch.testing.assert_close(action, ref.action, rtol=0, atol=1e-12)
+        expect = torch.stack([causal_log_prob(ref.log_prob[k], weights[k]) for k in range(2)])
+        torch.testing.assert_close(lw, expect, rtol=1e-10, atol=1e-9)
+        _, _, _, lw0 = analytic._sample(shape, mean[0], log_std[0], noise[0], analytic._weights(weights[0], mean))
+        torch.testing.assert_close(lw0, expect[0], rtol=1e-10, atol=1e-9)
+    finally:
+        torch.set_default_dtype(torch.float32)

@@ -42,6 +42,7 @@ SAC's and whose ``policy_q`` declares its reduction (``POLICY_Q_REDUCTION``). Po
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -50,7 +51,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ace_plug import squashed_gaussian_log_prob
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
 from integrations.common.networks import EnsembleCritic, EnsembleLinear, SquashedGaussianActor
 
 __all__ = [
@@ -167,10 +169,12 @@ def mlp_forward(spec: Spec, params: Sequence[torch.Tensor], x: torch.Tensor) -> 
 
 
 def mlp_backward(spec: Spec, params: Sequence[torch.Tensor], tape: Tape, dy: torch.Tensor, *,
-                 weight_grads: bool, input_grad: bool) -> tuple[list[torch.Tensor], torch.Tensor | None]:
+                 weight_grads: bool, input_grad: bool, input_from: int = 0) -> tuple[list[torch.Tensor],
+                                                                                    torch.Tensor | None]:
     """Back-propagate ``dy = dL/d(output)`` through the MLP of ``tape``: the gradients of
     ``params`` (in their order; empty without ``weight_grads``) and ``dL/dx`` when
-    ``input_grad`` (summed over an ensemble's members for a shared 2-D input), else None."""
+    ``input_grad`` (summed over an ensemble's members for a shared 2-D input), else None;
+    ``input_from``: only the input's columns from there on (a critic's action part)."""
     n = len(spec.ensemble)
     grads: list[torch.Tensor] = [dy] * (2 * n) if weight_grads else []
     dx: torch.Tensor | None = None
@@ -187,11 +191,15 @@ def mlp_backward(spec: Spec, params: Sequence[torch.Tensor], tape: Tape, dy: tor
             elif ens:
                 xe = x if x.dim() == 3 else x.unsqueeze(0).expand(w.shape[0], -1, -1)
                 grads[2 * i], grads[2 * i + 1] = torch.bmm(xe.transpose(1, 2), dy), dy.sum(dim=1, keepdim=True)
+            elif dy.dim() == 2:
+                grads[2 * i], grads[2 * i + 1] = torch.mm(dy.t(), x), dy.sum(dim=0)
             else:
                 rows = dy.reshape(-1, dy.shape[-1])
                 grads[2 * i], grads[2 * i + 1] = rows.t().mm(x.reshape(-1, x.shape[-1])), rows.sum(dim=0)
         if i == 0 and not input_grad:
             break
+        if i == 0 and input_from:
+            w = w[:, input_from:]  # the input's rows of (M, in, out), columns of (out, in)
         if ens:
             dx = dy * w.transpose(1, 2) if vector else torch.bmm(dy, w.transpose(1, 2))
             if i == 0 and x.dim() == 2:
@@ -263,20 +271,34 @@ def critic_grads(spec: Spec, params: Sequence[torch.Tensor], shape: CriticShape,
 class ActorShape:
     """What a :class:`~integrations.common.networks.SquashedGaussianActor` adds to its
     trunk's :class:`Spec`: separate heads (their parameters follow the trunk's), the
-    log-std clamp, the tanh correction; and how ``policy_q`` reduces the critics."""
+    log-std clamp, the tanh correction, the action box; and how ``policy_q`` reduces the
+    critics. Built once per actor (:meth:`of`): the box's constants are tensors."""
 
     separate_heads: bool
     log_std_min: float
     log_std_max: float
     tanh_correction: str
     reduction: str  #: "min" (SAC, TD3's clipped double Q) or "mean" (REDQ)
+    action_scale: torch.Tensor  #: ``(high - low) / 2`` per dimension
+    action_bias: torch.Tensor  #: ``(high + low) / 2``
+    scale_abs: torch.Tensor  #: ``|scale|``
+    #: the per-dimension constant of the log-density: ``-(log sqrt(2 pi) + log|scale| + 2 log 2)``
+    #: for the exact correction, ``-log sqrt(2 pi)`` for the epsilon one
+    log_prob_offset: torch.Tensor
 
     @classmethod
     def of(cls, actor: SquashedGaussianActor, reduction: str) -> ActorShape:
         if reduction not in ("min", "mean"):
             raise ValueError(f"unknown policy_q reduction {reduction!r}: min or mean")
+        scale, bias = actor.action_scale, actor.action_bias
+        with torch.no_grad():
+            scale_abs = scale.abs()
+            if actor.tanh_correction == "exact":
+                offset = -(scale_abs.log() + (_LOG_SQRT_2PI + 2.0 * math.log(2.0)))
+            else:
+                offset = torch.full_like(scale, -_LOG_SQRT_2PI)
         return cls(actor.separate_heads, float(actor.log_std_min), float(actor.log_std_max), actor.tanh_correction,
-                   reduction)
+                   reduction, scale, bias, scale_abs, offset)
 
 
 def _policy_head(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, obs: torch.Tensor,
@@ -298,51 +320,71 @@ def _policy_head(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, 
     return h, tape, mean, raw, raw.clamp(shape.log_std_min, shape.log_std_max)
 
 
-def _sample(mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor, action_scale: torch.Tensor,
-            action_bias: torch.Tensor, tanh_correction: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor,
-                                                                      torch.Tensor]:
-    """``(std * eps, tanh(u), action)`` and the per-dimension log-probs of
-    :func:`ace_plug.squashed_gaussian` (the same expressions, so the same values), without
-    its unused mean action."""
+def _wsum(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``sum_i w_i x_i`` over the last axis: ``w`` ``(A,)`` (one matrix-vector product) or
+    ``(P, 1, A)`` against ``x`` ``(P, B, A)``."""
+    if w.dim() == 1:
+        return x.matmul(w)
+    return (x * w).sum(dim=-1)
+
+
+def _sample(shape: ActorShape, mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor,
+            w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(std * eps, tanh(u), action, logp_w)`` of the squashed sample ``u = mean + std * eps``:
+    the action of :func:`ace_plug.squashed_gaussian` and ACE's weighted log-prob
+    ``sum_i w_i log pi(a_i|s)`` (Eq. 2) of its per-dimension log-densities
+    (:func:`ace_plug.squashed_gaussian_log_prob`) in fewer operator calls, using
+    ``(u - mean) / std = eps``: ``log pi_i = -eps_i^2 / 2 - log_std_i - log sqrt(2 pi) -
+    c(u_i)``, ``c`` the tanh correction (exact: ``log|s| + 2 (log 2 - u - softplus(-2u))``;
+    epsilon: ``log(|s| (1 - tanh^2 u) + 1e-6)``). Equal to the library's up to rounding
+    (``tests/test_analytic.py``)."""
     std_noise = log_std.exp() * noise
     u = mean + std_noise
     t = torch.tanh(u)
-    action = t * action_scale + action_bias
-    log_prob = squashed_gaussian_log_prob(u, mean, log_std, action_scale, tanh_correction=tanh_correction)
-    return std_noise, t, action, log_prob
+    action = t * shape.action_scale + shape.action_bias
+    half_sq = torch.addcmul(log_std, noise, noise, value=0.5)  # eps^2 / 2 + log_std
+    if shape.tanh_correction == "exact":
+        per_dim = torch.add(shape.log_prob_offset, torch.sub(u + F.softplus(u * -2.0), half_sq, alpha=0.5), alpha=2.0)
+    else:
+        inner = torch.addcmul(shape.scale_abs + 1e-6, t * shape.scale_abs, t, value=-1.0)  # |s| (1 - t^2) + 1e-6
+        per_dim = shape.log_prob_offset - (half_sq + inner.log())
+    return std_noise, t, action, _wsum(per_dim, w)
 
 
 def policy_action(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, obs: torch.Tensor,
-                  noise: torch.Tensor | None, action_scale: torch.Tensor, action_bias: torch.Tensor) -> torch.Tensor:
+                  noise: torch.Tensor | None) -> torch.Tensor:
     """The policy's action ``scale tanh(mean + std eps) + bias`` for ``noise = eps`` (None: the
     deterministic ``scale tanh(mean) + bias``), as :func:`ace_plug.squashed_gaussian` computes it,
     without the log-probs acting does not need."""
     _, _, mean, _, log_std = _policy_head(spec, params, shape, obs, contiguous=False)
     u = mean if noise is None else mean + log_std.exp() * noise
-    return torch.tanh(u) * action_scale + action_bias
+    return torch.tanh(u) * shape.action_scale + shape.action_bias
+
+
+def _weights(weights: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """ACE's causal weights ``(A,)`` (``(P, 1, A)`` for a population's ``(P, A)``) in ``like``'s dtype."""
+    return (weights.unsqueeze(1) if weights.dim() == 2 else weights).to(like.dtype)
 
 
 def target_value(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, critic_spec: Spec,
                  target_params: Sequence[torch.Tensor], critic_shape: CriticShape, next_obs: torch.Tensor,
-                 noise: torch.Tensor, weights: torch.Tensor, alpha: torch.Tensor, action_scale: torch.Tensor,
-                 action_bias: torch.Tensor, rewards: torch.Tensor, terminated: torch.Tensor,
-                 gamma: float) -> torch.Tensor:
+                 noise: torch.Tensor, weights: torch.Tensor, alpha: torch.Tensor, rewards: torch.Tensor,
+                 terminated: torch.Tensor, gamma: float) -> torch.Tensor:
     """SAC's soft target ``y = r + gamma (1 - d) (min_j Qbar_j(s', a') - alpha logp_w(a'|s'))``,
     ``a' ~ pi(s')`` (SAC Eq. 3 with ACE's weighted log-prob, Eq. 3 of the ACE paper), as
     ``SACBase.critic_target_value`` computes it, from the networks' parameters (the target
     critics' in ``target_params``); ``noise`` the policy's draw for ``s'``."""
     _, _, mean, _, log_std = _policy_head(spec, params, shape, next_obs)
-    _, _, action, log_prob = _sample(mean, log_std, noise, action_scale, action_bias, shape.tanh_correction)
-    w = (weights.unsqueeze(1) if weights.dim() == 2 else weights).to(log_prob.dtype)
+    _, _, action, log_prob = _sample(shape, mean, log_std, noise, _weights(weights, mean))
     out, _ = mlp_forward(critic_spec, target_params, critic_shape.input(next_obs, action))
     q_next = critic_shape.q(out).min(dim=-2).values
-    return rewards + gamma * (1.0 - terminated) * (q_next - alpha * (log_prob * w).sum(dim=-1))
+    return torch.addcmul(rewards, 1.0 - terminated, q_next - alpha * log_prob, value=gamma)
 
 
 def actor_grads(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, critic_spec: Spec,
                 critic_params: Sequence[torch.Tensor], critic_shape: CriticShape, obs: torch.Tensor,
-                noise: torch.Tensor, weights: torch.Tensor, alpha: torch.Tensor, action_scale: torch.Tensor,
-                action_bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+                noise: torch.Tensor, weights: torch.Tensor,
+                alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
     """The actor loss ``mean_b (alpha logp_w(a|s) - Q_pi(s, a))`` (``()`` / ``(P,)``), the
     weighted log-prob ``logp_w`` (``(B,)`` / ``(P, B)``, for the temperature step) and the
     gradients of the actor's ``params`` (trunk, then the heads' when separate), in the
@@ -355,10 +397,9 @@ def actor_grads(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, c
     n = len(spec.ensemble)
     trunk = params[: 2 * n]
     h, tape, mean, raw, log_std = _policy_head(spec, params, shape, obs)
-    std_noise, t, action, per_dim = _sample(mean, log_std, noise, action_scale, action_bias, shape.tanh_correction)
     pop = weights.dim() == 2
-    w = (weights.unsqueeze(1) if pop else weights).to(per_dim.dtype)  # (P, 1, A) or (A,); float64 runs: float64
-    log_prob = (per_dim * w).sum(dim=-1)  # ACE: the causality-aware log-prob (Eq. 2, causal_log_prob's sum)
+    w = _weights(weights, mean)  # (P, 1, A) or (A,); float64 runs: float64
+    std_noise, t, action, log_prob = _sample(shape, mean, log_std, noise, w)  # ACE: logp_w (Eq. 2)
     out, ctape = mlp_forward(critic_spec, critic_params, critic_shape.input(obs, action))
     q = critic_shape.q(out)  # (E, B) / (P, E, B)
     batch = q.shape[-1]
@@ -369,19 +410,19 @@ def actor_grads(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, c
         q_pi = q.mean(dim=-2)
         dq = torch.full_like(q, -1.0 / (batch * q.shape[-2]))
     actor_loss = (alpha * log_prob - q_pi).mean(dim=-1)
-    _, dx = mlp_backward(critic_spec, critic_params, ctape, dq.reshape(out.shape), weight_grads=False, input_grad=True)
+    _, dx = mlp_backward(critic_spec, critic_params, ctape, dq.reshape(out.shape), weight_grads=False, input_grad=True,
+                         input_from=obs.shape[-1])
     assert dx is not None
-    dx = critic_shape.input_grad(dx, batch)
-    da = dx[..., dx.shape[-1] - noise.shape[-1]:]
+    da = critic_shape.input_grad(dx, batch)  # dL/da: the action columns of the critics' input
     one_minus = 1.0 - t * t
     g_logp = (alpha.unsqueeze(-1) if pop else alpha) * w * (1.0 / batch)  # dL/dlogp_i = alpha w_i / B
     if shape.tanh_correction == "exact":
         dlogp_du = 2.0 * t
     else:  # "epsilon" / "authors": log(|s| (1 - t^2) + 1e-6)
-        s_abs = action_scale.abs()
+        s_abs = shape.scale_abs
         dlogp_du = 2.0 * t * s_abs * one_minus / (s_abs * one_minus + 1e-6)
-    du = da * action_scale * one_minus + g_logp * dlogp_du
-    dlog_std = (du * std_noise - g_logp) * ((raw >= shape.log_std_min) & (raw <= shape.log_std_max))
+    du = torch.addcmul(g_logp * dlogp_du, da * shape.action_scale, one_minus)
+    dlog_std = (du * std_noise - g_logp) * (log_std == raw)  # no gradient where the clamp holds the log-std
     if shape.separate_heads:
         head_spec = Spec((spec.ensemble[-1],), (None,))
         gm, dhm = mlp_backward(head_spec, params[2 * n: 2 * n + 2], [(h, mean, mean)], du, weight_grads=True,
