@@ -51,9 +51,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
-
 from integrations.common.networks import EnsembleCritic, EnsembleLinear, SquashedGaussianActor
+
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 __all__ = [
     "ACTIVATIONS", "GRADIENTS", "Spec", "Stack", "stack_of", "mlp_forward", "mlp_backward", "critic_grads",
