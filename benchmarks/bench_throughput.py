@@ -109,13 +109,15 @@ def our_config(**overrides: Any) -> SACConfig:
     return SACConfig(**settings)
 
 
-def build_ours(data: Transitions, seed: int = 0, hidden: int = 256, batch: int = 256) -> Callable[[int], float]:
-    """Our agent and buffer; returns ``run(n) -> seconds`` for ``n`` updates."""
+def build_ours(data: Transitions, seed: int = 0, hidden: int = 256, batch: int = 256,
+               gradients: str = "auto") -> Callable[[int], float]:
+    """Our agent and buffer (``gradients``: its ``--gradients``); returns ``run(n) -> seconds`` for ``n`` updates."""
     import gymnasium as gym
 
     torch.manual_seed(seed)
     space = gym.spaces.Box(-1.0, 1.0, (data.actions.shape[1],), np.float32)
-    agent = SACAgent(data.obs.shape[1], space, our_config(seed=seed, hidden=hidden, batch_size=batch), torch.device("cpu"))
+    agent = SACAgent(data.obs.shape[1], space, our_config(seed=seed, hidden=hidden, batch_size=batch,
+                                                          gradients=gradients), torch.device("cpu"))
     buffer = ReplayBuffer(data.obs.shape[1], data.actions.shape[1], len(data), seed=seed)
     buffer.add(data.obs, data.actions, data.rewards, data.next_obs, data.terminated, data.truncated)
 

@@ -6,7 +6,9 @@ transitions, ``bench_throughput.collect_transitions``), HalfCheetah sizes (17 ob
 alternates every round), medians over rounds:
 
 * ``today``: ``SACAgent.update`` of this tree (``--algo sac``, SB3's settings:
-  ``bench_throughput.our_config``);
+  ``bench_throughput.our_config``), on its default hand-derived gradients
+  (``--gradients auto``: :mod:`integrations.common.analytic`);
+* ``today-autograd``: the same agent with ``--gradients autograd`` (``loss.backward()``);
 * ``standalone-eager``: :class:`StandaloneSAC`, the same update restructured for speed but
   still with ``torch.optim``'s ``step()`` / ``zero_grad()``: Gaussian noise drawn outside the
   losses, causal weights passed as a tensor, the actor and temperature losses differentiated
@@ -85,7 +87,7 @@ except ImportError:
     from integrations.sac_ace import reset_metrics
 
 SIZES: dict[str, tuple[int, int]] = {"64x2/128": (64, 128), "256x2/256": (256, 256)}
-VARIANTS = ("today", "standalone-eager", "fast-eager", "fast-compiled", "fast-compiled-noguards",
+VARIANTS = ("today", "today-autograd", "standalone-eager", "fast-eager", "fast-compiled", "fast-compiled-noguards",
             "fast-compiled-target", "sb3")
 COMPILED = {"fast-compiled-target": ("target",), "fast-compiled": ("target", "critic", "actor"),
             "fast-compiled-noguards": ("target", "critic", "actor")}
@@ -345,6 +347,8 @@ def bench_size(size: str, hidden: int, batch: int, data: Transitions, args: argp
     for v in variants:
         if v == "today":
             runners[v] = build_ours(data, hidden=hidden, batch=batch)
+        elif v == "today-autograd":
+            runners[v] = build_ours(data, hidden=hidden, batch=batch, gradients="autograd")
         elif v == "sb3":
             runners[v] = build_sb3(data, hidden=hidden, batch=batch)
         else:
