@@ -56,6 +56,7 @@ from ace_plug.dormancy import GroupLike, ResetGroup
 from integrations.common import analytic
 from integrations.common.agent import (
     DeclaredState,
+    GradientFlags,
     PopulationFlags,
     RefitFlags,
     ResetFlags,
@@ -111,7 +112,7 @@ ALGOS: tuple[str, ...] = tuple(VARIANTS)
 
 
 @dataclass
-class SACBaseConfig(ResetFlags, RunConfig):
+class SACBaseConfig(ResetFlags, GradientFlags, RunConfig):
     """SAC's networks, losses and ACE settings: what the online SAC agents (SAC, REDQ, BAC)
     and the offline CQL share. Defaults: the paper's hyperparameter table (Appendix D)."""
 
@@ -138,12 +139,6 @@ class SACBaseConfig(ResetFlags, RunConfig):
                                           "code: Polyak with every policy update, which come every 2nd update)", low=1)
     init_alpha: float = flag(1.0, "initial entropy temperature (learned as its log)", low=0.0, low_exclusive=True)
     autotune_alpha: bool = flag(True, "learn the temperature toward target entropy -dim A")
-    gradients: str = flag(
-        "auto", "gradients of the critic and actor steps: auto (hand-derived closed forms where the agent and its "
-                "networks allow it, else autograd), analytic (hand-derived, or an error saying why not) or autograd "
-                "(loss.backward()); the same numbers up to float rounding, see integrations.common.analytic",
-        choices=GRADIENTS,
-    )
 
 
 @dataclass
@@ -277,11 +272,12 @@ class SACBase(DeclaredState, abc.ABC):
         )
 
         # --gradients: the hand-derived gradients of the actor (and, SACAgent, critic) step where they apply
-        reason = analytic.unsupported_reason(self, critic_step_owner=self.CRITIC_STEP_OWNER, actor_step_owner=SACBase)
-        if cfg.gradients == "analytic" and reason is not None:
-            raise ValueError(f"--gradients analytic: {reason}; use --gradients auto or autograd")
+        owners: dict[str, type] = {"actor_step": SACBase}
+        if self.CRITIC_STEP_OWNER is not None:
+            owners |= {"critic_step": self.CRITIC_STEP_OWNER, "critic_loss": self.CRITIC_STEP_OWNER}
+        reason = analytic.unsupported_reason(self, owners=owners, actor_type=SquashedGaussianActor)
         #: why this agent's steps take autograd's gradients (None: they take the hand-derived ones)
-        self.analytic_reason: str | None = "--gradients autograd" if cfg.gradients == "autograd" else reason
+        self.analytic_reason: str | None = analytic.decide(cfg.gradients, reason)
         self._stacks: tuple[tuple[int, int, int], analytic.Stack, analytic.Stack, analytic.Stack,
                             analytic.ActorShape] | None = None
         #: SAC's own soft target (neither critic_target_value nor target_q overridden): computed in closed form too
@@ -310,12 +306,6 @@ class SACBase(DeclaredState, abc.ABC):
                             analytic.stack_of(self.critic_target.net),
                             analytic.ActorShape.of(self.actor, self.POLICY_Q_REDUCTION))
         return self._stacks[1], self._stacks[2], self._stacks[3], self._stacks[4]
-
-    @staticmethod
-    def set_grads(params: Sequence[torch.Tensor], grads: Sequence[torch.Tensor]) -> None:
-        """``p.grad = g`` for each pair: what ``zero_grad(set_to_none=True)`` and one ``backward()`` leave."""
-        for p, g in zip(params, grads, strict=True):
-            p.grad = g
 
     # -- construction hooks (defaults: SAC's) ---------------------------------------
     def init_networks(self) -> None:
@@ -434,7 +424,7 @@ class SACBase(DeclaredState, abc.ABC):
         actor_loss, log_prob, grads = analytic.actor_grads(
             a_stack.spec, a_stack.params, a_shape, c_stack.spec, c_stack.params, analytic.CriticShape.of(self.critic),
             batch.obs, noise, self.ace.weights, self.log_alpha.exp())
-        self.set_grads(a_stack.params, grads)
+        analytic.set_grads(a_stack.params, grads)
         adam_step(self.actor_opt)
         return log_prob, {"actor_loss": actor_loss, "log_prob": log_prob.mean(dim=-1)}
 
@@ -535,7 +525,7 @@ class SACAgent(SACBase):
             with torch.no_grad():
                 q, grads = analytic.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),
                                                  batch.obs, batch.actions, target)
-                self.set_grads(stack.params, grads)
+                analytic.set_grads(stack.params, grads)
                 adam_step(self.critic_opt)
                 return self.critic_loss(batch, q, target)[1]
         with self.amp():  # --precision bf16: the forward pass; q comes out float32

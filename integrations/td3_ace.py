@@ -72,7 +72,9 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ace_plug.dormancy import ResetGroup
+from integrations.common import analytic
 from integrations.common.agent import (
+    GradientFlags,
     DeclaredState,
     PopulationFlags,
     RefitFlags,
@@ -118,7 +120,7 @@ TD3_AUTHORS_PRESET: dict[str, Any] = {
 
 
 @dataclass
-class TD3Config(ResetFlags, PopulationFlags, RefitFlags, OnlineConfig):
+class TD3Config(ResetFlags, GradientFlags, PopulationFlags, RefitFlags, OnlineConfig):
     """TD3 / ACE-TD3 settings. Defaults: TD3's (Fujimoto et al. 2018 and its code), ACE's
     causal and reset settings as in the ACE paper's table."""
 
@@ -245,6 +247,28 @@ class TD3Agent(DeclaredState):
             others=[ResetGroup(self.critic, self.critic_opt, [self.critic_target])],
             policy_targets=[self.actor_target], generator=cfg.seed,
         )
+        # --gradients: TD3's target, critic and actor steps in closed form (integrations.common.analytic)
+        reason = analytic.unsupported_reason(
+            self, owners={name: TD3Agent for name in ("critic_target_value", "critic_step", "actor_step")},
+            actor_type=DeterministicActor, policy_q=False)
+        #: why this agent's steps take autograd's gradients (None: they take the hand-derived ones)
+        self.analytic_reason: str | None = analytic.decide(cfg.gradients, reason)
+        self._stacks: tuple[tuple[int, ...], list[analytic.Stack]] | None = None
+
+    @property
+    def analytic(self) -> bool:
+        """Whether the update's steps take the hand-derived gradients (``--gradients``)."""
+        return self.analytic_reason is None
+
+    def analytic_stacks(self) -> list[analytic.Stack]:
+        """The :class:`~integrations.common.analytic.Stack` of actor, actor target, critic and
+        critic target (rebuilt when the networks are replaced, e.g. by a population's fused ones)."""
+        nets = (self.actor, self.actor_target, self.critic, self.critic_target)
+        key = tuple(id(n) for n in nets)
+        if self._stacks is None or self._stacks[0] != key:
+            self._stacks = (key, [analytic.stack_of(n.trunk if isinstance(n, DeterministicActor) else n.net)
+                                  for n in nets])
+        return self._stacks[1]
 
     @property
     def updates(self) -> int:
@@ -347,6 +371,13 @@ class TD3Agent(DeclaredState):
         eps = self._smoothing_eps(batch.actions.shape)
         clip = self.cfg.target_noise_clip
         noise = (eps * self.target_noise_std()).clamp(-clip, clip) * self.actor.action_scale
+        if self.analytic_reason is None:
+            _, actor_t, _, critic_t = self.analytic_stacks()
+            a = self.actor
+            return analytic.td3_target_value(
+                actor_t.spec, actor_t.params, critic_t.spec, critic_t.params, analytic.CriticShape.of(self.critic_target),
+                batch.next_obs, noise, a.action_scale, a.action_bias, a.action_low, a.action_high, batch.rewards,
+                batch.terminated, self.cfg.gamma)
         with self.amp():
             next_action = self.actor_target(batch.next_obs) + noise
             next_action = torch.max(torch.min(next_action, self.actor.action_high), self.actor.action_low)
@@ -356,18 +387,39 @@ class TD3Agent(DeclaredState):
     def critic_step(self, batch: Batch, target: torch.Tensor) -> dict[str, Any]:
         """One Adam step of both critics on ``MSE(Q_1, y) + MSE(Q_2, y)`` (``TD3.py``); per
         member ``(P,)`` in a population, their sum differentiated."""
-        with self.amp():
-            q = self.critic(batch.obs, batch.actions)  # (2, B); (P, 2, B) in a population
-        critic_loss = ((q - target.unsqueeze(-2)) ** 2).mean(dim=-1).sum(dim=-1)
-        clear_grads(self.critic_opt)
-        total(critic_loss).backward()
-        adam_step(self.critic_opt)
+        analytic_path = self.analytic_reason is None
+        if analytic_path:  # the loss's gradient in closed form (integrations.common.analytic.critic_grads)
+            stack = self.analytic_stacks()[2]
+            with torch.no_grad():
+                q, grads = analytic.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),
+                                                 batch.obs, batch.actions, target, coefficient=1.0)
+            analytic.set_grads(stack.params, grads)
+            adam_step(self.critic_opt)
+        else:
+            with self.amp():
+                q = self.critic(batch.obs, batch.actions)  # (2, B); (P, 2, B) in a population
+        with torch.set_grad_enabled(not analytic_path):
+            critic_loss = ((q - target.unsqueeze(-2)) ** 2).mean(dim=-1).sum(dim=-1)
+        if not analytic_path:
+            clear_grads(self.critic_opt)
+            total(critic_loss).backward()
+            adam_step(self.critic_opt)
         return {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean(dim=(-2, -1))}
 
     def actor_step(self, batch: Batch) -> dict[str, Any]:
         """One Adam step of the actor on ``-Q_1(s, mu(s))`` (the first critic, as ``TD3.py``).
         A population's critic evaluates both critics of every member and the first is taken
-        (a population critic has no ``members=``; Q_2's output gets no gradient)."""
+        (a population critic has no ``members=``; Q_2's output gets no gradient). With
+        :attr:`analytic`: :func:`integrations.common.analytic.td3_actor_grads`."""
+        if self.analytic_reason is None:
+            actor_s, _, critic_s, _ = self.analytic_stacks()
+            with torch.no_grad():
+                loss, grads = analytic.td3_actor_grads(
+                    actor_s.spec, actor_s.params, critic_s.spec, critic_s.params, analytic.CriticShape.of(self.critic),
+                    batch.obs, self.actor.action_scale, self.actor.action_bias)
+            analytic.set_grads(actor_s.params, grads)
+            adam_step(self.actor_opt)
+            return {"actor_loss": loss}
         with self.amp(), frozen(self.critic):  # gradients to the action only, not to the critic's weights
             action = self.actor(batch.obs)
             if self.critic.population > 1:

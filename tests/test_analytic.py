@@ -65,14 +65,23 @@ def _assert_same_update(pair, updates: int = 4, grad_tol: float = 2e-5, param_to
                 torch.testing.assert_close(m_f[k], m_r[k], rtol=param_tol, atol=param_tol, msg=k)
         for net in ("actor", "critic"):  # the gradients each step left (the critic's: its own step's)
             for (name, p), q in zip(getattr(fast, net).named_parameters(), getattr(ref, net).parameters(), strict=True):
-                assert p.grad is not None and q.grad is not None, (net, name)
+                if q.grad is None:  # TD3's actor before its first (d-th) update
+                    assert p.grad is None, (net, name)
+                    continue
+                assert p.grad is not None, (net, name)
                 scale = float(q.grad.abs().max()) + 1e-8
                 torch.testing.assert_close(p.grad, q.grad, rtol=0, atol=grad_tol * scale, msg=f"{net}.{name}")
-        torch.testing.assert_close(fast.log_alpha.grad, ref.log_alpha.grad, rtol=param_tol, atol=param_tol)
-    for net in ("actor", "critic", "critic_target"):
+        if hasattr(ref, "log_alpha"):
+            torch.testing.assert_close(fast.log_alpha.grad, ref.log_alpha.grad, rtol=param_tol, atol=param_tol)
+        if hasattr(ref, "smoothing_gen"):  # TD3: the same smoothing draws
+            assert torch.equal(fast.smoothing_gen.get_state(), ref.smoothing_gen.get_state())
+    for net in ("actor", "critic", "critic_target", "actor_target"):
+        if not hasattr(ref, net):  # TD3's actor target
+            continue
         for p, q in zip(getattr(fast, net).parameters(), getattr(ref, net).parameters(), strict=True):
             torch.testing.assert_close(p, q, rtol=0, atol=param_tol)
-    torch.testing.assert_close(fast.log_alpha, ref.log_alpha, rtol=0, atol=param_tol)
+    if hasattr(ref, "log_alpha"):
+        torch.testing.assert_close(fast.log_alpha, ref.log_alpha, rtol=0, atol=param_tol)
 
 
 CASES = {
@@ -226,3 +235,59 @@ def test_sampled_weighted_log_prob_equals_the_librarys(correction: str) -> None:
         torch.testing.assert_close(lw0, expect[0], rtol=1e-10, atol=1e-9)
     finally:
         torch.set_default_dtype(torch.float32)
+
+
+@pytest.mark.parametrize("kw", [{}, {"policy_delay": 1, "causal_target_noise": True},
+                                {"critic_activation": "elu,tanh", "actor_activation": "silu"}],
+                         ids=["default", "delay 1, causal smoothing", "elu, tanh, silu"])
+def test_td3_update_equals_autograd(kw) -> None:
+    """TD3 (ACE's causal noise): the critics' MSE and ``-Q_1(s, mu(s))`` through the
+    tanh-bounded actor, in float64, to 1e-9; the smoothing generator makes the same draws."""
+    from integrations.common.precision import default_dtype
+    from integrations.td3_ace import TD3Agent, TD3Config
+
+    with default_dtype("fp64"):
+        pair = _pair(TD3Agent, TD3Config, algo="ace-td3", precision="fp64", **kw)
+        _assert_same_update(pair, updates=4, grad_tol=1e-9, param_tol=1e-9)
+
+
+def test_td3_population_equals_autograd(tmp_path) -> None:
+    """A P = 3 TD3 population on the closed forms follows the autograd population."""
+    from integrations.td3_ace import TD3Config
+    from integrations.td3_ace import train as train_td3
+
+    cfg = TD3Config(env="Pendulum-v1", algo="ace-td3", hidden=32, batch_size=32, causal_sample_size=100,
+                    causal_interval=100, reset_interval=50, reset_start=0, eval_every=10_000, eval_episodes=1,
+                    progress=False, log_every=50, threads=1, checkpoint_every=100_000, learning_starts=100,
+                    total_steps=200, seed=4, population=3, out=str(tmp_path / "a"), gradients="analytic")
+    fast = train_td3(cfg)["population"]
+    ref = train_td3(dataclasses.replace(cfg, gradients="autograd", out=str(tmp_path / "b")))["population"]
+    assert fast.fused.analytic and not ref.fused.analytic
+    for m_f, m_r in zip(fast.members, ref.members, strict=True):
+        for net in ("actor", "actor_target", "critic", "critic_target"):
+            for p, q in zip(getattr(m_f, net).parameters(), getattr(m_r, net).parameters(), strict=True):
+                torch.testing.assert_close(p, q, rtol=0, atol=1e-4)
+        assert [e.update for e in m_f.ace.ace_reset.history] == [e.update for e in m_r.ace.ace_reset.history]
+
+
+def test_a_run_resumes_across_the_gradient_settings(tmp_path) -> None:
+    """A checkpoint of an autograd run resumes on the closed forms (and is not refused as a
+    changed setting): 200 more steps follow the autograd continuation within float rounding."""
+    import shutil
+
+    from integrations.sac_ace import train
+
+    cfg = SACConfig(env="Pendulum-v1", algo="ace", total_steps=300, learning_starts=100, hidden=32, batch_size=32,
+                    causal_sample_size=100, causal_interval=100, reset_interval=50, reset_start=0,
+                    eval_every=10**6, eval_episodes=1, checkpoint_every=300, log_every=100, progress=False,
+                    device="cpu", threads=1, out=str(tmp_path / "a"), gradients="autograd")
+    train(cfg)
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    ref = train(dataclasses.replace(cfg, total_steps=500, resume=True))
+    fast = train(dataclasses.replace(cfg, total_steps=500, resume=True, gradients="analytic", out=str(tmp_path / "b")))
+    a, b = ref["agent"], fast["agent"]
+    assert b.analytic and not a.analytic and fast["step"] == ref["step"] == 500
+    assert a.updates == b.updates == 400 and len(b.ace.ace_reset.history) == len(a.ace.ace_reset.history) == 8
+    for net in ("actor", "critic", "critic_target"):
+        for p, q in zip(getattr(b, net).parameters(), getattr(a, net).parameters(), strict=True):
+            torch.testing.assert_close(p, q, rtol=0, atol=1e-4)

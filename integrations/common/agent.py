@@ -35,12 +35,13 @@ import torch
 from ace_plug import ACESettings
 from ace_plug.dormancy import ResetEvent
 from ace_plug.settings import RESET_INITS, preset_values
+from integrations.common.analytic import GRADIENTS
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.config import Derived, flag
 
 __all__ = [
     "CausalFlags", "RefitFlags", "ResetFlags", "Variant", "variants_help", "reset_metrics", "total", "ace_preset_fields",
-    "DeclaredState", "LOGGED_KEYS", "RESET_INITS", "build_online_run",
+    "DeclaredState", "LOGGED_KEYS", "RESET_INITS", "build_online_run", "GradientFlags", "PopulationFlags",
 ]
 
 #: ACE's keys in the training logs (see the module docstring); the reports read these only.
@@ -81,6 +82,19 @@ class RefitFlags:
     its own schedule)."""
 
     causal_interval: int = flag(_DEFAULTS.causal_interval, "I: environment steps between causal refits", low=1)
+
+
+@dataclass
+class GradientFlags:
+    """``--gradients``: the update's gradients in closed form or by autograd
+    (:mod:`integrations.common.analytic`)."""
+
+    gradients: str = flag(
+        "auto", "gradients of the critic and actor steps: auto (hand-derived closed forms where the agent and its "
+                "networks allow it, else autograd), analytic (hand-derived, or an error saying why not) or autograd "
+                "(loss.backward()); the same numbers up to float rounding, see integrations.common.analytic",
+        choices=GRADIENTS,
+    )
 
 
 @dataclass

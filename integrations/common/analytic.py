@@ -36,8 +36,10 @@ autograd path): updates without autocast (``--precision fp32`` or ``fp64``), cri
 :class:`~integrations.common.networks.EnsembleCritic`, a
 :class:`~integrations.common.networks.SquashedGaussianActor`, hidden activations among
 :data:`ACTIVATION_GRADS`, and an agent class whose ``critic_loss`` / ``critic_step`` are
-SAC's and whose ``policy_q`` declares its reduction (``POLICY_Q_REDUCTION``). Populations
-(``--population``) are covered: the layers then carry a leading member axis.
+SAC's and whose ``policy_q`` declares its reduction (``POLICY_Q_REDUCTION``). TD3
+(:func:`td3_actor_grads`, :func:`td3_target_value`: ``-Q_1(s, mu(s))`` through the tanh-bounded
+deterministic actor; its critics' MSE) the same way. Populations (``--population``) are
+covered: the layers then carry a leading member axis.
 """
 
 from __future__ import annotations
@@ -57,7 +59,8 @@ _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 __all__ = [
     "ACTIVATIONS", "GRADIENTS", "Spec", "Stack", "stack_of", "mlp_forward", "mlp_backward", "critic_grads",
-    "actor_grads", "target_value", "policy_action", "definer", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
+    "actor_grads", "target_value", "policy_action", "definer", "deterministic_action", "td3_target_value",
+    "td3_actor_grads", "decide", "set_grads", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
 ]
 
 #: ``--gradients``: ``auto`` (hand-derived where :func:`unsupported_reason` allows it,
@@ -245,10 +248,11 @@ class CriticShape:
 
 
 def critic_grads(spec: Spec, params: Sequence[torch.Tensor], shape: CriticShape, obs: torch.Tensor,
-                 actions: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+                 actions: torch.Tensor, target: torch.Tensor,
+                 coefficient: float = 0.5) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """``Q(s, a)`` (``(E, B)``, ``(P, E, B)`` in a population) and the gradients of ``params``
-    of ``sum_j 0.5 mean_b (Q_j - y)^2`` (summed over a population's agents: each gets its
-    own loss's gradient). A pure function of tensors (compiles without graph breaks).
+    of ``sum_j c mean_b (Q_j - y)^2``, ``c = coefficient`` (SAC's 0.5; TD3's MSE: 1), summed
+    over a population's agents (each gets its own loss's gradient). A pure function of tensors.
 
     Example:
         >>> critic = EnsembleCritic(3, 2, ensemble_size=2, hidden=(8,))
@@ -262,7 +266,7 @@ def critic_grads(spec: Spec, params: Sequence[torch.Tensor], shape: CriticShape,
     """
     out, tape = mlp_forward(spec, params, shape.input(obs, actions))
     q = shape.q(out)
-    dq = (q - target.unsqueeze(-2)) * (1.0 / q.shape[-1])
+    dq = (q - target.unsqueeze(-2)) * (2.0 * coefficient / q.shape[-1])
     grads, _ = mlp_backward(spec, params, tape, dq.reshape(out.shape), weight_grads=True, input_grad=False)
     return q, grads
 
@@ -454,35 +458,102 @@ def definer(cls: type, name: str) -> type | None:
     return None
 
 
-def unsupported_reason(agent: Any, *, critic_step_owner: type | None, actor_step_owner: type) -> str | None:
+def unsupported_reason(agent: Any, *, owners: dict[str, type], actor_type: type[nn.Module],
+                       policy_q: bool = True) -> str | None:
     """Why ``agent``'s update cannot take the hand-derived gradients (None: it can).
 
-    ``critic_step_owner``: the class whose ``critic_step`` / ``critic_loss`` are SAC's (None:
-    the agent has no online critic step, e.g. CQL, whose critic keeps autograd);
-    ``actor_step_owner``: the class whose ``actor_step`` is SAC's. The agent's own class must
-    not override them, its ``policy_q`` must be declared by ``POLICY_Q_REDUCTION`` in the
-    class that defines it, and its networks must be what this module differentiates."""
+    ``owners``: method name -> the class whose method the closed forms implement (the
+    agent's class must not override it: e.g. ``{"actor_step": SACBase}``); ``actor_type``:
+    the actor class they differentiate; ``policy_q``: the agent's ``policy_q`` must be
+    declared by ``POLICY_Q_REDUCTION`` in the class that defines it. And the networks must
+    be what this module differentiates, in float32 or float64, without autocast."""
     cls = type(agent)
     cfg = agent.cfg
     if getattr(cfg, "precision", "fp32") not in ("fp32", "fp64"):
         return f"--precision {cfg.precision} (the hand-derived gradients have no autocast: fp32 and fp64 only)"
-    if definer(cls, "actor_step") is not actor_step_owner:
-        return f"{cls.__name__} has its own actor_step"
-    if critic_step_owner is not None:
-        for name in ("critic_step", "critic_loss"):
-            if definer(cls, name) is not critic_step_owner:
-                return f"{cls.__name__} has its own {name}"
-    owner = definer(cls, "policy_q")
-    if owner is None or "POLICY_Q_REDUCTION" not in owner.__dict__:
-        return f"{cls.__name__}.policy_q declares no POLICY_Q_REDUCTION"
-    if not isinstance(agent.critic, EnsembleCritic) or not isinstance(agent.actor, SquashedGaussianActor):
-        return "the networks are not an EnsembleCritic and a SquashedGaussianActor"
+    for name, owner in owners.items():
+        if definer(cls, name) is not owner:
+            return f"{cls.__name__} has its own {name}"
+    if policy_q:
+        declared = definer(cls, "policy_q")
+        if declared is None or "POLICY_Q_REDUCTION" not in declared.__dict__:
+            return f"{cls.__name__}.policy_q declares no POLICY_Q_REDUCTION"
+    if not isinstance(agent.critic, EnsembleCritic) or type(agent.actor) is not actor_type:
+        return f"the networks are not an EnsembleCritic and a {actor_type.__name__}"
     try:
         stack_of(agent.critic.net)
-        actor_stack(agent.actor)
+        actor_stack(agent.actor) if isinstance(agent.actor, SquashedGaussianActor) else stack_of(agent.actor.trunk)
     except ValueError as exc:
         return str(exc)
     dtypes = {p.dtype for p in (*agent.actor.parameters(), *agent.critic.parameters())}
     if len(dtypes) != 1 or not dtypes <= {torch.float32, torch.float64}:
         return f"the networks' parameters are {sorted(map(str, dtypes))}, not all float32 or all float64"
     return None
+
+
+def set_grads(params: Sequence[torch.Tensor], grads: Sequence[torch.Tensor]) -> None:
+    """``p.grad = g`` for each pair: what ``zero_grad(set_to_none=True)`` and one ``backward()`` leave."""
+    for p, g in zip(params, grads, strict=True):
+        p.grad = g
+
+
+def decide(gradients: str, reason: str | None) -> str | None:
+    """What an agent's ``--gradients`` makes of :func:`unsupported_reason`'s answer: None
+    (take the hand-derived gradients) or why autograd; ``analytic`` with a reason refuses.
+
+    Example:
+        >>> decide("auto", None), decide("auto", "--precision bf16"), decide("autograd", None)
+        (None, '--precision bf16', '--gradients autograd')
+    """
+    if gradients not in GRADIENTS:
+        raise ValueError(f"--gradients must be one of {', '.join(GRADIENTS)}, got {gradients!r}")
+    if gradients == "analytic" and reason is not None:
+        raise ValueError(f"--gradients analytic: {reason}; use --gradients auto or autograd")
+    return "--gradients autograd" if gradients == "autograd" else reason
+
+
+# ----------------------------------------------------------------------------- TD3 (Fujimoto et al. 2018)
+
+
+def deterministic_action(spec: Spec, params: Sequence[torch.Tensor], obs: torch.Tensor, action_scale: torch.Tensor,
+                         action_bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, Tape]:
+    """TD3's ``mu(s) = tanh(MLP(s)) scale + bias`` (``DeterministicActor.forward``), its ``tanh`` and the MLP's tape."""
+    z, tape = mlp_forward(spec, params, obs)
+    t = torch.tanh(z)
+    return t * action_scale + action_bias, t, tape
+
+
+def td3_target_value(spec: Spec, target_actor: Sequence[torch.Tensor], critic_spec: Spec,
+                     target_critic: Sequence[torch.Tensor], critic_shape: CriticShape, next_obs: torch.Tensor,
+                     smoothing: torch.Tensor, action_scale: torch.Tensor, action_bias: torch.Tensor,
+                     action_low: torch.Tensor, action_high: torch.Tensor, rewards: torch.Tensor,
+                     terminated: torch.Tensor, gamma: float) -> torch.Tensor:
+    """TD3's target ``y = r + gamma (1 - d) min_j Qbar_j(s', clip(mubar(s') + smoothing, low, high))``
+    (Fujimoto et al. 2018, Eq. 15 with target policy smoothing), from the target networks'
+    parameters; ``smoothing`` the clipped, scaled noise as ``TD3Agent.critic_target_value`` draws it."""
+    mu, _, _ = deterministic_action(spec, target_actor, next_obs, action_scale, action_bias)
+    action = torch.max(torch.min(mu + smoothing, action_high), action_low)
+    out, _ = mlp_forward(critic_spec, target_critic, critic_shape.input(next_obs, action))
+    q_next = critic_shape.q(out).min(dim=-2).values
+    return torch.addcmul(rewards, 1.0 - terminated, q_next, value=gamma)
+
+
+def td3_actor_grads(spec: Spec, params: Sequence[torch.Tensor], critic_spec: Spec,
+                    critic_params: Sequence[torch.Tensor], critic_shape: CriticShape, obs: torch.Tensor,
+                    action_scale: torch.Tensor, action_bias: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """TD3's actor loss ``-mean_b Q_1(s, mu(s))`` (the first critic, ``TD3.py``) and the
+    gradients of the actor's ``params``: ``dL/da`` through the critic's layers (its weights
+    get none), then ``dL/dz = dL/da scale (1 - tanh^2 z)`` into the MLP."""
+    action, t, tape = deterministic_action(spec, params, obs, action_scale, action_bias)
+    out, ctape = mlp_forward(critic_spec, critic_params, critic_shape.input(obs, action))
+    q = critic_shape.q(out)  # (2, B) / (P, 2, B)
+    batch = q.shape[-1]
+    q1 = q.select(-2, 0)
+    dq = torch.zeros_like(q)
+    dq.select(-2, 0).fill_(-1.0 / batch)
+    _, dx = mlp_backward(critic_spec, critic_params, ctape, dq.reshape(out.shape), weight_grads=False, input_grad=True,
+                         input_from=obs.shape[-1])
+    assert dx is not None
+    dz = critic_shape.input_grad(dx, batch) * (action_scale * (1.0 - t * t))
+    grads, _ = mlp_backward(spec, params, tape, dz, weight_grads=True, input_grad=False)
+    return -q1.mean(dim=-1), grads
