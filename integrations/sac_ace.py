@@ -67,7 +67,6 @@ from integrations.common.agent import (
     total,
     variants_help,
 )
-from integrations.common.analytic import GRADIENTS
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import Derived, explicit_fields, flag, parse_config
 from integrations.common.envs import env_suite

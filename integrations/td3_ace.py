@@ -74,8 +74,8 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
 from ace_plug.dormancy import ResetGroup
 from integrations.common import analytic
 from integrations.common.agent import (
-    GradientFlags,
     DeclaredState,
+    GradientFlags,
     PopulationFlags,
     RefitFlags,
     ResetFlags,

@@ -47,7 +47,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import torch
 import torch.nn.functional as F
@@ -482,7 +482,8 @@ def unsupported_reason(agent: Any, *, owners: dict[str, type], actor_type: type[
         return f"the networks are not an EnsembleCritic and a {actor_type.__name__}"
     try:
         stack_of(agent.critic.net)
-        actor_stack(agent.actor) if isinstance(agent.actor, SquashedGaussianActor) else stack_of(agent.actor.trunk)
+        trunk = cast(nn.Sequential, getattr(agent.actor, "trunk"))  # noqa: B009 (an actor without one: the error below)
+        actor_stack(agent.actor) if isinstance(agent.actor, SquashedGaussianActor) else stack_of(trunk)
     except ValueError as exc:
         return str(exc)
     dtypes = {p.dtype for p in (*agent.actor.parameters(), *agent.critic.parameters())}
