@@ -92,6 +92,7 @@ CASES = {
     "log-std clamp active": {"log_std_min": -0.3, "log_std_max": 0.2},
     "policy delay 2, three critics": {"policy_delay": 2, "critics": 3},
     "the authors' preset": {"preset": "authors", "hidden": 16, "layers": 3},
+    "a linear actor and critics": {"layers": 0},
 }
 
 
@@ -171,6 +172,9 @@ def test_where_it_does_not_apply() -> None:
         def policy_q(self, obs, action):
             return self.critic(obs, action).max(dim=-2).values
 
+    linear = SACAgent(OBS, SPACE, SACConfig(**(kw | {"layers": 0}), actor_heads="separate"), torch.device("cpu"))
+    assert linear.analytic_reason == "separate actor heads without hidden layers"
+    assert SACAgent(OBS, SPACE, SACConfig(**(kw | {"layers": 0})), torch.device("cpu")).analytic  # one linear layer
     own = OwnQ(OBS, SPACE, SACConfig(**kw), torch.device("cpu"))
     assert own.analytic_reason == "OwnQ.policy_q declares no POLICY_Q_REDUCTION"
     assert SACAgent(OBS, SPACE, SACConfig(gradients="autograd", **kw), torch.device("cpu")).analytic_reason == \

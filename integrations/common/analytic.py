@@ -1,4 +1,4 @@
-"""SAC's critic and actor steps with hand-derived gradients: no autograd graph on the hot path.
+"""The SAC family's and TD3's update steps with hand-derived gradients: no autograd graph on the hot path.
 
 A SAC update with small networks (64x2, batch 128) is bound by operator overhead, not
 arithmetic: autograd records ~1,000 operator calls per update (views, copies, the
@@ -6,8 +6,9 @@ backward of every elementwise op) against ~22 MFLOP of matmuls. The gradients of
 losses through an MLP are short closed forms, so this module computes them directly,
 writes them into each parameter's ``.grad`` and leaves the optimiser step to the agent, as
 ``loss.backward()`` would: about a fifth of the operator calls, the same numbers up to
-floating-point reassociation (``tests/test_analytic.py`` holds the gradients to autograd's
-within 1e-5 and whole runs to the autograd runs').
+floating-point rounding (``tests/test_analytic.py`` holds gradients, losses and parameters to
+autograd's within 1e-9 of the largest entry in float64, and populations and resumed runs to
+the autograd ones).
 
 What is differentiated (the losses of :class:`integrations.sac_ace.SACAgent`):
 
@@ -27,15 +28,17 @@ What is differentiated (the losses of :class:`integrations.sac_ace.SACAgent`):
 
 The tanh correction of the log-prob (:func:`ace_plug.squashed_gaussian_log_prob`) gives
 ``dlogp/du = 2 tanh u`` for ``"exact"`` and ``2 tanh u |s| (1 - tanh^2 u) / (|s| (1 - tanh^2 u)
-+ eps)`` for ``"epsilon"`` / ``"authors"``. Forward values come from the same functions the
-autograd path calls (:func:`ace_plug.squashed_gaussian`), so losses, actions and metrics are
-the autograd path's bit for bit; only gradients are summed in another order.
++ eps)`` for ``"epsilon"`` / ``"authors"``. Forward values (actions, targets, losses, metrics)
+are the autograd path's up to rounding, not bit for bit: the log-prob is computed from
+``eps`` directly (:func:`_sample`, tested against :func:`ace_plug.squashed_gaussian_log_prob`)
+and width-1 Q heads as multiply-and-sum (a ``bmm`` with one output column is 4-10x slower).
+The random streams are consumed exactly as the autograd path consumes them.
 
 Where it applies (:func:`unsupported_reason` says why not, and the agent then takes the
 autograd path): updates without autocast (``--precision fp32`` or ``fp64``), critics that are an
 :class:`~integrations.common.networks.EnsembleCritic`, a
 :class:`~integrations.common.networks.SquashedGaussianActor`, hidden activations among
-:data:`ACTIVATION_GRADS`, and an agent class whose ``critic_loss`` / ``critic_step`` are
+:data:`ACTIVATIONS`, and an agent class whose ``critic_loss`` / ``critic_step`` are
 SAC's and whose ``policy_q`` declares its reduction (``POLICY_Q_REDUCTION``). TD3
 (:func:`td3_actor_grads`, :func:`td3_target_value`: ``-Q_1(s, mu(s))`` through the tanh-bounded
 deterministic actor; its critics' MSE) the same way. Populations (``--population``) are
@@ -480,9 +483,12 @@ def unsupported_reason(agent: Any, *, owners: dict[str, type], actor_type: type[
             return f"{cls.__name__}.policy_q declares no POLICY_Q_REDUCTION"
     if not isinstance(agent.critic, EnsembleCritic) or type(agent.actor) is not actor_type:
         return f"the networks are not an EnsembleCritic and a {actor_type.__name__}"
+    if isinstance(agent.actor, SquashedGaussianActor) and agent.actor.separate_heads and not any(
+            isinstance(m, (nn.Linear, EnsembleLinear)) for m in agent.actor.trunk):
+        return "separate actor heads without hidden layers"
     try:
         stack_of(agent.critic.net)
-        trunk = cast(nn.Sequential, getattr(agent.actor, "trunk"))  # noqa: B009 (an actor without one: the error below)
+        trunk = cast(nn.Sequential, getattr(agent.actor, "trunk"))  # noqa: B009 (both actor types have one)
         actor_stack(agent.actor) if isinstance(agent.actor, SquashedGaussianActor) else stack_of(trunk)
     except ValueError as exc:
         return str(exc)
