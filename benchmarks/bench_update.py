@@ -39,6 +39,10 @@ Compile seconds are those of the first calls with an empty inductor cache (a fre
 ``TORCHINDUCTOR_CACHE_DIR``; ``--warm-cache`` keeps the user's); break-even = compile
 seconds / (fast-eager - compiled seconds per update).
 
+``--agent td3`` / ``--agent redq`` time TD3's and REDQ's ``update`` instead (variants
+``today``, ``today-autograd``, ``baseline`` and, for TD3, SB3's ``TD3.train()``; results in
+``update_speed_td3`` / ``update_speed_redq``), with their own FLOP counts (:func:`agent_flops`).
+
 ``--baseline-tree PATH`` adds a ``baseline`` variant: ``SACAgent.update`` of another
 checkout (e.g. ``git worktree add /tmp/old <commit>``) in a child process that runs in
 lockstep with this one (each round asks it for its timing in its turn).
@@ -74,7 +78,7 @@ for _p in (ROOT, ROOT / "benchmarks"):
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 
-from bench_throughput import ENV, Transitions, build_ours, build_sb3, collect_transitions, machine_info, our_config  # noqa: E402
+from bench_throughput import ENV, Transitions, build_sb3, collect_transitions, machine_info, our_config  # noqa: E402
 
 from integrations.common import fast  # noqa: E402
 from integrations.common.buffer import Batch, ReplayBuffer  # noqa: E402
@@ -87,6 +91,22 @@ except ImportError:
     from integrations.sac_ace import reset_metrics
 
 SIZES: dict[str, tuple[int, int]] = {"64x2/128": (64, 128), "256x2/256": (256, 256)}
+
+#: ``--agent``: the agent whose ``update`` the ``today`` / ``today-autograd`` / ``baseline``
+#: variants time: (module, agent class, config class, config settings). SAC's are SB3's
+#: (``bench_throughput.our_config``); TD3's are TD3's own (SB3's TD3 defaults too); REDQ's
+#: its paper's (N = 10, M = 2, G = 20 critic steps per update). Only SAC has the standalone variants.
+AGENTS: dict[str, tuple[str, str, str, dict[str, Any]]] = {
+    "sac": ("integrations.sac_ace", "SACAgent", "SACConfig", dict(
+        algo="sac", layers=2, lr=3e-4, gamma=0.99, polyak=0.005, target_update_interval=1, init_alpha=1.0,
+        autotune_alpha=True)),
+    "td3": ("integrations.td3_ace", "TD3Agent", "TD3Config", dict(
+        algo="td3", layers=2, lr=3e-4, gamma=0.99, polyak=0.005, policy_delay=2, target_noise=0.2,
+        target_noise_clip=0.5)),
+    "redq": ("integrations.redq_ace", "REDQAgent", "REDQConfig", dict(algo="redq", layers=2)),
+}
+#: variants that exist for every agent (the others are SAC's standalone stand-ins)
+ANY_AGENT = ("today", "today-autograd", "sb3")
 VARIANTS = ("today", "today-autograd", "standalone-eager", "fast-eager", "fast-compiled", "fast-compiled-noguards",
             "fast-compiled-target", "sb3")
 COMPILED = {"fast-compiled-target": ("target",), "fast-compiled": ("target", "critic", "actor"),
@@ -202,6 +222,76 @@ def make_agent(data: Transitions, hidden: int, batch: int, seed: int = 0) -> tup
     return agent, buffer
 
 
+def build_agent(agent_name: str, data: Transitions, hidden: int, batch: int, gradients: str,
+                seed: int = 0) -> Callable[[int], float]:
+    """``run(n) -> seconds`` of ``n`` updates of ``--agent``'s agent (this tree, ``--gradients gradients``)."""
+    import importlib
+
+    import gymnasium as gym
+
+    module, cls_name, cfg_name, settings = AGENTS[agent_name]
+    mod = importlib.import_module(module)
+    torch.manual_seed(seed)
+    cfg = getattr(mod, cfg_name)(env=ENV, hidden=hidden, batch_size=batch, device="cpu", progress=False, seed=seed,
+                                 gradients=gradients, **settings)
+    space = gym.spaces.Box(-1.0, 1.0, (data.actions.shape[1],), np.float32)
+    agent = getattr(mod, cls_name)(data.obs.shape[1], space, cfg, torch.device("cpu"))
+    buffer = ReplayBuffer(data.obs.shape[1], data.actions.shape[1], len(data), seed=seed)
+    buffer.add(data.obs, data.actions, data.rewards, data.next_obs, data.terminated, data.truncated)
+
+    def run(n: int) -> float:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            agent.update(buffer)
+        return time.perf_counter() - t0
+
+    return run
+
+
+def build_sb3_td3(data: Transitions, hidden: int, batch: int, seed: int = 0) -> Callable[[int], float]:
+    """stable-baselines3 TD3 (policy delay 2, smoothing 0.2 clipped at 0.5) on the same transitions."""
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.logger import configure
+
+    from integrations.common.envs import make_env
+
+    model = TD3("MlpPolicy", make_env(ENV, seed), learning_rate=3e-4, buffer_size=len(data), learning_starts=0,
+                batch_size=batch, tau=0.005, gamma=0.99, policy_delay=2, target_policy_noise=0.2,
+                target_noise_clip=0.5, policy_kwargs={"net_arch": [hidden, hidden]}, device="cpu", seed=seed,
+                verbose=0)
+    model.set_logger(configure(None, []))
+    rb = model.replay_buffer
+    for i in range(len(data)):
+        rb.add(data.obs[i : i + 1], data.next_obs[i : i + 1], data.actions[i : i + 1], data.rewards[i : i + 1],
+               data.terminated[i : i + 1].astype(bool), [{"TimeLimit.truncated": bool(data.truncated[i])}])
+
+    def run(n: int) -> float:
+        t0 = time.perf_counter()
+        model.train(gradient_steps=n, batch_size=batch)
+        return time.perf_counter() - t0
+
+    return run
+
+
+def agent_flops(agent_name: str, hidden: int, batch: int, obs_dim: int = 17, action_dim: int = 6) -> float:
+    """Matmul FLOPs of one ``update`` of ``--agent`` (:func:`integrations.common.fast.update_flops`'s count):
+    TD3's actor step (every 2nd update) differentiates ``-Q_1`` (one critic) through a
+    deterministic actor of ``dim A`` outputs; REDQ's update is 20 critic steps of 10
+    critics with 2 target critics each, then one actor step through all 10."""
+    if agent_name == "sac":
+        return float(fast.update_flops(obs_dim, action_dim, hidden, 2, batch))
+    actor_out = action_dim if agent_name == "td3" else 2 * action_dim
+    actor_dims = [obs_dim, hidden, hidden, actor_out]
+    critic_dims = [obs_dim + action_dim, hidden, hidden, 1]
+    critics = 2 if agent_name == "td3" else 10
+    step = fast.update_flops(obs_dim, action_dim, hidden, 2, batch, critics=critics, policy_update=False,
+                             target_critics=2, actor_out=actor_out)
+    actor = (fast.mlp_flops(actor_dims, batch, weight_grad=True, input_grad=False)
+             + fast.mlp_flops(critic_dims, batch, weight_grad=False, input_grad=True,
+                              members=1 if agent_name == "td3" else critics))
+    return float(step + 0.5 * actor) if agent_name == "td3" else float(20 * step + actor)
+
+
 def build_standalone(data: Transitions, hidden: int, batch: int, variant: str,
                      mode: str | None = None) -> tuple[Callable[[int], float], StandaloneSAC]:
     agent, buffer = make_agent(data, hidden, batch)
@@ -229,14 +319,17 @@ import sys, time
 sys.path.insert(0, {tree!r})
 import numpy as np, torch, gymnasium as gym
 torch.set_num_threads(1)
-from integrations.sac_ace import SACAgent, SACConfig
+import importlib
 from integrations.common.buffer import ReplayBuffer
 d = np.load({data!r})
 hidden, batch = {hidden}, {batch}
+module, cls_name, cfg_name, settings = {spec!r}
+mod = importlib.import_module(module)
 torch.manual_seed(0)
-cfg = SACConfig(env="HalfCheetah-v5", algo="sac", hidden=hidden, layers=2, batch_size=batch, lr=3e-4, gamma=0.99,
-                polyak=0.005, target_update_interval=1, init_alpha=1.0, autotune_alpha=True, device="cpu", progress=False)
-agent = SACAgent(d["obs"].shape[1], gym.spaces.Box(-1.0, 1.0, (d["actions"].shape[1],), np.float32), cfg, torch.device("cpu"))
+cfg = getattr(mod, cfg_name)(env="HalfCheetah-v5", hidden=hidden, batch_size=batch, device="cpu", progress=False,
+                             seed=0, **settings)
+agent = getattr(mod, cls_name)(d["obs"].shape[1], gym.spaces.Box(-1.0, 1.0, (d["actions"].shape[1],), np.float32), cfg,
+                               torch.device("cpu"))
 buf = ReplayBuffer(d["obs"].shape[1], d["actions"].shape[1], len(d["rewards"]), seed=0)
 buf.add(d["obs"], d["actions"], d["rewards"], d["next_obs"], d["terminated"], d["truncated"])
 print("READY", flush=True)
@@ -249,13 +342,14 @@ for line in sys.stdin:
 """
 
 
-def build_baseline(tree: Path, data: Transitions, hidden: int, batch: int, tmp: Path) -> Callable[[int], float]:
-    """``SACAgent.update`` of the checkout ``tree``, in a child process driven in lockstep."""
+def build_baseline(tree: Path, data: Transitions, hidden: int, batch: int, tmp: Path,
+                   agent_name: str = "sac") -> Callable[[int], float]:
+    """``--agent``'s ``update`` of the checkout ``tree``, in a child process driven in lockstep."""
     path = tmp / "transitions.npz"
     if not path.exists():
         np.savez(path, **{k: getattr(data, k) for k in ("obs", "actions", "rewards", "next_obs", "terminated",
                                                          "truncated")})
-    code = BASELINE_CHILD.format(tree=str(tree), data=str(path), hidden=hidden, batch=batch)
+    code = BASELINE_CHILD.format(tree=str(tree), data=str(path), hidden=hidden, batch=batch, spec=AGENTS[agent_name])
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONPATH=str(tree))
     proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                             env=env, cwd=str(tree))
@@ -275,10 +369,12 @@ def build_baseline(tree: Path, data: Transitions, hidden: int, batch: int, tmp: 
 # ----------------------------------------------------------------------------- limit and profile
 
 
-def matmul_shapes(hidden: int, batch: int, obs_dim: int = 17, action_dim: int = 6) -> list[tuple[int, int, int, int]]:
-    """The forward matmuls of one actor and one twin-critic pass at this size (members, m, k, n)."""
-    return [(1, batch, obs_dim, hidden), (1, batch, hidden, hidden), (1, batch, hidden, 2 * action_dim),
-            (2, batch, obs_dim + action_dim, hidden), (2, batch, hidden, hidden), (2, batch, hidden, 1)]
+def matmul_shapes(hidden: int, batch: int, obs_dim: int = 17, action_dim: int = 6, critics: int = 2,
+                  actor_out: int | None = None) -> list[tuple[int, int, int, int]]:
+    """The forward matmuls of one actor and one pass of the critic ensemble at this size (members, m, k, n)."""
+    out = 2 * action_dim if actor_out is None else actor_out
+    return [(1, batch, obs_dim, hidden), (1, batch, hidden, hidden), (1, batch, hidden, out),
+            (critics, batch, obs_dim + action_dim, hidden), (critics, batch, hidden, hidden), (critics, batch, hidden, 1)]
 
 
 def env_step_seconds(steps: int = 2000) -> float:
@@ -344,13 +440,15 @@ def bench_size(size: str, hidden: int, batch: int, data: Transitions, args: argp
     runners: dict[str, Callable[[int], float]] = {}
     standalone: dict[str, StandaloneSAC] = {}
     compile_s: dict[str, float] = {}
+    agent_name = args.agent
     for v in variants:
         if v == "today":
-            runners[v] = build_ours(data, hidden=hidden, batch=batch)
+            runners[v] = build_agent(agent_name, data, hidden, batch, "auto")
         elif v == "today-autograd":
-            runners[v] = build_ours(data, hidden=hidden, batch=batch, gradients="autograd")
+            runners[v] = build_agent(agent_name, data, hidden, batch, "autograd")
         elif v == "sb3":
-            runners[v] = build_sb3(data, hidden=hidden, batch=batch)
+            runners[v] = (build_sb3(data, hidden=hidden, batch=batch) if agent_name == "sac"
+                          else build_sb3_td3(data, hidden, batch))
         else:
             runners[v], standalone[v] = build_standalone(data, hidden, batch, v, mode=args.mode)
         t0 = time.perf_counter()
@@ -360,12 +458,13 @@ def bench_size(size: str, hidden: int, batch: int, data: Transitions, args: argp
             print(f"  {size} {v}: compiled in {compile_s[v]:.1f} s (first calls), warm-up {time.perf_counter() - t0:.1f} s",
                   flush=True)
     if args.baseline_tree is not None:
-        runners["baseline"] = build_baseline(args.baseline_tree, data, hidden, batch, tmp)
+        runners["baseline"] = build_baseline(args.baseline_tree, data, hidden, batch, tmp, agent_name)
         runners["baseline"](args.warmup)
     n = args.updates or max(10, int(round(3000 / hidden)))
     ups: dict[str, list[float]] = {v: [] for v in runners}
     rates: list[float] = []  # the matmul rate, measured in every round too (the limit moves with the load)
-    shapes = matmul_shapes(hidden, batch)
+    shapes = matmul_shapes(hidden, batch, critics=10 if agent_name == "redq" else 2,
+                           actor_out=6 if agent_name == "td3" else None)
     for r in range(args.rounds):
         order = list(runners) if r % 2 == 0 else list(reversed(runners))
         for i, v in enumerate(order):
@@ -378,7 +477,7 @@ def bench_size(size: str, hidden: int, batch: int, data: Transitions, args: argp
     # paired: each round's ratio to today's of the same round (the load drifts between rounds)
     paired = ({v: statistics.median(a / t for a, t in zip(x, ups["today"], strict=True)) for v, x in ups.items()}
               if "today" in ups else {})
-    flops = fast.update_flops(17, 6, hidden, 2, batch)
+    flops = agent_flops(agent_name, hidden, batch)
     rate = statistics.median(rates)
     limit_s = flops / (rate * 1e9)
     # of the limit, paired: each round's updates/s against that round's FLOP limit
@@ -404,7 +503,8 @@ def write_report(result: dict[str, Any], path: Path) -> str:
     m = result["machine"]
     env_s = result["env_step_s"]
     lines = [
-        "# Update speed: SAC updates per second against today's agent, SB3 and the FLOP limit (issue 28)", "",
+        f"# Update speed: {AGENTS[result['agent']][1][:-5]} updates per second against today's agent, SB3 and the FLOP "
+        "limit (issue 28)", "",
         "Generated by `benchmarks/bench_update.py` (do not edit by hand).", "",
         f"Command: `{result['command']}`", "",
         f"Machine: {m['cpu']}, {m['cpu_count']} CPUs, shared with other jobs: load average "
@@ -413,7 +513,7 @@ def write_report(result: dict[str, Any], path: Path) -> str:
         f"stable-baselines3 {m['stable_baselines3']}, 1 torch thread, {m['date']}.", "",
         "All variants of a size run in one process, interleaved (the order alternates every round); medians "
         "over rounds. Absolute numbers move with the load; compare within a size. `x today`: the median's ratio "
-        "to `today` (this tree's `SACAgent.update`); `paired`: the median over rounds of each round's ratio to "
+        f"to `today` (this tree's `{AGENTS[result['agent']][1]}.update`); `paired`: the median over rounds of each round's ratio to "
         "that round's `today` (robust to the load drifting between rounds). `of limit`: the FLOP limit's time per update / the measured "
         "one (limit = the update's matmul FLOPs / the matmul rate measured here on its shapes, in every round: the "
         "median over rounds of each round's fraction). `run steps/s`: "
@@ -460,6 +560,8 @@ def write_report(result: dict[str, Any], path: Path) -> str:
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--agent", default="sac", choices=list(AGENTS), help="whose update: SAC (all variants), TD3 or "
+                                                                         "REDQ (today, today-autograd, sb3: TD3 only)")
     p.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES), help="network/batch sizes")
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     p.add_argument("--rounds", type=int, default=15, help="interleaved rounds per size")
@@ -473,8 +575,18 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--baseline-tree", type=Path, default=None, help="another checkout whose SACAgent.update runs as "
                                                                     "the 'baseline' variant, in lockstep")
     p.add_argument("--quick", action="store_true", help="a tiny size, 2 rounds, to a temp folder")
-    p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "update_speed")
-    return p.parse_args(argv)
+    p.add_argument("--out", type=Path, default=None, help="results path without suffix (default: "
+                                                          "benchmarks/results/update_speed, _td3, _redq)")
+    args = p.parse_args(argv)
+    if args.agent != "sac":
+        bad = [v for v in args.variants if v not in ANY_AGENT or (v == "sb3" and args.agent == "redq")]
+        if bad and args.variants != list(VARIANTS):
+            p.error(f"--agent {args.agent} has no variant(s) {', '.join(bad)}")
+        args.variants = [v for v in args.variants if v not in bad]
+    if args.out is None:
+        suffix = "" if args.agent == "sac" else f"_{args.agent}"
+        args.out = ROOT / "benchmarks" / "results" / f"update_speed{suffix}"
+    return args
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -489,7 +601,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         args.rounds, args.updates, args.warmup, args.prefill = 2, 5, 3, 500
         args.out = tmp / "update_speed"
     load_before = os.getloadavg()
-    result: dict[str, Any] = {"command": command.strip(), "machine": machine_info(), "load_before": load_before,
+    result: dict[str, Any] = {"command": command.strip(), "agent": args.agent, "machine": machine_info(),
+                              "load_before": load_before,
                               "warm_cache": args.warm_cache, "mode": args.mode}
     print(f"collecting {args.prefill:,} {ENV} transitions", flush=True)
     data = collect_transitions(args.prefill)
