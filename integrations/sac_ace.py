@@ -37,6 +37,7 @@ from __future__ import annotations
 import abc
 import contextlib
 import copy
+import functools
 import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -274,11 +275,13 @@ class SACBase(DeclaredState, abc.ABC):
         owners: dict[str, type] = {"actor_step": SACBase}
         if self.CRITIC_STEP_OWNER is not None:
             owners |= {"critic_step": self.CRITIC_STEP_OWNER, "critic_loss": self.CRITIC_STEP_OWNER}
-        reason = analytic.unsupported_reason(self, owners=owners, actor_type=SquashedGaussianActor)
+        self._analytic_check = functools.partial(analytic.unsupported_reason, owners=owners,
+                                                 actor_type=SquashedGaussianActor)
+        reason = self._analytic_check(self)
         #: why this agent's steps take autograd's gradients (None: they take the hand-derived ones)
         self.analytic_reason: str | None = analytic.decide(cfg.gradients, reason)
-        self._stacks: tuple[tuple[int, int, int], analytic.Stack, analytic.Stack, analytic.Stack,
-                            analytic.ActorShape] | None = None
+        self._stacks: tuple[tuple[int, ...], tuple[analytic.Stack, analytic.Stack, analytic.Stack,
+                                                   analytic.ActorShape]] | None = None
         #: SAC's own soft target (neither critic_target_value nor target_q overridden): computed in closed form too
         self._plain_target = all(analytic.definer(type(self), name) is SACBase
                                  for name in ("critic_target_value", "target_q"))
@@ -295,16 +298,22 @@ class SACBase(DeclaredState, abc.ABC):
         """Whether the update's steps take the hand-derived gradients (``--gradients``)."""
         return self.analytic_reason is None
 
+    def analytic_ready(self) -> bool:
+        """Whether this step takes the closed forms (:func:`integrations.common.analytic.ready`:
+        the stacks are rebuilt, and the networks checked again, when they are replaced)."""
+        return analytic.ready(self, (self.actor, self.critic, self.critic_target), self._build_stacks,
+                              self._analytic_check)
+
+    def _build_stacks(self) -> tuple[analytic.Stack, analytic.Stack, analytic.Stack, analytic.ActorShape]:
+        return (analytic.actor_stack(self.actor), analytic.stack_of(self.critic.net),
+                analytic.stack_of(self.critic_target.net), analytic.ActorShape.of(self.actor, self.POLICY_Q_REDUCTION))
+
     def analytic_stacks(self) -> tuple[analytic.Stack, analytic.Stack, analytic.Stack, analytic.ActorShape]:
         """The actor's, the critic's and the target critic's :class:`~integrations.common.analytic.Stack`
-        and the actor's :class:`~integrations.common.analytic.ActorShape` (rebuilt when the networks
-        are replaced, e.g. by a population's fused ones)."""
-        key = (id(self.actor), id(self.critic), id(self.critic_target))
-        if self._stacks is None or self._stacks[0] != key:
-            self._stacks = (key, analytic.actor_stack(self.actor), analytic.stack_of(self.critic.net),
-                            analytic.stack_of(self.critic_target.net),
-                            analytic.ActorShape.of(self.actor, self.POLICY_Q_REDUCTION))
-        return self._stacks[1], self._stacks[2], self._stacks[3], self._stacks[4]
+        and the actor's :class:`~integrations.common.analytic.ActorShape`, as of the last
+        :meth:`analytic_ready`."""
+        assert self._stacks is not None, "analytic_ready() builds the stacks"
+        return self._stacks[1]
 
     # -- construction hooks (defaults: SAC's) ---------------------------------------
     def init_networks(self) -> None:
@@ -358,7 +367,7 @@ class SACBase(DeclaredState, abc.ABC):
         action of ``actor.sample``; with :attr:`analytic` without its log-probs and module calls
         (:func:`integrations.common.analytic.policy_action`: a third of the operator calls)."""
         actor = self.actor
-        if self.analytic_reason is not None:
+        if not self.analytic_ready():
             return actor.sample(obs, deterministic=deterministic).action
         stack, _, _, shape = self.analytic_stacks()
         noise = None if deterministic else actor.draw_noise((*obs.shape[:-1], self.action_dim), obs)
@@ -378,7 +387,7 @@ class SACBase(DeclaredState, abc.ABC):
     def critic_target_value(self, batch: Batch) -> torch.Tensor:
         """``y = r + gamma (1 - terminated) (min_j Qbar_j(s', a') - alpha * logp_w(a'|s'))``, ``a' ~ pi(s')``
         (from the networks' parameters with :attr:`analytic`: :func:`integrations.common.analytic.target_value`)."""
-        if self.analytic_reason is None and self._plain_target:
+        if self._plain_target and self.analytic_ready():
             a_stack, _, t_stack, a_shape = self.analytic_stacks()
             noise = self.actor.draw_noise((*batch.next_obs.shape[:-1], self.action_dim), batch.next_obs)
             return analytic.target_value(
@@ -400,7 +409,7 @@ class SACBase(DeclaredState, abc.ABC):
         hand-derived gradients (:attr:`analytic`) the same loss, its gradient in closed form
         (:func:`integrations.common.analytic.actor_grads`).
         """
-        if self.analytic_reason is None:
+        if self.analytic_ready():
             return self.analytic_actor_step(batch)
         with self.amp():  # --precision bf16: the forward passes (outputs, log-probs and q_pi are float32)
             pi = self.actor.sample(batch.obs)
@@ -519,7 +528,7 @@ class SACAgent(SACBase):
         """One Adam step of all critics on :meth:`critic_loss` toward the target ``y``
         (its gradient in closed form with :attr:`analytic`:
         :func:`integrations.common.analytic.critic_grads`)."""
-        if self.analytic_reason is None:
+        if self.analytic_ready():
             stack = self.analytic_stacks()[1]
             with torch.no_grad():
                 q, grads = analytic.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),

@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import sys
 from collections.abc import Sequence
 from contextlib import closing
@@ -248,26 +249,30 @@ class TD3Agent(DeclaredState):
             policy_targets=[self.actor_target], generator=cfg.seed,
         )
         # --gradients: TD3's target, critic and actor steps in closed form (integrations.common.analytic)
-        reason = analytic.unsupported_reason(
-            self, owners={name: TD3Agent for name in ("critic_target_value", "critic_step", "actor_step")},
+        self._analytic_check = functools.partial(
+            analytic.unsupported_reason, owners={name: TD3Agent for name in ("critic_target_value", "critic_step",
+                                                                             "actor_step")},
             actor_type=DeterministicActor, policy_q=False)
+        reason = self._analytic_check(self)
         #: why this agent's steps take autograd's gradients (None: they take the hand-derived ones)
         self.analytic_reason: str | None = analytic.decide(cfg.gradients, reason)
-        self._stacks: tuple[tuple[int, ...], list[analytic.Stack]] | None = None
+        self._stacks: tuple[tuple[int, ...], list[analytic.Stack]] | None = None  # analytic_ready() builds them
 
     @property
     def analytic(self) -> bool:
         """Whether the update's steps take the hand-derived gradients (``--gradients``)."""
         return self.analytic_reason is None
 
+    def analytic_ready(self) -> bool:
+        """Whether this step takes the closed forms (:func:`integrations.common.analytic.ready`)."""
+        nets = (self.actor, self.actor_target, self.critic, self.critic_target)
+        return analytic.ready(self, nets, lambda: [analytic.stack_of(n.trunk if isinstance(n, DeterministicActor)
+                                                                     else n.net) for n in nets], self._analytic_check)
+
     def analytic_stacks(self) -> list[analytic.Stack]:
         """The :class:`~integrations.common.analytic.Stack` of actor, actor target, critic and
-        critic target (rebuilt when the networks are replaced, e.g. by a population's fused ones)."""
-        nets = (self.actor, self.actor_target, self.critic, self.critic_target)
-        key = tuple(id(n) for n in nets)
-        if self._stacks is None or self._stacks[0] != key:
-            self._stacks = (key, [analytic.stack_of(n.trunk if isinstance(n, DeterministicActor) else n.net)
-                                  for n in nets])
+        critic target, as of the last :meth:`analytic_ready`."""
+        assert self._stacks is not None, "analytic_ready() builds the stacks"
         return self._stacks[1]
 
     @property
@@ -371,7 +376,7 @@ class TD3Agent(DeclaredState):
         eps = self._smoothing_eps(batch.actions.shape)
         clip = self.cfg.target_noise_clip
         noise = (eps * self.target_noise_std()).clamp(-clip, clip) * self.actor.action_scale
-        if self.analytic_reason is None:
+        if self.analytic_ready():
             _, actor_t, _, critic_t = self.analytic_stacks()
             a = self.actor
             return analytic.td3_target_value(
@@ -387,7 +392,7 @@ class TD3Agent(DeclaredState):
     def critic_step(self, batch: Batch, target: torch.Tensor) -> dict[str, Any]:
         """One Adam step of both critics on ``MSE(Q_1, y) + MSE(Q_2, y)`` (``TD3.py``); per
         member ``(P,)`` in a population, their sum differentiated."""
-        analytic_path = self.analytic_reason is None
+        analytic_path = self.analytic_ready()
         if analytic_path:  # the loss's gradient in closed form (integrations.common.analytic.critic_grads)
             stack = self.analytic_stacks()[2]
             with torch.no_grad():
@@ -411,7 +416,7 @@ class TD3Agent(DeclaredState):
         A population's critic evaluates both critics of every member and the first is taken
         (a population critic has no ``members=``; Q_2's output gets no gradient). With
         :attr:`analytic`: :func:`integrations.common.analytic.td3_actor_grads`."""
-        if self.analytic_reason is None:
+        if self.analytic_ready():
             actor_s, _, critic_s, _ = self.analytic_stacks()
             with torch.no_grad():
                 loss, grads = analytic.td3_actor_grads(

@@ -295,3 +295,22 @@ def test_a_run_resumes_across_the_gradient_settings(tmp_path) -> None:
     for net in ("actor", "critic", "critic_target"):
         for p, q in zip(getattr(b, net).parameters(), getattr(a, net).parameters(), strict=True):
             torch.testing.assert_close(p, q, rtol=0, atol=1e-4)
+
+
+def test_replaced_networks_are_checked_again() -> None:
+    """A critic replaced mid-run by one with a layer the closed forms do not cover: one
+    warning, autograd from then on (its gradients in every parameter), no crash."""
+    import copy
+
+    from integrations.common.networks import adam
+
+    (agent, buf), _ = _pair(SACAgent, algo="sac")
+    agent.update(buf)
+    critic = copy.deepcopy(agent.critic)
+    critic.net[1] = torch.nn.LeakyReLU()
+    agent.critic, agent.critic_opt = critic, adam(critic.parameters(), 3e-4)
+    with pytest.warns(RuntimeWarning, match="autograd from now on"):
+        agent.update(buf)
+    assert not agent.analytic and "cannot differentiate layer LeakyReLU" in str(agent.analytic_reason)
+    assert all(p.grad is not None for p in critic.parameters())
+    agent.update(buf)  # no second warning needed: it stays on autograd

@@ -48,7 +48,8 @@ covered: the layers then carry a leading member axis.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, cast
 
@@ -63,7 +64,7 @@ _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 __all__ = [
     "ACTIVATIONS", "GRADIENTS", "Spec", "Stack", "stack_of", "mlp_forward", "mlp_backward", "critic_grads",
     "actor_grads", "target_value", "policy_action", "definer", "deterministic_action", "td3_target_value",
-    "td3_actor_grads", "decide", "set_grads", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
+    "td3_actor_grads", "decide", "set_grads", "ready", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
 ]
 
 #: ``--gradients``: ``auto`` (hand-derived where :func:`unsupported_reason` allows it,
@@ -502,6 +503,33 @@ def set_grads(params: Sequence[torch.Tensor], grads: Sequence[torch.Tensor]) -> 
     """``p.grad = g`` for each pair: what ``zero_grad(set_to_none=True)`` and one ``backward()`` leave."""
     for p, g in zip(params, grads, strict=True):
         p.grad = g
+
+
+def ready(agent: Any, nets: Sequence[nn.Module], build: Callable[[], Any], check: Callable[[Any], str | None]) -> bool:
+    """Whether ``agent``'s next step takes the closed forms: its ``analytic_reason`` is None and
+    ``agent._stacks`` holds ``build()`` of the current ``nets``. Networks replaced since the
+    last build (a population's fused ones, a user's own: assign a new module, e.g.
+    ``agent.critic = ...``; a layer swapped inside the same module object is not seen) are
+    checked again by ``check(agent)`` (:func:`unsupported_reason`); ones it cannot
+    differentiate switch the agent to autograd for good, with one warning, instead of
+    failing mid-training."""
+    if agent.analytic_reason is not None:
+        return False
+    key = tuple(id(n) for n in nets)
+    cached = agent._stacks
+    if cached is not None and cached[0] == key:
+        return True
+    why = check(agent)
+    if why is None:
+        try:
+            agent._stacks = (key, build())
+            return True
+        except ValueError as exc:
+            why = str(exc)
+    warnings.warn(f"{type(agent).__name__}: its networks changed to ones the closed-form gradients do not cover "
+                  f"({why}); autograd from now on", RuntimeWarning, stacklevel=3)
+    agent.analytic_reason = why
+    return False
 
 
 def decide(gradients: str, reason: str | None) -> str | None:
