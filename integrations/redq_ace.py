@@ -180,15 +180,13 @@ class REDQAgent(SACAgent):
         """REDQ (2): ``min_{i in M} Qbar_i(s, a)``, ``M`` a fresh random subset of the targets.
 
         In a population (``(P, B, .)`` inputs) each member draws its subset from its own
-        generator, as its ``P = 1`` run does; all ``N`` target critics of every member are
-        evaluated (a population critic has no ``members=``) and each member's ``M`` gathered:
+        generator, as its ``P = 1`` run does, and only each member's ``M`` are evaluated:
         ``(P, B)``."""
         if self.subset_members is None:
             idx = self.target_subset().to(self.device)
             return self.critic_target(obs, action, members=idx).min(dim=0).values  # only the M drawn are evaluated
-        q = self.critic_target(obs, action)  # (P, N, B)
         idx = torch.stack([m.target_subset() for m in self.subset_members]).to(self.device)  # (P, M)
-        return q.gather(1, idx.unsqueeze(-1).expand(-1, -1, q.shape[-1])).min(dim=1).values
+        return self.critic_target(obs, action, members=idx).min(dim=1).values
 
     POLICY_Q_REDUCTION: ClassVar[str] = "mean"  # the hand-derived actor gradient of policy_q below
 

@@ -413,8 +413,8 @@ class TD3Agent(DeclaredState):
 
     def actor_step(self, batch: Batch) -> dict[str, Any]:
         """One Adam step of the actor on ``-Q_1(s, mu(s))`` (the first critic, as ``TD3.py``).
-        A population's critic evaluates both critics of every member and the first is taken
-        (a population critic has no ``members=``; Q_2's output gets no gradient). With
+        A population's critic evaluates each member's first critic only (``members=`` of shape
+        ``(P, 1)``). With
         :attr:`analytic`: :func:`integrations.common.analytic.td3_actor_grads`."""
         if self.analytic_ready():
             actor_s, _, critic_s, _ = self.analytic_stacks()
@@ -427,8 +427,9 @@ class TD3Agent(DeclaredState):
             return {"actor_loss": loss}
         with self.amp(), frozen(self.critic):  # gradients to the action only, not to the critic's weights
             action = self.actor(batch.obs)
-            if self.critic.population > 1:
-                q = self.critic(batch.obs, action)[:, 0]  # (P, B)
+            if self.critic.population > 1:  # each member's first critic only: (P, 1) indices
+                first = torch.zeros(self.critic.population, 1, dtype=torch.long, device=self.device)
+                q = self.critic(batch.obs, action, members=first)[:, 0]  # (P, B)
             else:
                 q = self.critic(batch.obs, action, members=torch.zeros(1, dtype=torch.long, device=self.device))[0]
         actor_loss = -q.mean(dim=-1)

@@ -314,3 +314,24 @@ def test_replaced_networks_are_checked_again() -> None:
     assert not agent.analytic and "cannot differentiate layer LeakyReLU" in str(agent.analytic_reason)
     assert all(p.grad is not None for p in critic.parameters())
     agent.update(buf)  # no second warning needed: it stays on autograd
+
+
+def test_population_critic_evaluates_each_members_own_subset() -> None:
+    """``EnsembleCritic(members=(P, M))`` on a population critic: agent k's critics idx[k]
+    only, equal to the full evaluation gathered; a wrong shape is refused."""
+    from integrations.common.networks import EnsembleCritic
+    from integrations.common.population import stack_modules
+
+    torch.manual_seed(0)
+    critics = [EnsembleCritic(3, 2, ensemble_size=4, hidden=(8, 8)) for _ in range(3)]
+    fused = stack_modules(critics)
+    obs, act = torch.randn(3, 5, 3), torch.randn(3, 5, 2)
+    idx = torch.tensor([[3, 0], [1, 1], [2, 3]])
+    full = fused(obs, act)  # (3, 4, 5)
+    sub = fused(obs, act, members=idx)
+    assert sub.shape == (3, 2, 5)
+    torch.testing.assert_close(sub, full.gather(1, idx.unsqueeze(-1).expand(-1, -1, 5)), rtol=1e-6, atol=1e-6)
+    for k in range(3):  # and each agent's own critic, alone
+        torch.testing.assert_close(sub[k], critics[k](obs[k], act[k], members=idx[k]), rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match=r"\(P, M\)"):
+        fused(obs, act, members=torch.tensor([0, 1]))

@@ -191,17 +191,26 @@ class EnsembleCritic(nn.Module):
 
         In a population of ``P`` agents (:attr:`population` > 1) ``obs`` and ``action`` are
         ``(P, B, .)`` and the result ``(P, E, B)``: agent ``k``'s ``E`` critics see only agent
-        ``k``'s batch."""
+        ``k``'s batch. ``members`` is then ``(P, M)``, agent ``k``'s own indices in ``0 .. E - 1``
+        (REDQ's subsets, each member drawing its own), and the result ``(P, M, B)``: only those
+        ``P M`` critics are computed."""
         if self.population > 1:
-            if members is not None:
-                raise ValueError("members= is not supported on a population critic")
             x = torch.cat([obs, action], dim=-1)  # (P, B, in)
             p, b = x.shape[0], x.shape[1]
             if p != self.population:
                 raise ValueError(f"a population critic of {self.population} agents got inputs of {p}")
-            x = x.unsqueeze(1).expand(p, self.ensemble_size, b, x.shape[-1]).reshape(p * self.ensemble_size, b, -1)
-            q: torch.Tensor = self.net(x)
-            return full_precision(q.view(p, self.ensemble_size, b))
+            if members is None:
+                x = x.unsqueeze(1).expand(p, self.ensemble_size, b, x.shape[-1]).reshape(p * self.ensemble_size, b, -1)
+                q: torch.Tensor = self.net(x)
+                return full_precision(q.view(p, self.ensemble_size, b))
+            if members.dim() != 2 or members.shape[0] != p:
+                raise ValueError(f"members= of a population critic is (P, M) = ({p}, M), got {tuple(members.shape)}")
+            m = members.shape[1]
+            fused = (members + self.ensemble_size * torch.arange(p, device=members.device).unsqueeze(1)).reshape(-1)
+            x = x.unsqueeze(1).expand(p, m, b, x.shape[-1]).reshape(p * m, b, -1)
+            for layer in self.net:
+                x = layer(x, fused) if isinstance(layer, EnsembleLinear) else layer(x)
+            return full_precision(x.view(p, m, b))
         # full_precision: float32 out of a bf16 autocast region (--precision bf16); a no-op otherwise
         if members is None:
             q_all: torch.Tensor = self.net(torch.cat([obs, action], dim=-1))
