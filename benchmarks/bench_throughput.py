@@ -99,12 +99,14 @@ def collect_transitions(n: int, seed: int = 0) -> Transitions:
 # ----------------------------------------------------------------------------- update throughput
 
 
+#: Our SAC's settings that match stable-baselines3's SAC (target update every step, learned temperature).
+SAC_SETTINGS: dict[str, Any] = dict(algo="sac", layers=2, lr=3e-4, gamma=0.99, polyak=0.005, target_update_interval=1,
+                                    init_alpha=1.0, autotune_alpha=True)
+
+
 def our_config(**overrides: Any) -> SACConfig:
     """Our SAC at stable-baselines3's settings (256x2, batch 256, target update every step)."""
-    settings: dict[str, Any] = dict(
-        env=ENV, algo="sac", hidden=256, layers=2, batch_size=256, lr=3e-4, gamma=0.99, polyak=0.005,
-        target_update_interval=1, init_alpha=1.0, autotune_alpha=True, device="cpu", progress=False,
-    )
+    settings: dict[str, Any] = dict(env=ENV, hidden=256, batch_size=256, device="cpu", progress=False, **SAC_SETTINGS)
     settings.update(overrides)
     return SACConfig(**settings)
 
@@ -133,7 +135,6 @@ def build_ours(data: Transitions, seed: int = 0, hidden: int = 256, batch: int =
 def build_sb3(data: Transitions, seed: int = 0, hidden: int = 256, batch: int = 256) -> Callable[[int], float]:
     """stable-baselines3 SAC with the same transitions; returns ``run(n) -> seconds``."""
     from stable_baselines3 import SAC
-    from stable_baselines3.common.logger import configure
 
     env = make_env(ENV, seed)
     model = SAC(
@@ -141,6 +142,14 @@ def build_sb3(data: Transitions, seed: int = 0, hidden: int = 256, batch: int = 
         tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1, ent_coef="auto", target_update_interval=1,
         policy_kwargs={"net_arch": [hidden, hidden]}, device="cpu", seed=seed, verbose=0,
     )
+    return sb3_runner(model, data, batch)
+
+
+def sb3_runner(model: Any, data: Transitions, batch: int) -> Callable[[int], float]:
+    """A stable-baselines3 off-policy ``model`` with ``data`` in its replay buffer; returns
+    ``run(n) -> seconds`` of ``model.train(gradient_steps=n)``."""
+    from stable_baselines3.common.logger import configure
+
     model.set_logger(configure(None, []))  # train() records metrics; discard them
     rb = model.replay_buffer
     for i in range(len(data)):

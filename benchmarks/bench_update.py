@@ -78,7 +78,16 @@ for _p in (ROOT, ROOT / "benchmarks"):
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 
-from bench_throughput import ENV, Transitions, build_sb3, collect_transitions, machine_info, our_config  # noqa: E402
+from bench_throughput import (  # noqa: E402
+    ENV,
+    SAC_SETTINGS,
+    Transitions,
+    build_sb3,
+    collect_transitions,
+    machine_info,
+    our_config,
+    sb3_runner,
+)
 
 from integrations.common import fast  # noqa: E402
 from integrations.common.buffer import Batch, ReplayBuffer  # noqa: E402
@@ -97,9 +106,7 @@ SIZES: dict[str, tuple[int, int]] = {"64x2/128": (64, 128), "256x2/256": (256, 2
 #: (``bench_throughput.our_config``); TD3's are TD3's own (SB3's TD3 defaults too); REDQ's
 #: its paper's (N = 10, M = 2, G = 20 critic steps per update). Only SAC has the standalone variants.
 AGENTS: dict[str, tuple[str, str, str, dict[str, Any]]] = {
-    "sac": ("integrations.sac_ace", "SACAgent", "SACConfig", dict(
-        algo="sac", layers=2, lr=3e-4, gamma=0.99, polyak=0.005, target_update_interval=1, init_alpha=1.0,
-        autotune_alpha=True)),
+    "sac": ("integrations.sac_ace", "SACAgent", "SACConfig", SAC_SETTINGS),
     "td3": ("integrations.td3_ace", "TD3Agent", "TD3Config", dict(
         algo="td3", layers=2, lr=3e-4, gamma=0.99, polyak=0.005, policy_delay=2, target_noise=0.2,
         target_noise_clip=0.5)),
@@ -251,7 +258,6 @@ def build_agent(agent_name: str, data: Transitions, hidden: int, batch: int, gra
 def build_sb3_td3(data: Transitions, hidden: int, batch: int, seed: int = 0) -> Callable[[int], float]:
     """stable-baselines3 TD3 (policy delay 2, smoothing 0.2 clipped at 0.5) on the same transitions."""
     from stable_baselines3 import TD3
-    from stable_baselines3.common.logger import configure
 
     from integrations.common.envs import make_env
 
@@ -259,18 +265,7 @@ def build_sb3_td3(data: Transitions, hidden: int, batch: int, seed: int = 0) -> 
                 batch_size=batch, tau=0.005, gamma=0.99, policy_delay=2, target_policy_noise=0.2,
                 target_noise_clip=0.5, policy_kwargs={"net_arch": [hidden, hidden]}, device="cpu", seed=seed,
                 verbose=0)
-    model.set_logger(configure(None, []))
-    rb = model.replay_buffer
-    for i in range(len(data)):
-        rb.add(data.obs[i : i + 1], data.next_obs[i : i + 1], data.actions[i : i + 1], data.rewards[i : i + 1],
-               data.terminated[i : i + 1].astype(bool), [{"TimeLimit.truncated": bool(data.truncated[i])}])
-
-    def run(n: int) -> float:
-        t0 = time.perf_counter()
-        model.train(gradient_steps=n, batch_size=batch)
-        return time.perf_counter() - t0
-
-    return run
+    return sb3_runner(model, data, batch)
 
 
 def agent_flops(agent_name: str, hidden: int, batch: int, obs_dim: int = 17, action_dim: int = 6) -> float:

@@ -273,8 +273,8 @@ class SACBase(DeclaredState, abc.ABC):
 
         # --gradients: the hand-derived gradients of the actor (and, SACAgent, critic) step where they apply
         owners: dict[str, type] = {"actor_step": SACBase}
-        if self.CRITIC_STEP_OWNER is not None:
-            owners |= {"critic_step": self.CRITIC_STEP_OWNER, "critic_loss": self.CRITIC_STEP_OWNER}
+        if isinstance(self, SACAgent):  # SACAgent's critic step too (an offline agent's critic keeps autograd)
+            owners |= {"critic_step": SACAgent, "critic_loss": SACAgent}
         self._analytic_check = functools.partial(analytic.unsupported_reason, owners=owners,
                                                  actor_type=SquashedGaussianActor)
         reason = self._analytic_check(self)
@@ -286,9 +286,6 @@ class SACBase(DeclaredState, abc.ABC):
         self._plain_target = all(analytic.definer(type(self), name) is SACBase
                                  for name in ("critic_target_value", "target_q"))
 
-    #: The class whose ``critic_step`` / ``critic_loss`` the hand-derived gradients implement
-    #: (None: the agent's critic keeps autograd; SACAgent sets itself).
-    CRITIC_STEP_OWNER: ClassVar[type | None] = None
     #: How :meth:`policy_q` reduces the critics (the hand-derived actor gradient follows it);
     #: a subclass that overrides ``policy_q`` declares its own or takes autograd.
     POLICY_Q_REDUCTION: ClassVar[str] = "min"
@@ -489,7 +486,6 @@ class SACAgent(SACBase):
     """
 
     COUNTERS: ClassVar[tuple[str, ...]] = ("updates", "critic_updates", "polyak_updates")
-    CRITIC_STEP_OWNER: ClassVar[type | None] = None  # set to SACAgent below the class
     #: ``--population`` batches SAC (a subclass whose update uses state the tables do not
     #: declare says why it cannot here).
     POPULATION_UNSUPPORTED: ClassVar[str | None] = None
@@ -580,9 +576,6 @@ class SACAgent(SACBase):
     def load_extra_state(self, state: Mapping[str, Any]) -> None:
         if self.rnd is not None:
             self.rnd.load_state_dict(state["rnd"])
-
-
-SACAgent.CRITIC_STEP_OWNER = SACAgent
 
 
 def train(cfg: SACConfig) -> dict[str, Any]:

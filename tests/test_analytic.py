@@ -20,6 +20,7 @@ import torch
 from integrations.common import analytic
 from integrations.common.buffer import ReplayBuffer
 from integrations.sac_ace import SACAgent, SACConfig
+from tests.test_population import TINY
 
 OBS, ACT, N, BATCH = 5, 3, 96, 24
 #: an asymmetric box: action scale and bias both matter
@@ -137,24 +138,34 @@ def test_redq_mean_policy_value_and_its_own_target() -> None:
         _assert_same_update(pair, updates=3, grad_tol=1e-9, param_tol=1e-9)
 
 
+#: the population tests' tiny ACE run (causal refits every 100 steps, a soft reset every 50 policy updates), P = 3
+POPULATION = {**TINY, "total_steps": 200, "seed": 4, "population": 3}
+
+
+def _assert_populations_agree(train, cfg, nets: tuple[str, ...], tmp_path) -> list:
+    """``cfg``'s P = 3 population on the closed forms and on autograd: member by member the
+    same networks within 1e-4 and the same reset updates; returns the pairs of members."""
+    fast = train(dataclasses.replace(cfg, gradients="analytic", out=str(tmp_path / "a")))["population"]
+    ref = train(dataclasses.replace(cfg, gradients="autograd", out=str(tmp_path / "b")))["population"]
+    assert fast.fused.analytic and not ref.fused.analytic
+    pairs = list(zip(fast.members, ref.members, strict=True))
+    for m_f, m_r in pairs:
+        for net in nets:
+            for p, q in zip(getattr(m_f, net).parameters(), getattr(m_r, net).parameters(), strict=True):
+                torch.testing.assert_close(p, q, rtol=0, atol=1e-4)
+        assert [e.update for e in m_f.ace.ace_reset.history] == [e.update for e in m_r.ace.ace_reset.history]
+    return pairs
+
+
 def test_population_equals_autograd(tmp_path) -> None:
     """A P = 3 population (fused networks, per-member noise streams and causal weights) on
     the hand-derived gradients follows the autograd population: 100 updates of ACE with
     causal refits and soft resets."""
     from integrations.sac_ace import train
 
-    cfg = SACConfig(env="Pendulum-v1", algo="ace", hidden=32, batch_size=32, causal_sample_size=100,
-                    causal_interval=100, reset_interval=50, reset_start=0, eval_every=10_000, eval_episodes=1,
-                    progress=False, log_every=50, threads=1, checkpoint_every=100_000, learning_starts=100,
-                    total_steps=200, seed=4, population=3, out=str(tmp_path / "a"), gradients="analytic")
-    fast = train(cfg)["population"]
-    ref = train(dataclasses.replace(cfg, gradients="autograd", out=str(tmp_path / "b")))["population"]
-    assert fast.fused.analytic and not ref.fused.analytic
-    for m_f, m_r in zip(fast.members, ref.members, strict=True):
-        for net in ("actor", "critic", "critic_target"):
-            for p, q in zip(getattr(m_f, net).parameters(), getattr(m_r, net).parameters(), strict=True):
-                torch.testing.assert_close(p, q, rtol=0, atol=1e-4)
-        assert [e.update for e in m_f.ace.ace_reset.history] == [e.update for e in m_r.ace.ace_reset.history]
+    pairs = _assert_populations_agree(train, SACConfig(algo="ace", **POPULATION), ("actor", "critic", "critic_target"),
+                                      tmp_path)
+    for m_f, m_r in pairs:
         assert [e.eta for e in m_f.ace.ace_reset.history] == pytest.approx(
             [e.eta for e in m_r.ace.ace_reset.history], abs=1e-4)
 
@@ -260,18 +271,8 @@ def test_td3_population_equals_autograd(tmp_path) -> None:
     from integrations.td3_ace import TD3Config
     from integrations.td3_ace import train as train_td3
 
-    cfg = TD3Config(env="Pendulum-v1", algo="ace-td3", hidden=32, batch_size=32, causal_sample_size=100,
-                    causal_interval=100, reset_interval=50, reset_start=0, eval_every=10_000, eval_episodes=1,
-                    progress=False, log_every=50, threads=1, checkpoint_every=100_000, learning_starts=100,
-                    total_steps=200, seed=4, population=3, out=str(tmp_path / "a"), gradients="analytic")
-    fast = train_td3(cfg)["population"]
-    ref = train_td3(dataclasses.replace(cfg, gradients="autograd", out=str(tmp_path / "b")))["population"]
-    assert fast.fused.analytic and not ref.fused.analytic
-    for m_f, m_r in zip(fast.members, ref.members, strict=True):
-        for net in ("actor", "actor_target", "critic", "critic_target"):
-            for p, q in zip(getattr(m_f, net).parameters(), getattr(m_r, net).parameters(), strict=True):
-                torch.testing.assert_close(p, q, rtol=0, atol=1e-4)
-        assert [e.update for e in m_f.ace.ace_reset.history] == [e.update for e in m_r.ace.ace_reset.history]
+    _assert_populations_agree(train_td3, TD3Config(algo="ace-td3", **POPULATION),
+                              ("actor", "actor_target", "critic", "critic_target"), tmp_path)
 
 
 def test_a_run_resumes_across_the_gradient_settings(tmp_path) -> None:
