@@ -70,6 +70,7 @@ if kind == "ours":
     import integrations.common.loop as loop
     from integrations.sac_ace import SACConfig, train
     # like SB3's learn(): no final evaluation episode, no plots (both would be timed otherwise)
+    loop.evaluate_due = lambda *a, **k: None  # no evaluations (a baseline tree without it: the next line)
     loop.evaluate = lambda *a, **k: {{"return_mean": 0.0, "return_std": 0.0, "length_mean": 0.0,
                                       "success_rate": float("nan")}}
     loop._final_plots = lambda *a, **k: {{}}
@@ -143,7 +144,7 @@ import integrations.common.loop as loop
 import integrations.common.population as popmod
 from integrations.sac_ace import SACConfig, train
 hidden, batch, population, warmup, skip, updates = {args!r}
-loop.evaluate = lambda *a, **k: {{"return_mean": 0.0, "return_std": 0.0, "length_mean": 0.0, "success_rate": float("nan")}}
+loop.evaluate_due = lambda *a, **k: None
 loop._final_plots = lambda *a, **k: {{}}
 prof = profile(activities=[ProfilerActivity.CPU])
 count = [0]

@@ -353,10 +353,11 @@ class SACBase(DeclaredState, abc.ABC):
         return self.policy_action(o, deterministic)[0].cpu().numpy()
 
     @torch.no_grad()
-    def act_members(self, obs: torch.Tensor, members: Sequence[Any]) -> np.ndarray:
-        """On a population's fused agent: every member's stochastic action for its observation
-        (``obs`` ``(P, obs_dim)``), one batched pass, member ``k``'s noise from its own generator."""
-        out: np.ndarray = self.policy_action(obs.unsqueeze(1), False)[:, 0].cpu().numpy()
+    def act_members(self, obs: torch.Tensor, members: Sequence[Any], deterministic: bool = False) -> np.ndarray:
+        """On a population's fused agent: every member's action for its observation (``obs``
+        ``(P, obs_dim)``), one batched pass, member ``k``'s noise from its own generator
+        (``tanh`` of the mean when ``deterministic``)."""
+        out: np.ndarray = self.policy_action(obs.unsqueeze(1), deterministic)[:, 0].cpu().numpy()
         return out
 
     def policy_action(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:

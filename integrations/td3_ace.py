@@ -349,11 +349,14 @@ class TD3Agent(DeclaredState):
         self._noise_cache, self._noise_weights = {}, None
 
     @torch.no_grad()
-    def act_members(self, obs: torch.Tensor, members: Sequence[TD3Agent]) -> np.ndarray:
+    def act_members(self, obs: torch.Tensor, members: Sequence[TD3Agent], deterministic: bool = False) -> np.ndarray:
         """On a population's fused agent: every member's exploring action for its observation
         (``obs`` ``(P, obs_dim)``), one batched forward pass; member ``k``'s noise from its own
-        generator at its own std, drawn as a ``P = 1`` run's :meth:`act` draws it."""
+        generator at its own std, drawn as a ``P = 1`` run's :meth:`act` draws it
+        (``mu(s)`` when ``deterministic``)."""
         action = self.actor(obs.unsqueeze(1))[:, 0].cpu().numpy()  # (P, dim A)
+        if deterministic:
+            return action
         noise = np.stack([m.noise_rng.standard_normal((1, self.action_dim)).astype(np.float32)[0] * m.exploration_std()
                           for m in members])
         out: np.ndarray = np.clip(action + noise, self._low, self._high).astype(np.float32)

@@ -26,10 +26,11 @@ reset). :data:`LOGGED_KEYS` lists them.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple
 
+import numpy as np
 import torch
 
 from ace_plug import ACESettings
@@ -293,6 +294,20 @@ class DeclaredState:
             raise ValueError(f"unknown algo {cfg.algo!r}; choose one of {tuple(algos)}")
         check_precision(cfg.precision, device)  # --precision bf16 on a CPU without AMX: a warning (slower)
         return int(math.prod(action_space.shape))
+
+    def bind_population(self, members: Sequence[Any]) -> None:
+        """On a population's fused agent (:class:`integrations.common.population.Population`):
+        take what the class keeps per member besides its declared networks and scalars (its
+        own random streams: TD3's smoothing noise, REDQ's target subsets). Default nothing."""
+        return None
+
+    def act_members(self, obs: torch.Tensor, members: Sequence[Any], deterministic: bool = False) -> np.ndarray:
+        """On a population's fused agent: every member's action for its observation (``obs``
+        ``(P, obs_dim)``) in one batched pass, member ``k``'s exploration noise drawn as a
+        ``P = 1`` run of member ``k`` draws it; the deterministic policy when ``deterministic``
+        (evaluation). A class that can be batched (``POPULATION_UNSUPPORTED = None``)
+        implements it."""
+        raise NotImplementedError(f"{type(self).__name__} does not act as a population's fused agent")
 
     def extra_state(self) -> dict[str, Any]:
         """State the tables cannot declare (default none)."""

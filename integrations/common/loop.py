@@ -63,7 +63,7 @@ from integrations.common.precision import PRECISIONS
 from integrations.common.runlog import WANDB_MODES, RunLogger, wandb_options
 
 __all__ = [
-    "RunConfig", "OnlineConfig", "OffPolicyAgent", "evaluate", "run_off_policy", "seed_everything",
+    "RunConfig", "OnlineConfig", "OffPolicyAgent", "evaluate", "evaluate_together", "run_off_policy", "seed_everything",
     "set_threads", "resolve_device",
     "progress_postfix", "advance_progress", "print_summary", "RESUME_MAY_DIFFER", "STOP_SIGNALS",
     "resume_config_differences", "check_resume_config", "interruptible", "progress_bar", "load_into",
@@ -310,22 +310,75 @@ def episode_seed(seed: int, episode: int, seeding: str = "per-episode") -> int:
 def evaluate(agent: _Acts, env: gym.Env, episodes: int, seed: int, seeding: str = "per-episode") -> dict[str, float]:
     """Deterministic-policy episodes: mean/std return, mean length, success rate (nan if
     the environment reports no success). Episode ``k`` resets with
-    ``episode_seed(seed, k, seeding)``: ``seeding="fixed"`` starts every one from ``seed``."""
-    returns, lengths, successes = [], [], []
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=episode_seed(seed, ep, seeding))
-        done, ret, length, success = False, 0.0, 0, None
-        while not done:
-            obs, reward, terminated, truncated, info = env.step(agent.act(obs, deterministic=True))
-            ret += float(reward)
-            length += 1
+    ``episode_seed(seed, k, seeding)``: ``seeding="fixed"`` starts every one from ``seed``.
+    (:func:`evaluate_together` of one environment.)"""
+    def act(observations: Sequence[np.ndarray[Any, Any]]) -> list[np.ndarray[Any, Any]]:
+        return [agent.act(observations[0], deterministic=True)]
+
+    return evaluate_together(act, [env], episodes, [seed], seeding)[0]
+
+
+def evaluate_together(act: Callable[[Sequence[np.ndarray[Any, Any]]], Sequence[np.ndarray[Any, Any]]],
+                      envs: Sequence[gym.Env], episodes: int, seeds: Sequence[int],
+                      seeding: str = "per-episode") -> list[dict[str, float]]:
+    """:func:`evaluate` of several policies at once, policy ``k`` on ``envs[k]`` with seed
+    ``seeds[k]``: each step ``act`` gets every environment's current observation and returns
+    one deterministic action per environment, so a population's policies act in one batched
+    forward pass (:meth:`integrations.common.population.Population.act_deterministic`)
+    instead of one call per member and step.
+
+    Each environment runs its own ``episodes`` episodes one after the other, as
+    :func:`evaluate` runs them; episodes may end at different steps in different
+    environments. An environment whose episodes are all done keeps passing its last
+    observation, and the action ``act`` returns for it is dropped (the policies are
+    deterministic and independent, so this changes nothing in the others). Returns one
+    :func:`evaluate` summary per environment.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> envs = [gym.make("Pendulum-v1", max_episode_steps=5) for _ in range(2)]
+        >>> out = evaluate_together(lambda obs: [np.zeros(1, np.float32) for _ in obs], envs, 2, [0, 1])
+        >>> [r["length_mean"] for r in out], out[0] == evaluate_together(
+        ...     lambda obs: [np.zeros(1, np.float32)], envs[:1], 2, [0])[0]
+        ([5.0, 5.0], True)
+    """
+    n = len(envs)
+    if len(seeds) != n:
+        raise ValueError(f"evaluate_together: {n} environments but {len(seeds)} seeds")
+    returns: list[list[float]] = [[] for _ in range(n)]
+    lengths: list[list[int]] = [[] for _ in range(n)]
+    successes: list[list[bool | None]] = [[] for _ in range(n)]
+    obs = [env.reset(seed=episode_seed(s, 0, seeding))[0] for env, s in zip(envs, seeds, strict=True)]
+    ret: list[float] = [0.0] * n
+    length: list[int] = [0] * n
+    success: list[bool | None] = [None] * n
+    live = [episodes > 0] * n
+    while any(live):
+        actions = act(obs)
+        if len(actions) != n:
+            raise ValueError(f"evaluate_together: act returned {len(actions)} actions for {n} environments")
+        for k in range(n):
+            if not live[k]:
+                continue
+            obs[k], reward, terminated, truncated, info = envs[k].step(actions[k])
+            ret[k] += float(reward)
+            length[k] += 1
             s = _success(info)
             if s is not None:
-                success = bool(success) or s
-            done = terminated or truncated
-        returns.append(ret)
-        lengths.append(length)
-        successes.append(success)
+                success[k] = bool(success[k]) or s
+            if terminated or truncated:
+                returns[k].append(ret[k])
+                lengths[k].append(length[k])
+                successes[k].append(success[k])
+                ret[k], length[k], success[k] = 0.0, 0, None
+                if len(returns[k]) == episodes:
+                    live[k] = False
+                else:
+                    obs[k] = envs[k].reset(seed=episode_seed(seeds[k], len(returns[k]), seeding))[0]
+    return [_eval_summary(returns[k], lengths[k], successes[k]) for k in range(n)]
+
+
+def _eval_summary(returns: Sequence[float], lengths: Sequence[int], successes: Sequence[bool | None]) -> dict[str, float]:
     known = [float(s) for s in successes if s is not None]
     return {
         "return_mean": float(np.mean(returns)),
@@ -649,19 +702,33 @@ class TrainingRun:
             self.ep_return, self.ep_len, self.ep_success = 0.0, 0, None
         if step % cfg.log_every == 0 or step == cfg.total_steps:  # the last partial interval too
             self.log_train(step, sps)
-        if (not cfg.eval_every_episodes and step % cfg.eval_every == 0) or step == cfg.total_steps:
-            self.evaluate(step)
+
+    def eval_due(self, step: int) -> bool:
+        """Whether the evaluation every ``eval_every`` steps (or the last step's) is due and
+        not yet done at ``step`` (:func:`train_runs` runs it after :meth:`after_updates`)."""
+        cfg = self.cfg
+        on_cadence = (not cfg.eval_every_episodes and step % cfg.eval_every == 0) or step == cfg.total_steps
+        return on_cadence and self.evaluated_at != step
+
+    def eval_setting(self) -> tuple[gym.Env, int]:
+        """The environment and seed of an evaluation: the evaluation env or, with
+        ``eval_on="train"``, the training env; seeds from ``seed + 10,000``, or ``seed``
+        itself with fixed seeding."""
+        cfg = self.cfg
+        env = self.env if cfg.eval_on == "train" else self.eval_env
+        return env, cfg.seed if cfg.episode_seeding == "fixed" else cfg.seed + 10_000
 
     def evaluate(self, step: int) -> None:
-        """Evaluate (once per step) on the evaluation env or, with ``eval_on="train"``, the
-        training env; seeds from ``seed + 10,000``, or ``seed`` itself with fixed seeding."""
-        cfg = self.cfg
+        """Evaluate the run's agent (once per step, :meth:`eval_setting`)."""
         if self.evaluated_at == step:
             return
-        env = self.env if cfg.eval_on == "train" else self.eval_env
-        seed = cfg.seed if cfg.episode_seeding == "fixed" else cfg.seed + 10_000
-        self.last_eval = evaluate(self.agent, env, cfg.eval_episodes, seed, cfg.episode_seeding)
-        self.logger.log("eval", step, self.last_eval)
+        env, seed = self.eval_setting()
+        self.record_eval(step, evaluate(self.agent, env, self.cfg.eval_episodes, seed, self.cfg.episode_seeding))
+
+    def record_eval(self, step: int, result: dict[str, float]) -> None:
+        """Keep and log the evaluation ``result`` made at ``step``."""
+        self.last_eval = result
+        self.logger.log("eval", step, result)
         self.evaluated_at = step
 
     def log_train(self, step: int, sps: Callable[[], float]) -> None:
@@ -764,15 +831,21 @@ def train_runs(
     act: Callable[[list[np.ndarray[Any, Any]]], list[np.ndarray[Any, Any]]],
     update: Callable[[], Sequence[Mapping[str, Any]]],
     on_checkpoint: Callable[[dict[str, Any]], None] | None = None,
+    act_eval: Callable[[Sequence[np.ndarray[Any, Any]]], Sequence[np.ndarray[Any, Any]]] | None = None,
 ) -> list[dict[str, Any]]:
     """The off-policy loop over one run (:func:`run_off_policy`) or the members of a
     population in lockstep: each step, every run acts (random for the first
     ``learning_starts`` steps, else ``act`` of all their observations), steps its
     environment and stores the transition; then ``update()`` (once ``update_after`` steps
     are stored, ``updates_per_step`` times) returns each run's metrics; then each run does
-    its episode bookkeeping, logs and evaluation; checkpoints of every run when due.
-    ``cfg`` gives the shared schedule (steps, cadences, threads, the bar's label).
-    Returns each run's summary.
+    its episode bookkeeping and logs; then the evaluations that are due; checkpoints of
+    every run when due. ``cfg`` gives the shared schedule (steps, cadences, threads, the
+    bar's label). Returns each run's summary.
+
+    ``act_eval``: every run's deterministic action for its observation, in one call. When
+    given and every run's evaluation is due at once (the ``eval_every`` cadence of runs
+    in lockstep), the runs are evaluated together (:func:`evaluate_together`: one call per
+    evaluation step for all of them); otherwise each run by itself (:func:`evaluate`).
     """
     set_threads(cfg.threads)
     if len(runs) > 1 and cfg.resume:
@@ -824,11 +897,31 @@ def train_runs(
                         run.metrics = metrics or run.metrics
             for run in runs:
                 run.after_updates(step, sps)
+            evaluate_due(runs, step, act_eval)
             if step % cfg.checkpoint_every == 0 or step == cfg.total_steps:
                 stop.save()
             advance_progress(bar, step, cfg.total_steps, lead.agent, lead.last_eval, ret=lead.last_return)
             stop.at_step_boundary(step)
     return [run.summary(step) for run in runs]
+
+
+def evaluate_due(runs: Sequence[TrainingRun], step: int,
+                 act_eval: Callable[[Sequence[np.ndarray[Any, Any]]], Sequence[np.ndarray[Any, Any]]] | None) -> None:
+    """Run the evaluations due at ``step`` (:meth:`TrainingRun.eval_due`): all runs
+    together through ``act_eval`` when every one is due, else one by one."""
+    due = [run for run in runs if run.eval_due(step)]
+    if not due:
+        return
+    if act_eval is None or len(due) != len(runs) or len(runs) == 1:
+        for run in due:
+            run.evaluate(step)
+        return
+    settings = [run.eval_setting() for run in runs]
+    cfg = runs[0].cfg
+    results = evaluate_together(act_eval, [env for env, _ in settings], cfg.eval_episodes,
+                                [seed for _, seed in settings], cfg.episode_seeding)
+    for run, result in zip(runs, results, strict=True):
+        run.record_eval(step, result)
 
 
 @contextmanager

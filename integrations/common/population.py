@@ -646,24 +646,28 @@ class Population:
         self.fused.actor.generators = self.generators
         self.fused.ace = PopulationACE([m.ace for m in self.members], self.fused.population_parts.links["actor"])
         self.buffer = PopulationBuffer(buffers)
-        bind = getattr(self.fused, "bind_population", None)
-        if bind is not None:  # what the agent class keeps per member besides networks (TD3: its noise streams)
-            bind(self.members)
+        self.fused.bind_population(self.members)  # what the class keeps per member besides networks
         #: optimiser attribute -> the fused PopulationAdam
         self.optimizers: dict[str, PopulationAdam] = {
             opt: getattr(self.fused, opt) for opt in {**networks, **scalars}.values() if opt is not None}
 
     @torch.no_grad()
     def act(self, observations: Sequence[np.ndarray[Any, Any]]) -> list[np.ndarray[Any, Any]]:
-        """Every member's stochastic action for its observation, one batched forward pass;
-        member ``k``'s noise from its own generator (as a ``P = 1`` run's ``act``)."""
-        obs = torch.as_tensor(np.stack([np.asarray(o, dtype=np.float32) for o in observations]),
-                              device=self.device).to(torch.get_default_dtype())
-        act_members = getattr(self.fused, "act_members", None)
-        if act_members is not None:  # the agent's own batched acting (TD3: per-member exploration noise)
-            return list(act_members(obs, self.members))
-        actions = self.fused.actor.sample(obs.unsqueeze(1)).action[:, 0].cpu().numpy()
-        return list(actions)
+        """Every member's exploring action for its observation, one batched forward pass
+        (the class's ``act_members``); member ``k``'s noise from its own generator, as a
+        ``P = 1`` run's ``act`` draws it."""
+        return list(self.fused.act_members(self._observations(observations), self.members))
+
+    @torch.no_grad()
+    def act_deterministic(self, observations: Sequence[np.ndarray[Any, Any]]) -> list[np.ndarray[Any, Any]]:
+        """Every member's deterministic action (its evaluation policy), one batched forward
+        pass: how :func:`~integrations.common.loop.train_runs` evaluates the members together
+        (:func:`~integrations.common.loop.evaluate_together`)."""
+        return list(self.fused.act_members(self._observations(observations), self.members, deterministic=True))
+
+    def _observations(self, observations: Sequence[np.ndarray[Any, Any]]) -> torch.Tensor:
+        return torch.as_tensor(np.stack([np.asarray(o, dtype=np.float32) for o in observations]),
+                               device=self.device).to(torch.get_default_dtype())
 
     def update(self) -> list[Mapping[str, Any]]:
         """One update of every member (the agent class's ``update`` on the fused agent);
@@ -792,7 +796,7 @@ def train_population(cfg: Any, build: Callable[[Any], tuple[Any, Any, Any, Repla
                                 seed_streams=seed_streams, rng_get=rng_get, rng_set=rng_set))
     seed_everything(cfg.seed)
     try:
-        summaries = train_runs(runs, cfg, act=pop.act, update=pop.update)
+        summaries = train_runs(runs, cfg, act=pop.act, update=pop.update, act_eval=pop.act_deterministic)
     finally:
         pop.close()
         for _, env, eval_env, _ in built:
