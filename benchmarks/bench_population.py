@@ -7,11 +7,16 @@ updates, logs) is timed for each network size (``64x2`` / batch 128 and ``256x2`
 every process with one torch thread, and reported as **seed-steps per second**:
 
 * ``steady``: environment steps of all members after the random warm-up (500 steps, when
-  the updates start) divided by the seconds from the first update to the end: the rate a
-  long run trains at;
+  the updates start) and the first update, divided by the seconds from the end of the
+  first update to the end: the rate a long run trains at (a ``--config compile=on`` run
+  compiles in its first update);
 * ``whole``: all steps over the whole training loop (``train_runs``: the warm-up included;
   imports, building the agents, the final evaluation and the plots excluded, as in
   stable-baselines3's ``learn()``).
+
+``--config KEY=VALUE`` adds settings to this tree's runs and ``--baseline-config`` to the
+baseline's: ``--baseline-tree . --config compile=on --baseline-config compile=off`` times
+two settings of this tree side by side.
 
 With ``--baseline-tree PATH`` the same runs of another checkout (``git worktree add
 /tmp/base <commit>``) are timed side by side, alternating which goes first, and the table
@@ -65,7 +70,7 @@ import json, sys, time, tempfile
 sys.path.insert(0, {root!r})
 import torch
 torch.set_num_threads(1)
-kind, hidden, batch, steps, population, warmup = {args!r}
+kind, hidden, batch, steps, population, warmup, extra = {args!r}
 if kind == "ours":
     import integrations.common.loop as loop
     from integrations.sac_ace import SACConfig, train
@@ -78,8 +83,9 @@ if kind == "ours":
     inner = loop.train_runs
     def train_runs(runs, cfg, act, update, *a, **k):
         def timed_update():
-            marks.setdefault("first_update", time.perf_counter())
-            return update()
+            out = update()
+            marks.setdefault("first_update", time.perf_counter())  # after it: a --compile run compiles in it
+            return out
         marks["start"] = time.perf_counter()
         try:
             return inner(runs, cfg, act, timed_update, *a, **k)
@@ -90,7 +96,7 @@ if kind == "ours":
                     learning_starts=warmup, seed=0, population=population, out=tempfile.mkdtemp(prefix="bench_pop_"),
                     progress=False, threads=1, eval_every=10**9, eval_episodes=1, checkpoint_every=10**9,
                     causal_interval=1000, causal_sample_size=1000, reset_interval=500, reset_start=0,
-                    log_every=1000)
+                    log_every=1000, **extra)
     train(cfg)
     whole = marks["end"] - marks["start"]
     steady = marks["end"] - marks["first_update"]
@@ -182,9 +188,29 @@ def _run(code: str) -> dict[str, Any]:
     return result
 
 
-def timed_run(tree: Path, kind: str, hidden: int, batch: int, steps: int, population: int) -> dict[str, float]:
-    """One training run of ``tree``'s code in a fresh process: ``{"whole": s, "steady": s}``."""
-    return _run(CHILD.format(root=str(tree), args=(kind, hidden, batch, steps, population, WARMUP)))
+def timed_run(tree: Path, kind: str, hidden: int, batch: int, steps: int, population: int,
+              extra: dict[str, Any] | None = None) -> dict[str, float]:
+    """One training run of ``tree``'s code in a fresh process (``extra``: more ``SACConfig``
+    settings): ``{"whole": s, "steady": s}``."""
+    return _run(CHILD.format(root=str(tree), args=(kind, hidden, batch, steps, population, WARMUP, extra or {})))
+
+
+def _settings(pairs: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs as ``SACConfig`` settings (ints and floats parsed, else strings)."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            raise SystemExit(f"--config / --baseline-config take KEY=VALUE, got {pair!r}")
+        for kind in (int, float):
+            try:
+                out[key] = kind(value)
+                break
+            except ValueError:
+                continue
+        else:
+            out[key] = value
+    return out
 
 
 def machine_limit(hidden: int, batch: int, pops: list[int]) -> dict[str, Any]:
@@ -209,6 +235,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="tiny budgets, P in {1, 2}, 64x2 only, to a temp folder")
     p.add_argument("--baseline-tree", type=Path, default=None, help="another checkout timed side by side")
+    p.add_argument("--config", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="more SACConfig settings of this tree's runs (e.g. compile=on)")
+    p.add_argument("--baseline-config", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="more SACConfig settings of the baseline's runs (with --baseline-tree .: this tree, "
+                        "two settings side by side)")
     p.add_argument("--pops", type=int, nargs="+", default=[1, 4, 8, 16, 32], help="population sizes")
     p.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
     p.add_argument("--rounds", type=int, default=1, help="repeats of every (size, P) pair (ratios: their median)")
@@ -227,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--steps must exceed the {WARMUP} warm-up steps")
     out = Path(tempfile.mkdtemp()) / "population" if args.quick else args.out
     trees = {"this tree": ROOT} | ({"baseline": args.baseline_tree.resolve()} if args.baseline_tree else {})
+    extras = {"this tree": _settings(args.config), "baseline": _settings(args.baseline_config)}
     load_before = os.getloadavg()
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     rows: list[dict[str, Any]] = []
@@ -243,11 +275,11 @@ def main(argv: list[str] | None = None) -> int:
             for r in range(args.rounds):
                 order = list(trees) if r % 2 == 0 else list(reversed(trees))
                 for name in order:
-                    per[name].append(timed_run(trees[name], "ours", hidden, batch, steps, pop))
+                    per[name].append(timed_run(trees[name], "ours", hidden, batch, steps, pop, extras[name]))
             row: dict[str, Any] = dict(size=size, P=pop, steps=steps, limit=limit_rate(limit, pop))
             for name, results in per.items():
                 key = "base" if name == "baseline" else "new"
-                row[f"{key}_steady"] = [pop * (steps - WARMUP) / t["steady"] for t in results]
+                row[f"{key}_steady"] = [pop * (steps - WARMUP - 1) / t["steady"] for t in results]
                 row[f"{key}_whole"] = [pop * steps / t["whole"] for t in results]
             if "baseline" in trees:
                 row["ratio"] = [n / b for n, b in zip(row["new_steady"], row["base_steady"], strict=True)]
@@ -266,6 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), torch=torch.__version__,
                 started=started, load_before=load_before, load_after=load_after, budgets=budgets, warmup=WARMUP,
                 rounds=args.rounds, baseline_tree=str(args.baseline_tree) if args.baseline_tree else None,
+                config=extras["this tree"], baseline_config=extras["baseline"],
                 limits=limits, profiles=profiles, argv=list(sys.argv[1:] if argv is None else argv), note=args.note)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
@@ -300,7 +333,8 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any], args: argparse.Na
              + f" ({meta['started']}): a whole ACE run "
              f"on HalfCheetah-v5 per (size, P), {meta['warmup']} random warm-up steps then one update per step, causal "
              "refits every 1,000 steps, a soft reset every 500 policy updates, one torch thread per process, every run "
-             "in a fresh process. 'steady': seed-steps/s from the first update on; 'whole': over the whole loop, the "
+             "in a fresh process. 'steady': seed-steps/s after the first update (a compiled run compiles in it); "
+             "'whole': over the whole loop, the "
              "warm-up included. "
              + ("'x baseline': this tree's steady rate over the baseline tree's, measured side by side (alternating "
                 "which runs first), the median over rounds with every round's ratio in brackets. " if base else "")
@@ -310,6 +344,8 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any], args: argparse.Na
              f"CPU: {meta['cpu']}, {meta['cores']} cores, torch {meta['torch']}; load average before "
              f"{meta['load_before'][0]:.2f} / {meta['load_before'][1]:.2f} / {meta['load_before'][2]:.2f} (1 / 5 / 15 min), "
              f"after {meta['load_after'][0]:.2f}. Steps per member: {meta['budgets']}; rounds: {meta['rounds']}."
+             + (f" This tree's runs with {meta['config']}." if meta.get("config") else "")
+             + (f" The baseline's runs with {meta['baseline_config']}." if meta.get("baseline_config") else "")
              + (f" {meta['note']}" if meta.get("note") else ""), ""]
     for size, limit in meta["limits"].items():
         rates = ", ".join(f"P={k}: {v:.0f}" for k, v in limit["rate"].items())

@@ -9,6 +9,8 @@ alternates every round), medians over rounds:
   ``bench_throughput.our_config``), on its default hand-derived gradients
   (``--gradients auto``: :mod:`integrations.common.analytic`);
 * ``today-autograd``: the same agent with ``--gradients autograd`` (``loss.backward()``);
+* ``today-compiled``: the same agent with ``--compile on`` (its closed forms compiled by
+  inductor: :class:`integrations.common.analytic.Forms`);
 * ``standalone-eager``: :class:`StandaloneSAC`, the same update restructured for speed but
   still with ``torch.optim``'s ``step()`` / ``zero_grad()``: Gaussian noise drawn outside the
   losses, causal weights passed as a tensor, the actor and temperature losses differentiated
@@ -37,7 +39,8 @@ the limit update time.
 
 Compile seconds are those of the first calls with an empty inductor cache (a fresh
 ``TORCHINDUCTOR_CACHE_DIR``; ``--warm-cache`` keeps the user's); break-even = compile
-seconds / (fast-eager - compiled seconds per update).
+seconds / (eager - compiled seconds per update), the eager path being ``fast-eager`` for the
+standalone variants and ``today`` for ``today-compiled``.
 
 ``--agent td3`` / ``--agent redq`` time TD3's and REDQ's ``update`` instead (variants
 ``today``, ``today-autograd``, ``baseline`` and, for TD3, SB3's ``TD3.train()``; results in
@@ -113,8 +116,8 @@ AGENTS: dict[str, tuple[str, str, str, dict[str, Any]]] = {
     "redq": ("integrations.redq_ace", "REDQAgent", "REDQConfig", dict(algo="redq", layers=2)),
 }
 #: variants that exist for every agent (the others are SAC's standalone stand-ins)
-ANY_AGENT = ("today", "today-autograd", "sb3")
-VARIANTS = ("today", "today-autograd", "standalone-eager", "fast-eager", "fast-compiled", "fast-compiled-noguards",
+ANY_AGENT = ("today", "today-autograd", "today-compiled", "sb3")
+VARIANTS = ("today", "today-autograd", "today-compiled", "standalone-eager", "fast-eager", "fast-compiled", "fast-compiled-noguards",
             "fast-compiled-target", "sb3")
 COMPILED = {"fast-compiled-target": ("target",), "fast-compiled": ("target", "critic", "actor"),
             "fast-compiled-noguards": ("target", "critic", "actor")}
@@ -230,8 +233,9 @@ def make_agent(data: Transitions, hidden: int, batch: int, seed: int = 0) -> tup
 
 
 def build_agent(agent_name: str, data: Transitions, hidden: int, batch: int, gradients: str,
-                seed: int = 0) -> Callable[[int], float]:
-    """``run(n) -> seconds`` of ``n`` updates of ``--agent``'s agent (this tree, ``--gradients gradients``)."""
+                seed: int = 0, compile: str = "off") -> Callable[[int], float]:
+    """``run(n) -> seconds`` of ``n`` updates of ``--agent``'s agent (this tree, ``--gradients gradients``,
+    ``--compile compile``)."""
     import importlib
 
     import gymnasium as gym
@@ -240,7 +244,7 @@ def build_agent(agent_name: str, data: Transitions, hidden: int, batch: int, gra
     mod = importlib.import_module(module)
     torch.manual_seed(seed)
     cfg = getattr(mod, cfg_name)(env=ENV, hidden=hidden, batch_size=batch, device="cpu", progress=False, seed=seed,
-                                 gradients=gradients, **settings)
+                                 gradients=gradients, compile=compile, **settings)
     space = gym.spaces.Box(-1.0, 1.0, (data.actions.shape[1],), np.float32)
     agent = getattr(mod, cls_name)(data.obs.shape[1], space, cfg, torch.device("cpu"))
     buffer = ReplayBuffer(data.obs.shape[1], data.actions.shape[1], len(data), seed=seed)
@@ -441,6 +445,9 @@ def bench_size(size: str, hidden: int, batch: int, data: Transitions, args: argp
             runners[v] = build_agent(agent_name, data, hidden, batch, "auto")
         elif v == "today-autograd":
             runners[v] = build_agent(agent_name, data, hidden, batch, "autograd")
+        elif v == "today-compiled":
+            runners[v] = build_agent(agent_name, data, hidden, batch, "auto", compile="on")
+            compile_s[v] = runners[v](1)  # the first update compiles
         elif v == "sb3":
             runners[v] = (build_sb3(data, hidden=hidden, batch=batch) if agent_name == "sac"
                           else build_sb3_td3(data, hidden, batch))
@@ -482,10 +489,12 @@ def bench_size(size: str, hidden: int, batch: int, data: Transitions, args: argp
                            "median_ups": med, "paired_ratio_to_today": paired, "update_mflop": flops / 1e6, "matmul_gflops": rate,
                            "limit_ups": 1.0 / limit_s, "matmul_gflops_per_round": rates,
                            "of_limit_paired": of_limit, "compile_s": compile_s}
-    if "fast-eager" in med:
-        t_eager = 1.0 / med["fast-eager"]
-        out["break_even_updates"] = {v: (compile_s[v] / (t_eager - 1.0 / med[v]) if med[v] > med["fast-eager"]
-                                         else None) for v in compile_s}
+    out["break_even_updates"] = {}
+    for v in compile_s:  # against the same path eager
+        ref = "today" if v == "today-compiled" else "fast-eager"
+        if ref in med:
+            out["break_even_updates"][v] = (compile_s[v] / (1.0 / med[ref] - 1.0 / med[v]) if med[v] > med[ref]
+                                            else None)
     agree = [v for v in ("fast-compiled", "fast-compiled-target") if v in standalone]
     if agree:
         out["max_abs_diff_compiled_vs_eager"] = loss_agreement(data, hidden, batch, standalone[agree[0]])
@@ -532,7 +541,7 @@ def write_report(result: dict[str, Any], path: Path) -> str:
             be = s.get("break_even_updates", {})
             lines += ["", "Compile (first calls, " + ("warm" if result["warm_cache"] else "empty") + " inductor cache): "
                       + "; ".join(f"{v} {c:.1f} s, break-even "
-                                  + (f"{be[v]:,.0f} updates" if be.get(v) else "never (not faster than fast-eager)")
+                                  + (f"{be[v]:,.0f} updates" if be.get(v) else "never (not faster than its eager path)")
                                   for v, c in s["compile_s"].items())
                       + ". A variant compiled after another that compiled the same functions reuses its graphs "
                       "(Dynamo caches by code object; new modules' parameters are inputs, not constants), so only "

@@ -277,9 +277,7 @@ class SACBase(DeclaredState, abc.ABC):
             owners |= {"critic_step": SACAgent, "critic_loss": SACAgent}
         self._analytic_check = functools.partial(analytic.unsupported_reason, owners=owners,
                                                  actor_type=SquashedGaussianActor)
-        reason = self._analytic_check(self)
-        #: why this agent's steps take autograd's gradients (None: they take the hand-derived ones)
-        self.analytic_reason: str | None = analytic.decide(cfg.gradients, reason)
+        self.choose_gradients(cfg, self._analytic_check(self))
         self._stacks: tuple[tuple[int, ...], tuple[analytic.Stack, analytic.Stack, analytic.Stack,
                                                    analytic.ActorShape]] | None = None
         #: SAC's own soft target (neither critic_target_value nor target_q overridden): computed in closed form too
@@ -289,11 +287,6 @@ class SACBase(DeclaredState, abc.ABC):
     #: How :meth:`policy_q` reduces the critics (the hand-derived actor gradient follows it);
     #: a subclass that overrides ``policy_q`` declares its own or takes autograd.
     POLICY_Q_REDUCTION: ClassVar[str] = "min"
-
-    @property
-    def analytic(self) -> bool:
-        """Whether the update's steps take the hand-derived gradients (``--gradients``)."""
-        return self.analytic_reason is None
 
     def analytic_ready(self) -> bool:
         """Whether this step takes the closed forms (:func:`integrations.common.analytic.ready`:
@@ -388,7 +381,7 @@ class SACBase(DeclaredState, abc.ABC):
         if self._plain_target and self.analytic_ready():
             a_stack, _, t_stack, a_shape = self.analytic_stacks()
             noise = self.actor.draw_noise((*batch.next_obs.shape[:-1], self.action_dim), batch.next_obs)
-            return analytic.target_value(
+            return self.forms.target_value(
                 a_stack.spec, a_stack.params, a_shape, t_stack.spec, t_stack.params,
                 analytic.CriticShape.of(self.critic_target), batch.next_obs, noise, self.ace.weights, self.alpha,
                 batch.rewards, batch.terminated, self.cfg.gamma)
@@ -427,7 +420,7 @@ class SACBase(DeclaredState, abc.ABC):
         the policy's noise drawn as ``actor.sample`` draws it."""
         a_stack, c_stack, _, a_shape = self.analytic_stacks()
         noise = self.actor.draw_noise((*batch.obs.shape[:-1], self.action_dim), batch.obs)
-        actor_loss, log_prob, grads = analytic.actor_grads(
+        actor_loss, log_prob, grads = self.forms.actor_grads(
             a_stack.spec, a_stack.params, a_shape, c_stack.spec, c_stack.params, analytic.CriticShape.of(self.critic),
             batch.obs, noise, self.ace.weights, self.log_alpha.exp())
         analytic.set_grads(a_stack.params, grads)
@@ -528,7 +521,7 @@ class SACAgent(SACBase):
         if self.analytic_ready():
             stack = self.analytic_stacks()[1]
             with torch.no_grad():
-                q, grads = analytic.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),
+                q, grads = self.forms.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),
                                                  batch.obs, batch.actions, target)
                 analytic.set_grads(stack.params, grads)
                 adam_step(self.critic_opt)

@@ -253,15 +253,8 @@ class TD3Agent(DeclaredState):
             analytic.unsupported_reason, owners={name: TD3Agent for name in ("critic_target_value", "critic_step",
                                                                              "actor_step")},
             actor_type=DeterministicActor, policy_q=False)
-        reason = self._analytic_check(self)
-        #: why this agent's steps take autograd's gradients (None: they take the hand-derived ones)
-        self.analytic_reason: str | None = analytic.decide(cfg.gradients, reason)
+        self.choose_gradients(cfg, self._analytic_check(self))
         self._stacks: tuple[tuple[int, ...], list[analytic.Stack]] | None = None  # analytic_ready() builds them
-
-    @property
-    def analytic(self) -> bool:
-        """Whether the update's steps take the hand-derived gradients (``--gradients``)."""
-        return self.analytic_reason is None
 
     def analytic_ready(self) -> bool:
         """Whether this step takes the closed forms (:func:`integrations.common.analytic.ready`)."""
@@ -382,7 +375,7 @@ class TD3Agent(DeclaredState):
         if self.analytic_ready():
             _, actor_t, _, critic_t = self.analytic_stacks()
             a = self.actor
-            return analytic.td3_target_value(
+            return self.forms.td3_target_value(
                 actor_t.spec, actor_t.params, critic_t.spec, critic_t.params, analytic.CriticShape.of(self.critic_target),
                 batch.next_obs, noise, a.action_scale, a.action_bias, a.action_low, a.action_high, batch.rewards,
                 batch.terminated, self.cfg.gamma)
@@ -399,7 +392,7 @@ class TD3Agent(DeclaredState):
         if analytic_path:  # the loss's gradient in closed form (integrations.common.analytic.critic_grads)
             stack = self.analytic_stacks()[2]
             with torch.no_grad():
-                q, grads = analytic.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),
+                q, grads = self.forms.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),
                                                  batch.obs, batch.actions, target, coefficient=1.0)
             analytic.set_grads(stack.params, grads)
             adam_step(self.critic_opt)
@@ -422,7 +415,7 @@ class TD3Agent(DeclaredState):
         if self.analytic_ready():
             actor_s, _, critic_s, _ = self.analytic_stacks()
             with torch.no_grad():
-                loss, grads = analytic.td3_actor_grads(
+                loss, grads = self.forms.td3_actor_grads(
                     actor_s.spec, actor_s.params, critic_s.spec, critic_s.params, analytic.CriticShape.of(self.critic),
                     batch.obs, self.actor.action_scale, self.actor.action_bias)
             analytic.set_grads(actor_s.params, grads)

@@ -26,6 +26,7 @@ reset). :data:`LOGGED_KEYS` lists them.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple
@@ -36,7 +37,8 @@ import torch
 from ace_plug import ACESettings
 from ace_plug.dormancy import ResetEvent
 from ace_plug.settings import RESET_INITS, preset_values
-from integrations.common.analytic import GRADIENTS
+from integrations.common import analytic
+from integrations.common.analytic import AUTO_COMPILE_UPDATES, COMPILE, GRADIENTS
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.config import Derived, flag
 
@@ -87,14 +89,21 @@ class RefitFlags:
 
 @dataclass
 class GradientFlags:
-    """``--gradients``: the update's gradients in closed form or by autograd
-    (:mod:`integrations.common.analytic`)."""
+    """``--gradients``: the update's gradients in closed form or by autograd; ``--compile``:
+    the closed forms compiled by ``torch.compile`` (:mod:`integrations.common.analytic`)."""
 
     gradients: str = flag(
         "auto", "gradients of the critic and actor steps: auto (hand-derived closed forms where the agent and its "
                 "networks allow it, else autograd), analytic (hand-derived, or an error saying why not) or autograd "
                 "(loss.backward()); the same numbers up to float rounding, see integrations.common.analytic",
         choices=GRADIENTS,
+    )
+    compile: str = flag(
+        "off", "torch.compile the closed-form update (inductor, about 20 s once per process; the same "
+               "numbers up to float rounding): off, on, or auto (on for runs of at least "
+               f"{AUTO_COMPILE_UPDATES:,} updates); a failed compile warns once and runs eagerly; nothing is "
+               "compiled when the update takes autograd",
+        choices=COMPILE,
     )
 
 
@@ -242,6 +251,29 @@ class DeclaredState:
     COUNTERS: ClassVar[tuple[str, ...]] = ()
     RNGS: ClassVar[tuple[str, ...]] = ()
     ace: Any
+    #: Why the update's steps take autograd's gradients (None: the closed forms of
+    #: :mod:`integrations.common.analytic`); :meth:`choose_gradients` sets it.
+    analytic_reason: str | None = "its update has no closed-form gradients"
+    #: The closed forms the update calls (:class:`integrations.common.analytic.Forms`,
+    #: compiled with ``--compile``); :meth:`choose_gradients` sets them.
+    forms: analytic.Forms = analytic.Forms(compiled=False)
+
+    @property
+    def analytic(self) -> bool:
+        """Whether the update's steps take the hand-derived gradients (``--gradients``)."""
+        return self.analytic_reason is None
+
+    def choose_gradients(self, cfg: Any, reason: str | None) -> None:
+        """Settle ``--gradients`` (:func:`~integrations.common.analytic.decide` of ``reason``,
+        why the closed forms do not apply, or None) and ``--compile``
+        (:func:`~integrations.common.analytic.decide_compile`: a warning when it asked for
+        compiling and the update takes autograd)."""
+        self.analytic_reason = analytic.decide(cfg.gradients, reason)
+        updates = int(getattr(cfg, "total_steps", 0)) * int(getattr(cfg, "updates_per_step", 1))
+        compiled, note = analytic.decide_compile(getattr(cfg, "compile", "off"), self.analytic_reason, updates)
+        if note is not None:
+            warnings.warn(f"{type(self).__name__}: {note}", RuntimeWarning, stacklevel=3)
+        self.forms = analytic.Forms(compiled=compiled)
 
     def state_dict(self) -> dict[str, Any]:
         """Every declared network, optimiser, scalar, counter and random stream, and ACE's state."""
@@ -301,7 +333,8 @@ class DeclaredState:
         own random streams: TD3's smoothing noise, REDQ's target subsets). Default nothing."""
         return None
 
-    def act_members(self, obs: torch.Tensor, members: Sequence[Any], deterministic: bool = False) -> np.ndarray:
+    def act_members(self, obs: torch.Tensor, members: Sequence[Any],
+                    deterministic: bool = False) -> np.ndarray[Any, Any]:
         """On a population's fused agent: every member's action for its observation (``obs``
         ``(P, obs_dim)``) in one batched pass, member ``k``'s exploration noise drawn as a
         ``P = 1`` run of member ``k`` draws it; the deterministic policy when ``deterministic``

@@ -65,6 +65,7 @@ __all__ = [
     "ACTIVATIONS", "GRADIENTS", "Spec", "Stack", "stack_of", "mlp_forward", "mlp_backward", "critic_grads",
     "actor_grads", "target_value", "policy_action", "definer", "deterministic_action", "td3_target_value",
     "td3_actor_grads", "decide", "set_grads", "ready", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
+    "COMPILE", "AUTO_COMPILE_UPDATES", "COMPILED_FORMS", "Forms", "decide_compile",
 ]
 
 #: ``--gradients``: ``auto`` (hand-derived where :func:`unsupported_reason` allows it,
@@ -592,3 +593,81 @@ def td3_actor_grads(spec: Spec, params: Sequence[torch.Tensor], critic_spec: Spe
     dz = critic_shape.input_grad(dx, batch) * (action_scale * (1.0 - t * t))
     grads, _ = mlp_backward(spec, params, tape, dz, weight_grads=True, input_grad=False)
     return -q1.mean(dim=-1), grads
+
+
+# ----------------------------------------------------------------------------- --compile
+
+#: ``--compile``: ``off`` (the closed forms run eagerly), ``on`` (``torch.compile`` them;
+#: one warning and eager on any failure), ``auto`` (on for runs of at least
+#: :data:`AUTO_COMPILE_UPDATES` updates, where the compile time is paid back).
+COMPILE: tuple[str, ...] = ("off", "on", "auto")
+
+#: ``--compile auto`` compiles runs of at least this many updates: compiling takes ~20 s
+#: once per process and saved ~0.5-1 ms per 64x2 update where it helped
+#: (``benchmarks/results/update_speed.md``), so it pays back after ~20,000-40,000 updates.
+AUTO_COMPILE_UPDATES = 100_000
+
+#: The closed forms of an update that ``--compile`` compiles: pure functions of tensors
+#: (parameters, the batch, the policy noise drawn outside, ACE's weights) without in-place
+#: writes, so inductor takes each as one graph (``fullgraph=True``) and the random
+#: streams are consumed as the eager path consumes them. ``set_grads`` and Adam's fused
+#: step stay outside. Acting (:func:`policy_action`) stays eager: compiled, one action took
+#: 200 us against 125 us eagerly (the compiled call's own overhead).
+COMPILED_FORMS: tuple[str, ...] = ("target_value", "critic_grads", "actor_grads", "td3_target_value",
+                                   "td3_actor_grads")
+
+
+class Forms:
+    """The closed forms an agent calls (``agent.forms.critic_grads(...)``): this module's
+    functions themselves, or with ``compiled=True`` each behind
+    :func:`integrations.common.fast.compile_or_eager` (static shapes, ``fullgraph``), all in
+    one :class:`~integrations.common.fast.CompileGroup`: the first failure (no C++
+    compiler, an inductor error) sends every one of them eager with one warning.
+
+    Example:
+        >>> forms = Forms(compiled=False)
+        >>> forms.critic_grads is critic_grads, forms.compiled
+        (True, False)
+    """
+
+    target_value: Callable[..., Any]
+    critic_grads: Callable[..., Any]
+    actor_grads: Callable[..., Any]
+    td3_target_value: Callable[..., Any]
+    td3_actor_grads: Callable[..., Any]
+
+    def __init__(self, compiled: bool, *, backend: str = "inductor", mode: str | None = None) -> None:
+        from integrations.common import fast
+
+        self.group = fast.CompileGroup("the closed-form update (--compile)") if compiled else None
+        for name in COMPILED_FORMS:
+            fn = globals()[name]
+            setattr(self, name, fast.compile_or_eager(fn, name=name, backend=backend, mode=mode, group=self.group)
+                    if compiled else fn)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the calls go to compiled functions (asked for, and nothing failed)."""
+        return self.group is not None and self.group.is_compiled
+
+
+def decide_compile(choice: str, analytic_reason: str | None, updates: int) -> tuple[bool, str | None]:
+    """Whether ``--compile choice`` compiles an agent's closed forms, and a note when it
+    asked for compiling and gets none (the update takes autograd: nothing of it is
+    compiled). ``updates``: the run's planned updates (``auto`` compiles from
+    :data:`AUTO_COMPILE_UPDATES`).
+
+    Example:
+        >>> decide_compile("on", None, 10), decide_compile("auto", None, 10), decide_compile("auto", None, 10**6)
+        ((True, None), (False, None), (True, None))
+        >>> decide_compile("on", "--precision bf16", 10)[1]
+        '--compile on: nothing compiled, the update takes autograd (--precision bf16)'
+    """
+    if choice not in COMPILE:
+        raise ValueError(f"--compile must be one of {', '.join(COMPILE)}, got {choice!r}")
+    if choice == "off" or (choice == "auto" and updates < AUTO_COMPILE_UPDATES):
+        return False, None
+    if analytic_reason is not None:
+        note = f"--compile {choice}: nothing compiled, the update takes autograd ({analytic_reason})"
+        return False, note if choice == "on" else None
+    return True, None

@@ -40,7 +40,7 @@ from ace_plug.entropy import causal_log_prob
 from integrations.common.networks import SquashedGaussianActor
 
 __all__ = [
-    "FusedAdamStep", "fused_adam_", "HAS_FUSED_ADAM", "zero_grad_", "adam_step", "clear_grads", "compile_or_eager", "CompiledOrEager", "polyak_", "matmul_rate", "update_flops", "mlp_flops",
+    "FusedAdamStep", "fused_adam_", "HAS_FUSED_ADAM", "zero_grad_", "adam_step", "clear_grads", "compile_or_eager", "CompiledOrEager", "CompileGroup", "polyak_", "matmul_rate", "update_flops", "mlp_flops",
     "sac_target_value", "sac_critic_loss", "sac_actor_loss", "COMPILE_MODES",
 ]
 
@@ -222,11 +222,14 @@ class CompiledOrEager:
 
     def __init__(self, fn: Callable[..., Any], *, enabled: bool = True, name: str | None = None,
                  mode: str | None = None, dynamic: bool | None = False, fullgraph: bool = True,
-                 backend: str = "inductor") -> None:
+                 backend: str = "inductor", group: CompileGroup | None = None) -> None:
         if mode not in COMPILE_MODES:
             raise ValueError(f"unknown torch.compile mode {mode!r}; choose one of {COMPILE_MODES}")
         self.fn = fn
         self.name = name or getattr(fn, "__qualname__", repr(fn))
+        self.group = group
+        if group is not None:
+            group.members.append(self)
         self.failure: BaseException | None = None
         self.first_call_seconds: float | None = None
         self._calls = 0
@@ -245,7 +248,15 @@ class CompiledOrEager:
 
     def _fall_back(self, exc: BaseException) -> None:
         self.failure, self.compiled = exc, None
-        warnings.warn(f"torch.compile of {self.name} failed ({type(exc).__name__}: {str(exc).strip()[:300]}); "
+        group = self.group
+        if group is not None:  # one failure turns the whole group eager, with one warning
+            if group.failure is not None:
+                return
+            group.failure = exc
+            for member in group.members:
+                member.compiled = None
+        what = f"{group.name} ({self.name})" if group is not None else self.name
+        warnings.warn(f"torch.compile of {what} failed ({type(exc).__name__}: {str(exc).strip()[:300]}); "
                       "running it eagerly (same numbers, slower)", RuntimeWarning, stacklevel=3)
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
@@ -264,9 +275,26 @@ class CompiledOrEager:
         return out
 
 
+class CompileGroup:
+    """Functions compiled together (:class:`CompiledOrEager` ``group=``): the first failure
+    of any of them sends all of them eager, with one warning naming the group (a run's
+    update is then entirely eager, not part compiled)."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.members: list[CompiledOrEager] = []
+        self.failure: BaseException | None = None
+
+    @property
+    def is_compiled(self) -> bool:
+        """Whether the group's calls go to compiled functions (none failed; at least one enabled)."""
+        return self.failure is None and any(m.is_compiled for m in self.members)
+
+
 def compile_or_eager(fn: Callable[..., Any], *, enabled: bool = True, name: str | None = None,
                      mode: str | None = None, dynamic: bool | None = False,
-                     fullgraph: bool = True, backend: str = "inductor") -> CompiledOrEager:
+                     fullgraph: bool = True, backend: str = "inductor",
+                     group: CompileGroup | None = None) -> CompiledOrEager:
     """``torch.compile(fn, mode=mode, dynamic=dynamic, fullgraph=fullgraph, backend=backend)`` that never crashes a
     run: if compiling or the first (compiling) call raises, it warns once and runs ``fn``
     eagerly from then on. ``enabled=False`` is the eager function behind the same interface.
@@ -281,7 +309,7 @@ def compile_or_eager(fn: Callable[..., Any], *, enabled: bool = True, name: str 
         (tensor([3., 3.]), False)
     """
     return CompiledOrEager(fn, enabled=enabled, name=name, mode=mode, dynamic=dynamic, fullgraph=fullgraph,
-                           backend=backend)
+                           backend=backend, group=group)
 
 
 @torch.no_grad()

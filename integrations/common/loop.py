@@ -78,6 +78,7 @@ RESUME_MAY_DIFFER: frozenset[str] = frozenset({
     "total_steps", "resume", "resume_override", "progress", "device", "threads", "eval_every", "checkpoint_every",
     "causal_sync",  # when background fits land, not what is fitted
     "gradients",  # how the gradients are computed (closed forms or autograd: the same up to rounding), not what
+    "compile",  # whether the closed forms run compiled (the same up to rounding)
     "log_every", "out", "eval_episodes", "eval_every_episodes", "eval_on",
     "wandb", "wandb_project", "wandb_mode",  # an extra log sink (integrations.common.runlog.WandbSink)
 })
