@@ -48,6 +48,7 @@ sys.path.insert(0, str(ROOT))
 
 from integrations.common import loop  # noqa: E402
 from integrations.common.population import Population, member_configs  # noqa: E402
+from integrations.common.precision import cpu_model  # noqa: E402
 from integrations.sac_ace import SACAgent, SACConfig, build_run  # noqa: E402
 
 
@@ -161,7 +162,7 @@ def main() -> None:
     load_after = os.getloadavg()
     result = {"rows": rows, "estimate": estimate, "env_step_us": env_step * 1e6, "episodes": args.episodes,
               "rounds": args.rounds, "hidden": args.hidden, "load_before": load_before, "load_after": load_after,
-              "machine": platform.processor() or platform.machine(), "cpu": _cpu(), "torch": torch.__version__,
+              "machine": platform.processor() or platform.machine(), "cpu": cpu_model(), "torch": torch.__version__,
               "date": time.strftime("%Y-%m-%d %H:%M")}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps(result, indent=1))
@@ -174,16 +175,6 @@ def _p8_rate(data: dict[str, Any]) -> float | None:
     rates = [x for r in data.get("rows", []) if r.get("P") == 8 and r.get("size") == "64x2/128"
              for x in r.get("new_steady", [])]
     return statistics.median(rates) if rates else None
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def _markdown(r: dict[str, Any]) -> str:

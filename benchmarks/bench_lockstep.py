@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -39,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 from integrations.common import loop  # noqa: E402
 from integrations.common import population as popmod  # noqa: E402
 from integrations.common.buffer import ReplayBuffer  # noqa: E402
+from integrations.common.precision import cpu_model  # noqa: E402
 from integrations.sac_ace import SACConfig, train  # noqa: E402
 
 #: the parts, in the table's order: what each wraps
@@ -138,22 +138,12 @@ def main() -> None:
         print(f"P={p}: {rows[-1]['lockstep_s'] * 1e3:.2f} ms per lockstep, "
               + ", ".join(f"{k} {v * 1e3:.2f}" for k, v in rows[-1]["parts_s"].items()), flush=True)
     result = {"rows": rows, "hidden": args.hidden, "batch": args.batch, "steps": args.steps, "warmup": args.warmup,
-              "load_before": load_before, "load_after": os.getloadavg(), "cpu": _cpu(), "torch": torch.__version__,
+              "load_before": load_before, "load_after": os.getloadavg(), "cpu": cpu_model(), "torch": torch.__version__,
               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps(result, indent=1))
     args.out.with_suffix(".md").write_text(markdown(result))
     print(markdown(result))
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def markdown(r: dict[str, Any]) -> str:

@@ -298,14 +298,9 @@ def bench_ace_overhead(args: argparse.Namespace, threads: int, workdir: Path) ->
 def machine_info() -> dict[str, Any]:
     import stable_baselines3
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    from integrations.common.precision import cpu_model
+
+    cpu = cpu_model()
     return {
         "cpu": cpu, "cpu_count": os.cpu_count(), "python": platform.python_version(), "torch": torch.__version__,
         "stable_baselines3": stable_baselines3.__version__, "numpy": np.__version__,
