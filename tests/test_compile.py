@@ -111,3 +111,20 @@ def test_a_run_resumes_across_the_compile_settings(tmp_path) -> None:
                            strict=True):
             torch.testing.assert_close(p, q, rtol=0, atol=1e-5)
             torch.testing.assert_close(p, r, rtol=0, atol=1e-4)
+
+
+def test_a_compiled_population_follows_the_eager_one(tmp_path) -> None:
+    """``--population 2 --compile on``: the fused agent's closed forms compile on the
+    population's shapes, and every member follows the eager population's within rounding."""
+    from tests.test_population import TINY
+
+    base = dict(TINY, algo="ace", total_steps=200, seed=2, population=2, hidden=16, batch_size=24)
+    compiled = train_sac(SACConfig(**base, compile="on", out=str(tmp_path / "c")))["population"]
+    eager = train_sac(SACConfig(**base, out=str(tmp_path / "e")))["population"]
+    assert compiled.fused.forms.compiled and not eager.fused.forms.compiled
+    for k in range(2):
+        a, b = compiled.members[k], eager.members[k]
+        assert a.updates == b.updates == 100
+        for net in ("actor", "critic", "critic_target"):
+            for p, q in zip(getattr(a, net).parameters(), getattr(b, net).parameters(), strict=True):
+                torch.testing.assert_close(p, q, rtol=0, atol=1e-5)
