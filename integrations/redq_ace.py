@@ -176,17 +176,20 @@ class REDQAgent(SACAgent):
         self.last_subset = torch.randperm(self.cfg.critics, generator=self.subset_rng)[: self.cfg.target_critics]
         return self.last_subset
 
-    def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """REDQ (2): ``min_{i in M} Qbar_i(s, a)``, ``M`` a fresh random subset of the targets.
-
-        In a population (``(P, B, .)`` inputs) each member draws its subset from its own
-        generator, as its ``P = 1`` run does, and only each member's ``M`` are evaluated:
-        ``(P, B)``."""
+    def target_members(self) -> torch.Tensor:
+        """A fresh random subset ``M`` of the target critics (:meth:`target_subset`), ``(M,)``;
+        in a population each member's own from its own generator, as its ``P = 1`` run draws
+        it: ``(P, M)``. The closed-form target (:func:`integrations.common.analytic.target_value`)
+        and :meth:`target_q` both take it."""
         if self.subset_members is None:
-            idx = self.target_subset().to(self.device)
-            return self.critic_target(obs, action, members=idx).min(dim=0).values  # only the M drawn are evaluated
-        idx = torch.stack([m.target_subset() for m in self.subset_members]).to(self.device)  # (P, M)
-        return self.critic_target(obs, action, members=idx).min(dim=1).values
+            return self.target_subset().to(self.device)
+        return torch.stack([m.target_subset() for m in self.subset_members]).to(self.device)
+
+    def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """REDQ (2): ``min_{i in M} Qbar_i(s, a)``, ``M`` a fresh random subset of the targets
+        (:meth:`target_members`); only the ``M`` drawn are evaluated. ``(B,)``, or ``(P, B)``
+        for a population's ``(P, B, .)`` inputs."""
+        return self.critic_target(obs, action, members=self.target_members()).min(dim=-2).values
 
     POLICY_Q_REDUCTION: ClassVar[str] = "mean"  # the hand-derived actor gradient of policy_q below
 

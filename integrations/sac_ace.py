@@ -280,9 +280,11 @@ class SACBase(DeclaredState, abc.ABC):
         self.choose_gradients(cfg, self._analytic_check(self))
         self._stacks: tuple[tuple[int, ...], tuple[analytic.Stack, analytic.Stack, analytic.Stack,
                                                    analytic.ActorShape]] | None = None
-        #: SAC's own soft target (neither critic_target_value nor target_q overridden): computed in closed form too
-        self._plain_target = all(analytic.definer(type(self), name) is SACBase
-                                 for name in ("critic_target_value", "target_q"))
+        #: SAC's own soft target (critic_target_value not overridden, and target_q either not or together with
+        #: target_members, which says which target critics it takes the min over): computed in closed form too
+        cls = type(self)
+        self._plain_target = (analytic.definer(cls, "critic_target_value") is SACBase
+                              and analytic.definer(cls, "target_q") in (SACBase, analytic.definer(cls, "target_members")))
 
     #: How :meth:`policy_q` reduces the critics (the hand-derived actor gradient follows it);
     #: a subclass that overrides ``policy_q`` declares its own or takes autograd.
@@ -370,6 +372,12 @@ class SACBase(DeclaredState, abc.ABC):
         (``(P, B)`` in a population, whose critics return ``(P, E, B)``)."""
         return self.critic_target(obs, action).min(dim=-2).values
 
+    def target_members(self) -> torch.Tensor | None:
+        """Which target critics :meth:`target_q` takes the min over, as the critic's
+        ``members=`` (None: all of them). A subclass whose ``target_q`` takes a subset
+        (REDQ) overrides both, and the closed-form target then takes the same subset."""
+        return None
+
     def policy_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The value the policy maximises: ``min_j Q_j(s, a)`` over the online critics."""
         return self.critic(obs, action).min(dim=-2).values
@@ -384,7 +392,7 @@ class SACBase(DeclaredState, abc.ABC):
             return self.forms.target_value(
                 a_stack.spec, a_stack.params, a_shape, t_stack.spec, t_stack.params,
                 analytic.CriticShape.of(self.critic_target), batch.next_obs, noise, self.ace.weights, self.alpha,
-                batch.rewards, batch.terminated, self.cfg.gamma)
+                batch.rewards, batch.terminated, self.cfg.gamma, members=self.target_members())
         with self.amp():  # --precision bf16: the forward passes; y itself is float32
             nxt = self.actor.sample(batch.next_obs)
             q_next = self.target_q(batch.next_obs, nxt.action)

@@ -127,15 +127,27 @@ def test_soft_target_equals_the_agents() -> None:
     assert y_f.shape == (BATCH,)
 
 
-def test_redq_mean_policy_value_and_its_own_target() -> None:
-    """REDQ: the actor's gradient through the mean of all N critics; its subset target stays its own."""
+def test_redq_mean_policy_value_and_its_subset_target() -> None:
+    """REDQ: the actor's gradient through the mean of all N critics; its target the min over
+    a random subset of M target critics in closed form too (``target_members``), the same
+    subsets drawn from the same generator as the module path draws them."""
     from integrations.common.precision import default_dtype
     from integrations.redq_ace import REDQAgent, REDQConfig
 
     with default_dtype("fp64"):
         pair = _pair(REDQAgent, REDQConfig, algo="ace-redq", critics=4, target_critics=2, utd_ratio=2, precision="fp64")
-        assert pair[0][0].analytic and not pair[0][0]._plain_target
+        assert pair[0][0].analytic and pair[0][0]._plain_target
         _assert_same_update(pair, updates=3, grad_tol=1e-9, param_tol=1e-9)
+        (fast, _), (ref, _) = pair
+        assert torch.equal(fast.subset_rng.get_state(), ref.subset_rng.get_state())
+        assert torch.equal(fast.last_subset, ref.last_subset)
+
+        class OwnTarget(REDQAgent):  # a target_q of its own without target_members: the module path
+            def target_q(self, obs, action):
+                return super().target_q(obs, action) * 1.0
+
+        (own, _), _ = _pair(OwnTarget, REDQConfig, algo="ace-redq", critics=4, target_critics=2, precision="fp64")
+        assert own.analytic and not own._plain_target
 
 
 #: the population tests' tiny ACE run (causal refits every 100 steps, a soft reset every 50 policy updates), P = 3
@@ -168,6 +180,19 @@ def test_population_equals_autograd(tmp_path) -> None:
     for m_f, m_r in pairs:
         assert [e.eta for e in m_f.ace.ace_reset.history] == pytest.approx(
             [e.eta for e in m_r.ace.ace_reset.history], abs=1e-4)
+
+
+def test_redq_population_equals_autograd(tmp_path) -> None:
+    """A P = 3 REDQ population (N = 4 critics, each member's random target subsets of M = 2
+    from its own generator, G = 2) on the closed forms follows the autograd population, and
+    the members drew the same subsets."""
+    from integrations.redq_ace import REDQConfig
+    from integrations.redq_ace import train as train_redq
+
+    cfg = REDQConfig(algo="ace-redq", critics=4, target_critics=2, utd_ratio=2, **POPULATION)
+    pairs = _assert_populations_agree(train_redq, cfg, ("actor", "critic", "critic_target"), tmp_path)
+    for m_f, m_r in pairs:
+        assert torch.equal(m_f.subset_rng.get_state(), m_r.subset_rng.get_state())
 
 
 def test_where_it_does_not_apply() -> None:

@@ -378,11 +378,20 @@ def _weights(weights: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 def target_value(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, critic_spec: Spec,
                  target_params: Sequence[torch.Tensor], critic_shape: CriticShape, next_obs: torch.Tensor,
                  noise: torch.Tensor, weights: torch.Tensor, alpha: torch.Tensor, rewards: torch.Tensor,
-                 terminated: torch.Tensor, gamma: float) -> torch.Tensor:
+                 terminated: torch.Tensor, gamma: float, members: torch.Tensor | None = None) -> torch.Tensor:
     """SAC's soft target ``y = r + gamma (1 - d) (min_j Qbar_j(s', a') - alpha logp_w(a'|s'))``,
     ``a' ~ pi(s')`` (SAC Eq. 3 with ACE's weighted log-prob, Eq. 3 of the ACE paper), as
     ``SACBase.critic_target_value`` computes it, from the networks' parameters (the target
-    critics' in ``target_params``); ``noise`` the policy's draw for ``s'``."""
+    critics' in ``target_params``); ``noise`` the policy's draw for ``s'``.
+
+    ``members``: the min over only these target critics, as ``EnsembleCritic``'s
+    ``members=`` takes them (``(M,)``, a population's ``(P, M)`` of each agent's own indices):
+    REDQ's random subset (Chen et al. 2021, Eq. 2), only those critics evaluated."""
+    if members is not None:
+        p, e = critic_shape.population, critic_shape.ensemble_size
+        flat = members if p == 1 else (members + e * torch.arange(p, device=members.device).unsqueeze(1)).reshape(-1)
+        target_params = [t.index_select(0, flat) for t in target_params]
+        critic_shape = CriticShape(members.shape[-1], p)
     _, _, mean, _, log_std = _policy_head(spec, params, shape, next_obs)
     _, _, action, log_prob = _sample(shape, mean, log_std, noise, _weights(weights, mean))
     out, _ = mlp_forward(critic_spec, target_params, critic_shape.input(next_obs, action))
