@@ -431,8 +431,7 @@ class SACBase(DeclaredState, abc.ABC):
         actor_loss, log_prob, grads = self.forms.actor_grads(
             a_stack.spec, a_stack.params, a_shape, c_stack.spec, c_stack.params, analytic.CriticShape.of(self.critic),
             batch.obs, noise, self.ace.weights, self.log_alpha.exp())
-        analytic.set_grads(a_stack.params, grads)
-        adam_step(self.actor_opt)
+        analytic.apply_grads(a_stack.params, grads, self.actor_opt)
         return log_prob, {"actor_loss": actor_loss, "log_prob": log_prob.mean(dim=-1)}
 
     def temperature_step(self, log_prob: torch.Tensor) -> dict[str, Any]:
@@ -531,8 +530,7 @@ class SACAgent(SACBase):
             with torch.no_grad():
                 q, grads = self.forms.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),
                                                  batch.obs, batch.actions, target)
-                analytic.set_grads(stack.params, grads)
-                adam_step(self.critic_opt)
+                analytic.apply_grads(stack.params, grads, self.critic_opt)
                 return self.critic_loss(batch, q, target)[1]
         with self.amp():  # --precision bf16: the forward pass; q comes out float32
             q = self.critic(batch.obs, batch.actions)  # (critics, B)

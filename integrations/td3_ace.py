@@ -394,8 +394,7 @@ class TD3Agent(DeclaredState):
             with torch.no_grad():
                 q, grads = self.forms.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),
                                                  batch.obs, batch.actions, target, coefficient=1.0)
-            analytic.set_grads(stack.params, grads)
-            adam_step(self.critic_opt)
+            analytic.apply_grads(stack.params, grads, self.critic_opt)
         else:
             with self.amp():
                 q = self.critic(batch.obs, batch.actions)  # (2, B); (P, 2, B) in a population
@@ -418,8 +417,7 @@ class TD3Agent(DeclaredState):
                 loss, grads = self.forms.td3_actor_grads(
                     actor_s.spec, actor_s.params, critic_s.spec, critic_s.params, analytic.CriticShape.of(self.critic),
                     batch.obs, self.actor.action_scale, self.actor.action_bias)
-            analytic.set_grads(actor_s.params, grads)
-            adam_step(self.actor_opt)
+            analytic.apply_grads(actor_s.params, grads, self.actor_opt)
             return {"actor_loss": loss}
         with self.amp(), frozen(self.critic):  # gradients to the action only, not to the critic's weights
             action = self.actor(batch.obs)

@@ -57,6 +57,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from integrations.common import fast
 from integrations.common.networks import EnsembleCritic, EnsembleLinear, SquashedGaussianActor
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -64,7 +65,7 @@ _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 __all__ = [
     "ACTIVATIONS", "GRADIENTS", "Spec", "Stack", "stack_of", "mlp_forward", "mlp_backward", "critic_grads",
     "actor_grads", "target_value", "policy_action", "definer", "deterministic_action", "td3_target_value",
-    "td3_actor_grads", "decide", "set_grads", "ready", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
+    "td3_actor_grads", "decide", "set_grads", "apply_grads", "ready", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
     "COMPILE", "AUTO_COMPILE_UPDATES", "COMPILED_FORMS", "Forms", "decide_compile",
 ]
 
@@ -515,6 +516,13 @@ def set_grads(params: Sequence[torch.Tensor], grads: Sequence[torch.Tensor]) -> 
         p.grad = g
 
 
+def apply_grads(params: Sequence[torch.Tensor], grads: Sequence[torch.Tensor], optimizer: torch.optim.Optimizer) -> None:
+    """:func:`set_grads`, then one step of ``optimizer`` (:func:`integrations.common.fast.adam_step`):
+    what ``clear_grads``, ``loss.backward()`` and the step do on the autograd path."""
+    set_grads(params, grads)
+    fast.adam_step(optimizer)
+
+
 def ready(agent: Any, nets: Sequence[nn.Module], build: Callable[[], Any], check: Callable[[Any], str | None]) -> bool:
     """Whether ``agent``'s next step takes the closed forms: its ``analytic_reason`` is None and
     ``agent._stacks`` holds ``build()`` of the current ``nets``. Networks replaced since the
@@ -646,8 +654,6 @@ class Forms:
     td3_actor_grads: Callable[..., Any]
 
     def __init__(self, compiled: bool, *, backend: str = "inductor", mode: str | None = None) -> None:
-        from integrations.common import fast
-
         self.group = fast.CompileGroup("the closed-form update (--compile)") if compiled else None
         for name in COMPILED_FORMS:
             fn = globals()[name]
