@@ -44,7 +44,8 @@ standalone variants and ``today`` for ``today-compiled``.
 
 ``--agent td3`` / ``--agent redq`` time TD3's and REDQ's ``update`` instead (variants
 ``today``, ``today-autograd``, ``baseline`` and, for TD3, SB3's ``TD3.train()``; results in
-``update_speed_td3`` / ``update_speed_redq``), with their own FLOP counts (:func:`agent_flops`).
+``update_speed_td3`` / ``update_speed_redq``; ``--agent bac`` likewise, ``update_speed_bac``), with their
+own FLOP counts (:func:`agent_flops`).
 
 ``--baseline-tree PATH`` adds a ``baseline`` variant: ``SACAgent.update`` of another
 checkout (e.g. ``git worktree add /tmp/old <commit>``) in a child process that runs in
@@ -114,6 +115,7 @@ AGENTS: dict[str, tuple[str, str, str, dict[str, Any]]] = {
         algo="td3", layers=2, lr=3e-4, gamma=0.99, polyak=0.005, policy_delay=2, target_noise=0.2,
         target_noise_clip=0.5)),
     "redq": ("integrations.redq_ace", "REDQAgent", "REDQConfig", dict(algo="redq", layers=2)),
+    "bac": ("integrations.bac_ace", "BACAgent", "BACConfig", dict(algo="bac", layers=2)),
 }
 #: variants that exist for every agent (the others are SAC's standalone stand-ins)
 ANY_AGENT = ("today", "today-autograd", "today-compiled", "sb3")
@@ -279,6 +281,13 @@ def agent_flops(agent_name: str, hidden: int, batch: int, obs_dim: int = 17, act
     critics with 2 target critics each, then one actor step through all 10."""
     if agent_name == "sac":
         return float(fast.update_flops(obs_dim, action_dim, hidden, 2, batch))
+    if agent_name == "bac":  # SAC's update, V's step, V(s') and the two target critics on the data's actions
+        v_dims = [obs_dim, hidden, hidden, 1]
+        return float(fast.update_flops(obs_dim, action_dim, hidden, 2, batch)
+                     + fast.mlp_flops(v_dims, batch, weight_grad=True, input_grad=False)
+                     + fast.mlp_flops(v_dims, batch, weight_grad=False, input_grad=False, backward=False)
+                     + fast.mlp_flops([obs_dim + action_dim, hidden, hidden, 1], batch, weight_grad=False,
+                                      input_grad=False, members=2, backward=False))
     actor_out = action_dim if agent_name == "td3" else 2 * action_dim
     actor_dims = [obs_dim, hidden, hidden, actor_out]
     critic_dims = [obs_dim + action_dim, hidden, hidden, 1]
@@ -564,8 +573,9 @@ def write_report(result: dict[str, Any], path: Path) -> str:
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--agent", default="sac", choices=list(AGENTS), help="whose update: SAC (all variants), TD3 or "
-                                                                         "REDQ (today, today-autograd, sb3: TD3 only)")
+    p.add_argument("--agent", default="sac", choices=list(AGENTS), help="whose update: SAC (all variants), TD3, "
+                                                                         "REDQ or BAC (today, today-autograd, "
+                                                                         "today-compiled; sb3: TD3 only)")
     p.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES), help="network/batch sizes")
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     p.add_argument("--rounds", type=int, default=15, help="interleaved rounds per size")

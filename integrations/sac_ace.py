@@ -280,11 +280,10 @@ class SACBase(DeclaredState, abc.ABC):
         self.choose_gradients(cfg, self._analytic_check(self))
         self._stacks: tuple[tuple[int, ...], tuple[analytic.Stack, analytic.Stack, analytic.Stack,
                                                    analytic.ActorShape]] | None = None
-        #: SAC's own soft target (critic_target_value not overridden, and target_q either not or together with
-        #: target_members, which says which target critics it takes the min over): computed in closed form too
+        #: SAC's soft target (this class's critic_target_value, also where a subclass's calls it) in closed form too
+        #: when target_q is SAC's, or overridden together with target_members (which target critics it takes)
         cls = type(self)
-        self._plain_target = (analytic.definer(cls, "critic_target_value") is SACBase
-                              and analytic.definer(cls, "target_q") in (SACBase, analytic.definer(cls, "target_members")))
+        self._plain_target = analytic.definer(cls, "target_q") in (SACBase, analytic.definer(cls, "target_members"))
 
     #: How :meth:`policy_q` reduces the critics (the hand-derived actor gradient follows it);
     #: a subclass that overrides ``policy_q`` declares its own or takes autograd.

@@ -64,7 +64,9 @@ def _assert_same_update(pair, updates: int = 4, grad_tol: float = 2e-5, param_to
             if isinstance(m_r[k], torch.Tensor):
                 assert m_f[k].shape == m_r[k].shape, k
                 torch.testing.assert_close(m_f[k], m_r[k], rtol=param_tol, atol=param_tol, msg=k)
-        for net in ("actor", "critic"):  # the gradients each step left (the critic's: its own step's)
+        for net in ("actor", "critic", "value"):  # the gradients each step left (the critic's: its own step's)
+            if not hasattr(ref, net):  # BAC's V
+                continue
             for (name, p), q in zip(getattr(fast, net).named_parameters(), getattr(ref, net).parameters(), strict=True):
                 if q.grad is None:  # TD3's actor before its first (d-th) update
                     assert p.grad is None, (net, name)
@@ -76,8 +78,8 @@ def _assert_same_update(pair, updates: int = 4, grad_tol: float = 2e-5, param_to
             torch.testing.assert_close(fast.log_alpha.grad, ref.log_alpha.grad, rtol=param_tol, atol=param_tol)
         if hasattr(ref, "smoothing_gen"):  # TD3: the same smoothing draws
             assert torch.equal(fast.smoothing_gen.get_state(), ref.smoothing_gen.get_state())
-    for net in ("actor", "critic", "critic_target", "actor_target"):
-        if not hasattr(ref, net):  # TD3's actor target
+    for net in ("actor", "critic", "critic_target", "actor_target", "value"):
+        if not hasattr(ref, net):  # TD3's actor target, BAC's V
             continue
         for p, q in zip(getattr(fast, net).parameters(), getattr(ref, net).parameters(), strict=True):
             torch.testing.assert_close(p, q, rtol=0, atol=param_tol)
@@ -193,6 +195,49 @@ def test_redq_population_equals_autograd(tmp_path) -> None:
     pairs = _assert_populations_agree(train_redq, cfg, ("actor", "critic", "critic_target"), tmp_path)
     for m_f, m_r in pairs:
         assert torch.equal(m_f.subset_rng.get_state(), m_r.subset_rng.get_state())
+
+
+def test_bac_value_step_and_bee_target() -> None:
+    """BAC: V's expectile step and the BEE target (V(s') and SAC's soft target) in closed
+    form, against autograd in float64 (V's gradients and parameters too)."""
+    from integrations.bac_ace import BACAgent, BACConfig
+    from integrations.common.precision import default_dtype
+
+    with default_dtype("fp64"):
+        pair = _pair(BACAgent, BACConfig, algo="ace-bac", expectile=0.8, bee_lambda=0.4, precision="fp64")
+        assert pair[0][0].value_stack() is not None and pair[1][0].value_stack() is None
+        _assert_same_update(pair, updates=4, grad_tol=1e-9, param_tol=1e-9)
+
+
+def test_bac_population_equals_autograd(tmp_path) -> None:
+    """A P = 3 BAC population (fused V too) on the closed forms follows the autograd one."""
+    from integrations.bac_ace import BACConfig
+    from integrations.bac_ace import train as train_bac
+
+    _assert_populations_agree(train_bac, BACConfig(algo="ace-bac", **POPULATION),
+                              ("actor", "critic", "critic_target", "value"), tmp_path)
+
+
+def test_cql_actor_temperature_and_soft_target() -> None:
+    """CQL: the actor and temperature steps and (with --backup-entropy) SAC's soft target in
+    closed form; its critic step (the CQL penalty) keeps autograd. Against autograd in float64."""
+    from integrations.common.datasets import OfflineDataset
+    from integrations.common.precision import default_dtype
+    from integrations.cql_ace import CQLAgent, CQLConfig, dataset_buffer
+
+    obs, actions, rewards, next_obs, terminated, _ = _data()
+    data = OfflineDataset(obs, actions, rewards, next_obs, terminated, np.zeros(N), name="toy")
+    with default_dtype("fp64"):
+        for backup in (True, False):
+            pair = []
+            for grads in ("analytic", "autograd"):
+                torch.manual_seed(5)
+                cfg = CQLConfig(algo="cql-ace", hidden=16, batch_size=BATCH, device="cpu", progress=False,
+                                causal_sample_size=N, backup_entropy=backup, precision="fp64", gradients=grads)
+                agent = CQLAgent(data, SPACE, cfg, torch.device("cpu"))
+                pair.append((agent, dataset_buffer(data, agent.obs_mean.numpy(), agent.obs_std.numpy(), seed=0)))
+            assert pair[0][0].analytic and not pair[1][0].analytic and pair[0][0]._plain_target
+            _assert_same_update(tuple(pair), updates=3, grad_tol=1e-9, param_tol=1e-9)
 
 
 def test_where_it_does_not_apply() -> None:

@@ -66,7 +66,7 @@ __all__ = [
     "ACTIVATIONS", "GRADIENTS", "Spec", "Stack", "stack_of", "mlp_forward", "mlp_backward", "critic_grads",
     "actor_grads", "target_value", "policy_action", "definer", "deterministic_action", "td3_target_value",
     "td3_actor_grads", "decide", "set_grads", "apply_grads", "ready", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
-    "COMPILE", "AUTO_COMPILE_UPDATES", "COMPILED_FORMS", "Forms", "decide_compile",
+    "COMPILE", "AUTO_COMPILE_UPDATES", "COMPILED_FORMS", "Forms", "decide_compile", "min_q", "value", "value_grads",
 ]
 
 #: ``--gradients``: ``auto`` (hand-derived where :func:`unsupported_reason` allows it,
@@ -388,16 +388,46 @@ def target_value(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, 
     ``members``: the min over only these target critics, as ``EnsembleCritic``'s
     ``members=`` takes them (``(M,)``, a population's ``(P, M)`` of each agent's own indices):
     REDQ's random subset (Chen et al. 2021, Eq. 2), only those critics evaluated."""
+    _, _, mean, _, log_std = _policy_head(spec, params, shape, next_obs)
+    _, _, action, log_prob = _sample(shape, mean, log_std, noise, _weights(weights, mean))
+    q_next = min_q(critic_spec, target_params, critic_shape, next_obs, action, members)
+    return torch.addcmul(rewards, 1.0 - terminated, q_next - alpha * log_prob, value=gamma)
+
+
+def min_q(critic_spec: Spec, params: Sequence[torch.Tensor], critic_shape: CriticShape, obs: torch.Tensor,
+          action: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+    """``min_j Q_j(s, a)`` over the critics of ``params`` (clipped double Q), ``(B,)`` or a
+    population's ``(P, B)``; with ``members`` (``EnsembleCritic``'s ``members=``: ``(M,)``, a
+    population's ``(P, M)``) over only those, only they evaluated."""
     if members is not None:
         p, e = critic_shape.population, critic_shape.ensemble_size
         flat = members if p == 1 else (members + e * torch.arange(p, device=members.device).unsqueeze(1)).reshape(-1)
-        target_params = [t.index_select(0, flat) for t in target_params]
+        params = [t.index_select(0, flat) for t in params]
         critic_shape = CriticShape(members.shape[-1], p)
-    _, _, mean, _, log_std = _policy_head(spec, params, shape, next_obs)
-    _, _, action, log_prob = _sample(shape, mean, log_std, noise, _weights(weights, mean))
-    out, _ = mlp_forward(critic_spec, target_params, critic_shape.input(next_obs, action))
-    q_next = critic_shape.q(out).min(dim=-2).values
-    return torch.addcmul(rewards, 1.0 - terminated, q_next - alpha * log_prob, value=gamma)
+    out, _ = mlp_forward(critic_spec, params, critic_shape.input(obs, action))
+    return critic_shape.q(out).min(dim=-2).values
+
+
+def value(spec: Spec, params: Sequence[torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
+    """A state-value MLP's ``V(s)`` (one output unit): ``(B,)``, or a population's ``(P, B)``."""
+    return mlp_forward(spec, params, obs)[0].squeeze(-1)
+
+
+def value_grads(spec: Spec, params: Sequence[torch.Tensor], obs: torch.Tensor, target: torch.Tensor,
+                expectile: float) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+    """``V(s)``, the expectile loss ``mean_b |tau - 1(u < 0)| u^2``, ``u = target - V(s)``
+    (:func:`integrations.common.losses.expectile_loss`; IQL's ``L_2^tau``, Kostrikov et al.
+    2022, Eq. 5: BAC's V step), per agent ``(P,)`` in a population, and the gradients of
+    ``params``: ``dL/dV = -2 w u / B``, back through the MLP. A pure function of tensors."""
+    out, tape = mlp_forward(spec, params, obs)
+    v = out.squeeze(-1)
+    u = target - v
+    weight = torch.where(u > 0, expectile, 1.0 - expectile)
+    wu = weight * u
+    loss = (wu * u).mean(dim=-1)
+    grads, _ = mlp_backward(spec, params, tape, wu.mul(-2.0 / u.shape[-1]).unsqueeze(-1), weight_grads=True,
+                            input_grad=False)
+    return v, loss, grads
 
 
 def actor_grads(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, critic_spec: Spec,
@@ -586,8 +616,7 @@ def td3_target_value(spec: Spec, target_actor: Sequence[torch.Tensor], critic_sp
     parameters; ``smoothing`` the clipped, scaled noise as ``TD3Agent.critic_target_value`` draws it."""
     mu, _, _ = deterministic_action(spec, target_actor, next_obs, action_scale, action_bias)
     action = torch.max(torch.min(mu + smoothing, action_high), action_low)
-    out, _ = mlp_forward(critic_spec, target_critic, critic_shape.input(next_obs, action))
-    q_next = critic_shape.q(out).min(dim=-2).values
+    q_next = min_q(critic_spec, target_critic, critic_shape, next_obs, action)
     return torch.addcmul(rewards, 1.0 - terminated, q_next, value=gamma)
 
 
@@ -631,7 +660,7 @@ AUTO_COMPILE_UPDATES = 100_000
 #: step stay outside. Acting (:func:`policy_action`) stays eager: compiled, one action took
 #: 200 us against 125 us eagerly (the compiled call's own overhead).
 COMPILED_FORMS: tuple[str, ...] = ("target_value", "critic_grads", "actor_grads", "td3_target_value",
-                                   "td3_actor_grads")
+                                   "td3_actor_grads", "value_grads")
 
 
 class Forms:
@@ -650,6 +679,7 @@ class Forms:
     target_value: Callable[..., Any]
     critic_grads: Callable[..., Any]
     actor_grads: Callable[..., Any]
+    value_grads: Callable[..., Any]
     td3_target_value: Callable[..., Any]
     td3_actor_grads: Callable[..., Any]
 
