@@ -24,7 +24,12 @@ What is differentiated (the losses of :class:`integrations.sac_ace.SACAgent`):
   does not depend on the parameters), so ``dmean = d``, ``dlog_std = d * std * eps -
   alpha w / B``, zero where the log-std clamp is active; the critic's weights get no
   gradient (frozen, as :func:`~integrations.common.networks.frozen`);
-* **temperature**: ``-mean_b log_alpha (logp_w + H)``: ``dL/dlog_alpha = -mean_b (logp_w + H)``.
+* **temperature**: ``-mean_b log_alpha (logp_w + H)``: ``dL/dlog_alpha = -mean_b (logp_w + H)``;
+* **BAC's V step**: ``mean_b w (y - V(s))^2``, ``w = tau`` where ``y > V`` else ``1 - tau``
+  (:func:`value_grads`): ``dL/dV = -2 w (y - V) / B``;
+* **the targets**: SAC's soft target (:func:`target_value`; REDQ's over a subset of the
+  target critics, ``members=``), TD3's smoothed one, ``min_j Qbar_j`` and ``V(s')`` (:func:`min_q`,
+  :func:`value`), from the parameters without module calls.
 
 The tanh correction of the log-prob (:func:`ace_plug.squashed_gaussian_log_prob`) gives
 ``dlogp/du = 2 tanh u`` for ``"exact"`` and ``2 tanh u |s| (1 - tanh^2 u) / (|s| (1 - tanh^2 u)
