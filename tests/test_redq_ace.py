@@ -137,8 +137,12 @@ def test_ace_reset_follows_the_policy_step_after_all_critic_steps(tmp_path, monk
     import integrations.sac_ace as sac_ace
 
     labels = {id(agent.critic_opt): "critic", id(agent.actor_opt): "actor", id(agent.alpha_opt): "temperature"}
-    real_step = sac_ace.adam_step
-    monkeypatch.setattr(sac_ace, "adam_step", lambda opt: (order.append(labels[id(opt)]), real_step(opt))[1])
+    from integrations.common import fast
+
+    real_step = fast.adam_step
+    step = lambda opt: (order.append(labels[id(opt)]), real_step(opt))[1]  # noqa: E731
+    monkeypatch.setattr(sac_ace, "adam_step", step)  # the autograd steps and the temperature's
+    monkeypatch.setattr(fast, "adam_step", step)  # the closed-form steps (analytic.apply_grads)
     for obj, name, label in ((agent.ace, "after_actor_backward", "reset"), (redq_ace, "soft_update", "polyak")):
         real = getattr(obj, name)
         monkeypatch.setattr(obj, name, lambda *a, _real=real, _label=label, **k: (order.append(_label), _real(*a, **k))[1])
