@@ -141,12 +141,19 @@ def test_another_cpus_kernels_stay_within_the_tolerance() -> None:
 
 @contextmanager
 def _patched(owner: Any, name: str, make: Callable[[Any], Any]) -> Iterator[None]:
+    """``owner.name`` replaced by ``make(original)`` for the block, then exactly as before: an
+    attribute that ``owner`` inherited is deleted again, not left as ``owner``'s own (the
+    closed-form gradients ask which class defines ``actor_step``)."""
     original = getattr(owner, name)
+    own = name in vars(owner)
     setattr(owner, name, make(original))
     try:
         yield
     finally:
-        setattr(owner, name, original)
+        if own:
+            setattr(owner, name, original)
+        else:
+            delattr(owner, name)
 
 
 def _weights_dropped_from_actor_loss() -> Any:
