@@ -120,6 +120,12 @@ def build_ours(data: Transitions, seed: int = 0, hidden: int = 256, batch: int =
     space = gym.spaces.Box(-1.0, 1.0, (data.actions.shape[1],), np.float32)
     agent = SACAgent(data.obs.shape[1], space, our_config(seed=seed, hidden=hidden, batch_size=batch,
                                                           gradients=gradients), torch.device("cpu"))
+    return update_runner(agent, data, seed)
+
+
+def update_runner(agent: Any, data: Transitions, seed: int = 0) -> Callable[[int], float]:
+    """``run(n) -> seconds`` of ``n`` ``agent.update`` calls on a replay buffer (seeded ``seed``)
+    holding ``data``."""
     buffer = ReplayBuffer(data.obs.shape[1], data.actions.shape[1], len(data), seed=seed)
     buffer.add(data.obs, data.actions, data.rewards, data.next_obs, data.terminated, data.truncated)
 

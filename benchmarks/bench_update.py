@@ -91,6 +91,7 @@ from bench_throughput import (  # noqa: E402
     machine_info,
     our_config,
     sb3_runner,
+    update_runner,
 )
 
 from integrations.common import fast  # noqa: E402
@@ -249,16 +250,7 @@ def build_agent(agent_name: str, data: Transitions, hidden: int, batch: int, gra
                                  gradients=gradients, compile=compile, **settings)
     space = gym.spaces.Box(-1.0, 1.0, (data.actions.shape[1],), np.float32)
     agent = getattr(mod, cls_name)(data.obs.shape[1], space, cfg, torch.device("cpu"))
-    buffer = ReplayBuffer(data.obs.shape[1], data.actions.shape[1], len(data), seed=seed)
-    buffer.add(data.obs, data.actions, data.rewards, data.next_obs, data.terminated, data.truncated)
-
-    def run(n: int) -> float:
-        t0 = time.perf_counter()
-        for _ in range(n):
-            agent.update(buffer)
-        return time.perf_counter() - t0
-
-    return run
+    return update_runner(agent, data, seed)
 
 
 def build_sb3_td3(data: Transitions, hidden: int, batch: int, seed: int = 0) -> Callable[[int], float]:

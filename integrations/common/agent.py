@@ -340,7 +340,8 @@ class DeclaredState:
         ``P = 1`` run of member ``k`` draws it; the deterministic policy when ``deterministic``
         (evaluation). A class that can be batched (``POPULATION_UNSUPPORTED = None``)
         implements it."""
-        raise NotImplementedError(f"{type(self).__name__} does not act as a population's fused agent")
+        raise NotImplementedError(f"{type(self).__name__} cannot act as a population's fused agent: "
+                                  f"{self.POPULATION_UNSUPPORTED or 'it does not define act_members'}")
 
     def extra_state(self) -> dict[str, Any]:
         """State the tables cannot declare (default none)."""

@@ -913,7 +913,7 @@ def evaluate_due(runs: Sequence[TrainingRun], step: int,
     due = [run for run in runs if run.eval_due(step)]
     if not due:
         return
-    if act_eval is None or len(due) != len(runs) or len(runs) == 1:
+    if act_eval is None or len(due) != len(runs):
         for run in due:
             run.evaluate(step)
         return
