@@ -27,8 +27,13 @@ that ``step()`` has just written. This is what the reference agents in ``integra
 
 If no layer holds a gradient when the dormancy is needed (``.grad is None`` everywhere,
 e.g. ``zero_grad()`` ran first), a ``RuntimeError`` says so; nothing is reset.
-Gradients that are all exactly zero (``zero_grad(set_to_none=False)`` ran first, or a
-completely dead network) count every neuron dormant, as Definition 3.1 reads them.
+Gradients that are all exactly zero count every neuron dormant, as Definition 3.1 reads
+them (:func:`gradient_dormancy` returns 1.0). A reset does not take such a reading on
+trust: when *every* gradient of the network, biases included, is exactly zero, what
+``zero_grad(set_to_none=False)`` leaves, :func:`soft_reset` with ``eta=None`` and
+:meth:`DormancyGuidedReset.step` raise a ``RuntimeError`` instead of a maximal reset. A
+network that is really dead still resets: its weight gradients are zero but the output
+layer's bias gradient is not (or pass ``eta=`` explicitly).
 
 Custom layers (for example a batched ensemble of linear layers) take part by defining
 ``neuron_grad_norms()``, returning the per-neuron gradient norms as a tensor of shape
@@ -151,6 +156,26 @@ def dormant_neuron_counts(module: nn.Module, tau: float = 0.025, *, strict: bool
             "optimizer.zero_grad()"
         )
     return counts
+
+
+def _cleared_gradients(module: nn.Module) -> bool:
+    """Whether every gradient ``module`` holds is exactly zero (biases and all other
+    parameters included): what ``optimizer.zero_grad(set_to_none=False)`` leaves, never what
+    a backward pass through a network gives (a dead network's output bias still has a
+    gradient)."""
+    grads = [p.grad for p in module.parameters() if p.grad is not None]
+    return bool(grads) and not any(bool(g.any()) for g in grads)
+
+
+def _refuse_cleared(module: nn.Module, where: str) -> None:
+    """The error of a reset read from gradients that were zeroed (see the module docstring)."""
+    if _cleared_gradients(module):
+        raise RuntimeError(
+            f"{where}: every gradient of {type(module).__name__} is exactly zero, as "
+            "optimizer.zero_grad(set_to_none=False) leaves them, so every neuron would count as dormant "
+            "and the reset would be maximal; read the dormancy after loss.backward() and optimizer.step(), "
+            "before the next zero_grad() (or pass eta= to soft_reset explicitly); nothing was reset"
+        )
 
 
 def _num_neurons(layer: nn.Module) -> int:
@@ -556,7 +581,9 @@ def soft_reset(
         ValueError: for an eta outside ``[0, 1]``, bad clip bounds, or a target whose
             parameters do not match the model's.
         TypeError: if ``targets`` is neither a module nor a list of modules.
-        RuntimeError: ``eta=None`` and the model holds no gradient.
+        RuntimeError: ``eta=None`` and the model holds no gradient, or only gradients that
+            are all exactly zero (``zero_grad(set_to_none=False)`` ran first: a reset from
+            them would be maximal; see the module docstring).
 
     Example:
         >>> import torch
@@ -572,7 +599,10 @@ def soft_reset(
     if eta is None:
         if not 0.0 <= eta_min <= eta_max <= 1.0:
             raise ValueError(f"need 0 <= eta_min <= eta_max <= 1, got eta_min={eta_min}, eta_max={eta_max}")
-        eta = min(max(gradient_dormancy(model, tau, strict=strict), eta_min), eta_max)
+        dormancy = gradient_dormancy(model, tau, strict=strict)
+        if dormancy == 1.0:
+            _refuse_cleared(model, "soft_reset(eta=None)")
+        eta = min(max(dormancy, eta_min), eta_max)
     eta = _check_eta(eta)
     if target_init not in TARGET_INITS:
         raise ValueError(f"target_init must be one of {TARGET_INITS}, got {target_init!r}")
@@ -857,7 +887,9 @@ class DormancyGuidedReset:
 
         Raises:
             RuntimeError: at an update that measures, if no layer of the policy holds a
-                gradient (every ``.grad`` is None). Nothing is reset; the update is counted.
+                gradient (every ``.grad`` is None), or every gradient it holds is exactly
+                zero (``zero_grad(set_to_none=False)`` ran first). Nothing is reset; the
+                update is counted.
         """
         self.updates += 1
         reset = self.due(self.updates)
@@ -874,6 +906,9 @@ class DormancyGuidedReset:
             ) from err
         by_layer = {name: d / n for name, (d, n) in counts.items()}
         dormancy = sum(d for d, _ in counts.values()) / sum(n for _, n in counts.values())
+        if dormancy == 1.0:
+            what = "reset" if reset else "dormancy measurement"
+            _refuse_cleared(self.policy, f"DormancyGuidedReset.step() at update {self.updates} (a {what})")
         eta = min(max(dormancy, self.eta_min), self.eta_max)
         if reset:
             soft_reset(self.policy, self.policy_optim, eta, generator=self.generator, init_fn=self.init_fn,

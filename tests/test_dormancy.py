@@ -432,12 +432,57 @@ def test_step_after_optimizer_step_reads_this_updates_gradients():
     assert event.dormancy == pytest.approx(expected) == pytest.approx(2 / 6)
 
 
-def test_all_zero_gradients_count_fully_dormant_as_documented():
-    policy = nn.Linear(3, 4)
-    policy.weight.grad = torch.zeros(4, 3)  # what zero_grad(set_to_none=False) leaves
-    schedule = DormancyGuidedReset(policy, interval=1, start=0, eta_max=0.8)
+def _zeroed_after_step(set_to_none: bool) -> tuple[nn.Module, torch.optim.Optimizer]:
+    torch.manual_seed(0)
+    net = _mlp()
+    opt = torch.optim.Adam(net.parameters())
+    net(torch.randn(16, 3)).pow(2).mean().backward()
+    opt.step()
+    opt.zero_grad(set_to_none=set_to_none)
+    return net, opt
+
+
+@pytest.mark.parametrize("set_to_none", [True, False])
+def test_soft_reset_after_zero_grad_raises_and_resets_nothing(set_to_none):
+    """zero_grad(set_to_none=False) leaves all-zero gradients: a clear error, never the
+    maximal reset (eta = eta_max) that "every neuron dormant" would give."""
+    net, opt = _zeroed_after_step(set_to_none)
+    before = [p.detach().clone() for p in net.parameters()]
+    rule = "has a gradient" if set_to_none else "exactly zero.*set_to_none=False.*nothing was reset"
+    with pytest.raises(RuntimeError, match=rule):
+        soft_reset(net, opt)
+    assert all(torch.equal(a, b) for a, b in zip(before, net.parameters(), strict=True))
+    assert len(opt.state) == 4  # the Adam moments are kept
+    if not set_to_none:
+        assert gradient_dormancy(net) == 1.0  # the measure itself reads Definition 3.1
+    assert soft_reset(net, opt, eta=0.3, generator=0) == 0.3  # an explicit eta needs no gradient
+
+
+def test_schedule_after_zero_grad_false_raises_at_reset_and_measurement():
+    net, opt = _zeroed_after_step(False)
+    schedule = DormancyGuidedReset(net, opt, interval=1, start=0, eta_max=0.8)
+    before = [p.detach().clone() for p in net.parameters()]
+    with pytest.raises(RuntimeError, match=r"update 1 \(a reset\).*exactly zero"):
+        schedule.step()
+    assert schedule.history == [] and all(torch.equal(a, b) for a, b in zip(before, net.parameters(), strict=True))
+    logger_only = DormancyGuidedReset(net, interval=100, start=0, measure_every=1)
+    with pytest.raises(RuntimeError, match="dormancy measurement.*exactly zero"):
+        logger_only.step()
+
+
+def test_a_dead_network_still_resets_maximally():
+    """Every weight gradient zero but the output bias's (a network whose ReLUs never fire):
+    Definition 3.1 counts every neuron dormant, and the reset is the maximal one."""
+    torch.manual_seed(0)
+    net = _mlp()
+    with torch.no_grad():
+        net[0].bias.fill_(-1e3)  # no hidden unit fires
+    net(torch.randn(16, 3)).pow(2).mean().backward()
+    assert all(not p.grad.any() for p in (net[0].weight, net[0].bias, net[2].weight))
+    assert net[2].bias.grad.any()
+    schedule = DormancyGuidedReset(net, interval=1, start=0, eta_max=0.8)
     event = schedule.step()
-    assert event.dormancy == 1.0 and event.eta == 0.8
+    assert event.dormancy == 1.0 and event.eta == 0.8 and event.reset
 
 
 def test_authors_defaults_accept_overrides_for_short_runs():
