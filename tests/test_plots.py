@@ -154,7 +154,7 @@ def test_dormancy_with_resets_and_their_eta(tmp_path: Path) -> None:
     line, = _by_gid(ax, "dormancy")
     np.testing.assert_allclose(line.get_ydata(), [0.05, 0.3, 0.2, 0.1, 0.15])
     assert _vlines_x(ax, "reset") == [400.0, 800.0]
-    assert [t.get_text() for t in ax.texts] == ["eta=0.30", "eta=0.10"]
+    assert [t.get_text() for t in ax.texts] == ["eta=0.3", "eta=0.1"]
     assert P.dormancy_figure([{"step": 1.0, "critic_loss": 1.0}]) is None
 
 
@@ -178,7 +178,7 @@ def test_resets_and_uniform_fits_are_marked_at_their_logged_steps(tmp_path: Path
     _write(run / "resets.csv", events)
     fig = P.dormancy_figure(run / "train.csv", resets_csv=run / "resets.csv")
     assert _vlines_x(fig.axes[0], "reset") == [210.0, 310.0, 410.0]
-    assert [t.get_text() for t in fig.axes[0].texts] == ["eta=0.20", "eta=0.30", "eta=0.10"]
+    assert [t.get_text() for t in fig.axes[0].texts] == ["eta=0.2", "eta=0.3", "eta=0.1"]
     fig = P.learning_curve_figure(run / "eval.csv", episodes_csv=run / "episodes.csv", train_csv=run / "train.csv",
                                   resets_csv=run / "resets.csv")
     assert _vlines_x(fig.axes[0], "reset") == [210.0, 310.0, 410.0]
@@ -200,3 +200,22 @@ def test_a_single_training_episode_is_drawn_and_plot_run_titles_name_the_run(tmp
     assert P.run_title(run) == "ace on Hopper-v5, seed 2"
     (run / "config.json").write_text("not json")
     assert P.run_title(run) == run.name
+
+
+def test_equal_weight_dimensions_are_one_line_naming_them_all():
+    """Lasso-pruned dimensions share one weight at every fit: one line, one legend entry
+    naming them all, instead of lines drawn over each other (invisible legend entries)."""
+    w = [[1.2, 0.9, 0.95, 0.9, 1.05, 0.9], [1.3, 0.8, 1.0, 0.8, 1.1, 0.8]]
+    fig = P.causal_weights_figure([1000.0, 2000.0], w)
+    ax = fig.axes[0]
+    gids = sorted(g for g in (a.get_gid() for a in ax.get_lines()) if g and g.startswith("causal_weight_"))
+    assert gids == ["causal_weight_0", "causal_weight_1_3_5", "causal_weight_2", "causal_weight_4"]
+    assert sorted(t.get_text() for t in ax.get_legend().get_texts()) == ["a0", "a1 = a3 = a5", "a2", "a4"]
+    line, = _by_gid(ax, "causal_weight_1_3_5")
+    assert list(line.get_ydata()) == [0.9, 0.8]
+
+
+def test_reset_eta_label_keeps_three_significant_digits():
+    fig = P.dormancy_figure([{"step": 1000.0, "dormancy": 0.05, "reset/count": 0.0},
+                             {"step": 2000.0, "dormancy": 0.0448, "reset/count": 1.0, "reset/last_eta": 0.0448}])
+    assert [t.get_text() for t in fig.axes[0].texts] == ["eta=0.0448"]

@@ -180,7 +180,7 @@ def _mark_resets(ax: Axes, resets: Sequence[tuple[float, float]], *, annotate: b
         line = ax.axvline(step, color="tab:red", ls=":", lw=1.0, alpha=0.8, label="soft reset" if i == 0 else None)
         line.set_gid("reset")
         if annotate and math.isfinite(eta):
-            ax.annotate(f"eta={eta:.2f}", (step, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -10),
+            ax.annotate(f"eta={eta:.3g}", (step, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -10),
                         textcoords="offset points", fontsize=7, color="tab:red", rotation=90, va="top")
 
 
@@ -208,7 +208,7 @@ def learning_curve_figure(
         ax.plot(steps, ret, color="tab:blue", alpha=0.25 if len(ret) > 1 else 1.0, lw=0.8,
                 marker="o" if len(ret) == 1 else None, label="training episodes", gid="episode_return")
         ax.plot(steps, smooth(ret, min(window, len(ret))), color="tab:blue", lw=1.8,
-                label=f"training, mean of {min(window, len(ret))}", gid="episode_return_smoothed")
+                label=f"training, trailing mean of {min(window, len(ret))} episodes", gid="episode_return_smoothed")
     if evals:
         steps, val = _column(evals, "step"), _column(evals, metric)
         std = _column(evals, "return_std") if metric == "return_mean" else np.full_like(val, math.nan)
@@ -271,8 +271,15 @@ def causal_weights_figure(
         ax.set_ylabel("action dimension")
         ax.set_yticks(range(0, dim, max(1, dim // 10)))
     else:
+        # dimensions with the same weights at every fit (e.g. the ones the adaptive lasso
+        # pruned share one softmax value) are one line with one legend entry naming them all:
+        # drawn apart, each would hide the others under it
+        groups: dict[bytes, list[int]] = {}
         for i in range(dim):
-            ax.plot(x, w[:, i], marker=".", label=labels[i] if labels else f"a{i}", gid=f"causal_weight_{i}")
+            groups.setdefault(w[:, i].tobytes(), []).append(i)
+        for members in groups.values():
+            name = " = ".join(labels[i] if labels else f"a{i}" for i in members)
+            ax.plot(x, w[:, members[0]], marker=".", label=name, gid="causal_weight_" + "_".join(map(str, members)))
         ax.axhline(1.0, color="grey", lw=0.8, ls="--", gid="uniform_level")
         ax.set_ylabel("causal weight")
     uniform = ([float(r["step"]) for r in fits if float(r.get("uniform", 0.0)) == 1.0] if _has(fits, "uniform")
