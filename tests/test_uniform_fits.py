@@ -183,3 +183,22 @@ def test_background_fits_are_counted_the_same_way(caplog: pytest.LogCaptureFixtu
         assert cw.wait()
         assert cw.history[-1].background and cw.diagnostics["uniform_fits"] == 1
         assert len(_sac_warnings(caplog)) == 1
+
+
+def test_one_action_dimension_is_not_reported_as_no_effect(caplog: pytest.LogCaptureFixture) -> None:
+    """With one action dimension w = dim A * softmax(B) = 1 for any effect: the warning says
+    so instead of "found no effect", even where the fit found one."""
+    from ace_plug.causal.tracker import ONE_DIMENSION
+
+    caplog.set_level(logging.INFO, logger="ace_plug.causal")
+    rng = np.random.default_rng(0)
+    s, a = rng.uniform(-1, 1, (N, 3)), rng.uniform(-1, 1, (N, 1))
+    cw = CausalWeights(1, sample_size=N, interval=N)
+    cw.add(s, a, 3.0 * a[:, 0] + s[:, 0] + rng.uniform(-0.1, 0.1, N))
+    assert cw.maybe_refit()
+    assert abs(cw.effects[0] - 3.0) < 0.2 and np.all(cw.weights == 1.0)  # a real effect, weight 1
+    messages = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert messages == [f"{ONE_DIMENSION} (logged once per run)"]
+    assert not any("found no effect" in m for m in messages)
+    assert cw.summary_line() == ("1 of 1 fits gave uniform weights (0 skipped): one action dimension, whose "
+                                 "weight is 1 whatever a fit finds, so ACE's entropy was plain SAC's")

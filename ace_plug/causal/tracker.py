@@ -48,6 +48,9 @@ UNIFORM_ATOL = 1e-6
 
 #: The once-per-run WARNING when ACE's entropy is plain SAC's (see :class:`CausalWeights`).
 SAC_WARNING = "ACE's entropy is plain SAC's until a fit finds an effect"
+#: What a fit of a one-dimensional action says: ``w = dim A * softmax(B)`` is 1 for any effect.
+ONE_DIMENSION = ("the action has one dimension, so its causal weight is 1 whatever a fit finds "
+                 "(w = dim A * softmax(B)): ACE's entropy is plain SAC's; the effects are still fitted and recorded")
 
 
 def is_uniform(weights: ArrayLike) -> bool:
@@ -686,10 +689,13 @@ class CausalWeights:
         self._counts["fits"] += 1
         if self.history[-1].uniform:
             self._counts["uniform_fits"] += 1
-            self._warn_sac(
-                f"the causal fit of the data at step {data_step} ({fit.method} on {fit.n_samples} "
-                "samples) found no effect of any action on the reward: the weights are all 1"
-            )
+            if self.action_dim == 1:
+                self._warn_sac(ONE_DIMENSION)
+            else:
+                self._warn_sac(
+                    f"the causal fit of the data at step {data_step} ({fit.method} on {fit.n_samples} "
+                    "samples) found no effect of any action on the reward: the weights are all 1"
+                )
         self._diag.update(
             status="fitted", reason=None,
             message=f"{fit.method} on {fit.n_samples} samples in {fit.seconds:.3g} s",
@@ -712,6 +718,9 @@ class CausalWeights:
         if self._sac_warned:
             return
         self._sac_warned = True
+        if what == ONE_DIMENSION:
+            _log.warning("%s (logged once per run)", what)
+            return
         _log.warning(
             "%s; %s (logged once per run; diagnostics['uniform_fits'] and ['skips'] count them)",
             what, SAC_WARNING,
@@ -740,6 +749,8 @@ class CausalWeights:
                      "needs), so the weights stayed 1 and ACE's entropy was plain SAC's throughout")
         elif n == 0:
             line += ": no fit produced weights, so ACE's entropy was plain SAC's throughout"
+        elif k == n and self.action_dim == 1:
+            line += ": one action dimension, whose weight is 1 whatever a fit finds, so ACE's entropy was plain SAC's"
         elif k == n:
             line += ": no fit found an effect, so ACE's entropy was plain SAC's throughout"
         return line
