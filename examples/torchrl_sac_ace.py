@@ -17,7 +17,9 @@ gives a few updates of a loss module that owns the networks and their targets. A
 Run:  python examples/torchrl_sac_ace.py --total-frames 100000 --reset-interval 20000
 (``--help`` lists every flag). Scale ``--reset-interval``/``--reset-start`` and
 ``--causal-interval`` to the run: the paper's 200,000-update interval never fires in a
-shorter one.
+shorter one. A run too short for an update (``--total-frames`` up to
+``--init-random-frames``), a causal fit or a soft reset says so on stderr before it starts
+(``note: ...``) and again at its end.
 """
 
 from __future__ import annotations
@@ -108,6 +110,48 @@ def make_networks(env: TransformedEnv, hidden: int) -> tuple[ProbabilisticActor,
     return actor, qvalue
 
 
+def planned_updates(args: Args) -> tuple[int, int]:
+    """``(frames, updates)`` the run will make: the collector rounds ``total_frames`` up to
+    whole batches, and each batch that ends at or after ``init_random_frames`` gives
+    ``updates_per_batch`` updates (one actor update each)."""
+    batches = -(-args.total_frames // args.frames_per_batch)
+    first = max(1, -(-args.init_random_frames // args.frames_per_batch))  # the first batch that updates
+    return batches * args.frames_per_batch, max(0, batches - first + 1) * args.updates_per_batch
+
+
+def schedule_notes(args: Args, ace: Any) -> list[str]:
+    """What the run cannot do in its frames, said before it starts (empty when all can happen)."""
+    frames, updates = planned_updates(args)
+    notes: list[str] = []
+    if updates == 0:
+        why = ("--updates-per-batch is 0" if args.updates_per_batch == 0 else
+               f"updates start once {args.init_random_frames} frames are collected (--init-random-frames) "
+               f"and the run collects {frames} (--total-frames)")
+        notes.append(f"no gradient update can happen: {why}; the policy stays its initial one")
+    tracker = ace.causal_tracker
+    if tracker is not None and tracker.warmup > frames:
+        notes.append(f"no causal fit can happen: the first needs {tracker.warmup} transitions in D_c "
+                     f"(--causal-sample-size) and the run collects {frames}; the weights stay 1")
+    reset = ace.ace_reset
+    if reset is not None and updates > 0 and reset.first_due() > updates:
+        notes.append(f"no soft reset can happen: the first is due at actor update {reset.first_due()} "
+                     f"(--reset-interval {reset.interval}, --reset-start {reset.start}) and the run makes {updates}")
+    return notes
+
+
+def end_notes(args: Args, ace: Any, frames: int, updates: int) -> list[str]:
+    """The end-of-run lines on what did not happen: no gradient update, no soft reset."""
+    notes: list[str] = []
+    if updates == 0:
+        notes.append(f"no gradient update was made in {frames} frames (--init-random-frames "
+                     f"{args.init_random_frames}, --updates-per-batch {args.updates_per_batch}); "
+                     "the policy is its initial one")
+    elif ace.ace_reset is not None and not ace.history["resets"]:
+        notes.append(f"no soft reset happened: the first is due at actor update {ace.ace_reset.first_due()}, "
+                     f"the run made {updates}")
+    return notes
+
+
 def train(args: Args) -> dict[str, Any]:
     """Run the loop; returns what a test checks (frames, updates, fits, weights, resets, losses)."""
     if args.threads:
@@ -132,6 +176,9 @@ def train(args: Args) -> dict[str, Any]:
                    causal_interval=args.causal_interval, causal_method=args.causal_method,
                    reset_interval=args.reset_interval, reset_start=args.reset_start, generator=args.seed)
     loss.causal_weights = ace  # ACE: the loss reads ace.weights at every call
+
+    for note in schedule_notes(args, ace):
+        print(f"note: {note}", file=sys.stderr, flush=True)
 
     collector = Collector(env, actor, frames_per_batch=args.frames_per_batch, total_frames=args.total_frames,
                           init_random_frames=args.init_random_frames, auto_register_policy_transforms=False)
@@ -165,14 +212,17 @@ def train(args: Args) -> dict[str, Any]:
                 p = ace.progress()
                 print(f"frames {frames} updates {updates} q {history['loss_qvalue'][-1]:.3f} "
                       f"entropy {history['entropy'][-1]:.2f} w {[round(float(x), 2) for x in p['weights']]} "
-                      f"resets {p['resets']} ({time.time() - start:.0f} s)", flush=True)
+                      f"resets {p['reset/count']} ({time.time() - start:.0f} s)", flush=True)
     finally:
         collector.shutdown()
         ace.close()
     progress = ace.progress()
     assert ace.causal_tracker is not None
+    notes = end_notes(args, ace, frames, updates)
+    for note in notes:
+        print(note, flush=True)
     return {"frames": frames, "observed": ace.causal_tracker.steps, "updates": updates, "fits": progress["causal/fits"], "weights": progress["weights"],
-            "resets": list(ace.history["resets"]), "losses": history, "summary": ace.causal_summary()}
+            "resets": list(ace.history["resets"]), "losses": history, "summary": ace.causal_summary(), "notes": notes}
 
 
 def main(argv: list[str] | None = None) -> None:

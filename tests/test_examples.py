@@ -133,3 +133,48 @@ def test_soft_reset_loop_resets_by_the_dormancy_of_the_last_update() -> None:
         # eta is the clipped dormancy of the very gradients measured before the reset
         assert row["eta"] == pytest.approx(min(row["dormancy_before"], 0.8))
         assert math.isfinite(row["loss"])
+
+
+def _torchrl_args(module: ModuleType, **overrides: object) -> object:
+    settings: dict[str, object] = dict(
+        total_frames=300, frames_per_batch=50, init_random_frames=100, updates_per_batch=4, batch_size=32,
+        hidden=32, causal_sample_size=100, causal_interval=100, causal_method="reward-ols",
+        reset_interval=10, reset_start=10, seed=1,
+    )
+    settings.update(overrides)
+    return module.Args(**settings)
+
+
+def test_torchrl_example_prints_its_log_line(capsys: pytest.CaptureFixture[str]) -> None:
+    """Logging on, as a user runs it: every batch with updates prints frames, updates, w and resets."""
+    pytest.importorskip("torchrl")
+    module = _load("torchrl_sac_ace")
+    out = module.train(_torchrl_args(module, log_every=1))
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("frames ")]
+    # batches end at frames 50, 100, ..., 300; updates (4 per batch) from the batch at frame 100 on
+    assert [line.split()[1:4:2] for line in lines] == [[str(f), str(u)] for f, u in
+                                                       zip(range(100, 301, 50), range(4, 21, 4), strict=True)]
+    # resets at updates 10 and 20: the count after each batch
+    assert [line.split(" resets ")[1].split()[0] for line in lines] == ["0", "0", "1", "1", "2"]
+    assert [e.update for e in out["resets"]] == [10, 20]
+    # the weights printed last are the run's final weights (refits at 100, 200 and 300 frames)
+    assert lines[-1].split(" w ")[1].split("]")[0] + "]" == str([round(float(x), 2) for x in out["weights"]])
+
+
+def test_torchrl_example_says_when_the_run_is_too_short_to_update(capsys: pytest.CaptureFixture[str]) -> None:
+    """--total-frames below --init-random-frames: no update, said at the start and at the end."""
+    pytest.importorskip("torchrl")
+    module = _load("torchrl_sac_ace")
+    out = module.train(_torchrl_args(module, total_frames=150, init_random_frames=200, causal_sample_size=1000,
+                                     log_every=1))
+    assert out["updates"] == 0 and out["frames"] == 150
+    captured = capsys.readouterr()
+    start = [line for line in captured.err.splitlines() if line.startswith("note: ")]
+    assert any("no gradient update can happen" in n and "200" in n and "150" in n for n in start), captured.err
+    assert any("no causal fit can happen" in n and "1000" in n for n in start), captured.err
+    assert "no gradient update was made" in captured.out  # and again at the end
+    assert "no causal fit ran" in out["summary"]
+    # a run long enough for all three gets no note
+    module.train(_torchrl_args(module, total_frames=150, init_random_frames=50, updates_per_batch=1,
+                               reset_interval=2, reset_start=2, log_every=0))
+    assert "note: " not in capsys.readouterr().err
