@@ -18,6 +18,7 @@ policy's gradient dormancy for the logs only. The bare functions (:func:`causal_
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -32,6 +33,8 @@ from ace_plug.entropy import causal_log_prob
 from ace_plug.noise import causal_noise_std
 
 __all__ = ["ACE"]
+
+_log = logging.getLogger("ace_plug.causal")
 
 
 def _device_of(module: nn.Module | None) -> torch.device:
@@ -207,6 +210,8 @@ class ACE:
 
         self._weights = torch.ones(self.action_dim, device=self.device)
         self._updates = 0  # policy updates, counted here only without the reset (which counts them)
+        self._closed = False  # close() reports a run without a causal fit once
+        self._dropped_fit: int | None = None  # data step of a first fit that close() dropped
         self.dormancy = float("nan")  # the policy's last measured gradient dormancy degree
 
     @property
@@ -386,8 +391,43 @@ class ACE:
     def causal_summary(self) -> str | None:
         """The end-of-run line on the causal weights, e.g. "3 of 5 fits gave uniform weights
         (1 skipped)" (:meth:`CausalWeights.summary_line
-        <ace_plug.causal.CausalWeights.summary_line>`); None without the causal piece."""
-        return self.causal_tracker.summary_line() if self.causal_tracker is not None else None
+        <ace_plug.causal.CausalWeights.summary_line>`); None without the causal piece.
+
+        When no causal fit ran (D_c never held the transitions a fit needs), the line says
+        so and what to change, in the words :meth:`close` logs:
+
+        Example:
+            >>> ace = ACE(2, causal_sample_size=1000, reset=False)
+            >>> _ = ace.observe(np.zeros((300, 3)), np.zeros((300, 2)), np.zeros(300))
+            >>> print(ace.causal_summary())
+            0 of 0 fits gave uniform weights (0 skipped): no causal fit ran (D_c held 300 of the 1000 transitions a fit needs), so the weights stayed 1 and ACE's entropy was plain SAC's throughout; a smaller causal_sample_size (N_c) or a longer run gives one
+        """
+        if self.causal_tracker is None:
+            return None
+        line = self.causal_tracker.summary_line()
+        if self._no_fit_ran():
+            line += f"; {self._no_fit_hint()}"
+        return line
+
+    def _no_fit_attempted(self) -> bool:
+        assert self.causal_tracker is not None
+        diag = self.causal_tracker.diagnostics
+        return int(diag["fits"]) + int(diag["skips"]) + int(diag["failures"]) == 0
+
+    def _no_fit_ran(self) -> bool:
+        """Whether the causal piece is on and no fit ran (none finished, skipped, failed or pending)."""
+        tracker = self.causal_tracker
+        return tracker is not None and not tracker.pending and self._no_fit_attempted()
+
+    def _no_fit_hint(self) -> str:
+        tracker = self.causal_tracker
+        assert tracker is not None
+        if tracker.steps == 0:
+            return "observe() was never called: call ace.observe(obs, action, reward) at every environment step"
+        if self._dropped_fit is not None:
+            return (f"the first fit, on the data at step {self._dropped_fit}, was still running in the background "
+                    "when close() dropped it (ace.wait() before close() keeps it)")
+        return "a smaller causal_sample_size (N_c) or a longer run gives one"
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
@@ -412,9 +452,35 @@ class ACE:
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
-        """Stop the causal fit's background worker, if any (safe to call twice)."""
-        if self.causal_tracker is not None:
-            self.causal_tracker.close()
+        """Stop the causal fit's background worker, if any (safe to call twice).
+
+        A run in which no causal fit ran (D_c never held the ``causal_sample_size``
+        transitions the first fit needs, :meth:`observe` was never called, or the first
+        background fit was still running) trained with weights all 1, i.e. with plain SAC's
+        entropy: the first ``close()`` says so with one WARNING on the ``"ace_plug.causal"``
+        logger, where the causal fits report (shown on stderr when logging is not
+        configured), in the words of :meth:`causal_summary`.
+
+        Example:
+            >>> import logging, sys
+            >>> shown = logging.StreamHandler(sys.stdout)
+            >>> logging.getLogger("ace_plug.causal").addHandler(shown)
+            >>> ace = ACE(2, causal_sample_size=1000, reset=False)
+            >>> _ = ace.observe(np.zeros((300, 3)), np.zeros((300, 2)), np.zeros(300))
+            >>> ace.close()  # doctest: +ELLIPSIS
+            ACE.close(): 0 of 0 fits gave uniform weights (0 skipped): no causal fit ran (D_c held 300 of the 1000 transitions ...
+            >>> ace.close()  # said once
+            >>> logging.getLogger("ace_plug.causal").removeHandler(shown)
+        """
+        tracker = self.causal_tracker
+        if tracker is not None:
+            first_pending = tracker.pending and self._no_fit_attempted()
+            if first_pending:
+                self._dropped_fit = tracker.diagnostics["attempt_step"]
+            tracker.close()
+            if not self._closed and self._no_fit_ran():
+                _log.warning("ACE.close(): %s", self.causal_summary())
+        self._closed = True
 
     def __enter__(self) -> ACE:
         return self

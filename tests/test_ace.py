@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import logging
 import math
 
 import numpy as np
@@ -247,3 +248,63 @@ def test_the_reset_keys_count_resets_and_keep_the_last_eta():
     progress = ace.progress()
     assert (progress["reset/count"], progress["reset/last_eta"]) == (2, events[-1].eta)
     assert not any(k.startswith("reset/") for k in ACE(2, causal=False, reset=False).progress())
+
+
+def _close_warnings(caplog: pytest.LogCaptureFixture) -> list[str]:
+    return [r.getMessage() for r in caplog.records
+            if r.name == "ace_plug.causal" and r.levelno == logging.WARNING and r.getMessage().startswith("ACE.close()")]
+
+
+def test_close_says_when_no_causal_fit_ran(caplog: pytest.LogCaptureFixture) -> None:
+    """A loop whose D_c never filled trained with w = 1 (plain SAC's entropy): close() says so, once."""
+    caplog.set_level(logging.WARNING, logger="ace_plug.causal")
+    s, a, r, _ = synthetic_transitions(300, state_dim=S, action_dim=A, seed=1)
+    ace = ACE(A, causal_sample_size=1000, causal_interval=1000, reset=False)
+    for k in range(0, 300, 30):
+        assert not ace.observe(s[k:k + 30], a[k:k + 30], r[k:k + 30])
+    summary = ace.causal_summary()
+    assert summary is not None
+    assert "no causal fit ran (D_c held 300 of the 1000 transitions a fit needs)" in summary
+    assert summary.endswith("plain SAC's throughout; a smaller causal_sample_size (N_c) or a longer run gives one")
+    assert _close_warnings(caplog) == []  # nothing said before the run ends
+    ace.close()
+    assert _close_warnings(caplog) == [f"ACE.close(): {summary}"]
+    ace.close()
+    with ace:
+        pass  # __exit__ closes again: still said once
+    assert len(_close_warnings(caplog)) == 1
+    assert ace.causal_summary() == summary  # and the end-of-run line stays the same
+
+
+def test_close_names_a_loop_that_never_observed(caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.WARNING, logger="ace_plug.causal")
+    ace = ACE(A, reset=False)
+    ace.close()
+    [message] = _close_warnings(caplog)
+    assert "D_c held 0 of the 10000 transitions" in message and "observe() was never called" in message
+
+
+def test_close_is_quiet_after_a_fit_and_without_the_causal_piece(caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.WARNING, logger="ace_plug.causal")
+    s, a, r, _ = synthetic_transitions(200, state_dim=S, action_dim=A, seed=2)
+    ace = ACE(A, causal_sample_size=200, causal_interval=200, reset=False, causal_sync=True)
+    assert ace.observe(s, a, r)
+    ace.close()
+    summary = ace.causal_summary()
+    assert summary == "0 of 1 fits gave uniform weights (0 skipped)"
+    off = ACE(A, causal=False, reset=False)
+    off.close()
+    assert off.causal_summary() is None
+    assert _close_warnings(caplog) == []
+
+
+def test_close_says_the_first_background_fit_was_dropped(caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.WARNING, logger="ace_plug.causal")
+    s, a, r, _ = synthetic_transitions(200, state_dim=S, action_dim=A)
+    ace = ACE(A, causal_method="directlingam", causal_sample_size=200, causal_interval=200, reset=False)
+    ace.observe(s, a, r)
+    assert ace.causal_tracker.pending
+    ace.close()
+    [message] = _close_warnings(caplog)
+    assert "the first fit, on the data at step 200, was still running" in message and "ace.wait()" in message
+    assert not ace.causal_tracker.pending and torch.equal(ace.weights, torch.ones(A))
