@@ -86,8 +86,9 @@ class CausalWeightTracker(
 
     The weights are ``env.causal_weights`` (float32, all ones before the first fit),
     also reachable as ``env.get_wrapper_attr("causal_weights")`` from outer wrappers, and
-    ``info["causal_weights"]`` after every step. ``env.tracker`` is the
-    :class:`~ace_plug.causal.CausalWeights` itself (history, diagnostics, state_dict).
+    ``info["causal_weights"]`` after every step. ``env.diagnostics`` says why the last fit
+    did or did not happen (also ``env.get_wrapper_attr("diagnostics")``), and ``env.tracker``
+    is the :class:`~ace_plug.causal.CausalWeights` itself (history, diagnostics, state_dict).
     For a vector environment (CleanRL-style ``make_env`` thunks in a ``SyncVectorEnv``)
     wrap the vector env once with :class:`VectorCausalWeightTracker`: wrapping each
     sub-environment with this class gives each its own D_c and its own weights.
@@ -111,6 +112,8 @@ class CausalWeightTracker(
         [0, 1, 2]
         >>> env.get_wrapper_attr("causal_weights").dtype
         dtype('float32')
+        >>> env.diagnostics["status"], env.diagnostics["fits"]
+        ('fitted', 1)
         >>> env.close()
 
     Args:
@@ -146,6 +149,13 @@ class CausalWeightTracker(
     def causal_weights(self) -> NDArray[np.float32]:
         """Current causal weights, shape ``(dim A,)``, float32."""
         return self.tracker.weights
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        """Why the last causal fit did or did not happen, and the counts of fits, skips and
+        failures: the tracker's :attr:`CausalWeights.diagnostics
+        <ace_plug.causal.CausalWeights.diagnostics>` (also ``env.tracker.diagnostics``)."""
+        return self.tracker.diagnostics
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -193,7 +203,8 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
     * ``DISABLED``: a sub-environment that ended is not recorded again until it is
       reset through ``reset(options={"reset_mask": ...})`` (or a full reset).
 
-    ``info["causal_weights"]`` holds the shared weights (shape ``(dim A,)``). Observations
+    ``info["causal_weights"]`` holds the shared weights (shape ``(dim A,)``) and
+    ``envs.diagnostics`` the tracker's diagnostics. Observations
     are copied when recorded, so ``SyncVectorEnv(..., copy=False)`` (which overwrites its
     returned array at the next step) records the true ``s_t``.
 
@@ -256,6 +267,13 @@ class VectorCausalWeightTracker(VectorWrapper, gym.utils.RecordConstructorArgs):
     def causal_weights(self) -> NDArray[np.float32]:
         """Current causal weights, shape ``(dim A,)``, float32."""
         return self.tracker.weights
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        """Why the last causal fit did or did not happen, and the counts of fits, skips and
+        failures: the tracker's :attr:`CausalWeights.diagnostics
+        <ace_plug.causal.CausalWeights.diagnostics>` (also ``env.tracker.diagnostics``)."""
+        return self.tracker.diagnostics
 
     def _flat(self, obs: Any) -> NDArray[np.float64]:
         """One flat float64 row per sub-environment, in an array this wrapper owns."""

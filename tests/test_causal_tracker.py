@@ -263,3 +263,36 @@ def test_no_stray_worker_after_the_interpreter_ends(ending: str) -> None:
     while _alive(pid) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not _alive(pid)
+
+
+def test_the_wrappers_give_the_diagnostics_directly() -> None:
+    """``env.diagnostics`` (also through outer wrappers) is the tracker's; ``env.tracker.diagnostics`` still works."""
+    import gymnasium as gym
+
+    from ace_plug import CausalWeightTracker, VectorCausalWeightTracker
+    from ace_plug.synthetic import SyntheticCausalEnv
+
+    env = CausalWeightTracker(SyntheticCausalEnv(state_dim=3, action_dim=2, episode_length=50),
+                              sample_size=40, interval=40, method="reward-ols")
+    outer = gym.wrappers.ClipAction(env)
+    obs, _ = outer.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        outer.step(rng.uniform(-1, 1, 2))
+    assert env.diagnostics["status"] == "waiting" and env.diagnostics["buffer_size"] == 30
+    for _ in range(10):
+        outer.step(rng.uniform(-1, 1, 2))
+    got = outer.get_wrapper_attr("diagnostics")
+    assert (got["status"], got["fits"], got["steps"]) == ("fitted", 1, 40)
+    assert env.diagnostics == env.tracker.diagnostics == got
+    outer.close()
+
+    envs = VectorCausalWeightTracker(
+        gym.vector.SyncVectorEnv([lambda: SyntheticCausalEnv(3, 2, episode_length=50) for _ in range(2)]),
+        sample_size=40, interval=40, method="reward-ols")
+    envs.reset(seed=0)
+    for _ in range(20):
+        envs.step(rng.uniform(-1, 1, (2, 2)))
+    assert (envs.diagnostics["fits"], envs.diagnostics["steps"]) == (1, 40)
+    assert envs.diagnostics == envs.tracker.diagnostics
+    envs.close()

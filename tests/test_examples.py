@@ -178,3 +178,23 @@ def test_torchrl_example_says_when_the_run_is_too_short_to_update(capsys: pytest
     module.train(_torchrl_args(module, total_frames=150, init_random_frames=50, updates_per_batch=1,
                                reset_interval=2, reset_start=2, log_every=0))
     assert "note: " not in capsys.readouterr().err
+
+
+def test_the_loop_page_blocks_after_the_ace_session_run_alone() -> None:
+    """docs/ace-in-your-loop.md: from "Settings and presets" on, each pycon block runs in a fresh
+    namespace (a block that leaned on an earlier one's ``rng`` or ``actor`` fails here)."""
+    import doctest
+    import io
+    import re
+
+    page = (EXAMPLES.parent / "docs" / "ace-in-your-loop.md").read_text(encoding="utf-8")
+    tail = page.split("## Settings and presets", 1)[1]
+    blocks = re.findall(r"^```pycon\n(.*?)^```$", tail, flags=re.S | re.M)
+    assert len(blocks) >= 6
+    parser = doctest.DocTestParser()
+    for k, block in enumerate(blocks):
+        test = parser.get_doctest(block, {}, f"block {k}", "docs/ace-in-your-loop.md", 0)
+        out = io.StringIO()
+        runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+        runner.run(test, out=out.write)
+        assert test.examples and runner.failures == 0, f"block {k} does not run alone:\n{out.getvalue()}"
