@@ -16,7 +16,10 @@ ICML 2024, Algorithm 1). The lines that ACE adds are marked ``# ACE:`` (about a 
 Run:  python examples/cleanrl_sac_ace.py --env-id HalfCheetah-v5 --total-timesteps 100000
 (``--help`` lists every field of ``Args``). Scale ``--reset-interval``/``--reset-start``
 and ``--causal-interval`` to the run: the paper's 200,000-update interval never fires in a
-shorter run.
+shorter run. ``--tensorboard true`` writes CleanRL's scalars (``charts/``, ``losses/``) and
+ACE's (``ace/``: the causal weights, the fits, and each soft reset's eta and dormancy) with a
+``SummaryWriter`` to ``runs/{run_name}`` (``--log-dir``); ``tensorboard --logdir runs``
+shows them (tensorboard comes with the ``[agents]`` extra).
 """
 
 from __future__ import annotations
@@ -96,6 +99,12 @@ class Args:
     "authors" (the same form with the ACE release's 1e-6)"""
     log_every: int = 1_000
     """print losses, return and causal weights every this many steps (0: never)"""
+    tensorboard: bool = False
+    """if toggled, write TensorBoard scalars (CleanRL's charts/ and losses/, ACE's ace/) to log_dir/run_name"""
+    log_dir: str = "runs"
+    """the folder of the TensorBoard runs (one subfolder per run, named as the printed run name)"""
+    tensorboard_every: int = 100
+    """write the losses and ACE's numbers every this many steps (CleanRL: 100); episode returns at every episode end"""
 
     # ACE arguments (paper Table: N_c = I = 10,000, reset interval 200,000, tau 0.025, eta_max 0.8)
     causal_sample_size: int = 10_000
@@ -206,6 +215,14 @@ def train(args: Args) -> dict[str, Any]:
     torch.backends.cudnn.deterministic = args.torch_deterministic
     torch.set_num_threads(args.threads)
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    writer = None
+    if args.tensorboard:
+        if args.tensorboard_every < 1:
+            raise ValueError(f"tensorboard_every must be >= 1, got {args.tensorboard_every}")
+        from torch.utils.tensorboard import SummaryWriter  # needs tensorboard (the [agents] extra)
+
+        writer = SummaryWriter(str(Path(args.log_dir) / run_name))
+        writer.add_text("args", "  \n".join(f"{f.name} = {getattr(args, f.name)!r}" for f in dataclasses.fields(args)))
 
     # env setup
     envs = gym.vector.SyncVectorEnv([make_env(args.env_id, args.seed + i) for i in range(args.num_envs)])
@@ -270,6 +287,9 @@ def train(args: Args) -> dict[str, Any]:
         if "episode" in infos:
             for i in np.flatnonzero(infos["_episode"]):
                 returns.append(float(infos["episode"]["r"][i]))
+                if writer is not None:
+                    writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
+                    writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
 
         # TRY NOT TO MODIFY: save data to replay buffer (time-limit truncation is no terminal)
         for i in np.flatnonzero(~autoreset):
@@ -312,6 +332,9 @@ def train(args: Args) -> dict[str, Any]:
                     if event is not None and event.reset:
                         print(f"step {global_step}: soft reset at policy update {event.update}, "
                               f"dormancy {event.dormancy:.3f}, eta {event.eta:.3f}", flush=True)
+                        if writer is not None:
+                            writer.add_scalar("ace/reset_eta", event.eta, global_step)
+                            writer.add_scalar("ace/reset_dormancy", event.dormancy, global_step)
                     losses["actor_loss"].append(actor_loss.item())
 
                     if args.autotune:
@@ -329,6 +352,23 @@ def train(args: Args) -> dict[str, Any]:
                         for p, p_t in zip(net.parameters(), target.parameters(), strict=True):
                             p_t.lerp_(p, args.tau)
 
+            if writer is not None and global_step % args.tensorboard_every < args.num_envs:
+                writer.add_scalar("losses/qf1_values", qf1_a_values.mean().item(), global_step)
+                writer.add_scalar("losses/qf2_values", qf2_a_values.mean().item(), global_step)
+                writer.add_scalar("losses/qf_loss", losses["qf_loss"][-1], global_step)
+                if losses["actor_loss"]:
+                    writer.add_scalar("losses/actor_loss", losses["actor_loss"][-1], global_step)
+                writer.add_scalar("losses/alpha", alpha, global_step)
+                if losses["alpha_loss"]:
+                    writer.add_scalar("losses/alpha_loss", losses["alpha_loss"][-1], global_step)
+                writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
+
+        if writer is not None and global_step % args.tensorboard_every < args.num_envs:
+            for i, w in enumerate(envs.causal_weights):  # the causal weights and fits, random steps included
+                writer.add_scalar(f"ace/causal_weight_{i}", float(w), global_step)
+            writer.add_scalar("ace/causal_fits", len(envs.tracker.history), global_step)
+            writer.add_scalar("ace/soft_resets", len(ace_reset.history), global_step)
+
         if args.log_every and global_step % args.log_every < args.num_envs:
             recent = np.mean(returns[-5:]) if returns else float("nan")
             sps = int(global_step / (time.time() - start_time))
@@ -339,6 +379,8 @@ def train(args: Args) -> dict[str, Any]:
 
     tracker = envs.tracker
     envs.close()
+    if writer is not None:
+        writer.close()
     return {
         "steps": global_step,
         "returns": returns,
@@ -348,6 +390,7 @@ def train(args: Args) -> dict[str, Any]:
         "fits": len(tracker.history),
         "resets": list(ace_reset.history),
         "policy_updates": ace_reset.updates,
+        "run_name": run_name,
     }
 
 

@@ -198,3 +198,44 @@ def test_the_loop_page_blocks_after_the_ace_session_run_alone() -> None:
         runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
         runner.run(test, out=out.write)
         assert test.examples and runner.failures == 0, f"block {k} does not run alone:\n{out.getvalue()}"
+
+
+def test_cleanrl_example_writes_its_scalars_to_tensorboard(tmp_path: Path) -> None:
+    """--tensorboard: the event file holds CleanRL's losses and ACE's weights, fits and resets, read back."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    module = _load("cleanrl_sac_ace")
+    args = module.Args(
+        env_id="HalfCheetah-v5", total_timesteps=160, learning_starts=60, batch_size=32, hidden=32,
+        causal_sample_size=80, causal_interval=80, causal_method="reward-ols",
+        reset_interval=50, reset_start=50, log_every=0, cuda=False, seed=1,
+        tensorboard=True, log_dir=str(tmp_path), tensorboard_every=20,
+    )
+    out = module.train(args)
+    (run,) = tmp_path.iterdir()
+    assert run.name == out["run_name"]
+    events = EventAccumulator(str(run))
+    events.Reload()
+
+    def scalars(tag: str) -> list[tuple[int, float]]:
+        return [(e.step, e.value) for e in events.Scalars(tag)]
+
+    tags = set(events.Tags()["scalars"])
+    assert {"losses/qf_loss", "losses/actor_loss", "losses/alpha", "losses/qf1_values", "charts/SPS",
+            "ace/causal_fits", "ace/soft_resets", "ace/reset_eta"} <= tags
+    # losses every 20 steps once training runs (from step 61): the values this run computed at those steps
+    qf = scalars("losses/qf_loss")
+    assert [s for s, _ in qf] == [80, 100, 120, 140, 160]
+    assert [v for _, v in qf] == pytest.approx([out["losses"]["qf_loss"][s - 61] for s, _ in qf], rel=1e-6)
+    # the causal weights from step 20 on: ones until the first fit at 80, the run's final weights at 160
+    assert scalars("ace/causal_fits") == [(20, 0.0), (40, 0.0), (60, 0.0), (80, 1.0), (100, 1.0), (120, 1.0),
+                                          (140, 1.0), (160, 2.0)]
+    for i, w in enumerate(out["weights"]):
+        got = scalars(f"ace/causal_weight_{i}")
+        assert got[0] == (20, 1.0) and got[-1][0] == 160 and got[-1][1] == pytest.approx(float(w), rel=1e-6)
+    # soft resets at policy updates 50 and 100 (steps 110 and 160): their eta, and the count
+    resets = scalars("ace/reset_eta")
+    assert [s for s, _ in resets] == [110, 160]
+    assert [v for _, v in resets] == pytest.approx([e.eta for e in out["resets"]], rel=1e-6)
+    assert scalars("ace/soft_resets")[-1] == (160, 2.0)
