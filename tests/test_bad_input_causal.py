@@ -563,3 +563,27 @@ class TestImportWeight:
         assert "sklearn" in got
         assert not {"lingam", "statsmodels", "matplotlib", "semopy", "pygam", "graphviz"} & set(got)
         assert set(got) <= set(reference), (got, reference)
+
+
+# ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("method", "package"), [("directlingam", "lingam"), ("authors-lingam", "lingam"),
+                                                  ("dagma", "dagma")])
+@pytest.mark.parametrize("background", [False, True])
+def test_an_estimator_without_its_library_fails_at_construction_naming_the_extra(monkeypatch, method, package,
+                                                                                  background) -> None:
+    """lingam and dagma are the [causal] extra: asking for their estimators without them is
+    an ImportError with the pip line when the tracker is built (also for a background
+    worker, which would otherwise fail at its first fit, mid-training)."""
+    import importlib.util
+
+    from ace_plug.causal import estimators
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a, **k: None if name == package else real(name, *a, **k))
+    with pytest.raises(ImportError, match=rf"{method!r} needs the {package} package.*pip install 'ace-plug\[causal\]'"):
+        CausalWeights(2, sample_size=50, method=method, background=background)
+    with pytest.raises(ImportError, match=r"ace-plug\[causal\]"):
+        estimators.estimate_action_effects(np.zeros((60, 2)), np.random.default_rng(0).normal(size=(60, 2)),
+                                           np.random.default_rng(1).normal(size=60), method=method)
+    CausalWeights(2, sample_size=50, method="reward-row")  # the default needs only scikit-learn

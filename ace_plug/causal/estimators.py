@@ -85,6 +85,7 @@ __all__ = [
     "fit_action_effects",
     "is_slow_estimator",
     "preload_estimator",
+    "require_estimator",
     "prepare_data",
     "shrunk_adaptive_lasso",
 ]
@@ -579,8 +580,38 @@ def is_slow_estimator(method: str | Estimator) -> bool:
     return isinstance(method, str) and method in ESTIMATORS and ESTIMATORS[method].slow
 
 
+#: The extra of ace-plug that installs an estimator's library (the core install has only
+#: scikit-learn, which the default ``reward-row`` needs).
+EXTRAS: dict[str, str] = {"lingam": "causal", "dagma": "causal"}
+
+
+def require_estimator(method: str | Estimator) -> None:
+    """Fail now, with the ``pip install`` line, when a built-in estimator's library is not
+    installed (without importing it: a run learns this at its start, not at its first fit).
+
+    Raises:
+        ImportError: e.g. ``method="directlingam"`` without lingam (``ace-plug[causal]``).
+    """
+    import importlib.util
+
+    imports = ESTIMATORS[method].imports if isinstance(method, str) and method in ESTIMATORS else None
+    if imports is None:
+        return
+    top = imports.split(".")[0]
+    if importlib.util.find_spec(top) is None:
+        extra = EXTRAS.get(top)
+        how = f"pip install 'ace-plug[{extra}]'" if extra else f"pip install {top}"
+        raise ImportError(f"causal method {method!r} needs the {top} package, which is not installed: {how} "
+                          "(the default method 'reward-row' needs only scikit-learn)")
+
+
 def preload_estimator(method: str | Estimator) -> None:
-    """Import an estimator's library now (seconds for lingam / sklearn), not mid-training."""
+    """Import an estimator's library now (seconds for lingam / sklearn), not mid-training.
+
+    Raises:
+        ImportError: the library is not installed (:func:`require_estimator`'s message).
+    """
+    require_estimator(method)
     imports = ESTIMATORS[method].imports if isinstance(method, str) and method in ESTIMATORS else None
     if imports:
         import importlib
@@ -610,6 +641,7 @@ def _run_estimator(
     X, ns, na = prep.X, prep.n_state, prep.n_action
     if isinstance(method, str):
         spec = ESTIMATORS[method]
+        require_estimator(method)
         extra = {"n_constant": len(prep.constant_state) + len(prep.constant_action)} if spec.counts_constant else {}
         raw = spec(X, ns, na, **dict(options), **extra)
     else:

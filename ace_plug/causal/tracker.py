@@ -30,6 +30,7 @@ from ace_plug.causal.estimators import (
     is_slow_estimator,
     preload_estimator,
     prepare_data,
+    require_estimator,
 )
 from ace_plug.causal.worker import FitWorker, WorkerOutcome
 
@@ -324,6 +325,7 @@ class CausalWeights:
         self.min_samples = min_samples
         self.fit_threads = int(fit_threads)
         self.max_lag = None if max_lag is None else int(max_lag)
+        require_estimator(method)  # a missing library: an error naming the extra now, not at the first fit
         if self.background:
             _check_sendable(method, self.method_name, self.method_options)
         else:
