@@ -727,12 +727,13 @@ class ACEOffPolicyMixin:
         if saved is not None:
             self._load_ace_state(saved)
         elif loading:
-            first = max(1, -(-self.reset_start // self.reset_interval)) * self.reset_interval
+            schedule = self.ace.ace_reset  # the one place the schedule's first reset is computed
+            first = schedule.first_due() if schedule is not None else None
             warnings.warn(
                 f"{type(self).__name__}.load: the checkpoint has no ACE state (a plain SB3 checkpoint?); its networks, "
                 "optimisers and temperature are loaded and ACE starts fresh: causal weights all 1 with an "
                 f"empty D_c, reset schedule at update 0 (first reset at update "
-                f"{first if self.reset else 'never'})",
+                f"{first if first is not None else 'never'})",
                 UserWarning, stacklevel=3,
             )
 

@@ -385,6 +385,21 @@ def _plain_sac_checkpoint(tmp_path: Path) -> tuple[SAC, Path]:
     return sac, path
 
 
+@pytest.mark.parametrize(("zero_based", "first"), [(False, 30), (True, 31)])
+def test_load_warning_names_the_schedules_first_reset(tmp_path: Path, zero_based: bool, first: int) -> None:
+    """The first reset the warning names is the schedule's own (DormancyGuidedReset.first_due),
+    the authors' 0-based count included: a reset at 0-based update 30 is 1-based update 31."""
+    _, path = _plain_sac_checkpoint(tmp_path)
+    with pytest.warns(UserWarning, match=rf"first reset at update {first}\)") as caught:
+        ace = ACESAC.load(path, env=synthetic(), device="cpu", causal_sample_size=50, causal_interval=50,
+                          reset_interval=30, reset_start=30, reset_zero_based=zero_based)
+    try:
+        assert ace.ace.ace_reset is not None and ace.ace.ace_reset.first_due() == first
+        assert sum("no ACE state" in str(w.message) for w in caught) == 1
+    finally:
+        ace.ace.close()
+
+
 def test_load_of_a_plain_sac_checkpoint_starts_ace_fresh(tmp_path: Path) -> None:
     sac, path = _plain_sac_checkpoint(tmp_path)
     with pytest.warns(UserWarning, match="no ACE state.*starts fresh"):
