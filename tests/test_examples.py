@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import re
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -239,3 +240,62 @@ def test_cleanrl_example_writes_its_scalars_to_tensorboard(tmp_path: Path) -> No
     assert [s for s, _ in resets] == [110, 160]
     assert [v for _, v in resets] == pytest.approx([e.eta for e in out["resets"]], rel=1e-6)
     assert scalars("ace/soft_resets")[-1] == (160, 2.0)
+
+
+def _readme_three_calls_block() -> str:
+    readme = (EXAMPLES.parent / "README.md").read_text(encoding="utf-8")
+    section = readme.split("## ACE in your own loop: three calls\n", 1)[1].split("\n## ", 1)[0]
+    blocks = section.split("```python\n")[1:]
+    assert len(blocks) == 1, "the three-calls section has one python block"
+    return blocks[0].split("\n```", 1)[0]
+
+
+def test_the_readme_three_calls_block_is_the_example_file_region() -> None:
+    """The README's loop is examples/three_calls.py's marked region, word for word (dedented)."""
+    import textwrap
+
+    source = (EXAMPLES / "three_calls.py").read_text(encoding="utf-8")
+    region = source.split("# --8<-- [start:three-calls]\n", 1)[1].split("# --8<-- [end:three-calls]", 1)[0]
+    assert _readme_three_calls_block() == textwrap.dedent(region).rstrip("\n")
+
+
+def test_the_readme_three_calls_block_names_twin_critics_and_defines_what_it_uses() -> None:
+    """Twin critics both reset; every name the block reads is defined in it or above it in the file."""
+    import ast
+    import builtins
+
+    block = _readme_three_calls_block()
+    assert "others=[(q1, q_opt, q1_target), (q2, q_opt, q2_target)]" in block
+    source = (EXAMPLES / "three_calls.py").read_text(encoding="utf-8")
+    before, _ = source.split("# --8<-- [start:three-calls]\n", 1)
+    tree = ast.parse(block)
+    stored = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store)}
+    read = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load)}
+    missing = {name for name in read - stored - set(dir(builtins)) if not re.search(rf"\b{name}\b", before)}
+    assert missing == set()
+
+
+def test_three_calls_example_learns_the_weights_and_resets_both_critics() -> None:
+    module = _load("three_calls")
+    calls: list[tuple[str, int]] = []
+    original = ace_plug.dormancy.soft_reset
+
+    def spy(model, *args, **kwargs):  # type: ignore[no-untyped-def]
+        targets = kwargs.get("targets") or []
+        calls.append((type(model).__name__, len(targets) if isinstance(targets, list) else 1))
+        return original(model, *args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ace_plug.dormancy, "soft_reset", spy)
+        out = module.main(total_steps=400, random_steps=200, causal_interval=200, reset_interval=100,
+                          reset_start=100, batch_size=32, hidden=32)
+    assert out["updates"] == 200  # one per step after the random ones
+    assert [e.update for e in out["resets"]] == [100, 200]
+    assert all(e.reset and e.eta == min(e.dormancy, 0.8) for e in out["resets"])
+    # each reset blends the actor and both twin critics, each critic with its own target
+    assert calls == [("Actor", 0), ("QNet", 1), ("QNet", 1)] * 2
+    # fits at 200 and 400 steps; the known effects (2.0, 0.5, 0) rank the weights, which sum to dim A
+    w = out["weights"]
+    assert out["fits"] == 2 and abs(float(w.sum()) - 3.0) < 1e-4
+    assert int(np.argmax(w)) == 0 and int(np.argmin(w)) == 2
+    assert out["summary"] == "0 of 2 fits gave uniform weights (0 skipped)"
