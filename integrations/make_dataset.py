@@ -14,11 +14,25 @@ Nothing can be downloaded on an offline machine, so this builds the datasets tha
 ==========  ========================================================================
 
 The policy comes from a checkpoint of ``integrations/sac_ace.py`` (``--checkpoint
-runs/sac/checkpoint.pt``) or from a short SAC run made here (``--sac-steps N``). The data
+runs/sac/checkpoint.pt``) or from a SAC run made here first (``--sac-steps N``, 50,000 by
+default: tens of minutes on a CPU; ``--kind random`` needs none and takes seconds). The data
 is written as a real Minari dataset (``minari.create_dataset_from_buffers``, under
 ``$MINARI_DATASETS_PATH``; ``minari.DataCollector`` is not used because it needs jax) and
 as a D4RL-format ``.hdf5`` / ``.npz`` file. Reference returns for the normalised score:
 D4RL's published ones for the MuJoCo tasks, else ``--ref-min`` / ``--ref-max``.
+
+Names: ``--minari-id auto`` (the default) writes ``ace/<env>/<kind>-v0``
+(:func:`~integrations.common.datasets.made_dataset_id`: ``ace/halfcheetah/policy-v0`` for the
+defaults), and ``--d4rl-path auto`` ``datasets/<env>-<kind>.hdf5``; the last line printed
+is the ``cql_ace.py`` command that trains on what was written, and ``cql_ace.py`` names this
+command when it is asked for a Minari id that is not there. Minari and ``.hdf5`` files need
+the ``[offline]`` extra (``pip install -e '.[offline]'``): without it, ``auto`` skips the
+Minari dataset and writes ``datasets/<env>-<kind>.npz`` instead, saying so; a Minari id or
+an ``.hdf5`` path asked for explicitly is refused before anything is collected.
+
+``python integrations/cql_ace.py`` with no ``--env`` needs none of this: its dataset,
+``random:HalfCheetah-v5``, is what ``--kind random --steps 20000 --seed 0`` collects, made
+and cached by :func:`~integrations.common.datasets.random_dataset` on first use.
 
 Example::
 
@@ -44,7 +58,14 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
 
 from integrations.common.checkpoint import load_checkpoint
 from integrations.common.config import flag, parse_config, validate
-from integrations.common.datasets import OfflineDataset, d4rl_reference_scores, save_d4rl, save_minari
+from integrations.common.datasets import (
+    OfflineDataset,
+    collect,
+    d4rl_reference_scores,
+    made_dataset_id,
+    save_d4rl,
+    save_minari,
+)
 from integrations.common.envs import make_env
 from integrations.sac_ace import ALGOS as SAC_ALGOS
 
@@ -58,7 +79,8 @@ class MakeDatasetConfig:
     """What to collect and where to write it."""
 
     env: str = flag("HalfCheetah-v5", "environment (an integrations.common.make_env name)")
-    kind: Literal["random", "policy", "mixed"] = flag("policy", "who acts: random, policy or mixed")
+    kind: Literal["random", "policy", "mixed"] = flag("policy", "who acts: random, policy (trains SAC first unless "
+                                                                "--checkpoint) or mixed")
     steps: int = flag(100_000, "transitions to collect", low=1)
     seed: int = flag(0, "seed of the environment episodes and random actions", low=0, high=2**31 - 1)
     checkpoint: str | None = flag(None, "SAC checkpoint (integrations/sac_ace.py run dir/checkpoint.pt) to act with")
@@ -69,8 +91,10 @@ class MakeDatasetConfig:
     sac_out: str = flag("runs/make_dataset_sac", "run directory of the SAC trained here")
     deterministic: bool = flag(False, "act with the policy's mean action instead of sampling")
     random_fraction: float = flag(0.5, "mixed: probability that an episode uses random actions", low=0.0, high=1.0)
-    minari_id: str | None = flag("auto", "Minari dataset id to write ('auto': ace/<env>/<kind>-v0; 'none': skip)")
-    d4rl_path: str | None = flag("auto", "D4RL-format .hdf5/.npz file ('auto': datasets/<env>-<kind>.hdf5; 'none': skip)")
+    minari_id: str | None = flag("auto", "Minari dataset id to write ('auto': ace/<env>/<kind>-v0, skipped without "
+                                         "Minari; 'none': skip)")
+    d4rl_path: str | None = flag("auto", "D4RL-format .hdf5/.npz file ('auto': datasets/<env>-<kind>.hdf5, .npz "
+                                         "without h5py; 'none': skip)")
     overwrite: bool = flag(False, "replace an existing Minari dataset of the same id")
     ref_min: float | None = flag(None, "reference return of a random policy (default: D4RL's for MuJoCo tasks)", unbounded="a return, any finite value")
     ref_max: float | None = flag(None, "reference return of an expert (default: D4RL's for MuJoCo tasks)", unbounded="a return, any finite value")
@@ -82,7 +106,42 @@ class MakeDatasetConfig:
 
 
 def _slug(env: str) -> str:
-    return env.lower().replace("/", "-").rsplit("-v", 1)[0]
+    return made_dataset_id(env, "x").split("/")[1]
+
+
+def _have(module: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
+def _targets(cfg: MakeDatasetConfig) -> tuple[str | None, str | None, list[str]]:
+    """The Minari id and D4RL path to write (None: skip) and what ``auto`` gave up for a
+    missing extra. An explicit target whose package is missing raises ``ImportError`` (one
+    line, before anything is collected)."""
+    extra = "pip install -e '.[offline]'"
+    notes: list[str] = []
+    minari_id = None if cfg.minari_id in (None, "none") else cfg.minari_id
+    if minari_id == "auto":
+        minari_id = made_dataset_id(cfg.env, cfg.kind)
+        if not _have("minari"):
+            notes.append(f"Minari is not installed ({extra}): the Minari dataset {minari_id} is skipped")
+            minari_id = None
+    elif minari_id is not None and not _have("minari"):
+        raise ImportError(f"--minari-id {minari_id}: writing a Minari dataset needs Minari, which the [offline] extra "
+                          f"installs: {extra} (or pip install minari); or write only a .npz file (--minari-id none)")
+    d4rl_path = None if cfg.d4rl_path in (None, "none") else cfg.d4rl_path
+    if d4rl_path == "auto":
+        suffix = ".hdf5" if _have("h5py") else ".npz"
+        if suffix == ".npz":
+            notes.append(f"h5py is not installed ({extra}): the D4RL-format file is a .npz")
+        d4rl_path = f"datasets/{_slug(cfg.env)}-{cfg.kind}{suffix}"
+    elif d4rl_path is not None and Path(d4rl_path).suffix.lower() in (".hdf5", ".h5") and not _have("h5py"):
+        raise ImportError(f"--d4rl-path {d4rl_path}: .hdf5/.h5 files need h5py, which the [offline] extra installs: "
+                          f"{extra} (or pip install h5py); a .npz path needs nothing more")
+    if minari_id is None and d4rl_path is None:
+        raise ValueError("nothing to write: give --minari-id or --d4rl-path" + (f" ({notes[0]})" if notes else ""))
+    return minari_id, d4rl_path, notes
 
 
 def load_sac_policy(checkpoint: str | Path, env: gym.Env, device: str = "cpu") -> Any:
@@ -121,63 +180,6 @@ def _train_sac(cfg: MakeDatasetConfig) -> Any:
     return train(sac_cfg)["agent"]
 
 
-def collect(
-    env: gym.Env,
-    policy: Policy | None,
-    steps: int,
-    *,
-    seed: int = 0,
-    random_fraction: float = 0.0,
-    progress: bool = False,
-) -> dict[str, np.ndarray]:
-    """Roll out ``steps`` transitions in D4RL's layout.
-
-    Each episode acts with uniform random actions with probability ``random_fraction``
-    (always when ``policy`` is None), else with ``policy(obs)``. Episodes are reset with
-    seeds ``seed, seed + 1, ...``; the last episode is cut at ``steps`` and marked as a
-    timeout. Returns the arrays of :data:`~integrations.common.datasets.D4RL_KEYS`.
-    """
-    if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
-    rng = np.random.default_rng(seed)
-    space = env.action_space
-    obs_dim, act_dim = int(np.prod(env.observation_space.shape)), int(np.prod(space.shape))
-    out = {
-        "observations": np.zeros((steps, obs_dim), np.float32), "actions": np.zeros((steps, act_dim), np.float32),
-        "rewards": np.zeros(steps, np.float32), "next_observations": np.zeros((steps, obs_dim), np.float32),
-        "terminals": np.zeros(steps, np.float32), "timeouts": np.zeros(steps, np.float32),
-    }
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=steps, desc=f"collect {env.spec.id if env.spec else ''}", unit="step")
-    episode, t = 0, 0
-    while t < steps:
-        obs, _ = env.reset(seed=seed + episode)
-        random_episode = policy is None or rng.random() < random_fraction
-        done = False
-        while not done and t < steps:
-            if random_episode:
-                action = rng.uniform(space.low, space.high).astype(np.float32)
-            else:
-                action = np.asarray(policy(obs), dtype=np.float32)
-            next_obs, reward, terminated, truncated, _ = env.step(action)
-            out["observations"][t], out["actions"][t], out["rewards"][t] = np.ravel(obs), action, reward
-            out["next_observations"][t] = np.ravel(next_obs)
-            out["terminals"][t], out["timeouts"][t] = float(terminated), float(truncated and not terminated)
-            obs, t = next_obs, t + 1
-            done = terminated or truncated
-            if bar is not None:
-                bar.update(1)
-        if not done:
-            out["timeouts"][t - 1] = 1.0  # the step budget cut this episode
-        episode += 1
-    if bar is not None:
-        bar.close()
-    return out
-
-
 def make_dataset(cfg: MakeDatasetConfig) -> dict[str, Any]:
     """Collect a dataset as ``cfg`` says and write it; returns the dataset, the Minari id,
     the D4RL path and the mean episode return.
@@ -190,12 +192,18 @@ def make_dataset(cfg: MakeDatasetConfig) -> dict[str, Any]:
     """
     if not 0.0 <= cfg.random_fraction <= 1.0:
         raise ValueError(f"random_fraction must be in [0, 1], got {cfg.random_fraction}")
+    minari_id, d4rl_path, notes = _targets(cfg)  # a missing extra is refused before anything is collected
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
     env = make_env(cfg.env, cfg.seed)
     if not isinstance(env.action_space, gym.spaces.Box):
         raise TypeError(f"{cfg.env} has {env.action_space} actions: datasets here are for continuous control")
     policy: Policy | None = None
     algo = "random"
     if cfg.kind != "random":
+        if not cfg.checkpoint:
+            print(f"training SAC ({cfg.sac_algo}) for {cfg.sac_steps} environment steps to act with (--sac-steps; "
+                  "--checkpoint uses a trained one, --kind random needs none)", file=sys.stderr)
         agent = load_sac_policy(cfg.checkpoint, env, cfg.device) if cfg.checkpoint else _train_sac(cfg)
         algo = f"SAC ({cfg.checkpoint or f'{cfg.sac_steps} steps of {cfg.sac_algo}'})"
 
@@ -213,31 +221,32 @@ def make_dataset(cfg: MakeDatasetConfig) -> dict[str, Any]:
         action_low=env.action_space.low, action_high=env.action_space.high,
     )
     env.close()
-    minari_id = f"ace/{_slug(cfg.env)}/{cfg.kind}-v0" if cfg.minari_id == "auto" else cfg.minari_id
-    d4rl_path = f"datasets/{name}.hdf5" if cfg.d4rl_path == "auto" else cfg.d4rl_path
-    if minari_id in (None, "none") and d4rl_path in (None, "none"):
-        raise ValueError("nothing to write: give --minari-id or --d4rl-path")
     description = f"{cfg.kind} data on {cfg.env} by {algo}, {cfg.steps} steps, seed {cfg.seed}"
-    if minari_id not in (None, "none"):
+    if minari_id is not None:
         if cfg.overwrite:
             import minari
 
             if minari_id in minari.list_local_datasets():
                 minari.delete_dataset(minari_id)
         save_minari(dataset, minari_id, algorithm_name=algo, description=description)
-    if d4rl_path not in (None, "none"):
+    if d4rl_path is not None:
         save_d4rl(dataset, d4rl_path)
     returns = dataset.episode_returns()
     return {
-        "dataset": dataset, "minari_id": None if minari_id in (None, "none") else minari_id,
-        "d4rl_path": None if d4rl_path in (None, "none") else d4rl_path,
+        "dataset": dataset, "minari_id": minari_id, "d4rl_path": d4rl_path,
         "return_mean": float(np.mean(returns)), "normalized_score": float(np.mean(dataset.normalized_score(returns))),
     }
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    """The command line: a missing extra ends the command with one line (exit status 1)."""
     cfg = parse_config(MakeDatasetConfig, argv, description=__doc__.split("\n\n")[0])
-    out = make_dataset(cfg)
+    try:
+        out = make_dataset(cfg)
+    except ImportError as exc:
+        if "[offline]" not in str(exc):
+            raise
+        sys.exit(f"make_dataset.py: error: {exc}")
     ds: OfflineDataset = out["dataset"]
     score = out["normalized_score"]
     print(f"{ds.name}: {len(ds)} transitions, {len(ds.episode_ends())} episodes, mean return "
@@ -246,6 +255,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         print(f"Minari dataset: {out['minari_id']} (load with minari.load_dataset or --env {out['minari_id']})")
     if out["d4rl_path"]:
         print(f"D4RL-format file: {out['d4rl_path']}")
+    print(f"train CQL+ACE on it: python integrations/cql_ace.py --env {out['minari_id'] or out['d4rl_path']}")
     return out
 
 

@@ -13,10 +13,25 @@ An :class:`OfflineDataset` is a flat table of transitions in D4RL's layout
   ``next_observations`` is missing (D4RL's raw files), it is rebuilt like
   ``d4rl.qlearning_dataset``: ``o_{t+1}`` is the next row, and rows ending in a timeout
   are dropped (their successor is the next episode's first observation).
+* :func:`random_dataset` makes a dataset here, in seconds, with nothing but the
+  environment: ``random:<env>`` (:data:`DEFAULT_DATASET` is ``random:HalfCheetah-v5``, what
+  ``python integrations/cql_ace.py`` trains on with no ``--env``) is
+  :data:`RANDOM_DATASET_STEPS` uniform-random-action transitions of ``<env>`` (seed
+  :data:`RANDOM_DATASET_SEED`, D4RL's "random" recipe), collected on first use and cached
+  as a D4RL-format ``.npz`` under :func:`dataset_cache_dir`; later runs load the cached
+  file. It is the file ``python integrations/make_dataset.py --env <env> --kind random
+  --steps 20000 --seed 0 --minari-id none --d4rl-path <file>.npz`` writes, and needs neither
+  Minari nor h5py (the ``[offline]`` extra).
 * :func:`load_dataset` picks one of them: an existing file path goes to
-  :func:`load_d4rl`, anything else is a Minari dataset id.
+  :func:`load_d4rl`, ``random:<env>`` to :func:`random_dataset`, anything else is a Minari
+  dataset id.
 * :func:`save_minari` and :func:`save_d4rl` write a dataset in either format (used by
   ``integrations/make_dataset.py``).
+
+Minari and ``.hdf5`` files need the ``[offline]`` extra (``minari``, ``h5py``); without it
+they are refused with one line naming the extra (``pip install -e '.[offline]'``), and
+``.npz`` files and ``random:<env>`` datasets still work. A Minari id that is not there is
+refused with the ``make_dataset.py`` command that makes it (:func:`make_dataset_command`).
 
 Normalised scores (:meth:`OfflineDataset.normalized_score`) are
 ``100 * (R - ref_min) / (ref_max - ref_min)``, the convention of the D4RL paper (Fu et
@@ -62,8 +77,10 @@ from __future__ import annotations
 import json
 import os
 import re
+import time
 import warnings
-from collections.abc import Iterator
+import zipfile
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, cast
@@ -82,7 +99,30 @@ __all__ = [
     "load_d4rl",
     "save_minari",
     "save_d4rl",
+    "collect",
+    "random_dataset",
+    "dataset_cache_dir",
+    "made_dataset_id",
+    "make_dataset_command",
+    "DEFAULT_DATASET",
+    "RANDOM_PREFIX",
+    "RANDOM_DATASET_STEPS",
+    "RANDOM_DATASET_SEED",
+    "OFFLINE_EXTRA",
+    "MAKE_DATASET_KINDS",
 ]
+
+#: How to install what Minari datasets and ``.hdf5`` files need (the ``[offline]`` extra).
+OFFLINE_EXTRA = "pip install -e '.[offline]'"
+#: ``--env`` prefix of a dataset made here on first use: ``random:<make_env name>``.
+RANDOM_PREFIX = "random:"
+#: The dataset ``integrations/cql_ace.py`` trains on when no ``--env`` is given.
+DEFAULT_DATASET = "random:HalfCheetah-v5"
+#: Transitions and seed of a ``random:<env>`` dataset (20 HalfCheetah episodes; seconds to make).
+RANDOM_DATASET_STEPS = 20_000
+RANDOM_DATASET_SEED = 0
+#: ``integrations/make_dataset.py --kind`` choices (who acts while the data is collected).
+MAKE_DATASET_KINDS = ("random", "policy", "mixed")
 
 #: The arrays of a D4RL-format file (``next_observations`` and ``timeouts`` optional on read).
 D4RL_KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
@@ -210,6 +250,9 @@ class OfflineDataset:
         action_low, action_high: bounds of the action box, when known.
         flatten_observations: the source observations were Dict and have been flattened
             (evaluation environments get ``FlattenObservation``).
+        provenance: where the data came from, as the loaders found it (the file or Minari
+            id, a ``random:<env>`` dataset's recipe and cache file); :meth:`record` puts it
+            in a run's ``config.json``.
 
     Example:
         >>> n = 4
@@ -236,6 +279,7 @@ class OfflineDataset:
     action_low: np.ndarray[Any, Any] | None = None
     action_high: np.ndarray[Any, Any] | None = None
     flatten_observations: bool = False
+    provenance: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         arrays = {k: np.asarray(getattr(self, k)) for k in D4RL_KEYS}
@@ -362,6 +406,27 @@ class OfflineDataset:
         """A shallow copy with other reference returns."""
         return replace(self, ref_min_score=ref_min, ref_max_score=ref_max)
 
+    def record(self) -> dict[str, Any]:
+        """What a run's ``config.json`` says of its dataset: name, source, size, evaluation
+        environment, reference returns and :attr:`provenance` (plain JSON types).
+
+        Example:
+            >>> n = 4
+            >>> ds = OfflineDataset(np.zeros((n, 3)), np.zeros((n, 1)), np.ones(n), np.ones((n, 3)), np.zeros(n),
+            ...                     np.array([0, 1, 0, 1]), name="toy", env_id="Pendulum-v1")
+            >>> rec = ds.record()
+            >>> rec["transitions"], rec["episodes"], rec["env"], rec["mean_return"]
+            (4, 2, 'Pendulum-v1', 2.0)
+        """
+        env = self.env_id or (self.env_spec.id if self.env_spec is not None else None)
+        returns = self.episode_returns()
+        return {
+            "name": self.name, "source": self.source, "transitions": len(self), "episodes": len(returns),
+            "mean_return": float(returns.mean()), "env": env,
+            "ref_min_score": self.ref_min_score, "ref_max_score": self.ref_max_score,
+            **json.loads(json.dumps(self.provenance, default=str)),
+        }
+
 
 # ------------------------------------------------------------------- evaluation envs
 def _entry_point_name(entry_point: Any) -> str | None:
@@ -408,12 +473,80 @@ def _env_from_stored_spec(name: str, spec: Any, seed: int | None) -> gym.Env:
 
 
 # ---------------------------------------------------------------------------------- Minari
-def _minari() -> Any:
+def _minari(what: str = "loading a Minari dataset") -> Any:
+    """The ``minari`` module, or an ``ImportError`` of one line naming the extra it comes with."""
     try:
         import minari
-    except ImportError as exc:  # pragma: no cover - minari is a dependency of the offline extra
-        raise ImportError("loading Minari datasets needs `pip install minari`") from exc
+    except ImportError:  # minari is a dependency of the offline extra, not of [agents]
+        raise ImportError(
+            f"{what} needs Minari, which the [offline] extra installs: {OFFLINE_EXTRA} (in the cloned folder; "
+            f"or pip install minari). Without it: a D4RL-format .npz file, or {RANDOM_PREFIX}<env> (made here)"
+        ) from None
     return minari
+
+
+def _h5py(path: Path) -> Any:
+    """The ``h5py`` module, or an ``ImportError`` of one line naming the extra it comes with."""
+    try:
+        import h5py
+    except ImportError:  # h5py is a dependency of the offline extra, not of [agents]
+        raise ImportError(
+            f"{path}: .hdf5/.h5 files need h5py, which the [offline] extra installs: {OFFLINE_EXTRA} (in the cloned "
+            "folder; or pip install h5py). .npz files need nothing more"
+        ) from None
+    return h5py
+
+
+def made_dataset_id(env: str, kind: str) -> str:
+    """The Minari id ``integrations/make_dataset.py --minari-id auto`` (its default) writes:
+    ``ace/<env, lower case, without its version>/<kind>-v0``.
+
+    Example:
+        >>> made_dataset_id("HalfCheetah-v5", "policy"), made_dataset_id("dmc/cheetah-run", "random")
+        ('ace/halfcheetah/policy-v0', 'ace/dmc-cheetah-run/random-v0')
+    """
+    return f"ace/{_slug(env)}/{kind}-v0"
+
+
+def _slug(env: str) -> str:
+    return env.lower().replace("/", "-").rsplit("-v", 1)[0]
+
+
+def _env_of_slug(slug: str) -> str | None:
+    """The newest registered gymnasium id whose :func:`_slug` is ``slug`` (``halfcheetah`` ->
+    ``HalfCheetah-v5``), or None."""
+    def version(env_id: str) -> int:
+        tail = env_id.rsplit("-v", 1)[-1]
+        return int(tail) if tail.isdigit() else -1
+
+    found = [env_id for env_id in gym.registry if "/" not in env_id and ":" not in env_id and _slug(env_id) == slug]
+    return max(found, key=version) if found else None
+
+
+def make_dataset_command(dataset_id: str) -> str:
+    """The ``integrations/make_dataset.py`` command that writes the Minari dataset ``dataset_id``.
+
+    An id of the form ``make_dataset.py`` gives by default (:func:`made_dataset_id`) gets the
+    command with ``--kind`` and without ``--minari-id``; any other gets it with ``--minari-id``. The environment
+    is the newest registered gymnasium id of the id's middle part, else ``ENV``.
+
+    Example:
+        >>> make_dataset_command("ace/halfcheetah/policy-v0")
+        'python integrations/make_dataset.py --env HalfCheetah-v5 --kind policy'
+        >>> make_dataset_command("ace/halfcheetah/medium-v0")
+        'python integrations/make_dataset.py --env HalfCheetah-v5 --minari-id ace/halfcheetah/medium-v0'
+        >>> make_dataset_command("mujoco/hopper/expert-v0")
+        'python integrations/make_dataset.py --env Hopper-v5 --minari-id mujoco/hopper/expert-v0'
+        >>> make_dataset_command("D4RL/door/human-v2")
+        'python integrations/make_dataset.py --env ENV --minari-id D4RL/door/human-v2'
+    """
+    parts = dataset_id.split("/")
+    env = _env_of_slug(parts[-2]) if len(parts) >= 2 else None
+    command = f"python integrations/make_dataset.py --env {env or 'ENV'}"
+    kind = parts[-1].rsplit("-v", 1)[0] if parts else ""
+    if env is not None and kind in MAKE_DATASET_KINDS and made_dataset_id(env, kind) == dataset_id:
+        return command + f" --kind {kind}"
+    return command + f" --minari-id {dataset_id}"
 
 
 def _flat_obs(obs: Any, space: gym.Space[Any]) -> np.ndarray[Any, Any]:
@@ -458,17 +591,20 @@ def load_minari(dataset_id: str) -> OfflineDataset:
         FileNotFoundError: no such dataset under the Minari root.
         DatasetError: discrete actions, bad shapes or NaN entries.
     """
-    minari = _minari()
+    minari = _minari(f"loading the Minari dataset {dataset_id!r} (an --env that is not a .hdf5/.h5/.npz file)")
     _check_minari_metadata(dataset_id)
+    from minari.storage.datasets_root_dir import get_dataset_path
+
     try:
         ds = minari.load_dataset(dataset_id)
     except FileNotFoundError:
-        from minari.storage.datasets_root_dir import get_dataset_path
-
+        local = sorted(minari.list_local_datasets())
         raise FileNotFoundError(
-            f"no Minari dataset {dataset_id!r} under {get_dataset_path()} (set MINARI_DATASETS_PATH, "
-            "or make one with `python integrations/make_dataset.py`); local datasets: "
-            f"{sorted(minari.list_local_datasets())}"
+            f"no Minari dataset {dataset_id!r} under {get_dataset_path()} (MINARI_DATASETS_PATH sets where to look; "
+            f"local datasets: {local or 'none'}). Make it with `{make_dataset_command(dataset_id)}`"
+            + ("" if dataset_id.startswith("ace/") else f" (or, with network, fetch a published one: minari download "
+                                                        f"{dataset_id})")
+            + f", or leave --env out for {DEFAULT_DATASET}, made here in seconds"
         ) from None
     obs_space, act_space = ds.observation_space, ds.action_space
     if not isinstance(act_space, gym.spaces.Box):
@@ -500,6 +636,8 @@ def load_minari(dataset_id: str) -> OfflineDataset:
         ref_min_score=ref_min, ref_max_score=ref_max,  # checked (finite, max > min) by OfflineDataset
         action_low=act_space.low, action_high=act_space.high,
         flatten_observations=isinstance(obs_space, gym.spaces.Dict),
+        provenance={"minari_id": dataset_id, "path": str(get_dataset_path(dataset_id)),
+                    "algorithm": meta.get("algorithm_name"), "description": meta.get("description")},
     )
 
 
@@ -523,7 +661,7 @@ def save_minari(
     Returns:
         The ``minari.MinariDataset``.
     """
-    minari = _minari()
+    minari = _minari(f"writing the Minari dataset {dataset_id!r}")
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
     episodes = []
@@ -564,8 +702,7 @@ def save_minari(
 def _read_arrays(path: Path) -> tuple[dict[str, np.ndarray[Any, Any]], dict[str, Any]]:
     suffix = path.suffix.lower()
     if suffix in (".hdf5", ".h5"):
-        import h5py
-
+        h5py = _h5py(path)
         with h5py.File(path, "r") as f:
             arrays = {k: np.asarray(f[k]) for k in D4RL_KEYS if k in f and isinstance(f[k], h5py.Dataset)}
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
@@ -627,18 +764,22 @@ def load_d4rl(path: str | os.PathLike[str], env_id: str | None = None) -> Offlin
         **cast(dict[str, Any], {k: arrays[k] for k in D4RL_KEYS}), name=str(attrs.get("name") or path), source="d4rl", env_id=env_id,
         ref_min_score=ref_min, ref_max_score=ref_max,  # checked (finite, max > min) by OfflineDataset
         action_low=None if low is None else np.asarray(low), action_high=None if high is None else np.asarray(high),
+        provenance={"file": str(path.resolve()), "file_metadata": attrs},
     )
 
 
-def save_d4rl(dataset: OfflineDataset, path: str | os.PathLike[str]) -> Path:
+def save_d4rl(dataset: OfflineDataset, path: str | os.PathLike[str], metadata: Mapping[str, Any] | None = None) -> Path:
     """Write ``dataset`` as a D4RL-format ``.hdf5``/``.h5`` (h5py) or ``.npz`` file.
 
     The six arrays of :data:`D4RL_KEYS` plus metadata (``name``, ``env_id``, reference
-    returns, action bounds) as HDF5 attributes, or as a JSON ``metadata`` entry in npz.
+    returns, action bounds, and the entries of ``metadata``) as HDF5 attributes (a dict
+    entry of ``metadata`` as a JSON string), or as a JSON ``metadata`` entry in npz.
     """
     path = Path(path)
+    suffix = path.suffix.lower()
+    h5py = _h5py(path) if suffix in (".hdf5", ".h5") else None  # refused before anything is written
     path.parent.mkdir(parents=True, exist_ok=True)
-    meta: dict[str, Any] = {"name": dataset.name, "source": "ace-plug make_dataset"}
+    meta: dict[str, Any] = {"name": dataset.name, "source": "ace-plug make_dataset", **dict(metadata or {})}
     for key in ("env_id", "ref_min_score", "ref_max_score"):
         if getattr(dataset, key) is not None:
             meta[key] = getattr(dataset, key)
@@ -648,15 +789,12 @@ def save_d4rl(dataset: OfflineDataset, path: str | os.PathLike[str]) -> Path:
     arrays = {k: getattr(dataset, k) for k in D4RL_KEYS}
     arrays["terminals"] = arrays["terminals"] > 0  # D4RL stores booleans
     arrays["timeouts"] = arrays["timeouts"] > 0
-    suffix = path.suffix.lower()
-    if suffix in (".hdf5", ".h5"):
-        import h5py
-
+    if h5py is not None:
         with h5py.File(path, "w") as f:
             for k, v in arrays.items():
                 f.create_dataset(k, data=v, compression="gzip")
             for k, v in meta.items():
-                f.attrs[k] = v
+                f.attrs[k] = json.dumps(v) if isinstance(v, dict) else v  # HDF5 attributes hold no mappings
     elif suffix == ".npz":
         np.savez_compressed(path, **arrays, metadata=np.array(json.dumps(meta)))
     else:
@@ -664,17 +802,177 @@ def save_d4rl(dataset: OfflineDataset, path: str | os.PathLike[str]) -> Path:
     return path
 
 
-def load_dataset(name: str | os.PathLike[str], env_id: str | None = None) -> OfflineDataset:
-    """A D4RL-format file when ``name`` is a path to one (or ends in .hdf5/.h5/.npz), else
-    a Minari dataset id. ``env_id`` overrides the evaluation environment.
+# ------------------------------------------------------------------ made here: random:<env>
+def collect(
+    env: gym.Env,
+    policy: Callable[[np.ndarray[Any, Any]], np.ndarray[Any, Any]] | None,
+    steps: int,
+    *,
+    seed: int = 0,
+    random_fraction: float = 0.0,
+    progress: bool = False,
+) -> dict[str, np.ndarray[Any, Any]]:
+    """Roll out ``steps`` transitions in D4RL's layout.
+
+    Each episode acts with uniform random actions with probability ``random_fraction``
+    (always when ``policy`` is None), else with ``policy(obs)``. Episodes are reset with
+    seeds ``seed, seed + 1, ...``; the last episode is cut at ``steps`` and marked as a
+    timeout. Returns the arrays of :data:`D4RL_KEYS` (what ``integrations/make_dataset.py``
+    and :func:`random_dataset` write).
+    """
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    rng = np.random.default_rng(seed)
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Box) or env.observation_space.shape is None:
+        raise TypeError(f"collect needs Box actions and shaped observations, got {space} and {env.observation_space}")
+    obs_dim, act_dim = int(np.prod(env.observation_space.shape)), int(np.prod(space.shape))
+    out = {
+        "observations": np.zeros((steps, obs_dim), np.float32), "actions": np.zeros((steps, act_dim), np.float32),
+        "rewards": np.zeros(steps, np.float32), "next_observations": np.zeros((steps, obs_dim), np.float32),
+        "terminals": np.zeros(steps, np.float32), "timeouts": np.zeros(steps, np.float32),
+    }
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, desc=f"collect {env.spec.id if env.spec else ''}", unit="step")
+    episode, t = 0, 0
+    while t < steps:
+        obs, _ = env.reset(seed=seed + episode)
+        random_episode = policy is None or rng.random() < random_fraction
+        done = False
+        while not done and t < steps:
+            if random_episode or policy is None:
+                action = rng.uniform(space.low, space.high).astype(np.float32)
+            else:
+                action = np.asarray(policy(obs), dtype=np.float32)
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            out["observations"][t], out["actions"][t], out["rewards"][t] = np.ravel(obs), action, reward
+            out["next_observations"][t] = np.ravel(next_obs)
+            out["terminals"][t], out["timeouts"][t] = float(terminated), float(truncated and not terminated)
+            obs, t = next_obs, t + 1
+            done = terminated or truncated
+            if bar is not None:
+                bar.update(1)
+        if not done:
+            out["timeouts"][t - 1] = 1.0  # the step budget cut this episode
+        episode += 1
+    if bar is not None:
+        bar.close()
+    return out
+
+
+def dataset_cache_dir() -> Path:
+    """Where :func:`random_dataset` caches what it makes: ``$ACE_PLUG_CACHE_DIR/datasets``,
+    else ``$XDG_CACHE_HOME/ace-plug/datasets``, else ``~/.cache/ace-plug/datasets``."""
+    root = os.environ.get("ACE_PLUG_CACHE_DIR")
+    if not root:
+        root = str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ace-plug")
+    return Path(root).expanduser() / "datasets"
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for package in ("gymnasium", "mujoco"):
+        try:
+            out[package] = version(package)
+        except PackageNotFoundError:
+            pass
+    return out
+
+
+def random_dataset(env: str, *, steps: int | None = None, seed: int | None = None, cache_dir: str | os.PathLike[str] | None = None,
+                   progress: bool = False, say: Callable[[str], None] | None = None) -> OfflineDataset:
+    """The ``random:<env>`` dataset: ``steps`` (default :data:`RANDOM_DATASET_STEPS`)
+    transitions of uniform random actions in :func:`~integrations.common.envs.make_env`'s
+    ``env``, episodes reset with seeds ``seed, seed + 1, ...`` (default
+    :data:`RANDOM_DATASET_SEED`), D4RL's reference returns where it has them.
+
+    Made on first use (:func:`collect`, as ``make_dataset.py --kind random`` does) and
+    written atomically as a D4RL-format ``.npz`` under ``cache_dir`` (default
+    :func:`dataset_cache_dir`), with its recipe (environment, steps, seed, gymnasium and
+    MuJoCo versions) in the file's metadata; later calls load that file, and make it again
+    when its recipe differs or it cannot be read. Either way the data is read back from the
+    file, so a first run and a later one train on the same arrays. ``provenance`` says which
+    happened (``made_here``, ``seconds``), the file, the recipe and the equivalent
+    ``make_dataset.py`` command; ``say`` gets one line about it (e.g. ``print``).
+    """
+    steps = RANDOM_DATASET_STEPS if steps is None else int(steps)
+    seed = RANDOM_DATASET_SEED if seed is None else int(seed)
+    if not env:
+        raise DatasetError(f"{RANDOM_PREFIX!r} needs an environment after it, e.g. {DEFAULT_DATASET}")
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    name = f"{RANDOM_PREFIX}{env}"
+    recipe: dict[str, Any] = {"kind": "random", "env": env, "steps": steps, "seed": seed, **_versions()}
+    folder = Path(cache_dir) if cache_dir is not None else dataset_cache_dir()
+    path = folder / f"{re.sub(r'[^A-Za-z0-9._-]+', '_', env)}-random-{steps}-seed{seed}.npz"
+    command = (f"python integrations/make_dataset.py --env {env} --kind random --steps {steps} --seed {seed} "
+               f"--minari-id none --d4rl-path {path}")
+    made, seconds, why = False, 0.0, "not cached yet"
+    if path.is_file():
+        try:
+            cached = load_d4rl(path)
+            found = cached.provenance.get("file_metadata", {}).get("recipe")
+            why = "" if found == recipe else f"its recipe {found} is not {recipe}"
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+            why = f"it could not be read ({type(exc).__name__}: {str(exc)[:120]})"
+    if why:
+        from integrations.common.envs import make_env
+
+        t0 = time.perf_counter()
+        made_env = make_env(env, seed)
+        try:
+            if not isinstance(made_env.action_space, gym.spaces.Box):
+                raise DatasetError(f"{name}: {env} has {made_env.action_space} actions; offline datasets here need a Box")
+            arrays = collect(made_env, None, steps, seed=seed, progress=progress)
+            ref = d4rl_reference_scores(env)
+            dataset = OfflineDataset(
+                **cast(dict[str, Any], arrays), name=name, source="ace-plug random", env_id=env,
+                ref_min_score=ref[0] if ref else None, ref_max_score=ref[1] if ref else None,
+                action_low=made_env.action_space.low, action_high=made_env.action_space.high,
+            )
+        finally:
+            made_env.close()
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+        save_d4rl(dataset, tmp, metadata={"source": "ace-plug random_dataset", "recipe": recipe})
+        os.replace(tmp, path)  # atomic: a run killed while writing leaves no half file
+        made, seconds = True, time.perf_counter() - t0
+    ds = load_d4rl(path)
+    ds = replace(ds, name=name, source="ace-plug random", provenance={
+        "made_here": made, "seconds": round(seconds, 2), "file": str(path), "recipe": recipe,
+        "same_as": command, **({"remade_because": why} if made and why != "not cached yet" else {}),
+    })
+    if say is not None:
+        what = f"{steps} random-action transitions of {env} (seed {seed})"
+        if made:
+            say(f"dataset {name}: made {what} in {seconds:.1f} s, cached in {path}"
+                + ("" if why == "not cached yet" else f" (remade: {why})"))
+        else:
+            say(f"dataset {name}: {what}, loaded from the cache {path}")
+    return ds
+
+
+def load_dataset(name: str | os.PathLike[str], env_id: str | None = None,
+                 say: Callable[[str], None] | None = None) -> OfflineDataset:
+    """A D4RL-format file when ``name`` is a path to one (or ends in .hdf5/.h5/.npz),
+    :func:`random_dataset` for ``random:<env>``, else a Minari dataset id. ``env_id``
+    overrides the evaluation environment; ``say`` gets :func:`random_dataset`'s line.
 
     Raises:
         FileNotFoundError: no such file or local Minari dataset.
+        ImportError: a Minari id or an .hdf5 file without the ``[offline]`` extra (one line).
         DatasetError: see :func:`load_d4rl` and :func:`load_minari`.
     """
     text = str(name)
     if Path(text).is_file() or Path(text).suffix.lower() in (".hdf5", ".h5", ".npz"):
         return load_d4rl(text, env_id)
+    if text.startswith(RANDOM_PREFIX):
+        made = random_dataset(text[len(RANDOM_PREFIX):], say=say)
+        return made if env_id is None else replace(made, env_id=env_id)
     ds = load_minari(text)
     if env_id is not None:
         ds = replace(ds, env_id=env_id)
