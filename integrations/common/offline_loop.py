@@ -19,6 +19,12 @@ from a checkpoint continues exactly as the uninterrupted run would have: bit for
 after SIGINT, SIGTERM or SIGHUP, which stop the loop at the next gradient-step boundary
 after a checkpoint (see :mod:`integrations.common.loop` for the signals, the exit status
 and the settings a resumed run may change).
+
+A run too short for what was asked says so as the online loop does, with the online
+loop's own notes (:func:`~integrations.common.loop.schedule_notes` before the first step,
+:func:`~integrations.common.loop.end_notes` in the summary): here every step is one
+gradient step from the first, and the causal weights are fitted on the dataset before it,
+so what a short run can miss is the soft reset (``--reset-interval``, ``--reset-start``).
 """
 
 from __future__ import annotations
@@ -26,9 +32,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -42,16 +50,18 @@ from integrations.common.loop import (
     advance_progress,
     causal_summary,
     check_resume_config,
+    end_notes,
     evaluate,
     interruptible,
     load_into,
     progress_bar,
+    schedule_notes,
     seed_everything,
     set_threads,
 )
 from integrations.common.runlog import RunLogger, wandb_options
 
-__all__ = ["OfflineAgent", "run_offline"]
+__all__ = ["OfflineAgent", "run_offline", "offline_schedule_notes", "offline_end_notes"]
 
 
 class OfflineAgent(Protocol):
@@ -76,6 +86,48 @@ def _floats(metrics: dict[str, Any]) -> dict[str, float]:
     return {k: float(v) for k, v in metrics.items()}
 
 
+def _as_online(cfg: RunConfig) -> SimpleNamespace:
+    """The schedule of an offline run as the online notes read one: updates from the first
+    step (no random start), one per step, every one a policy update unless the config has a
+    ``policy_delay``."""
+    return SimpleNamespace(total_steps=cfg.total_steps, learning_starts=0, update_after=0, updates_per_step=1,
+                           policy_delay=getattr(cfg, "policy_delay", 1))
+
+
+def _fitted_on_the_dataset(agent: Any) -> Any:
+    """The agent as the online notes read it, without its D_c: an offline agent fits its causal
+    weights on a subset of the dataset before its first gradient step, so "no causal fit can
+    happen (D_c cannot fill)" never applies; its reset schedule is read as it is."""
+    ace = getattr(agent, "ace", None)
+    if ace is None:
+        return agent
+    return SimpleNamespace(ace=SimpleNamespace(causal_tracker=None, ace_reset=ace.ace_reset, history=ace.history,
+                                               updates=ace.updates))
+
+
+def offline_schedule_notes(agent: Any, cfg: RunConfig) -> list[str]:
+    """What an offline run of ``cfg.total_steps`` gradient steps cannot do, said before it
+    starts: :func:`~integrations.common.loop.schedule_notes` of its schedule (in practice:
+    no soft reset, when the first is due after the last step). Empty when all can happen.
+
+    Example:
+        >>> from ace_plug import DormancyGuidedReset
+        >>> agent = SimpleNamespace(ace=SimpleNamespace(ace_reset=DormancyGuidedReset(
+        ...     SimpleNamespace(), interval=500, start=500), causal_tracker=object(), history={"resets": []}, updates=0))
+        >>> offline_schedule_notes(agent, RunConfig(total_steps=400))
+        ['no soft reset can happen: the first is due at policy update 500 (--reset-interval 500, --reset-start 500) and the run makes at most 400']
+        >>> offline_schedule_notes(agent, RunConfig(total_steps=500))
+        []
+    """
+    return schedule_notes(_fitted_on_the_dataset(agent), _as_online(cfg))
+
+
+def offline_end_notes(agent: Any, step: int, cfg: RunConfig) -> list[str]:
+    """The end-of-run lines on what did not happen (no gradient step, no soft reset):
+    :func:`~integrations.common.loop.end_notes` of the offline schedule."""
+    return end_notes(_fitted_on_the_dataset(agent), step, _as_online(cfg))
+
+
 def run_offline(
     agent: OfflineAgent,
     buffer: ReplayBuffer,
@@ -83,6 +135,7 @@ def run_offline(
     cfg: RunConfig,
     normalized_score: Callable[[float], float] = lambda r: math.nan,
     dataset_fingerprint: str | None = None,
+    record: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Train ``agent`` for ``cfg.total_steps`` gradient steps on ``buffer``; returns a summary.
 
@@ -95,14 +148,25 @@ def run_offline(
             ``progress``, ``seed``).
         normalized_score: maps a mean evaluation return to the dataset's normalised score.
         dataset_fingerprint: saved in checkpoints; resuming with another one is an error.
+        record: more entries of ``config.json`` beside the config's fields (what the script
+            chose for the run: the dataset's provenance, defaults it filled in); a key may
+            not be a field name.
+
+    Before the first step, :func:`offline_schedule_notes` are printed to stderr as
+    ``note: ...`` lines (as the online loop does).
 
     Returns:
-        ``{"step", "last_eval", "out", "plots"}``; ``last_eval`` has ``return_mean``,
-        ``return_std``, ``length_mean``, ``success_rate``, ``normalized_score`` and
-        ``normalized_score_std``.
+        ``{"step", "last_eval", "out", "plots", "causal_summary", "notes"}``; ``last_eval``
+        has ``return_mean``, ``return_std``, ``length_mean``, ``success_rate``,
+        ``normalized_score`` and ``normalized_score_std``; ``notes``:
+        :func:`offline_end_notes` (printed by :func:`~integrations.common.loop.print_summary`).
     """
     if len(buffer) == 0:
         raise ValueError("the dataset buffer is empty")
+    config = dataclasses.asdict(cfg)
+    clash = sorted(set(record or {}) & set(config))
+    if clash:
+        raise ValueError(f"record may not hold config fields ({clash}): config.json has them already")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
@@ -127,7 +191,7 @@ def run_offline(
     logger = RunLogger(out, resume_step=step if resumed else None, wandb=wandb_options(cfg))
     if resumed:  # the previous run's last, partial interval: this run goes on past it
         logger.drop_partial_row("train", step, cfg.log_every)
-    (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
+    (out / "config.json").write_text(json.dumps({**config, **dict(record or {})}, indent=2, default=str))
 
     saved_at = -1
 
@@ -149,6 +213,8 @@ def run_offline(
         ev["normalized_score_std"] = abs(float(normalized_score(ev["return_mean"] + ev["return_std"])) - score)
         return ev
 
+    for note in offline_schedule_notes(agent, cfg):
+        print(f"note: {note}", file=sys.stderr)
     bar = progress_bar(cfg, step, unit="update", label=Path(cfg.env).name)
     t0, steps_at_t0 = time.perf_counter(), step
     with interruptible(checkpoint, bar, logger, ckpt_path, unit="gradient step") as stop:
@@ -166,7 +232,7 @@ def run_offline(
             advance_progress(bar, step, cfg.total_steps, agent, last_eval)
             stop.at_step_boundary(step)
     return {"step": step, "last_eval": last_eval, "out": str(out), "plots": _final_plots(agent, out, f"{cfg.algo} on {Path(cfg.env).name}, seed {cfg.seed}", last_eval),
-            "causal_summary": causal_summary(agent)}
+            "causal_summary": causal_summary(agent), "notes": offline_end_notes(agent, step, cfg)}
 
 
 def _final_plots(agent: OfflineAgent, out: Path, title: str, last_eval: dict[str, float]) -> dict[str, str]:
