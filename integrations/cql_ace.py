@@ -28,9 +28,19 @@ temperature loss, the soft target (with ``--backup-entropy``) and the penalty's
 importance-sampling densities (unless ``--no-causal-importance-sampling``), and the soft
 reset follows the actor's step every ``--reset-interval`` gradient steps.
 
-Run ``python integrations/cql_ace.py --help`` for every flag. Datasets: a Minari id or a
-D4RL-format file (see :mod:`integrations.common.datasets`; make one with
-``integrations/make_dataset.py``).
+Run ``python integrations/cql_ace.py --help`` for every flag. Datasets (``--env``): a Minari
+id, a D4RL-format file (see :mod:`integrations.common.datasets`; make one with
+``integrations/make_dataset.py``), or ``random:<env>``, random-action data of ``<env>`` made
+here on first use and cached (:func:`~integrations.common.datasets.random_dataset`).
+
+With no ``--env`` (``python integrations/cql_ace.py`` and nothing else) the run is a quick
+start that needs only the ``[agents]`` extra: CQL+ACE on :data:`DEFAULT_DATASET`
+(``random:HalfCheetah-v5``: 20,000 random-action transitions, made in seconds on first use)
+with the smaller settings of :data:`QUICKSTART` (2,000 gradient steps of 64x2 networks, two
+soft resets; about a minute on a busy 2-core CPU) for every flag not given; the run says so
+when it starts and records them in ``config.json`` (``"quickstart"``, beside the dataset's
+provenance under ``"dataset"``). Any ``--env`` gets the defaults of :class:`CQLConfig` (CORL's:
+1,000,000 gradient steps of 3x256 networks).
 """
 
 from __future__ import annotations
@@ -55,8 +65,14 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
 from integrations.common import networks
 from integrations.common.agent import Variant, reset_metrics, variants_help
 from integrations.common.buffer import Batch, ReplayBuffer
-from integrations.common.config import flag, parse_config
-from integrations.common.datasets import OfflineDataset, load_dataset
+from integrations.common.config import explicit_fields, flag, parse_config
+from integrations.common.datasets import (
+    DEFAULT_DATASET,
+    RANDOM_DATASET_STEPS,
+    DatasetError,
+    OfflineDataset,
+    load_dataset,
+)
 from integrations.common.fast import adam_step, clear_grads
 from integrations.common.loop import print_summary, resolve_device, seed_everything
 from integrations.common.networks import adam, soft_update
@@ -66,7 +82,7 @@ from integrations.sac_ace import SACBase, SACBaseConfig
 
 __all__ = [
     "CQLConfig", "CQLAgent", "CQLPenalty", "orthogonal_init_", "state_normalization", "dataset_buffer", "train", "main",
-    "VARIANTS", "ALGOS",
+    "VARIANTS", "ALGOS", "QUICKSTART", "DEFAULT_DATASET", "cli_config",
 ]
 
 #: ``--algo`` -> the ACE plug-ins it uses (the CLI choices come from it).
@@ -87,7 +103,10 @@ class CQLConfig(SACBaseConfig):
     dormancy flags, ...) mean what they mean in ``sac_ace.py``.
     """
 
-    env: str = flag("ace/halfcheetah/medium-v0", "dataset: a Minari dataset id or a D4RL-format .hdf5/.npz file")
+    env: str = flag(DEFAULT_DATASET, "dataset: a Minari dataset id, a D4RL-format .hdf5/.npz file, or random:<env> "
+                                     f"({RANDOM_DATASET_STEPS} random-action transitions of <env>, made here on first use "
+                                     "and cached). Not given on the command line: the quick start (QUICKSTART settings "
+                                     "for every flag not given)")
     algo: str = flag("cql-ace", variants_help(VARIANTS), choices=ALGOS)
     out: str = flag("runs/cql_ace", "run directory: logs, checkpoints, plots")
     total_steps: int = flag(1_000_000, "gradient steps to train for", low=1)
@@ -118,6 +137,38 @@ class CQLConfig(SACBaseConfig):
     causal_refit_every: int = flag(0, "refit the causal weights on a fresh random subset every this many gradient steps (0: once)",
                                    low=0)
     causal_importance_sampling: bool = flag(True, "cql-ace: causal weights in the importance-sampling log-densities too")
+
+
+#: What ``python integrations/cql_ace.py`` without ``--env`` sets, for each flag not given:
+#: the defaults of :class:`CQLConfig` (CORL's, for D4RL-sized data) at a scale that finishes
+#: in about a minute on a busy 2-core CPU (~38 gradient steps/s measured at 64x2, batch 128,
+#: against ~1.4 at CORL's 3x256 / 256), with evaluations along the way, a causal fit on
+#: 5,000 of the dataset's transitions and soft resets at gradient steps 1,000 and 2,000.
+QUICKSTART: dict[str, Any] = {
+    "total_steps": 2_000, "hidden": 64, "layers": 2, "batch_size": 128, "eval_every": 500, "eval_episodes": 2,
+    "log_every": 100, "checkpoint_every": 1_000, "causal_sample_size": 5_000, "reset_interval": 1_000,
+    "reset_start": 1_000,
+}
+
+
+def cli_config(argv: Sequence[str] | None = None) -> tuple[CQLConfig, dict[str, Any]]:
+    """The command line's config and the :data:`QUICKSTART` values it filled in: with no
+    ``--env`` given, every :data:`QUICKSTART` field not given on the command line takes the
+    quick-start value (``{}`` when ``--env`` is given: :class:`CQLConfig`'s defaults).
+
+    Example:
+        >>> cfg, filled = cli_config(["--total-steps", "300"])
+        >>> cfg.env, cfg.total_steps, cfg.hidden, "total_steps" in filled
+        ('random:HalfCheetah-v5', 300, 64, False)
+        >>> cli_config(["--env", "data.npz"])[0].total_steps, cli_config(["--env", "data.npz"])[1]
+        (1000000, {})
+    """
+    cfg = parse_config(CQLConfig, argv, description=__doc__.split("\n\n")[0])
+    given = explicit_fields(cfg)
+    if "env" in given:
+        return cfg, {}
+    filled = {k: v for k, v in QUICKSTART.items() if k not in given}
+    return replace(cfg, **filled), filled
 
 
 def orthogonal_init_(module: nn.Module, hidden_gain: float = math.sqrt(2.0), output_gain: float = 1e-2) -> nn.Module:
@@ -419,13 +470,23 @@ def _action_space(dataset: OfflineDataset, env: gym.Env | None) -> gym.spaces.Bo
     return gym.spaces.Box(low, high, dtype=np.float32)
 
 
-def train(cfg: CQLConfig, dataset: OfflineDataset | None = None) -> dict[str, Any]:
+def _say(line: str) -> None:
+    print(line, file=sys.stderr)
+
+
+def train(cfg: CQLConfig, dataset: OfflineDataset | None = None, quickstart: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Train one offline run; returns the loop's summary (last evaluation with normalised
-    score, run directory, plots) and the agent.
+    score, run directory, plots, end-of-run notes) and the agent.
+
+    The run's ``config.json`` holds the config's fields, the dataset's
+    :meth:`~integrations.common.datasets.OfflineDataset.record` (name, size, environment,
+    provenance: for ``random:<env>`` its recipe, cache file and whether it was made now) under
+    ``"dataset"``, and ``quickstart`` under ``"quickstart"`` when given.
 
     Args:
         cfg: the configuration (``cfg.env`` names the dataset unless ``dataset`` is given).
         dataset: an already loaded dataset.
+        quickstart: the :data:`QUICKSTART` values :func:`cli_config` filled in (recorded).
 
     Example (seconds, on a dataset made by ``integrations/make_dataset.py``)::
 
@@ -437,22 +498,44 @@ def train(cfg: CQLConfig, dataset: OfflineDataset | None = None) -> dict[str, An
         seed_everything(cfg.seed)
         device = resolve_device(cfg.device)
         if dataset is None:
-            dataset = load_dataset(cfg.env)
+            dataset = load_dataset(cfg.env, say=_say)
         if cfg.eval_env:
             dataset = replace(dataset, env_id=cfg.eval_env)
+        record = dataset.record()
+        _say(f"dataset {dataset.name}: {record['transitions']} transitions, {record['episodes']} episodes (mean return "
+             f"{record['mean_return']:.1f}), evaluated in {record['env']}")
         eval_env = dataset.make_env(cfg.seed + 10_000)
         agent = CQLAgent(dataset, _action_space(dataset, eval_env), cfg, device)
         buffer = dataset_buffer(dataset, agent.obs_mean.cpu().numpy(), agent.obs_std.cpu().numpy(), cfg.seed)
         fingerprint = f"{dataset.name}:{len(dataset)}:{float(dataset.rewards.sum(dtype=np.float64)):.6f}"
         with closing(agent), closing(eval_env):
+            extra = {"dataset": record | {"fingerprint": fingerprint}}
+            if quickstart:
+                extra["quickstart"] = dict(quickstart)
             summary = run_offline(agent, buffer, eval_env, cfg, normalized_score=lambda r: float(dataset.normalized_score(r)),
-                                  dataset_fingerprint=fingerprint)
+                                  dataset_fingerprint=fingerprint, record=extra)
             return summary | {"agent": agent, "dataset": dataset}
 
 
+def _quickstart_line(cfg: CQLConfig, filled: Mapping[str, Any]) -> str:
+    flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in filled.items())
+    return (f"no --env given: the quick start, {cfg.algo} on {cfg.env} (random-action data made here on first use, "
+            f"then cached), with {flags} (1-2 minutes on a busy 2-core CPU; flags you give win). Any --env gets "
+            f"CQLConfig's defaults instead (CORL's: 1,000,000 gradient steps of 3x256 networks, batch 256)")
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
-    cfg = parse_config(CQLConfig, argv, description=__doc__.split("\n\n")[0])
-    return print_summary(train(cfg), f"{cfg.algo} on {cfg.env}", unit="gradient step")
+    """The command line (:func:`cli_config`, then :func:`train`). A dataset that cannot be
+    loaded (no such file or Minari id, a missing ``[offline]`` extra, bad data) ends the
+    command with one line saying why and what to do (exit status 1)."""
+    cfg, filled = cli_config(argv)
+    if filled:
+        _say(_quickstart_line(cfg, filled))
+    try:
+        dataset = load_dataset(cfg.env, say=_say)
+    except (ImportError, FileNotFoundError, DatasetError) as exc:
+        sys.exit(f"cql_ace.py: error: {exc}")
+    return print_summary(train(cfg, dataset, quickstart=filled), f"{cfg.algo} on {cfg.env}", unit="gradient step")
 
 
 if __name__ == "__main__":
