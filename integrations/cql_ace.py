@@ -37,7 +37,7 @@ With no ``--env`` (``python integrations/cql_ace.py`` and nothing else) the run 
 start that needs only the ``[agents]`` extra: CQL+ACE on :data:`DEFAULT_DATASET`
 (``random:HalfCheetah-v5``: 20,000 random-action transitions, made in seconds on first use)
 with the smaller settings of :data:`QUICKSTART` (2,000 gradient steps of 64x2 networks, two
-soft resets; about a minute on a busy 2-core CPU) for every flag not given; the run says so
+soft resets; 1-2 minutes on a busy 2-core CPU) for every flag not given; the run says so
 when it starts and records them in ``config.json`` (``"quickstart"``, beside the dataset's
 provenance under ``"dataset"``). Any ``--env`` gets the defaults of :class:`CQLConfig` (CORL's:
 1,000,000 gradient steps of 3x256 networks).
@@ -141,8 +141,8 @@ class CQLConfig(SACBaseConfig):
 
 #: What ``python integrations/cql_ace.py`` without ``--env`` sets, for each flag not given:
 #: the defaults of :class:`CQLConfig` (CORL's, for D4RL-sized data) at a scale that finishes
-#: in about a minute on a busy 2-core CPU (~38 gradient steps/s measured at 64x2, batch 128,
-#: against ~1.4 at CORL's 3x256 / 256), with evaluations along the way, a causal fit on
+#: in 1-2 minutes on a busy 2-core CPU (1 min 44 s measured under load average 8: 17-49
+#: gradient steps/s at 64x2, batch 128, against ~1.4 at CORL's 3x256 / 256), with evaluations along the way, a causal fit on
 #: 5,000 of the dataset's transitions and soft resets at gradient steps 1,000 and 2,000.
 QUICKSTART: dict[str, Any] = {
     "total_steps": 2_000, "hidden": 64, "layers": 2, "batch_size": 128, "eval_every": 500, "eval_episodes": 2,
