@@ -18,8 +18,10 @@ policy's gradient dormancy for the logs only. The bare functions (:func:`causal_
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -28,11 +30,21 @@ from numpy.typing import ArrayLike
 from torch import nn
 
 from ace_plug.causal import CausalWeights, FitRecord, weight_spread
-from ace_plug.dormancy import DormancyGuidedReset, GroupLike, ResetEvent, TargetsLike, gradient_dormancy
+from ace_plug.dormancy import (
+    TARGET_INITS,
+    DormancyGuidedReset,
+    GroupLike,
+    ResetEvent,
+    TargetsLike,
+    check_eta_range,
+    gradient_dormancy,
+    orthogonal_init,
+)
 from ace_plug.entropy import causal_log_prob
 from ace_plug.noise import causal_noise_std
+from ace_plug.presets import RESET_INITS, preset_values
 
-__all__ = ["ACE"]
+__all__ = ["ACE", "ACESettings"]
 
 _log = logging.getLogger("ace_plug.causal")
 
@@ -42,6 +54,167 @@ def _device_of(module: nn.Module | None) -> torch.device:
         for p in module.parameters():
             return p.device
     return torch.device("cpu")
+
+
+@dataclass(frozen=True)
+class ACESettings:
+    """What ACE adds to a backbone's hyperparameters. Defaults: the paper's table (Appendix D).
+
+    Attributes:
+        causal_method: estimator of ``B_{a->r|s}`` (Eq. 1), see
+            :func:`~ace_plug.causal.estimate_action_effects` (``reward-row``,
+            ``reward-ols``, ``directlingam``, ``authors-lingam``, ``dagma``).
+        causal_sample_size: ``N_c``, transitions in the local buffer D_c (paper 10,000).
+        causal_interval: ``I``, transitions between refits (paper 10,000).
+        causal_temperature: softmax temperature of the weights (> 0).
+        causal_sync: fit in the foreground (blocking; reproducible with slow estimators)
+            instead of each estimator's default.
+        causal_options: further keywords of :class:`~ace_plug.causal.CausalWeights`.
+        reset_interval: policy updates between soft resets (paper 200,000).
+        reset_start: no reset before this many policy updates.
+        reset_zero_based: count policy updates from 0 in the schedule (the authors').
+        dormancy_tau: threshold tau of Definition 3.1 (paper 0.025).
+        dormancy_strict: dormant when the ratio is ``< tau`` (the authors' code), not ``<=``.
+        eta_max: upper clip of the reset factor eta (Eq. 4; paper 0.8).
+        eta_min: lower clip of eta (paper 0; the authors' 0.1).
+        reset_init: the fresh network of a reset, ``"default"`` (each layer's
+            ``reset_parameters()``), ``"orthogonal"`` (gain 1, zero biases; the authors')
+            or a per-module initialiser ``fn(module)`` applied to the fresh copy.
+        target_reset: targets move toward the online network's fresh init (``"shared"``)
+            or toward their own (``"own"``, the authors').
+        measure_every: also measure the policy's gradient dormancy every this many policy
+            updates, for the logs (None: only at resets).
+
+    Raises:
+        ValueError: a value out of range, naming the field.
+    """
+
+    causal_method: str = "reward-row"
+    causal_sample_size: int = 10_000
+    causal_interval: int = 10_000
+    causal_temperature: float = 1.0
+    causal_sync: bool = False
+    causal_options: Mapping[str, Any] = field(default_factory=dict)
+    reset_interval: int = 200_000
+    reset_start: int = 5_000
+    reset_zero_based: bool = False
+    dormancy_tau: float = 0.025
+    dormancy_strict: bool = False
+    eta_max: float = 0.8
+    eta_min: float = 0.0
+    reset_init: str | Callable[[nn.Module], None] = "default"
+    target_reset: str = "shared"
+    measure_every: int | None = None
+
+    def __post_init__(self) -> None:
+        def bad(name: str, need: str) -> ValueError:
+            return ValueError(f"ACESettings.{name} must be {need}, got {getattr(self, name)!r}")
+
+        if int(self.causal_sample_size) < 10:
+            raise bad("causal_sample_size", ">= 10 (a fit needs at least 10 transitions)")
+        for name in ("causal_interval", "reset_interval"):
+            if int(getattr(self, name)) < 1:
+                raise bad(name, ">= 1")
+        if int(self.reset_start) < 0:
+            raise bad("reset_start", ">= 0")
+        if not self.causal_temperature > 0:
+            raise bad("causal_temperature", "> 0")
+        if not self.dormancy_tau >= 0:
+            raise bad("dormancy_tau", ">= 0")
+        check_eta_range(self.eta_min, self.eta_max, "ACESettings")
+        if not (callable(self.reset_init) or self.reset_init in RESET_INITS):
+            raise bad("reset_init", f"one of {RESET_INITS} or a per-module initialiser")
+        if self.target_reset not in TARGET_INITS:
+            raise bad("target_reset", f"one of {TARGET_INITS}")
+        if self.measure_every is not None and int(self.measure_every) < 1:
+            raise bad("measure_every", ">= 1 or None")
+        if self.causal_options is None:  # as ACE's keyword took it: no further options
+            object.__setattr__(self, "causal_options", {})
+        if not isinstance(self.causal_options, Mapping):
+            raise bad("causal_options", "a mapping")
+        object.__setattr__(self, "causal_options", dict(self.causal_options))
+
+    @classmethod
+    def preset(cls, name: str = "paper", *, policy_delay: int = 1, **overrides: Any) -> ACESettings:
+        """The settings of preset ``name`` (:data:`ACE_PRESETS`, reset counts converted by
+        :func:`preset_values` for ``policy_delay``), with ``overrides`` winning."""
+        unknown = set(overrides) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise TypeError(f"ACESettings has no field(s) {sorted(unknown)}")
+        return cls(**(preset_values(name, policy_delay) | overrides))
+
+    @classmethod
+    def from_fields(cls, source: Any, **overrides: Any) -> ACESettings:
+        """The settings read from the like-named attributes of ``source`` (an agent's run
+        config, stable-baselines3 options); fields it lacks keep their defaults."""
+        values = {f.name: getattr(source, f.name) for f in dataclasses.fields(cls) if hasattr(source, f.name)}
+        return cls(**(values | overrides))
+
+    def replace(self, **changes: Any) -> ACESettings:
+        """A copy with ``changes`` (checked as the constructor checks)."""
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def of(cls, settings: ACESettings | None = None, **fields: Any) -> ACESettings:
+        """``settings`` (default: the paper's) with ``fields`` changed: what :class:`ACE`
+        and :meth:`build` take. :data:`ACE.KEYWORD_ALIASES` names are accepted too.
+
+        Raises:
+            TypeError: a keyword that is no field (the message lists the fields), or a field
+                given under both its name and its alias.
+        """
+        names = {f.name for f in dataclasses.fields(cls)}
+        for alias, name in ACE.KEYWORD_ALIASES.items():
+            if alias in fields:
+                if name in fields:
+                    raise TypeError(f"give {name}= or its older name {alias}=, not both")
+                fields[name] = fields.pop(alias)
+        unknown = sorted(set(fields) - names)
+        if unknown:
+            raise TypeError(f"unknown ACE setting(s) {unknown}; the settings are the fields of ACESettings: "
+                            f"{sorted(names)}")
+        base = settings if settings is not None else cls()
+        if not isinstance(base, cls):
+            raise TypeError(f"settings must be an ACESettings, got {type(base).__name__}")
+        return base.replace(**fields) if fields else base
+
+    def build(
+        self,
+        action_dim: int,
+        actor: nn.Module | None = None,
+        actor_optimizer: torch.optim.Optimizer | None = None,
+        *,
+        causal: bool = True,
+        reset: bool = True,
+        others: Sequence[GroupLike] = (),
+        policy_targets: TargetsLike = (),
+        generator: torch.Generator | int | None = None,
+        device: torch.device | str | None = None,
+    ) -> ACE:
+        """The :class:`~ace_plug.ACE` object of these settings for ``actor`` (Algorithm 1).
+
+        Args:
+            action_dim: ``dim A``.
+            actor: the policy (its gradients drive the reset; None only without the reset
+                and without ``measure_every``).
+            actor_optimizer: the policy's optimiser (cleared at a reset).
+            causal: the causality-aware entropy / noise on (False: ``w = 1``).
+            reset: the dormancy-guided soft reset on.
+            others: networks reset with the policy (``(critic, optimiser, targets)``
+                tuples, modules or :class:`~ace_plug.dormancy.ResetGroup`).
+            policy_targets: target copies of the policy (TD3's, DDPG's actor target).
+            generator: ``torch.Generator`` or int seed of the fresh initialisations.
+            device: where the weights live (default: the actor's device).
+        """
+        return ACE(action_dim, actor, actor_optimizer, settings=self, causal=causal, reset=reset, others=others,
+                   policy_targets=policy_targets, generator=generator, device=device)
+
+    @property
+    def init_fn(self) -> Callable[[nn.Module], None] | None:
+        """The per-module initialiser of a reset's fresh networks (None: PyTorch's default)."""
+        if callable(self.reset_init):
+            return self.reset_init
+        return orthogonal_init if self.reset_init == "orthogonal" else None
 
 
 class ACE:
@@ -69,36 +242,20 @@ class ACE:
         others: networks reset with the policy: ``(critic, critic_optimizer, targets)``
             tuples (``targets`` one module or a list), modules, or
             :class:`~ace_plug.dormancy.ResetGroup`.
+        settings: ACE's values, an :class:`ACESettings` (default: the paper's table; for
+            the authors' values ``ACESettings.preset("authors")``).
+        **fields: any field of :class:`ACESettings` as a keyword, over ``settings``:
+            ``causal_sample_size`` (N_c), ``causal_interval`` (I), ``causal_method``,
+            ``reset_interval``, ``reset_start``, ``eta_max``, ``measure_every``, ...
+            (``tau`` and ``strict`` are accepted for ``dormancy_tau`` and
+            ``dormancy_strict``: :data:`KEYWORD_ALIASES`). Checked once, by ACESettings.
         causal: True to build a :class:`~ace_plug.causal.CausalWeights` from the
             ``causal_*`` settings, an existing one to use it, or False for ``w = 1``
             (plain SAC's entropy).
         reset: True to build a :class:`~ace_plug.dormancy.DormancyGuidedReset` from the
             ``reset_*`` settings, an existing one, or False for no reset.
-        causal_sample_size: ``N_c``, transitions in D_c (paper 10,000).
-        causal_interval: ``I``, steps between refits (paper 10,000).
-        causal_method: estimator of ``B_{a->r|s}``, see
-            :func:`~ace_plug.causal.estimate_action_effects`.
-        causal_temperature: softmax temperature of the weights.
-        causal_sync: fit in the foreground even for slow estimators (reproducible);
-            False: each method's default (slow ones in a background process).
-        causal_options: more keyword arguments of :class:`~ace_plug.causal.CausalWeights`.
-        reset_interval: updates between resets (paper 200,000; choose for your run length).
-        reset_start: no reset before this many updates.
-        reset_zero_based: count the updates from 0 in the reset schedule (the authors' code;
-            :class:`~ace_plug.dormancy.DormancyGuidedReset` ``zero_based``).
-        reset_init: per-module initialiser of a reset's fresh networks (e.g.
-            :func:`~ace_plug.dormancy.orthogonal_init`; None: PyTorch's default init).
-        target_reset: ``"shared"`` or ``"own"``: the targets' fresh network (see
-            :func:`~ace_plug.dormancy.soft_reset`).
         policy_targets: target copies of the policy (TD3's, DDPG's actor target), reset
             with the policy.
-        tau: dormancy threshold of Definition 3.1 (paper 0.025).
-        strict: count a neuron dormant when its ratio is ``< tau`` (the authors' code) instead
-            of ``<= tau`` (Definition 3.1); also for the dormancy measured without the reset.
-        eta_max: upper clip of the reset factor ``eta`` (paper 0.8).
-        eta_min: lower clip of the reset factor ``eta`` (paper 0).
-        measure_every: also measure the policy's gradient dormancy every this many
-            updates for :meth:`progress` (None: only at resets).
         generator: ``torch.Generator`` or int seed of the fresh initialisations.
         device: where :attr:`weights` live (default: the actor's device).
 
@@ -129,46 +286,34 @@ class ACE:
         >>> ace.close()
     """
 
+    #: ACE's older keyword names of two :class:`ACESettings` fields, still accepted.
+    KEYWORD_ALIASES: Mapping[str, str] = {"tau": "dormancy_tau", "strict": "dormancy_strict"}
+
     def __init__(
         self,
         action_dim: int,
         actor: nn.Module | None = None,
         actor_optimizer: torch.optim.Optimizer | None = None,
         *,
+        settings: ACESettings | None = None,
         others: Sequence[GroupLike] = (),
         policy_targets: TargetsLike = (),
         causal: bool | CausalWeights = True,
         reset: bool | DormancyGuidedReset = True,
-        causal_sample_size: int = 10_000,
-        causal_interval: int = 10_000,
-        causal_method: Any = "reward-row",
-        causal_temperature: float = 1.0,
-        causal_sync: bool = False,
-        causal_options: Mapping[str, Any] | None = None,
-        reset_interval: int = 200_000,
-        reset_start: int = 5_000,
-        reset_zero_based: bool = False,
-        reset_init: Callable[[nn.Module], None] | None = None,
-        target_reset: str = "shared",
-        tau: float = 0.025,
-        strict: bool = False,
-        eta_max: float = 0.8,
-        eta_min: float = 0.0,
-        measure_every: int | None = None,
         generator: torch.Generator | int | None = None,
         device: torch.device | str | None = None,
+        **fields: Any,
     ) -> None:
         if int(action_dim) < 1:
             raise ValueError(f"action_dim must be >= 1, got {action_dim}")
-        if measure_every is not None and int(measure_every) < 1:
-            raise ValueError(f"measure_every must be >= 1 or None, got {measure_every}")
-        if not tau >= 0:
-            raise ValueError(f"tau must be >= 0, got {tau}")
+        s = ACESettings.of(settings, **fields)
+        #: ACE's values (the paper's table unless given), checked once by :class:`ACESettings`.
+        self.settings = s
         self.action_dim = int(action_dim)
         self.actor = actor
-        self.tau = float(tau)
-        self.strict = bool(strict)
-        self.measure_every = None if measure_every is None else int(measure_every)
+        self.tau = float(s.dormancy_tau)
+        self.strict = bool(s.dormancy_strict)
+        self.measure_every = None if s.measure_every is None else int(s.measure_every)
         self.device = torch.device(device) if device is not None else _device_of(actor)
 
         self.causal_tracker: CausalWeights | None
@@ -177,12 +322,12 @@ class ACE:
                 raise ValueError(f"causal has action_dim {causal.action_dim}, ACE {self.action_dim}")
             self.causal_tracker = causal
         elif causal is True:
-            options = dict(causal_options or {})
-            if causal_sync:
+            options = dict(s.causal_options)
+            if s.causal_sync:
                 options["background"] = False
             self.causal_tracker = CausalWeights(
-                self.action_dim, sample_size=causal_sample_size, interval=causal_interval,
-                method=causal_method, temperature=causal_temperature, **options,
+                self.action_dim, sample_size=s.causal_sample_size, interval=s.causal_interval,
+                method=s.causal_method, temperature=s.causal_temperature, **options,
             )
         elif causal is False or causal is None:
             self.causal_tracker = None
@@ -196,10 +341,10 @@ class ACE:
             if actor is None:
                 raise ValueError("reset=True needs the actor (its gradient dormancy drives the reset)")
             self.ace_reset = DormancyGuidedReset(
-                actor, actor_optimizer, others=others, interval=reset_interval, start=reset_start,
-                tau=tau, eta_max=eta_max, eta_min=eta_min, measure_every=measure_every, generator=generator,
-                strict=strict, init_fn=reset_init, target_init=target_reset, policy_targets=policy_targets,
-                zero_based=reset_zero_based,
+                actor, actor_optimizer, others=others, interval=s.reset_interval, start=s.reset_start,
+                tau=s.dormancy_tau, eta_max=s.eta_max, eta_min=s.eta_min, measure_every=s.measure_every,
+                generator=generator, strict=s.dormancy_strict, init_fn=s.init_fn, target_init=s.target_reset,
+                policy_targets=policy_targets, zero_based=s.reset_zero_based,
             )
         elif reset is False or reset is None:
             self.ace_reset = None

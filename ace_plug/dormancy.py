@@ -52,6 +52,8 @@ from typing import Any, cast
 import torch
 from torch import nn
 
+from ace_plug.presets import ACE_PRESETS  # the one table of the authors' values
+
 __all__ = [
     "activation_dormant_ratio",
     "gradient_dormancy",
@@ -61,6 +63,7 @@ __all__ = [
     "orthogonal_init",
     "TARGET_INITS",
     "soft_reset",
+    "check_eta_range",
     "ResetGroup",
     "ResetEvent",
     "DormancyGuidedReset",
@@ -439,6 +442,19 @@ def orthogonal_init(module: nn.Module, gain: float = 1.0) -> None:
 TARGET_INITS: tuple[str, ...] = ("shared", "own")
 
 
+def check_eta_range(eta_min: float, eta_max: float, where: str = "") -> None:
+    """The one check of the clip of a reset's factor, ``0 <= eta_min <= eta_max <= 1``
+    (Eq. 4: ``eta = clip(alpha_tau, eta_min, eta_max)``), for :func:`soft_reset`,
+    :class:`DormancyGuidedReset` and :class:`~ace_plug.ACESettings`.
+
+    Raises:
+        ValueError: naming ``where`` and both values (NaN fails too).
+    """
+    if not 0.0 <= eta_min <= eta_max <= 1.0:
+        raise ValueError(f"{where + ' ' if where else ''}needs 0 <= eta_min <= eta_max <= 1, "
+                         f"got eta_min={eta_min}, eta_max={eta_max}")
+
+
 def _check_eta(eta: float, name: str = "eta") -> float:
     eta = float(eta)
     if not (0.0 <= eta <= 1.0) or math.isnan(eta):
@@ -597,8 +613,7 @@ def soft_reset(
         0.5
     """
     if eta is None:
-        if not 0.0 <= eta_min <= eta_max <= 1.0:
-            raise ValueError(f"need 0 <= eta_min <= eta_max <= 1, got eta_min={eta_min}, eta_max={eta_max}")
+        check_eta_range(eta_min, eta_max, "soft_reset")
         dormancy = gradient_dormancy(model, tau, strict=strict)
         if dormancy == 1.0:
             _refuse_cleared(model, "soft_reset(eta=None)")
@@ -778,8 +793,7 @@ class DormancyGuidedReset:
             raise ValueError(f"start must be >= 0, got {start}")
         if measure_every is not None and measure_every < 1:
             raise ValueError(f"measure_every must be >= 1 or None, got {measure_every}")
-        if not 0.0 <= eta_min <= eta_max <= 1.0:
-            raise ValueError(f"need 0 <= eta_min <= eta_max <= 1, got {eta_min}, {eta_max}")
+        check_eta_range(eta_min, eta_max, "DormancyGuidedReset")
         if target_init not in TARGET_INITS:
             raise ValueError(f"target_init must be one of {TARGET_INITS}, got {target_init!r}")
         if init_fn is not None and not callable(init_fn):
@@ -825,8 +839,6 @@ class DormancyGuidedReset:
         changes almost nothing. The interval still counts updates: scale ``interval`` and ``start`` to your
         run (``kwargs`` override any of these, e.g. ``interval=20_000``).
         """
-        from ace_plug.settings import ACE_PRESETS  # the one table of the authors' values
-
         a = ACE_PRESETS["authors"]
         options: dict[str, Any] = dict(
             interval=a["reset_interval"], start=a["reset_start"], tau=a["dormancy_tau"], eta_min=a["eta_min"],

@@ -7,8 +7,9 @@ import dataclasses
 
 import pytest
 import torch
+from torch import nn
 
-from ace_plug import ACE_PRESETS, ACESettings, DormancyGuidedReset
+from ace_plug import ACE, ACE_PRESETS, ACESettings, DormancyGuidedReset
 from ace_plug.dormancy import orthogonal_init
 from ace_plug.settings import AUTHORS_CAUSAL_METHOD, preset_values
 
@@ -100,3 +101,69 @@ def test_every_agents_config_reads_the_one_table() -> None:
     sb3 = ace_settings(SB3ACEOptions(preset="authors"))
     assert {k: getattr(sb3, k) for k in keys} == {k: getattr(ACESettings.preset("authors"), k) for k in keys}
     assert SACConfig().ace_settings().replace(measure_every=None) == ACESettings()
+
+
+# -- ACE built from an ACESettings: its fields spelled once -----------------------------------
+def _reset_values(ace: ACE) -> tuple:
+    r = ace.ace_reset
+    return (r.interval, r.start, r.tau, r.strict, r.eta_min, r.eta_max, r.zero_based, r.target_init, r.init_fn,
+            r.measure_every)
+
+
+def test_ace_from_settings_equals_ace_from_keywords() -> None:
+    actor = nn.Linear(3, 4)
+    opt = torch.optim.Adam(actor.parameters())
+    s = ACESettings.preset("authors", reset_interval=7, causal_method="reward-row", causal_sample_size=50)
+    by_settings = ACE(2, actor, opt, settings=s)
+    by_build = s.build(2, actor, opt)
+    by_keywords = ACE(2, actor, opt, **{f.name: getattr(s, f.name) for f in dataclasses.fields(s)})
+    for ace in (by_settings, by_build, by_keywords):
+        assert ace.settings == s
+        assert _reset_values(ace) == (7, 5001, 0.05, True, 0.1, 0.8, True, "own", orthogonal_init, None)
+        assert (ace.causal_tracker.sample_size, ace.causal_tracker.method_name, ace.causal_tracker.background) == (
+            50, "reward-row", False)  # causal_sync=True: foreground
+        ace.close()
+    over = ACE(2, actor, opt, settings=s, reset_interval=9, eta_min=0.2)  # keywords win over settings
+    assert (over.ace_reset.interval, over.ace_reset.eta_min, over.ace_reset.tau) == (9, 0.2, 0.05)
+    assert ACE(2, actor, opt).settings == ACESettings()  # the paper's table by default
+
+
+def test_ace_keywords_are_the_settings_fields_with_two_older_aliases() -> None:
+    actor = nn.Linear(3, 4)
+    ace = ACE(2, actor, causal=False, tau=0.1, strict=True)
+    assert (ace.settings.dormancy_tau, ace.settings.dormancy_strict, ace.ace_reset.tau, ace.ace_reset.strict) == (
+        0.1, True, 0.1, True)
+    with pytest.raises(TypeError, match="dormancy_tau= or its older name tau="):
+        ACE(2, actor, tau=0.1, dormancy_tau=0.2)
+    with pytest.raises(TypeError, match=r"unknown ACE setting\(s\) \['reset_intervall'\].*'reset_interval'"):
+        ACE(2, actor, reset_intervall=5)
+    with pytest.raises(TypeError, match="settings must be an ACESettings"):
+        ACE(2, actor, settings={"reset_interval": 5})
+
+
+def test_a_callable_reset_init_is_the_fresh_networks_initialiser() -> None:
+    calls = []
+
+    def init(module: nn.Module) -> None:
+        calls.append(type(module).__name__)
+        if isinstance(module, nn.Linear):
+            nn.init.zeros_(module.weight)
+
+    actor = nn.Linear(3, 4)
+    actor(torch.randn(5, 3)).pow(2).sum().backward()
+    ace = ACE(2, actor, causal=False, reset_interval=1, reset_start=0, reset_init=init, eta_min=1.0, eta_max=1.0)
+    assert ace.settings.init_fn is init
+    event = ace.after_actor_backward()
+    assert event.reset and "Linear" in calls and torch.count_nonzero(actor.weight) == 0  # eta 1: all fresh
+    with pytest.raises(ValueError, match="reset_init must be one of .* or a per-module initialiser"):
+        ACESettings(reset_init="xavier")
+
+
+@pytest.mark.parametrize("make", [
+    lambda: ACESettings(eta_min=0.9, eta_max=0.5),
+    lambda: ACE(2, nn.Linear(3, 4), eta_min=0.9, eta_max=0.5),
+    lambda: DormancyGuidedReset(nn.Linear(3, 4), eta_min=0.9, eta_max=0.5),
+])
+def test_the_eta_range_has_one_check(make) -> None:
+    with pytest.raises(ValueError, match=r"needs 0 <= eta_min <= eta_max <= 1, got eta_min=0.9, eta_max=0.5"):
+        make()
