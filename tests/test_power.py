@@ -11,7 +11,18 @@ import pytest
 from scipy import stats
 
 from integrations.analysis.logs import find_runs
-from integrations.analysis.power import minimum_detectable_effect, power_table, seed_spread, seeds_for_effect
+from integrations.analysis.power import (
+    fisher_power,
+    fraction_icc,
+    fraction_mde,
+    mcnemar_power,
+    minimum_detectable_effect,
+    paired_minimum_detectable_effect,
+    power_table,
+    proportion_mde,
+    seed_spread,
+    seeds_for_effect,
+)
 
 
 def _power_unpaired(n: int, d: float, alpha: float = 0.05) -> float:
@@ -103,3 +114,106 @@ def test_extreme_effects_give_an_answer_not_nan() -> None:
     n = seeds_for_effect(0.05, 2.0)  # d = 0.025: ~25,000 per arm
     assert _power_unpaired(n, 0.025) >= 0.8 > _power_unpaired(n - 1, 0.025)
     assert math.isfinite(minimum_detectable_effect(2, 5.0))
+
+
+# ----------------------------------------------------------------------------- proportions and pairs
+
+
+def _fisher_power_by_seeds(n_x: int, n_y: int, p_x: float, p_y: float, alpha: float = 0.05) -> float:
+    """The same power by brute force: every one of the 2^(n_x + n_y) outcomes of the individual
+    seeds, its probability, and scipy's Fisher test on its 2x2 table."""
+    import itertools
+
+    total = 0.0
+    for outcome in itertools.product((0, 1), repeat=n_x + n_y):
+        x, y = outcome[:n_x], outcome[n_x:]
+        prob = math.prod(p_x if o else 1 - p_x for o in x) * math.prod(p_y if o else 1 - p_y for o in y)
+        table = [[sum(x), n_x - sum(x)], [sum(y), n_y - sum(y)]]
+        total += prob * (stats.fisher_exact(table).pvalue <= alpha)
+    return total
+
+
+def _mcnemar_power_by_seeds(n: int, p_x: float, p_y: float, rho: float, alpha: float = 0.05) -> float:
+    """By brute force over the 4^n joint outcomes of n seeds, with statsmodels' exact McNemar test."""
+    import itertools
+
+    from statsmodels.stats.contingency_tables import mcnemar
+
+    both = p_x * p_y + rho * math.sqrt(p_x * (1 - p_x) * p_y * (1 - p_y))
+    cell = {(1, 1): both, (1, 0): p_x - both, (0, 1): p_y - both, (0, 0): 1 - p_x - p_y + both}
+    total = 0.0
+    for outcome in itertools.product(list(cell), repeat=n):
+        b = sum(o == (1, 0) for o in outcome)
+        c = sum(o == (0, 1) for o in outcome)
+        a = sum(o == (1, 1) for o in outcome)
+        table = [[a, b], [c, n - a - b - c]]
+        p = mcnemar(table, exact=True).pvalue if b + c else 1.0
+        total += math.prod(cell[o] for o in outcome) * (p <= alpha)
+    return total
+
+
+@pytest.mark.parametrize("n_x, n_y, p_x, p_y", [(4, 4, 0.9, 0.1), (5, 4, 0.7, 0.2), (4, 5, 0.3, 0.3), (5, 5, 1.0, 0.0)])
+def test_fisher_power_is_the_sum_over_every_outcome(n_x: int, n_y: int, p_x: float, p_y: float) -> None:
+    assert fisher_power(n_x, n_y, p_x, p_y) == pytest.approx(_fisher_power_by_seeds(n_x, n_y, p_x, p_y), abs=1e-12)
+
+
+def test_fisher_power_at_no_difference_is_at_most_alpha_and_simulation_agrees() -> None:
+    for p in (0.1, 0.5):
+        assert fisher_power(10, 10, p, p) <= 0.05
+    rng = np.random.default_rng(0)
+    kx, ky = rng.binomial(10, 0.8, size=1500), rng.binomial(10, 0.1, size=1500)
+    table = {(a, b): stats.fisher_exact([[a, 10 - a], [b, 10 - b]]).pvalue <= 0.05 for a in range(11) for b in range(11)}
+    rejected = np.mean([table[(a, b)] for a, b in zip(kx, ky, strict=True)])
+    assert fisher_power(10, 10, 0.8, 0.1) == pytest.approx(rejected, abs=3 * math.sqrt(0.25 / 1500))
+
+
+@pytest.mark.parametrize("n, p_x, p_y, rho", [(4, 0.6, 0.2, 0.0), (5, 0.5, 0.3, 0.3), (4, 0.9, 0.1, -0.1)])
+def test_mcnemar_power_is_the_sum_over_every_outcome(n: int, p_x: float, p_y: float, rho: float) -> None:
+    assert mcnemar_power(n, p_x, p_y, rho) == pytest.approx(_mcnemar_power_by_seeds(n, p_x, p_y, rho), abs=1e-12)
+
+
+def test_proportion_mde_is_where_the_exact_power_reaches_80_percent() -> None:
+    """The independent recomputation's figure: Fisher at 10 seeds per arm needs ~0.7 over a
+    baseline of 0.1 (a t test at the pooled 0/1 spread of one success per arm claims 0.42)."""
+    mde = proportion_mde(10, 0.1)
+    assert fisher_power(10, 10, 0.1 + mde, 0.1) == pytest.approx(0.8, abs=1e-6)
+    assert all(fisher_power(10, 10, 0.1 + d, 0.1) < 0.8 for d in np.linspace(0.01, mde - 1e-3, 30))
+    assert mde == pytest.approx(0.674, abs=1e-3)
+    assert minimum_detectable_effect(10, float(np.std([1] + [0] * 9, ddof=1))) == pytest.approx(0.42, abs=0.005)
+    paired = proportion_mde(10, 0.1, paired=True, rho=0.3)
+    assert mcnemar_power(10, 0.1 + paired, 0.1, 0.3) == pytest.approx(0.8, abs=1e-6)
+    assert proportion_mde(10, 0.1, paired=True) > paired  # uncorrelated pairs: more discordant seeds, less power
+    assert proportion_mde(10, 0.1, alpha=0.05 / 3) > mde  # Bonferroni
+    assert math.isnan(proportion_mde(3, 0.0))  # 3 of 3 against 0 of 3 is p = 0.1: never detected
+
+
+def test_paired_mde_from_the_spread_of_the_differences() -> None:
+    for n, diff_cv in ((10, 0.15), (24, 0.2)):
+        mde = paired_minimum_detectable_effect(n, diff_cv)
+        assert _power_paired(n, mde / diff_cv) == pytest.approx(0.8, abs=1e-6)
+
+
+def test_fraction_icc_by_moments() -> None:
+    rng = np.random.default_rng(1)
+    q = rng.beta(0.3 * (1 / 0.3 - 1) * 1, 0.7 * (1 / 0.3 - 1), size=(2, 4000))  # mean 0.3, icc 0.3
+    fractions = rng.binomial(5, q) / 5
+    assert fraction_icc(list(fractions), 5) == pytest.approx(0.3, abs=0.03)
+    assert fraction_icc([rng.binomial(5, 0.4, size=4000) / 5], 5) == pytest.approx(0.0, abs=0.03)
+    assert fraction_icc([[0.0, 0.0], [0.0, 0.0]], 5) == 1.0  # nothing to estimate from: one outcome per seed
+
+
+def test_fraction_mde_reaches_its_power_in_a_fresh_simulation() -> None:
+    from scipy.stats import mannwhitneyu
+
+    mde = fraction_mde(10, 0.2, 5, 0.3, sims=1000)
+    assert mde == fraction_mde(10, 0.2, 5, 0.3, sims=1000)  # seeded
+    rng = np.random.default_rng(99)
+
+    def draw(p: float, size: tuple[int, int]) -> np.ndarray:
+        return rng.binomial(5, rng.beta(p * (1 / 0.3 - 1), (1 - p) * (1 / 0.3 - 1), size=size)) / 5
+
+    x, y = draw(0.2 + mde, (3000, 10)), draw(0.2, (3000, 10))
+    with np.errstate(all="ignore"):
+        power = np.mean(np.nan_to_num(mannwhitneyu(x, y, axis=1).pvalue, nan=1.0) <= 0.05)
+    assert power == pytest.approx(0.8, abs=0.05)
+    assert fraction_mde(10, 0.2, 5, 0.0, sims=1000) < mde < fraction_mde(10, 0.2, 5, 1.0, sims=1000)

@@ -72,6 +72,26 @@ def test_probability_of_improvement_by_hand() -> None:
     assert iv.contains(0.375) and iv.low < iv.high
 
 
+def test_paired_difference_keeps_each_seeds_pair_together() -> None:
+    # every seed gains exactly 1: the paired interval is the point; resampling the arms
+    # independently would spread it over the seeds' own spread
+    x, y = np.array([10.0, 20.0, 30.0, 40.0]), np.array([9.0, 19.0, 29.0, 39.0])
+    assert st.paired_difference_interval(x, y, reps=REPS) == st.Interval(1.0, 1.0, 1.0)
+    unpaired = st.mean_difference_interval(x, y, reps=REPS)
+    assert unpaired.point == pytest.approx(1.0) and unpaired.high - unpaired.low > 10
+    # the interval is the percentile interval of the means of seeds drawn with numpy's default_rng(seed)
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(100, 10, size=8), rng.normal(90, 10, size=8)
+    idx = np.random.default_rng(3).integers(0, 8, size=(REPS, 8))
+    ratios = a[idx].mean(axis=1) / b[idx].mean(axis=1) - 1
+    iv = st.paired_difference_interval(a, b, reps=REPS, seed=3, relative=True)
+    assert iv.point == pytest.approx(a.mean() / b.mean() - 1)
+    assert (iv.low, iv.high) == pytest.approx(tuple(np.percentile(ratios, [2.5, 97.5])))
+    assert st.paired_difference_interval([1.0, 2.0], [1.0, -1.0], reps=REPS, relative=True) == st.NAN_INTERVAL
+    with pytest.raises(ValueError, match="same seeds"):
+        st.paired_difference_interval([1.0, 2.0], [1.0], reps=REPS)
+
+
 def test_probability_of_improvement_over_tasks_with_different_runs() -> None:
     xs = [np.array([1.0, 2.0, 3.0]), np.array([0.0])]
     ys = [np.array([2.0, 0.0]), np.array([1.0, 1.0, -1.0])]  # task 2: 0 beats -1 only -> 1/3

@@ -242,6 +242,38 @@ def mean_difference_interval(x: Any, y: Any, reps: int = 2000, seed: int = 0, si
     return Interval(point_x / point_y - 1.0, float(low), float(high))
 
 
+def paired_difference_interval(x: Any, y: Any, reps: int = 2000, seed: int = 0, size: float = 0.95, *,
+                               relative: bool = False) -> Interval:
+    """The mean per-seed difference ``mean(X_k - Y_k)`` of runs paired by seed (``x[k]`` and
+    ``y[k]`` ran with the same seed), or with ``relative`` that over ``mean(Y)``
+    (``mean(X) / mean(Y) - 1``, the same point as :func:`mean_difference_interval`'s), with
+    its CI from the bootstrap of the seeds: each replication draws seeds with replacement
+    (``numpy.random.default_rng(seed)``) and keeps each seed's pair together, so the
+    interval reflects the spread of the differences, not of each arm; percentile interval.
+    A relative difference whose Y resamples change sign is :data:`NAN_INTERVAL`.
+
+    >>> paired_difference_interval([5.0, 6.0, 7.0], [4.0, 5.0, 6.0], reps=50).format(1)  # every seed +1
+    '1.0 [1.0, 1.0]'
+    """
+    a, b = np.asarray(x, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
+    if a.shape != b.shape or a.size == 0:
+        raise ValueError(f"x and y must be the runs of the same seeds (equal lengths >= 1), got {a.size} and {b.size}")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError("x and y must be finite")
+    if reps < 1:
+        raise ValueError(f"reps must be >= 1, got {reps}")
+    idx = np.random.default_rng(seed).integers(0, a.size, size=(reps, a.size))
+    xm, ym = a[idx].mean(axis=1), b[idx].mean(axis=1)
+    point_x, point_y = float(a.mean()), float(b.mean())
+    if not relative:
+        low, high = _percentile_ci(xm - ym, size)
+        return Interval(point_x - point_y, float(low), float(high))
+    if point_y == 0.0 or not np.all(np.sign(ym) == np.sign(point_y)):
+        return NAN_INTERVAL
+    low, high = _percentile_ci(xm / ym - 1.0, size)
+    return Interval(point_x / point_y - 1.0, float(low), float(high))
+
+
 def probability_of_improvement_tasks(xs: Sequence[Any], ys: Sequence[Any], reps: int = 2000, seed: int = 0,
                                      size: float = 0.95) -> Interval:
     """P(X > Y) averaged over tasks whose numbers of runs may differ from task to task.
