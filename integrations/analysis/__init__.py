@@ -13,7 +13,11 @@ One job per module:
   :mod:`~integrations.analysis.report_plots`; ``python -m integrations.analysis.report``;
 * :mod:`~integrations.analysis.plots`: a run's end-of-run figures (learning curve, causal
   weights, dormancy); ``python -m integrations.analysis.plot_run``;
-* :mod:`~integrations.analysis.power`: how many seeds an effect needs;
+* :mod:`~integrations.analysis.power`: how many seeds an effect needs (t tests, and exact
+  tests of proportions for success rates);
+* :mod:`~integrations.analysis.comparison`: one comparison of two arms, unpaired and paired by
+  seed (what the seeds saw and could detect);
+* :mod:`~integrations.analysis.schedule`: the resets and causal fits a run took, from its logs;
 * :mod:`~integrations.analysis.mechanism`: the mechanism figures (dormancy and causal
   weights over training, per task).
 
