@@ -163,6 +163,7 @@ def flag(
     unbounded: str | None = None,
     reason: str | None = None,
     choices: Sequence[Any] | None = None,
+    words: Sequence[str] | None = None,
 ) -> Any:
     """A dataclass field with a help text for the command line and, for a numeric field,
     the range it accepts (see the module docstring and :class:`Bounds`).
@@ -171,6 +172,9 @@ def flag(
     range. The default must lie in the range (checked here, when the class is defined).
     ``choices`` lists the only values accepted (``--algo``: an agent's table of variants):
     the command line offers exactly these and :func:`validate` refuses any other.
+    ``words`` are strings a numeric field accepts besides its numbers (``--threads auto``;
+    the field is annotated ``int | str``): the command line passes a word as it is and
+    converts anything else to the number type, and the range applies to numbers only.
 
     Example:
         >>> from dataclasses import dataclass
@@ -185,6 +189,13 @@ def flag(
         ValueError: Demo: algo must be one of 'ace', 'sac', got 'td3'
     """
     metadata: dict[str, Any] = {"help": help}
+    if words is not None:
+        words = tuple(words)
+        if not words or not all(isinstance(w, str) and w for w in words):
+            raise ValueError(f"words must be non-empty strings, got {words!r}")
+        if isinstance(default, str) and default not in words:
+            raise ValueError(f"default {default!r} is not one of the words {words}")
+        metadata["words"] = words
     if choices is not None:
         choices = tuple(choices)
         if not choices:
@@ -204,12 +215,16 @@ def flag(
 
 
 def _base_type(tp: Any) -> tuple[Any, bool]:
-    """The scalar type of an annotation and whether None is allowed."""
+    """The scalar type of an annotation and whether None is allowed; ``int | str`` and
+    ``float | str`` (a numeric field with ``words``) count as the number type."""
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         if len(args) == 1:
-            return args[0], True
+            return args[0], len(args) < len(typing.get_args(tp))
+        numbers_ = [a for a in args if a in (int, float)]
+        if len(args) == 2 and str in args and len(numbers_) == 1:
+            return numbers_[0], len(args) < len(typing.get_args(tp))
     return tp, False
 
 
@@ -245,6 +260,11 @@ def _problems(cls: type, values: Mapping[str, Any], name: Callable[[str], str]) 
         if choices is not None and f.name in values and values[f.name] not in choices:
             listed = ", ".join(repr(c) for c in choices)
             out.append((ValueError, f"{name(f.name)} must be one of {listed}, got {values[f.name]!r}"))
+    for f, tp, _ in specs:
+        if f.name in values and _is_str_tuple(tp):
+            items = values[f.name]
+            if isinstance(items, str) or not isinstance(items, (tuple, list)) or not all(isinstance(i, str) for i in items):
+                out.append((TypeError, f"{name(f.name)} must be a sequence of strings, got {items!r}"))
     for f, tp, optional in specs:
         if f.name not in values or tp not in (int, float):
             continue
@@ -252,13 +272,20 @@ def _problems(cls: type, values: Mapping[str, Any], name: Callable[[str], str]) 
         if value is None and optional:
             typed_ok[f.name] = False  # nothing to compare with
             continue
-        kind = numbers.Integral if tp is int else numbers.Real
+        words: tuple[str, ...] = f.metadata.get("words", ())
+        if words and isinstance(value, str):
+            typed_ok[f.name] = False  # a word: no range
+            if value not in words:
+                out.append((ValueError, f"{name(f.name)} must be {_words_text(words)} or a number, got {value!r}"))
+            continue
+        # an int field with words takes an integral float too (``threads=0.0`` is 0 threads)
+        kind = numbers.Integral if tp is int and not words else numbers.Real
         if isinstance(value, bool) or not isinstance(value, kind):
             out.append((TypeError, f"{name(f.name)} must be {'an int' if tp is int else 'a number'}, got {value!r}"))
             typed_ok[f.name] = False
             continue
         typed_ok[f.name] = True
-        if tp is float and not math.isfinite(value):
+        if (tp is float or kind is numbers.Real) and not math.isfinite(value):
             out.append((ValueError, f"{name(f.name)} must be finite, got {value}"))
             typed_ok[f.name] = False
             continue
@@ -266,6 +293,8 @@ def _problems(cls: type, values: Mapping[str, Any], name: Callable[[str], str]) 
         if bounds is not None and not bounds.contains(typing.cast(float, value)):  # a Real, by the check above
             why = f" ({bounds.reason})" if bounds.reason else ""
             out.append((ValueError, f"{name(f.name)} must be {bounds.describe()}{why}, got {value}"))
+        elif words and tp is int and not float(value).is_integer():
+            out.append((ValueError, f"{name(f.name)} must be {_words_text(words)} or an integer, got {value}"))
     for f, _, _ in specs:
         bounds = f.metadata.get("bounds")
         other = bounds.at_most if bounds is not None else None
@@ -275,6 +304,17 @@ def _problems(cls: type, values: Mapping[str, Any], name: Callable[[str], str]) 
             message = f"{name(f.name)} must be <= {name(other)} ({values[other]}), got {values[f.name]}"
             out.append((ValueError, message))
     return out
+
+
+def _is_str_tuple(tp: Any) -> bool:
+    """Whether an annotation is ``tuple[str, ...]`` (a flag taking one or more words)."""
+    return typing.get_origin(tp) is tuple and typing.get_args(tp) == (str, Ellipsis)
+
+
+def _words_text(words: Sequence[str]) -> str:
+    """``'auto'``, ``'auto' or 'off'``: the words of a numeric field in a message."""
+    quoted = [repr(w) for w in words]
+    return quoted[0] if len(quoted) == 1 else ", ".join(quoted[:-1]) + " or " + quoted[-1]
 
 
 def _cli_name(field_name: str) -> str:
@@ -400,16 +440,34 @@ class _ConfigParser(argparse.ArgumentParser):
         return ns, extras
 
 
+def _word_or_number(text: str, words: tuple[str, ...], number: type) -> Any:
+    """A command-line value of a numeric field with ``words``: a word as it is, else the number.
+
+    Raises:
+        argparse.ArgumentTypeError: neither a word nor a number (argparse's usage error).
+    """
+    if text in words:
+        return text
+    try:
+        return number(text)
+    except ValueError:
+        kind = "an integer" if number is int else "a number"
+        raise argparse.ArgumentTypeError(f"must be {_words_text(words)} or {kind}, got {text!r}") from None
+
+
 def _range_text(f: dataclasses.Field[Any]) -> str:
-    """The declared range of a field in words (``>= 1``, ``in (0, 1], <= --hidden``); empty
-    when it declares none: the text ``--help`` puts after "must be" and the flags tables show."""
+    """The declared range of a field in words (``>= 1``, ``in (0, 1], <= --hidden``,
+    ``'auto' or >= 0``); empty when it declares none: the text ``--help`` puts after
+    "must be" and the flags tables show."""
     bounds: Bounds | None = f.metadata.get("bounds")
+    words = f.metadata.get("words")
+    prefix = f"{_words_text(words)} or " if words else ""
     if bounds is None or not bounds.bounded:
-        return ""
+        return prefix + "a number" if words else ""
     rng = bounds.describe() if bounds.low is not None or bounds.high is not None else ""
     if bounds.at_most:
         rng += (", " if rng else "") + f"<= {_cli_name(bounds.at_most)}"
-    return rng
+    return prefix + rng
 
 
 def _cell(text: str) -> str:
@@ -435,6 +493,8 @@ def _value_text(value: Any) -> str:
         return f"`{_fmt(value)}`"
     if value is None:
         return "`none`"
+    if isinstance(value, tuple):
+        return " ".join(f"`{v}`" for v in value) if value else "(none)"
     return f"`{value}`" if value != "" else "(empty)"
 
 
@@ -498,10 +558,16 @@ def build_parser(cls: type, description: str | None = None) -> argparse.Argument
         if tp is bool:
             parser.add_argument(name, action=argparse.BooleanOptionalAction, default=default, help=help_text)
             continue
+        if _is_str_tuple(tp):  # --gym-packages a b: one or more words, a tuple in the config
+            parser.add_argument(name, nargs="+", type=str, default=default, help=help_text, metavar=f.name.upper())
+            continue
         choices = f.metadata.get("choices")
         if choices is None and typing.get_origin(tp) is typing.Literal:
             choices = typing.get_args(tp)
         conv = (type(choices[0]) if choices else tp)
+        words = f.metadata.get("words")
+        if words:
+            conv = functools.partial(_word_or_number, words=tuple(words), number=tp)
         if optional:
             base = conv
 
@@ -527,8 +593,9 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: s
     detector = build_parser(cls, description)  # the same flags, with no defaults: what was given
     detector.set_defaults(**{f.name: _UNSET for f in dataclasses.fields(typing.cast(type, cls))})
     given = {k for k, v in vars(detector.parse_args(argv)).items() if v is not _UNSET}
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in vars(args).items() if k in given}
     try:
-        return cls(**{k: v for k, v in vars(args).items() if k in given})
+        return cls(**values)
     except (ValueError, TypeError) as err:
         parser.error(str(err))
         raise  # unreachable: error() exits
