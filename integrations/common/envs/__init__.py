@@ -33,6 +33,8 @@ The modules:
 * :mod:`~integrations.common.envs.builders`: the Meta-World and gymnasium / robotics
   builders with their version diagnostics (and each suite's notes).
 * :mod:`~integrations.common.envs.spec`: what one suite is (:class:`Suite`) and the errors.
+* :mod:`~integrations.common.envs.packages`: :func:`import_gym_packages`, the packages
+  that register a user's own gymnasium ids (``--gym-packages``).
 
 >>> env = make_env("Pendulum-v1", seed=0)
 >>> env.observation_space.shape, env.observation_space.dtype, env_suite("Pendulum-v1")
@@ -46,6 +48,7 @@ from integrations.common.envs.builders import (
 )
 from integrations.common.envs.dmc import DMC_PREFIX, DMCEnv
 from integrations.common.envs.factory import make_env
+from integrations.common.envs.packages import GymPackageError, check_package_names, import_gym_packages
 from integrations.common.envs.panda import PANDA_PREFIX
 from integrations.common.envs.registry import (
     SPARSE_UNSUPPORTED_SUITES,
@@ -85,6 +88,7 @@ __all__ = [
     "DMCEnv",
     "DictObservationPart",
     "Float32Observation",
+    "GymPackageError",
     "SeededFirstReset",
     "SparseReward",
     "SuccessInfo",
@@ -92,8 +96,10 @@ __all__ = [
     "SuiteInfo",
     "SuiteUnavailableError",
     "UnknownEnvironmentError",
+    "check_package_names",
     "ensure_registered",
     "env_suite",
+    "import_gym_packages",
     "list_suites",
     "make_env",
     "success_from_info",

@@ -131,7 +131,8 @@ def build_metaworld(suite: Suite, name: str, seed: int | None, options: BuildOpt
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # Meta-World's spaces trip gymnasium's passive checker
         try:
-            env = gym.make("Meta-World/goal_observable", env_name=task, seed=tseed, disable_env_checker=True)
+            render: dict[str, Any] = {"render_mode": options.render_mode} if options.render_mode else {}
+            env = gym.make("Meta-World/goal_observable", env_name=task, seed=tseed, disable_env_checker=True, **render)
         except ValueError as err:
             if "broadcast" in str(err):
                 raise suite.unavailable(
@@ -164,10 +165,19 @@ def ensure_registered(name: str) -> None:
         if name.startswith(_ROBOTICS_PREFIXES):
             raise SuiteUnavailableError(f"{_robotics_missing(name)}: {_ROBOTICS_FIX}") from err
     if name not in gym.registry:
+        if ":" in name:  # gymnasium's "module:EnvId": an id never names a module to import
+            module, _, env_id = name.partition(":")
+            raise UnknownEnvironmentError(
+                f"unknown environment {name!r}: environment ids are plain names and never name a module to import; "
+                f"import the package that registers it explicitly (the agents' and the study's --gym-packages "
+                f"{module} --env {env_id}, or `import {module}` before make_env)"
+            )
         close = difflib.get_close_matches(name, list(gym.registry), n=3)
         raise UnknownEnvironmentError(
             f"unknown environment {name!r}: not a registered gymnasium id"
             + (f"; did you mean {', '.join(close)}?" if close else "")
+            + "; an id of your own package needs the package imported first (the agents' and the study's "
+            "--gym-packages <package>)"
         )
 
 
@@ -190,6 +200,8 @@ def build_gymnasium(suite: Suite, name: str, seed: int | None, options: BuildOpt
     kwargs = dict(options.env_kwargs)
     if options.max_episode_steps is not None:
         kwargs["max_episode_steps"] = options.max_episode_steps
+    if options.render_mode is not None:
+        kwargs["render_mode"] = options.render_mode
     with warnings.catch_warnings():
         # gymnasium-robotics warns about Adroit's v1 reward history on every make.
         warnings.filterwarnings("ignore", message=".*reward functions were updated.*")

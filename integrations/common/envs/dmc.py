@@ -37,6 +37,10 @@ def _positive_int(value: Any, what: str) -> int:
     return int(value)
 
 
+#: ``(height, width)`` of :meth:`DMCEnv.render`'s frames (dm_control's default size).
+RENDER_SIZE: tuple[int, int] = (240, 320)
+
+
 class DMCEnv(gym.Env[np.ndarray[Any, Any], np.ndarray[Any, Any]]):
     """A DeepMind Control suite task as a gymnasium environment.
 
@@ -58,6 +62,9 @@ class DMCEnv(gym.Env[np.ndarray[Any, Any], np.ndarray[Any, Any]]):
         action_repeat: control steps per agent step (>= 1).
         max_episode_steps: optional earlier truncation, in agent steps.
         task_kwargs: more keyword arguments for the task (e.g. ``time_limit`` in seconds).
+        render_mode: ``"rgb_array"``: :meth:`render` returns the frame of camera 0
+            (:data:`RENDER_SIZE`, MuJoCo's off-screen rendering: ``MUJOCO_GL``); ``None``:
+            no rendering.
 
     Raises:
         ValueError: ``action_repeat`` or ``max_episode_steps`` is not an integer >= 1.
@@ -75,7 +82,10 @@ class DMCEnv(gym.Env[np.ndarray[Any, Any], np.ndarray[Any, Any]]):
         action_repeat: int = 1,
         max_episode_steps: int | None = None,
         task_kwargs: Mapping[str, Any] | None = None,
+        render_mode: str | None = None,
     ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"DMCEnv renders rgb_array frames only, got render_mode={render_mode!r}")
         action_repeat = _positive_int(action_repeat, "action_repeat")
         if max_episode_steps is not None:
             max_episode_steps = _positive_int(max_episode_steps, "max_episode_steps")
@@ -97,6 +107,9 @@ class DMCEnv(gym.Env[np.ndarray[Any, Any], np.ndarray[Any, Any]]):
         )
         self._steps = 0
         self._needs_reset = True
+        self.render_mode = render_mode
+        fps = 1.0 / (float(self._env.control_timestep()) * action_repeat)
+        self.metadata = {"render_modes": ["rgb_array"], "render_fps": max(1, round(fps))}
 
     @property
     def dm_env(self) -> Any:
@@ -135,6 +148,14 @@ class DMCEnv(gym.Env[np.ndarray[Any, Any], np.ndarray[Any, Any]]):
         self._needs_reset = terminated or truncated
         info = {"discount": float(time_step.discount if time_step.discount is not None else 1.0)}
         return self._flatten(time_step.observation), reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray[Any, Any] | None:
+        """The frame of camera 0, ``(height, width, 3)`` uint8 (:data:`RENDER_SIZE`), with
+        ``render_mode="rgb_array"``; None otherwise."""
+        if self.render_mode != "rgb_array":
+            return None
+        height, width = RENDER_SIZE
+        return np.asarray(self._env.physics.render(height=height, width=width, camera_id=0))
 
     def close(self) -> None:
         self._env.close()
@@ -179,4 +200,5 @@ def build_dmc(suite: Suite, name: str, seed: int | None, options: BuildOptions) 
         action_repeat=options.action_repeat,
         max_episode_steps=options.max_episode_steps,
         task_kwargs=options.env_kwargs,
+        render_mode=options.render_mode,
     )

@@ -49,6 +49,7 @@ def make_env(
     action_repeat: int = 1,
     include_goal: bool = False,
     task_seed: int | None = None,
+    render_mode: str | None = None,
     **env_kwargs: Any,
 ) -> gym.Env:
     """Builds an environment of the paper's suites (Appendix "Environment setup").
@@ -82,6 +83,11 @@ def make_env(
             seed here, ``make_env(name, seed + 10_000, task_seed=seed)``, so that it
             evaluates the task trained on. Suites without a fixed per-environment task
             (all others: their initial states are drawn anew every episode) ignore it.
+        render_mode: ``"rgb_array"``: build the environment to render RGB frames
+            (``env.render()``, for videos: gymnasium ids, Meta-World, DeepMind Control and
+            panda-gym; MuJoCo renders off-screen through ``MUJOCO_GL``); ``None`` (default):
+            the suite's own default, no rendering asked for. Another mode is passed to the
+            suite's constructor as it is (panda-gym refuses ``"human"``: it runs headless).
         **env_kwargs: passed to ``gym.make`` (gymnasium ids) or to the task as
             ``task_kwargs`` (DeepMind Control, e.g. ``time_limit`` in seconds).
 
@@ -104,6 +110,9 @@ def make_env(
     task_seed = _integer_or_none(task_seed, "task_seed")
     max_episode_steps = _integer_or_none(max_episode_steps, "max_episode_steps", minimum=1)
     action_repeat = _integer(action_repeat, "action_repeat", minimum=1)
+    if render_mode is not None and render_mode != "rgb_array":  # the suite's own business (panda-gym refuses a GUI)
+        env_kwargs["render_mode"] = render_mode
+        render_mode = None
     suite = SUITES[env_suite(name)]
     if action_repeat != 1 and suite.name != "dmc":
         raise ValueError(f"action_repeat is only supported for DeepMind Control ('dmc/...'), not {name!r}")
@@ -121,6 +130,7 @@ def make_env(
         include_goal=include_goal,
         task_seed=task_seed,
         env_kwargs=env_kwargs,
+        render_mode=render_mode,
     )
     try:
         env = suite.build(suite, name, seed, options)

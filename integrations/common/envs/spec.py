@@ -43,6 +43,8 @@ class BuildOptions:
         include_goal: append ``desired_goal`` to goal-conditioned observations.
         task_seed: seed of a fixed task (Meta-World), ``None``: the env's ``seed``.
         env_kwargs: more keyword arguments for the suite's own constructor.
+        render_mode: ``"rgb_array"``: the environment renders frames (videos); ``None``: it
+            need not render.
     """
 
     max_episode_steps: int | None = None
@@ -50,6 +52,7 @@ class BuildOptions:
     include_goal: bool = False
     task_seed: int | None = None
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    render_mode: str | None = None
 
 
 #: ``build(suite, name, seed, options)``: the raw environment of one suite, before
