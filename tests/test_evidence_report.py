@@ -1,10 +1,14 @@
-"""The evidence study's report (benchmarks/evidence_report.py) is what its committed logs give.
+"""The evidence studies' reports (benchmarks/evidence_report.py) are what their committed logs give.
 
 The report, its CSVs, the README's Evidence block and the site page are rebuilt here from the
 committed per-run logs and compared with the committed files; a changed log or a hand edit
 of the report is caught; the numbers are checked against the logs read directly (IQM as
-``scipy.stats.trim_mean``, the power statement as ``power.minimum_detectable_effect``), and
-an arm whose seeds have not all reached the budget is reported as running, not compared.
+``scipy.stats.trim_mean``, the power statement as ``power.minimum_detectable_effect`` and,
+paired by seed, on the per-seed differences; success rates by the exact tests of
+``power.proportion_mde``; the schedule from ``resets.csv`` / ``fits.csv``), and an arm whose
+seeds have not all reached the budget is reported as running, not compared. The second study
+(200k) is rebuilt from its committed logs (none yet: its status) and from a partial study
+made here of the long study's logs.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from integrations.analysis.power import minimum_detectable_effect
+from integrations.analysis.power import minimum_detectable_effect, paired_minimum_detectable_effect, proportion_mde
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,7 +82,7 @@ def test_the_committed_report_is_what_the_committed_logs_give(rebuilt: Any) -> N
     assert m.compare(rebuilt) == []
     names = {p.name for p in rebuilt.files}
     assert {"report.md", "report.csv", "report_improvement.csv", "report_status.csv", "report_power.csv",
-            "report_dormancy.csv"} <= names
+            "report_dormancy.csv", "report_schedule.csv"} <= names
     assert rebuilt.readme_block in m.README.read_text()  # the README's block is the generated one
     assert m.PAGE.read_text() == rebuilt.page
     for png in (p for p in rebuilt.files if p.suffix == ".png"):  # the page shows every figure
@@ -141,19 +145,89 @@ def test_the_numbers_are_the_logs(rebuilt: Any) -> None:
     text = (m.RESULTS / "report.md").read_text()
     for p in powers:
         budget = int(status[(p["env"], p["x"])]["budget"])
-        column = "success_rate" if p["score"] == "success" else "return_mean"
+        success = p["score"] == "success"
+        column = "success_rate" if success else "return_mean"
         fx, fy = (_final(p["env"].replace("/", "-"), a, budget, column) for a in (p["x"], p["y"]))
+        n = min(len(fx), len(fy))
         pooled = math.sqrt((np.var(fx, ddof=1) + np.var(fy, ddof=1)) / 2)
-        cv = pooled / (1.0 if p["score"] == "success" else abs(fy.mean()))
-        assert float(p["cv"]) == pytest.approx(cv, rel=1e-9)
-        mde = minimum_detectable_effect(min(len(fx), len(fy)), cv, power=0.8, alpha=0.05)
-        assert float(p["mde"]) == pytest.approx(mde, rel=1e-9)
-        diff = fx.mean() - fy.mean() if p["score"] == "success" else fx.mean() / fy.mean() - 1
-        assert float(p["difference"]) == pytest.approx(diff, rel=1e-9)
-        assert float(p["difference_low"]) <= float(p["difference"]) <= float(p["difference_high"])
-        if p["score"] != "success":  # the report states the detectable effect and the observed difference
+        assert float(p["pooled_std"]) == pytest.approx(pooled, rel=1e-9)
+        d = fx - fy  # seed k of both arms: the same seed (the folders seed_0 ... in order)
+        assert float(p["diff_sd"]) == pytest.approx(np.std(d, ddof=1), rel=1e-9) and int(p["pairs"]) == n
+        if not success:
+            cv = pooled / abs(fy.mean())
+            assert p["test"] == "t" and float(p["cv"]) == pytest.approx(cv, rel=1e-9)
+            mde = minimum_detectable_effect(n, cv, power=0.8, alpha=0.05)
+            paired = paired_minimum_detectable_effect(n, np.std(d, ddof=1) / abs(fy.mean()))
+            assert float(p["mde_abs"]) == pytest.approx(mde * abs(fy.mean()), rel=1e-9)
+            assert float(p["pair_rho"]) == pytest.approx(scipy.stats.pearsonr(fx, fy).statistic, rel=1e-9)
+            diff = fx.mean() / fy.mean() - 1
             assert f"power a difference of the mean final raw return of {mde:.0%}" in text
-            assert f"a difference of {diff:+.0%} [" in text
+            assert f"a paired t test detects {paired:.0%} of" in text and f"a difference of {diff:+.0%} [" in text
+        else:
+            # 0/1 per seed (a deterministic evaluation of a fixed goal): Fisher's exact test, not a t test,
+            # in units of a success rate (mde_abs = mde); no CV
+            assert set(np.concatenate([fx, fy])) <= {0.0, 1.0} and p["test"] == "Fisher exact" and p["cv"] == ""
+            mde = proportion_mde(len(fx), fy.mean(), n_y=len(fy))
+            rho = scipy.stats.pearsonr(fx, fy).statistic if fx.std() > 0 and fy.std() > 0 else 0.0
+            paired = proportion_mde(n, fy.mean(), paired=True, rho=max(rho, 0.0))
+            assert float(p["mde_abs"]) == pytest.approx(mde, rel=1e-9)
+            assert (int(p["only_x"]), int(p["only_y"]), int(p["both"])) == (
+                int(((fx == 1) & (fy == 0)).sum()), int(((fx == 0) & (fy == 1)).sum()), int(((fx == 1) & (fy == 1)).sum()))
+            diff = fx.mean() - fy.mean()
+            assert f"it detects with 80% power an increase of {mde:.2f} over" in text
+        assert float(p["mde"]) == pytest.approx(mde, rel=1e-9)
+        assert float(p["paired_mde"]) == pytest.approx(paired, rel=1e-9)
+        assert float(p["mde_ratio"]) == pytest.approx(paired / mde, rel=1e-9)
+        assert float(p["mde_bonferroni"]) > float(p["mde"]) and int(p["comparisons"]) == 3
+        assert float(p["difference"]) == pytest.approx(diff, rel=1e-9, abs=1e-12)
+        assert float(p["paired_difference"]) == pytest.approx(diff, rel=1e-9, abs=1e-12)
+        assert float(p["difference_low"]) <= float(p["difference"]) <= float(p["difference_high"])
+        assert float(p["paired_low"]) <= float(p["paired_difference"]) <= float(p["paired_high"])
+    assert "**Multiple comparisons.** 3 comparisons per task (6 in all)" in text
+
+
+def test_the_schedule_is_read_from_the_logs(rebuilt: Any) -> None:
+    """Resets per run and when, fits per run and their first and last step, from each run's
+    resets.csv / fits.csv (the spec's comment is not a source)."""
+    m = _module()
+    rows = {(r["env"], r["algo"]): r for r in _rows(m.RESULTS / "report_schedule.csv")}
+    for (env, algo), row in rows.items():
+        folders = sorted((m.RUNS / env.replace("/", "-") / algo).glob("seed_*"))
+        resets = [_rows(f / "resets.csv") if (f / "resets.csv").is_file() else [] for f in folders]
+        fits = [[int(float(r["step"])) for r in _rows(f / "fits.csv")] if (f / "fits.csv").is_file() else []
+                for f in folders]
+        assert (int(row["resets_min"]), int(row["resets_max"])) == (min(map(len, resets)), max(map(len, resets)))
+        assert (int(row["fits_min"]), int(row["fits_max"])) == (min(map(len, fits)), max(map(len, fits)))
+        if algo == "ace":
+            updates = sorted({int(float(r["update"])) for rs in resets for r in rs})
+            assert len(updates) == len(resets[0])  # the same updates in every seed
+            assert ", ".join(f"{u:,}" for u in updates[:-1]) + f" and {updates[-1]:,}" in row["resets"]
+        if fits[0]:
+            assert f"at environment steps {min(f[0] for f in fits):,} to {max(f[-1] for f in fits):,}" in row["fits"]
+        assert f"| {env} | {m.LABELS[algo]} | {len(folders)} | " in rebuilt.text
+    assert rows[("HalfCheetah-v5", "ace")]["resets"].startswith("4 per run, at updates 20,000, 40,000, 60,000 and 80,000")
+    assert rows[("HalfCheetah-v5", "ace")]["fits"].startswith("96 per run")
+
+
+def test_success_means_beside_iqms_and_the_reset_isolated(rebuilt: Any) -> None:
+    """The README gives a success task's mean beside its IQM (the IQM trims a quarter of the
+    seeds at each end, here every success); the reset's effect on dormancy is ACE vs
+    CausalSAC only (ACE vs SAC differs by the entropy too)."""
+    m = _module()
+    line = next(x for x in rebuilt.readme_block.splitlines() if x.startswith("- **metaworld/hammer**"))
+    for algo in ("ace", "causal-sac", "sac"):
+        final = _final("metaworld-hammer", algo, 100_000, "success_rate")
+        iqm = scipy.stats.trim_mean(final, 0.25)
+        assert f"{m.LABELS[algo]} {iqm:.2f} [" in line and f"(mean {final.mean():.2f})" in line
+    cheetah = next(x for x in rebuilt.readme_block.splitlines() if x.startswith("- **HalfCheetah-v5**"))
+    assert "(mean " not in cheetah
+    says = rebuilt.text.split("## What this says")[1].split("## What this does not say")[0]
+    assert "against SAC, as the paper claims" not in says
+    for env in ("HalfCheetah-v5", "metaworld/hammer"):
+        item = next(x for x in says.splitlines() if x.startswith(f"- {env}, dormancy:"))
+        assert "the reset's effect, ACE vs CausalSAC (they differ by the reset alone):" in item
+        assert "ACE differs from SAC by the reset and the causal entropy together, so this is not the reset's effect" \
+            in item
 
 
 def test_the_random_reference_is_the_warm_up_episodes(rebuilt: Any) -> None:
@@ -209,3 +283,65 @@ def test_help_and_a_readme_without_the_block(capsys: pytest.CaptureFixture[str])
     with pytest.raises(ValueError, match="evidence:start"):
         m.replace_block("# no block\n", "x")
     assert m.replace_block(f"a\n{m.START}\nold\n{m.END}\nb\n", "new") == "a\nnew\nb\n"
+
+
+def _partial_200k(tmp_path: Path) -> tuple[Path, Path]:
+    """A 200k-like study made of the long study's HalfCheetah logs: the 200k spec with a budget
+    of 100,000 steps and seeds 0-9; ACE and SAC finished, CausalSAC stopped at 50,000 steps."""
+    m = _module()
+    text = m.STUDIES["200k"].spec.read_text()
+    lines = [("total_steps = 100_000" if x.startswith("total_steps") else
+              "seeds = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]" if x.startswith("seeds") else x) for x in text.splitlines()]
+    spec = tmp_path / "spec.toml"
+    spec.write_text("\n".join(lines) + "\n")
+    runs = tmp_path / "runs"
+    for algo in ("ace", "sac", "causal-sac"):
+        shutil.copytree(m.RUNS / "HalfCheetah-v5" / algo, runs / "HalfCheetah-v5" / algo)
+    for folder in (runs / "HalfCheetah-v5" / "causal-sac").glob("seed_*"):
+        for name in ("eval.csv", "train.csv", "fits.csv"):
+            _write_rows(folder / name, [r for r in _rows(folder / name) if int(float(r["step"])) <= 50_000])
+    return spec, runs
+
+
+def test_the_200k_study_is_what_its_committed_logs_give(tmp_path: Path) -> None:
+    m = _module()
+    st = m.STUDIES["200k"]
+    built = m.build(tmp_path / "200k", study="200k")
+    assert m.compare(built) == []
+    assert built.readme_block in m.README.read_text() and st.page.read_text() == built.page
+    if not any(st.runs.rglob("eval.csv")):  # no logs committed yet: its status line only
+        assert "has no committed run logs yet: 0 of its 3 arms finished" in built.readme_block
+        assert built.readme_block.count("\n") == 2
+    # the long study's block comes first and is left as it is
+    readme = m.README.read_text()
+    assert readme.index(m.END) < readme.index(st.start)
+
+
+def test_a_second_study_reports_its_finished_arms_only(tmp_path: Path) -> None:
+    m = _module()
+    spec, runs = _partial_200k(tmp_path)
+    out = tmp_path / "report"
+    built = m.build(out, runs, spec, study="200k")
+    status = {r["algo"]: r["status"] for r in _rows(out / "report_status.csv")}
+    assert status == {"ace": "finished: 10 seeds at 100,000 steps", "sac": "finished: 10 seeds at 100,000 steps",
+                      "causal-sac": "running: 10 of 10 seeds at 50,000 steps (budget 100,000)"}
+    assert [(r["x"], r["y"]) for r in _rows(out / "report_power.csv")] == [("ace", "sac")]
+    long_power = next(r for r in _rows(m.RESULTS / "report_power.csv") if (r["env"], r["x"], r["y"]) ==
+                      ("HalfCheetah-v5", "ace", "sac"))
+    power = _rows(out / "report_power.csv")[0]
+    assert power["comparisons"] == "1" and power["paired_mde"] == long_power["paired_mde"]  # one comparison made
+    assert float(power["mde_bonferroni"]) == pytest.approx(float(power["mde"]))
+    assert ("| HalfCheetah-v5 | CausalSAC (running) | 10 | 50,000 | none | 46 per run, at environment steps 5,000 to "
+            "50,000 (every 1,000) |") in built.text  # what it did so far
+    assert "Generated by `python benchmarks/evidence_report.py --study 200k`" in built.text
+    block = built.readme_block
+    assert block.startswith(m.STUDIES["200k"].start) and block.endswith(m.STUDIES["200k"].end)
+    assert "P(ACE > SAC) = " in block and "P(CausalSAC > SAC)" not in block and "CausalSAC running" in block
+    assert "../results/evidence/200k/report.png" in built.page
+    # a README with only the long study's block gets the second one right after it
+    readme = f"# x\n{m.START}\nlong\n{m.END}\n\n## next\n"
+    once = m.replace_block(readme, block, "200k")
+    assert once == f"# x\n{m.START}\nlong\n{m.END}\n\n{block}\n\n## next\n"
+    assert m.replace_block(once, block, "200k") == once
+    with pytest.raises(ValueError, match="evidence-200k:start"):
+        m.replace_block("# no block\n", block, "200k")
