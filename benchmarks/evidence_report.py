@@ -908,8 +908,9 @@ def _readme_block(st: Study, arms: Sequence[Arm], envs: Sequence[str], summary: 
         if not has_runs:
             state = f"has no committed run logs yet: 0 of its {len(arms)} arms finished"
         else:
-            state = (f"is running: 0 of its {len(arms)} arms finished (" + "; ".join(
-                f"{_label(a.algo)} on {a.env} {a.status()}" for a in arms) + ")")
+            where = (lambda a: "") if len(envs) == 1 else (lambda a: f" on {a.env}")
+            state = (f"is running, 0 of its {len(arms)} arms finished: " + "; ".join(
+                f"{_label(a.algo)}{where(a)} {a.status()}" for a in arms))
         return "\n".join([st.start, f"{what} {state}; arms are compared only once they reach the full budget. {tail}",
                           st.end])
     state = "finished" if n_done == len(arms) else f"running: {n_done} of its {len(arms)} arms are finished"

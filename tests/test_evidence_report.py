@@ -309,9 +309,14 @@ def test_the_200k_study_is_what_its_committed_logs_give(tmp_path: Path) -> None:
     built = m.build(tmp_path / "200k", study="200k")
     assert m.compare(built) == []
     assert built.readme_block in m.README.read_text() and st.page.read_text() == built.page
-    if not any(st.runs.rglob("eval.csv")):  # no logs committed yet: its status line only
-        assert "has no committed run logs yet: 0 of its 3 arms finished" in built.readme_block
+    status = _rows(tmp_path / "200k" / "report_status.csv")
+    if not any(r["status"].startswith("finished") for r in status):  # nothing finished: its status line only
         assert built.readme_block.count("\n") == 2
+        assert all(f"{m.LABELS[r['algo']]} {r['status']}" in built.readme_block for r in status)
+    # with no logs at all (before the first sync) it says so
+    empty = m.build(tmp_path / "empty", tmp_path / "no-runs", study="200k")
+    assert "has no committed run logs yet: 0 of its 3 arms finished" in empty.readme_block
+    assert "No run logs are committed under `benchmarks/results/evidence/200k/runs/` yet." in empty.text
     # the long study's block comes first and is left as it is
     readme = m.README.read_text()
     assert readme.index(m.END) < readme.index(st.start)
