@@ -185,6 +185,11 @@ def test_proportion_mde_is_where_the_exact_power_reaches_80_percent() -> None:
     assert proportion_mde(10, 0.1, paired=True) > paired  # uncorrelated pairs: more discordant seeds, less power
     assert proportion_mde(10, 0.1, alpha=0.05 / 3) > mde  # Bonferroni
     assert math.isnan(proportion_mde(3, 0.0))  # 3 of 3 against 0 of 3 is p = 0.1: never detected
+    for bad, match in ((dict(p_x=1.5), "p_x"), (dict(alpha=1.0), "alpha"), (dict(n_x=0), "n_x")):
+        with pytest.raises(ValueError, match=match):
+            fisher_power(**{"n_x": 10, "n_y": 10, "p_x": 0.5, "p_y": 0.1, **bad})
+    with pytest.raises(ValueError, match="rho"):
+        mcnemar_power(10, 0.5, 0.1, rho=1.0)
 
 
 def test_paired_mde_from_the_spread_of_the_differences() -> None:

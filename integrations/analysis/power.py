@@ -182,6 +182,13 @@ def paired_minimum_detectable_effect(n: int, diff_cv: float, *, power: float = 0
     return minimum_detectable_effect(n, diff_cv / math.sqrt(2.0), power=power, alpha=alpha, paired=True, rho=0.0)
 
 
+def _check_level(alpha: float, rho: float) -> None:
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha must lie in (0, 1), got {alpha}")
+    if not -1.0 <= rho < 1.0:
+        raise ValueError(f"rho must lie in [-1, 1), got {rho}")
+
+
 def _check_rate(name: str, p: float) -> None:
     if not (math.isfinite(p) and 0.0 <= p <= 1.0):
         raise ValueError(f"{name} must be a rate in [0, 1], got {p}")
@@ -227,7 +234,7 @@ def fisher_power(n_x: int, n_y: int, p_x: float, p_y: float, alpha: float = 0.05
     _check_n("n_y", n_y)
     _check_rate("p_x", p_x)
     _check_rate("p_y", p_y)
-    _check(0.99, alpha, 0.0)
+    _check_level(alpha, 0.0)
     px = binom.pmf(np.arange(n_x + 1), n_x, p_x)
     py = binom.pmf(np.arange(n_y + 1), n_y, p_y)
     return float(px @ _fisher_rejects(int(n_x), int(n_y), float(alpha)) @ py)
@@ -273,7 +280,7 @@ def mcnemar_power(n: int, p_x: float, p_y: float, rho: float = 0.0, alpha: float
     _check_n("n", n)
     _check_rate("p_x", p_x)
     _check_rate("p_y", p_y)
-    _check(0.99, alpha, rho)
+    _check_level(alpha, rho)
     only_x, only_y = _joint(p_x, p_y, rho)
     rejects = _mcnemar_rejects(int(n), float(alpha))
     b, c = np.nonzero(rejects)
