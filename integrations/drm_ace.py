@@ -54,10 +54,14 @@ from ace_plug.noise import AwakenSchedule, exploitation_lambda, perturb_factor
 from integrations.common.agent import CausalFlags, DeclaredState, RefitFlags
 from integrations.common.config import flag, parse_config
 from integrations.common.envs import env_suite, make_env
+from integrations.common.envs.video import VideoUnavailableError
 from integrations.common.fast import adam_step, clear_grads
 from integrations.common.loop import (
     OnlineConfig,
+    prepare_envs,
     print_summary,
+    record_evaluations,
+    render_modes,
     resolve_device,
     run_off_policy,
     seed_everything,
@@ -479,16 +483,25 @@ class DrMAgent(DeclaredState):
 # ----------------------------------------------------------------------------- running
 
 
-def make_envs(cfg: DrMConfig) -> tuple[gym.Env, gym.Env]:
-    """Training and evaluation envs for ``cfg.obs`` (evaluation seeded ``seed + 10,000``)."""
+def make_envs(cfg: DrMConfig, probe: bool = False) -> Any:
+    """Training and evaluation envs for ``cfg.obs`` (evaluation seeded ``seed + 10,000``),
+    the one the evaluations run on rendering with ``--capture-video`` (``--obs state``);
+    ``probe``: only a throw-away evaluation env that renders (the check at start)."""
     limit = cfg.max_episode_steps or None
     if cfg.obs == "pixels":
+        if cfg.capture_video:
+            raise VideoUnavailableError("--capture-video records --obs state runs; with --obs pixels the frames are "
+                                        "the observations (84x84) and the pixel env does not render videos")
         kw = dict(size=cfg.image_size, frame_stack=cfg.frame_stack, action_repeat=cfg.action_repeat,
                   max_episode_steps=limit)
         return make_pixel_env(cfg.env, cfg.seed, **kw), make_pixel_env(cfg.env, cfg.seed + 10_000, **kw)
     repeat = cfg.action_repeat if env_suite(cfg.env) == "dmc" else 1
     kw = dict(action_repeat=repeat, max_episode_steps=limit, normalize_actions=True)
-    return make_env(cfg.env, cfg.seed, **kw), make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, **kw)
+    if probe:
+        return make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, render_mode="rgb_array", **kw)
+    train_render, eval_render = render_modes(cfg)
+    return (make_env(cfg.env, cfg.seed, render_mode=train_render, **kw),
+            make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, render_mode=eval_render, **kw))
 
 
 def train(cfg: DrMConfig) -> dict[str, Any]:
@@ -501,9 +514,10 @@ def train(cfg: DrMConfig) -> dict[str, Any]:
                         hidden=256, causal_sample_size=2_000, causal_interval=2_000, out="runs/drm_demo"))
     """
     with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
+        prepare_envs(cfg, lambda: make_envs(cfg, probe=True))  # --gym-packages, --capture-video's check
         seed_everything(cfg.seed)
         device = resolve_device(cfg.device)
-        env, eval_env = make_envs(cfg)
+        env, eval_env = record_evaluations(cfg, *make_envs(cfg))
         obs_shape = tuple(env.observation_space.shape)
         agent = DrMAgent(obs_shape, env.action_space, cfg, device)
         if cfg.obs == "pixels":

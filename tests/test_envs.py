@@ -662,3 +662,42 @@ def test_dmc_env_refuses_non_integer_repeat() -> None:
         DMCEnv("cheetah", "run", 0, action_repeat=2.0)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="max_episode_steps must be an integer >= 1"):
         DMCEnv("cheetah", "run", 0, max_episode_steps=0)
+
+
+
+_DMC_FRAME = """
+import json, os
+os.environ.setdefault("MUJOCO_GL", "egl")
+from integrations.common.envs import make_env
+try:
+    env = make_env("dmc/cartpole-swingup", 0, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+except Exception as err:  # no off-screen OpenGL here
+    print("UNAVAILABLE", type(err).__name__, err)
+    raise SystemExit(0)
+plain = make_env("dmc/cartpole-swingup", 0)
+print(json.dumps({"shape": list(frame.shape), "dtype": str(frame.dtype), "max": int(frame.max()),
+                  "plain": plain.render() is None, "fps": env.metadata["render_fps"]}))
+"""
+
+
+@pytest.mark.slow
+def test_dmc_renders_rgb_array_frames_when_asked() -> None:
+    """DMCEnv(render_mode="rgb_array"): camera 0 at 240 x 320 (MuJoCo's off-screen OpenGL, in a
+    process of its own); without a render mode it renders nothing."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    pytest.importorskip("dm_control")
+    proc = subprocess.run([sys.executable, "-c", _DMC_FRAME], capture_output=True, text=True, timeout=300,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    if proc.stdout.startswith("UNAVAILABLE"):
+        pytest.skip(proc.stdout.strip()[:300])
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["shape"] == [240, 320, 3] and got["dtype"] == "uint8" and got["plain"] is True
+    assert got["max"] > 0  # not a black frame
+    assert got["fps"] == 100  # cartpole's 0.01 s control step

@@ -26,6 +26,13 @@ atomic anyway). Signals that were ignored when the loop started (``nohup`` ignor
 SIGHUP) stay ignored, and the previous handlers come back when the loop ends.
 SIGKILL cannot be caught: the run resumes from its last periodic checkpoint.
 
+Before the environments are built, the packages of ``--gym-packages`` are imported (they
+register the user's own gymnasium ids; a ``--resume`` must name the ones its run recorded:
+:func:`check_resume_packages`), and with ``--capture-video`` a throw-away copy of the
+evaluation environment renders one frame, so that a run that cannot record stops before it
+starts (:func:`prepare_envs`). ``--threads auto`` (the default) picks the torch threads from
+the networks' size (:func:`choose_threads`), says so and records it in ``config.json``.
+
 Resuming checks the checkpoint against the run's configuration: a field that differs,
 other than those in :data:`RESUME_MAY_DIFFER` (how long, where, how often to log,
 evaluate and checkpoint, on which device and threads), is refused with an error naming
@@ -58,13 +65,15 @@ from integrations.analysis.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.config import Presets, apply_preset, flag
-from integrations.common.envs import make_env, success_from_info
+from integrations.common.envs import check_package_names, import_gym_packages, make_env, success_from_info
 from integrations.common.precision import PRECISIONS
 from integrations.common.runlog import WANDB_MODES, RunLogger, wandb_options
 
 __all__ = [
     "RunConfig", "OnlineConfig", "OffPolicyAgent", "evaluate", "evaluate_together", "run_off_policy", "seed_everything",
-    "set_threads", "resolve_device",
+    "set_threads", "resolve_device", "prepare_envs", "check_resume_packages", "record_evaluations", "render_modes",
+    "choose_threads", "threads_of", "ThreadChoice", "AUTO_THREADS_GEMM",
+    "AUTO_THREADS_MAX", "cpu_cores",
     "progress_postfix", "advance_progress", "print_summary", "RESUME_MAY_DIFFER", "STOP_SIGNALS",
     "resume_config_differences", "check_resume_config", "interruptible", "progress_bar", "load_into",
     "PRESET_NAMES", "EPISODE_SEEDINGS", "EVAL_ENVS", "episode_seed", "update_start", "TrainingRun", "train_runs", "recover_checkpoints", "NEXT_CHECKPOINT",
@@ -80,6 +89,7 @@ RESUME_MAY_DIFFER: frozenset[str] = frozenset({
     "gradients",  # how the gradients are computed (closed forms or autograd: the same up to rounding), not what
     "compile",  # whether the closed forms run compiled (the same up to rounding)
     "log_every", "out", "eval_episodes", "eval_every_episodes", "eval_on",
+    "capture_video",  # videos of evaluations: the numbers are the same with and without
     "wandb", "wandb_project", "wandb_mode",  # an extra log sink (integrations.common.runlog.WandbSink)
 })
 
@@ -133,7 +143,13 @@ class RunConfig(Presets):
     checkpoint_every: int = flag(50_000, "save a checkpoint every this many environment steps", low=1)
     log_every: int = flag(1_000, "write training metrics every this many steps", low=1)
     progress: bool = flag(True, "show a live progress bar")
-    threads: int = flag(0, "torch CPU threads (0: torch's default); 1 is often fastest for small networks on a busy CPU", low=0)
+    threads: int | str = flag(
+        "auto", "torch CPU threads: auto (1 for networks up to 256 wide with batches up to 256, and whenever the "
+                "networks run on a GPU; more, up to 4 of the CPU's cores, for wider networks, larger batches or "
+                "pixel encoders on a CPU: see integrations.common.loop.choose_threads; said at start, recorded in "
+                "config.json), 0 (torch's default: every core) or a count. On a busy machine 1 is often fastest",
+        low=0, words=("auto",),
+    )
     precision: str = flag(
         "fp32", "update precision: fp32; bf16 (bfloat16 autocast in the update's forward passes; weights, Adam "
                 "state, targets, losses, log-probs and temperature stay float32; fast with AMX CPUs and GPUs, slower "
@@ -196,15 +212,30 @@ class OnlineConfig(RunConfig):
         "separate", "environment of the evaluations: separate (its own env, seed --seed + 10,000, the training "
                     "task) or train (the training env between its episodes: the authors' code)", choices=EVAL_ENVS,
     )
+    gym_packages: tuple[str, ...] = flag(
+        (), "import these packages before building the environments, so that the gymnasium ids they register "
+            "(--env MyEnv-v0) can be trained on; recorded in config.json: --resume of such a run needs them "
+            "given again (a file never names a module to import)",
+    )
+    capture_video: bool = flag(
+        False, "record the first episode of every evaluation as <out>/videos/eval-step<step>.mp4 (gymnasium's "
+               "RecordVideo; needs moviepy: pip install 'ace-plug[video]', and an environment that renders "
+               "rgb_array frames: MuJoCo on a CPU with MUJOCO_GL=egl or osmesa); the evaluation numbers are the "
+               "same with and without it",
+    )
 
     def check_together(self) -> None:
         """An evaluation on the training env comes between its episodes: ``eval_on="train"``
-        needs ``eval_every_episodes``."""
+        needs ``eval_every_episodes``; ``gym_packages`` are module names (a tuple)."""
         if self.eval_on == "train" and not self.eval_every_episodes:
             raise ValueError(
                 f"{type(self).__name__}: eval_on='train' needs eval_every_episodes >= 1: an evaluation every "
                 "--eval-every steps would reset the training env in the middle of an episode"
             )
+        try:
+            self.gym_packages = check_package_names(self.gym_packages)
+        except (TypeError, ValueError) as err:
+            raise type(err)(f"{type(self).__name__}: gym_packages: {err}") from None
 
 
 
@@ -255,12 +286,113 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def set_threads(threads: int) -> None:
-    """``torch.set_num_threads(threads)`` when ``threads > 0``; 0 keeps torch's default."""
-    if threads < 0:
-        raise ValueError(f"threads must be >= 0, got {threads}")
-    if threads:
-        torch.set_num_threads(threads)
+#: ``--threads auto``: one thread while the largest matrix product of an update (batch x
+#: width x width multiply-adds, times a population's size) is at most this. Measured on the
+#: project's 2-core machine under load: one thread ran 64-256 wide networks several times
+#: faster than torch's default (the README's main job, 128 wide, batch 128: 15.1 s for its
+#: first 3,000 steps against 82.6 s).
+AUTO_THREADS_GEMM: int = 256 * 256 * 256
+#: ``--threads auto``: the most threads it takes for larger products (a cap so that one run
+#: does not take every core of a shared machine; not measured beyond).
+AUTO_THREADS_MAX: int = 4
+
+
+@dataclass(frozen=True)
+class ThreadChoice:
+    """The torch CPU threads of a run (:func:`choose_threads`): ``threads`` (0: torch's
+    default), why, and whether ``--threads auto`` chose them (then the run says so at start
+    and records them in ``config.json``'s ``"resolved"``)."""
+
+    threads: int
+    why: str
+    auto: bool
+
+    def line(self) -> str:
+        """The line a run prints at start: ``threads: 1 (auto: ...)``."""
+        count = f"torch's default ({torch.get_num_threads()})" if self.threads == 0 else str(self.threads)
+        return f"threads: {count} ({'auto: ' if self.auto else ''}{self.why})"
+
+
+def cpu_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
+def choose_threads(threads: int | str | float, *, device: str | torch.device = "cpu", width: int | None = None,
+                   batch: int | None = None, population: int = 1, pixels: bool = False,
+                   cores: int | None = None) -> ThreadChoice:
+    """The torch CPU threads of ``--threads threads`` for networks ``width`` wide trained on
+    batches of ``batch`` (``population`` members batched together, a pixel encoder when
+    ``pixels``) on ``device``.
+
+    A count is taken as it is (0: torch's default). ``"auto"``:
+
+    * 1 when the networks run on an accelerator (the CPU only steps environments);
+    * 1 on a CPU while ``batch * width**2 * population <= AUTO_THREADS_GEMM`` (256 wide at
+      batch 256): for products this small, threads cost more in synchronisation than they
+      save, and on a busy machine each waits for a core (measured: several times slower);
+    * else (wider networks, larger batches, a pixel encoder's convolutions) the CPU's cores,
+      at most :data:`AUTO_THREADS_MAX`; 1 when the size is not known.
+
+    The choice depends on the configuration and the number of cores only, never on the
+    machine's load of the moment, so the same command on the same machine runs the same.
+
+    Example:
+        >>> choose_threads("auto", width=128, batch=128, cores=8)
+        ThreadChoice(threads=1, why='networks 128 wide, batch 128 on cpu: one thread is fastest for networks this small', auto=True)
+        >>> choose_threads("auto", width=512, batch=512, cores=8).threads, choose_threads("auto", width=512, batch=512, cores=2).threads
+        (4, 2)
+        >>> choose_threads("auto", device="cuda", width=1024, batch=1024).threads, choose_threads(0).threads
+        (1, 0)
+    """
+    if isinstance(threads, str):
+        if threads != "auto":
+            raise ValueError(f"threads must be 'auto' or an integer >= 0, got {threads!r}")
+    else:
+        if isinstance(threads, bool) or not float(threads).is_integer() or threads < 0:
+            raise ValueError(f"threads must be 'auto' or an integer >= 0, got {threads!r}")
+        count = int(threads)
+        return ThreadChoice(count, "torch's default (--threads 0)" if count == 0 else "--threads", auto=False)
+    kind = torch.device(device).type
+    if kind != "cpu":
+        return ThreadChoice(1, f"the networks run on {kind}: the CPU only steps the environments", auto=True)
+    if width is None or batch is None:
+        return ThreadChoice(1, "the network size is not known here", auto=True)
+    size = f"networks {width} wide, batch {batch}" + (f", population {population}" if population > 1 else "")
+    size += " with a pixel encoder" if pixels else ""
+    if not pixels and batch * width * width * max(1, population) <= AUTO_THREADS_GEMM:
+        return ThreadChoice(1, f"{size} on cpu: one thread is fastest for networks this small", auto=True)
+    have = cpu_cores() if cores is None else int(cores)
+    n = max(1, min(have, AUTO_THREADS_MAX))
+    return ThreadChoice(n, f"{size} on cpu: {n} of the {have} cores (at most {AUTO_THREADS_MAX}); --threads 1 "
+                           "may be faster on a busy machine", auto=True)
+
+
+def threads_of(cfg: Any, threads: int | str | None = None) -> ThreadChoice:
+    """:func:`choose_threads` of a run configuration: its ``threads`` (or ``threads`` when
+    given), ``device``, ``hidden`` (the networks' width), ``batch_size``, ``population`` and
+    ``obs`` (``"pixels"``: DrM's encoder), each where the configuration has it."""
+    return choose_threads(
+        getattr(cfg, "threads", "auto") if threads is None else threads, device=resolve_device(str(getattr(cfg, "device", "cpu"))),
+        width=getattr(cfg, "hidden", None), batch=getattr(cfg, "batch_size", None),
+        population=int(getattr(cfg, "population", 1)), pixels=getattr(cfg, "obs", None) == "pixels",
+    )
+
+
+def set_threads(threads: int | str, cfg: Any = None) -> ThreadChoice:
+    """Set torch's CPU threads for ``--threads threads`` (:func:`choose_threads`; the sizes
+    from ``cfg`` when given: :func:`threads_of`): ``torch.set_num_threads`` unless the choice
+    is torch's default (0). An ``"auto"`` choice is printed to stderr (:meth:`ThreadChoice.line`).
+    Returns the choice."""
+    choice = threads_of(cfg, threads) if cfg is not None else choose_threads(threads)
+    if choice.threads:
+        torch.set_num_threads(choice.threads)
+    if choice.auto:
+        print(choice.line(), file=sys.stderr)
+    return choice
 
 
 def seed_everything(seed: int) -> None:
@@ -271,17 +403,110 @@ def seed_everything(seed: int) -> None:
 
 
 def online_envs(cfg: OnlineConfig) -> tuple[torch.device, gym.Env, gym.Env, int]:
-    """The start of every online run of seed ``cfg.seed``: the global generators seeded (the
-    networks' init draws from them), the torch device, the training env and the evaluation env
-    (its own seed ``seed + 10,000`` but the training env's task, e.g. Meta-World's fixed
-    goal), and the flat observation size."""
+    """The start of every online run of seed ``cfg.seed``: :func:`prepare_envs` (the
+    ``--gym-packages`` imported, ``--capture-video`` checked), the global generators seeded
+    (the networks' init draws from them), the torch device, the training env and the
+    evaluation env (its own seed ``seed + 10,000`` but the training env's task, e.g.
+    Meta-World's fixed goal; the one the evaluations run on recorded with
+    ``--capture-video``: :func:`record_evaluations`), and the flat observation size."""
+    kw: dict[str, Any] = dict(sparse=cfg.sparse, max_episode_steps=cfg.max_episode_steps or None)
+    train_render, eval_render = render_modes(cfg)
+    prepare_envs(cfg, lambda: make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, render_mode="rgb_array", **kw))
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
-    kw: dict[str, Any] = dict(sparse=cfg.sparse, max_episode_steps=cfg.max_episode_steps or None)
-    env = make_env(cfg.env, cfg.seed, **kw)
-    eval_env = make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, **kw)
+    env = make_env(cfg.env, cfg.seed, render_mode=train_render, **kw)
+    eval_env = make_env(cfg.env, cfg.seed + 10_000, task_seed=cfg.seed, render_mode=eval_render, **kw)
+    env, eval_env = record_evaluations(cfg, env, eval_env)
     shape = env.observation_space.shape
     return device, env, eval_env, int(np.prod(shape if shape is not None else ()))
+
+
+def check_resume_packages(cfg: Any) -> None:
+    """Before ``--resume`` builds anything: refuse when the run's ``config.json`` records
+    ``gym_packages`` that ``cfg`` does not import, naming them and the flag to pass.
+
+    ``config.json`` is read as data only: a package it names is never imported from it (a
+    file must not decide what code runs); the command line names the packages to import.
+    A run without ``config.json`` is left to the checkpoint's own check of every setting
+    (:func:`check_resume_config`).
+
+    Raises:
+        ValueError: the recorded packages are not all in ``cfg.gym_packages``.
+    """
+    out = Path(cfg.out)
+    if not getattr(cfg, "resume", False) or not (out / "checkpoint.pt").is_file():
+        return
+    import json
+
+    try:
+        recorded = json.loads((out / "config.json").read_text()).get("gym_packages") or []
+    except (OSError, ValueError, AttributeError):
+        return
+    if not isinstance(recorded, list) or not all(isinstance(p, str) for p in recorded):
+        return
+    given = tuple(getattr(cfg, "gym_packages", ()))
+    missing = [p for p in recorded if p not in given]
+    if missing:
+        listed = " ".join(recorded)
+        raise ValueError(
+            f"refusing to resume {out}: it was trained with --gym-packages {listed} ({out / 'config.json'}), and this "
+            f"command does not import {' '.join(missing)}. Pass --gym-packages {listed} to import them (a run's "
+            "files never name code to import by themselves)"
+        )
+
+
+def prepare_envs(cfg: Any, probe: Callable[[], gym.Env] | None = None) -> None:
+    """What an online run does before it builds its environments: the ``--gym-packages``
+    imported (after :func:`check_resume_packages`), each newly imported one said with the ids
+    it registered; and with ``capture_video``, ``MUJOCO_GL`` set where unset
+    (:func:`~integrations.common.envs.video.configure_video_rendering`) and ``probe()`` (a
+    throw-away environment built with ``render_mode="rgb_array"``) rendered once
+    (:func:`~integrations.common.envs.video.check_video`), so that an environment that cannot
+    render stops the run here, not at its first evaluation. Call it before the global
+    generators are seeded: the probe then cannot change the run's numbers.
+
+    Raises:
+        ValueError: ``--resume`` without the packages the run was trained with.
+        GymPackageError: a package cannot be imported.
+        VideoUnavailableError: videos cannot be written (moviepy missing, no rendering).
+    """
+    check_resume_packages(cfg)
+    for package, ids in import_gym_packages(getattr(cfg, "gym_packages", ())).items():
+        print(f"gym packages: imported {package}" + (f" (registered {', '.join(ids)})" if ids else
+                                                      " (it registered no new gymnasium id)"), file=sys.stderr)
+    if not getattr(cfg, "capture_video", False):
+        return
+    from integrations.common.envs.video import VIDEO_FOLDER, check_video, configure_video_rendering
+
+    backend = configure_video_rendering()
+    if probe is None:
+        raise ValueError(f"--capture-video: {type(cfg).__name__} runs have no environment to record")
+    height, width = check_video(probe, cfg.env)
+    which = "the training env between its episodes" if getattr(cfg, "eval_on", "separate") == "train" else "its env"
+    print(f"video: the first episode of every evaluation ({which}), {width}x{height}, to {Path(cfg.out) / VIDEO_FOLDER}/"
+          + (f" (MUJOCO_GL={backend}: it was unset)" if backend else ""), file=sys.stderr)
+
+
+def render_modes(cfg: Any) -> tuple[str | None, str | None]:
+    """``render_mode`` of the training and the evaluation environment: ``"rgb_array"`` for
+    the one the evaluations run on when ``capture_video`` is set, else None."""
+    if not getattr(cfg, "capture_video", False):
+        return None, None
+    return ("rgb_array", None) if getattr(cfg, "eval_on", "separate") == "train" else (None, "rgb_array")
+
+
+def record_evaluations(cfg: Any, env: gym.Env, eval_env: gym.Env) -> tuple[gym.Env, gym.Env]:
+    """With ``capture_video``: the environment the evaluations run on (``eval_on``) wrapped in
+    :class:`~integrations.common.envs.video.EvaluationVideo` writing to ``<out>/videos``;
+    :meth:`TrainingRun.arm_video` names each evaluation's first episode. Else unchanged."""
+    if not getattr(cfg, "capture_video", False):
+        return env, eval_env
+    from integrations.common.envs.video import VIDEO_FOLDER, EvaluationVideo
+
+    folder = Path(cfg.out) / VIDEO_FOLDER
+    if getattr(cfg, "eval_on", "separate") == "train":
+        return EvaluationVideo(env, folder), eval_env
+    return env, EvaluationVideo(eval_env, folder)
 
 
 def _success(info: dict[str, Any]) -> bool | None:
@@ -598,6 +823,9 @@ class TrainingRun:
     seed_streams: Callable[[int], None] = seed_everything
     rng_get: Callable[[], dict[str, Any]] = rng_state
     rng_set: Callable[[dict[str, Any]], None] = set_rng_state
+    #: What the run chose for its user that the configuration's fields do not say (what
+    #: ``--threads auto`` chose): ``config.json``'s ``"resolved"`` (absent when empty).
+    resolved: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def open(self, on_checkpoint: Callable[[dict[str, Any]], None] | None) -> None:
         """Seed, resume from the run's checkpoint when asked, open the logs, first reset.
@@ -635,7 +863,7 @@ class TrainingRun:
         self.logger = RunLogger(self.out, resume_step=self.step if resumed else None, wandb=wandb_options(cfg))
         if resumed:
             self.logger.drop_partial_row("train", self.step, saved_log_every)
-        (self.out / "config.json").write_text(_to_json(cfg))
+        (self.out / "config.json").write_text(_to_json(cfg, self.resolved))
         self.saved_at = -1
         box = typing.cast(gym.spaces.Box, self.env.action_space)  # checked above
         self.low: np.ndarray[Any, Any]
@@ -724,7 +952,18 @@ class TrainingRun:
         if self.evaluated_at == step:
             return
         env, seed = self.eval_setting()
+        self.arm_video(step)
         self.record_eval(step, evaluate(self.agent, env, self.cfg.eval_episodes, seed, self.cfg.episode_seeding))
+
+    def arm_video(self, step: int) -> None:
+        """With ``--capture-video``: the evaluation about to run at ``step`` records its first
+        episode (``<out>/videos/eval-step<step>.mp4``); nothing otherwise."""
+        env, _ = self.eval_setting()
+        record = getattr(env, "record_next_episode", None)
+        if record is not None:
+            from integrations.common.envs.video import video_name
+
+            record(video_name(step))
 
     def record_eval(self, step: int, result: dict[str, float]) -> None:
         """Keep and log the evaluation ``result`` made at ``step``."""
@@ -848,7 +1087,10 @@ def train_runs(
     in lockstep), the runs are evaluated together (:func:`evaluate_together`: one call per
     evaluation step for all of them); otherwise each run by itself (:func:`evaluate`).
     """
-    set_threads(cfg.threads)
+    threads = set_threads(cfg.threads, cfg)
+    for run in runs:
+        if threads.auto:  # what --threads auto chose, in config.json beside the fields
+            run.resolved.update(threads=threads.threads, threads_why=threads.why)
     if len(runs) > 1 and cfg.resume:
         recover_checkpoints([Path(run.cfg.out) / "checkpoint.pt" for run in runs])
     for run in runs:
@@ -918,6 +1160,8 @@ def evaluate_due(runs: Sequence[TrainingRun], step: int,
             run.evaluate(step)
         return
     settings = [run.eval_setting() for run in runs]
+    for run in runs:
+        run.arm_video(step)
     cfg = runs[0].cfg
     results = evaluate_together(act_eval, [env for env, _ in settings], cfg.eval_episodes,
                                 [seed for _, seed in settings], cfg.episode_seeding)
@@ -1106,7 +1350,12 @@ def _final_plots(agent: OffPolicyAgent, out: Path, title: str) -> dict[str, str]
     return plots
 
 
-def _to_json(cfg: Any) -> str:
+def _to_json(cfg: Any, resolved: Mapping[str, Any] | None = None) -> str:
+    """``config.json``: every field of ``cfg``, and ``"resolved"``: what the run chose for
+    its user (absent when nothing was)."""
     import json
 
-    return json.dumps(dataclasses.asdict(cfg), indent=2, default=str)
+    record = dataclasses.asdict(cfg)
+    if resolved:
+        record["resolved"] = dict(resolved)
+    return json.dumps(record, indent=2, default=str)

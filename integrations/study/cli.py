@@ -1,6 +1,13 @@
 """The study's command line (``python -m integrations.study``, ``ace-study``): options over the
 spec over the defaults, then a dry run, a search, or the runs on the local or Ray backend,
-and the report over the run folders (:func:`integrations.analysis.report.write_report`)."""
+and the report over the run folders (:func:`integrations.analysis.report.write_report`).
+
+Environments of one's own: ``--gym-packages mypkg --envs MyEnv-v0`` imports ``mypkg`` (which
+registers ``MyEnv-v0`` with ``gymnasium.register``) in the driver, to fail fast, and passes
+``--gym-packages mypkg`` to every run, so each run and each ``--resume`` of it imports it too.
+Only the command line names packages: a spec whose ``flags`` hold ``--gym-packages`` is
+refused (:func:`~integrations.study.plan.check_passthrough`): a file never decides what code
+is imported."""
 
 from __future__ import annotations
 
@@ -50,6 +57,10 @@ def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, list[str
     p.add_argument("--population", type=int, default=1,
                    help="train up to this many consecutive seeds of an (env, algo) in one process with batched "
                         "networks (the agents' --population; SAC variants and BAC); 1: one process per seed")
+    p.add_argument("--gym-packages", nargs="+", default=[], metavar="PACKAGE",
+                   help="import these packages (which register gymnasium ids of your own, --envs MyEnv-v0) here "
+                        "and in every run (the agents' --gym-packages); only from this command line: a spec "
+                        "file cannot name packages to import")
     p.add_argument("--address", default=None, help="ray: cluster to join ('auto', 'ray://host:10001'); none: embedded")
     p.add_argument("--num-cpus", type=float, default=None, help="ray, embedded: CPUs Ray may use (default: all)")
     p.add_argument("--cpus-per-run", type=float, default=1.0, help="ray: CPUs of each run (fractions allowed)")
@@ -98,7 +109,23 @@ def build_study(args: argparse.Namespace, passthrough: Sequence[str]) -> Study:
     return Study(algos=list(merged["algos"]), envs=list(merged["envs"]), seeds=[int(s) for s in merged["seeds"]],
                  total_steps=int(merged["total_steps"]), eval_every=int(merged["eval_every"]), root=root,
                  flags=[*merged["flags"], *passthrough], env_settings=env_settings,
-                 steps_forced=args.total_steps is not None, threads=args.threads, population=args.population)
+                 steps_forced=args.total_steps is not None, threads=args.threads, population=args.population,
+                 gym_packages=list(args.gym_packages))
+
+
+def check_gym_packages(study: Study) -> None:
+    """Fail fast, before any run starts: the study's ``--gym-packages`` are imported here (a
+    misspelt or missing one is named now, not in every run's log); ``SystemExit`` if one
+    cannot be."""
+    if not study.gym_packages:
+        return
+    from integrations.common.envs import GymPackageError, import_gym_packages
+
+    try:
+        for package, ids in import_gym_packages(study.gym_packages).items():
+            print(f"gym packages: {package} registers {', '.join(ids) or 'no new gymnasium id'}", file=sys.stderr)
+    except (GymPackageError, TypeError, ValueError) as err:
+        raise SystemExit(str(err)) from None
 
 
 def write_study_report(study: Study, args: argparse.Namespace, header: str) -> Path | None:
@@ -130,6 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     study = build_study(args, passthrough)
     for flags in dict.fromkeys(tuple(study.flags_for(env)) for env in study.envs):
         check_passthrough(flags, study.algos)
+    check_gym_packages(study)
     runs = plan_runs(study)
     if args.dry_run:
         for run in runs:

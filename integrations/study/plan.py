@@ -24,7 +24,7 @@ CHECKOUT = (ROOT / "pyproject.toml").is_file()
 DONE = "study_done.json"
 #: Flags the study sets for every run itself; passing them through would be ambiguous.
 OWNED_FLAGS = ("--env", "--algo", "--seed", "--total-steps", "--eval-every", "--out", "--resume", "--progress",
-               "--no-progress", "--no-resume", "--threads", "--population")
+               "--no-progress", "--no-resume", "--threads", "--population", "--gym-packages")
 
 
 class StudyError(RuntimeError):
@@ -57,6 +57,9 @@ class Study:
     threads: int = 1
     #: seeds packed per population run (agents with ``--population``); 1: a process per seed.
     population: int = 1
+    #: packages every run imports before building its environments (the agents' and the
+    #: study's ``--gym-packages``): from the study's command line only, never from a spec file.
+    gym_packages: list[str] = field(default_factory=list)
 
     def steps_for(self, env: str) -> int:
         """The step budget of ``env``."""
@@ -168,7 +171,8 @@ def plan_runs(study: Study) -> list[Run]:
                 if size == 1:
                     out = out / f"seed_{seed}"
                 schedule = ("--total-steps", str(study.steps_for(env)), "--eval-every", str(study.eval_every))
-                rest = ("--threads", str(study.threads), "--no-progress", *study.flags_for(env))
+                packages = ("--gym-packages", *study.gym_packages) if study.gym_packages else ()
+                rest = ("--threads", str(study.threads), "--no-progress", *packages, *study.flags_for(env))
                 if size > 1:
                     argv = ("--env", env, "--algo", algo, "--seed", str(seed), "--population", str(size),
                             "--out", str(out), *schedule, *rest)
@@ -183,6 +187,9 @@ def check_passthrough(flags: Sequence[str], algos: Sequence[str]) -> None:
     options must parse for the agent of every algorithm in the study."""
     for flag_ in flags:
         name = flag_.split("=", 1)[0]
+        if name == "--gym-packages":
+            raise SystemExit("--gym-packages among a spec's agent flags: a file never names packages to import; "
+                             "pass --gym-packages on the study's command line (it passes them to every run)")
         if name in OWNED_FLAGS:
             raise SystemExit(f"{name} is set by the study itself; use the study's own option")
     from integrations.common.config import build_parser
