@@ -188,3 +188,20 @@ def test_td3_and_drm_state_runs_record_too_and_drm_pixels_refuses_at_start(tmp_p
     with pytest.raises(VideoUnavailableError, match="--capture-video records --obs state runs"):
         drm_ace.main(["--capture-video", "--out", str(tmp_path / "pixels"), *TINY])
     assert not (tmp_path / "pixels").exists()
+
+
+def test_evaluations_on_the_training_env_record_only_the_evaluation_episodes(tmp_path: Path,
+                                                                             env_package: EnvPackage) -> None:
+    """``--eval-on train`` (the authors' protocol): the training env is recorded, but only the
+    evaluations' episodes (after every 2nd training episode of 50 steps: steps 100 and 200)."""
+    pytest.importorskip("moviepy")
+    common = ["--env", env_package.tiny, "--gym-packages", env_package.name, "--eval-on", "train",
+              "--eval-every-episodes", "2", *TINY]
+    err = _run(*common, "--capture-video", "--out", str(tmp_path / "video"))
+    _run(*common, "--out", str(tmp_path / "plain"))
+    assert "the training env between its episodes" in err
+    videos = sorted((tmp_path / "video" / "videos").iterdir())
+    assert [v.name for v in videos] == ["eval-step00000100.mp4", "eval-step00000200.mp4"]
+    assert all(_episode_frames(v, 50) for v in videos)
+    for log in ("eval.csv", "episodes.csv"):
+        assert (tmp_path / "video" / log).read_text() == (tmp_path / "plain" / log).read_text(), log

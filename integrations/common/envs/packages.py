@@ -1,9 +1,7 @@
 """Packages that register a user's own gymnasium ids (the agents' and the study's ``--gym-packages``).
 
 A package of one's own registers its environments with ``gymnasium.register`` when it is
-imported (as rl-baselines3-zoo's ``--gym-packages`` expects):
-
-.. code-block:: python
+imported (as rl-baselines3-zoo's ``--gym-packages`` expects)::
 
     # mypkg/__init__.py
     import gymnasium as gym
