@@ -7,9 +7,14 @@ so on; :data:`~integrations.registry.TOOLS`: ``ace-make-dataset``, ``ace-study``
 ``ace-report``, ``ace-plot``). Each command is its module's ``main``, so the flags and their
 ``--help`` are the script's.
 
-The installer's wrapper calls ``sys.exit(command())``: an agent's ``main`` returns its run
-summary (a dict), which ``sys.exit`` would print and turn into status 1, so each command
-here returns an exit status instead. A module is imported only when its command runs
+Every command of ``[project.scripts]`` is this module's :func:`main`, which runs the
+registry's entry for the name it was started under (``ace-sac`` -> ``integrations.sac_ace:main``):
+a new agent or tool gets its command by its registry entry and one line in ``pyproject.toml``
+(``tests/test_registry.py`` checks the two lists are equal), no function here.
+
+The installer's wrapper calls ``sys.exit(main())``: an agent's ``main`` returns its run
+summary (a dict), which ``sys.exit`` would print and turn into status 1, so :func:`run`
+returns an exit status instead. A module is imported only when its command runs
 (``ace-sac --help`` does not import the study's or DrM's dependencies).
 """
 
@@ -18,11 +23,10 @@ from __future__ import annotations
 import importlib
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 from integrations.registry import commands
 
-__all__ = ["COMMANDS", "prog", "bac", "cql", "drm", "make_dataset", "plot", "redq", "report", "sac", "study", "td3"]
+__all__ = ["COMMANDS", "command_name", "main", "prog", "run"]
 
 #: Console command -> (module, its entry function), from :mod:`integrations.registry`.
 COMMANDS: dict[str, tuple[str, str]] = commands()
@@ -32,65 +36,45 @@ def prog(module_form: str) -> str:
     """The program name of a parser's usage line: the console command when one runs
     (``ace-study``), else ``module_form`` (``python -m integrations.study``).
 
-    >>> prog("python -m integrations.study") in ("python -m integrations.study", Path(sys.argv[0]).name)
+    >>> prog("python -m integrations.study") in ("python -m integrations.study", command_name(sys.argv[0]))
     True
     """
-    name = Path(sys.argv[0]).name
+    name = command_name(sys.argv[0])
     return name if name in COMMANDS else module_form
 
 
-def _run(command: str, argv: Sequence[str] | None) -> int:
-    """Call ``command``'s entry function on ``argv``; its int result, else 0 (it returned normally)."""
+def run(command: str, argv: Sequence[str] | None = None) -> int:
+    """Call ``command``'s entry function on ``argv``; its int result, else 0 (it returned normally).
+
+    Raises:
+        KeyError: ``command`` is no console command of the registry.
+    """
     module, name = COMMANDS[command]
     result = getattr(importlib.import_module(module), name)(argv)
     return result if isinstance(result, int) and not isinstance(result, bool) else 0
 
 
-def sac(argv: Sequence[str] | None = None) -> int:
-    """``ace-sac``: SAC, ACE and their ablations (:mod:`integrations.sac_ace`)."""
-    return _run("ace-sac", argv)
+def command_name(argv0: str) -> str:
+    """The console command a process was started as: the file name of ``argv[0]`` without
+    the ``.exe`` / ``-script.py`` that Windows launchers add.
+
+    >>> command_name("/venv/bin/ace-sac"), command_name(r"C:\\venv\\Scripts\\ace-study.exe")
+    ('ace-sac', 'ace-study')
+    """
+    name = argv0.replace("\\", "/").rsplit("/", 1)[-1]
+    for suffix in (".exe", "-script.py", ".py"):
+        name = name.removesuffix(suffix)
+    return name
 
 
-def redq(argv: Sequence[str] | None = None) -> int:
-    """``ace-redq``: REDQ with ACE (:mod:`integrations.redq_ace`)."""
-    return _run("ace-redq", argv)
+def main(argv: Sequence[str] | None = None) -> int:
+    """Every console command: run the registry's entry of the name this process runs as.
 
-
-def bac(argv: Sequence[str] | None = None) -> int:
-    """``ace-bac``: BAC with ACE (:mod:`integrations.bac_ace`)."""
-    return _run("ace-bac", argv)
-
-
-def td3(argv: Sequence[str] | None = None) -> int:
-    """``ace-td3``: TD3, ACE-TD3 and TD3 + reset (:mod:`integrations.td3_ace`)."""
-    return _run("ace-td3", argv)
-
-
-def drm(argv: Sequence[str] | None = None) -> int:
-    """``ace-drm``: DrM with ACE, pixels or states (:mod:`integrations.drm_ace`)."""
-    return _run("ace-drm", argv)
-
-
-def cql(argv: Sequence[str] | None = None) -> int:
-    """``ace-cql``: offline CQL with ACE (:mod:`integrations.cql_ace`)."""
-    return _run("ace-cql", argv)
-
-
-def make_dataset(argv: Sequence[str] | None = None) -> int:
-    """``ace-make-dataset``: offline datasets for ``ace-cql`` (:mod:`integrations.make_dataset`)."""
-    return _run("ace-make-dataset", argv)
-
-
-def study(argv: Sequence[str] | None = None) -> int:
-    """``ace-study``: algorithms x environments x seeds and their report (:mod:`integrations.study`)."""
-    return _run("ace-study", argv)
-
-
-def report(argv: Sequence[str] | None = None) -> int:
-    """``ace-report``: a study's report rebuilt from its run folders (:mod:`integrations.analysis.report`)."""
-    return _run("ace-report", argv)
-
-
-def plot(argv: Sequence[str] | None = None) -> int:
-    """``ace-plot``: a run folder's figures redrawn (:mod:`integrations.analysis.plot_run`)."""
-    return _run("ace-plot", argv)
+    Raises:
+        SystemExit: started under a name that is no console command (e.g. a renamed script).
+    """
+    command = command_name(sys.argv[0])
+    if command not in COMMANDS:
+        raise SystemExit(f"integrations.cli.main runs a console command ({', '.join(sorted(COMMANDS))}); "
+                         f"started as {sys.argv[0]!r}")
+    return run(command, argv)

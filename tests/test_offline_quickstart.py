@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY_QUICKSTART = {
     **QUICKSTART, "total_steps": 30, "hidden": 16, "batch_size": 16, "eval_every": 15, "eval_episodes": 1,
     "log_every": 10, "checkpoint_every": 30, "causal_sample_size": 200, "reset_interval": 10, "reset_start": 10,
-    "progress": False, "threads": 1,
+    "progress": False,  # threads: the default, auto
 }
 
 
@@ -74,6 +74,7 @@ def test_no_arguments_trains_on_the_builtin_dataset_without_the_offline_extra(tm
     assert config["env"] == DEFAULT_DATASET and config["total_steps"] == 30 and config["hidden"] == 16
     assert config["algo"] == "cql-ace" and config["policy_lr"] == 3e-5  # the rest: CQLConfig's defaults
     assert config["quickstart"] == TINY_QUICKSTART
+    assert config["threads"] == "auto" and config["resolved"]["threads"] == 1  # --threads auto, sized by the config
     rec = config["dataset"]
     assert rec["made_here"] is True and rec["transitions"] == 1_500 and rec["env"] == "HalfCheetah-v5"
     assert rec["recipe"]["env"] == "HalfCheetah-v5" and rec["recipe"]["steps"] == 1_500 and rec["recipe"]["seed"] == 0
@@ -81,6 +82,7 @@ def test_no_arguments_trains_on_the_builtin_dataset_without_the_offline_extra(tm
     assert rec["ref_min_score"] == pytest.approx(-280.178953)  # D4RL's HalfCheetah references: a normalised score
     assert np.isfinite(summary["last_eval"]["normalized_score"])
     # said at the start: what the default chose, and the dataset made
+    assert "threads: 1 (auto: networks 16 wide" in err
     assert "no --env given: the quick start, cql-ace on random:HalfCheetah-v5" in err
     assert "--total-steps 30" in err and "--reset-interval 10" in err
     assert "dataset random:HalfCheetah-v5: made 1500 random-action transitions of HalfCheetah-v5 (seed 0)" in err

@@ -133,18 +133,21 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Installed:
 def test_commands_return_an_exit_status(monkeypatch: pytest.MonkeyPatch) -> None:
     """The installer's script does ``sys.exit(command())``: an agent's summary dict must become
     0 (``sys.exit(dict)`` prints it and exits 1), the study's int status must pass through."""
-    # every command has its function, named after it, and its module exists (not imported here)
+    # every command's module exists (not imported here)
     for command, (module, _) in cli.COMMANDS.items():
-        assert callable(getattr(cli, command.removeprefix("ace-").replace("-", "_"))), command
-        assert importlib.util.find_spec(module) is not None, module
+        assert importlib.util.find_spec(module) is not None, (command, module)
     seen: list[list[str]] = []
     results = iter([{"step": 200, "out": "run"}, 1, None, 0])
     fake = types.ModuleType("fake_agent")
     fake.main = lambda argv: (seen.append(argv), next(results))[1]  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "fake_agent", fake)
     monkeypatch.setitem(COMMANDS, "ace-td3", ("fake_agent", "main"))
-    assert [cli.td3(["--seed", "3"]) for _ in range(4)] == [0, 1, 0, 0]
+    monkeypatch.setattr(sys, "argv", ["/venv/bin/ace-td3"])  # how the installer's script starts main()
+    assert [cli.main(["--seed", "3"]) for _ in range(4)] == [0, 1, 0, 0]
     assert seen == [["--seed", "3"]] * 4
+    monkeypatch.setattr(sys, "argv", ["/venv/bin/ace-renamed"])
+    with pytest.raises(SystemExit, match="runs a console command .*ace-td3.*started as '/venv/bin/ace-renamed'"):
+        cli.main([])
 
 
 @pytest.mark.slow
@@ -159,7 +162,7 @@ def test_wheel_holds_the_packages_and_nothing_else(installed: Installed) -> None
     meta = next(n for n in dist_info if n.endswith("/entry_points.txt"))
     text = zipfile.ZipFile(installed.wheel).read(meta).decode()
     for command in COMMANDS:
-        assert f"{command} = integrations.cli:" in text
+        assert f"{command} = integrations.cli:main" in text
 
 
 @pytest.mark.slow
@@ -182,8 +185,7 @@ def test_installed_commands(installed: Installed) -> None:
     assert installed.wheel.name == f"ace_plug-{ace_plug.__version__}-py3-none-any.whl"
 
     # one console command per entry of integrations.cli.COMMANDS, each a script in the venv
-    assert found["entry_points"] == {c: f"integrations.cli:{c.removeprefix('ace-').replace('-', '_')}"
-                                     for c in COMMANDS}
+    assert found["entry_points"] == {c: "integrations.cli:main" for c in COMMANDS}
     for command in COMMANDS:
         assert installed.bin(command).is_file(), command
     for command, (code, text) in found["help"].items():

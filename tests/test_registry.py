@@ -18,7 +18,7 @@ def test_console_commands_are_the_registrys_and_the_wheels() -> None:
     assert cli.COMMANDS == registry.commands()
     assert [c for c in cli.COMMANDS if c not in registry.TOOLS] == [a.command for a in registry.AGENTS]
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
-    assert set(scripts) == set(cli.COMMANDS)
+    assert scripts == {c: "integrations.cli:main" for c in cli.COMMANDS}  # one dispatcher, the registry's names
     for agent in registry.AGENTS:
         assert cli.COMMANDS[agent.command] == (agent.module, "main") and agent.available()
         assert callable(agent.load().main) and isinstance(agent.config_class(), type)

@@ -171,7 +171,7 @@ def run_offline(
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
     seed_everything(cfg.seed)
-    set_threads(cfg.threads)
+    threads = set_threads(cfg.threads, cfg)  # --threads auto: sized by the config's networks, said on stderr
     step, resumed = 0, False
     last_eval: dict[str, float] = {}
     if cfg.resume and ckpt_path.is_file():
@@ -191,7 +191,8 @@ def run_offline(
     logger = RunLogger(out, resume_step=step if resumed else None, wandb=wandb_options(cfg))
     if resumed:  # the previous run's last, partial interval: this run goes on past it
         logger.drop_partial_row("train", step, cfg.log_every)
-    (out / "config.json").write_text(json.dumps({**config, **dict(record or {})}, indent=2, default=str))
+    chosen = {"resolved": {"threads": threads.threads, "threads_why": threads.why}} if threads.auto else {}
+    (out / "config.json").write_text(json.dumps({**config, **dict(record or {}), **chosen}, indent=2, default=str))
 
     saved_at = -1
 
