@@ -79,22 +79,22 @@ nav:
   - Reproducing the paper:
       - Presets and the study command: reproducing.md
       - Paper vs code: paper-vs-code.md
-      - "Evidence: ACE vs CausalSAC vs SAC, the powered study": evidence/long.md
-      - "Evidence: HalfCheetah, 10 seeds": evidence/halfcheetah.md
-      - "Evidence: pilot": evidence/pilot.md
+      - "Evidence: 2 tasks, 10 seeds, 100,000 steps": evidence/long.md
+      - "Evidence: HalfCheetah, 24 seeds, 200,000 steps": evidence/200k.md
       - "Evidence: sparse rewards": evidence/sparse.md
-      - "Evidence: earlier studies": evidence/earlier.md
+      - "Pilot: choosing a Meta-World task": evidence/pilot.md
+      - "Earlier: HalfCheetah, 15,000 steps (logs lost)": evidence/halfcheetah.md
+      - "Earlier: 3-seed studies of each agent": evidence/earlier.md
   - Guarantees: guarantees.md
   - Benchmarks:
       - benchmarks/index.md
-      - Causal weights: benchmarks/causal.md
-      - Causal weights, costs: benchmarks/causal-costs.md
-      - Throughput, first measurement: benchmarks/throughput.md
-      - Throughput, no host sync: benchmarks/throughput-updates.md
-      - Throughput, fused update (current): benchmarks/throughput-fused.md
-      - Throughput, 64x2: benchmarks/throughput-small.md
-      - stable-baselines3: benchmarks/sb3.md
-      - Ensembles, populations, Ray: benchmarks/scaling.md
+      - "Update speed: SAC, TD3, BAC, REDQ": benchmarks/updates.md
+      - "Populations: many seeds in one process": benchmarks/populations.md
+      - Critic ensembles and Ray: benchmarks/scaling.md
+      - "Causal weights: estimators": benchmarks/causal.md
+      - "Causal weights: costs": benchmarks/causal-costs.md
+      - stable-baselines3 wrappers: benchmarks/sb3.md
+      - "Earlier: SAC vs stable-baselines3 on older code": benchmarks/throughput.md
   - API reference:
       - ace_plug: api/ace_plug.md
       - integrations.common and study: api/integrations-common.md

@@ -1,4 +1,4 @@
-"""The documentation site (issue 18): it builds strictly, and every code block on it runs.
+"""The documentation site: it builds strictly, and every code block on it runs.
 
 Policy for the code blocks of the site's pages (``docs/**/*.md`` with their ``--8<--``
 snippets expanded, exactly as pymdownx.snippets expands them for the build):
@@ -307,3 +307,121 @@ def test_the_site_extension_turns_rst_tables_and_roles_into_markdown() -> None:
     assert '<autoref identifier="ace_plug.ace.ACE.progress" optional><code>progress</code></autoref>' in out
     assert "<code>no_such_name</code>" in out and 'identifier="no_such_name"' not in out  # plain code, no link
     assert "\nExamples:\n" in out and out.endswith("list:\n")
+
+
+# -- what a reader can check: no internal issue numbers, numbers with their source ----------------
+
+#: "issue 28", "issues 16 and 28", "Issue #5": the project's tracker, which a reader cannot see.
+ISSUE_NUMBER = re.compile(r"\bissues?\s+#?\d+", re.IGNORECASE)
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+def user_facing_texts() -> dict[str, str]:
+    """What a user reads, by file: the site's pages with their snippets (README parts, results
+    files) included, the README, the changelog, the comments of ``pyproject.toml``, the
+    benchmarks' README and every results file's text (``benchmarks/results/**/*.md`` but the
+    per-run logs)."""
+    texts = {str(p.relative_to(ROOT)): _page_text(p) for p in PAGES}
+    for name in ("README.md", "CHANGELOG.md", "benchmarks/README.md"):
+        texts[name] = (ROOT / name).read_text(encoding="utf-8")
+    for path in sorted(RESULTS.rglob("*.md")):
+        if "runs" not in path.relative_to(RESULTS).parts:
+            texts[str(path.relative_to(ROOT))] = path.read_text(encoding="utf-8")
+    pyproject = (ROOT / "pyproject.toml").read_text(encoding="utf-8").splitlines()
+    texts["pyproject.toml (comments)"] = "\n".join(line[line.index("#"):] for line in pyproject if "#" in line)
+    return texts
+
+
+def test_no_issue_numbers_in_what_users_read() -> None:
+    texts = user_facing_texts()
+    assert len(texts) > 60 and "CHANGELOG.md" in texts and "benchmarks/results/update_speed.md" in texts
+    found = {name: sorted({m.group(0) for m in ISSUE_NUMBER.finditer(text)})
+             for name, text in texts.items() if ISSUE_NUMBER.search(text)}
+    assert not found, f"issue numbers a reader cannot look up: {found}"
+
+
+def test_the_issue_number_check_catches_them() -> None:
+    for text in ("Added (issue 28: compiled updates)", "issues 16 and 28", "see Issue #5", "issue\n31"):
+        assert ISSUE_NUMBER.search(text), text
+    for text in ("a known issue", "issues of the study", "issue-free 28 runs"):
+        assert not ISSUE_NUMBER.search(text), text
+
+
+NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")
+
+
+def _numbers(text: str) -> list[str]:
+    """The numbers written in ``text`` (``10,000``, ``0.34``, ``1.62``), without units or signs."""
+    return [n.rstrip(",") for n in NUMBER.findall(text)]
+
+
+def _in(number: str, text: str) -> bool:
+    return re.search(rf"(?<![\d.]){re.escape(number)}(?![\d])", text) is not None
+
+
+def _table_rows(markdown: str, heading: str) -> list[list[str]]:
+    """The body rows of the first table under ``heading`` (a ``## `` line), as lists of cells."""
+    section = markdown.split(f"\n{heading}\n", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in section.splitlines() if line.startswith("|")]
+    return [[cell.strip() for cell in row.strip("|").split("|")] for row in rows[2:]]
+
+
+def test_every_number_of_the_benchmark_summary_is_in_its_results_file() -> None:
+    rows = _table_rows((DOCS / "benchmarks" / "index.md").read_text(encoding="utf-8"), "## In short")
+    assert len(rows) >= 12
+    for question, answer, files in rows:
+        names = re.findall(r"`([\w.]+\.md)`", files)
+        assert names, f"{question!r}: no results file named"
+        text = "\n".join((RESULTS / name).read_text(encoding="utf-8") for name in names)
+        missing = [n for n in _numbers(answer) if not _in(n, text)]
+        assert not missing, f"{question!r}: {missing} are in none of {names}"
+
+
+def test_the_summary_check_catches_a_typed_number() -> None:
+    text = (RESULTS / "update_speed.md").read_text(encoding="utf-8")
+    assert _numbers("0.41 of its speed at 64x2 / batch 128, 10,000 steps") == ["0.41", "64", "128", "10,000"]
+    assert _in("0.41", text) and _in("419.2", text)
+    assert not _in("0.42", text) and not _in("419.3", text) and not _in("19.2", "419.2")
+
+
+def _hooks():  # type: ignore[no-untyped-def]
+    pytest.importorskip("mkdocs")
+    spec = importlib.util.spec_from_file_location("docs_hooks", DOCS / "hooks.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_speed_tables_show_the_results_files_numbers() -> None:
+    hooks = _hooks()
+    tables = {"all": hooks.speed_table("all"), "home": hooks.speed_table("home"), "history": hooks.history_table()}
+    assert len(tables["all"].splitlines()) == 2 + len(hooks.SPEED_ROWS) >= 14
+    checked = 0
+    for name, table in tables.items():
+        for line in table.splitlines()[2:]:
+            cells = [cell.strip() for cell in line.strip("|").split("|")]
+            (results,) = re.findall(r"`(\w+\.md)`", cells[-1])
+            text = (RESULTS / results).read_text(encoding="utf-8")
+            values = [c for c in cells[2:-2] if re.fullmatch(r"\d+(?:\.\d+)?x?", c)]
+            assert values, f"{name}: no number in {line}"
+            for value in values:
+                assert _in(value.rstrip("x"), text), f"{name}: {value} is not in {results}: {line}"
+                checked += 1
+    assert checked >= 40
+    # the numbers themselves: SAC's update at 64x2 / batch 128 and at 256x2 / batch 256
+    assert "| 419.2 | 61.8 | AMD EPYC, 2026-12-23 | `update_speed.md` |" in tables["home"]
+
+
+def test_the_home_page_takes_the_readme_evidence_block() -> None:
+    hooks = _hooks()
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = readme.split("<!-- evidence:start -->", 1)[1].split("<!-- evidence:end -->", 1)[0].strip()
+    shown = hooks.readme_part("evidence", "index.md")
+    assert "](benchmarks/results/evidence/long/report.md)" in block
+    assert shown == block.replace("](benchmarks/results/evidence/long/report.md)", "](evidence/long.md)")
+    assert hooks.readme_part("evidence", "benchmarks/index.md").count("](../evidence/long.md)") == 1
+    assert "<!-- readme: evidence -->" in (DOCS / "index.md").read_text(encoding="utf-8")
+    assert "<!-- speed: home -->" in (DOCS / "index.md").read_text(encoding="utf-8")
+    with pytest.raises(ValueError, match="no block"):
+        hooks.readme_part("no-such-block")

@@ -1,4 +1,4 @@
-"""The built site as a reader sees it (issue 32): lists render as lists, the evidence and
+"""The built site as a reader sees it: lists render as lists, the evidence and
 benchmark pages show their plots, and no page speaks in the project's internal terms.
 
 ``mkdocs build --strict`` passes a page whose bullet list collapsed into one paragraph (the
@@ -205,6 +205,25 @@ AGENT_PAGES = {"integrations/sac.md": ("integrations.sac_ace", "SACConfig"),
                "integrations/bac.md": ("integrations.bac_ace", "BACConfig"),
                "integrations/cql.md": ("integrations.cql_ace", "CQLConfig"),
                "integrations/drm.md": ("integrations.drm_ace", "DrMConfig")}
+
+
+@pytest.mark.slow
+def test_the_home_page_shows_the_evidence_and_the_speeds(site: Path) -> None:
+    from tests.test_docs import _hooks, _numbers
+
+    hooks = _hooks()
+    article = _article(site, DOCS / "index.md")
+    text = _words("".join(article.text))
+    evidence = plain(hooks.readme_part("evidence"))
+    assert "P(ACE > SAC)" in text
+    for number in _numbers(evidence)[:20]:  # the study's numbers, as the README states them
+        assert number in text, number
+    items = [_words("".join(item)) for item in article.items]
+    assert sum("IQM" in item for item in items) >= 2  # the block's bullets (one per task) are a list
+    for line in hooks.speed_table("home").splitlines()[2:]:
+        for cell in [c.strip() for c in line.strip("|").split("|")][2:4]:
+            assert f" {cell} " in f" {text} ", cell
+    assert "<!--" not in text
 
 
 @pytest.mark.slow
