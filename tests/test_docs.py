@@ -411,6 +411,8 @@ def test_the_speed_tables_show_the_results_files_numbers() -> None:
     assert checked >= 40
     # the numbers themselves: SAC's update at 64x2 / batch 128 and at 256x2 / batch 256
     assert "| 419.2 | 61.8 | AMD EPYC, 2026-12-23 | `update_speed.md` |" in tables["home"]
+    result = doctest.testmod(hooks)  # the hooks' own examples
+    assert result.attempted >= 5 and result.failed == 0, result
 
 
 def test_the_home_page_takes_the_readme_evidence_block() -> None:
