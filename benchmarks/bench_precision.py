@@ -1,4 +1,4 @@
-"""Update throughput of ``--precision fp32`` against ``--precision bf16`` (issue 19).
+"""Update throughput of ``--precision fp32`` against ``--precision bf16``.
 
 For each agent (SAC, REDQ, CQL), network size and thread count, one fp32 agent and one
 bf16 agent (same seed, same initial weights) are built in ONE process and timed in
@@ -154,7 +154,7 @@ def machine() -> dict[str, Any]:
 def to_markdown(record: dict[str, Any]) -> str:
     m = record["machine"]
     lines = [
-        "# Update throughput: fp32 against bf16 autocast (issue 19)",
+        "# Update throughput: fp32 against bf16 autocast",
         "",
         f"Written by `{record['command']}`.",
         "",
