@@ -163,7 +163,7 @@ class SACConfig(SACBaseConfig, PopulationFlags, RefitFlags, OnlineConfig):
 
 def _authors_episode_limit(cfg: Any) -> int:
     """200 on Meta-World (the authors' ``max_path_length``), else the suite's own limit (0)."""
-    return 200 if str(cfg.env).lower().startswith("metaworld/") else 0
+    return 200 if str(cfg.env).lower().startswith(("metaworld/", "metaworld-varied/")) else 0
 
 
 #: Suites the authors' code builds without its gymnasium wrapper (``envs/make_env.py``):

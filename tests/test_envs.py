@@ -161,6 +161,27 @@ def test_metaworld_task_is_fixed_and_seeded_by_task_seed() -> None:
     np.testing.assert_array_equal(_make("metaworld/pick-place-wall-v3", seed=0).reset()[0], first)
 
 
+def test_metaworld_varied_draws_a_seeded_placement_every_reset() -> None:
+    """metaworld-varied/<task>: a new goal (the last 3 of the 39 numbers) at every reset,
+    the placement of s on reset(seed=s), so a seeded evaluation of N episodes scores a
+    fraction of N placements, the same N at every evaluation."""
+    env = _make("metaworld-varied/reach", seed=0)
+    goals = [env.reset(seed=s)[0][36:].copy() for s in (1, 2, 3, 1)]
+    np.testing.assert_array_equal(goals[0], goals[3])  # reset(seed=1) twice: one placement
+    assert len({tuple(np.round(g, 6)) for g in goals[:3]}) == 3  # three seeds, three goals
+    unseeded = [env.reset()[0][36:].copy() for _ in range(3)]  # training's resets: new draws
+    assert len({tuple(np.round(g, 6)) for g in unseeded}) == 3
+    # another env of the suite gives seed s the same placement (paired arms), and a fixed-goal
+    # env keeps one goal whatever the seed
+    np.testing.assert_array_equal(_make("metaworld-varied/reach", seed=5).reset(seed=2)[0][36:], goals[1])
+    fixed = _make("metaworld/reach", seed=0)
+    np.testing.assert_array_equal(fixed.reset(seed=1)[0][36:], fixed.reset(seed=2)[0][36:])
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert obs.shape == (39,) and "success" in info and env_suite("metaworld-varied/reach") == "metaworld_varied"
+    with pytest.raises(ValueError, match="did you mean metaworld-varied/reach"):
+        _make("metaworld-varied/reech", seed=0)
+
+
 def test_metaworld_truncates_at_500_steps() -> None:
     env = _make("metaworld/reach", seed=0)
     env.reset()
@@ -445,7 +466,7 @@ def test_action_space_as_is_by_default_or_normalised() -> None:
 
 def test_list_suites_examples_are_classified_consistently() -> None:
     suites = list_suites()
-    assert set(suites) == {"mujoco", "metaworld", "dmc", "adroit", "shadow_hand", "panda", "gymnasium"}
+    assert set(suites) == {"mujoco", "metaworld", "metaworld_varied", "dmc", "adroit", "shadow_hand", "panda", "gymnasium"}
     for suite_name, info in suites.items():
         assert info.examples
         for example in info.examples:
@@ -484,7 +505,7 @@ def test_registry_examples_outside_the_hand_list_build_with_their_shapes() -> No
     known = {name for name, *_ in SUITE_CASES}
     rest = [(e, s) for suite in SUITES.values() for e, s in zip(suite.examples, suite.shapes, strict=True)
             if e not in known]
-    assert len(rest) == 9  # the other Meta-World tasks of the paper
+    assert len(rest) == 13  # the other Meta-World tasks of the paper, and the varied-goal suite's four
     for example, (obs_dim, act_dim) in rest:
         env = make_env(example, 0)
         assert env.observation_space.shape == (obs_dim,), example
@@ -494,9 +515,9 @@ def test_registry_examples_outside_the_hand_list_build_with_their_shapes() -> No
 
 def test_sparse_check_follows_the_registry_success_flags() -> None:
     assert SPARSE_UNSUPPORTED_SUITES == {"mujoco", "dmc"}
-    assert [n for n, s in SUITES.items() if s.has_success] == ["metaworld", "adroit", "shadow_hand", "panda"]
+    assert [n for n, s in SUITES.items() if s.has_success] == ["metaworld", "metaworld_varied", "adroit", "shadow_hand", "panda"]
     assert SUITES["gymnasium"].has_success is None  # decided per environment, see the scripted tests
-    with pytest.raises(ValueError, match="'metaworld/<task>', 'AdroitHand<Task>-v1', 'HandManipulate<Object>-v1'"):
+    with pytest.raises(ValueError, match="'metaworld/<task>', 'metaworld-varied/<task>', 'AdroitHand<Task>-v1', 'HandManipulate<Object>-v1'"):
         make_env("dmc/cheetah-run", 0, sparse=True)
 
 

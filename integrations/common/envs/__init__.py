@@ -44,6 +44,7 @@ The modules:
 from integrations.common.envs.builders import (
     METAWORLD_MAX_STEPS,
     METAWORLD_PREFIX,
+    METAWORLD_VARIED_PREFIX,
     ensure_registered,
 )
 from integrations.common.envs.dmc import DMC_PREFIX, DMCEnv
@@ -80,6 +81,7 @@ __all__ = [
     "DMC_PREFIX",
     "METAWORLD_MAX_STEPS",
     "METAWORLD_PREFIX",
+    "METAWORLD_VARIED_PREFIX",
     "PANDA_PREFIX",
     "SPARSE_UNSUPPORTED_SUITES",
     "SUITES",

@@ -10,6 +10,11 @@ diagnostics of each.
   (so an evaluation environment built with another ``seed`` but the same ``task_seed``
   evaluates the task it trained on). Episodes are truncated at
   :data:`METAWORLD_MAX_STEPS` steps.
+* **Meta-World, varied goals** (``metaworld-varied/<task>``): the same goal-observable task,
+  but every reset draws a new goal and object placement from the environment's generator
+  (Meta-World's own random reset space, as its MT1 benchmark varies them), so
+  ``reset(seed=s)`` gives the placement of ``s`` and an evaluation over several seeded
+  episodes scores a *fraction* of placements solved, not the 0 or 1 of one fixed goal.
 * **gymnasium ids** (MuJoCo locomotion, Adroit, Shadow Hand, any other registered id):
   ``gym.make``, registering gymnasium-robotics' ids on demand
   (:func:`ensure_registered`).
@@ -52,6 +57,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "METAWORLD_MAX_STEPS",
+    "METAWORLD_VARIED_PREFIX",
     "METAWORLD_PREFIX",
     "build_gymnasium",
     "build_metaworld",
@@ -60,6 +66,8 @@ __all__ = [
 
 #: Name prefix of the Meta-World suite.
 METAWORLD_PREFIX = "metaworld/"
+#: Name prefix of the Meta-World suite with a new goal and object placement every episode.
+METAWORLD_VARIED_PREFIX = "metaworld-varied/"
 #: Episode length of a Meta-World task (steps; Meta-World's own ``max_path_length``).
 METAWORLD_MAX_STEPS = 500
 #: gymnasium ids that gymnasium-robotics registers.
@@ -94,8 +102,25 @@ class _MetaWorldFixedTask(gym.Wrapper):
         return self.env.reset(options=options)
 
 
+class _MetaWorldVariedGoals(gym.Wrapper):
+    """Meta-World's goal-observable env with a new goal and object placement at every
+    reset, drawn from the env's seeded generator (``reset(seed=s)``: the placement of ``s``;
+    an unseeded reset: the generator's next draw)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        inner = env.unwrapped
+        inner._freeze_rand_vec = False  # type: ignore[attr-defined]  # draw at every reset ...
+        inner.seeded_rand_vec = True  # type: ignore[attr-defined]  # ... from the env's np_random
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        if seed is not None:
+            self.env.unwrapped.seed(seed)  # type: ignore[attr-defined]
+        return self.env.reset(options=options)
+
+
 def _metaworld_task(name: str) -> str:
-    task = name[len(METAWORLD_PREFIX):]
+    task = name.split("/", 1)[1]
     task = re.sub(r"-goal-(observable|hidden)$", "", task)
     if not task.endswith("-v3"):
         task += "-v3"
@@ -104,7 +129,9 @@ def _metaworld_task(name: str) -> str:
 
 def build_metaworld(suite: Suite, name: str, seed: int | None, options: BuildOptions) -> gym.Env:
     """Builds ``metaworld/<task>``: the fixed-goal task drawn from ``task_seed`` (default
-    ``seed``), truncated at ``max_episode_steps`` (default :data:`METAWORLD_MAX_STEPS`).
+    ``seed``), truncated at ``max_episode_steps`` (default :data:`METAWORLD_MAX_STEPS`);
+    ``metaworld-varied/<task>``: a new goal and object placement at every reset
+    (:class:`_MetaWorldVariedGoals`).
 
     Raises:
         ValueError: ``env_kwargs`` given (Meta-World takes none), or an unknown task (the
@@ -124,7 +151,7 @@ def build_metaworld(suite: Suite, name: str, seed: int | None, options: BuildOpt
         close = difflib.get_close_matches(task, known, n=3)
         raise ValueError(
             f"unknown Meta-World task {name!r}"
-            + (f"; did you mean {', '.join(METAWORLD_PREFIX + c[:-3] for c in close)}?" if close else "")
+            + (f"; did you mean {', '.join(name.split('/', 1)[0] + '/' + c[:-3] for c in close)}?" if close else "")
             + f" Known tasks: {', '.join(t[:-3] for t in known)}"
         )
     tseed = seed if options.task_seed is None else options.task_seed
@@ -141,6 +168,8 @@ def build_metaworld(suite: Suite, name: str, seed: int | None, options: BuildOpt
             raise
     if options.max_episode_steps is not None:
         env.unwrapped.max_path_length = int(options.max_episode_steps)  # type: ignore[attr-defined]
+    if name.startswith(METAWORLD_VARIED_PREFIX):
+        return _MetaWorldVariedGoals(env)
     return _MetaWorldFixedTask(env)
 
 

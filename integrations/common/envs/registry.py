@@ -19,6 +19,7 @@ import gymnasium as gym
 from integrations.common.envs.builders import (
     METAWORLD_MAX_STEPS,
     METAWORLD_PREFIX,
+    METAWORLD_VARIED_PREFIX,
     build_gymnasium,
     build_metaworld,
 )
@@ -75,6 +76,18 @@ SUITES: dict[str, Suite] = {
             requires=("metaworld>=3.0,<3.1", MUJOCO_PIN),
             build=build_metaworld,
             prefixes=(METAWORLD_PREFIX,),
+        ),
+        Suite(
+            name="metaworld_varied",
+            title=f"Meta-World v3 (varied goals: a new one every episode, {METAWORLD_MAX_STEPS} steps)",
+            pattern=f"{METAWORLD_VARIED_PREFIX}<task>",
+            examples=tuple(METAWORLD_VARIED_PREFIX + task for task in ("reach", "push", "door-open", "hammer")),
+            shapes=((39, 4),) * 4,
+            has_success=True,
+            extra="metaworld",
+            requires=("metaworld>=3.0,<3.1", MUJOCO_PIN),
+            build=build_metaworld,
+            prefixes=(METAWORLD_VARIED_PREFIX,),
         ),
         Suite(
             name="dmc",
