@@ -11,6 +11,10 @@ Three backbone-independent pieces (paper Section 3):
 :class:`ACE` (:mod:`ace_plug.ace`) composes the three for any training loop;
 :class:`ACESettings` (:mod:`ace_plug.settings`) holds its settings, with the paper's and
 the authors' values, and builds one.
+
+Adapters to other libraries are optional subpackages that import only ``ace_plug`` and their
+library, never imported by ``import ace_plug``: :mod:`ace_plug.sb3` (stable-baselines3's
+``ACESAC``, ``ace(TQC)``, ``ACECallback``; ``pip install 'ace-plug[sb3]'``).
 """
 
 from ace_plug.ace import ACE

@@ -1,4 +1,4 @@
-"""Benchmark of ``integrations.sb3_ace.ACESAC`` against stable-baselines3's ``SAC`` (issue 8).
+"""Benchmark of ``ace_plug.sb3.ACESAC`` against stable-baselines3's ``SAC`` (issue 8).
 
 Two measurements, both side by side in ONE process (the machine is shared and noisy:
 only ratios measured this way mean anything):
@@ -64,8 +64,8 @@ from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
 from stable_baselines3.common.monitor import Monitor  # noqa: E402
 from stable_baselines3.common.noise import NormalActionNoise  # noqa: E402
 
+from ace_plug.sb3 import ACESAC, ACECallback, CausalActionNoise, ace  # noqa: E402
 from integrations.common.envs import make_env  # noqa: E402
-from integrations.sb3_ace import ACESAC, ACECallback, CausalActionNoise, ace  # noqa: E402
 
 ENV = "HalfCheetah-v5"
 RESULTS = ROOT / "benchmarks" / "results"

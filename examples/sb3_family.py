@@ -4,7 +4,7 @@
     python examples/sb3_family.py --algo td3-callback --compare   # TD3 + ACECallback against TD3
     python examples/sb3_family.py --algo crossq --env HalfCheetah-v5 --steps 50000 --compare
 
-Three ways in, one mechanism (``integrations/sb3_ace.py``):
+Three ways in, one mechanism (``ace_plug.sb3``):
 
 * ``ace(TQC)`` is ``ACETQC`` (also ``ACESAC``, ``ACECrossQ``): the actor's ``action_log_prob``
   is the causality-weighted log-prob (Eq. 2), so the algorithm's own ``train()`` uses it;
@@ -35,8 +35,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise
 
+from ace_plug.sb3 import ACECallback, ace
 from integrations.common.envs import make_env
-from integrations.sb3_ace import ACECallback, ace
 
 ALGOS: dict[str, type] = {"sac": SAC, "tqc": TQC, "crossq": CrossQ, "td3": TD3, "ddpg": DDPG, "td3-callback": TD3}
 

@@ -23,7 +23,7 @@ from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
-from integrations.sb3_ace import ACESAC, PAPER_KWARGS
+from ace_plug.sb3 import ACESAC, PAPER_KWARGS
 
 
 def main(argv: Sequence[str] | None = None) -> float:

@@ -239,8 +239,8 @@ def _cql(algo: str) -> Callable[[Path], dict[str, Any]]:
 
 
 def _acesac(tmp: Path) -> dict[str, Any]:
+    from ace_plug.sb3 import ACESAC
     from ace_plug.synthetic import SyntheticCausalEnv
-    from integrations.sb3_ace import ACESAC
 
     model = ACESAC(
         "MlpPolicy", SyntheticCausalEnv(state_dim=4, action_dim=3, episode_length=30), seed=3,

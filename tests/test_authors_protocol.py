@@ -239,7 +239,7 @@ def test_fixed_seeding_starts_every_episode_from_the_same_state() -> None:
 # ---------------------------------------------------------------- stable-baselines3
 def test_acesac_tanh_correction_and_blocking_fits_of_the_authors_preset() -> None:
     pytest.importorskip("stable_baselines3")
-    from integrations.sb3_ace import ACESAC
+    from ace_plug.sb3 import ACESAC
 
     assert [n - 1 for n in (100_001, 200_001)] == _authors_reset_updates(200_001, 100_000, 5_000, 1)
 

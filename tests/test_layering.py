@@ -2,7 +2,9 @@
 
 ``ace_plug`` (the plug-ins) <- ``integrations.common`` (the runtime the agents share) <- the
 agents <- the study runner and the analysis; the adapters to other libraries
-(``integrations/sb3_ace.py``, ``integrations/torchrl_ace.py``) import only ``ace_plug``. Every
+(``ace_plug/sb3/``, its former name ``integrations/sb3_ace.py``, ``integrations/torchrl_ace.py``)
+import only ``ace_plug``, and ``ace_plug``'s core imports no optional adapter (``import
+ace_plug`` works without their libraries). Every
 ``import`` counts, also one inside a function (a lazy import still ties two modules
 together), and no module may reach itself through its imports (no circle).
 
@@ -22,8 +24,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("ace_plug", "integrations")
 
-#: The adapters to other libraries: they import ace_plug and their library, nothing of integrations.
-ADAPTERS = ("integrations.sb3_ace", "integrations.torchrl_ace")
+#: The adapters to other libraries: they import ace_plug and their library, nothing of integrations
+#: (a package counts with its submodules). ``integrations.sb3_ace`` re-exports ``ace_plug.sb3``.
+ADAPTERS = ("ace_plug.sb3", "integrations.sb3_ace", "integrations.torchrl_ace")
 
 #: Upward imports of the training runtime into the analysis that are known and not yet gone
 #: (the end-of-run plots; to be passed in through a hook). The test fails on any other one,
@@ -113,12 +116,17 @@ def violations(graph: dict[str, set[str]]) -> dict[str, set[tuple[str, str]]]:
     def edges(where: str) -> set[tuple[str, str]]:
         return {(m, t) for m, ts in graph.items() if m == where or m.startswith(where + ".") for t in ts}
 
+    def within(m: str, where: str) -> bool:
+        return m == where or m.startswith(where + ".")
+
     agents = {m for m in graph if m.count(".") == 1 and m.startswith("integrations.")
               and m not in ("integrations.common", "integrations.analysis", "integrations.study")}
     runtime = edges("integrations.common")
     return {
         "ace_plug imports integrations": {e for e in edges("ace_plug") if e[1].startswith("integrations")},
         "an adapter imports integrations": {e for a in ADAPTERS for e in edges(a) if e[1].startswith("integrations")},
+        "ace_plug's core imports an adapter": {e for e in edges("ace_plug") if not any(within(e[0], a) for a in ADAPTERS)
+                                               and any(within(e[1], a) for a in ADAPTERS)},
         "the runtime imports an agent": {e for e in runtime if e[1] in agents},
         "the runtime imports the analysis": {e for e in runtime if e[1].startswith("integrations.analysis")}
         - KNOWN_RUNTIME_TO_ANALYSIS,
@@ -152,6 +160,8 @@ def _plant(root: Path, module: str, line: str) -> None:
 @pytest.mark.parametrize(("module", "line", "rule"), [
     ("ace_plug.entropy", "import integrations.sac_ace", "ace_plug imports integrations"),
     ("integrations.sb3_ace", "from integrations.common import loop", "an adapter imports integrations"),
+    ("ace_plug.sb3.callback", "from integrations.common import loop", "an adapter imports integrations"),
+    ("ace_plug.ace", "from ace_plug.sb3 import ACESAC", "ace_plug's core imports an adapter"),
     ("integrations.common.buffer", "from integrations import td3_ace", "the runtime imports an agent"),
     ("integrations.common.runlog", "from integrations.analysis import report", "the runtime imports the analysis"),
 ])

@@ -370,7 +370,7 @@ def test_update_after_starts_updates_independently_of_the_random_steps(tmp_path,
 # ---------------------------------------------------------------- stable-baselines3
 def test_acesac_presets_and_explicit_keywords() -> None:
     pytest.importorskip("stable_baselines3")
-    from integrations.sb3_ace import ACESAC
+    from ace_plug.sb3 import ACESAC
 
     paper = ACESAC("MlpPolicy", "Pendulum-v1", policy_kwargs={"net_arch": [8]}, seed=0)
     r = paper.ace_reset

@@ -1,10 +1,15 @@
-"""ACE for stable-baselines3 (integrations/sb3_ace.py): equivalence with SB3's SAC, the
+"""ACE for stable-baselines3 (ace_plug/sb3/): equivalence with SB3's SAC, the
 weighted losses by hand, D_c fed from VecEnvs, the soft reset, logging, save/load."""
 
 from __future__ import annotations
 
 import copy
 import math
+import os
+import pickle
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +22,7 @@ from stable_baselines3.common.logger import configure
 
 from ace_plug import causal_log_prob, gradient_dormancy
 from ace_plug.dormancy import fresh_init
-from integrations.sb3_ace import ACESAC, ACEActor
+from ace_plug.sb3 import ACESAC, ACEActor
 from tests.sb3_helpers import params, synthetic
 
 TINY = dict(learning_starts=50, batch_size=32, policy_kwargs={"net_arch": [32, 32]}, device="cpu")
@@ -477,3 +482,60 @@ def test_use_sde_with_ace_off_is_sb3_sac_with_gsde_bit_for_bit() -> None:
         ACESAC("MlpPolicy", synthetic(), use_sde=True, **TINY)
     with pytest.raises(ValueError, match="reset=True"):
         ACESAC("MlpPolicy", synthetic(), use_sde=True, causal=False, **TINY)
+
+
+# -- where it lives: ace_plug.sb3, optional; integrations.sb3_ace its former name ---------------
+def test_the_former_module_gives_the_same_objects() -> None:
+    import ace_plug.sb3 as sb3
+    import integrations.sb3_ace as former
+
+    assert former.__all__ == sb3.__all__
+    for name in [*sb3.__all__, "ACETQCMlpPolicy", "ACECrossQActor", "ace_settings"]:
+        assert getattr(former, name) is getattr(sb3, name), name
+    # a pickle that names a class by its former module (what SB3 checkpoints of before the move hold)
+    assert pickle.loads(b"cintegrations.sb3_ace\nACETQCMlpPolicy\n.") is sb3.ACETQCMlpPolicy
+    for name in [*sb3.__all__, "ACETQCMlpPolicy", "ACECrossQActor"]:  # pickled by reference, found again
+        obj = getattr(sb3, name)
+        if isinstance(obj, type):
+            assert pickle.loads(pickle.dumps(obj)) is obj, name
+    assert sb3.ACETQCMlpPolicy.__module__ == "ace_plug.sb3"  # made by ace(): named in the package
+
+
+def test_a_checkpoint_saved_under_the_former_module_loads(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import zipfile
+
+    from ace_plug.sb3 import ACEMlpPolicy
+
+    model = ACESAC("MlpPolicy", synthetic(), seed=0, **TINY)
+    model.actor.causal_weights.copy_(torch.tensor([2.0, 0.5, 0.5]))
+    with monkeypatch.context() as m:  # as saved before the move: the policy class named integrations.sb3_ace's
+        m.setattr(ACEMlpPolicy, "__module__", "integrations.sb3_ace")
+        model.save(tmp_path / "old.zip")
+    with zipfile.ZipFile(tmp_path / "old.zip") as zf:
+        assert '"__module__": "integrations.sb3_ace"' in zf.read("data").decode()
+    loaded = ACESAC.load(tmp_path / "old.zip", env=synthetic(), device="cpu")
+    try:
+        assert loaded.policy_class is ACEMlpPolicy and loaded.actor.causal_weights.tolist() == [2.0, 0.5, 0.5]
+    finally:
+        model.close()
+        loaded.close()
+
+
+def test_sb3_is_an_optional_part_of_the_package() -> None:
+    """``import ace_plug`` imports no SB3; without SB3, ``import ace_plug.sb3`` names the extra."""
+    script = textwrap.dedent("""
+        import sys
+        import ace_plug
+        assert "ace_plug.sb3" not in sys.modules and "stable_baselines3" not in sys.modules, "ace_plug imports SB3"
+        sys.modules["stable_baselines3"] = None  # as if not installed
+        try:
+            import ace_plug.sb3
+        except ImportError as exc:
+            print(exc)
+        else:
+            raise SystemExit("ace_plug.sb3 imported without stable-baselines3")
+        """)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "pip install 'ace-plug[sb3]'" in out.stdout

@@ -1,4 +1,4 @@
-"""ACE on the rest of the SB3 family (integrations/sb3_ace.py): TQC and CrossQ through
+"""ACE on the rest of the SB3 family (ace_plug/sb3/): TQC and CrossQ through
 ``ace()`` (equivalence with ACE off, the weighted actor loss by hand, the soft reset),
 TD3 / DDPG with ``CausalActionNoise`` (its std over a large sample, the reset, save/load),
 and ``ACECallback`` on plain SB3 algorithms (D_c equals the replay rows, the reset)."""
@@ -23,7 +23,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 
 from ace_plug import causal_noise_std
 from ace_plug.dormancy import fresh_init
-from integrations.sb3_ace import (
+from ace_plug.sb3 import (
     ACEDDPG,
     ACESAC,
     ACETD3,

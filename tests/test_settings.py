@@ -85,9 +85,9 @@ def test_build_equals_the_hand_built_reset() -> None:
 def test_every_agents_config_reads_the_one_table() -> None:
     """The agents' ``--preset authors`` ACE values are ACESettings.preset('authors') for
     their policy delay (SAC 2, TD3 2, REDQ 1), and the SB3 options' the same at delay 1."""
+    from ace_plug.sb3 import SB3ACEOptions, ace_settings
     from integrations.redq_ace import REDQConfig
     from integrations.sac_ace import SACConfig
-    from integrations.sb3_ace import SB3ACEOptions, ace_settings
     from integrations.td3_ace import TD3Config
 
     keys = [f.name for f in dataclasses.fields(ACESettings) if f.name not in ("measure_every", "causal_options",
