@@ -516,6 +516,7 @@ def test_a_checkpoint_saved_under_the_former_module_loads(tmp_path: Path, monkey
     loaded = ACESAC.load(tmp_path / "old.zip", env=synthetic(), device="cpu")
     try:
         assert loaded.policy_class is ACEMlpPolicy and loaded.actor.causal_weights.tolist() == [2.0, 0.5, 0.5]
+        assert loaded.ace_options == model.ace_options
     finally:
         model.close()
         loaded.close()

@@ -21,7 +21,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.noise import NormalActionNoise
 
-from ace_plug import causal_noise_std
+from ace_plug import ACESettings, causal_noise_std
 from ace_plug.dormancy import fresh_init
 from ace_plug.sb3 import (
     ACEDDPG,
@@ -355,14 +355,25 @@ def test_one_options_object_feeds_models_and_callbacks() -> None:
     by_keywords = ACETD3("MlpPolicy", synthetic(), preset="authors", reset_interval=40, causal_interval=64, **TD3_KW)
     by_object = ACETD3("MlpPolicy", synthetic(), ace_options=opts, **TD3_KW)
     callback = ACECallback(opts)
-    names = [f.name for f in dataclasses.fields(SB3ACEOptions)]
-    assert len(names) == 20  # tanh_correction, reset_zero_based (issue 30) and causal_sync (issue 31) included
+    names = SB3ACEOptions.names()
+    # ACE's fields are ACESettings' (spelled there once; measure_every is SB3's dormancy_log_every), plus SB3's own
+    ace_fields = [f.name for f in dataclasses.fields(ACESettings) if f.name != "measure_every"]
+    assert names == ("causal", "reset", "preset", "tanh_correction", "dormancy_log_every", *ace_fields)
+    assert len(names) == 20
     for name in names:
         assert getattr(by_keywords, name) == getattr(by_object, name) == getattr(callback, name) == getattr(opts, name)
     assert (opts.reset_interval, opts.causal_interval) == (40, 64)  # given
     assert (opts.dormancy_tau, opts.eta_min, opts.reset_init) == (0.05, 0.1, "orthogonal")  # the preset's
     assert by_object.ace.ace_reset.interval == 40 and by_object.ace.causal_tracker.interval == 64
     assert by_keywords.batch_size == by_object.batch_size == TD3_KW["batch_size"]  # given wins over the preset
+    assert by_object.ace_options == callback.ace_options == opts  # the plain attributes, read back as one object
+    assert opts.settings == ACESettings.preset("authors", reset_interval=40, causal_interval=64, measure_every=1_000)
+    assert SB3ACEOptions(dormancy_log_every=0).settings.measure_every is None  # 0: only at resets
+    assert dataclasses.replace(opts, eta_min=0.2).values() == {**opts.values(), "eta_min": 0.2}
+    with pytest.raises(TypeError, match="dormancy_log_every"):
+        SB3ACEOptions(measure_every=5)
+    with pytest.raises(ValueError, match="ACESettings needs 0 <= eta_min"):
+        SB3ACEOptions(eta_min=-1.0)
     with pytest.raises(TypeError, match="causal_intervall"):
         ACECallback(causal_intervall=5)
     with pytest.raises(TypeError, match="not both"):

@@ -66,7 +66,7 @@ from ace_plug.sb3.algorithms import ACEDDPG, ACESAC, ACETD3, ace
 from ace_plug.sb3.callback import ACECallback
 from ace_plug.sb3.mixin import ACEOffPolicyMixin
 from ace_plug.sb3.noise import CausalActionNoise
-from ace_plug.sb3.options import PAPER_KWARGS, SB3_PRESETS, SB3ACEOptions, ace_settings
+from ace_plug.sb3.options import ACE_FIELDS, PAPER_KWARGS, SB3_PRESETS, SB3ACEOptions, ace_settings
 from ace_plug.sb3.policies import (
     ACEActor,
     ACEActorMixin,
@@ -93,6 +93,7 @@ __all__ = [
     "ace",
     "ace_actor_class",
     "ace_settings",
+    "ACE_FIELDS",
     "PAPER_KWARGS",
     "SB3_PRESETS",
     "SB3ACEOptions",

@@ -92,6 +92,11 @@ class ACECallback(BaseCallback):
         self._hook: Any = None
         self._pos = 0
 
+    @property
+    def ace_options(self) -> SB3ACEOptions:
+        """The ACE options of the callback, as one :class:`SB3ACEOptions`."""
+        return SB3ACEOptions.from_fields(self)
+
     # -- set-up -------------------------------------------------------------------------
     def _init_callback(self) -> None:
         if self.ace is not None and self._ace_model is self.model:

@@ -165,6 +165,12 @@ class ACEOffPolicyMixin(_AlgorithmBase):
 
     # -- the ACE object's pieces, under the names the other agents use ----------------
     @property
+    def ace_options(self) -> SB3ACEOptions:
+        """The ACE options in force: the plain attributes (as SB3's ``load`` set them back), as
+        one :class:`SB3ACEOptions` to give another model or an ``ACECallback`` (``ace_options=``)."""
+        return SB3ACEOptions.from_fields(self)
+
+    @property
     def causal_tracker(self) -> CausalWeights | None:
         """``ace.causal_tracker``: D_c and the fits (None when ``causal=False``)."""
         return self.ace.causal_tracker if self.ace is not None else None
