@@ -5,7 +5,7 @@ A run evaluates every ``eval_every`` steps (default 10,000) with ``eval_episodes
 deterministic episodes (default 10): on HalfCheetah-v5 that is 10,000 evaluation steps per
 10,000 training steps, as many environment steps as training takes. A population used to
 evaluate its members one after the other, one forward pass of one observation per member
-and step; :func:`integrations.common.loop.evaluate_together` steps all members' evaluation
+and step; :func:`integrations.common.runtime.evaluation.evaluate_together` steps all members' evaluation
 environments in lockstep and acts for all of them in one batched pass
 (:meth:`integrations.common.population.Population.act_deterministic`).
 

@@ -35,10 +35,11 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from integrations.common import loop  # noqa: E402
 from integrations.common import population as popmod  # noqa: E402
 from integrations.common.buffer import ReplayBuffer  # noqa: E402
 from integrations.common.precision import cpu_model  # noqa: E402
+from integrations.common.runtime import run as run_mod  # noqa: E402
+from integrations.common.runtime import training as train_mod  # noqa: E402
 from integrations.sac_ace import SACConfig, train  # noqa: E402
 
 #: the parts, in the table's order: what each wraps
@@ -84,9 +85,9 @@ def profile_run(population: int, hidden: int, batch: int, steps: int, warmup: in
         patches.append((owner, name, getattr(owner, name)))
         setattr(owner, name, new)
 
-    opened = loop.TrainingRun.open
+    opened = run_mod.TrainingRun.open
 
-    def open_(self: loop.TrainingRun, *a: Any, **k: Any) -> None:
+    def open_(self: run_mod.TrainingRun, *a: Any, **k: Any) -> None:
         opened(self, *a, **k)
         self.env.step = timed("env.step", self.env.step)  # type: ignore[method-assign]
 
@@ -94,10 +95,10 @@ def profile_run(population: int, hidden: int, batch: int, steps: int, warmup: in
     patch(popmod.Population, "act", timed("act", popmod.Population.act))
     patch(ReplayBuffer, "add", timed("buffer.add", ReplayBuffer.add))
     patch(popmod.MemberAgent, "observe", timed("observe", popmod.MemberAgent.observe))
-    patch(loop.TrainingRun, "after_updates", timed("bookkeeping", loop.TrainingRun.after_updates))
-    patch(loop.TrainingRun, "open", open_)
-    patch(loop, "evaluate_due", lambda *a, **k: None)
-    patch(loop, "_final_plots", lambda *a, **k: {})
+    patch(run_mod.TrainingRun, "after_updates", timed("bookkeeping", run_mod.TrainingRun.after_updates))
+    patch(run_mod.TrainingRun, "open", open_)
+    patch(train_mod, "evaluate_due", lambda *a, **k: None)
+    patch(run_mod, "_final_plots", lambda *a, **k: {})
     try:
         with tempfile.TemporaryDirectory() as tmp:
             cfg = SACConfig(env="HalfCheetah-v5", algo="ace", hidden=hidden, batch_size=batch, total_steps=steps,

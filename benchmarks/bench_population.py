@@ -73,14 +73,18 @@ torch.set_num_threads(1)
 kind, hidden, batch, steps, population, warmup, extra = {args!r}
 if kind == "ours":
     import integrations.common.loop as loop
+    try:  # the loop split by job: patch the modules that read the names
+        from integrations.common.runtime import run as run_mod, training as train_mod
+    except ImportError:  # a baseline tree from before the split: loop.py is the whole loop
+        run_mod = train_mod = loop
     from integrations.sac_ace import SACConfig, train
     # like SB3's learn(): no final evaluation episode, no plots (both would be timed otherwise)
-    loop.evaluate_due = lambda *a, **k: None  # no evaluations (a baseline tree without it: the next line)
-    loop.evaluate = lambda *a, **k: {{"return_mean": 0.0, "return_std": 0.0, "length_mean": 0.0,
-                                      "success_rate": float("nan")}}
-    loop._final_plots = lambda *a, **k: {{}}
+    train_mod.evaluate_due = lambda *a, **k: None  # no evaluations (a baseline tree without it: the next line)
+    run_mod.evaluate = lambda *a, **k: {{"return_mean": 0.0, "return_std": 0.0, "length_mean": 0.0,
+                                         "success_rate": float("nan")}}
+    run_mod._final_plots = lambda *a, **k: {{}}
     marks = {{}}
-    inner = loop.train_runs
+    inner = train_mod.train_runs
     def train_runs(runs, cfg, act, update, *a, **k):
         def timed_update():
             out = update()
@@ -91,7 +95,7 @@ if kind == "ours":
             return inner(runs, cfg, act, timed_update, *a, **k)
         finally:
             marks["end"] = time.perf_counter()
-    loop.train_runs = train_runs
+    train_mod.train_runs = train_runs
     cfg = SACConfig(env="HalfCheetah-v5", algo="ace", hidden=hidden, batch_size=batch, total_steps=steps,
                     learning_starts=warmup, seed=0, population=population, out=tempfile.mkdtemp(prefix="bench_pop_"),
                     progress=False, threads=1, eval_every=10**9, eval_episodes=1, checkpoint_every=10**9,
@@ -146,12 +150,12 @@ sys.path.insert(0, {root!r})
 import torch
 from torch.profiler import ProfilerActivity, profile
 torch.set_num_threads(1)
-import integrations.common.loop as loop
 import integrations.common.population as popmod
+from integrations.common.runtime import run as run_mod, training as train_mod
 from integrations.sac_ace import SACConfig, train
 hidden, batch, population, warmup, skip, updates = {args!r}
-loop.evaluate_due = lambda *a, **k: None
-loop._final_plots = lambda *a, **k: {{}}
+train_mod.evaluate_due = lambda *a, **k: None
+run_mod._final_plots = lambda *a, **k: {{}}
 prof = profile(activities=[ProfilerActivity.CPU])
 count = [0]
 inner = popmod.Population.update

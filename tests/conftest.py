@@ -26,12 +26,13 @@ def one_torch_thread() -> Iterator[None]:
 def _no_final_plots(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
     """In-process online runs skip their closing PNG plots (matplotlib costs 1-2 s per run on
     a busy machine, and about forty tests train in-process); a test that reads the plots says
-    so with ``@pytest.mark.plots``. Subprocess runs (studies, signals, examples) draw them."""
+    so with ``@pytest.mark.plots``. Subprocess runs (studies, signals, examples) draw them.
+    Replaced where :meth:`~integrations.common.runtime.run.TrainingRun.summary` reads it."""
     if request.node.get_closest_marker("plots") is not None:
         return
-    from integrations.common import loop
+    from integrations.common.runtime import run
 
-    monkeypatch.setattr(loop, "_final_plots", lambda agent, out, env_name: {})
+    monkeypatch.setattr(run, "_final_plots", lambda agent, out, env_name: {})
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,6 @@ import pytest
 import torch
 
 from integrations.common import checkpoint as checkpoint_module
-from integrations.common import loop as loop_module
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import (
     CheckpointError,
@@ -38,6 +37,8 @@ from integrations.common.checkpoint import (
 from integrations.common.loop import RESUME_MAY_DIFFER, OnlineConfig, run_off_policy
 from integrations.common.offline_loop import run_offline
 from integrations.common.runlog import read_csv
+from integrations.common.runtime import run as run_module
+from integrations.common.runtime import signals as signals_module
 
 ROOT = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -209,7 +210,7 @@ class TestStopSignalsCheckpointAtAStepBoundary:
         assert saved["step"] == 10 and saved["agent"]["started"] == saved["agent"]["finished"] == 5
 
     def test_signals_during_the_checkpoint_write_wait_for_it(self, tmp_path, monkeypatch):
-        real = loop_module.save_checkpoint
+        real = run_module.save_checkpoint
 
         def interrupted_save(path, state):
             if state["step"] == 20:
@@ -217,7 +218,7 @@ class TestStopSignalsCheckpointAtAStepBoundary:
                 os.kill(os.getpid(), signal.SIGINT)  # a second Ctrl-C while writing
             return real(path, state)
 
-        monkeypatch.setattr(loop_module, "save_checkpoint", interrupted_save)
+        monkeypatch.setattr(run_module, "save_checkpoint", interrupted_save)
         _, result = _online(tmp_path / "w")
         assert isinstance(result, KeyboardInterrupt)
         saved = load_checkpoint(tmp_path / "w" / "checkpoint.pt")
@@ -249,13 +250,13 @@ class TestStopSignalsCheckpointAtAStepBoundary:
     def test_a_signal_after_the_last_step_is_passed_on(self, tmp_path, recording_handlers, monkeypatch):
         """A signal that lands after the last step boundary is raised again under the
         restored handler rather than swallowed (the run has finished and checkpointed)."""
-        real = loop_module._StopSignals.restore
+        real = signals_module._StopSignals.restore
 
         def late_signal(stop):
             os.kill(os.getpid(), signal.SIGTERM)
             real(stop)
 
-        monkeypatch.setattr(loop_module._StopSignals, "restore", late_signal)
+        monkeypatch.setattr(signals_module._StopSignals, "restore", late_signal)
         _, summary = _online(tmp_path / "late")
         assert summary["step"] == 40 and recording_handlers == [signal.SIGTERM]
         assert load_checkpoint(tmp_path / "late" / "checkpoint.pt")["step"] == 40
@@ -306,7 +307,7 @@ class TestSignalsOnARealRun:
     def no_final_plots(self, monkeypatch):
         """The in-process runs skip the loop's closing PNG plots (about 1-2 s of matplotlib
         each, three runs a test): nothing here reads them, and tests/test_sac_ace.py checks them."""
-        monkeypatch.setattr(loop_module, "_final_plots", lambda agent, out, env_name: {})
+        monkeypatch.setattr(run_module, "_final_plots", lambda agent, out, env_name: {})
 
     @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT, signal.SIGKILL],
                              ids=lambda s: signal.Signals(s).name)

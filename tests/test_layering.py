@@ -32,7 +32,7 @@ ADAPTERS = ("ace_plug.sb3", "integrations.sb3_ace", "integrations.torchrl_ace")
 #: (the end-of-run plots; to be passed in through a hook). The test fails on any other one,
 #: and when one of these disappears (then delete it here).
 KNOWN_RUNTIME_TO_ANALYSIS = frozenset({
-    ("integrations.common.loop", "integrations.analysis.plots"),
+    ("integrations.common.runtime.run", "integrations.analysis.plots"),
     ("integrations.common.offline_loop", "integrations.analysis.plots"),
 })
 

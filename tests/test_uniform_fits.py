@@ -141,8 +141,8 @@ def test_ace_progress_keys_and_summary() -> None:
 
 def test_the_loop_logs_the_keys_as_they_are(tmp_path) -> None:
     """integrations.common.loop flattens progress() into train.csv (and TensorBoard) unchanged."""
-    from integrations.common.loop import _scalars
     from integrations.common.runlog import RunLogger, read_csv
+    from integrations.common.runtime.run import _scalars
 
     with ACE(3, causal_sample_size=N, causal_interval=N, reset=False) as ace:
         ace.observe(*_no_effect(0))

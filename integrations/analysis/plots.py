@@ -135,7 +135,7 @@ def reset_points(rows: Rows, events: Rows | None = None) -> list[tuple[float, fl
     """``(step, eta)`` of the soft resets a training log records.
 
     With ``events`` (a run's ``resets.csv``: one row per reset at the step it happened,
-    :meth:`~integrations.common.loop.TrainingRun.log_events`): those, every reset at its
+    :meth:`~integrations.common.runtime.run.TrainingRun.log_events`): those, every reset at its
     true step. Else, from ``rows`` (a train.csv, one row every ``log_every`` steps, so
     several resets between two rows show as one):
 

@@ -364,11 +364,11 @@ class DeclaredState:
 
 def build_online_run(agent_cls: Callable[..., Any], cfg: Any) -> tuple[Any, Any, Any, ReplayBuffer]:
     """The agent, training and evaluation envs and replay buffer of one online run of seed
-    ``cfg.seed``: the envs and device of :func:`integrations.common.loop.online_envs` (the
+    ``cfg.seed``: the envs and device of :func:`integrations.common.runtime.startup.online_envs` (the
     global generators seeded first: the networks' init draws from them), then
     ``agent_cls(obs_dim, action_space, cfg, device)`` and a :class:`ReplayBuffer` of
     ``cfg.buffer_size`` seeded with ``cfg.seed``."""
-    from integrations.common.loop import online_envs
+    from integrations.common.runtime.startup import online_envs
 
     device, env, eval_env, obs_dim = online_envs(cfg)
     agent = agent_cls(obs_dim, env.action_space, cfg, device)

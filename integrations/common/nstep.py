@@ -42,7 +42,7 @@ class NStepReplayBuffer(ReplayBuffer):
     """:class:`ReplayBuffer` with n-step sampling (DrQ-v2, Yarats et al. 2021, n = 3).
 
     Transitions must be added one at a time, in the order they happened, from a single
-    environment (what :func:`~integrations.common.loop.run_off_policy` does).
+    environment (what :func:`~integrations.common.runtime.training.run_off_policy` does).
 
     Example:
         >>> buf = NStepReplayBuffer(obs_dim=1, action_dim=1, capacity=10, seed=0)

@@ -1,8 +1,8 @@
 """The offline training loop: gradient steps on a fixed dataset, evaluation in its environment.
 
-:func:`~integrations.common.loop.run_off_policy` interleaves environment steps and updates;
+:func:`~integrations.common.runtime.training.run_off_policy` interleaves environment steps and updates;
 offline RL has no environment steps, so this loop counts **gradient steps** instead. It
-shares everything else with the online loop: :func:`~integrations.common.loop.evaluate`
+shares everything else with the online loop: :func:`~integrations.common.runtime.evaluation.evaluate`
 (deterministic episodes), :class:`~integrations.common.runlog.RunLogger` (CSV +
 TensorBoard), atomic :func:`~integrations.common.checkpoint.save_checkpoint` and
 ``--resume``, and the final plots.
@@ -17,12 +17,12 @@ dataset is reloaded from its file, and a fingerprint check refuses to resume on 
 different dataset), the global RNG states, the step and the last evaluation. A run resumed
 from a checkpoint continues exactly as the uninterrupted run would have: bit for bit, also
 after SIGINT, SIGTERM or SIGHUP, which stop the loop at the next gradient-step boundary
-after a checkpoint (see :mod:`integrations.common.loop` for the signals, the exit status
-and the settings a resumed run may change).
+after a checkpoint (see :mod:`integrations.common.runtime.signals` for the signals and the exit
+status, :mod:`integrations.common.runtime.resume` for the settings a resumed run may change).
 
 A run too short for what was asked says so as the online loop does, with the online
-loop's own notes (:func:`~integrations.common.loop.schedule_notes` before the first step,
-:func:`~integrations.common.loop.end_notes` in the summary): here every step is one
+loop's own notes (:func:`~integrations.common.runtime.console.schedule_notes` before the first step,
+:func:`~integrations.common.runtime.console.end_notes` in the summary): here every step is one
 gradient step from the first, and the causal weights are fitted on the dataset before it,
 so what a short run can miss is the soft reset (``--reset-interval``, ``--reset-start``).
 """
@@ -45,21 +45,20 @@ import numpy as np
 from integrations.analysis.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from integrations.common.loop import (
-    RunConfig,
+from integrations.common.runlog import RunLogger, wandb_options
+from integrations.common.runtime.configs import RunConfig
+from integrations.common.runtime.console import (
     advance_progress,
     causal_summary,
-    check_resume_config,
     end_notes,
-    evaluate,
-    interruptible,
-    load_into,
     progress_bar,
     schedule_notes,
-    seed_everything,
-    set_threads,
 )
-from integrations.common.runlog import RunLogger, wandb_options
+from integrations.common.runtime.evaluation import evaluate
+from integrations.common.runtime.resume import check_resume_config, load_into
+from integrations.common.runtime.signals import interruptible
+from integrations.common.runtime.startup import seed_everything
+from integrations.common.runtime.threads import set_threads
 
 __all__ = ["OfflineAgent", "run_offline", "offline_schedule_notes", "offline_end_notes"]
 
@@ -107,7 +106,7 @@ def _fitted_on_the_dataset(agent: Any) -> Any:
 
 def offline_schedule_notes(agent: Any, cfg: RunConfig) -> list[str]:
     """What an offline run of ``cfg.total_steps`` gradient steps cannot do, said before it
-    starts: :func:`~integrations.common.loop.schedule_notes` of its schedule (in practice:
+    starts: :func:`~integrations.common.runtime.console.schedule_notes` of its schedule (in practice:
     no soft reset, when the first is due after the last step). Empty when all can happen.
 
     Example:
@@ -124,7 +123,7 @@ def offline_schedule_notes(agent: Any, cfg: RunConfig) -> list[str]:
 
 def offline_end_notes(agent: Any, step: int, cfg: RunConfig) -> list[str]:
     """The end-of-run lines on what did not happen (no gradient step, no soft reset):
-    :func:`~integrations.common.loop.end_notes` of the offline schedule."""
+    :func:`~integrations.common.runtime.console.end_notes` of the offline schedule."""
     return end_notes(_fitted_on_the_dataset(agent), step, _as_online(cfg))
 
 
@@ -159,7 +158,7 @@ def run_offline(
         ``{"step", "last_eval", "out", "plots", "causal_summary", "notes"}``; ``last_eval``
         has ``return_mean``, ``return_std``, ``length_mean``, ``success_rate``,
         ``normalized_score`` and ``normalized_score_std``; ``notes``:
-        :func:`offline_end_notes` (printed by :func:`~integrations.common.loop.print_summary`).
+        :func:`offline_end_notes` (printed by :func:`~integrations.common.runtime.console.print_summary`).
     """
     if len(buffer) == 0:
         raise ValueError("the dataset buffer is empty")

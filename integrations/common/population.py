@@ -661,8 +661,8 @@ class Population:
     @torch.no_grad()
     def act_deterministic(self, observations: Sequence[np.ndarray[Any, Any]]) -> list[np.ndarray[Any, Any]]:
         """Every member's deterministic action (its evaluation policy), one batched forward
-        pass: how :func:`~integrations.common.loop.train_runs` evaluates the members together
-        (:func:`~integrations.common.loop.evaluate_together`)."""
+        pass: how :func:`~integrations.common.runtime.training.train_runs` evaluates the members together
+        (:func:`~integrations.common.runtime.evaluation.evaluate_together`)."""
         return list(self.fused.act_members(self._observations(observations), self.members, deterministic=True))
 
     def _observations(self, observations: Sequence[np.ndarray[Any, Any]]) -> torch.Tensor:
@@ -690,7 +690,7 @@ class Population:
 
 
 class MemberAgent:
-    """Member ``k`` as :func:`~integrations.common.loop.train_runs` sees an agent: its own
+    """Member ``k`` as :func:`~integrations.common.runtime.training.train_runs` sees an agent: its own
     ``observe`` (its causal weights), evaluation, progress and checkpoints (an ordinary
     ``P = 1`` state dict, tensors copied out of the fused storage), the updates done by the
     population. The member agent itself is :attr:`agent` (no attribute forwarding: what the
@@ -769,7 +769,9 @@ def train_population(cfg: Any, build: Callable[[Any], tuple[Any, Any, Any, Repla
     (:func:`member_configs`); ``--resume`` resumes every member. Returns member 0's summary
     with ``members``, every member's.
     """
-    from integrations.common.loop import TrainingRun, seed_everything, train_runs
+    from integrations.common.runtime.run import TrainingRun
+    from integrations.common.runtime.startup import seed_everything
+    from integrations.common.runtime.training import train_runs
 
     cfgs = member_configs(cfg)
     built = []

@@ -157,7 +157,7 @@ class DriverStop:
     SIGKILLs its agents, which lose the steps since their last periodic checkpoint. With it
     (installed by :func:`run_local` in the main thread), the first signal forwards SIGTERM to
     every running agent, which finishes its step, writes a checkpoint at that step and exits
-    (see :mod:`integrations.common.loop`); no further run starts; after ``grace_s`` seconds
+    (see :mod:`integrations.common.runtime.signals`); no further run starts; after ``grace_s`` seconds
     (or at a second signal) agents still running are SIGKILLed. :func:`run_local` then exits
     with ``128 + signum`` (143 for SIGTERM, 130 for SIGINT). PDEATHSIG stays the fallback for a
     driver killed outright (SIGKILL). Rerunning the same command resumes every run.
