@@ -98,7 +98,7 @@ def profile_run(population: int, hidden: int, batch: int, steps: int, warmup: in
     patch(run_mod.TrainingRun, "after_updates", timed("bookkeeping", run_mod.TrainingRun.after_updates))
     patch(run_mod.TrainingRun, "open", open_)
     patch(train_mod, "evaluate_due", lambda *a, **k: None)
-    patch(run_mod, "_final_plots", lambda *a, **k: {})
+    patch(run_mod, "final_figures", lambda *a, **k: {})
     try:
         with tempfile.TemporaryDirectory() as tmp:
             cfg = SACConfig(env="HalfCheetah-v5", algo="ace", hidden=hidden, batch_size=batch, total_steps=steps,

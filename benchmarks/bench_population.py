@@ -82,7 +82,8 @@ if kind == "ours":
     train_mod.evaluate_due = lambda *a, **k: None  # no evaluations (a baseline tree without it: the next line)
     run_mod.evaluate = lambda *a, **k: {{"return_mean": 0.0, "return_std": 0.0, "length_mean": 0.0,
                                          "success_rate": float("nan")}}
-    run_mod._final_plots = lambda *a, **k: {{}}
+    run_mod.final_figures = lambda *a, **k: {{}}
+    loop._final_plots = lambda *a, **k: {{}}  # a baseline tree from before the figures hook
     marks = {{}}
     inner = train_mod.train_runs
     def train_runs(runs, cfg, act, update, *a, **k):
@@ -155,7 +156,7 @@ from integrations.common.runtime import run as run_mod, training as train_mod
 from integrations.sac_ace import SACConfig, train
 hidden, batch, population, warmup, skip, updates = {args!r}
 train_mod.evaluate_due = lambda *a, **k: None
-run_mod._final_plots = lambda *a, **k: {{}}
+run_mod.final_figures = lambda *a, **k: {{}}
 prof = profile(activities=[ProfilerActivity.CPU])
 count = [0]
 inner = popmod.Population.update

@@ -62,6 +62,7 @@ from torch import nn
 if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from integrations.analysis.plots import plot_run
 from integrations.common import networks
 from integrations.common.agent import Variant, reset_metrics, variants_help
 from integrations.common.buffer import Batch, ReplayBuffer
@@ -513,7 +514,7 @@ def train(cfg: CQLConfig, dataset: OfflineDataset | None = None, quickstart: Map
             if quickstart:
                 extra["quickstart"] = dict(quickstart)
             summary = run_offline(agent, buffer, eval_env, cfg, normalized_score=lambda r: float(dataset.normalized_score(r)),
-                                  dataset_fingerprint=fingerprint, record=extra)
+                                  dataset_fingerprint=fingerprint, record=extra, figures=plot_run)
             return summary | {"agent": agent, "dataset": dataset}
 
 

@@ -51,6 +51,7 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
 from ace_plug import soft_reset
 from ace_plug.dormancy import activation_dormant_ratio
 from ace_plug.noise import AwakenSchedule, exploitation_lambda, perturb_factor
+from integrations.analysis.plots import plot_run
 from integrations.common.agent import CausalFlags, DeclaredState, RefitFlags
 from integrations.common.config import flag, parse_config
 from integrations.common.envs import env_suite, make_env
@@ -527,7 +528,7 @@ def train(cfg: DrMConfig) -> dict[str, Any]:
         else:
             buffer = NStepReplayBuffer(int(np.prod(obs_shape)), agent.action_dim, cfg.buffer_size, seed=cfg.seed)
         with closing(agent), closing(env), closing(eval_env):
-            return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent}
+            return run_off_policy(agent, env, eval_env, buffer, cfg, figures=plot_run) | {"agent": agent}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

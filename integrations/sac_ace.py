@@ -54,6 +54,7 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ace_plug.dormancy import GroupLike, ResetGroup
+from integrations.analysis.plots import plot_run
 from integrations.common import analytic
 from integrations.common.agent import (
     DeclaredState,
@@ -617,10 +618,10 @@ def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str,
         if cfg.population > 1:
             from integrations.common.population import train_population_of
 
-            return train_population_of(agent_cls, cfg, lambda mc: build_run(agent_cls, mc))
+            return train_population_of(agent_cls, cfg, lambda mc: build_run(agent_cls, mc), figures=plot_run)
         agent, env, eval_env, buffer = build_run(agent_cls, cfg)
         with closing(agent), closing(env), closing(eval_env):
-            return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent, "buffer": buffer}
+            return run_off_policy(agent, env, eval_env, buffer, cfg, figures=plot_run) | {"agent": agent, "buffer": buffer}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

@@ -73,6 +73,7 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ace_plug.dormancy import ResetGroup
+from integrations.analysis.plots import plot_run
 from integrations.common import analytic
 from integrations.common.agent import (
     DeclaredState,
@@ -484,10 +485,10 @@ def train(cfg: TD3Config) -> dict[str, Any]:
         if cfg.population > 1:  # P runs of seeds seed .. seed + P - 1, networks batched; member 0's summary
             from integrations.common.population import train_population_of
 
-            return train_population_of(TD3Agent, cfg, lambda mc: build_online_run(TD3Agent, mc))
+            return train_population_of(TD3Agent, cfg, lambda mc: build_online_run(TD3Agent, mc), figures=plot_run)
         agent, env, eval_env, buffer = build_online_run(TD3Agent, cfg)
         with closing(agent), closing(env), closing(eval_env):
-            return run_off_policy(agent, env, eval_env, buffer, cfg) | {"agent": agent, "buffer": buffer}
+            return run_off_policy(agent, env, eval_env, buffer, cfg, figures=plot_run) | {"agent": agent, "buffer": buffer}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

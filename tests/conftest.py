@@ -32,7 +32,7 @@ def _no_final_plots(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPa
         return
     from integrations.common.runtime import run
 
-    monkeypatch.setattr(run, "_final_plots", lambda agent, out, env_name: {})
+    monkeypatch.setattr(run, "final_figures", lambda *args, **kwargs: {})
 
 
 @pytest.fixture(scope="module")

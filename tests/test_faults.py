@@ -307,7 +307,7 @@ class TestSignalsOnARealRun:
     def no_final_plots(self, monkeypatch):
         """The in-process runs skip the loop's closing PNG plots (about 1-2 s of matplotlib
         each, three runs a test): nothing here reads them, and tests/test_sac_ace.py checks them."""
-        monkeypatch.setattr(run_module, "_final_plots", lambda agent, out, env_name: {})
+        monkeypatch.setattr(run_module, "final_figures", lambda *args, **kwargs: {})
 
     @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT, signal.SIGKILL],
                              ids=lambda s: signal.Signals(s).name)

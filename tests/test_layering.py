@@ -28,13 +28,10 @@ PACKAGES = ("ace_plug", "integrations")
 #: (a package counts with its submodules). ``integrations.sb3_ace`` re-exports ``ace_plug.sb3``.
 ADAPTERS = ("ace_plug.sb3", "integrations.sb3_ace", "integrations.torchrl_ace")
 
-#: Upward imports of the training runtime into the analysis that are known and not yet gone
-#: (the end-of-run plots; to be passed in through a hook). The test fails on any other one,
-#: and when one of these disappears (then delete it here).
-KNOWN_RUNTIME_TO_ANALYSIS = frozenset({
-    ("integrations.common.runtime.run", "integrations.analysis.plots"),
-    ("integrations.common.offline_loop", "integrations.analysis.plots"),
-})
+#: Upward imports of the training runtime into the analysis that are known and not yet gone.
+#: The test fails on any other one, and when one of these disappears (then delete it here).
+#: None is left: the end-of-run figures come through a hook (integrations.common.runtime.console.Figures).
+KNOWN_RUNTIME_TO_ANALYSIS: frozenset[tuple[str, str]] = frozenset()
 
 
 def _module_name(root: Path, path: Path) -> str:

@@ -169,6 +169,36 @@ def test_plot_run_regenerates_every_figure(tmp_path: Path) -> None:
         P.plot_run(tmp_path / "nope")
 
 
+def test_plot_run_draws_the_weights_at_each_fit_from_fits_csv_or_from_the_history_it_is_given(tmp_path, monkeypatch):
+    """What the loops' figures hook draws: the agent's causal history when the loop passes it;
+    redrawn from a run directory, fits.csv's weights at each fit's data step (the same points),
+    else train.csv's logged weights."""
+    run = _run_dir(tmp_path)
+    seen: list[tuple[list[float], list[list[float]]]] = []
+    labels: list[tuple[str, str]] = []
+    monkeypatch.setattr(P, "plot_causal_weights",
+                        lambda steps, weights, *a, **k: seen.append((list(steps), [list(w) for w in weights])))
+    monkeypatch.setattr(P, "plot_learning_curve", lambda *a, xlabel, ylabel, **k: labels.append((xlabel, ylabel)))
+    P.plot_run(run)  # no fits.csv: the weights in use at each train.csv row
+    _write(run / "fits.csv", [{"step": 210.0, "data_step": 200.0, "uniform": 1.0, "w_0": 1.0, "w_1": 1.0},
+                              {"step": 610.0, "data_step": 600.0, "uniform": 0.0, "w_0": 1.4, "w_1": 0.6}])
+    P.plot_run(run)
+    P.plot_run(run, causal_history=([200], [[1.2, 0.8]]))
+    P.plot_run(run, causal_history=([], []))  # an agent without fits: no figure, whatever the logs hold
+    assert seen == [([200.0, 400.0, 600.0, 800.0, 1000.0], [[1.0, 1.0 + 0.1 * j] for j in range(5)]),
+                    ([200.0, 600.0], [[1.0, 1.0], [1.4, 0.6]]), ([200], [[1.2, 0.8]]), ([], [])]
+    # an online run that finished no episode is still drawn against environment steps (train.csv's steps/s)
+    (run / "episodes.csv").unlink()
+    P.plot_run(run)
+    _write(run / "train.csv", [{"step": 10.0, "critic_loss": 1.0, "steps_per_second": 50.0}])
+    P.plot_run(run)
+    _write(run / "train.csv", [{"step": 10.0, "critic_loss": 1.0, "updates_per_second": 50.0}])
+    P.plot_run(run)
+    assert labels[-3:] == [("gradient steps", "evaluation return"), ("environment steps", "return"),
+                           ("gradient steps", "evaluation return")]
+    assert labels[0] == ("environment steps", "return")
+
+
 def test_resets_and_uniform_fits_are_marked_at_their_logged_steps(tmp_path: Path) -> None:
     # train.csv, every 1,000 steps, saw one reset between its rows; resets.csv has all three
     run = _run_dir(tmp_path)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from integrations.analysis.plots import run_causal_weights
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint
 from integrations.common.runlog import read_csv
@@ -140,6 +141,8 @@ def test_every_variant_trains_with_finite_losses(tmp_path, algo):
     ev = read_csv(Path(summary["out"]) / "eval.csv")
     assert [r["step"] for r in ev] == [300, 600]
     assert (Path(summary["out"]) / "learning_curve.png").is_file()
+    # the logs hold the fits the end-of-run figure drew (python -m integrations.analysis.plot_run redraws it)
+    assert run_causal_weights(Path(summary["out"]) / "fits.csv", Path(summary["out"]) / "train.csv") == agent.causal_history()
     assert agent.updates == 400
     if algo in ("ace", "causal-sac"):
         # the weights used in the loss are the tracker's, refitted every 200 steps

@@ -38,7 +38,8 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 __all__ = [
-    "HEATMAP_ABOVE", "smooth", "reset_points", "count_increases", "train_causal_weights",
+    "HEATMAP_ABOVE", "smooth", "reset_points", "count_increases", "train_causal_weights", "fit_causal_weights",
+    "run_causal_weights",
     "learning_curve_figure", "causal_weights_figure", "dormancy_figure",
     "plot_learning_curve", "plot_causal_weights", "plot_dormancy", "plot_run", "run_title", "main",
 ]
@@ -65,7 +66,7 @@ def _rows(source: PathLike | Rows | None) -> list[Mapping[str, float]]:
     if source is None:
         return []
     if isinstance(source, (str, os.PathLike)):
-        # imported here, not at the top: integrations.common (its loop's closing plots) imports this module
+        # imported here, not at the top: importing integrations.common loads torch and gymnasium
         from integrations.common.runlog import read_csv
 
         return list(read_csv(source))
@@ -171,6 +172,43 @@ def train_causal_weights(rows: Rows) -> tuple[list[float], list[list[float]]]:
             steps.append(float(r["step"]))
             weights.append(w)
     return steps, weights
+
+
+def fit_causal_weights(rows: Rows) -> tuple[list[float], list[list[float]]]:
+    """``(steps, weights)`` of a run's ``fits.csv`` (one row per causal fit, at the step it
+    landed: :meth:`~integrations.common.runtime.run.TrainingRun.log_events`): each fit's
+    ``data_step`` (the transitions observed at its data snapshot: what the agent's
+    ``causal_history()`` gives) and its weights ``w_0, w_1, ...``; empty without rows.
+
+    Example:
+        >>> fit_causal_weights([{"step": 210.0, "data_step": 200.0, "uniform": 0.0, "w_0": 1.5, "w_1": 0.5}])
+        ([200.0], [[1.5, 0.5]])
+    """
+    keys = sorted((k for r in rows[:1] for k in r if k.startswith("w_") and k[2:].isdigit()), key=lambda k: int(k[2:]))
+    return [float(r["data_step"]) for r in rows], [[float(r[k]) for k in keys] for r in rows]
+
+
+def run_causal_weights(fits_csv: PathLike | Rows | None, train_csv: PathLike | Rows | None
+                       ) -> tuple[list[float], list[list[float]]]:
+    """``(steps, weights)`` of the causal weights a run's logs hold: the weights at each fit
+    from ``fits_csv`` when it has rows (:func:`fit_causal_weights`, what an online run logs);
+    else the weights in use at each logged step of ``train_csv`` (:func:`train_causal_weights`),
+    from the first fit on where the log counts the fits (``causal/fits``; an offline run's
+    log, which does not, every row). Empty when the logs hold no weights.
+
+    Example:
+        >>> rows = [{"step": 100.0, "causal/fits": 0.0, "causal_weight_0": 1.0},
+        ...         {"step": 200.0, "causal/fits": 1.0, "causal_weight_0": 1.2}]
+        >>> run_causal_weights(None, rows), run_causal_weights([], [{"step": 5.0, "causal_weight_0": 1.0}])
+        (([200.0], [[1.2]]), ([5.0], [[1.0]]))
+    """
+    fits = _rows(fits_csv)
+    if fits:
+        return fit_causal_weights(fits)
+    train = _rows(train_csv)
+    if _has(train, "causal/fits"):
+        train = [r for r in train if float(r.get("causal/fits", math.nan)) >= 1.0]
+    return train_causal_weights(train)
 
 
 def _mark_resets(ax: Axes, resets: Sequence[tuple[float, float]], *, annotate: bool = False) -> None:
@@ -378,12 +416,19 @@ def run_title(run_dir: PathLike) -> str:
     return title + (f", seed {cfg['seed']}" if "seed" in cfg else "")
 
 
-def plot_run(run_dir: PathLike, out_dir: PathLike | None = None, title: str | None = None) -> dict[str, Path]:
-    """Redraw a run directory's figures from its CSVs: ``learning_curve.png``,
-    ``causal_weights.png`` (the weights as train.csv logged them) and ``dormancy.png``,
-    written to ``out_dir`` (default: the run directory). An offline run (no episodes.csv)
-    is drawn against gradient steps, with the normalised score when eval.csv has one.
-    Returns name -> path of the figures drawn."""
+def plot_run(run_dir: PathLike, out_dir: PathLike | None = None, title: str | None = None, *,
+             causal_history: tuple[Sequence[float], Sequence[Sequence[float]]] | None = None) -> dict[str, Path]:
+    """Draw a run directory's figures from its CSVs: ``learning_curve.png``,
+    ``causal_weights.png`` and ``dormancy.png``, written to ``out_dir`` (default: the run
+    directory). An offline run (neither episodes.csv nor train.csv's ``steps_per_second``) is
+    drawn against gradient steps, with the normalised score when eval.csv has one. Returns
+    name -> path of the figures drawn.
+
+    The causal weights are drawn at each fit: ``causal_history``'s ``(steps, weights)`` when
+    given (an agent's ``causal_history()``; empty: no figure), else the logs' (fits.csv,
+    else train.csv: :func:`run_causal_weights`). The loops draw a finished run's figures with
+    it, passing their agent's history: the agents' entry points give it as their run's
+    ``figures`` hook (:class:`~integrations.common.runtime.console.Figures`)."""
     run = Path(run_dir)
     if not run.is_dir():
         raise FileNotFoundError(f"plot_run: run directory {str(run)!r} does not exist")
@@ -392,17 +437,18 @@ def plot_run(run_dir: PathLike, out_dir: PathLike | None = None, title: str | No
     out = Path(out_dir) if out_dir is not None else run
     out.mkdir(parents=True, exist_ok=True)
     title = run_title(run) if title is None else title
-    online = (run / "episodes.csv").is_file()
-    xlabel = "environment steps" if online else "gradient steps"
     evals, train = _rows(run / "eval.csv"), _rows(run / "train.csv")
+    online = (run / "episodes.csv").is_file() or _has(train, "steps_per_second")
+    xlabel = "environment steps" if online else "gradient steps"
     scored = _has(evals, "normalized_score")
     plots: dict[str, Path | None] = {
         "learning_curve": plot_learning_curve(
             run / "eval.csv", out / "learning_curve.png", title=title, xlabel=xlabel,
-            metric="normalized_score" if scored else "return_mean", ylabel="normalised score" if scored else "return",
+            metric="normalized_score" if scored else "return_mean",
+            ylabel="normalised score" if scored else "return" if online else "evaluation return",
             episodes_csv=run / "episodes.csv", train_csv=run / "train.csv", resets_csv=run / "resets.csv"),
     }
-    steps, weights = train_causal_weights(train)
+    steps, weights = causal_history if causal_history is not None else run_causal_weights(run / "fits.csv", train)
     plots["causal_weights"] = plot_causal_weights(steps, weights, out / "causal_weights.png",
                                                   title=f"causal weights, {title}", xlabel=xlabel,
                                                   train_csv=run / "train.csv", fits_csv=run / "fits.csv")

@@ -4,7 +4,7 @@
 * :mod:`~integrations.common.buffer`: :class:`ReplayBuffer`.
 * :mod:`~integrations.common.networks`: actor, batched critic ensemble, Polyak update.
 * :mod:`~integrations.common.runtime`: the off-policy training loop (eval, logs, checkpoints,
-  resume, signals, plots) and the shared command-line flags (:class:`RunConfig` for
+  resume, signals, the figures hook) and the shared command-line flags (:class:`RunConfig` for
   every agent, :class:`OnlineConfig` for the online ones), one module per job;
   :mod:`~integrations.common.loop` re-exports them under their old address.
 """

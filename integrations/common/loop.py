@@ -21,11 +21,11 @@ RunConfig, run_off_policy`` keeps working:
   :func:`evaluate_due`, :class:`OffPolicyAgent`;
 * :mod:`~integrations.common.runtime.console`: :func:`progress_bar`, :func:`progress_postfix`,
   :func:`advance_progress`, :func:`schedule_notes`, :func:`end_notes`, :func:`print_summary`,
-  :func:`causal_summary`.
+  :func:`causal_summary`, :class:`Figures`, :func:`final_figures`.
 
 The names here are the same objects, so a test or a benchmark that replaces one (monkeypatch)
 must replace it in the module that reads it, not here: e.g. ``runtime.training.evaluate_due``
-(read by :func:`train_runs`), ``runtime.run._final_plots`` (read by
+(read by :func:`train_runs`), ``runtime.run.final_figures`` (read by
 :meth:`TrainingRun.summary`).
 """
 
@@ -40,9 +40,11 @@ from integrations.common.runtime.configs import (
     update_start,
 )
 from integrations.common.runtime.console import (
+    Figures,
     advance_progress,
     causal_summary,
     end_notes,
+    final_figures,
     first_reset_update,
     print_summary,
     progress_bar,
@@ -90,4 +92,6 @@ __all__ = [
     "PRESET_NAMES", "EPISODE_SEEDINGS", "EVAL_ENVS", "episode_seed", "update_start", "TrainingRun", "train_runs", "recover_checkpoints", "NEXT_CHECKPOINT",
     # public before, outside __all__
     "online_envs", "evaluate_due", "first_reset_update", "schedule_notes", "end_notes", "causal_summary",
+    # the end-of-run figures hook
+    "Figures", "final_figures",
 ]

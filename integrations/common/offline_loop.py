@@ -5,7 +5,7 @@ offline RL has no environment steps, so this loop counts **gradient steps** inst
 shares everything else with the online loop: :func:`~integrations.common.runtime.evaluation.evaluate`
 (deterministic episodes), :class:`~integrations.common.runlog.RunLogger` (CSV +
 TensorBoard), atomic :func:`~integrations.common.checkpoint.save_checkpoint` and
-``--resume``, and the final plots.
+``--resume``, and the final figures (drawn by the ``figures`` hook its entry point passes).
 
 Every ``eval_every`` gradient steps the policy is evaluated in the dataset's environment
 and the mean return is turned into the dataset's normalised score (D4RL convention,
@@ -42,15 +42,16 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
-from integrations.analysis.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.runlog import RunLogger, wandb_options
 from integrations.common.runtime.configs import RunConfig
 from integrations.common.runtime.console import (
+    Figures,
     advance_progress,
     causal_summary,
     end_notes,
+    final_figures,
     progress_bar,
     schedule_notes,
 )
@@ -135,6 +136,7 @@ def run_offline(
     normalized_score: Callable[[float], float] = lambda r: math.nan,
     dataset_fingerprint: str | None = None,
     record: Mapping[str, Any] | None = None,
+    figures: Figures | None = None,
 ) -> dict[str, Any]:
     """Train ``agent`` for ``cfg.total_steps`` gradient steps on ``buffer``; returns a summary.
 
@@ -150,6 +152,9 @@ def run_offline(
         record: more entries of ``config.json`` beside the config's fields (what the script
             chose for the run: the dataset's provenance, defaults it filled in); a key may
             not be a field name.
+        figures: draws the run's figures at the end from its logs and the agent's causal fits
+            (``"plots"`` of the summary; none without it):
+            :func:`integrations.analysis.plots.plot_run`, which :mod:`integrations.cql_ace` passes.
 
     Before the first step, :func:`offline_schedule_notes` are printed to stderr as
     ``note: ...`` lines (as the online loop does).
@@ -231,26 +236,7 @@ def run_offline(
                 stop.save()
             advance_progress(bar, step, cfg.total_steps, agent, last_eval)
             stop.at_step_boundary(step)
-    return {"step": step, "last_eval": last_eval, "out": str(out), "plots": _final_plots(agent, out, f"{cfg.algo} on {Path(cfg.env).name}, seed {cfg.seed}", last_eval),
+    plots = final_figures(figures, out, f"{cfg.algo} on {Path(cfg.env).name}, seed {cfg.seed}", agent)
+    return {"step": step, "last_eval": last_eval, "out": str(out), "plots": plots,
             "causal_summary": causal_summary(agent), "notes": offline_end_notes(agent, step, cfg)}
 
-
-def _final_plots(agent: OfflineAgent, out: Path, title: str, last_eval: dict[str, float]) -> dict[str, str]:
-    plots: dict[str, str] = {}
-    scored = math.isfinite(last_eval.get("normalized_score", math.nan))
-    try:
-        curve = plot_learning_curve(
-            out / "eval.csv", out / "learning_curve.png", title=title, xlabel="gradient steps",
-            metric="normalized_score" if scored else "return_mean",
-            ylabel="normalised score" if scored else "evaluation return",
-        )
-        if curve is not None:
-            plots["learning_curve"] = str(curve)
-        steps, weights = agent.causal_history()
-        fig = plot_causal_weights(steps, weights, out / "causal_weights.png", title=f"causal weights, {title}",
-                                  xlabel="gradient steps")
-        if fig is not None:
-            plots["causal_weights"] = str(fig)
-    except ImportError:  # matplotlib is the optional `plots` extra
-        pass
-    return plots

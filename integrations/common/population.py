@@ -43,7 +43,7 @@ import random
 from collections.abc import Callable, Iterator, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -52,6 +52,9 @@ from torch import nn
 from integrations.common.buffer import BATCH_FIELDS, Batch, ReplayBuffer, as_batch_tensor
 from integrations.common.fast import HAS_FUSED_ADAM, fused_adam_
 from integrations.common.networks import EnsembleLinear
+
+if TYPE_CHECKING:
+    from integrations.common.runtime.console import Figures
 
 __all__ = [
     "stack_modules", "bind_members", "MemberLink", "PopulationAdam", "FusedOptimizerState", "PopulationACE",
@@ -746,8 +749,8 @@ def member_configs(cfg: Any) -> list[Any]:
             for k in range(cfg.population)]
 
 
-def train_population_of(agent_cls: Any, cfg: Any, build: Callable[[Any], tuple[Any, Any, Any, ReplayBuffer]]
-                        ) -> dict[str, Any]:
+def train_population_of(agent_cls: Any, cfg: Any, build: Callable[[Any], tuple[Any, Any, Any, ReplayBuffer]],
+                        figures: Figures | None = None) -> dict[str, Any]:
     """:func:`train_population` of ``agent_cls`` with the networks, scalars and counters its
     class declares (:class:`integrations.common.agent.DeclaredState`); a ``ValueError``
     naming the reason when the class says it cannot be batched (``POPULATION_UNSUPPORTED``)."""
@@ -755,19 +758,20 @@ def train_population_of(agent_cls: Any, cfg: Any, build: Callable[[Any], tuple[A
     if reason:
         raise ValueError(f"--population {cfg.population}: {agent_cls.__name__} cannot be batched: {reason}")
     return train_population(cfg, build, networks=agent_cls.NETWORKS, scalars=agent_cls.SCALARS,
-                            counters=agent_cls.COUNTERS)
+                            counters=agent_cls.COUNTERS, figures=figures)
 
 
 def train_population(cfg: Any, build: Callable[[Any], tuple[Any, Any, Any, ReplayBuffer]], *,
                      networks: dict[str, str | None], scalars: dict[str, str | None],
-                     counters: Sequence[str]) -> dict[str, Any]:
+                     counters: Sequence[str], figures: Figures | None = None) -> dict[str, Any]:
     """Train ``cfg.population`` members of seeds ``cfg.seed, cfg.seed + 1, ...`` together.
 
     ``build(member_cfg)`` returns ``(agent, env, eval_env, buffer)`` of one member, built as
     a ``P = 1`` run builds them (it is called right after seeding the global generators
     with the member's seed). Each member writes a ``P = 1`` run's files to its directory
-    (:func:`member_configs`); ``--resume`` resumes every member. Returns member 0's summary
-    with ``members``, every member's.
+    (:func:`member_configs`); ``--resume`` resumes every member. ``figures`` draws each
+    member's figures at the end (none without it). Returns member 0's summary with
+    ``members``, every member's.
     """
     from integrations.common.runtime.run import TrainingRun
     from integrations.common.runtime.startup import seed_everything
@@ -795,7 +799,7 @@ def train_population(cfg: Any, build: Callable[[Any], tuple[Any, Any, Any, Repla
             gen.manual_seed(s)
 
         runs.append(TrainingRun(pop.member_agent(k), env, eval_env, buffer, mc,
-                                seed_streams=seed_streams, rng_get=rng_get, rng_set=rng_set))
+                                seed_streams=seed_streams, rng_get=rng_get, rng_set=rng_set, figures=figures))
     seed_everything(cfg.seed)
     try:
         summaries = train_runs(runs, cfg, act=pop.act, update=pop.update, act_eval=pop.act_deterministic)

@@ -17,10 +17,12 @@
 * :mod:`~integrations.common.runtime.training`: the online loop itself
   (:func:`~integrations.common.runtime.training.run_off_policy`,
   :func:`~integrations.common.runtime.training.train_runs`);
-* :mod:`~integrations.common.runtime.console`: the progress bar, the notes and the end-of-run
-  lines.
+* :mod:`~integrations.common.runtime.console`: the progress bar, the notes, the end-of-run
+  lines and the figures hook.
 
 The offline loop (:mod:`integrations.common.offline_loop`) is built from the same pieces.
 :mod:`integrations.common.loop` re-exports the public names of all of them under their old
-address.
+address. The runtime never imports :mod:`integrations.analysis`: the end-of-run figures come
+through a hook (:class:`~integrations.common.runtime.console.Figures`) that the agents'
+entry points fill with :func:`integrations.analysis.plots.plot_run`.
 """

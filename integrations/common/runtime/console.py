@@ -1,21 +1,63 @@
 """What a run says on the console and in its summary: the live progress bar
 (:func:`progress_bar`, :func:`progress_postfix`, :func:`advance_progress`), the notes on what
 a run cannot do or did not do (:func:`schedule_notes` before it starts, :func:`end_notes` at
-its end) and the end-of-run lines (:func:`print_summary`, :func:`causal_summary`).
+its end), the end-of-run lines (:func:`print_summary`, :func:`causal_summary`) and its
+figures (:func:`final_figures`).
+
+The figures come through a hook: the runtime does not draw (it never imports
+:mod:`integrations.analysis`); the agents' entry points pass a :class:`Figures` callable,
+:func:`integrations.analysis.plots.plot_run`, which draws a run directory's
+``learning_curve.png``, ``causal_weights.png`` and ``dormancy.png`` from its CSV logs and its
+agent's causal fits.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from integrations.common.runtime.configs import RunConfig, update_start
 
 __all__ = ["progress_bar", "progress_postfix", "advance_progress", "first_reset_update", "schedule_notes", "end_notes",
-           "print_summary", "causal_summary"]
+           "print_summary", "causal_summary", "Figures", "final_figures"]
+
+
+class Figures(Protocol):
+    """The end-of-run figures of a run: ``figures(run_dir, title=..., causal_history=...)``
+    draws them from the files the run wrote in ``run_dir`` (its CSV logs) and from the
+    agent's ``causal_history()`` (``(steps, weights)`` of its causal fits, None when the
+    agent has none to give), and returns ``{name: path}`` of the figures drawn
+    (:func:`integrations.analysis.plots.plot_run` is one)."""
+
+    def __call__(self, run_dir: Path, *, title: str,
+                 causal_history: tuple[Sequence[float], Sequence[Sequence[float]]] | None = None,
+                 ) -> Mapping[str, str | os.PathLike[str]]: ...
+
+
+def final_figures(figures: Figures | None, run_dir: Path, title: str, agent: Any = None) -> dict[str, str]:
+    """The figures ``figures`` draws of the finished run in ``run_dir`` with ``agent``'s
+    ``causal_history()`` (a summary's ``"plots"``: name -> path); none without a hook, or
+    when it needs matplotlib (the optional ``plots`` extra) and that is not installed.
+
+    Example:
+        >>> final_figures(None, Path("runs/x"), "ace on Pendulum-v1")
+        {}
+        >>> final_figures(lambda run_dir, title, causal_history: {"curve": run_dir / "curve.png"}, Path("runs/x"), "t")
+        {'curve': 'runs/x/curve.png'}
+    """
+    if figures is None:
+        return {}
+    history = agent.causal_history() if hasattr(agent, "causal_history") else None
+    try:
+        drawn = figures(run_dir, title=title, causal_history=history)
+    except ImportError:  # matplotlib is the optional `plots` extra
+        return {}
+    return {name: str(path) for name, path in drawn.items()}
 
 
 def _format_weights(weights: Any) -> str:

@@ -3,7 +3,8 @@ a :class:`TrainingRun` holds its agent, environments, replay buffer, configurati
 random streams, and does its part of each step: the environment step and the transition
 stored, the episode bookkeeping, the logs (``train.csv``, ``episodes.csv``, ``eval.csv``,
 ``fits.csv``, ``resets.csv``), its evaluations, its checkpoints and ``--resume``, and its
-summary with the plots drawn at the end.
+summary with the figures drawn at the end (by the hook its entry point passes:
+:class:`~integrations.common.runtime.console.Figures`).
 
 A resumed run restarts at the checkpoint's step with a fresh episode: the simulator's
 internal state cannot be saved for every suite, so the episode running at the crash is
@@ -24,10 +25,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from integrations.analysis.plots import plot_causal_weights, plot_learning_curve
 from integrations.common.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.runlog import RunLogger, wandb_options
-from integrations.common.runtime.console import causal_summary, end_notes
+from integrations.common.runtime.console import Figures, causal_summary, end_notes, final_figures
 from integrations.common.runtime.evaluation import _success, episode_seed, evaluate
 from integrations.common.runtime.resume import check_resume_config, load_into
 from integrations.common.runtime.startup import seed_everything
@@ -56,6 +56,8 @@ class TrainingRun:
     #: What the run chose for its user that the configuration's fields do not say (what
     #: ``--threads auto`` chose): ``config.json``'s ``"resolved"`` (absent when empty).
     resolved: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: What draws the run's figures at its end (:meth:`summary`): none when None.
+    figures: Figures | None = None
 
     def open(self, on_checkpoint: Callable[[dict[str, Any]], None] | None) -> None:
         """Seed, resume from the run's checkpoint when asked, open the logs, first reset.
@@ -229,7 +231,8 @@ class TrainingRun:
         self.logged_events = (fits, resets)
 
     def summary(self, step: int) -> dict[str, Any]:
-        plots = _final_plots(self.agent, self.out, f"{self.cfg.algo} on {self.cfg.env}, seed {self.cfg.seed}")
+        plots = final_figures(self.figures, self.out, f"{self.cfg.algo} on {self.cfg.env}, seed {self.cfg.seed}",
+                              self.agent)
         return {"step": step, "episodes": self.episode, "last_eval": self.last_eval, "out": str(self.out),
                 "plots": plots, "causal_summary": causal_summary(self.agent),
                 "notes": end_notes(self.agent, step, self.cfg)}
@@ -251,33 +254,6 @@ def _scalars(progress: dict[str, Any]) -> dict[str, float]:
         elif isinstance(value, (int, float, np.floating, torch.Tensor)):
             out[key] = float(value)
     return out
-
-
-def _final_plots(agent: Any, out: Path, title: str) -> dict[str, str]:
-    from integrations.analysis.plots import plot_dormancy
-
-    plots: dict[str, str] = {}
-    try:
-        # the learning curve with the training episodes and the resets at their steps; the
-        # weights at each fit with the uniform / skipped fits marked; the dormancy
-        # (see integrations.analysis.plots)
-        curve = plot_learning_curve(out / "eval.csv", out / "learning_curve.png", title=title, ylabel="return",
-                                    episodes_csv=out / "episodes.csv", train_csv=out / "train.csv",
-                                    resets_csv=out / "resets.csv")
-        if curve is not None:
-            plots["learning_curve"] = str(curve)
-        steps, weights = agent.causal_history()
-        fig = plot_causal_weights(steps, weights, out / "causal_weights.png", title=f"causal weights, {title}",
-                                  train_csv=out / "train.csv", fits_csv=out / "fits.csv")
-        if fig is not None:
-            plots["causal_weights"] = str(fig)
-        dorm = plot_dormancy(out / "train.csv", out / "dormancy.png", title=f"gradient dormancy, {title}",
-                             resets_csv=out / "resets.csv")
-        if dorm is not None:
-            plots["dormancy"] = str(dorm)
-    except ImportError:  # matplotlib is the optional `plots` extra
-        pass
-    return plots
 
 
 def _to_json(cfg: Any, resolved: Mapping[str, Any] | None = None) -> str:

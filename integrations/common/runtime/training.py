@@ -9,7 +9,8 @@ the random steps end; the authors' code updates during them); evaluation every
 return, success, causal weights); CSV + TensorBoard logs; atomic checkpoints every
 ``checkpoint_every`` steps and ``--resume`` (agent, optimisers, causal tracker, replay
 buffer, RNG states, counters); stop signals turned into a checkpoint and a clean stop
-(:mod:`~integrations.common.runtime.signals`); and PNG plots at the end.
+(:mod:`~integrations.common.runtime.signals`); and the run's figures at the end, drawn by
+the hook its entry point passes (``figures``: :class:`~integrations.common.runtime.console.Figures`).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import CheckpointError
 from integrations.common.runtime.configs import OnlineConfig, update_start
-from integrations.common.runtime.console import advance_progress, progress_bar, schedule_notes
+from integrations.common.runtime.console import Figures, advance_progress, progress_bar, schedule_notes
 from integrations.common.runtime.evaluation import evaluate_together
 from integrations.common.runtime.resume import NEXT_CHECKPOINT, recover_checkpoints
 from integrations.common.runtime.run import TrainingRun
@@ -66,13 +67,16 @@ def run_off_policy(
     buffer: ReplayBuffer,
     cfg: OnlineConfig,
     on_checkpoint: Callable[[dict[str, Any]], None] | None = None,
+    figures: Figures | None = None,
 ) -> dict[str, Any]:
     """Train ``agent`` on ``env`` for ``cfg.total_steps`` steps; returns a summary.
 
     The summary has the last evaluation, the step reached, the run directory and the
-    paths of the plots.
+    paths of the plots: those ``figures`` drew at the end from the run's logs and the
+    agent's causal fits (none without it; the agents' scripts pass
+    :func:`integrations.analysis.plots.plot_run`).
     """
-    run = TrainingRun(agent, env, eval_env, buffer, cfg)
+    run = TrainingRun(agent, env, eval_env, buffer, cfg, figures=figures)
     return train_runs([run], cfg, act=lambda obs: [agent.act(obs[0])], update=lambda: [agent.update(buffer)],
                       on_checkpoint=on_checkpoint)[0]
 
