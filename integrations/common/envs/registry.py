@@ -175,7 +175,7 @@ def list_suites() -> dict[str, Suite]:
     the paper's examples.
 
     >>> sorted(list_suites())
-    ['adroit', 'dmc', 'gymnasium', 'metaworld', 'mujoco', 'panda', 'shadow_hand']
+    ['adroit', 'dmc', 'gymnasium', 'metaworld', 'metaworld_varied', 'mujoco', 'panda', 'shadow_hand']
     >>> list_suites()["dmc"].examples[0]
     'dmc/cheetah-run'
     """
@@ -233,7 +233,7 @@ def suite_table_markdown(max_examples: int = 5) -> str:
     Raises:
         ValueError: ``max_examples`` < 1.
 
-    >>> print(suite_table_markdown().splitlines()[4])
+    >>> print(suite_table_markdown().splitlines()[5])
     | DeepMind Control | `dmc/<domain>-<task>`, e.g. `dmc/cheetah-run`, `dmc/walker-run`, `dmc/quadruped-walk`, `dmc/humanoid-run`, `dmc/finger-turn_hard` | 17/6, 24/6, 78/12, 67/21, 12/2 | no | `ace-plug[dmc]`: `dm_control>=1.0.20,<1.0.45`, `mujoco>=3.3,<3.12` |
     """
     if isinstance(max_examples, bool) or not isinstance(max_examples, int) or max_examples < 1:
