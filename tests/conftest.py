@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 import torch
+
+if TYPE_CHECKING:
+    from tests.user_envs import EnvPackage
 
 
 @pytest.fixture
@@ -42,3 +47,23 @@ def ray_session():
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray
     ray.shutdown()
+
+
+@pytest.fixture
+def env_package(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[EnvPackage]:
+    """A user's package registering ``<name>/Tiny-v0`` and ``<name>/NoRender-v0``, on
+    ``sys.path`` for the test (tests/user_envs.py)."""
+    from tests.user_envs import installed_env_package
+
+    yield from installed_env_package(tmp_path, monkeypatch)
+
+
+@pytest.fixture(scope="module")
+def pendulum_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small random Pendulum dataset in D4RL format, made by the project's command."""
+    from integrations.make_dataset import MakeDatasetConfig, make_dataset
+
+    path = tmp_path_factory.mktemp("data") / "data.npz"
+    make_dataset(MakeDatasetConfig(env="Pendulum-v1", kind="random", steps=400, seed=1, minari_id="none",
+                                   d4rl_path=str(path), ref_min=-1500.0, ref_max=-150.0, progress=False))
+    return path

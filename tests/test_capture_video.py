@@ -10,7 +10,6 @@ import json
 import subprocess
 import sys
 import textwrap
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -18,19 +17,13 @@ import pytest
 from integrations.common.envs.video import VideoUnavailableError, check_video, video_name
 from integrations.common.loop import RESUME_MAY_DIFFER
 from integrations.sac_ace import SACConfig, main
-from tests.user_envs import EnvPackage, installed_env_package
+from tests.user_envs import TINY_FLAGS, EnvPackage
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-@pytest.fixture
-def env_package(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[EnvPackage]:
-    """A user's package registering ``<name>/Tiny-v0`` and ``<name>/NoRender-v0`` (tests/user_envs.py)."""
-    yield from installed_env_package(tmp_path, monkeypatch)
 
-TINY = ["--hidden", "16", "--batch-size", "16", "--eval-episodes", "1", "--no-progress", "--threads", "1",
-        "--device", "cpu", "--learning-starts", "40", "--causal-sample-size", "40", "--causal-interval", "50",
-        "--log-every", "50", "--buffer-size", "1000", "--total-steps", "200", "--eval-every", "100"]
+TINY = [*TINY_FLAGS, "--total-steps", "200", "--eval-every", "100"]
 
 
 def _frames(path: Path) -> int:

@@ -43,13 +43,10 @@ def _toy_dataset(obs_dim: int = 3, action_dim: int = 2, n: int = 100, seed: int 
 TOY = _toy_dataset()
 
 
-@pytest.fixture(scope="module")
-def data_path(tmp_path_factory) -> Path:
-    """A small random Pendulum dataset in D4RL format, made by the project's command."""
-    path = tmp_path_factory.mktemp("data") / "data.npz"
-    make_dataset(MakeDatasetConfig(env="Pendulum-v1", kind="random", steps=400, seed=1, minari_id="none",
-                                   d4rl_path=str(path), ref_min=-1500.0, ref_max=-150.0, progress=False))
-    return path
+@pytest.fixture
+def data_path(pendulum_dataset: Path) -> Path:
+    """The shared small random Pendulum dataset (tests/conftest.py)."""
+    return pendulum_dataset
 
 
 class KnownCritic(nn.Module):

@@ -10,7 +10,6 @@ import io
 import json
 import os
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import gymnasium as gym
@@ -19,19 +18,13 @@ import pytest
 from integrations.common.envs import GymPackageError, UnknownEnvironmentError, import_gym_packages, make_env
 from integrations.common.runlog import read_csv
 from integrations.sac_ace import SACConfig, main
-from tests.user_envs import EnvPackage, installed_env_package
+from tests.user_envs import TINY_FLAGS, EnvPackage
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-@pytest.fixture
-def env_package(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[EnvPackage]:
-    """A user's package registering ``<name>/Tiny-v0`` and ``<name>/NoRender-v0`` (tests/user_envs.py)."""
-    yield from installed_env_package(tmp_path, monkeypatch)
 
-TINY = ["--hidden", "16", "--batch-size", "16", "--eval-episodes", "1", "--no-progress", "--threads", "1",
-        "--device", "cpu", "--learning-starts", "40", "--causal-sample-size", "40", "--causal-interval", "50",
-        "--log-every", "50", "--buffer-size", "1000"]
+TINY = TINY_FLAGS
 
 
 def _run(*argv: str) -> tuple[dict, str]:

@@ -202,12 +202,10 @@ def test_make_dataset_without_the_offline_extra_writes_npz_and_refuses_explicit_
 
 
 # ------------------------------------------------------------------------ short-run notes
-@pytest.fixture(scope="module")
-def data_path(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("data") / "data.npz"
-    make_dataset(MakeDatasetConfig(env="Pendulum-v1", kind="random", steps=400, seed=1, minari_id="none",
-                                   d4rl_path=str(path), ref_min=-1500.0, ref_max=-150.0, progress=False))
-    return path
+@pytest.fixture
+def data_path(pendulum_dataset: Path) -> Path:
+    """The shared small random Pendulum dataset (tests/conftest.py)."""
+    return pendulum_dataset
 
 
 def _tiny(tmp_path: Path, data: Path, **kw) -> CQLConfig:

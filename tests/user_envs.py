@@ -96,3 +96,10 @@ def installed_env_package(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> It
         del sys.modules[module]
     for env_id in (package.tiny, package.no_render):
         gym.registry.pop(env_id, None)
+
+
+
+#: Agent flags of a tiny SAC run on ``<name>/Tiny-v0`` (the tests add the steps they need).
+TINY_FLAGS = ["--hidden", "16", "--batch-size", "16", "--eval-episodes", "1", "--no-progress", "--threads", "1",
+              "--device", "cpu", "--learning-starts", "40", "--causal-sample-size", "40", "--causal-interval", "50",
+              "--log-every", "50", "--buffer-size", "1000"]

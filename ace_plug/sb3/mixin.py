@@ -76,13 +76,7 @@ class ACEOffPolicyMixin(_AlgorithmBase):
             ``reset=False``).
         last_dormancy: the last measured gradient dormancy degree of the actor (nan before).
 
-    Example (a second on 2 CPU cores):
-        >>> from ace_plug.sb3 import ACESAC
-        >>> model = ACESAC("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=16,
-        ...                policy_kwargs={"net_arch": [16]}, causal_sample_size=64, causal_interval=64, seed=0)
-        >>> model = model.learn(100)
-        >>> model.ace.causal_tracker.steps, model.actor.causal_weights.tolist()  # 1 action dim: w = 1
-        (100, [1.0])
+    Example: :class:`~ace_plug.sb3.ACESAC`'s (the mixin on SAC).
     """
 
     #: True: the actor is an :class:`ACEActorMixin` (Eq. 2); False: ACE reaches the actor

@@ -232,14 +232,7 @@ def mean_difference_interval(x: Any, y: Any, reps: int = 2000, seed: int = 0, si
         raise ValueError(f"x and y must be the runs of one task (1-D), got shapes {a.shape} and {b.shape}")
     xm = stratified_bootstrap(a, reps, seed).mean(axis=(1, 2))
     ym = stratified_bootstrap(b, reps, seed + 1).mean(axis=(1, 2))
-    point_x, point_y = float(a.mean()), float(b.mean())
-    if not relative:
-        low, high = _percentile_ci(xm - ym, size)
-        return Interval(point_x - point_y, float(low), float(high))
-    if point_y == 0.0 or not np.all(np.sign(ym) == np.sign(point_y)):
-        return NAN_INTERVAL
-    low, high = _percentile_ci(xm / ym - 1.0, size)
-    return Interval(point_x / point_y - 1.0, float(low), float(high))
+    return _difference(float(a.mean()), float(b.mean()), xm, ym, size, relative)
 
 
 def paired_difference_interval(x: Any, y: Any, reps: int = 2000, seed: int = 0, size: float = 0.95, *,
@@ -264,14 +257,7 @@ def paired_difference_interval(x: Any, y: Any, reps: int = 2000, seed: int = 0, 
         raise ValueError(f"reps must be >= 1, got {reps}")
     idx = np.random.default_rng(seed).integers(0, a.size, size=(reps, a.size))
     xm, ym = a[idx].mean(axis=1), b[idx].mean(axis=1)
-    point_x, point_y = float(a.mean()), float(b.mean())
-    if not relative:
-        low, high = _percentile_ci(xm - ym, size)
-        return Interval(point_x - point_y, float(low), float(high))
-    if point_y == 0.0 or not np.all(np.sign(ym) == np.sign(point_y)):
-        return NAN_INTERVAL
-    low, high = _percentile_ci(xm / ym - 1.0, size)
-    return Interval(point_x / point_y - 1.0, float(low), float(high))
+    return _difference(float(a.mean()), float(b.mean()), xm, ym, size, relative)
 
 
 def probability_of_improvement_tasks(xs: Sequence[Any], ys: Sequence[Any], reps: int = 2000, seed: int = 0,
@@ -336,3 +322,17 @@ def performance_profile(scores: Any, taus: Any, reps: int = 2000, seed: int = 0,
     samples = (boot[:, None, :] > t[None, :, None]).mean(axis=2)
     low, high = _percentile_ci(samples, size)
     return score_distribution(a, t), low, high
+
+
+def _difference(point_x: float, point_y: float, xm: np.ndarray[Any, Any], ym: np.ndarray[Any, Any], size: float,
+                relative: bool) -> Interval:
+    """``point_x - point_y`` (or ``point_x / point_y - 1`` with ``relative``) with the
+    percentile interval of the bootstrap means ``xm``, ``ym``; a relative difference whose
+    ``ym`` change sign is :data:`NAN_INTERVAL`."""
+    if not relative:
+        low, high = _percentile_ci(xm - ym, size)
+        return Interval(point_x - point_y, float(low), float(high))
+    if point_y == 0.0 or not np.all(np.sign(ym) == np.sign(point_y)):
+        return NAN_INTERVAL
+    low, high = _percentile_ci(xm / ym - 1.0, size)
+    return Interval(point_x / point_y - 1.0, float(low), float(high))
