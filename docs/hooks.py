@@ -116,40 +116,31 @@ def _cpu(name: str) -> str:
 #: (None: not measured), the results file, how many decimals the file shows.
 Row = tuple[str, str, Callable[[], float] | None, Callable[[], float] | None, str, int]
 SMALL, LARGE = "64x2/128", "256x2/256"
+
+def _updates(what: str, file: str, variant: str) -> Row:
+    """A row of one update's rate in ``file``'s ``variant`` at both sizes."""
+    return (what, "updates/s", lambda: _update(file, variant, SMALL), lambda: _update(file, variant, LARGE), file, 1)
+
+
+def _training(what: str, unit: str, members: int) -> Row:
+    """A row of a training run's rate with ``members`` seeds in one process at both sizes."""
+    return (what, unit, lambda: _population("population", SMALL, members),
+            lambda: _population("population", LARGE, members), "population", 0)
+
+
 SPEED_ROWS: dict[str, Row] = {
-    "sac": ("one SAC update, ace-plug (closed-form gradients, the default)", "updates/s",
-            lambda: _update("update_speed", "today", SMALL), lambda: _update("update_speed", "today", LARGE),
-            "update_speed", 1),
-    "sac-sb3": ("one SAC update, stable-baselines3 2.9.2, in the same run", "updates/s",
-                lambda: _update("update_speed", "sb3", SMALL), lambda: _update("update_speed", "sb3", LARGE),
-                "update_speed", 1),
-    "sac-compiled": ("one SAC update, ace-plug with `--compile on`", "updates/s",
-                     lambda: _update("update_speed_compile", "today-compiled", SMALL),
-                     lambda: _update("update_speed_compile", "today-compiled", LARGE), "update_speed_compile", 1),
-    "sac-eager": ("the same run without `--compile`", "updates/s",
-                  lambda: _update("update_speed_compile", "today", SMALL),
-                  lambda: _update("update_speed_compile", "today", LARGE), "update_speed_compile", 1),
-    "td3": ("one TD3 update, ace-plug", "updates/s",
-            lambda: _update("update_speed_td3", "today", SMALL), lambda: _update("update_speed_td3", "today", LARGE),
-            "update_speed_td3", 1),
-    "td3-sb3": ("one TD3 update, stable-baselines3, in the same run", "updates/s",
-                lambda: _update("update_speed_td3", "sb3", SMALL), lambda: _update("update_speed_td3", "sb3", LARGE),
-                "update_speed_td3", 1),
-    "bac": ("one BAC update, ace-plug", "updates/s",
-            lambda: _update("update_speed_bac", "today", SMALL), lambda: _update("update_speed_bac", "today", LARGE),
-            "update_speed_bac", 1),
-    "redq": ("one REDQ update (20 critic steps of 10 critics, one actor step), ace-plug", "updates/s",
-             lambda: _update("update_speed_redq", "today", SMALL), lambda: _update("update_speed_redq", "today", LARGE),
-             "update_speed_redq", 1),
-    "run-1": ("ACE training on HalfCheetah-v5, one seed (after the first update)", "env steps/s",
-              lambda: _population("population", SMALL, 1), lambda: _population("population", LARGE, 1),
-              "population", 0),
-    "run-8": ("the same, 8 seeds in one process (`--population 8`)", "seed-steps/s",
-              lambda: _population("population", SMALL, 8), lambda: _population("population", LARGE, 8),
-              "population", 0),
-    "run-16": ("the same, 16 seeds in one process (`--population 16`)", "seed-steps/s",
-               lambda: _population("population", SMALL, 16), lambda: _population("population", LARGE, 16),
-               "population", 0),
+    "sac": _updates("one SAC update, ace-plug (closed-form gradients, the default)", "update_speed", "today"),
+    "sac-sb3": _updates("one SAC update, stable-baselines3 2.9.2, in the same run", "update_speed", "sb3"),
+    "sac-compiled": _updates("one SAC update, ace-plug with `--compile on`", "update_speed_compile", "today-compiled"),
+    "sac-eager": _updates("the same run without `--compile`", "update_speed_compile", "today"),
+    "td3": _updates("one TD3 update, ace-plug", "update_speed_td3", "today"),
+    "td3-sb3": _updates("one TD3 update, stable-baselines3, in the same run", "update_speed_td3", "sb3"),
+    "bac": _updates("one BAC update, ace-plug", "update_speed_bac", "today"),
+    "redq": _updates("one REDQ update (20 critic steps of 10 critics, one actor step), ace-plug", "update_speed_redq",
+                     "today"),
+    "run-1": _training("ACE training on HalfCheetah-v5, one seed (after the first update)", "env steps/s", 1),
+    "run-8": _training("the same, 8 seeds in one process (`--population 8`)", "seed-steps/s", 8),
+    "run-16": _training("the same, 16 seeds in one process (`--population 16`)", "seed-steps/s", 16),
     "eval-8": ("evaluation episodes of 8 seeds, played together", "seed-steps/s",
                lambda: _together(8), None, "evaluation", 0),
     "sb3-sac": ("training with stable-baselines3's `SAC` (HalfCheetah-v5)", "env steps/s",
