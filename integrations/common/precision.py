@@ -24,10 +24,13 @@ the same differences stay near 1e-12 (``tests/test_numbers_unchanged.py`` relies
 About 2x slower than fp32 on a CPU; MPS has no float64.
 
 Hardware. bfloat16 matmuls are fast on CPUs with AMX (Intel Sapphire Rapids and later:
-``amx_bf16``) and on current GPUs. On a CPU with AVX512-BF16 but no AMX they are about as
-fast as float32; on a CPU with neither, oneDNN emulates them (converting to float32 for
-each product) and an update is *slower* than in float32, with the same rounding as on a
-fast machine. :func:`check_precision` warns once per process and device in those cases
+``amx_bf16``), on CPUs with AVX512-BF16 (measured on an AMD EPYC without AMX, one thread,
+``benchmarks/results/gemm.md``: 3.1-4.9x the float32 rate on a P = 16 population's 64-wide
+layer, a 256-wide layer at batch 256 and the paper's 512-wide layer at batch 512, but 0.71x on
+one 64-wide layer at batch 128) and on current GPUs. Today's ``--precision bf16`` runs
+on autocast and autograd, whose overhead eats that gain at small widths. On a CPU with
+neither AMX nor AVX512-BF16, oneDNN emulates them (converting to float32 for each product)
+and an update is *slower* than in float32, with the same rounding as on a fast machine. :func:`check_precision` warns once per process and device in those cases
 and on a CUDA device without bfloat16 support; it never refuses (the numbers are the same
 kind, only the speed differs).
 """
