@@ -75,7 +75,7 @@ from integrations.common.datasets import (
     load_dataset,
 )
 from integrations.common.fast import adam_step, clear_grads
-from integrations.common.loop import print_summary, resolve_device, seed_everything
+from integrations.common.loop import prepare_envs, print_summary, resolve_device, seed_everything
 from integrations.common.networks import adam, soft_update
 from integrations.common.offline_loop import run_offline
 from integrations.common.precision import default_dtype
@@ -496,6 +496,7 @@ def train(cfg: CQLConfig, dataset: OfflineDataset | None = None, quickstart: Map
                         eval_every=250, hidden=64, batch_size=64, out="runs/cql_demo"))
     """
     with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
+        prepare_envs(cfg)  # --gym-packages imported (checked against config.json on --resume)
         seed_everything(cfg.seed)
         device = resolve_device(cfg.device)
         if dataset is None:
@@ -532,6 +533,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     cfg, filled = cli_config(argv)
     if filled:
         _say(_quickstart_line(cfg, filled))
+    prepare_envs(cfg)  # --gym-packages before the dataset's env is made (train() repeats it idempotently)
     try:
         dataset = load_dataset(cfg.env, say=_say)
     except (ImportError, FileNotFoundError, DatasetError) as exc:

@@ -145,3 +145,26 @@ def test_a_local_study_on_a_package_env(tmp_path: Path, env_package: EnvPackage)
     assert json.loads((runs[0].out / "config.json").read_text())["gym_packages"] == [env_package.name]
     pids = env_package.imports()
     assert len(pids) == 2 and pids[0] == str(os.getpid()) and pids[1] != pids[0]  # the driver, then the run
+
+
+def test_cql_trains_on_a_random_dataset_of_a_package_env(tmp_path: Path, env_package: EnvPackage,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """Offline too: ``--gym-packages`` imports the package before the dataset is made
+    (``random:<its id>``) and the evaluation env built; ``--resume`` needs it again."""
+    from integrations import cql_ace
+    from integrations.common import datasets
+
+    monkeypatch.setenv("ACE_PLUG_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(datasets, "RANDOM_DATASET_STEPS", 300)
+    out = tmp_path / "cql"
+    flags = ["--env", f"random:{env_package.tiny}", "--hidden", "16", "--batch-size", "16", "--eval-episodes", "1",
+             "--eval-every", "20", "--checkpoint-every", "20", "--log-every", "10", "--causal-sample-size", "100",
+             "--no-progress", "--device", "cpu", "--out", str(out)]
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        summary = cql_ace.main([*flags, "--gym-packages", env_package.name, "--total-steps", "20"])
+    assert f"gym packages: imported {env_package.name}" in err.getvalue()
+    assert summary["step"] == 20 and summary["last_eval"]["length_mean"] == 50.0  # evaluated in the package's env
+    assert json.loads((out / "config.json").read_text())["gym_packages"] == [env_package.name]
+    with pytest.raises(ValueError, match=rf"Pass --gym-packages {env_package.name}"):
+        cql_ace.main([*flags, "--total-steps", "40", "--resume"])

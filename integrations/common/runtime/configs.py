@@ -76,6 +76,11 @@ class RunConfig(Presets):
                 "numerical reference runs whose numbers hardly depend on the CPU's kernels; ~2x slower, not on MPS). "
                 "See integrations.common.precision", choices=PRECISIONS,
     )
+    gym_packages: tuple[str, ...] = flag(
+        (), "import these packages before building the environments, so that the gymnasium ids they register "
+            "(--env MyEnv-v0; offline: random:MyEnv-v0 or a dataset's --eval-env) can be used; recorded in "
+            "config.json: --resume of such a run needs them given again (a file never names a module to import)",
+    )
     resume_override: bool = flag(False, "with --resume: accept settings that differ from the checkpoint's (listed in a warning)")
     wandb: bool = flag(False, "also log the CSV's scalars to Weights & Biases (pip install 'ace-plug[wandb]'); "
                               "--resume continues the same W&B run")
@@ -94,8 +99,12 @@ class RunConfig(Presets):
 
     def check_together(self) -> None:
         """Checks of fields against each other that a range cannot say (raise ``ValueError``);
-        a config class adds its own here, not in a ``__post_init__`` of its own."""
-        return None
+        a config class adds its own here (calling this one), not in a ``__post_init__`` of its
+        own. Here: ``gym_packages`` are module names (made a tuple)."""
+        try:
+            self.gym_packages = check_package_names(self.gym_packages)
+        except (TypeError, ValueError) as err:
+            raise type(err)(f"{type(self).__name__}: gym_packages: {err}") from None
 
 
 @dataclass
@@ -129,11 +138,6 @@ class OnlineConfig(RunConfig):
         "separate", "environment of the evaluations: separate (its own env, seed --seed + 10,000, the training "
                     "task) or train (the training env between its episodes: the authors' code)", choices=EVAL_ENVS,
     )
-    gym_packages: tuple[str, ...] = flag(
-        (), "import these packages before building the environments, so that the gymnasium ids they register "
-            "(--env MyEnv-v0) can be trained on; recorded in config.json: --resume of such a run needs them "
-            "given again (a file never names a module to import)",
-    )
     capture_video: bool = flag(
         False, "record the first episode of every evaluation as <out>/videos/eval-step<step>.mp4 (gymnasium's "
                "RecordVideo; needs moviepy: pip install 'ace-plug[video]', and an environment that renders "
@@ -143,16 +147,13 @@ class OnlineConfig(RunConfig):
 
     def check_together(self) -> None:
         """An evaluation on the training env comes between its episodes: ``eval_on="train"``
-        needs ``eval_every_episodes``; ``gym_packages`` are module names (a tuple)."""
+        needs ``eval_every_episodes``; and :class:`RunConfig`'s checks."""
+        super().check_together()
         if self.eval_on == "train" and not self.eval_every_episodes:
             raise ValueError(
                 f"{type(self).__name__}: eval_on='train' needs eval_every_episodes >= 1: an evaluation every "
                 "--eval-every steps would reset the training env in the middle of an episode"
             )
-        try:
-            self.gym_packages = check_package_names(self.gym_packages)
-        except (TypeError, ValueError) as err:
-            raise type(err)(f"{type(self).__name__}: gym_packages: {err}") from None
 
 
 def update_start(cfg: OnlineConfig) -> int:
