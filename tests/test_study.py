@@ -267,15 +267,21 @@ def test_killed_ray_worker_is_retried_and_resumes_from_its_checkpoint(tmp_path, 
     assert 100 <= k < 500
     log = (run / "study_stdout.log").read_text()
     assert log.count("\n$ ") == 2  # the first attempt and the retry
+    assert f"checkpoint.pt at step {k:,} (" in log.split("\n$ ")[2]  # the retry resumed, not restarted
     resumed = _numbers(run / "eval.csv")
     assert [row["step"] for row in resumed] == list(range(100, 501, 100))  # none lost, none twice
     assert S.main([*common, "--out", str(tmp_path / "local")]) == 0
     local = _numbers(tmp_path / "local" / "Pendulum-v1" / "sac" / "seed_0" / "eval.csv")
     done = [i for i, row in enumerate(local) if row["step"] <= k]
     assert [resumed[i] for i in done] == [local[i] for i in done]  # the first attempt's, kept
-    # a fresh start would repeat the seeded local run exactly; the retry resumed at step k
-    # with a fresh episode (integrations.common.loop), so its later evaluations differ
-    assert resumed[len(done):] != local[len(done):]
+    # the retry resumed at step k with a fresh episode (integrations.common.loop) and the saved
+    # random states: where k ends one of Pendulum's 200-step episodes, the uninterrupted run starts
+    # a fresh episode there too, so the rest repeats it exactly; elsewhere the cut episode makes
+    # the later evaluations differ
+    if k % 200 == 0:
+        assert resumed[len(done):] == local[len(done):]
+    else:
+        assert resumed[len(done):] != local[len(done):]
 
 
 @pytest.mark.slow

@@ -89,6 +89,8 @@ class TrainingRun:
             self.step, self.episode = int(state["step"]), int(state["episode"])
             self.last_eval = dict(state.get("last_eval", {}))
             resumed = True
+            print(f"resuming {path} at step {self.step:,} (episode {self.episode:,}; a fresh episode starts)",
+                  flush=True)
             # the interval of the run that wrote the checkpoint decides whether its last row was a
             # partial one (resuming may change --log-every)
             saved_log_every = int(state["config"].get("log_every", cfg.log_every) or cfg.log_every)
