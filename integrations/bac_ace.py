@@ -35,7 +35,6 @@ Example (a few seconds)::
 from __future__ import annotations
 
 import sys
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,6 +50,7 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
 from ace_plug.dormancy import GroupLike, ResetGroup
 from integrations.common import analytic
 from integrations.common.agent import Variant, total, variants_help
+from integrations.common.backends import Probes
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.fast import adam_step, clear_grads
@@ -106,8 +106,6 @@ class BACAgent(SACAgent):
             raise ValueError(f"expectile must be in (0, 1), got {cfg.expectile}")
         super().__init__(obs_dim, action_space, cfg, device)
         self.cfg: BACConfig = cfg
-        #: (the V module it was built from, its closed-form stack or None): :meth:`value_stack`
-        self._value_stack: tuple[torch.nn.Module, analytic.Stack | None] | None = None
 
     # -- construction: V next to SAC's networks, and in the reset --------------------------
     def init_networks(self) -> None:
@@ -126,32 +124,17 @@ class BACAgent(SACAgent):
         """``V(s)``, shape ``(B,)``, float32 (also under ``--precision bf16``'s autocast)."""
         return full_precision(self.value(obs).squeeze(-1))
 
-    def value_stack(self) -> analytic.Stack | None:
-        """V's :class:`~integrations.common.analytic.Stack` when the update takes the closed
-        forms (:attr:`analytic`) and V's layers allow them; None: V's step and ``V(s')`` take
-        the module and autograd. Rebuilt when ``value`` is replaced (a population's fused V);
-        a V the closed forms do not cover warns once."""
-        if not self.analytic_ready():
-            return None
-        cached = self._value_stack
-        if cached is not None and cached[0] is self.value:
-            return cached[1]
-        stack: analytic.Stack | None
-        try:
-            stack = analytic.stack_of(self.value)
-        except ValueError as exc:
-            warnings.warn(f"{type(self).__name__}: V's step takes autograd ({exc})", RuntimeWarning, stacklevel=2)
-            stack = None
-        self._value_stack = (self.value, stack)
-        return stack
+    def gradient_probes(self, batch: Batch) -> Probes:
+        """SAC's probed steps (the target is BEE's) and V's expectile step."""
+        return super().gradient_probes(batch) | {"value": (("expectile regression",), lambda: self.value_step(batch))}
 
     # -- the BEE operator -----------------------------------------------------------------
     @torch.no_grad()
     def critic_target_value(self, batch: Batch) -> torch.Tensor:
         """BEE: ``lambda (r + gamma V(s')) + (1 - lambda) (SAC's soft target with logp_w)``."""
         lam, not_done = self.cfg.bee_lambda, 1.0 - batch.terminated
-        stack = self.value_stack()
-        if stack is not None:
+        if self.closed("target"):  # V(s') from V's parameters (the target's closed form)
+            stack = self.stack("value")
             v_next = analytic.value(stack.spec, stack.params, batch.next_obs)
         else:
             with self.amp():  # --precision bf16: V's forward pass (its output is float32)
@@ -164,15 +147,11 @@ class BACAgent(SACAgent):
         """One Adam step of the expectile regression of ``V(s)`` toward ``min_j Qbar_j(s, a_D)``
         on buffer actions (with :attr:`analytic` its gradient in closed form:
         :func:`integrations.common.analytic.value_grads`)."""
-        stack = self.value_stack()
-        if stack is not None:
+        if self.closed("value"):
             with torch.no_grad():
-                if self._plain_target:  # target_q in closed form (SAC's min, or over target_members)
-                    t_stack = self.analytic_stacks()[2]
-                    q_data = analytic.min_q(t_stack.spec, t_stack.params, analytic.CriticShape.of(self.critic_target),
-                                            batch.obs, batch.actions, self.target_members())
-                else:
-                    q_data = self.target_q(batch.obs, batch.actions)
+                stack, t_stack = self.stack("value"), self.stack("critic_target")
+                q_data = analytic.min_q(t_stack.spec, t_stack.params, analytic.CriticShape.of(self.critic_target),
+                                        batch.obs, batch.actions, self.target_members())
                 v, value_loss, grads = self.forms.value_grads(stack.spec, stack.params, batch.obs, q_data,
                                                               self.cfg.expectile)
                 analytic.apply_grads(stack.params, grads, self.value_opt)

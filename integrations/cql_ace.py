@@ -65,6 +65,7 @@ if __package__ in (None, ""):  # run as a script: make `integrations` importable
 from integrations.analysis.plots import plot_run
 from integrations.common import networks
 from integrations.common.agent import Variant, reset_metrics, variants_help
+from integrations.common.backends import Probes
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import explicit_fields, flag, parse_config
 from integrations.common.datasets import (
@@ -264,6 +265,16 @@ class CQLAgent(SACBase):
         """``--policy-lr``, ``--critic-lr`` and ``--alpha-lr`` (default: the policy's)."""
         cfg = self.cfg
         return cfg.policy_lr, cfg.critic_lr, cfg.alpha_lr or cfg.policy_lr
+
+    def gradient_probes(self, batch: Batch) -> Probes:
+        """SAC's actor and temperature steps (and its soft target with ``--backup-entropy``) may
+        take the closed forms; CQL's critic step and acting do not."""
+        probes = super().gradient_probes(batch)
+        probes["act"] = "CQL acts through the actor module, on normalised observations"
+        probes["critic"] = "CQL's conservative penalty has no closed form"
+        if not self.cfg.backup_entropy:
+            probes["target"] = "the target without the entropy term (no --backup-entropy) has no closed form"
+        return probes
 
     @property
     def alpha_prime(self) -> torch.Tensor:

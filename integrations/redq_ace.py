@@ -191,8 +191,6 @@ class REDQAgent(SACAgent):
         for a population's ``(P, B, .)`` inputs."""
         return self.critic_target(obs, action, members=self.target_members()).min(dim=-2).values
 
-    POLICY_Q_REDUCTION: ClassVar[str] = "mean"  # the hand-derived actor gradient of policy_q below
-
     def policy_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """REDQ (2): the policy maximises ``(1/N) sum_i Q_i(s, a)`` over all online critics
         (``(B,)``; ``(P, B)`` in a population)."""

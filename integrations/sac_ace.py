@@ -37,7 +37,6 @@ from __future__ import annotations
 import abc
 import contextlib
 import copy
-import functools
 import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -69,6 +68,7 @@ from integrations.common.agent import (
     total,
     variants_help,
 )
+from integrations.common.backends import Probes
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import Derived, explicit_fields, flag, parse_config
 from integrations.common.envs import env_suite
@@ -272,40 +272,24 @@ class SACBase(DeclaredState, abc.ABC):
             others=self.reset_groups(), generator=cfg.seed,
         )
 
-        # --gradients: the hand-derived gradients of the actor (and, SACAgent, critic) step where they apply
-        owners: dict[str, type] = {"actor_step": SACBase}
-        if isinstance(self, SACAgent):  # SACAgent's critic step too (an offline agent's critic keeps autograd)
-            owners |= {"critic_step": SACAgent, "critic_loss": SACAgent}
-        self._analytic_check = functools.partial(analytic.unsupported_reason, owners=owners,
-                                                 actor_type=SquashedGaussianActor)
-        self.choose_gradients(cfg, self._analytic_check(self))
-        self._stacks: tuple[tuple[int, ...], tuple[analytic.Stack, analytic.Stack, analytic.Stack,
-                                                   analytic.ActorShape]] | None = None
-        #: SAC's soft target (this class's critic_target_value, also where a subclass's calls it) in closed form too
-        #: when target_q is SAC's, or overridden together with target_members (which target critics it takes)
-        cls = type(self)
-        self._plain_target = analytic.definer(cls, "target_q") in (SACBase, analytic.definer(cls, "target_members"))
+        # --gradients / --compile: chosen once, when the constructor returns (DeclaredState.choose_gradients):
+        # each step of gradient_probes on the closed forms where they equal it, else on autograd
 
-    #: How :meth:`policy_q` reduces the critics (the hand-derived actor gradient follows it);
-    #: a subclass that overrides ``policy_q`` declares its own or takes autograd.
-    POLICY_Q_REDUCTION: ClassVar[str] = "min"
+    #: The closed forms of the actor step, by how the policy's value reduces the critics
+    #: (:meth:`policy_q`: SAC's min, REDQ's mean); the plan takes the one that equals it.
+    ACTOR_FORMS: ClassVar[dict[str, str]] = {"min over the critics": "min", "mean over the critics": "mean"}
 
-    def analytic_ready(self) -> bool:
-        """Whether this step takes the closed forms (:func:`integrations.common.analytic.ready`:
-        the stacks are rebuilt, and the networks checked again, when they are replaced)."""
-        return analytic.ready(self, (self.actor, self.critic, self.critic_target), self._build_stacks,
-                              self._analytic_check)
-
-    def _build_stacks(self) -> tuple[analytic.Stack, analytic.Stack, analytic.Stack, analytic.ActorShape]:
-        return (analytic.actor_stack(self.actor), analytic.stack_of(self.critic.net),
-                analytic.stack_of(self.critic_target.net), analytic.ActorShape.of(self.actor, self.POLICY_Q_REDUCTION))
-
-    def analytic_stacks(self) -> tuple[analytic.Stack, analytic.Stack, analytic.Stack, analytic.ActorShape]:
-        """The actor's, the critic's and the target critic's :class:`~integrations.common.analytic.Stack`
-        and the actor's :class:`~integrations.common.analytic.ActorShape`, as of the last
-        :meth:`analytic_ready`."""
-        assert self._stacks is not None, "analytic_ready() builds the stacks"
-        return self._stacks[1]
+    def gradient_probes(self, batch: Batch) -> Probes:
+        """SAC's steps that may run on the closed forms (:mod:`integrations.common.backends`
+        checks each on ``batch`` against autograd): acting, the soft target, the actor and
+        the temperature."""
+        log_prob = torch.full_like(batch.rewards, -0.5)
+        return {
+            "act": (("squashed Gaussian policy",), lambda: self.policy_action(batch.obs, False)),
+            "target": (("soft target",), lambda: self.critic_target_value(batch)),
+            "actor": (tuple(self.ACTOR_FORMS), lambda: self.actor_step(batch)),
+            "temperature": (("log alpha",), lambda: self.temperature_step(log_prob)),
+        }
 
     # -- construction hooks (defaults: SAC's) ---------------------------------------
     def init_networks(self) -> None:
@@ -360,11 +344,14 @@ class SACBase(DeclaredState, abc.ABC):
         action of ``actor.sample``; with :attr:`analytic` without its log-probs and module calls
         (:func:`integrations.common.analytic.policy_action`: a third of the operator calls)."""
         actor = self.actor
-        if not self.analytic_ready():
+        if not self.closed("act"):
             return actor.sample(obs, deterministic=deterministic).action
-        stack, _, _, shape = self.analytic_stacks()
         noise = None if deterministic else actor.draw_noise((*obs.shape[:-1], self.action_dim), obs)
-        return analytic.policy_action(stack.spec, stack.params, shape, obs, noise)
+        stack = self.stack("actor")
+        return analytic.policy_action(stack.spec, stack.params, self._actor_shape("min"), obs, noise)
+
+    def _actor_shape(self, reduction: str) -> analytic.ActorShape:
+        return analytic.ActorShape.of(self.actor, reduction)
 
     # -- value hooks -------------------------------------------------------------------
     def target_q(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -386,11 +373,11 @@ class SACBase(DeclaredState, abc.ABC):
     def critic_target_value(self, batch: Batch) -> torch.Tensor:
         """``y = r + gamma (1 - terminated) (min_j Qbar_j(s', a') - alpha * logp_w(a'|s'))``, ``a' ~ pi(s')``
         (from the networks' parameters with :attr:`analytic`: :func:`integrations.common.analytic.target_value`)."""
-        if self._plain_target and self.analytic_ready():
-            a_stack, _, t_stack, a_shape = self.analytic_stacks()
+        if self.closed("target"):
+            a_stack, t_stack = self.stack("actor"), self.stack("critic_target")
             noise = self.actor.draw_noise((*batch.next_obs.shape[:-1], self.action_dim), batch.next_obs)
             return self.forms.target_value(
-                a_stack.spec, a_stack.params, a_shape, t_stack.spec, t_stack.params,
+                a_stack.spec, a_stack.params, self._actor_shape("min"), t_stack.spec, t_stack.params,
                 analytic.CriticShape.of(self.critic_target), batch.next_obs, noise, self.ace.weights, self.alpha,
                 batch.rewards, batch.terminated, self.cfg.gamma, members=self.target_members())
         with self.amp():  # --precision bf16: the forward passes; y itself is float32
@@ -408,7 +395,7 @@ class SACBase(DeclaredState, abc.ABC):
         hand-derived gradients (:attr:`analytic`) the same loss, its gradient in closed form
         (:func:`integrations.common.analytic.actor_grads`).
         """
-        if self.analytic_ready():
+        if self.closed("actor"):
             return self.analytic_actor_step(batch)
         with self.amp():  # --precision bf16: the forward passes (outputs, log-probs and q_pi are float32)
             pi = self.actor.sample(batch.obs)
@@ -426,7 +413,8 @@ class SACBase(DeclaredState, abc.ABC):
     def analytic_actor_step(self, batch: Batch) -> tuple[torch.Tensor, dict[str, Any]]:
         """:meth:`actor_step` with the gradient in closed form (:func:`integrations.common.analytic.actor_grads`);
         the policy's noise drawn as ``actor.sample`` draws it."""
-        a_stack, c_stack, _, a_shape = self.analytic_stacks()
+        a_stack, c_stack = self.stack("actor"), self.stack("critic")
+        a_shape = self._actor_shape(self.ACTOR_FORMS[self.plan.closed["actor"]])
         noise = self.actor.draw_noise((*batch.obs.shape[:-1], self.action_dim), batch.obs)
         actor_loss, log_prob, grads = self.forms.actor_grads(
             a_stack.spec, a_stack.params, a_shape, c_stack.spec, c_stack.params, analytic.CriticShape.of(self.critic),
@@ -439,7 +427,7 @@ class SACBase(DeclaredState, abc.ABC):
         ``--autotune-alpha``); ``log_prob`` is the actor step's weighted log-prob."""
         if not self.cfg.autotune_alpha:
             return {}
-        if self.analytic_reason is None:  # d/dlog_alpha of its loss: -mean_b (logp_w + H)
+        if self.closed("temperature"):  # d/dlog_alpha of its loss: -mean_b (logp_w + H)
             with torch.no_grad():
                 grad = (log_prob + self.target_entropy).mean(dim=-1).neg_()  # (,) / (P,)
                 alpha_loss = self.log_alpha.view(grad.shape) * grad
@@ -509,6 +497,11 @@ class SACAgent(SACBase):
         """SAC uses ``--lr`` for actor, critics and temperature."""
         return self.cfg.lr, self.cfg.lr, self.cfg.lr
 
+    def gradient_probes(self, batch: Batch) -> Probes:
+        """SAC's probed steps and the critics' (toward the batch's rewards as a target)."""
+        return super().gradient_probes(batch) | {
+            "critic": (("ensemble MSE",), lambda: self.critic_step(batch, batch.rewards))}
+
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
                 terminated: bool, truncated: bool, info: dict[str, Any]) -> None:
         # ACE: every transition feeds D_c; a refit every causal_interval steps (slow estimators in the background).
@@ -525,8 +518,8 @@ class SACAgent(SACBase):
         """One Adam step of all critics on :meth:`critic_loss` toward the target ``y``
         (its gradient in closed form with :attr:`analytic`:
         :func:`integrations.common.analytic.critic_grads`)."""
-        if self.analytic_ready():
-            stack = self.analytic_stacks()[1]
+        if self.closed("critic"):
+            stack = self.stack("critic")
             with torch.no_grad():
                 q, grads = self.forms.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),
                                                  batch.obs, batch.actions, target)

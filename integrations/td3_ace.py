@@ -56,7 +56,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import functools
 import sys
 from collections.abc import Sequence
 from contextlib import closing
@@ -88,6 +87,7 @@ from integrations.common.agent import (
     total,
     variants_help,
 )
+from integrations.common.backends import Probes
 from integrations.common.buffer import Batch, ReplayBuffer
 from integrations.common.config import flag, parse_config
 from integrations.common.fast import adam_step, clear_grads
@@ -249,25 +249,17 @@ class TD3Agent(DeclaredState):
             others=[ResetGroup(self.critic, self.critic_opt, [self.critic_target])],
             policy_targets=[self.actor_target], generator=cfg.seed,
         )
-        # --gradients: TD3's target, critic and actor steps in closed form (integrations.common.analytic)
-        self._analytic_check = functools.partial(
-            analytic.unsupported_reason, owners={name: TD3Agent for name in ("critic_target_value", "critic_step",
-                                                                             "actor_step")},
-            actor_type=DeterministicActor, policy_q=False)
-        self.choose_gradients(cfg, self._analytic_check(self))
-        self._stacks: tuple[tuple[int, ...], list[analytic.Stack]] | None = None  # analytic_ready() builds them
+        # --gradients / --compile: chosen once, when the constructor returns (DeclaredState.choose_gradients)
 
-    def analytic_ready(self) -> bool:
-        """Whether this step takes the closed forms (:func:`integrations.common.analytic.ready`)."""
-        nets = (self.actor, self.actor_target, self.critic, self.critic_target)
-        return analytic.ready(self, nets, lambda: [analytic.stack_of(n.trunk if isinstance(n, DeterministicActor)
-                                                                     else n.net) for n in nets], self._analytic_check)
-
-    def analytic_stacks(self) -> list[analytic.Stack]:
-        """The :class:`~integrations.common.analytic.Stack` of actor, actor target, critic and
-        critic target, as of the last :meth:`analytic_ready`."""
-        assert self._stacks is not None, "analytic_ready() builds the stacks"
-        return self._stacks[1]
+    def gradient_probes(self, batch: Batch) -> Probes:
+        """TD3's steps that may run on the closed forms (:mod:`integrations.common.backends`
+        checks each on ``batch`` against autograd): the smoothed target, the critics' MSE
+        (toward the batch's rewards as a target) and the actor's ``-Q_1``."""
+        return {
+            "target": (("smoothed TD3 target",), lambda: self.critic_target_value(batch)),
+            "critic": (("TD3 critics' MSE",), lambda: self.critic_step(batch, batch.rewards)),
+            "actor": (("-Q_1 through the deterministic actor",), lambda: self.actor_step(batch)),
+        }
 
     @property
     def updates(self) -> int:
@@ -373,8 +365,8 @@ class TD3Agent(DeclaredState):
         eps = self._smoothing_eps(batch.actions.shape)
         clip = self.cfg.target_noise_clip
         noise = (eps * self.target_noise_std()).clamp(-clip, clip) * self.actor.action_scale
-        if self.analytic_ready():
-            _, actor_t, _, critic_t = self.analytic_stacks()
+        if self.closed("target"):
+            actor_t, critic_t = self.stack("actor_target"), self.stack("critic_target")
             a = self.actor
             return self.forms.td3_target_value(
                 actor_t.spec, actor_t.params, critic_t.spec, critic_t.params, analytic.CriticShape.of(self.critic_target),
@@ -389,9 +381,9 @@ class TD3Agent(DeclaredState):
     def critic_step(self, batch: Batch, target: torch.Tensor) -> dict[str, Any]:
         """One Adam step of both critics on ``MSE(Q_1, y) + MSE(Q_2, y)`` (``TD3.py``); per
         member ``(P,)`` in a population, their sum differentiated."""
-        analytic_path = self.analytic_ready()
+        analytic_path = self.closed("critic")
         if analytic_path:  # the loss's gradient in closed form (integrations.common.analytic.critic_grads)
-            stack = self.analytic_stacks()[2]
+            stack = self.stack("critic")
             with torch.no_grad():
                 q, grads = self.forms.critic_grads(stack.spec, stack.params, analytic.CriticShape.of(self.critic),
                                                  batch.obs, batch.actions, target, coefficient=1.0)
@@ -412,8 +404,8 @@ class TD3Agent(DeclaredState):
         A population's critic evaluates each member's first critic only (``members=`` of shape
         ``(P, 1)``). With
         :attr:`analytic`: :func:`integrations.common.analytic.td3_actor_grads`."""
-        if self.analytic_ready():
-            actor_s, _, critic_s, _ = self.analytic_stacks()
+        if self.closed("actor"):
+            actor_s, critic_s = self.stack("actor"), self.stack("critic")
             with torch.no_grad():
                 loss, grads = self.forms.td3_actor_grads(
                     actor_s.spec, actor_s.params, critic_s.spec, critic_s.params, analytic.CriticShape.of(self.critic),

@@ -138,18 +138,26 @@ def test_redq_mean_policy_value_and_its_subset_target() -> None:
 
     with default_dtype("fp64"):
         pair = _pair(REDQAgent, REDQConfig, algo="ace-redq", critics=4, target_critics=2, utd_ratio=2, precision="fp64")
-        assert pair[0][0].analytic and pair[0][0]._plain_target
+        assert pair[0][0].plan.uses("target") and pair[0][0].plan.closed["actor"] == "mean over the critics"
         _assert_same_update(pair, updates=3, grad_tol=1e-9, param_tol=1e-9)
         (fast, _), (ref, _) = pair
         assert torch.equal(fast.subset_rng.get_state(), ref.subset_rng.get_state())
         assert torch.equal(fast.last_subset, ref.last_subset)
 
-        class OwnTarget(REDQAgent):  # a target_q of its own without target_members: the module path
+        class SameTarget(REDQAgent):  # a target_q of its own that computes REDQ's: the closed form still
             def target_q(self, obs, action):
                 return super().target_q(obs, action) * 1.0
 
-        (own, _), _ = _pair(OwnTarget, REDQConfig, algo="ace-redq", critics=4, target_critics=2, precision="fp64")
-        assert own.analytic and not own._plain_target
+        class OwnTarget(REDQAgent):  # a target_q that is not REDQ's: the target and V take autograd, nothing else
+            def target_q(self, obs, action):
+                return super().target_q(obs, action) * 0.9
+
+        (same, _), _ = _pair(SameTarget, REDQConfig, algo="ace-redq", critics=4, target_critics=2, precision="fp64")
+        assert same.plan.uses("target")
+        own = OwnTarget(OBS, SPACE, REDQConfig(algo="ace-redq", critics=4, target_critics=2, precision="fp64", hidden=16,
+                                               device="cpu", progress=False), torch.device("cpu"))
+        assert not own.plan.uses("target") and own.plan.uses("critic") and own.plan.uses("actor")
+        assert own.plan.autograd["target"].startswith("OwnTarget's target step equals no closed form (soft target")
 
 
 #: the population tests' tiny ACE run (causal refits every 100 steps, a soft reset every 50 policy updates), P = 3
@@ -205,7 +213,7 @@ def test_bac_value_step_and_bee_target() -> None:
 
     with default_dtype("fp64"):
         pair = _pair(BACAgent, BACConfig, algo="ace-bac", expectile=0.8, bee_lambda=0.4, precision="fp64")
-        assert pair[0][0].value_stack() is not None and pair[1][0].value_stack() is None
+        assert pair[0][0].plan.uses("value") and not pair[1][0].plan.uses("value")
         _assert_same_update(pair, updates=4, grad_tol=1e-9, param_tol=1e-9)
 
 
@@ -236,7 +244,9 @@ def test_cql_actor_temperature_and_soft_target() -> None:
                                 causal_sample_size=N, backup_entropy=backup, precision="fp64", gradients=grads)
                 agent = CQLAgent(data, SPACE, cfg, torch.device("cpu"))
                 pair.append((agent, dataset_buffer(data, agent.obs_mean.numpy(), agent.obs_std.numpy(), seed=0)))
-            assert pair[0][0].analytic and not pair[1][0].analytic and pair[0][0]._plain_target
+            assert pair[0][0].analytic and not pair[1][0].analytic
+            # the soft target (--backup-entropy) is SAC's closed form; without the entropy term it is not
+            assert pair[0][0].plan.uses("target") is backup and not pair[0][0].plan.uses("critic")
             _assert_same_update(tuple(pair), updates=3, grad_tol=1e-9, param_tol=1e-9)
 
 
@@ -245,8 +255,8 @@ def test_where_it_does_not_apply() -> None:
     agent class that overrides policy_q without declaring its reduction: autograd."""
     kw = dict(hidden=8, layers=1, batch_size=4, device="cpu", progress=False)
     bf16 = SACAgent(OBS, SPACE, SACConfig(precision="bf16", **kw), torch.device("cpu"))
-    assert not bf16.analytic and "bf16" in str(bf16.analytic_reason)
-    with pytest.raises(ValueError, match="--gradients analytic: --precision bf16"):
+    assert not bf16.analytic and "bf16" in bf16.plan.autograd["actor"]
+    with pytest.raises(ValueError, match="--gradients analytic: the act step has no closed form: --precision bf16"):
         SACAgent(OBS, SPACE, SACConfig(precision="bf16", gradients="analytic", **kw), torch.device("cpu"))
 
     class OwnQ(SACAgent):
@@ -254,12 +264,17 @@ def test_where_it_does_not_apply() -> None:
             return self.critic(obs, action).max(dim=-2).values
 
     linear = SACAgent(OBS, SPACE, SACConfig(**(kw | {"layers": 0}), actor_heads="separate"), torch.device("cpu"))
-    assert linear.analytic_reason == "separate actor heads without hidden layers"
+    assert set(linear.plan.autograd.values()) == {"separate actor heads without hidden layers"}
     assert SACAgent(OBS, SPACE, SACConfig(**(kw | {"layers": 0})), torch.device("cpu")).analytic  # one linear layer
     own = OwnQ(OBS, SPACE, SACConfig(**kw), torch.device("cpu"))
-    assert own.analytic_reason == "OwnQ.policy_q declares no POLICY_Q_REDUCTION"
-    assert SACAgent(OBS, SPACE, SACConfig(gradients="autograd", **kw), torch.device("cpu")).analytic_reason == \
-        "--gradients autograd"
+    assert own.plan.autograd["actor"].startswith("OwnQ's actor step equals no closed form (min over the critics, "
+                                                 "mean over the critics; min over the critics: [1]actor_loss off by")
+    assert set(own.plan.closed) == {"act", "target", "critic", "temperature"}  # the rest keeps the closed forms
+    with pytest.raises(ValueError, match="--gradients analytic: the actor step has no closed form: OwnQ's"):
+        OwnQ(OBS, SPACE, SACConfig(gradients="analytic", **kw), torch.device("cpu"))
+    plain = SACAgent(OBS, SPACE, SACConfig(gradients="autograd", **kw), torch.device("cpu")).plan
+    assert plain.record() == dict.fromkeys(("act", "target", "critic", "actor", "temperature"),
+                                           "autograd: --gradients autograd")
 
 
 def test_stack_refuses_what_it_cannot_differentiate() -> None:
@@ -382,7 +397,7 @@ def test_replaced_networks_are_checked_again() -> None:
     agent.critic, agent.critic_opt = critic, adam(critic.parameters(), 3e-4)
     with pytest.warns(RuntimeWarning, match="autograd from now on"):
         agent.update(buf)
-    assert not agent.analytic and "cannot differentiate layer LeakyReLU" in str(agent.analytic_reason)
+    assert not agent.analytic and "cannot differentiate layer LeakyReLU" in agent.plan.autograd["critic"]
     assert all(p.grad is not None for p in critic.parameters())
     agent.update(buf)  # no second warning needed: it stays on autograd
 

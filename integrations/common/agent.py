@@ -25,7 +25,9 @@ reset). :data:`LOGGED_KEYS` lists them.
 
 from __future__ import annotations
 
+import functools
 import math
+import typing
 import warnings
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
@@ -39,6 +41,7 @@ from ace_plug.dormancy import ResetEvent
 from ace_plug.settings import RESET_INITS, preset_values
 from integrations.common import analytic
 from integrations.common.analytic import AUTO_COMPILE_UPDATES, COMPILE, GRADIENTS
+from integrations.common.backends import GradientPlan, Probes, choose_plan
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.config import Derived, flag
 
@@ -251,29 +254,78 @@ class DeclaredState:
     COUNTERS: ClassVar[tuple[str, ...]] = ()
     RNGS: ClassVar[tuple[str, ...]] = ()
     ace: Any
-    #: Why the update's steps take autograd's gradients (None: the closed forms of
-    #: :mod:`integrations.common.analytic`); :meth:`choose_gradients` sets it.
-    analytic_reason: str | None = "its update has no closed-form gradients"
+    #: Which back-end runs each loss of the update (:mod:`integrations.common.backends`);
+    #: :meth:`choose_gradients` sets it, once, at construction.
+    plan: GradientPlan = GradientPlan(autograd={"update": "its update has no closed-form gradients"})
     #: The closed forms the update calls (:class:`integrations.common.analytic.Forms`,
     #: compiled with ``--compile``); :meth:`choose_gradients` sets them.
     forms: analytic.Forms = analytic.Forms(compiled=False)
 
     @property
     def analytic(self) -> bool:
-        """Whether the update's steps take the hand-derived gradients (``--gradients``)."""
-        return self.analytic_reason is None
+        """Whether any step of the update runs on the closed forms (:attr:`plan`)."""
+        return bool(self.plan.closed)
 
-    def choose_gradients(self, cfg: Any, reason: str | None) -> None:
-        """Settle ``--gradients`` (:func:`~integrations.common.analytic.decide` of ``reason``,
-        why the closed forms do not apply, or None) and ``--compile``
-        (:func:`~integrations.common.analytic.decide_compile`: a warning when it asked for
-        compiling and the update takes autograd)."""
-        self.analytic_reason = analytic.decide(cfg.gradients, reason)
-        updates = int(getattr(cfg, "total_steps", 0)) * int(getattr(cfg, "updates_per_step", 1))
-        compiled, note = analytic.decide_compile(getattr(cfg, "compile", "off"), self.analytic_reason, updates)
-        if note is not None:
-            warnings.warn(f"{type(self).__name__}: {note}", RuntimeWarning, stacklevel=3)
-        self.forms = analytic.Forms(compiled=compiled)
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """Every agent class's constructor ends with :meth:`choose_gradients`, once, after the
+        outermost ``__init__`` of the instance's class returned (a subclass's constructor
+        runs its own lines after ``super().__init__``: the plan needs all of them)."""
+        super().__init_subclass__(**kwargs)
+        init = cls.__dict__.get("__init__")
+        if init is None:
+            return
+
+        @functools.wraps(init)
+        def __init__(self: Any, *args: Any, **kw: Any) -> None:
+            depth = self.__dict__.get("_init_depth", 0)
+            self.__dict__["_init_depth"] = depth + 1
+            try:
+                init(self, *args, **kw)
+            finally:
+                self.__dict__["_init_depth"] = depth
+            if depth == 0:
+                del self.__dict__["_init_depth"]
+                self.choose_gradients(self.cfg)
+
+        cls.__init__ = __init__  # type: ignore[misc]
+
+    def choose_gradients(self, cfg: Any) -> None:
+        """Settle ``--gradients`` and ``--compile`` once, when the agent is built
+        (:func:`integrations.common.backends.choose_plan`: each loss of :meth:`gradient_probes`
+        on a closed form that equals it on a probe batch, else on autograd with the reason)."""
+        self.plan, self.forms = choose_plan(self, cfg, analytic.structure_reason)
+
+    def gradient_probes(self, batch: Any) -> Probes:
+        """Loss -> (the closed forms that may compute it, its step on ``batch``), or -> why it
+        has none: what :meth:`choose_gradients` checks on a probe batch and records. Empty by
+        default (nothing to record: the update is autograd's)."""
+        return {}
+
+    def closed(self, loss: str) -> bool:
+        """Whether this call of the step of ``loss`` runs on the closed forms: :attr:`plan` says
+        so and the networks' stacks are current (:meth:`stack`; networks replaced since by ones
+        the closed forms cannot run: one warning and autograd for every loss from then on)."""
+        if not self.plan.uses(loss):
+            return False
+        asked = self.__dict__.get("_closed_asked")
+        if asked is not None:  # choose_plan's probe: which closed forms the step really took
+            asked.add(loss)
+        key = tuple(id(getattr(self, net)) for net in self.NETWORKS)
+        cached = self.__dict__.get("_stacks")
+        if cached is not None and cached[0] == key:
+            return True
+        try:
+            self._stacks = (key, {net: analytic.stack_of_network(getattr(self, net)) for net in self.NETWORKS})
+            return True
+        except ValueError as exc:
+            warnings.warn(f"{type(self).__name__}: its networks changed to ones the closed-form gradients do not "
+                          f"cover ({exc}); autograd from now on", RuntimeWarning, stacklevel=3)
+            self.plan = self.plan.without_closed(str(exc))
+            return False
+
+    def stack(self, net: str) -> analytic.Stack:
+        """The closed forms' :class:`~integrations.common.analytic.Stack` of network ``net``, as of the last :meth:`closed`."""
+        return typing.cast(dict[str, analytic.Stack], self._stacks[1])[net]
 
     def state_dict(self) -> dict[str, Any]:
         """Every declared network, optimiser, scalar, counter and random stream, and ACE's state."""

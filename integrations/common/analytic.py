@@ -39,24 +39,22 @@ are the autograd path's up to rounding, not bit for bit: the log-prob is compute
 and width-1 Q heads as multiply-and-sum (a ``bmm`` with one output column is 4-10x slower).
 The random streams are consumed exactly as the autograd path consumes them.
 
-Where it applies (:func:`unsupported_reason` says why not, and the agent then takes the
-autograd path): updates without autocast (``--precision fp32`` or ``fp64``), critics that are an
-:class:`~integrations.common.networks.EnsembleCritic`, a
+Where it applies: updates without autocast (``--precision fp32`` or ``fp64``), critics that
+are an :class:`~integrations.common.networks.EnsembleCritic`, a
 :class:`~integrations.common.networks.SquashedGaussianActor`, hidden activations among
-:data:`ACTIVATIONS`, and an agent class whose ``critic_loss`` / ``critic_step`` are
-SAC's and whose ``policy_q`` declares its reduction (``POLICY_Q_REDUCTION``). TD3
-(:func:`td3_actor_grads`, :func:`td3_target_value`: ``-Q_1(s, mu(s))`` through the tanh-bounded
-deterministic actor; its critics' MSE) the same way. Populations (``--population``) are
-covered: the layers then carry a leading member axis.
+:data:`ACTIVATIONS` (:func:`structure_reason` says why not), and each step only where it
+equals the agent's own loss on a probe batch (:mod:`integrations.common.backends` decides,
+loss by loss, once, and records it). TD3 (:func:`td3_actor_grads`, :func:`td3_target_value`:
+``-Q_1(s, mu(s))`` through the tanh-bounded deterministic actor; its critics' MSE) the same
+way. Populations (``--population``) are covered: the layers then carry a leading member axis.
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, cast
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -69,13 +67,14 @@ _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 __all__ = [
     "ACTIVATIONS", "GRADIENTS", "Spec", "Stack", "stack_of", "mlp_forward", "mlp_backward", "critic_grads",
-    "actor_grads", "target_value", "policy_action", "definer", "deterministic_action", "td3_target_value",
-    "td3_actor_grads", "decide", "set_grads", "apply_grads", "ready", "actor_stack", "CriticShape", "ActorShape", "unsupported_reason",
+    "actor_grads", "target_value", "policy_action", "deterministic_action", "td3_target_value",
+    "td3_actor_grads", "set_grads", "apply_grads", "actor_stack", "CriticShape", "ActorShape", "structure_reason",
+    "stack_of_network",
     "COMPILE", "AUTO_COMPILE_UPDATES", "COMPILED_FORMS", "Forms", "decide_compile", "min_q", "value", "value_grads",
 ]
 
-#: ``--gradients``: ``auto`` (hand-derived where :func:`unsupported_reason` allows it,
-#: autograd otherwise), ``analytic`` (hand-derived or a ``ValueError`` saying why not),
+#: ``--gradients``: ``auto`` (hand-derived for each step they equal, autograd for the others:
+#: :func:`integrations.common.backends.choose_plan`), ``analytic`` (hand-derived or a ``ValueError`` saying why not),
 #: ``autograd`` (``loss.backward()`` always).
 GRADIENTS: tuple[str, ...] = ("auto", "analytic", "autograd")
 
@@ -500,46 +499,38 @@ def actor_stack(actor: SquashedGaussianActor) -> Stack:
     return s
 
 
-def definer(cls: type, name: str) -> type | None:
-    """The class of ``cls``'s MRO that defines attribute ``name`` (None: none does)."""
-    for c in cls.__mro__:
-        if name in c.__dict__:
-            return c
-    return None
+def stack_of_network(net: nn.Module) -> Stack:
+    """The :class:`Stack` the closed forms run a network of an agent on: a
+    :class:`~integrations.common.networks.SquashedGaussianActor`'s (:func:`actor_stack`), an
+    :class:`~integrations.common.networks.EnsembleCritic`'s layers, a deterministic actor's
+    trunk, an ``nn.Sequential``; ``ValueError`` naming what they cannot run."""
+    if isinstance(net, SquashedGaussianActor):
+        if net.separate_heads and not any(isinstance(m, (nn.Linear, EnsembleLinear)) for m in net.trunk):
+            raise ValueError("separate actor heads without hidden layers")
+        return actor_stack(net)
+    if isinstance(net, EnsembleCritic):
+        return stack_of(net.net)
+    trunk = getattr(net, "trunk", None)
+    if isinstance(trunk, nn.Sequential) and hasattr(net, "action_scale"):
+        return stack_of(trunk)
+    if isinstance(net, nn.Sequential):
+        return stack_of(net)
+    raise ValueError(f"cannot run a {type(net).__name__} in closed form")
 
 
-def unsupported_reason(agent: Any, *, owners: dict[str, type], actor_type: type[nn.Module],
-                       policy_q: bool = True) -> str | None:
-    """Why ``agent``'s update cannot take the hand-derived gradients (None: it can).
-
-    ``owners``: method name -> the class whose method the closed forms implement (the
-    agent's class must not override it: e.g. ``{"actor_step": SACBase}``); ``actor_type``:
-    the actor class they differentiate; ``policy_q``: the agent's ``policy_q`` must be
-    declared by ``POLICY_Q_REDUCTION`` in the class that defines it. And the networks must
-    be what this module differentiates, in float32 or float64, without autocast."""
-    cls = type(agent)
-    cfg = agent.cfg
-    if getattr(cfg, "precision", "fp32") not in ("fp32", "fp64"):
-        return f"--precision {cfg.precision} (the hand-derived gradients have no autocast: fp32 and fp64 only)"
-    for name, owner in owners.items():
-        if definer(cls, name) is not owner:
-            return f"{cls.__name__} has its own {name}"
-    if policy_q:
-        declared = definer(cls, "policy_q")
-        if declared is None or "POLICY_Q_REDUCTION" not in declared.__dict__:
-            return f"{cls.__name__}.policy_q declares no POLICY_Q_REDUCTION"
-    if not isinstance(agent.critic, EnsembleCritic) or type(agent.actor) is not actor_type:
-        return f"the networks are not an EnsembleCritic and a {actor_type.__name__}"
-    if isinstance(agent.actor, SquashedGaussianActor) and agent.actor.separate_heads and not any(
-            isinstance(m, (nn.Linear, EnsembleLinear)) for m in agent.actor.trunk):
-        return "separate actor heads without hidden layers"
+def structure_reason(agent: Any) -> str | None:
+    """Why no step of ``agent``'s update can run on the closed forms (None: each may, if
+    :func:`integrations.common.backends.choose_plan` finds it equal to autograd's): autocast
+    (``--precision bf16``), networks they cannot run, parameters not all float32 or all float64."""
+    precision = getattr(agent.cfg, "precision", "fp32")
+    if precision not in ("fp32", "fp64"):
+        return f"--precision {precision} (the hand-derived gradients have no autocast: fp32 and fp64 only)"
     try:
-        stack_of(agent.critic.net)
-        trunk = cast(nn.Sequential, getattr(agent.actor, "trunk"))  # noqa: B009 (both actor types have one)
-        actor_stack(agent.actor) if isinstance(agent.actor, SquashedGaussianActor) else stack_of(trunk)
+        for net in agent.NETWORKS:
+            stack_of_network(getattr(agent, net))
     except ValueError as exc:
         return str(exc)
-    dtypes = {p.dtype for p in (*agent.actor.parameters(), *agent.critic.parameters())}
+    dtypes = {p.dtype for net in agent.NETWORKS for p in getattr(agent, net).parameters()}
     if len(dtypes) != 1 or not dtypes <= {torch.float32, torch.float64}:
         return f"the networks' parameters are {sorted(map(str, dtypes))}, not all float32 or all float64"
     return None
@@ -556,48 +547,6 @@ def apply_grads(params: Sequence[torch.Tensor], grads: Sequence[torch.Tensor], o
     what ``clear_grads``, ``loss.backward()`` and the step do on the autograd path."""
     set_grads(params, grads)
     fast.adam_step(optimizer)
-
-
-def ready(agent: Any, nets: Sequence[nn.Module], build: Callable[[], Any], check: Callable[[Any], str | None]) -> bool:
-    """Whether ``agent``'s next step takes the closed forms: its ``analytic_reason`` is None and
-    ``agent._stacks`` holds ``build()`` of the current ``nets``. Networks replaced since the
-    last build (a population's fused ones, a user's own: assign a new module, e.g.
-    ``agent.critic = ...``; a layer swapped inside the same module object is not seen) are
-    checked again by ``check(agent)`` (:func:`unsupported_reason`); ones it cannot
-    differentiate switch the agent to autograd for good, with one warning, instead of
-    failing mid-training."""
-    if agent.analytic_reason is not None:
-        return False
-    key = tuple(id(n) for n in nets)
-    cached = agent._stacks
-    if cached is not None and cached[0] == key:
-        return True
-    why = check(agent)
-    if why is None:
-        try:
-            agent._stacks = (key, build())
-            return True
-        except ValueError as exc:
-            why = str(exc)
-    warnings.warn(f"{type(agent).__name__}: its networks changed to ones the closed-form gradients do not cover "
-                  f"({why}); autograd from now on", RuntimeWarning, stacklevel=3)
-    agent.analytic_reason = why
-    return False
-
-
-def decide(gradients: str, reason: str | None) -> str | None:
-    """What an agent's ``--gradients`` makes of :func:`unsupported_reason`'s answer: None
-    (take the hand-derived gradients) or why autograd; ``analytic`` with a reason refuses.
-
-    Example:
-        >>> decide("auto", None), decide("auto", "--precision bf16"), decide("autograd", None)
-        (None, '--precision bf16', '--gradients autograd')
-    """
-    if gradients not in GRADIENTS:
-        raise ValueError(f"--gradients must be one of {', '.join(GRADIENTS)}, got {gradients!r}")
-    if gradients == "analytic" and reason is not None:
-        raise ValueError(f"--gradients analytic: {reason}; use --gradients auto or autograd")
-    return "--gradients autograd" if gradients == "autograd" else reason
 
 
 # ----------------------------------------------------------------------------- TD3 (Fujimoto et al. 2018)

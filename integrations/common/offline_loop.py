@@ -52,6 +52,7 @@ from integrations.common.runtime.console import (
     causal_summary,
     end_notes,
     final_figures,
+    gradient_record,
     progress_bar,
     schedule_notes,
 )
@@ -195,7 +196,12 @@ def run_offline(
     logger = RunLogger(out, resume_step=step if resumed else None, wandb=wandb_options(cfg))
     if resumed:  # the previous run's last, partial interval: this run goes on past it
         logger.drop_partial_row("train", step, cfg.log_every)
-    chosen = {"resolved": {"threads": threads.threads, "threads_why": threads.why}} if threads.auto else {}
+    gradients, gradient_line = gradient_record(agent)
+    resolved = ({"threads": threads.threads, "threads_why": threads.why} if threads.auto else {}) | (
+        {"gradients": gradients} if gradients else {})
+    chosen = {"resolved": resolved} if resolved else {}
+    if gradient_line:
+        print(gradient_line, flush=True)
     (out / "config.json").write_text(json.dumps({**config, **dict(record or {}), **chosen}, indent=2, default=str))
 
     saved_at = -1
@@ -238,5 +244,6 @@ def run_offline(
             stop.at_step_boundary(step)
     plots = final_figures(figures, out, f"{cfg.algo} on {Path(cfg.env).name}, seed {cfg.seed}", agent)
     return {"step": step, "last_eval": last_eval, "out": str(out), "plots": plots,
-            "causal_summary": causal_summary(agent), "notes": offline_end_notes(agent, step, cfg)}
+            "causal_summary": causal_summary(agent), "notes": offline_end_notes(agent, step, cfg),
+            "gradients": gradient_line}
 

@@ -166,6 +166,15 @@ def end_notes(agent: Any, step: int, cfg: Any) -> list[str]:
     return notes
 
 
+def gradient_record(agent: Any) -> tuple[dict[str, str], str | None]:
+    """``config.json``'s ``"gradients"`` (loss -> its back-end) and the line said at the start
+    and the end of a run (:class:`integrations.common.backends.GradientPlan`); empty and None
+    for an agent without a plan."""
+    plan = getattr(agent, "plan", None)
+    record = plan.record() if plan is not None else {}
+    return record, (plan.note() if record else None)
+
+
 def print_summary(summary: dict[str, Any], run: str, unit: str = "step") -> dict[str, Any]:
     """Print a script's end-of-run lines (last evaluation, where the files are); returns ``summary``.
 
@@ -186,6 +195,8 @@ def print_summary(summary: dict[str, Any], run: str, unit: str = "step") -> dict
     if "normalized_score" in ev:
         line += f", normalised score {ev['normalized_score']:.1f}"
     print(line)
+    if summary.get("gradients"):
+        print(summary["gradients"])
     for note in summary.get("notes", []):
         print(note)
     if summary.get("causal_summary"):

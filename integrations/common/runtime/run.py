@@ -27,7 +27,7 @@ import torch
 
 from integrations.common.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from integrations.common.runlog import RunLogger, wandb_options
-from integrations.common.runtime.console import Figures, causal_summary, end_notes, final_figures
+from integrations.common.runtime.console import Figures, causal_summary, end_notes, final_figures, gradient_record
 from integrations.common.runtime.evaluation import _success, episode_seed, evaluate
 from integrations.common.runtime.resume import check_resume_config, load_into
 from integrations.common.runtime.startup import seed_everything
@@ -97,6 +97,9 @@ class TrainingRun:
         self.logger = RunLogger(self.out, resume_step=self.step if resumed else None, wandb=wandb_options(cfg))
         if resumed:
             self.logger.drop_partial_row("train", self.step, saved_log_every)
+        gradients, _ = gradient_record(self.agent)
+        if gradients:  # the back-end of each loss of the update, chosen when the agent was built
+            self.resolved["gradients"] = gradients
         (self.out / "config.json").write_text(_to_json(cfg, self.resolved))
         self.saved_at = -1
         box = typing.cast(gym.spaces.Box, self.env.action_space)  # checked above
@@ -237,7 +240,7 @@ class TrainingRun:
                               self.agent)
         return {"step": step, "episodes": self.episode, "last_eval": self.last_eval, "out": str(self.out),
                 "plots": plots, "causal_summary": causal_summary(self.agent),
-                "notes": end_notes(self.agent, step, self.cfg)}
+                "notes": end_notes(self.agent, step, self.cfg), "gradients": gradient_record(self.agent)[1]}
 
 
 def _event_counts(agent: Any) -> tuple[int, int]:

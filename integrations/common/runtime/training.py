@@ -28,7 +28,7 @@ import numpy as np
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import CheckpointError
 from integrations.common.runtime.configs import OnlineConfig, update_start
-from integrations.common.runtime.console import Figures, advance_progress, progress_bar, schedule_notes
+from integrations.common.runtime.console import Figures, advance_progress, gradient_record, progress_bar, schedule_notes
 from integrations.common.runtime.evaluation import evaluate_together
 from integrations.common.runtime.resume import NEXT_CHECKPOINT, recover_checkpoints
 from integrations.common.runtime.run import TrainingRun
@@ -132,6 +132,9 @@ def train_runs(
     update_after = update_start(cfg)
     for note in schedule_notes(runs[0].agent, runs[0].cfg):
         print(f"note: {note}", file=sys.stderr)
+    gradient_line = gradient_record(runs[0].agent)[1]
+    if gradient_line:  # the back-ends chosen when the agent was built (config.json: "resolved" -> "gradients")
+        print(gradient_line, flush=True)
     bar = progress_bar(cfg, step)
     t0, steps_at_t0 = time.perf_counter(), step
 
