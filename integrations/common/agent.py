@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import functools
 import math
-import typing
 import warnings
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
@@ -40,7 +39,7 @@ from ace_plug import ACESettings
 from ace_plug.dormancy import ResetEvent
 from ace_plug.settings import RESET_INITS, preset_values
 from integrations.common import analytic
-from integrations.common.analytic import AUTO_COMPILE_UPDATES, COMPILE, GRADIENTS
+from integrations.common.analytic import AUTO_COMPILE_UPDATES, COMPILE, GRADIENTS, Stack
 from integrations.common.backends import GradientPlan, Probes, choose_plan
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.config import Derived, flag
@@ -287,7 +286,7 @@ class DeclaredState:
                 del self.__dict__["_init_depth"]
                 self.choose_gradients(self.cfg)
 
-        cls.__init__ = __init__  # type: ignore[misc]
+        cls.__init__ = __init__  # type: ignore[method-assign]
 
     def choose_gradients(self, cfg: Any) -> None:
         """Settle ``--gradients`` and ``--compile`` once, when the agent is built
@@ -323,9 +322,10 @@ class DeclaredState:
             self.plan = self.plan.without_closed(str(exc))
             return False
 
-    def stack(self, net: str) -> analytic.Stack:
+    def stack(self, net: str) -> Stack:
         """The closed forms' :class:`~integrations.common.analytic.Stack` of network ``net``, as of the last :meth:`closed`."""
-        return typing.cast(dict[str, analytic.Stack], self._stacks[1])[net]
+        stacks: dict[str, Stack] = self._stacks[1]
+        return stacks[net]
 
     def state_dict(self) -> dict[str, Any]:
         """Every declared network, optimiser, scalar, counter and random stream, and ACE's state."""

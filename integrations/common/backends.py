@@ -242,7 +242,7 @@ def _verify(agent: Any, loss: str, forms: Sequence[str], step: Callable[[], Any]
     why = f"no closed form covers {type(agent).__name__}'s {loss} step"
     ace = getattr(agent, "ace", None)
     weights = getattr(ace, "_weights", None)
-    if isinstance(weights, torch.Tensor) and weights.numel() > 1:  # uneven causal weights, so the probe sees them
+    if ace is not None and isinstance(weights, torch.Tensor) and weights.numel() > 1:  # uneven, so the probe sees them
         ace._weights = torch.linspace(0.5, 1.5, weights.numel(), dtype=weights.dtype, device=weights.device)
     try:
         agent.plan = GradientPlan(autograd={loss: "probe"})
@@ -250,7 +250,8 @@ def _verify(agent: Any, loss: str, forms: Sequence[str], step: Callable[[], Any]
         _restore(agent, saved)
         for form in forms:
             agent.plan = GradientPlan(closed={loss: form})
-            agent.__dict__["_closed_asked"] = asked = set()
+            asked: set[str] = set()
+            agent.__dict__["_closed_asked"] = asked
             try:
                 got = _outcome(agent, step)
             except (ValueError, RuntimeError) as exc:
@@ -271,7 +272,7 @@ def _verify(agent: Any, loss: str, forms: Sequence[str], step: Callable[[], Any]
     finally:
         agent.plan = kept
         _restore(agent, saved)
-        if isinstance(weights, torch.Tensor):
+        if ace is not None and isinstance(weights, torch.Tensor):
             ace._weights = weights
     return None, why
 

@@ -172,7 +172,7 @@ def gradient_record(agent: Any) -> tuple[dict[str, str], str | None]:
     for an agent without a plan."""
     plan = getattr(agent, "plan", None)
     record = plan.record() if plan is not None else {}
-    return record, (plan.note() if record else None)
+    return record, (plan.note() if plan is not None and record else None)
 
 
 def print_summary(summary: dict[str, Any], run: str, unit: str = "step") -> dict[str, Any]:
