@@ -1,4 +1,4 @@
-"""Offline datasets (integrations/common/datasets.py, integrations/make_dataset.py):
+"""Offline datasets (integrations/common/datasets/, integrations/make_dataset.py):
 datasets the project makes round-trip through Minari and D4RL-format files, scores, errors."""
 
 from __future__ import annotations

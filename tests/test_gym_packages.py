@@ -155,7 +155,7 @@ def test_cql_trains_on_a_random_dataset_of_a_package_env(tmp_path: Path, env_pac
     from integrations.common import datasets
 
     monkeypatch.setenv("ACE_PLUG_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setattr(datasets, "RANDOM_DATASET_STEPS", 300)
+    monkeypatch.setattr(datasets.making, "RANDOM_DATASET_STEPS", 300)  # where random_dataset reads it
     out = tmp_path / "cql"
     flags = ["--env", f"random:{env_package.tiny}", "--hidden", "16", "--batch-size", "16", "--eval-episodes", "1",
              "--eval-every", "20", "--checkpoint-every", "20", "--log-every", "10", "--causal-sample-size", "100",

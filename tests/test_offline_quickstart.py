@@ -62,7 +62,7 @@ def test_no_arguments_trains_on_the_builtin_dataset_without_the_offline_extra(tm
     _without(monkeypatch, "minari", "h5py")
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(cql_ace, "QUICKSTART", TINY_QUICKSTART)
-    monkeypatch.setattr(datasets, "RANDOM_DATASET_STEPS", 1_500)
+    monkeypatch.setattr(datasets.making, "RANDOM_DATASET_STEPS", 1_500)  # where random_dataset reads it
     summary = cql_ace.main([])  # no flag at all: the default path
     out, err = capsys.readouterr()
     assert "finished cql-ace on random:HalfCheetah-v5 at gradient step 30" in out
