@@ -347,7 +347,7 @@ class SACBase(DeclaredState, abc.ABC):
         if not self.closed("act"):
             return actor.sample(obs, deterministic=deterministic).action
         noise = None if deterministic else actor.draw_noise((*obs.shape[:-1], self.action_dim), obs)
-        stack = self.stack("actor")
+        stack = self.stack("actor", full=True)
         return analytic.policy_action(stack.spec, stack.params, self._actor_shape("min"), obs, noise)
 
     def _actor_shape(self, reduction: str) -> analytic.ActorShape:

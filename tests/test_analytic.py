@@ -150,7 +150,7 @@ def test_redq_mean_policy_value_and_its_subset_target() -> None:
 
         class OwnTarget(REDQAgent):  # a target_q that is not REDQ's: the target and V take autograd, nothing else
             def target_q(self, obs, action):
-                return super().target_q(obs, action) * 0.9
+                return super().target_q(obs, action) * 0.5
 
         (same, _), _ = _pair(SameTarget, REDQConfig, algo="ace-redq", critics=4, target_critics=2, precision="fp64")
         assert same.plan.uses("target")
@@ -251,13 +251,15 @@ def test_cql_actor_temperature_and_soft_target() -> None:
 
 
 def test_where_it_does_not_apply() -> None:
-    """bf16 autocast: autograd under auto, an error naming the reason under analytic; an
-    agent class that overrides policy_q without declaring its reduction: autograd."""
+    """Separate actor heads without hidden layers: autograd for every step; an agent class
+    whose policy value is neither the min nor the mean of the critics: autograd for its actor
+    step only, and an error naming it under analytic; bf16: the closed forms, probed in float32,
+    with bfloat16 matmuls."""
     kw = dict(hidden=8, layers=1, batch_size=4, device="cpu", progress=False)
     bf16 = SACAgent(OBS, SPACE, SACConfig(precision="bf16", **kw), torch.device("cpu"))
-    assert not bf16.analytic and "bf16" in bf16.plan.autograd["actor"]
-    with pytest.raises(ValueError, match="--gradients analytic: the act step has no closed form: --precision bf16"):
-        SACAgent(OBS, SPACE, SACConfig(precision="bf16", gradients="analytic", **kw), torch.device("cpu"))
+    assert set(bf16.plan.closed) == {"act", "target", "critic", "actor", "temperature"} and bf16.plan.low == "bf16"
+    assert bf16.plan.record()["critic"] == "closed form, bf16 matmuls (ensemble MSE)"
+    assert bf16.cfg.precision == "bf16" and "_stacks" not in vars(bf16)  # the probe's float32 state is gone
 
     class OwnQ(SACAgent):
         def policy_q(self, obs, action):

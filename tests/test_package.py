@@ -101,8 +101,10 @@ class Installed:
 
 
 def _ignore(folder: str, names: list[str]) -> set[str]:
-    skip = {".git", ".venv", "venv", "build", "dist", "runs", "_runs", "datasets", "__pycache__", ".pytest_cache",
+    skip = {".git", ".venv", "venv", "build", "dist", "runs", "_runs", "__pycache__", ".pytest_cache",
             ".mypy_cache", ".ruff_cache"}
+    if Path(folder).resolve() == ROOT.resolve():
+        skip.add("datasets")  # a checkout's data folder, not the package integrations/common/datasets
     return {n for n in names if n in skip or n.endswith(".egg-info")}
 
 

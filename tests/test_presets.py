@@ -121,6 +121,9 @@ def test_config_json_records_every_resolved_value_and_the_preset(tmp_path) -> No
                     buffer_size=1_000, algo="sac", out=str(tmp_path / "run"))
     summary = train(cfg)
     recorded = json.loads((tmp_path / "run" / "config.json").read_text())
+    resolved = recorded.pop("resolved")  # what the run chose: the authors' networks all in closed form
+    assert resolved == {"gradients": summary["agent"].plan.record()} and len(resolved["gradients"]) == 5
+    assert all(v.startswith("closed form") for v in resolved["gradients"].values())
     assert recorded == json.loads(json.dumps(dataclasses.asdict(cfg)))
     assert sorted(recorded) == sorted(f.name for f in dataclasses.fields(SACConfig))
     assert recorded["preset"] == "authors" and recorded["layers"] == 3 and recorded["update_after"] == 16

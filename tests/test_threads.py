@@ -85,11 +85,12 @@ def test_an_auto_choice_is_said_at_start_and_recorded_in_config_json(tmp_path: P
     why = "networks 16 wide, batch 16 on cpu: one thread is fastest for networks this small"
     assert f"threads: 1 (auto: {why})" in err
     assert torch.get_num_threads() == 1
-    assert config["threads"] == "auto" and config["resolved"] == {"threads": 1, "threads_why": why}
+    assert config["threads"] == "auto"
+    assert {k: config["resolved"][k] for k in ("threads", "threads_why")} == {"threads": 1, "threads_why": why}
 
 
 def test_a_count_given_is_not_announced_and_config_json_holds_only_the_fields(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     err, config = _train(tmp_path, "--threads", "2")
     assert "threads:" not in err and torch.get_num_threads() == 2
-    assert config["threads"] == 2 and "resolved" not in config
+    assert config["threads"] == 2 and set(config["resolved"]) == {"gradients"}  # the threads are the field's

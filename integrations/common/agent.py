@@ -25,6 +25,7 @@ reset). :data:`LOGGED_KEYS` lists them.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import warnings
@@ -95,9 +96,10 @@ class GradientFlags:
     the closed forms compiled by ``torch.compile`` (:mod:`integrations.common.analytic`)."""
 
     gradients: str = flag(
-        "auto", "gradients of the critic and actor steps: auto (hand-derived closed forms where the agent and its "
-                "networks allow it, else autograd), analytic (hand-derived, or an error saying why not) or autograd "
-                "(loss.backward()); the same numbers up to float rounding, see integrations.common.analytic",
+        "auto", "gradients of the update's steps: auto (each step the closed forms equal on a probe batch in closed "
+                "form, the others by autograd), analytic (every such step in closed form, or an error naming the one "
+                "that cannot; an agent's own losses without one stay autograd) or autograd (loss.backward()); the "
+                "same numbers up to float rounding; the plan is printed and in config.json (integrations.common.backends)",
         choices=GRADIENTS,
     )
     compile: str = flag(
@@ -309,12 +311,15 @@ class DeclaredState:
         asked = self.__dict__.get("_closed_asked")
         if asked is not None:  # choose_plan's probe: which closed forms the step really took
             asked.add(loss)
-        key = tuple(id(getattr(self, net)) for net in self.NETWORKS)
+        low = torch.bfloat16 if getattr(self.cfg, "precision", "fp32") == "bf16" else None
+        key = (low, *(id(getattr(self, net)) for net in self.NETWORKS))
         cached = self.__dict__.get("_stacks")
         if cached is not None and cached[0] == key:
             return True
         try:
-            self._stacks = (key, {net: analytic.stack_of_network(getattr(self, net)) for net in self.NETWORKS})
+            full = {net: analytic.stack_of_network(getattr(self, net)) for net in self.NETWORKS}
+            self._stacks = (key, {net: Stack(dataclasses.replace(s.spec, low=low), s.params) for net, s in full.items()},
+                            full)
             return True
         except ValueError as exc:
             warnings.warn(f"{type(self).__name__}: its networks changed to ones the closed-form gradients do not "
@@ -322,9 +327,12 @@ class DeclaredState:
             self.plan = self.plan.without_closed(str(exc))
             return False
 
-    def stack(self, net: str) -> Stack:
-        """The closed forms' :class:`~integrations.common.analytic.Stack` of network ``net``, as of the last :meth:`closed`."""
-        stacks: dict[str, Stack] = self._stacks[1]
+    def stack(self, net: str, *, full: bool = False) -> Stack:
+        """The closed forms' :class:`~integrations.common.analytic.Stack` of network ``net``, as
+        of the last :meth:`closed`: its matrix products in bfloat16 under ``--precision bf16``
+        (:attr:`~integrations.common.analytic.Spec.low`), in the parameters' dtype with ``full``
+        (acting: one row is overhead-bound, the casts would cost more than they save)."""
+        stacks: dict[str, Stack] = self._stacks[2 if full else 1]
         return stacks[net]
 
     def state_dict(self) -> dict[str, Any]:

@@ -110,10 +110,15 @@ class Spec:
     """The structure of an MLP (what a compiled step specialises on): per linear layer,
     whether it is an :class:`~integrations.common.networks.EnsembleLinear` (weights
     ``(M, in, out)``) or an ``nn.Linear`` (``(out, in)``), and the activation after it
-    (None: none, the output layer)."""
+    (None: none, the output layer); ``low``: the dtype its matrix products run in
+    (``torch.bfloat16`` for ``--precision bf16``: weights and activations cast to it per call,
+    the layers' outputs and tape in it, the output, ``dL/dx`` and the weight gradients handed
+    back in the parameters' dtype, so float32 master weights, Adam and everything outside the
+    MLPs stay float32, as under autocast), or None: the parameters' own."""
 
     ensemble: tuple[bool, ...]
     acts: tuple[str | None, ...]
+    low: torch.dtype | None = None
 
 
 @dataclass
@@ -173,12 +178,16 @@ def mlp_forward(spec: Spec, params: Sequence[torch.Tensor], x: torch.Tensor) -> 
     A 2-D input of an ensemble layer is shared by all its members (as
     :meth:`EnsembleLinear.forward`)."""
     tape: Tape = []
+    low, full = spec.low, x.dtype
+    if low is not None:
+        x = x.to(low)
     for i, (ens, act) in enumerate(zip(spec.ensemble, spec.acts, strict=True)):
-        z = _affine(ens, params[2 * i], params[2 * i + 1], x)
+        w, b = params[2 * i], params[2 * i + 1]
+        z = _affine(ens, w, b, x) if low is None else _affine(ens, w.to(low), b.to(low), x)
         h = z if act is None else _activate(act, z)
         tape.append((x, z, h))
         x = h
-    return x, tape
+    return (x if low is None else x.to(full)), tape
 
 
 def mlp_backward(spec: Spec, params: Sequence[torch.Tensor], tape: Tape, dy: torch.Tensor, *,
@@ -191,12 +200,15 @@ def mlp_backward(spec: Spec, params: Sequence[torch.Tensor], tape: Tape, dy: tor
     n = len(spec.ensemble)
     grads: list[torch.Tensor] = [dy] * (2 * n) if weight_grads else []
     dx: torch.Tensor | None = None
+    low, full = spec.low, dy.dtype
+    if low is not None:
+        dy = dy.to(low)
     for i in range(n - 1, -1, -1):
         ens, act = spec.ensemble[i], spec.acts[i]
         x, z, h = tape[i]
         if act is not None:
             dy = _activation_grad(act, dy, z, h)
-        w = params[2 * i]
+        w = params[2 * i] if low is None else params[2 * i].to(low)
         vector = ens and w.shape[-1] == 1  # a Q head (width 1): products as multiply-and-sum, as _affine
         if weight_grads:
             if vector:
@@ -220,6 +232,9 @@ def mlp_backward(spec: Spec, params: Sequence[torch.Tensor], tape: Tape, dy: tor
         else:
             dx = dy.matmul(w)
         dy = dx
+    if low is not None:
+        grads = [g.to(p.dtype) for g, p in zip(grads, params, strict=False)]
+        dx = None if dx is None else dx.to(full)
     return grads, dx
 
 
@@ -520,11 +535,12 @@ def stack_of_network(net: nn.Module) -> Stack:
 
 def structure_reason(agent: Any) -> str | None:
     """Why no step of ``agent``'s update can run on the closed forms (None: each may, if
-    :func:`integrations.common.backends.choose_plan` finds it equal to autograd's): autocast
-    (``--precision bf16``), networks they cannot run, parameters not all float32 or all float64."""
+    :func:`integrations.common.backends.choose_plan` finds it equal to autograd's): a
+    precision other than fp32, fp64 and bf16, networks they cannot run, parameters not all
+    float32 or all float64."""
     precision = getattr(agent.cfg, "precision", "fp32")
-    if precision not in ("fp32", "fp64"):
-        return f"--precision {precision} (the hand-derived gradients have no autocast: fp32 and fp64 only)"
+    if precision not in ("fp32", "fp64", "bf16"):
+        return f"--precision {precision} (the hand-derived gradients run fp32, fp64 and bf16 matmuls only)"
     try:
         for net in agent.NETWORKS:
             stack_of_network(getattr(agent, net))
@@ -650,7 +666,7 @@ class Forms:
         return self.group is not None and self.group.is_compiled
 
 
-def decide_compile(choice: str, analytic_reason: str | None, updates: int) -> tuple[bool, str | None]:
+def decide_compile(choice: str, reason: str | None, updates: int) -> tuple[bool, str | None]:
     """Whether ``--compile choice`` compiles an agent's closed forms, and a note when it
     asked for compiling and gets none (the update takes autograd: nothing of it is
     compiled). ``updates``: the run's planned updates (``auto`` compiles from
@@ -666,7 +682,7 @@ def decide_compile(choice: str, analytic_reason: str | None, updates: int) -> tu
         raise ValueError(f"--compile must be one of {', '.join(COMPILE)}, got {choice!r}")
     if choice == "off" or (choice == "auto" and updates < AUTO_COMPILE_UPDATES):
         return False, None
-    if analytic_reason is not None:
-        note = f"--compile {choice}: nothing compiled, the update takes autograd ({analytic_reason})"
+    if reason is not None:
+        note = f"--compile {choice}: nothing compiled, the update takes autograd ({reason})"
         return False, note if choice == "on" else None
     return True, None

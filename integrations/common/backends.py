@@ -32,6 +32,7 @@ one warning, autograd for every loss from then on, the plan updated.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -49,8 +50,11 @@ __all__ = ["LOSSES", "TOLERANCE", "GradientPlan", "Probes", "choose_plan", "prob
 LOSSES: tuple[str, ...] = ("act", "target", "critic", "actor", "temperature", "value")
 
 #: A closed form equals a step when every output and gradient is within this fraction of
-#: the largest absolute entry of autograd's (plus 1e-6): float32 rounding is ~1e-6 of it.
-TOLERANCE = 1e-4
+#: the largest absolute entry of autograd's (plus 1e-6). Float32 rounding is ~1e-6 of it for
+#: most steps, but the authors' tanh correction ``log(scale (1 - tanh^2 u) + 1e-6)`` loses
+#: digits where ``tanh`` saturates (1.3e-4 seen on one initialisation), while a wrong formula
+#: is off by a percent or more (a target scaled by 0.9: 5e-3; another reduction: 3e-2).
+TOLERANCE = 2e-3
 
 #: What an agent's ``gradient_probes(batch)`` returns: loss -> (the closed forms that may
 #: compute it, its step on the batch), or loss -> why it has no closed form.
@@ -80,6 +84,8 @@ class GradientPlan:
     closed: Mapping[str, str] = field(default_factory=dict)
     autograd: Mapping[str, str] = field(default_factory=dict)
     compiled: bool = False
+    #: the closed forms' matrix products in this dtype (``"bf16"``: ``--precision bf16``), or None
+    low: str | None = None
 
     def uses(self, loss: str) -> bool:
         """Whether ``loss`` runs on the closed forms."""
@@ -91,14 +97,16 @@ class GradientPlan:
 
     def record(self) -> dict[str, str]:
         """Loss -> its back-end in words, as ``config.json`` records it."""
-        kind = "closed form, compiled" if self.compiled else "closed form"
+        kind = ("closed form, compiled" if self.compiled else "closed form") + (
+            f", {self.low} matmuls" if self.low else "")
         return {loss: f"{kind} ({self.closed[loss]})" if loss in self.closed else f"autograd: {self.autograd[loss]}"
                 for loss in self._order()}
 
     def note(self) -> str:
         """One line for the start and the end of a run."""
         closed = [loss for loss in self._order() if loss in self.closed]
-        parts = [", ".join(closed) + " in closed form" + (" (compiled)" if self.compiled else "")] if closed else []
+        how = ", ".join(x for x in ("compiled" if self.compiled else "", f"{self.low} matmuls" if self.low else "") if x)
+        parts = [", ".join(closed) + " in closed form" + (f" ({how})" if how else "")] if closed else []
         by_reason: dict[str, list[str]] = {}
         for loss in self._order():
             if loss in self.autograd:
@@ -108,7 +116,7 @@ class GradientPlan:
 
     def without_closed(self, why: str) -> GradientPlan:
         """This plan with every loss on autograd for ``why``."""
-        return replace(self, closed={}, compiled=False,
+        return replace(self, closed={}, compiled=False, low=None,
                        autograd={**self.autograd, **dict.fromkeys(self.closed, why)})
 
 
@@ -155,6 +163,7 @@ def _snapshot(agent: Any) -> dict[str, Any]:
         "grads": [None if p.grad is None else p.grad.clone() for p in params],
         "optimizers": [_clone(o.state_dict()) for o in _optimizers(agent)],
         "rng": torch.get_rng_state(),
+        "cuda_rng": torch.cuda.get_rng_state(agent.device) if torch.device(agent.device).type == "cuda" else None,
         "streams": {name: _stream_state(getattr(agent, name)) for name in agent.RNGS},
         "counters": {name: getattr(agent, name) for name in agent.COUNTERS},
     }
@@ -183,6 +192,8 @@ def _restore(agent: Any, saved: Mapping[str, Any]) -> None:
     for opt, state in zip(_optimizers(agent), saved["optimizers"], strict=True):
         opt.load_state_dict(state)
     torch.set_rng_state(saved["rng"])
+    if saved["cuda_rng"] is not None:  # the policy's noise on a GPU comes from its generator
+        torch.cuda.set_rng_state(saved["cuda_rng"], agent.device)
     for name, state in saved["streams"].items():
         stream = getattr(agent, name)
         if isinstance(stream, torch.Generator):
@@ -277,6 +288,39 @@ def _verify(agent: Any, loss: str, forms: Sequence[str], step: Callable[[], Any]
     return None, why
 
 
+def _choose_one(agent: Any, cfg: Any, loss: str, probe: Any, why_not: str | None, closed: dict[str, str],
+                autograd: dict[str, str], own: dict[str, str]) -> None:
+    """:func:`choose_plan` for one loss of ``agent.gradient_probes``."""
+    if isinstance(probe, str):  # a loss of the agent's own, with no closed form: why
+        own[loss] = probe
+        return
+    forms, step = probe
+    if cfg.gradients == "autograd":
+        autograd[loss] = "--gradients autograd"
+    elif why_not is not None:
+        autograd[loss] = why_not
+    else:
+        form, why = _verify(agent, loss, forms, step)
+        if form is None:
+            autograd[loss] = why
+        else:
+            closed[loss] = form
+
+
+@contextlib.contextmanager
+def _full_precision(agent: Any) -> Iterator[None]:
+    """``agent.cfg`` with ``--precision bf16`` read as fp32 meanwhile (no autocast, float32 stacks)."""
+    cfg = agent.cfg
+    if getattr(cfg, "precision", "fp32") != "bf16":
+        yield
+        return
+    agent.cfg = replace(cfg, precision="fp32")
+    try:
+        yield
+    finally:
+        agent.cfg = cfg
+
+
 def choose_plan(agent: Any, cfg: Any, structure: Callable[[Any], str | None]) -> tuple[GradientPlan, Forms]:
     """Settle ``--gradients`` and ``--compile`` for ``agent``: each loss of
     ``agent.gradient_probes`` on the closed forms where one equals it (see the module
@@ -290,29 +334,21 @@ def choose_plan(agent: Any, cfg: Any, structure: Callable[[Any], str | None]) ->
     compiling and nothing runs on the closed forms)."""
     import warnings
 
-    if cfg.gradients not in GRADIENTS:
-        raise ValueError(f"--gradients must be one of {', '.join(GRADIENTS)}, got {cfg.gradients!r}")
     batch = probe_batch(agent)
     probes = agent.gradient_probes(batch) if batch is not None else {}
+    if not probes:  # an update without closed forms (and maybe without --gradients): nothing to choose
+        return GradientPlan(), Forms(compiled=False)
+    if cfg.gradients not in GRADIENTS:
+        raise ValueError(f"--gradients must be one of {', '.join(GRADIENTS)}, got {cfg.gradients!r}")
     why_not = structure(agent) if probes and cfg.gradients != "autograd" else None
     closed: dict[str, str] = {}
     autograd: dict[str, str] = {}
     own: dict[str, str] = {}
-    for loss, probe in probes.items():
-        if isinstance(probe, str):  # a loss of the agent's own, with no closed form: why
-            own[loss] = probe
-            continue
-        forms, step = probe
-        if cfg.gradients == "autograd":
-            autograd[loss] = "--gradients autograd"
-        elif why_not is not None:
-            autograd[loss] = why_not
-        else:
-            form, why = _verify(agent, loss, forms, step)
-            if form is None:
-                autograd[loss] = why
-            else:
-                closed[loss] = form
+    precision = getattr(cfg, "precision", "fp32")
+    with _full_precision(agent):  # the probe compares formulas: bf16's rounding is not a difference of formula
+        for loss, probe in probes.items():
+            _choose_one(agent, cfg, loss, probe, why_not, closed, autograd, own)
+    agent.__dict__.pop("_stacks", None)  # the probe's float32 stacks
     if cfg.gradients == "analytic" and autograd:
         loss, why = next(iter(autograd.items()))
         raise ValueError(f"--gradients analytic: the {loss} step has no closed form: {why}; "
@@ -323,4 +359,5 @@ def choose_plan(agent: Any, cfg: Any, structure: Callable[[Any], str | None]) ->
     compiled, note = decide_compile(getattr(cfg, "compile", "off"), reason, updates)
     if note is not None:
         warnings.warn(f"{type(agent).__name__}: {note}", RuntimeWarning, stacklevel=3)
-    return GradientPlan(closed=closed, autograd=autograd, compiled=compiled), Forms(compiled=compiled)
+    low = "bf16" if precision == "bf16" and closed else None
+    return GradientPlan(closed=closed, autograd=autograd, compiled=compiled, low=low), Forms(compiled=compiled)

@@ -193,15 +193,15 @@ def run_offline(
         load_into("RNG state", set_rng_state, state["rng"], ckpt_path)
         step, last_eval = int(state["step"]), dict(state.get("last_eval", {}))
         resumed = True
-    logger = RunLogger(out, resume_step=step if resumed else None, wandb=wandb_options(cfg))
-    if resumed:  # the previous run's last, partial interval: this run goes on past it
-        logger.drop_partial_row("train", step, cfg.log_every)
     gradients, gradient_line = gradient_record(agent)
     resolved = ({"threads": threads.threads, "threads_why": threads.why} if threads.auto else {}) | (
         {"gradients": gradients} if gradients else {})
+    logger = RunLogger(out, resume_step=step if resumed else None, wandb=wandb_options(cfg, resolved))
+    if resumed:  # the previous run's last, partial interval: this run goes on past it
+        logger.drop_partial_row("train", step, cfg.log_every)
     chosen = {"resolved": resolved} if resolved else {}
     if gradient_line:
-        print(gradient_line, flush=True)
+        print(gradient_line, file=sys.stderr, flush=True)
     (out / "config.json").write_text(json.dumps({**config, **dict(record or {}), **chosen}, indent=2, default=str))
 
     saved_at = -1

@@ -188,15 +188,17 @@ class WandbOptions:
             raise ValueError(f"wandb mode must be one of {', '.join(WANDB_MODES)}, got {self.mode!r}")
 
 
-def wandb_options(cfg: Any) -> WandbOptions | None:
+def wandb_options(cfg: Any, resolved: Mapping[str, Any] | None = None) -> WandbOptions | None:
     """The :class:`WandbOptions` of a run configuration (``RunConfig``'s ``wandb``,
     ``wandb_project``, ``wandb_mode``), None when ``--wandb`` is off; the config logged is
-    ``config.json``'s (``dataclasses.asdict``, values JSON cannot hold as strings)."""
+    ``config.json``'s (``dataclasses.asdict``, values JSON cannot hold as strings, and
+    ``"resolved"``: what the run chose for the user, when anything)."""
     import dataclasses
 
     if not getattr(cfg, "wandb", False):
         return None
-    config = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+    record = dataclasses.asdict(cfg) | ({"resolved": dict(resolved)} if resolved else {})
+    config = json.loads(json.dumps(record, default=str))
     return WandbOptions(project=cfg.wandb_project, mode=cfg.wandb_mode, config=config)
 
 

@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from integrations.common.backends import GradientPlan
 from integrations.common.runtime.configs import RunConfig, update_start
 
 __all__ = ["progress_bar", "progress_postfix", "advance_progress", "first_reset_update", "schedule_notes", "end_notes",
@@ -171,8 +172,12 @@ def gradient_record(agent: Any) -> tuple[dict[str, str], str | None]:
     and the end of a run (:class:`integrations.common.backends.GradientPlan`); empty and None
     for an agent without a plan."""
     plan = getattr(agent, "plan", None)
-    record = plan.record() if plan is not None else {}
-    return record, (plan.note() if plan is not None and record else None)
+    if not isinstance(plan, GradientPlan):  # a population member's view: its agent's
+        plan = getattr(getattr(agent, "agent", None), "plan", None)
+    if not isinstance(plan, GradientPlan):
+        return {}, None
+    record = plan.record()
+    return record, (plan.note() if record else None)
 
 
 def print_summary(summary: dict[str, Any], run: str, unit: str = "step") -> dict[str, Any]:

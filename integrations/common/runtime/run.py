@@ -94,12 +94,13 @@ class TrainingRun:
             # the interval of the run that wrote the checkpoint decides whether its last row was a
             # partial one (resuming may change --log-every)
             saved_log_every = int(state["config"].get("log_every", cfg.log_every) or cfg.log_every)
-        self.logger = RunLogger(self.out, resume_step=self.step if resumed else None, wandb=wandb_options(cfg))
-        if resumed:
-            self.logger.drop_partial_row("train", self.step, saved_log_every)
         gradients, _ = gradient_record(self.agent)
         if gradients:  # the back-end of each loss of the update, chosen when the agent was built
             self.resolved["gradients"] = gradients
+        self.logger = RunLogger(self.out, resume_step=self.step if resumed else None,
+                                wandb=wandb_options(cfg, self.resolved))
+        if resumed:
+            self.logger.drop_partial_row("train", self.step, saved_log_every)
         (self.out / "config.json").write_text(_to_json(cfg, self.resolved))
         self.saved_at = -1
         box = typing.cast(gym.spaces.Box, self.env.action_space)  # checked above

@@ -134,7 +134,7 @@ def train_runs(
         print(f"note: {note}", file=sys.stderr)
     gradient_line = gradient_record(runs[0].agent)[1]
     if gradient_line:  # the back-ends chosen when the agent was built (config.json: "resolved" -> "gradients")
-        print(gradient_line, flush=True)
+        print(gradient_line, file=sys.stderr, flush=True)
     bar = progress_bar(cfg, step)
     t0, steps_at_t0 = time.perf_counter(), step
 
