@@ -311,15 +311,15 @@ class DeclaredState:
         asked = self.__dict__.get("_closed_asked")
         if asked is not None:  # choose_plan's probe: which closed forms the step really took
             asked.add(loss)
-        low = torch.bfloat16 if getattr(self.cfg, "precision", "fp32") == "bf16" else None
+        low = torch.bfloat16 if getattr(getattr(self, "cfg", None), "precision", "fp32") == "bf16" else None
         key = (low, *(id(getattr(self, net)) for net in self.NETWORKS))
         cached = self.__dict__.get("_stacks")
         if cached is not None and cached[0] == key:
             return True
         try:
             full = {net: analytic.stack_of_network(getattr(self, net)) for net in self.NETWORKS}
-            self._stacks = (key, {net: Stack(dataclasses.replace(s.spec, low=low), s.params) for net, s in full.items()},
-                            full)
+            low_stacks = {net: Stack(dataclasses.replace(s.spec, low=low), s.params) for net, s in full.items()}
+            self._stacks: tuple[tuple[Any, ...], dict[str, Stack], dict[str, Stack]] = (key, low_stacks, full)
             return True
         except ValueError as exc:
             warnings.warn(f"{type(self).__name__}: its networks changed to ones the closed-form gradients do not "
@@ -332,8 +332,7 @@ class DeclaredState:
         of the last :meth:`closed`: its matrix products in bfloat16 under ``--precision bf16``
         (:attr:`~integrations.common.analytic.Spec.low`), in the parameters' dtype with ``full``
         (acting: one row is overhead-bound, the casts would cost more than they save)."""
-        stacks: dict[str, Stack] = self._stacks[2 if full else 1]
-        return stacks[net]
+        return (self._stacks[2] if full else self._stacks[1])[net]
 
     def state_dict(self) -> dict[str, Any]:
         """Every declared network, optimiser, scalar, counter and random stream, and ACE's state."""
