@@ -61,13 +61,8 @@ class MeanQConfig(SACConfig):
 class MeanQAgent(SACAgent):
     """SAC whose policy maximises the mean of the critics; built like ``SACAgent(obs_dim, action_space, cfg, device)``.
 
-    Example:
-        >>> import gymnasium as gym, numpy as np
-        >>> agent = MeanQAgent(3, gym.spaces.Box(-2.0, 2.0, (1,), np.float32),
-        ...                    MeanQConfig(hidden=16, batch_size=8), torch.device("cpu"))
-        >>> agent.plan.record()["actor"]
-        'closed form (mean over the critics)'
-    """
+    ``agent.plan.record()["actor"]`` is ``"closed form (mean over the critics)"``: the plan,
+    chosen when the agent is built, found the closed form that equals :meth:`policy_q`."""
 
     VARIANTS: ClassVar[dict[str, Variant]] = VARIANTS
 

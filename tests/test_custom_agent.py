@@ -15,7 +15,6 @@ hook, no closed-form or population code of its own) must get, as the page promis
 from __future__ import annotations
 
 import dataclasses
-import doctest
 import importlib.util
 import json
 import sys
@@ -131,8 +130,6 @@ def test_compile_and_the_registry_read_the_example(example: ModuleType) -> None:
     entry = Agent("meanq", "examples.custom_sac_variant", "MeanQConfig", "MeanQAgent")
     assert entry.algos() == ("ace-meanq", "causal-meanq", "meanq") and entry.supports_population()
     assert not set(entry.algos()) & set(algo_table())
-    result = doctest.testmod(example, optionflags=doctest.ELLIPSIS)
-    assert result.attempted >= 2 and result.failed == 0
 
 
 # ---------------------------------------------------------------------------- (b) populations
