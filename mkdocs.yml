@@ -65,6 +65,7 @@ markdown_extensions:
 nav:
   - Home: index.md
   - ACE in your loop: ace-in-your-loop.md
+  - Adding an agent: adding-an-agent.md
   - Reference agents:
       - integrations/index.md
       - SAC, ACE and ablations: integrations/sac.md
