@@ -93,9 +93,9 @@ def test_main_trains_with_logs_and_every_step_in_closed_form(example: ModuleType
     rows = (out / "train.csv").read_text().splitlines()
     header = rows[0].split(",")
     assert "actor_loss" in header and "reset/count" in header and len(rows) >= 5
-    printed = capsys.readouterr().out
+    printed = capsys.readouterr()
     line = "gradients: act, target, critic, actor, temperature in closed form"
-    assert printed.count(line) == 2  # at the start and at the end
+    assert printed.err.count(line) == 1 and printed.out.count(line) == 1  # at the start (stderr) and at the end
     assert "finished ace-meanq on Pendulum-v1 at step 300" in printed
 
 
@@ -163,8 +163,6 @@ def test_population_member_k_is_the_single_run_of_seed_plus_k(population_and_sin
         assert m.actor_opt.param_groups[0]["lr"] == a.actor_opt.param_groups[0]["lr"] == cfg.actor_lr
 
 
-@pytest.mark.xfail(strict=True, reason="a population's runs see MemberAgent, which has no plan: no gradients line "
-                                       "at start or end, no \"gradients\" in the members' config.json")
 def test_population_members_record_the_gradient_plan(population_and_singles) -> None:  # type: ignore[no-untyped-def]
     cfg, pop, _ = population_and_singles
     for k in range(3):
@@ -188,7 +186,7 @@ def test_a_policy_value_of_its_own_takes_autograd_for_the_actor_alone(example: M
 
     cfg = example.MeanQConfig(**TINY, total_steps=150, out=str(tmp_path / "own"))
     train_agent(own, cfg)
-    start = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("gradients:"))
+    start = next(line for line in capsys.readouterr().err.splitlines() if line.startswith("gradients:"))
     assert start.startswith("gradients: act, target, critic, temperature in closed form; actor by autograd "
                             "(PessimisticQ's actor step equals no closed form"), start
     recorded = json.loads((tmp_path / "own" / "config.json").read_text())["resolved"]["gradients"]
