@@ -96,7 +96,7 @@ def test_main_trains_with_logs_and_every_step_in_closed_form(example: ModuleType
     printed = capsys.readouterr()
     line = "gradients: act, target, critic, actor, temperature in closed form"
     assert printed.err.count(line) == 1 and printed.out.count(line) == 1  # at the start (stderr) and at the end
-    assert "finished ace-meanq on Pendulum-v1 at step 300" in printed
+    assert "finished ace-meanq on Pendulum-v1 at step 300" in printed.out
 
 
 def test_the_closed_forms_equal_autograd_over_updates(example: ModuleType) -> None:
