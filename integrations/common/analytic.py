@@ -169,7 +169,9 @@ def _affine(ensemble: bool, w: torch.Tensor, b: torch.Tensor, x: torch.Tensor) -
     return F.linear(x, w, b)
 
 
-Tape = list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
+#: Per layer: its input, pre-activation, output and the weight its product used (the
+#: parameter itself, or its bfloat16 copy under :attr:`Spec.low`, cast once per forward pass).
+Tape = list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]
 
 
 def mlp_forward(spec: Spec, params: Sequence[torch.Tensor], x: torch.Tensor) -> tuple[torch.Tensor, Tape]:
@@ -183,9 +185,11 @@ def mlp_forward(spec: Spec, params: Sequence[torch.Tensor], x: torch.Tensor) -> 
         x = x.to(low)
     for i, (ens, act) in enumerate(zip(spec.ensemble, spec.acts, strict=True)):
         w, b = params[2 * i], params[2 * i + 1]
-        z = _affine(ens, w, b, x) if low is None else _affine(ens, w.to(low), b.to(low), x)
+        if low is not None:
+            w, b = w.to(low), b.to(low)
+        z = _affine(ens, w, b, x)
         h = z if act is None else _activate(act, z)
-        tape.append((x, z, h))
+        tape.append((x, z, h, w))
         x = h
     return (x if low is None else x.to(full)), tape
 
@@ -205,10 +209,9 @@ def mlp_backward(spec: Spec, params: Sequence[torch.Tensor], tape: Tape, dy: tor
         dy = dy.to(low)
     for i in range(n - 1, -1, -1):
         ens, act = spec.ensemble[i], spec.acts[i]
-        x, z, h = tape[i]
+        x, z, h, w = tape[i]
         if act is not None:
             dy = _activation_grad(act, dy, z, h)
-        w = params[2 * i] if low is None else params[2 * i].to(low)
         vector = ens and w.shape[-1] == 1  # a Q head (width 1): products as multiply-and-sum, as _affine
         if weight_grads:
             if vector:
@@ -493,9 +496,9 @@ def actor_grads(spec: Spec, params: Sequence[torch.Tensor], shape: ActorShape, c
     dlog_std = (du * std_noise - g_logp) * (log_std == raw)  # no gradient where the clamp holds the log-std
     if shape.separate_heads:
         head_spec = Spec((spec.ensemble[-1],), (None,))
-        gm, dhm = mlp_backward(head_spec, params[2 * n: 2 * n + 2], [(h, mean, mean)], du, weight_grads=True,
-                               input_grad=True)
-        gs, dhs = mlp_backward(head_spec, params[2 * n + 2: 2 * n + 4], [(h, raw, raw)], dlog_std,
+        gm, dhm = mlp_backward(head_spec, params[2 * n: 2 * n + 2], [(h, mean, mean, params[2 * n])], du,
+                               weight_grads=True, input_grad=True)
+        gs, dhs = mlp_backward(head_spec, params[2 * n + 2: 2 * n + 4], [(h, raw, raw, params[2 * n + 2])], dlog_std,
                                weight_grads=True, input_grad=True)
         assert dhm is not None and dhs is not None
         grads, _ = mlp_backward(spec, trunk, tape, dhm + dhs, weight_grads=True, input_grad=False)
