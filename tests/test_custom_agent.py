@@ -15,9 +15,7 @@ hook, no closed-form or population code of its own) must get, as the page promis
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
-import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -27,6 +25,7 @@ import pytest
 import torch
 
 from integrations.common.buffer import ReplayBuffer
+from tests.test_examples import _load
 from tests.test_population import TINY
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -36,13 +35,6 @@ SPACE = gym.spaces.Box(np.array([-2.0, -1.0], np.float32), np.array([2.0, 0.5], 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-def _load(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.fixture(scope="module")
