@@ -142,8 +142,8 @@ def test_another_cpus_kernels_stay_within_the_tolerance() -> None:
 @contextmanager
 def _patched(owner: Any, name: str, make: Callable[[Any], Any]) -> Iterator[None]:
     """``owner.name`` replaced by ``make(original)`` for the block, then exactly as before: an
-    attribute that ``owner`` inherited is deleted again, not left as ``owner``'s own (the
-    closed-form gradients ask which class defines ``actor_step``)."""
+    attribute that ``owner`` inherited is deleted again, not left as ``owner``'s own (so later
+    tests see the class as it was)."""
     original = getattr(owner, name)
     own = name in vars(owner)
     setattr(owner, name, make(original))
