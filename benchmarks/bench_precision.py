@@ -51,12 +51,12 @@ top operators of the SAC update (bf16, and fp32 beside it) at the largest size m
 
 The CPU model, AMX / AVX512-BF16 (:func:`integrations.common.precision.cpu_bf16_support`),
 torch's version, the thread count (``--threads``, default 1) and the load average before and
-after are recorded. REDQ at 1024x3/512 with P = 8 keeps three variants of ~0.5 GB per member
-alive at once: about 15 GB.
+after are recorded, and so is the run's duration. REDQ at 1024x3/512 with P = 8 keeps three
+variants of ~0.5 GB per member alive at once: about 15 GB of memory (the other rows far less).
 
 Usage::
 
-    python benchmarks/bench_precision.py                   # everything: see the results page for its duration
+    python benchmarks/bench_precision.py --profile         # everything: ~20 minutes on one free core, ~15 GB at its peak
     python benchmarks/bench_precision.py --quick           # smoke test: tiny sizes, seconds; writes to a temp dir
     python benchmarks/bench_precision.py --agents sac --sizes 512x2/512 --profile
 
@@ -274,7 +274,7 @@ def measure(agent: str, size: Size, population: int, threads: int, args: argpars
     return {"agent": agent, "size": str(size), "P": population, "threads": threads, **med,
             "speedup": med["bf16"] / med["fp32"], "autocast_speedup": med["bf16-autocast"] / med["fp32"],
             "paired": {v: [a / f for a, f in zip(x, ups["fp32"], strict=True)] for v, x in ups.items() if v != "fp32"},
-            "rounds": ups, "updates_per_round": counts, "update_gflop": flops / 1e9,
+            "rounds": ups, "fused_updates_per_round": counts, "gflop_per_member_update": flops / 1e9,
             "matmul_gflops": {d: statistics.median(x) for d, x in rates.items()}, "matmul_gflops_rounds": rates,
             "of_limit": of_limit, "plans": {v: plan for v, (_, plan) in built.items()}}
 
@@ -431,7 +431,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                         print(f"{agent:4s} {size!s:10s} P={pop:<2d} threads {threads}: fp32 {row['fp32']:8.1f}/s  "
                               f"bf16 {row['bf16']:8.1f}/s ({row['speedup']:.2f}x, {row['of_limit']['bf16']:.0%} of "
                               f"limit)  autocast {row['bf16-autocast']:8.1f}/s ({row['autocast_speedup']:.2f}x)  "
-                              f"[{row['seconds']:.0f} s]",
+                              f"[{row['seconds']:.1f} s]",
                               flush=True)
                         results.append(row)
         largest = max(sizes, key=lambda s: update_flops("sac", s))
