@@ -79,7 +79,7 @@ from integrations.common.fast import adam_step, clear_grads
 from integrations.common.loop import prepare_envs, print_summary, resolve_device, seed_everything
 from integrations.common.networks import adam, soft_update
 from integrations.common.offline_loop import run_offline
-from integrations.common.precision import default_dtype
+from integrations.common.precision import run_precision
 from integrations.sac_ace import SACBase, SACBaseConfig
 
 __all__ = [
@@ -506,7 +506,9 @@ def train(cfg: CQLConfig, dataset: OfflineDataset | None = None, quickstart: Map
         train(CQLConfig(env="datasets/pendulum-random.hdf5", algo="cql-ace", total_steps=500,
                         eval_every=250, hidden=64, batch_size=64, out="runs/cql_demo"))
     """
-    with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
+    # --precision auto resolved once, before the agent is built (said on stderr); fp64: every tensor in float64.
+    # The agent gets the concrete precision; the loop keeps cfg ("auto" in config.json, the choice in "resolved").
+    with run_precision(cfg) as precision:
         prepare_envs(cfg)  # --gym-packages imported (checked against config.json on --resume)
         seed_everything(cfg.seed)
         device = resolve_device(cfg.device)
@@ -518,7 +520,7 @@ def train(cfg: CQLConfig, dataset: OfflineDataset | None = None, quickstart: Map
         _say(f"dataset {dataset.name}: {record['transitions']} transitions, {record['episodes']} episodes (mean return "
              f"{record['mean_return']:.1f}), evaluated in {record['env']}")
         eval_env = dataset.make_env(cfg.seed + 10_000)
-        agent = CQLAgent(dataset, _action_space(dataset, eval_env), cfg, device)
+        agent = CQLAgent(dataset, _action_space(dataset, eval_env), precision.apply(cfg), device)
         buffer = dataset_buffer(dataset, agent.obs_mean.cpu().numpy(), agent.obs_std.cpu().numpy(), cfg.seed)
         fingerprint = f"{dataset.name}:{len(dataset)}:{float(dataset.rewards.sum(dtype=np.float64)):.6f}"
         with closing(agent), closing(eval_env):

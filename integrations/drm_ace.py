@@ -82,7 +82,7 @@ from integrations.common.nstep import (
     NStepReplayBuffer,
 )
 from integrations.common.pixels import RandomShift, make_pixel_env
-from integrations.common.precision import autocast_for, default_dtype, full_precision
+from integrations.common.precision import autocast_for, full_precision, run_precision
 
 __all__ = [
     "DrMConfig", "DrMAgent", "Encoder", "activation_dormant_ratio", "clipped_noise_action", "train", "main", "ALGOS",
@@ -514,13 +514,15 @@ def train(cfg: DrMConfig) -> dict[str, Any]:
         train(DrMConfig(env="dmc/cartpole-swingup", obs="state", total_steps=5_000, learning_starts=1_000,
                         hidden=256, causal_sample_size=2_000, causal_interval=2_000, out="runs/drm_demo"))
     """
-    with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
+    # --precision auto resolved once, before the agent is built (said on stderr); fp64: every tensor in float64.
+    # The agent gets the concrete precision; the loop keeps cfg ("auto" in config.json, the choice in "resolved").
+    with run_precision(cfg) as precision:
         prepare_envs(cfg, lambda: make_envs(cfg, probe=True))  # --gym-packages, --capture-video's check
         seed_everything(cfg.seed)
         device = resolve_device(cfg.device)
         env, eval_env = record_evaluations(cfg, *make_envs(cfg))
         obs_shape = tuple(env.observation_space.shape)
-        agent = DrMAgent(obs_shape, env.action_space, cfg, device)
+        agent = DrMAgent(obs_shape, env.action_space, precision.apply(cfg), device)
         if cfg.obs == "pixels":
             frame = (obs_shape[0] // cfg.frame_stack, *obs_shape[1:])
             buffer: NStepReplayBuffer = FrameStackReplayBuffer(frame, cfg.frame_stack, agent.action_dim, cfg.buffer_size,

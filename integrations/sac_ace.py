@@ -88,7 +88,7 @@ from integrations.common.networks import (
     init_weights_,
     soft_update,
 )
-from integrations.common.precision import autocast_for, default_dtype
+from integrations.common.precision import autocast_for, run_precision
 from integrations.common.rnd import RND, IntrinsicRewardBuffer
 
 __all__ = [
@@ -607,12 +607,15 @@ def train_agent(agent_cls: Callable[..., SACAgent], cfg: SACConfig) -> dict[str,
     one process, their networks batched (:func:`integrations.common.population.train_population`);
     the summary is member 0's with ``members`` (every member's).
     """
-    with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
+    # --precision auto resolved once, before any agent is built (said on stderr); fp64: every tensor in float64.
+    # The agents get the concrete precision; the loop keeps cfg ("auto" in config.json, the choice in "resolved").
+    with run_precision(cfg) as precision:
         if cfg.population > 1:
             from integrations.common.population import train_population_of
 
-            return train_population_of(agent_cls, cfg, lambda mc: build_run(agent_cls, mc), figures=plot_run)
-        agent, env, eval_env, buffer = build_run(agent_cls, cfg)
+            return train_population_of(agent_cls, cfg, lambda mc: build_run(agent_cls, precision.apply(mc)),
+                                       figures=plot_run)
+        agent, env, eval_env, buffer = build_run(agent_cls, precision.apply(cfg))
         with closing(agent), closing(env), closing(eval_env):
             return run_off_policy(agent, env, eval_env, buffer, cfg, figures=plot_run) | {"agent": agent, "buffer": buffer}
 

@@ -93,7 +93,7 @@ from integrations.common.config import flag, parse_config
 from integrations.common.fast import adam_step, clear_grads
 from integrations.common.loop import OnlineConfig, print_summary, run_off_policy
 from integrations.common.networks import INITS, EnsembleCritic, adam, frozen, init_weights_, mlp, soft_update
-from integrations.common.precision import autocast_for, default_dtype, full_precision
+from integrations.common.precision import autocast_for, full_precision, run_precision
 from integrations.sac_ace import AUTHORS_PRESET
 
 __all__ = [
@@ -473,12 +473,15 @@ def train(cfg: TD3Config) -> dict[str, Any]:
         train(TD3Config(env="Pendulum-v1", algo="ace-td3", total_steps=2_000, learning_starts=500, hidden=64,
                         batch_size=64, causal_sample_size=500, causal_interval=500, out="runs/demo"))
     """
-    with default_dtype(cfg.precision):  # --precision fp64: every tensor of the run in float64
+    # --precision auto resolved once, before any agent is built (said on stderr); fp64: every tensor in float64.
+    # The agents get the concrete precision; the loop keeps cfg ("auto" in config.json, the choice in "resolved").
+    with run_precision(cfg) as precision:
         if cfg.population > 1:  # P runs of seeds seed .. seed + P - 1, networks batched; member 0's summary
             from integrations.common.population import train_population_of
 
-            return train_population_of(TD3Agent, cfg, lambda mc: build_online_run(TD3Agent, mc), figures=plot_run)
-        agent, env, eval_env, buffer = build_online_run(TD3Agent, cfg)
+            return train_population_of(TD3Agent, cfg, lambda mc: build_online_run(TD3Agent, precision.apply(mc)),
+                                       figures=plot_run)
+        agent, env, eval_env, buffer = build_online_run(TD3Agent, precision.apply(cfg))
         with closing(agent), closing(env), closing(eval_env):
             return run_off_policy(agent, env, eval_env, buffer, cfg, figures=plot_run) | {"agent": agent, "buffer": buffer}
 

@@ -1,4 +1,4 @@
-"""``--precision {fp32,bf16}`` (issue 19): fp32 unchanged, bf16 keeps what must be float32 in float32."""
+"""``--precision {fp32,bf16,fp64}`` (issue 19; ``auto``: tests/test_precision_auto.py): fp32 unchanged, bf16 keeps what must be float32 in float32."""
 
 from __future__ import annotations
 
@@ -95,7 +95,7 @@ def test_precision_is_a_config_flag_with_choices():
     assert parse_config(SACConfig, ["--precision", "bf16"]).precision == "bf16"
     for cls in (SACConfig, REDQConfig, BACConfig, CQLConfig, DrMConfig):
         assert cls().precision == "fp32", cls
-    with pytest.raises(ValueError, match="precision must be one of 'fp32', 'bf16', 'fp64', got 'fp16'"):
+    with pytest.raises(ValueError, match="precision must be one of 'fp32', 'bf16', 'fp64', 'auto', got 'fp16'"):
         SACConfig(precision="fp16")
     with pytest.raises(SystemExit):
         parse_config(SACConfig, ["--precision", "fp16"])

@@ -44,6 +44,7 @@ import numpy as np
 
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from integrations.common.precision import precision_of
 from integrations.common.runlog import RunLogger, wandb_options
 from integrations.common.runtime.configs import RunConfig
 from integrations.common.runtime.console import (
@@ -195,7 +196,7 @@ def run_offline(
         resumed = True
     gradients, gradient_line = gradient_record(agent)
     resolved = ({"threads": threads.threads, "threads_why": threads.why} if threads.auto else {}) | (
-        {"gradients": gradients} if gradients else {})
+        precision_of(cfg).record()) | ({"gradients": gradients} if gradients else {})  # --precision auto's choice
     logger = RunLogger(out, resume_step=step if resumed else None, wandb=wandb_options(cfg, resolved))
     if resumed:  # the previous run's last, partial interval: this run goes on past it
         logger.drop_partial_row("train", step, cfg.log_every)
@@ -213,6 +214,7 @@ def run_offline(
         save_checkpoint(ckpt_path, {
             "agent": agent.state_dict(), "buffer_rng": buffer.rng.bit_generator.state, "rng": rng_state(),
             "step": step, "last_eval": last_eval, "config": dataclasses.asdict(cfg), "dataset": dataset_fingerprint,
+            "resolved": resolved,
         })
         saved_at = step
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from integrations.common.config import Presets, apply_preset, flag, validate
 from integrations.common.envs import check_package_names
-from integrations.common.precision import PRECISIONS
+from integrations.common.precision import PRECISION_CHOICES
 from integrations.common.runlog import WANDB_MODES
 
 __all__ = ["RunConfig", "OnlineConfig", "PRESET_NAMES", "EPISODE_SEEDINGS", "EVAL_ENVS", "update_start"]
@@ -70,11 +70,14 @@ class RunConfig(Presets):
         low=0, words=("auto",),
     )
     precision: str = flag(
-        "fp32", "update precision: fp32; bf16 (bfloat16 autocast in the update's forward passes; weights, Adam "
-                "state, targets, losses, log-probs and temperature stay float32; fast with AMX CPUs and GPUs, slower "
-                "on CPUs without AMX / AVX512-BF16); or fp64 (every network, optimiser state and loss in float64: "
-                "numerical reference runs whose numbers hardly depend on the CPU's kernels; ~2x slower, not on MPS). "
-                "See integrations.common.precision", choices=PRECISIONS,
+        "fp32", "update precision: fp32; bf16 (bfloat16 matrix products in the update; weights, Adam state, targets, "
+                "losses, log-probs and temperature stay float32; fast on CPUs with AVX512-BF16 or AMX and on GPUs, "
+                "for wide networks or populations: 3.6-4.4x fp32 for 256-512 wide products on an AVX512-BF16 EPYC, "
+                "0.71x for one 64-wide layer; slower on CPUs without AVX512-BF16 / AMX, with a warning); fp64 (every "
+                "network, optimiser state and loss in float64: numerical reference runs whose numbers hardly depend "
+                "on the CPU's kernels; ~2x slower, not on MPS); or auto (bf16 where the device has fast bfloat16 and "
+                "batch x hidden^2 x population >= 2^23, else fp32: see integrations.common.precision.choose_precision; "
+                "said at start, recorded in config.json)", choices=PRECISION_CHOICES,
     )
     gym_packages: tuple[str, ...] = flag(
         (), "import these packages before building the environments, so that the gymnasium ids they register "

@@ -5,7 +5,11 @@ Resuming checks the checkpoint against the run's configuration
 (:func:`check_resume_config`): a field that differs, other than those in
 :data:`RESUME_MAY_DIFFER` (how long, where, how often to log, evaluate and checkpoint, on
 which device and threads), is refused with an error naming each field, unless the
-configuration's ``resume_override`` is true (``--resume-override``). Before anything is
+configuration's ``resume_override`` is true (``--resume-override``). ``--precision`` is
+compared by the precision the run trains in: ``auto`` by what it resolved to (the
+checkpoint's ``"resolved"``; :func:`integrations.common.precision.precision_of` now), so an
+``auto`` run resumes where ``auto`` picks the same again, or with that precision given
+explicitly, and is refused where it would switch (another machine). Before anything is
 built, a ``--resume`` must name the ``--gym-packages`` its run recorded
 (:func:`check_resume_packages`). :func:`load_into` names the checkpoint when a part of it
 does not fit the run; :func:`recover_checkpoints` finishes or undoes a population's commit of
@@ -18,7 +22,7 @@ import dataclasses
 import math
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -88,9 +92,15 @@ def _same(a: Any, b: Any) -> bool:
         return a is b
 
 
-def resume_config_differences(saved: dict[str, Any], cfg: Any) -> dict[str, tuple[Any, Any]]:
+def resume_config_differences(saved: dict[str, Any], cfg: Any,
+                              resolved: Mapping[str, Any] | None = None) -> dict[str, tuple[Any, Any]]:
     """Fields of the dataclass ``cfg`` whose value differs from ``saved`` (a checkpoint's
     ``dataclasses.asdict`` of its run's configuration), as ``{field: (saved, now)}``.
+
+    ``precision`` is compared by the precision trained in: ``auto`` stands for what it
+    resolved to, ``resolved["precision"]`` for the checkpoint (``resolved``: its
+    ``"resolved"``), :func:`~integrations.common.precision.precision_of` of ``cfg`` now; a
+    difference shows both, e.g. ``('auto -> bf16', 'auto -> fp32')``.
 
     Fields in :data:`RESUME_MAY_DIFFER` are not compared. A field the checkpoint does not
     have (added to the configuration since) counts as its default value, so a new option
@@ -122,9 +132,29 @@ def resume_config_differences(saved: dict[str, Any], cfg: Any) -> dict[str, tupl
             old = f.default_factory()
         else:
             old = missing
+        if f.name == "precision" and old is not missing and "auto" in (old, now):
+            difference = _precision_difference(old, now, cfg, resolved or {})
+            if difference is not None:
+                diffs[f.name] = difference
+            continue
         if old is missing or not _same(old, now):
             diffs[f.name] = ("<absent>" if old is missing else old, now)
     return diffs
+
+
+def _precision_difference(old: Any, now: Any, cfg: Any, resolved: Mapping[str, Any]) -> tuple[Any, Any] | None:
+    """``(saved, now)`` shown with what ``auto`` resolved to, when the precisions trained in
+    differ; None when they are the same (an ``auto`` the checkpoint recorded no choice of
+    equals only ``auto``)."""
+    from integrations.common.precision import precision_of
+
+    old_is = resolved.get("precision") if old == "auto" else old
+    now_is = precision_of(cfg).precision if now == "auto" else now
+    if old_is is None:  # no recorded choice: compare as written
+        return None if old == now else (old, now)
+    if old_is == now_is:
+        return None
+    return (f"auto -> {old_is}" if old == "auto" else old, f"auto -> {now_is}" if now == "auto" else now)
 
 
 def check_resume_config(state: dict[str, Any], cfg: Any, path: str | Path) -> None:
@@ -140,7 +170,8 @@ def check_resume_config(state: dict[str, Any], cfg: Any, path: str | Path) -> No
     saved = state.get("config")
     if not isinstance(saved, dict):
         raise CheckpointError(f"checkpoint {path} holds no run configuration: it was not written by this loop")
-    diffs = resume_config_differences(saved, cfg)
+    resolved = state.get("resolved")
+    diffs = resume_config_differences(saved, cfg, resolved if isinstance(resolved, Mapping) else None)
     if not diffs:
         return
     listed = "; ".join(f"{k}: {old!r} in the checkpoint, {new!r} now" for k, (old, new) in diffs.items())

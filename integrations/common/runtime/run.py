@@ -54,7 +54,9 @@ class TrainingRun:
     rng_get: Callable[[], dict[str, Any]] = rng_state
     rng_set: Callable[[dict[str, Any]], None] = set_rng_state
     #: What the run chose for its user that the configuration's fields do not say (what
-    #: ``--threads auto`` chose): ``config.json``'s ``"resolved"`` (absent when empty).
+    #: ``--threads auto`` and ``--precision auto`` chose, the gradients' back-ends):
+    #: ``config.json``'s ``"resolved"`` (absent when empty); the checkpoint keeps it too
+    #: (a resumed ``--precision auto`` run is compared by the precision it resolved to).
     resolved: dict[str, Any] = dataclasses.field(default_factory=dict)
     #: What draws the run's figures at its end (:meth:`summary`): none when None.
     figures: Figures | None = None
@@ -123,7 +125,7 @@ class TrainingRun:
         state = {
             "agent": self.agent.state_dict(), "buffer": self.buffer.state_dict(), "rng": self.rng_get(),
             "action_rng": self.action_rng.bit_generator.state, "step": step, "episode": self.episode,
-            "last_eval": self.last_eval, "config": dataclasses.asdict(self.cfg),
+            "last_eval": self.last_eval, "config": dataclasses.asdict(self.cfg), "resolved": dict(self.resolved),
         }
         save_checkpoint(self.ckpt_path if path is None else path, state)
         self.saved_at = step

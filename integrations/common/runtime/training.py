@@ -27,6 +27,7 @@ import numpy as np
 
 from integrations.common.buffer import ReplayBuffer
 from integrations.common.checkpoint import CheckpointError
+from integrations.common.precision import precision_of
 from integrations.common.runtime.configs import OnlineConfig, update_start
 from integrations.common.runtime.console import Figures, advance_progress, gradient_record, progress_bar, schedule_notes
 from integrations.common.runtime.evaluation import evaluate_together
@@ -104,9 +105,11 @@ def train_runs(
     evaluation step for all of them); otherwise each run by itself (:func:`evaluate`).
     """
     threads = set_threads(cfg.threads, cfg)
+    precision = precision_of(cfg).record()  # what --precision auto chose for the agents (said when they were built)
     for run in runs:
         if threads.auto:  # what --threads auto chose, in config.json beside the fields
             run.resolved.update(threads=threads.threads, threads_why=threads.why)
+        run.resolved.update(precision)
     if len(runs) > 1 and cfg.resume:
         recover_checkpoints([Path(run.cfg.out) / "checkpoint.pt" for run in runs])
     for run in runs:
