@@ -352,7 +352,7 @@ def to_markdown(record: dict[str, Any]) -> str:
                      f"{r['bf16-autocast']:.1f} | {r['speedup']:.2f}x | {r['autocast_speedup']:.2f}x | "
                      f"{lim['fp32']:.0%} | {lim['bf16']:.0%} | {lim['bf16-autocast']:.0%} | "
                      f"{g['fp32']:.0f} / {g['bf16']:.0f} |")
-    lines += ["", "## Targets (issue 41: SAC, bf16 / fp32 in this run)", "",
+    lines += ["", "## Targets (SAC, bf16 / fp32 in this run)", "",
               "| target | measured (rounds' range) | verdict |", "|---|---:|---|"]
     for t in record["targets"]:
         what = f"{t['size']}" + (f", P = {t['P']}" if t["P"] > 1 else "") + f": bf16 >= {t['target']:g}x fp32"

@@ -137,7 +137,7 @@ def stack_of(seq: nn.Sequential | Sequence[nn.Module]) -> Stack:
     Example:
         >>> s = stack_of(nn.Sequential(nn.Linear(3, 4), nn.ReLU(), nn.Linear(4, 1)))
         >>> s.spec, [tuple(p.shape) for p in s.params]
-        (Spec(ensemble=(False, False), acts=('relu', None)), [(4, 3), (4,), (1, 4), (1,)])
+        (Spec(ensemble=(False, False), acts=('relu', None), low=None), [(4, 3), (4,), (1, 4), (1,)])
     """
     ensemble: list[bool] = []
     acts: list[str | None] = []

@@ -76,7 +76,7 @@ class RunConfig(Presets):
                 "0.71x for one 64-wide layer; slower on CPUs without AVX512-BF16 / AMX, with a warning); fp64 (every "
                 "network, optimiser state and loss in float64: numerical reference runs whose numbers hardly depend "
                 "on the CPU's kernels; ~2x slower, not on MPS); or auto (bf16 where the device has fast bfloat16 and "
-                "batch x hidden^2 x population >= 2^23, else fp32: see integrations.common.precision.choose_precision; "
+                "batch x hidden^2 x population >= 2^23, else fp32: see choose_precision in integrations.common.precision; "
                 "said at start, recorded in config.json)", choices=PRECISION_CHOICES,
     )
     gym_packages: tuple[str, ...] = flag(
