@@ -54,11 +54,20 @@ torch's version, the thread count (``--threads``, default 1) and the load averag
 after are recorded, and so is the run's duration. REDQ at 1024x3/512 with P = 8 keeps three
 variants of ~0.5 GB per member alive at once: about 15 GB of memory (the other rows far less).
 
+``--device cuda``: the agents, populations, replay-buffer samples and the matmul-rate
+products run on the GPU (``cuda``, torch's current device); every timing is taken between
+``torch.cuda.synchronize()`` calls (an update's kernels are asynchronous), and the GPU's
+name, compute capability, memory and torch's CUDA version are recorded beside the CPU's.
+``benchmarks/gpu_check.py`` runs it so (``--out benchmarks/results/precision_cuda``).
+Without CUDA, ``--device cuda`` is refused. ``--device cpu`` (the default) is the CPU
+benchmark above, unchanged.
+
 Usage::
 
     python benchmarks/bench_precision.py --profile         # everything: ~20 minutes on one free core, ~15 GB at its peak
     python benchmarks/bench_precision.py --quick           # smoke test: tiny sizes, seconds; writes to a temp dir
     python benchmarks/bench_precision.py --agents sac --sizes 512x2/512 --profile
+    python benchmarks/bench_precision.py --device cuda --out benchmarks/results/precision_cuda
 
 Writes ``benchmarks/results/precision.md`` and ``precision.json`` (``--out`` changes the stem).
 """
@@ -66,6 +75,7 @@ Writes ``benchmarks/results/precision.md`` and ``precision.json`` (``--out`` cha
 from __future__ import annotations
 
 import argparse
+import functools
 import gc
 import json
 import os
@@ -201,24 +211,26 @@ def _transitions(seed: int = 0) -> dict[str, np.ndarray]:
 
 
 def _member(agent: str, cfg: Any) -> tuple[Any, ReplayBuffer]:
-    """One agent of ``cfg.seed`` and its replay buffer (CQL: its dataset's)."""
+    """One agent of ``cfg.seed`` on ``cfg.device`` and its replay buffer (CQL: its dataset's)."""
     seed_everything(cfg.seed)
+    device = torch.device(cfg.device)
     cls, _ = CLASSES[agent]
     data = _transitions(cfg.seed)
     if agent == "cql":
         dataset = OfflineDataset(data["obs"], data["actions"], data["rewards"], data["next_obs"],
                                  data["terminated"], data["truncated"], name="random")
-        return (cls(dataset, SPACE, cfg, torch.device("cpu")),
+        return (cls(dataset, SPACE, cfg, device),
                 dataset_buffer(dataset, np.zeros(OBS_DIM), np.ones(OBS_DIM), seed=cfg.seed))
     buffer = ReplayBuffer(OBS_DIM, ACTION_DIM, TRANSITIONS, seed=cfg.seed)
     buffer.add(data["obs"], data["actions"], data["rewards"], data["next_obs"], data["terminated"], data["truncated"])
-    return cls(OBS_DIM, SPACE, cfg, torch.device("cpu")), buffer
+    return cls(OBS_DIM, SPACE, cfg, device), buffer
 
 
-def build(agent: str, size: Size, variant: str, population: int = 1,
-          utd_ratio: int = 1) -> tuple[Callable[[int], float], dict[str, str]]:
+def build(agent: str, size: Size, variant: str, population: int = 1, utd_ratio: int = 1,
+          device: str = "cpu") -> tuple[Callable[[int], float], dict[str, str]]:
     """``(run, plan)`` of one variant: ``run(n)`` -> seconds of ``n`` (fused) updates, ``plan``
-    the agent's ``plan.record()``. ``population > 1``: the members of seeds 0 .. P-1, fused."""
+    the agent's ``plan.record()``. ``population > 1``: the members of seeds 0 .. P-1, fused.
+    ``device="cuda"``: built on the GPU, ``run`` timed between ``torch.cuda.synchronize()``."""
     cls, cfg_cls = CLASSES[agent]
     precision, gradients = VARIANTS[variant]
     extra: dict[str, Any] = {"utd_ratio": utd_ratio} if agent == "redq" else {}
@@ -226,7 +238,7 @@ def build(agent: str, size: Size, variant: str, population: int = 1,
         if cls.POPULATION_UNSUPPORTED:
             raise ValueError(f"{agent} has no populations: {cls.POPULATION_UNSUPPORTED}")
         extra["population"] = population
-    cfg = cfg_cls(algo=agent, hidden=size.hidden, layers=size.layers, batch_size=size.batch, device="cpu",
+    cfg = cfg_cls(algo=agent, hidden=size.hidden, layers=size.layers, batch_size=size.batch, device=device,
                   progress=False, precision=precision, gradients=gradients, seed=0, **extra)
     built = [_member(agent, mc) for mc in (member_configs(cfg) if population > 1 else [cfg])]
     if population == 1:
@@ -244,13 +256,67 @@ def build(agent: str, size: Size, variant: str, population: int = 1,
             step()
         return time.perf_counter() - start
 
-    return run, plan.record()
+    if device == "cpu":
+        return run, plan.record()
+
+    def run_synced(n: int) -> float:  # the kernels of n updates, not only their launches
+        torch.cuda.synchronize()
+        start = time.perf_counter()
+        for _ in range(n):
+            step()
+        torch.cuda.synchronize()
+        return time.perf_counter() - start
+
+    return run_synced, plan.record()
+
+
+def cuda_matmul_rate(shapes: Sequence[tuple[int, int, int, int]], *, seconds: float = 0.3, repeats: int = 5,
+                     dtype: torch.dtype = torch.float32) -> float:
+    """:func:`integrations.common.fast.matmul_rate` on the GPU: the same ``addmm`` / ``baddbmm``
+    products on CUDA tensors, each timing between ``torch.cuda.synchronize()`` calls (GFLOP/s)."""
+    if not shapes:
+        raise ValueError("cuda_matmul_rate needs at least one shape")
+    ops: list[Callable[[], torch.Tensor]] = []
+    flops = 0
+    for e, m, k, n in shapes:
+        if e == 1:
+            x, w, b = (torch.randn(m, k, dtype=dtype, device="cuda"), torch.randn(k, n, dtype=dtype, device="cuda"),
+                       torch.randn(n, dtype=dtype, device="cuda"))
+            ops.append(functools.partial(torch.addmm, b, x, w))
+        else:
+            x, w, b = (torch.randn(e, m, k, dtype=dtype, device="cuda"), torch.randn(e, k, n, dtype=dtype, device="cuda"),
+                       torch.randn(e, 1, n, dtype=dtype, device="cuda"))
+            ops.append(functools.partial(torch.baddbmm, b, x, w))
+        flops += 2 * e * m * k * n
+
+    def timed(reps: int) -> float:
+        torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            for op in ops:
+                op()
+        torch.cuda.synchronize()
+        return max(time.perf_counter() - t0, 1e-7)
+
+    timed(1)  # cuBLAS's first call of each shape picks its kernel
+    reps = max(1, int(seconds / repeats / timed(1)))
+    rates = sorted(reps * flops / timed(reps) / 1e9 for _ in range(repeats))
+    return rates[len(rates) // 2]
+
+
+def matmul_rate(shapes: Sequence[tuple[int, int, int, int]], *, seconds: float, dtype: torch.dtype,
+                device: str = "cpu") -> float:
+    """The matmul rate of one round: :func:`integrations.common.fast.matmul_rate` on the CPU,
+    :func:`cuda_matmul_rate` on the GPU (one timing each)."""
+    if device == "cpu":
+        return fast.matmul_rate(shapes, seconds=seconds, repeats=1, dtype=dtype)
+    return cuda_matmul_rate(shapes, seconds=seconds, repeats=1, dtype=dtype)
 
 
 def measure(agent: str, size: Size, population: int, threads: int, args: argparse.Namespace) -> dict[str, Any]:
     """One table row: every variant's member updates/s, the matmul rates, the shares of the limit."""
     torch.set_num_threads(threads)
-    built = {v: build(agent, size, v, population, args.utd_ratio) for v in VARIANTS}
+    built = {v: build(agent, size, v, population, args.utd_ratio, args.device) for v in VARIANTS}
     runs = {v: r for v, (r, _) in built.items()}
     counts = {}
     for v, run in runs.items():  # warm-up; the last update's time sets the round's count
@@ -264,7 +330,8 @@ def measure(agent: str, size: Size, population: int, threads: int, args: argpars
         for i, v in enumerate(order):
             if i == len(order) // 2:  # the limit moves with the load: measured in every round
                 for d in (DTYPES if r % 2 == 0 else reversed(DTYPES)):
-                    rates[d].append(fast.matmul_rate(shapes, seconds=args.rate_seconds, repeats=1, dtype=DTYPES[d]))
+                    rates[d].append(matmul_rate(shapes, seconds=args.rate_seconds, dtype=DTYPES[d],
+                                                device=args.device))
             ups[v].append(population * counts[v] / runs[v](counts[v]))
     flops = update_flops(agent, size, args.utd_ratio)
     med = {v: statistics.median(x) for v, x in ups.items()}
@@ -283,7 +350,7 @@ def profile(size: Size, args: argparse.Namespace) -> dict[str, Any]:
     """torch.profiler's top operators of SAC's update at ``size``, bf16 and fp32 (P = 1)."""
     out = {}
     for v in ("bf16", "fp32"):
-        run, _ = build("sac", size, v)
+        run, _ = build("sac", size, v, device=args.device)
         run(args.warmup)
         n = max(3, round(args.seconds / run(1)))
         out[v] = {"updates": n, "top": profile_top(run, n, rows=12)}
@@ -295,10 +362,17 @@ def profile(size: Size, args: argparse.Namespace) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- report
 
 
-def machine(threads: Sequence[int]) -> dict[str, Any]:
-    """What the numbers depend on: CPU, its bf16 support, torch, cores, threads."""
-    return {"cpu_model": cpu_model(), **cpu_bf16_support(), "torch": torch.__version__,
-            "python": platform.python_version(), "cores": os.cpu_count(), "threads": list(threads)}
+def machine(threads: Sequence[int], device: str = "cpu") -> dict[str, Any]:
+    """What the numbers depend on: CPU, its bf16 support, torch, cores, threads; on ``cuda`` the
+    GPU too (name, compute capability, memory, bf16 support, torch's CUDA version)."""
+    out = {"cpu_model": cpu_model(), **cpu_bf16_support(), "torch": torch.__version__,
+           "python": platform.python_version(), "cores": os.cpu_count(), "threads": list(threads), "device": device}
+    if device == "cuda":
+        props = torch.cuda.get_device_properties(torch.cuda.current_device())
+        out["gpu"] = {"name": props.name, "capability": f"{props.major}.{props.minor}",
+                      "memory_gib": props.total_memory / 2**30, "multiprocessors": props.multi_processor_count,
+                      "bf16": bool(torch.cuda.is_bf16_supported()), "cuda": torch.version.cuda}
+    return out
 
 
 def targets(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -324,6 +398,13 @@ def _verdict(t: dict[str, Any]) -> str:
     return f"missed by {t['short_x']:.2f}x ({1 - t['reached']:.0%} short of the target)"
 
 
+def _gpu_line(gpu: dict[str, Any]) -> str:
+    return (f"GPU: {gpu['name']} (compute capability {gpu['capability']}, {gpu['memory_gib']:.0f} GiB, "
+            f"{gpu['multiprocessors']} multiprocessors, bf16: {'yes' if gpu['bf16'] else 'no'}), CUDA {gpu['cuda']}: "
+            "the updates and the matmul rate ran there (`--device cuda`), every timing between "
+            "`torch.cuda.synchronize()` calls.")
+
+
 def to_markdown(record: dict[str, Any]) -> str:
     m, s = record["machine"], record["settings"]
     load = " / ".join(f"{x:.2f}" for x in record["load_before"]), " / ".join(f"{x:.2f}" for x in record["load_after"])
@@ -334,6 +415,7 @@ def to_markdown(record: dict[str, Any]) -> str:
         f"AMX bf16: {'yes' if m['amx_bf16'] else 'no'}, AVX512-BF16: {'yes' if m['avx512_bf16'] else 'no'}; "
         f"torch threads: {', '.join(map(str, m['threads']))}. Load average (1 / 5 / 15 min) before: {load[0]}; "
         f"after: {load[1]}.", "",
+        *([_gpu_line(m["gpu"]), ""] if m.get("device") == "cuda" else []),
         "**Member updates per second** (P x fused updates/s; medians over "
         f"{s['rounds']} interleaved rounds of about {s['seconds']:g} s per variant; REDQ's update is "
         f"{s['utd_ratio']} critic step(s) and one actor step), HalfCheetah-v5 sizes, random transitions. "
@@ -388,6 +470,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--rate-seconds", type=float, default=0.2, help="matmul rate measurement per dtype and round")
     parser.add_argument("--warmup", type=int, default=2, help="untimed updates per variant first (>= 1)")
     parser.add_argument("--utd-ratio", type=int, default=1, help="REDQ's critic steps per update (REDQ's own: 20)")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                        help="where the agents, populations and matmul-rate products run (cuda: timed between "
+                        "torch.cuda.synchronize() calls)")
     parser.add_argument("--profile", action="store_true",
                         help="torch.profiler's top operators of SAC's bf16 and fp32 update at the largest size")
     parser.add_argument("--quick", action="store_true",
@@ -404,6 +489,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             parser.error(f"{name} must be >= 1, got {value}")
     if min(args.threads + args.population) < 1 or min(args.seconds, args.rate_seconds) <= 0:
         parser.error("--threads and --population must be >= 1, --seconds and --rate-seconds > 0")
+    if args.device == "cuda" and not torch.cuda.is_available():
+        parser.error(f"--device cuda: no CUDA device here (torch {torch.__version__}, torch.cuda.is_available() "
+                     "is False)")
     try:
         sizes = [Size.parse(s) for s in args.sizes]
     except ValueError as err:
@@ -428,6 +516,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                         row = measure(agent, size, pop, threads, args)
                         row["seconds"] = time.perf_counter() - start
                         gc.collect()  # the variants' networks go before the next row's are built
+                        if args.device == "cuda":
+                            torch.cuda.empty_cache()
                         print(f"{agent:4s} {size!s:10s} P={pop:<2d} threads {threads}: fp32 {row['fp32']:8.1f}/s  "
                               f"bf16 {row['bf16']:8.1f}/s ({row['speedup']:.2f}x, {row['of_limit']['bf16']:.0%} of "
                               f"limit)  autocast {row['bf16-autocast']:8.1f}/s ({row['autocast_speedup']:.2f}x)  "
@@ -443,7 +533,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                     f"{t['op'][:40]} {t['self_ms']:.2f} ms ({t['share']:.0%})" for t in p["top"][:8]), flush=True)
     record: dict[str, Any] = {
         "command": command.strip(), "started": started, "minutes": (time.perf_counter() - t0) / 60,
-        "machine": machine(args.threads), "load_before": list(load_before), "load_after": list(os.getloadavg()),
+        "machine": machine(args.threads, args.device), "load_before": list(load_before), "load_after": list(os.getloadavg()),
         "quick": bool(args.quick),
         "settings": {"rounds": args.rounds, "seconds": args.seconds, "rate_seconds": args.rate_seconds,
                      "warmup": args.warmup, "utd_ratio": args.utd_ratio, "obs_dim": OBS_DIM, "action_dim": ACTION_DIM},
