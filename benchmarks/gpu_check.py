@@ -177,7 +177,7 @@ def plan(args: argparse.Namespace) -> list[Part]:
         Part("tests", (py, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", *tests) if tests
              else (py, "-c", NO_TESTS), 120, "the tests named `*cuda*` (skipped without CUDA)"),
         Part("bench", (py, str(ROOT / "benchmarks" / "bench_precision.py"), *BENCH_FLAGS, "--out", str(args.bench_out)),
-             210, "fp32 / bf16 / bf16 autocast updates on the GPU at the four sizes"),
+             240, "fp32 / bf16 / bf16 autocast updates on the GPU at the four sizes"),
         Part("ace", (py, str(ROOT / "integrations" / "sac_ace.py"), *RUN_FLAGS, "--out", str(work / "ace")), 90,
              "a short ACE run on the GPU", out=work / "ace"),
         Part("population", (py, str(ROOT / "integrations" / "sac_ace.py"), *RUN_FLAGS, "--population", "4",

@@ -63,15 +63,19 @@ def _args(check, tmp_path: Path, *extra: str) -> argparse.Namespace:  # type: ig
 
 
 def test_without_a_gpu_the_check_refuses_at_once_and_writes_nothing(tmp_path) -> None:
-    before = sorted(p.name for p in (ROOT / "benchmarks" / "results").iterdir())
-    out = _script("--results", str(tmp_path / "r.md"), "--work", str(tmp_path / "w"), "--bench-out",
-                  str(tmp_path / "b"), "--export", str(tmp_path / "e"), env={"CUDA_VISIBLE_DEVICES": ""})
+    defaults = [ROOT / "benchmarks" / "results" / n for n in ("gpu_check.md", "precision_cuda.md", "precision_cuda.json")]
+    defaults.append(ROOT / "benchmarks" / "_runs" / "gpu_check")
+
+    def stamps() -> list[float | None]:
+        return [p.stat().st_mtime_ns if p.exists() else None for p in defaults]
+
+    before = stamps()
+    out = _script("--export", str(tmp_path / "e"), env={"CUDA_VISIBLE_DEVICES": ""})  # the default paths
     assert out.returncode == 2, out.stderr
     assert out.stdout == ""
     (line,) = out.stderr.strip().splitlines()
     assert line.startswith("gpu_check: no CUDA device (torch ") and "nothing was run or written" in line
-    assert list(tmp_path.iterdir()) == []
-    assert sorted(p.name for p in (ROOT / "benchmarks" / "results").iterdir()) == before
+    assert list(tmp_path.iterdir()) == [] and stamps() == before
 
 
 def test_the_dry_run_prints_every_part_and_a_real_test_selection(tmp_path) -> None:
