@@ -86,6 +86,11 @@ def test_plan_record_and_fall_back() -> None:
     assert plan.note() == "gradients: critic in closed form (compiled, bf16 matmuls); actor by autograd (own)"
     gone = plan.without_closed("a LayerNorm")
     assert gone.record() == {"critic": "autograd: a LayerNorm", "actor": "autograd: own"} and not gone.compiled
+    acting = GradientPlan(closed={"act": "squashed Gaussian policy", "critic": "ensemble MSE"}, compiled=True, low="bf16")
+    assert acting.record() == {"act": "closed form (squashed Gaussian policy)",  # acting: neither compiled nor bf16
+                               "critic": "closed form, compiled, bf16 matmuls (ensemble MSE)"}
+    assert acting.note() == ("gradients: act, critic in closed form (compiled, bf16 matmuls; acting eager, in the "
+                             "parameters' dtype)")
 
 
 def test_bf16_closed_forms_follow_autocast_autograd() -> None:

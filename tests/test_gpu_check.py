@@ -241,7 +241,8 @@ def test_cuda_sac_updates_and_acts_on_the_gpu(precision) -> None:
             assert bool(torch.isfinite(v).all()), k
     plan = agent.plan.record()
     want = "closed form (" if precision == "fp32" else "closed form, bf16 matmuls"
-    assert plan and all(x.startswith(want) for x in plan.values()), plan
+    assert plan and all(x.startswith(want) for k, x in plan.items() if k != "act"), plan
+    assert plan["act"].startswith("closed form (")  # acting: in the parameters' dtype
     action = agent.act(np.zeros(OBS, np.float32))
     assert isinstance(action, np.ndarray) and action.shape == (ACT,) and space.contains(action.astype(np.float32))
 
@@ -303,7 +304,8 @@ def test_cuda_bench_precision_quick_run_times_the_gpu(tmp_path, monkeypatch) -> 
     for row in record["results"]:
         assert all(r > 0 for r in row["matmul_gflops"].values()) and row["fp32"] > 0 and row["bf16"] > 0
         assert all(x.startswith("autograd") for x in row["plans"]["bf16-autocast"].values())
-    assert all(x.startswith("closed form, bf16 matmuls") for x in record["results"][0]["plans"]["bf16"].values())
+    assert all(x.startswith("closed form, bf16 matmuls") for k, x in record["results"][0]["plans"]["bf16"].items()
+               if k != "act")
     assert "\nGPU: " in (tmp_path / "p.md").read_text()
 
 

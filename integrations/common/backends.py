@@ -95,17 +95,25 @@ class GradientPlan:
         known = [loss for loss in LOSSES if loss in self.closed or loss in self.autograd]
         return known + sorted((set(self.closed) | set(self.autograd)) - set(known))
 
+    def _kind(self, loss: str) -> str:
+        """How the closed form of ``loss`` runs: acting is never compiled nor in bfloat16 (one
+        row is overhead-bound: compiled, one action took longer; the casts would cost more)."""
+        if loss == "act":
+            return "closed form"
+        return ("closed form, compiled" if self.compiled else "closed form") + (
+            f", {self.low} matmuls" if self.low else "")
+
     def record(self) -> dict[str, str]:
         """Loss -> its back-end in words, as ``config.json`` records it."""
-        kind = ("closed form, compiled" if self.compiled else "closed form") + (
-            f", {self.low} matmuls" if self.low else "")
-        return {loss: f"{kind} ({self.closed[loss]})" if loss in self.closed else f"autograd: {self.autograd[loss]}"
-                for loss in self._order()}
+        return {loss: f"{self._kind(loss)} ({self.closed[loss]})" if loss in self.closed
+                else f"autograd: {self.autograd[loss]}" for loss in self._order()}
 
     def note(self) -> str:
         """One line for the start and the end of a run."""
         closed = [loss for loss in self._order() if loss in self.closed]
         how = ", ".join(x for x in ("compiled" if self.compiled else "", f"{self.low} matmuls" if self.low else "") if x)
+        if how and "act" in closed:
+            how += "; acting eager, in the parameters' dtype"
         parts = [", ".join(closed) + " in closed form" + (f" ({how})" if how else "")] if closed else []
         by_reason: dict[str, list[str]] = {}
         for loss in self._order():
