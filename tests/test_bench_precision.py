@@ -60,7 +60,8 @@ def test_a_quick_run_with_a_population_records_every_variant_and_plan(bench, tmp
         assert all(0 < share for share in row["of_limit"].values()) and row["matmul_gflops"]["bf16"] > 0
         plans = row["plans"]
         assert all(x.startswith("closed form (") for x in plans["fp32"].values())
-        assert all(x.startswith("closed form, bf16 matmuls") for x in plans["bf16"].values())
+        assert all(x.startswith("closed form, bf16 matmuls") for k, x in plans["bf16"].items() if k != "act")
+        assert plans["bf16"].get("act", "closed form (").startswith("closed form (")  # acting (SAC's): float32
         assert all(x.startswith("autograd") for x in plans["bf16-autocast"].values())
     assert [t["size"] for t in saved["targets"]] == [t[1] for t in bench.TARGETS]
     text = (tmp_path / "p.md").read_text()
